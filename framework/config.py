@@ -1,0 +1,154 @@
+"""Study configs: TOML files checked against a schema on load.
+
+A schema is a dict of keys to :class:`Key` (a value) or to another dict (a
+table). Loading fills defaults, resolves file paths relative to the config
+file, and refuses an unknown key, a wrong type, a value out of its choices or
+a missing file with a :class:`~framework.errors.ConfigError` that names the
+file, the key and what was expected. The same schemas generate the config
+reference in the README (:func:`reference`).
+"""
+
+from __future__ import annotations
+
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from .errors import ConfigError
+
+REQUIRED = object()
+
+
+@dataclass(frozen=True)
+class Key:
+    """One config value.
+
+    ``kind``: ``"float"``, ``"int"``, ``"str"``, ``"bool"``, ``"path"`` (a file
+    that must exist), ``"floats"`` (a list of numbers, ``length`` of them if
+    given), ``"strs"`` (a list of strings), ``"table"`` (a free-form table) or
+    ``"tables"`` (a list of tables each checked against ``item``).
+    """
+
+    kind: str
+    default: Any = REQUIRED
+    doc: str = ""
+    unit: str = ""
+    choices: tuple | None = None
+    length: int | None = None
+    item: dict | None = None
+    minimum: float | None = None
+
+
+_KIND_TEXT = {
+    "float": "a number",
+    "int": "an integer",
+    "str": "a string",
+    "bool": "true or false",
+    "path": "a file path (string)",
+    "floats": "a list of numbers",
+    "strs": "a list of strings",
+    "table": "a table",
+    "tables": "a list of tables",
+}
+
+
+def _is_number(v) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool)
+
+
+def _check_value(value, key: Key, where: str, base: Path):
+    kind = key.kind
+    expected = _KIND_TEXT[kind] + (f" ({key.unit})" if key.unit else "")
+    if kind == "float":
+        ok = _is_number(value)
+        value = float(value) if ok else value
+    elif kind == "int":
+        ok = isinstance(value, int) and not isinstance(value, bool)
+    elif kind in ("str", "path"):
+        ok = isinstance(value, str)
+    elif kind == "bool":
+        ok = isinstance(value, bool)
+    elif kind == "floats":
+        ok = isinstance(value, list) and all(_is_number(v) for v in value)
+        if ok and key.length is not None and len(value) != key.length:
+            raise ConfigError(f"{where}: expected {key.length} numbers, got {len(value)}")
+        value = [float(v) for v in value] if ok else value
+    elif kind == "strs":
+        ok = isinstance(value, list) and all(isinstance(v, str) for v in value)
+    elif kind == "table":
+        ok = isinstance(value, dict)
+    elif kind == "tables":
+        ok = isinstance(value, list) and all(isinstance(v, dict) for v in value)
+        if ok:
+            value = [check(v, key.item, f"{where}[{i}]", base) for i, v in enumerate(value)]
+    else:  # pragma: no cover - schema bug
+        raise AssertionError(kind)
+    if not ok:
+        raise ConfigError(f"{where}: expected {expected}, got {type(value).__name__} {value!r}")
+    if key.choices is not None and value not in key.choices:
+        raise ConfigError(f"{where}: expected one of {', '.join(map(repr, key.choices))}, got {value!r}")
+    if key.minimum is not None:
+        values = value if isinstance(value, list) else [value]
+        if any(v < key.minimum for v in values):
+            raise ConfigError(f"{where}: must be at least {key.minimum:g}, got {value!r}")
+    if kind == "path":
+        path = (base / value).resolve()
+        if not path.exists():
+            raise ConfigError(f"{where}: file not found: {value} (looked for {path})")
+        value = str(path)
+    return value
+
+
+def check(data: dict, schema: dict, where: str, base: Path) -> dict:
+    """Check ``data`` against ``schema``; returns a new dict with defaults filled in.
+
+    ``where`` prefixes messages (``file.toml [table]``), ``base`` is the folder
+    that relative paths are resolved from.
+    """
+    unknown = sorted(set(data) - set(schema))
+    if unknown:
+        raise ConfigError(
+            f"{where}: unknown key '{unknown[0]}' (allowed here: {', '.join(sorted(schema))})"
+        )
+    out = {}
+    for name, key in schema.items():
+        label = f"{where} key '{name}'"
+        if isinstance(key, dict):
+            value = data.get(name, {})
+            if not isinstance(value, dict):
+                raise ConfigError(f"{label}: expected a table, got {type(value).__name__}")
+            out[name] = check(value, key, f"{where} [{name}]" if "[" not in where else f"{where[:-1]}.{name}]", base)
+        elif name in data:
+            out[name] = _check_value(data[name], key, label, base)
+        elif key.default is REQUIRED:
+            raise ConfigError(f"{label}: missing (expected {_KIND_TEXT[key.kind]}{f' ({key.unit})' if key.unit else ''})")
+        else:
+            out[name] = key.default
+    return out
+
+
+def read_toml(path: Path) -> dict:
+    try:
+        with open(path, "rb") as handle:
+            return tomllib.load(handle)
+    except FileNotFoundError:
+        raise ConfigError(f"{path}: file not found") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{path}: not valid TOML: {exc}") from None
+
+
+def reference(schema: dict, prefix: str = "") -> list[tuple[str, str, str, str, str]]:
+    """Rows ``(key, type, default, unit, meaning)`` describing a schema, tables flattened."""
+    rows = []
+    for name, key in schema.items():
+        full = f"{prefix}{name}"
+        if isinstance(key, dict):
+            rows.extend(reference(key, f"{full}."))
+            continue
+        default = "required" if key.default is REQUIRED else repr(key.default) if key.default is not None else "none"
+        kind = key.kind + (f" (one of {', '.join(map(str, key.choices))})" if key.choices else "")
+        rows.append((full, kind, default, key.unit, key.doc))
+        if key.item:
+            rows.extend(reference(key.item, f"{full}[]."))
+    return rows

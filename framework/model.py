@@ -1,0 +1,366 @@
+"""The robot model: a URDF description, its hand frame, and its compiled functions.
+
+A :class:`Robot` is a constant model (as Pinocchio's ``Model``): geometry and
+inertial parameters. Its quantities are functions of the state
+
+    x = [r_B (3), quat_B (4, x y z w), q (n), v_B (3), w_B (3), qd (n)]
+
+where ``r_B`` is the base link frame origin in Σ_I, ``quat_B`` the base
+attitude (base frame -> Σ_I), ``q`` the joint angles in the order of
+:attr:`Robot.joint_names`, ``v_B`` the inertial velocity of the base frame
+origin and ``w_B`` the base angular velocity, both expressed in Σ_I. The
+velocity coordinates are ``nu = [v_B, w_B, qd]``.
+
+The expressions are built once per kinematic structure with CasADi and
+compiled (:mod:`framework.compiled`); inertial parameters are an input, so
+:meth:`Robot.with_payload` gives a new model without compiling anything.
+"""
+
+from __future__ import annotations
+
+from functools import cached_property
+from pathlib import Path
+
+import casadi as ca
+import numpy as np
+
+from . import dynamics as dyn
+from .compiled import Evaluator, compile_functions
+from .errors import ModelError
+from .spatial import quat_rate, skew
+from .urdf import Description, Inertial, check_inertial, load_description
+
+_FUNCTION_CACHE: dict[tuple, dict[str, ca.Function]] = {}
+
+
+def build_functions(desc: Description, hand: str) -> list[ca.Function]:
+    """Every model function, as CasADi functions of ``(x, ..., params)``."""
+    nb, n = len(desc.bodies), len(desc.bodies) - 1
+    x = ca.SX.sym("x", 13 + 2 * n)
+    params = ca.SX.sym("params", dyn.PARAMS_PER_BODY * nb)
+    tau = ca.SX.sym("tau", n)
+    qdd = ca.SX.sym("qdd", n)
+    nu_dot = ca.SX.sym("nu_dot", 6 + n)
+    r_B, quat, q, v_B, w_B, qd = dyn.split_state(x, n)
+    pos = x[: 7 + n]
+    pos_rate = dyn.position_rate(x, n)
+    tree = dyn.build_tree(desc, x, params)
+
+    def xdot(nu_dot_base, joint_acc):
+        return ca.vertcat(v_B, quat_rate(quat, w_B), qd, nu_dot_base, joint_acc)
+
+    # forward dynamics (ABA)
+    A0, qdd_fd = dyn.aba(tree, qd, tau)
+    forward = xdot(dyn.base_coordinates_rate(x, n, A0), qdd_fd)
+
+    # prescribed joint accelerations: the base moves so that no external wrench acts
+    m_tot, com_tot, I_tot = dyn.system_inertia(tree)
+    Mc0_inv = dyn.rigid_inertia_inverse(m_tot, com_tot, I_tot)
+    zero6 = ca.SX.zeros(6)
+    Fc_bias, tau_bias = dyn.rnea(tree, qd, zero6, qdd)
+    A0_pres = -Mc0_inv @ Fc_bias[0]
+    Mc, B, Hm = dyn.crba(tree)
+    tau_pres = tau_bias + B.T @ A0_pres
+    prescribed = xdot(dyn.base_coordinates_rate(x, n, A0_pres), qdd)
+
+    # full inverse dynamics in the state's coordinates: Q = H nu_dot + c
+    XB = ca.vertcat(ca.horzcat(ca.SX.eye(3), skew(r_B)), ca.horzcat(ca.SX.zeros(3, 3), ca.SX.eye(3)))
+    Fc_id, tau_id = dyn.rnea(tree, qd, dyn.base_acceleration(x, n, nu_dot[:6]), nu_dot[6:])
+    Q = ca.vertcat(XB.T @ Fc_id[0], tau_id)
+    Fc_c, tau_c = dyn.rnea(tree, qd, dyn.base_acceleration(x, n, zero6), ca.SX.zeros(n))
+    c_full = ca.vertcat(XB.T @ Fc_c[0], tau_c)
+
+    # generalized inertia and Jacobian (zero momentum)
+    Fc0, tau0 = dyn.rnea(tree, qd, zero6, ca.SX.zeros(n))
+    H_star = Hm - B.T @ Mc0_inv @ B
+    c_star = tau0 - B.T @ Mc0_inv @ Fc0[0]
+    frame = desc.frames[hand]
+    hb = frame.body
+    p_hand = tree.p[hb] + tree.R[hb] @ ca.DM(frame.xyz)
+    R_hand = tree.R[hb] @ ca.DM(frame.R)
+    T_hand = dyn.point_twist_map(p_hand)
+    twist_hand = T_hand @ tree.V[hb]
+    J_fixed = T_hand @ dyn.joint_columns(tree, hb)
+    J_star = J_fixed - T_hand @ Mc0_inv @ B
+    J_star_drift = ca.jtimes(J_star @ qd, pos, pos_rate)
+    J_fixed_drift = ca.jtimes(J_fixed @ qd, q, qd)
+
+    momentum = sum(tree.M[i] @ tree.V[i] for i in range(1, nb)) + tree.M[0] @ tree.V[0]
+    energy = 0.5 * sum(ca.dot(tree.V[i], tree.M[i] @ tree.V[i]) for i in range(nb))
+    rotations = ca.horzcat(*tree.R)
+    origins = ca.horzcat(*tree.p)
+    coms = ca.horzcat(*tree.com)
+
+    def fn(name, inputs, outputs, in_names, out_names):
+        outputs = [ca.densify(o) for o in outputs]
+        return ca.Function(name, inputs, outputs, in_names, out_names, {"cse": True})
+
+    P = "params"
+    return [
+        fn("forward_dynamics", [x, tau, params], [forward], ["x", "tau", P], ["xdot"]),
+        fn("prescribed_dynamics", [x, qdd, params], [prescribed, tau_pres], ["x", "qdd", P], ["xdot", "tau"]),
+        fn("inverse_dynamics", [x, nu_dot, params], [Q], ["x", "nu_dot", P], ["Q"]),
+        fn("link_poses", [x, params], [rotations, origins, coms], ["x", P], ["R", "p", "com"]),
+        fn("hand_state", [x, params], [p_hand, R_hand, twist_hand], ["x", P], ["p", "R", "twist"]),
+        fn("momentum", [x, params], [momentum, energy, com_tot], ["x", P], ["h", "T", "com"]),
+        fn("inertia_blocks", [x, params], [XB.T @ Mc[0] @ XB, XB.T @ B, Hm, c_full], ["x", P], ["H_b", "H_bm", "H_m", "c"]),
+        fn("generalized_inertia", [x, params], [H_star, c_star], ["x", P], ["H_star", "c_star"]),
+        fn("generalized_jacobian", [x, params], [J_star], ["x", P], ["J_star"]),
+        fn("generalized_jacobian_drift", [x, params], [J_star_drift], ["x", P], ["J_star_dot_qd"]),
+        fn("fixed_base_jacobian", [x, params], [J_fixed, J_fixed_drift], ["x", P], ["J", "J_dot_qd"]),
+        fn(
+            "control_terms",
+            [x, params],
+            [p_hand, R_hand, twist_hand, J_star, J_star_drift, H_star, c_star, J_fixed, J_fixed_drift],
+            ["x", P],
+            ["p", "R", "twist", "J_star", "J_star_dot_qd", "H_star", "c_star", "J", "J_dot_qd"],
+        ),
+    ]
+
+
+def _structure_key(desc: Description, hand: str) -> tuple:
+    """What the compiled code depends on: geometry and topology, not inertial parameters."""
+    geometry = tuple(
+        (b.parent, None if b.axis is None else tuple(b.axis), tuple(b.origin_xyz), tuple(b.origin_R.ravel()))
+        for b in desc.bodies
+    )
+    frame = desc.frames[hand]
+    return geometry, frame.body, tuple(frame.xyz), tuple(frame.R.ravel())
+
+
+class Robot:
+    """A free-floating robot: base, joints, bodies, a hand frame and compiled dynamics.
+
+    Build one with :func:`load_robot`. A robot is immutable; :meth:`with_payload`
+    returns a changed copy that shares the compiled functions.
+    """
+
+    def __init__(self, description: Description, hand: str = "hand"):
+        if hand not in description.frames:
+            raise ModelError(
+                f"{description.source}: no hand frame '{hand}' (links: {', '.join(description.frames)}); "
+                "name the end-effector link with hand=..."
+            )
+        self.description = description
+        self.hand = hand
+        self.params = np.concatenate([b.inertial.vector() for b in description.bodies])
+        self.params.flags.writeable = False
+
+    # --- structure --------------------------------------------------------------------
+
+    @property
+    def name(self) -> str:
+        return self.description.name
+
+    @property
+    def n(self) -> int:
+        """Number of joints."""
+        return len(self.description.bodies) - 1
+
+    @property
+    def nx(self) -> int:
+        return 13 + 2 * self.n
+
+    @property
+    def joint_names(self) -> list[str]:
+        return self.description.joint_names
+
+    @property
+    def body_names(self) -> list[str]:
+        return [b.name for b in self.description.bodies]
+
+    @property
+    def total_mass(self) -> float:
+        return float(sum(b.inertial.mass for b in self.description.bodies))
+
+    def inertial(self, link: str) -> Inertial:
+        """Inertial parameters of the body carrying ``link`` (in that body's frame)."""
+        return self.description.bodies[self.description.body_index(link)].inertial
+
+    def with_payload(self, link: str, mass: float, com, inertia) -> "Robot":
+        """A copy whose body ``link`` has the given inertial parameters.
+
+        ``com``: mass centre from the link frame origin, ``inertia``: 3x3 about the
+        mass centre, both in the link frame. The parameters replace those of the
+        whole body (the link and anything fixed to it). A non-physical set
+        (mass <= 0, inertia not positive definite) is refused.
+        """
+        body = self.description.body_index(link)
+        inertial = Inertial(float(mass), np.asarray(com, dtype=float).reshape(3), np.asarray(inertia, dtype=float).reshape(3, 3))
+        check_inertial(inertial, f"payload for link '{link}'")
+        if inertial.mass <= 0:
+            raise ModelError(f"payload for link '{link}': mass must be positive, got {inertial.mass}")
+        robot = Robot.__new__(Robot)
+        robot.description = self.description.with_inertial(body, inertial)
+        robot.hand = self.hand
+        robot.params = np.concatenate([b.inertial.vector() for b in robot.description.bodies])
+        robot.params.flags.writeable = False
+        if "_functions" in self.__dict__:
+            robot.__dict__["_functions"] = self._functions
+        return robot
+
+    # --- compiled functions -----------------------------------------------------------
+
+    @cached_property
+    def _functions(self) -> dict[str, ca.Function]:
+        key = _structure_key(self.description, self.hand)
+        if key not in _FUNCTION_CACHE:
+            _FUNCTION_CACHE[key] = compile_functions(build_functions(self.description, self.hand), "robot")
+        return _FUNCTION_CACHE[key]
+
+    def symbolic(self, name: str) -> ca.Function:
+        """The CasADi function ``name`` (inputs ``x, ..., params``), for building further expressions."""
+        return self._functions[name]
+
+    @cached_property
+    def _eval(self) -> dict[str, Evaluator]:
+        out = {}
+        for name, f in self._functions.items():
+            out[name] = Evaluator(f, {f.n_in() - 1: self.params})
+        return out
+
+    def __getstate__(self):
+        return {"description": self.description, "hand": self.hand}
+
+    def __setstate__(self, state):
+        self.description, self.hand = state["description"], state["hand"]
+        self.params = np.concatenate([b.inertial.vector() for b in self.description.bodies])
+        self.params.flags.writeable = False
+
+    # --- state ------------------------------------------------------------------------
+
+    def state(self, q=None, qd=None, r_B=(0, 0, 0), quat_B=(0, 0, 0, 1), v_B=(0, 0, 0), w_B=(0, 0, 0)) -> np.ndarray:
+        """Assemble a state vector (see the module docstring for the layout)."""
+        n = self.n
+        q = np.zeros(n) if q is None else np.asarray(q, dtype=float)
+        qd = np.zeros(n) if qd is None else np.asarray(qd, dtype=float)
+        if q.shape != (n,) or qd.shape != (n,):
+            raise ValueError(f"{self.name}: q and qd need {n} values each")
+        return np.concatenate([r_B, quat_B, q, v_B, w_B, qd]).astype(float)
+
+    def split(self, x) -> dict[str, np.ndarray]:
+        """The state's parts by name: r_B, quat_B, q, v_B, w_B, qd."""
+        n = self.n
+        x = np.asarray(x)
+        return dict(r_B=x[..., 0:3], quat_B=x[..., 3:7], q=x[..., 7 : 7 + n], v_B=x[..., 7 + n : 10 + n],
+                    w_B=x[..., 10 + n : 13 + n], qd=x[..., 13 + n :])
+
+    def rest_state(self, q=None, quat_B=(0, 0, 0, 1)) -> np.ndarray:
+        """At rest at joint angles ``q``, base placed so that the system mass centre is at Σ_I's origin."""
+        x = self.state(q, quat_B=quat_B)
+        x[0:3] -= self.system_com(x)
+        return x
+
+    def zero_momentum_state(self, q, qd, r_B=None, quat_B=(0, 0, 0, 1)) -> np.ndarray:
+        """Joint rates ``qd`` with the base velocities that make the total momentum zero.
+
+        With ``r_B=None`` the base is placed so the system mass centre is at Σ_I's origin.
+        """
+        x = self.state(q, qd, quat_B=quat_B, r_B=(0, 0, 0) if r_B is None else r_B)
+        if r_B is None:
+            x[0:3] -= self.system_com(x)
+        H_b, H_bm, _, _ = self.inertia_blocks(x)
+        x[7 + self.n : 13 + self.n] = -np.linalg.solve(H_b, H_bm @ np.asarray(qd, dtype=float))
+        return x
+
+    # --- kinematics -------------------------------------------------------------------
+
+    def link_poses(self, x) -> tuple[np.ndarray, np.ndarray]:
+        """Rotations ``(nb, 3, 3)`` (body -> Σ_I) and frame origins ``(nb, 3)`` of every body in Σ_I."""
+        R, p, _ = self._eval["link_poses"](x)
+        return R.reshape(3, -1, 3).transpose(1, 0, 2), p.T
+
+    def link_coms(self, x) -> np.ndarray:
+        """Mass centres ``(nb, 3)`` of every body in Σ_I."""
+        return self._eval["link_poses"](x)[2].T
+
+    def frame_pose(self, x, frame: str) -> tuple[np.ndarray, np.ndarray]:
+        """Position and rotation of any named link frame in Σ_I."""
+        f = self.description.frames[frame] if frame in self.description.frames else None
+        if f is None:
+            raise ModelError(f"{self.name}: no frame '{frame}'")
+        R, p = self.link_poses(x)
+        return p[f.body] + R[f.body] @ f.xyz, R[f.body] @ f.R
+
+    def hand_pose(self, x) -> tuple[np.ndarray, np.ndarray]:
+        """Hand position and rotation (hand -> Σ_I) in Σ_I."""
+        p, R, _ = self._eval["hand_state"](x)
+        return p, R
+
+    def hand_velocity(self, x) -> np.ndarray:
+        """``[v; omega]`` of the hand point in Σ_I."""
+        return self._eval["hand_state"](x)[2]
+
+    def system_com(self, x) -> np.ndarray:
+        """The system mass centre in Σ_I."""
+        return self._eval["momentum"](x)[2]
+
+    # --- momentum and inertia -----------------------------------------------------------
+
+    def momentum(self, x) -> tuple[np.ndarray, np.ndarray]:
+        """Total linear momentum P and angular momentum L about Σ_I's origin, in Σ_I."""
+        h = self._eval["momentum"](x)[0]
+        return h[:3], h[3:]
+
+    def kinetic_energy(self, x) -> float:
+        return float(self._eval["momentum"](x)[1][0])
+
+    def inertia_blocks(self, x):
+        """``(H_b, H_bm, H_m, c)``: blocks of the mass matrix in ``nu = [v_B, w_B, qd]`` and the
+        nonlinear term, so that ``H nu_dot + c = [F_B; N_B; tau]`` (``F_B``, ``N_B``: external
+        force and torque about the base origin, zero for a free-floating robot)."""
+        return self._eval["inertia_blocks"](x)
+
+    def mass_matrix(self, x) -> np.ndarray:
+        H_b, H_bm, H_m, _ = self.inertia_blocks(x)
+        return np.block([[H_b, H_bm], [H_bm.T, H_m]])
+
+    def generalized_inertia(self, x) -> tuple[np.ndarray, np.ndarray]:
+        """``(H*, c*)`` with ``H* qdd + c* = tau`` for a free-floating robot.
+
+        ``H* = H_m - H_bm^T H_b^-1 H_bm``; ``c*`` the matching nonlinear term.
+        """
+        return self._eval["generalized_inertia"](x)
+
+    def generalized_jacobian(self, x) -> np.ndarray:
+        """``J*`` (6 x n): joint rates to the hand's ``[v; omega]`` in Σ_I under zero momentum."""
+        return self._eval["generalized_jacobian"](x)
+
+    def generalized_jacobian_drift(self, x) -> np.ndarray:
+        """``J̇* qd`` (6,), so that the hand acceleration is ``J* qdd + J̇* qd`` under zero momentum."""
+        return self._eval["generalized_jacobian_drift"](x)
+
+    def fixed_base_jacobian(self, x) -> tuple[np.ndarray, np.ndarray]:
+        """The conventional hand Jacobian with the base held still, and its drift ``J̇ qd``."""
+        return self._eval["fixed_base_jacobian"](x)
+
+    def control_terms(self, x) -> dict[str, np.ndarray]:
+        """Everything a resolved-acceleration controller needs, from one compiled call."""
+        values = self._eval["control_terms"](x)
+        names = ("p", "R", "twist", "J_star", "J_star_dot_qd", "H_star", "c_star", "J", "J_dot_qd")
+        return dict(zip(names, values))
+
+    # --- dynamics ---------------------------------------------------------------------
+
+    def forward_dynamics(self, x, tau) -> np.ndarray:
+        """State derivative for joint torques ``tau`` and no external force (same layout as ``x``)."""
+        return self._eval["forward_dynamics"](x, tau)
+
+    def prescribed_dynamics(self, x, qdd) -> tuple[np.ndarray, np.ndarray]:
+        """For prescribed joint accelerations: the state derivative and the joint torques they need.
+
+        The base is free: its acceleration is what makes the external wrench zero.
+        """
+        return self._eval["prescribed_dynamics"](x, qdd)
+
+    def inverse_dynamics(self, x, nu_dot) -> np.ndarray:
+        """Generalized forces ``H nu_dot + c``: ``[F_B; N_B; tau]`` (see :meth:`inertia_blocks`)."""
+        return self._eval["inverse_dynamics"](x, nu_dot)
+
+    def __repr__(self) -> str:
+        return f"Robot({self.name!r}, {self.n} joints, hand={self.hand!r}, mass={self.total_mass:g} kg)"
+
+
+def load_robot(path: str | Path, hand: str = "hand") -> Robot:
+    """Read a free-floating robot from a URDF file; ``hand`` names the end-effector link."""
+    return Robot(load_description(path), hand)

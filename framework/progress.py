@@ -1,0 +1,42 @@
+"""Progress lines for long runs: items done, time spent, time left."""
+
+from __future__ import annotations
+
+import sys
+import time
+
+
+class Progress:
+    """Reports ``done/total`` with elapsed and estimated remaining time on stderr.
+
+    On a terminal the line is rewritten in place; otherwise a line is printed
+    at most every ``every`` seconds (and at the end), so logs stay short.
+    """
+
+    def __init__(self, total: int, label: str, stream=None, every: float = 5.0, quiet: bool = False):
+        self.total, self.label, self.done = total, label, 0
+        self.stream = stream or sys.stderr
+        self.every, self.quiet = every, quiet
+        self.start = self.last = time.perf_counter()
+        self.tty = hasattr(self.stream, "isatty") and self.stream.isatty()
+
+    def step(self, n: int = 1, note: str = "") -> None:
+        self.done += n
+        now = time.perf_counter()
+        finished = self.done >= self.total
+        if self.quiet or not (finished or self.tty or now - self.last >= self.every):
+            return
+        self.last = now
+        elapsed = now - self.start
+        left = elapsed / self.done * (self.total - self.done) if self.done else float("nan")
+        line = f"{self.label}: {self.done}/{self.total} ({100 * self.done / max(self.total, 1):.0f} %), {elapsed:.1f} s"
+        line += "" if finished else f", about {left:.0f} s left"
+        line += f" {note}" if note else ""
+        end = "\n" if finished or not self.tty else ""
+        self.stream.write(("\r" if self.tty else "") + line.ljust(70 if self.tty else 0) + end)
+        self.stream.flush()
+
+
+def say(message: str) -> None:
+    """A one-line status message on stderr."""
+    print(message, file=sys.stderr, flush=True)

@@ -1,0 +1,230 @@
+"""Integrating a free-floating robot with :func:`scipy.integrate.solve_ivp`.
+
+Two kinds of motion:
+
+* **torque-driven**: ``torque(t, x) -> tau`` (a callable, a constant array or
+  None for zero), integrated through the forward dynamics; with
+  ``control_period`` the torque is sampled every period and held (zero-order
+  hold) in between, as a digital controller would;
+* **prescribed**: ``motion(t) -> (q, qd, qdd)`` fixes the joint accelerations
+  (a driven joint along a profile, the others locked by brakes, as in the
+  identification trials); the base moves freely and the torques the motion
+  needs are recorded.
+
+Either way the result is a :class:`Trajectory` with the states at the output
+times and the derived signals (hand pose, momentum, energy).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from functools import cached_property
+from typing import Callable
+
+import numpy as np
+from scipy.integrate import solve_ivp
+
+from .errors import SimulationError
+from .model import Robot
+
+
+@dataclass
+class Trajectory:
+    """A simulated motion: ``t`` (N,), states ``x`` (N, nx), torques ``tau`` (N, n), state rates ``xdot``.
+
+    The torque at ``t[k]`` is the one applied (torque-driven) or needed
+    (prescribed) at that instant; ``xdot[k]`` is the state derivative there,
+    from which base and joint accelerations are read.
+    """
+
+    robot: Robot
+    t: np.ndarray
+    x: np.ndarray
+    tau: np.ndarray
+    xdot: np.ndarray
+    solver: dict = field(default_factory=dict)
+
+    def __getattr__(self, name):  # r_B, quat_B, q, v_B, w_B, qd as (N, k) arrays
+        if name in ("r_B", "quat_B", "q", "v_B", "w_B", "qd"):
+            return self.robot.split(self.x)[name]
+        raise AttributeError(name)
+
+    @property
+    def qdd(self) -> np.ndarray:
+        return self.robot.split(self.xdot)["qd"]
+
+    @property
+    def base_acceleration(self) -> tuple[np.ndarray, np.ndarray]:
+        """Inertial acceleration of the base origin and base angular acceleration, in Σ_I."""
+        parts = self.robot.split(self.xdot)
+        return parts["v_B"], parts["w_B"]
+
+    @cached_property
+    def hand(self) -> tuple[np.ndarray, np.ndarray]:
+        """Hand positions (N, 3) and rotations (N, 3, 3) in Σ_I."""
+        poses = [self.robot.hand_pose(x) for x in self.x]
+        return np.array([p for p, _ in poses]), np.array([R for _, R in poses])
+
+    @cached_property
+    def momentum(self) -> tuple[np.ndarray, np.ndarray]:
+        """Linear momentum P and angular momentum L about Σ_I's origin, (N, 3) each."""
+        h = np.array([np.concatenate(self.robot.momentum(x)) for x in self.x])
+        return h[:, :3], h[:, 3:]
+
+    @cached_property
+    def energy(self) -> np.ndarray:
+        return np.array([self.robot.kinetic_energy(x) for x in self.x])
+
+    def momentum_drift(self) -> dict[str, float]:
+        """Largest change of P and L from their initial values, absolute and relative.
+
+        The relative figures divide by a momentum scale of the motion: the
+        momentum a body with the whole system's mass (or largest principal
+        inertia about its mass centre) would have carrying the motion's peak
+        kinetic energy. Zero momentum, the usual case, has no scale of its own.
+        """
+        P, L = self.momentum
+        dP = float(np.max(np.linalg.norm(P - P[0], axis=1)))
+        dL = float(np.max(np.linalg.norm(L - L[0], axis=1)))
+        T = max(float(self.energy.max()), 1e-300)
+        m = self.robot.total_mass
+        inertia = _system_inertia_about_com(self.robot, self.x[0])
+        P_scale = max(np.linalg.norm(P[0]), np.sqrt(2 * m * T))
+        L_scale = max(np.linalg.norm(L[0]), np.sqrt(2 * inertia * T))
+        return {"linear_abs": dP, "angular_abs": dL, "linear_rel": dP / P_scale, "angular_rel": dL / L_scale}
+
+
+def _system_inertia_about_com(robot: Robot, x) -> float:
+    """Largest principal inertia of the whole system about its mass centre at state ``x``."""
+    H_b = robot.inertia_blocks(x)[0]
+    m = robot.total_mass
+    # H_b is the locked system's spatial inertia about the base origin: shift it to the mass centre.
+    d = robot.system_com(x) - x[0:3]
+    D = np.array([[0, -d[2], d[1]], [d[2], 0, -d[0]], [-d[1], d[0], 0]])
+    return float(np.linalg.eigvalsh(H_b[3:, 3:] + m * D @ D).max())
+
+
+def _as_torque(torque, n) -> Callable:
+    if torque is None:
+        zero = np.zeros(n)
+        return lambda t, x: zero
+    if callable(torque):
+        return torque
+    constant = np.asarray(torque, dtype=float)
+    if constant.shape != (n,):
+        raise SimulationError(f"torque needs {n} values, got shape {constant.shape}")
+    return lambda t, x: constant
+
+
+def simulate(
+    robot: Robot,
+    x0,
+    t_end: float,
+    torque=None,
+    motion: Callable | None = None,
+    *,
+    method: str = "DOP853",
+    rtol: float = 1e-9,
+    atol: float = 1e-12,
+    max_step: float = np.inf,
+    dt: float | None = 0.01,
+    t_eval=None,
+    control_period: float | None = None,
+) -> Trajectory:
+    """Integrate the robot from ``x0`` over ``[0, t_end]``.
+
+    Parameters
+    ----------
+    robot : Robot
+        The plant.
+    x0 : array (nx,)
+        Initial state (layout in :mod:`framework.model`).
+    torque : callable ``(t, x) -> tau``, array (n,) or None
+        Joint torques (torque-driven motion). None is zero torque.
+    motion : callable ``t -> (q, qd, qdd)``, optional
+        A prescribed joint motion instead of torques; the initial joint angles
+        and rates are taken from ``motion(0)``.
+    method, rtol, atol, max_step
+        Passed to :func:`scipy.integrate.solve_ivp`.
+    dt, t_eval
+        Output times: every ``dt`` seconds (and ``t_end``), or exactly ``t_eval``.
+    control_period : float, optional
+        Sample and hold the torque every ``control_period`` seconds.
+
+    Raises
+    ------
+    SimulationError
+        If the solver fails or the state stops being finite; the message gives the time.
+    """
+    n = robot.n
+    x0 = np.array(x0, dtype=float)
+    if x0.shape != (robot.nx,):
+        raise SimulationError(f"{robot.name}: the state needs {robot.nx} values, got shape {x0.shape}")
+    if not np.all(np.isfinite(x0)):
+        raise SimulationError(f"{robot.name}: the initial state is not finite")
+    if t_end <= 0:
+        raise SimulationError(f"{robot.name}: t_end must be positive, got {t_end}")
+    if t_eval is None and dt:
+        t_eval = np.arange(int(np.floor(t_end / dt + 1e-9)) + 1) * dt
+        if t_eval[-1] < t_end * (1 - 1e-12):
+            t_eval = np.append(t_eval, t_end)
+    t_eval = None if t_eval is None else np.asarray(t_eval, dtype=float)
+    options = dict(method=method, rtol=rtol, atol=atol, max_step=max_step)
+
+    if motion is not None:
+        q0, qd0, _ = motion(0.0)
+        x0[7 : 7 + n], x0[13 + n :] = q0, qd0
+        t, x, nfev = _integrate(lambda t, x: robot.prescribed_dynamics(x, motion(t)[2])[0], 0.0, t_end, x0,
+                                t_eval, options, robot.name)
+        pairs = [robot.prescribed_dynamics(xk, motion(tk)[2]) for tk, xk in zip(t, x)]
+        xdot, tau = [p[0] for p in pairs], [p[1] for p in pairs]
+    else:
+        torque = _as_torque(torque, n)
+        if control_period is None:
+            t, x, nfev = _integrate(lambda t, x: robot.forward_dynamics(x, torque(t, x)), 0.0, t_end, x0,
+                                    t_eval, options, robot.name)
+            tau = [np.asarray(torque(tk, xk), dtype=float) for tk, xk in zip(t, x)]
+        else:
+            t, x, tau, nfev = _integrate_held(robot, torque, t_end, x0, t_eval, control_period, options)
+        xdot = [robot.forward_dynamics(xk, uk) for xk, uk in zip(x, tau)]
+    info = dict(method=method, rtol=rtol, atol=atol, nfev=nfev, control_period=control_period)
+    return Trajectory(robot, t, x, np.array(tau), np.array(xdot), info)
+
+
+def _integrate(rhs, t0, t1, x0, t_eval, options, name):
+    if t_eval is not None:
+        t_eval = t_eval[(t_eval >= t0) & (t_eval <= t1)]
+    try:
+        sol = solve_ivp(rhs, (t0, t1), x0, t_eval=t_eval, **options)
+    except (ValueError, ArithmeticError, np.linalg.LinAlgError) as exc:
+        raise SimulationError(f"{name}: the right-hand side failed between t = {t0:.6g} s and {t1:.6g} s: {exc}") from None
+    if sol.status < 0:
+        raise SimulationError(f"{name}: integration failed at t = {sol.t[-1]:.6g} s ({options['method']}): {sol.message}")
+    x = sol.y.T
+    bad = ~np.all(np.isfinite(x), axis=1)
+    if bad.any():
+        raise SimulationError(f"{name}: the state became non-finite at t = {sol.t[np.argmax(bad)]:.6g} s")
+    return sol.t, x, sol.nfev
+
+
+def _integrate_held(robot, torque, t_end, x0, t_eval, period, options):
+    """Integrate with the torque sampled every ``period`` and held, one solver call per period.
+
+    Returns the output times and states and, at each output time, the torque held there.
+    """
+    ts, xs, us, nfev = [], [], [], 0
+    x, k = x0, 0
+    while k * period < t_end - 1e-12 * max(1.0, t_end):
+        t0, t1 = k * period, min((k + 1) * period, t_end)
+        last = t1 >= t_end - 1e-12 * max(1.0, t_end)
+        u = np.array(torque(t0, x), dtype=float)
+        wanted = None if t_eval is None else t_eval[(t_eval >= t0) & ((t_eval < t1) | last)]
+        seg_eval = np.unique(np.concatenate([[t0, t1], [] if wanted is None else wanted]))
+        t, xseg, f = _integrate(lambda t, x, u=u: robot.forward_dynamics(x, u), t0, t1, x, seg_eval, options,
+                                robot.name)
+        keep = np.isin(t, wanted) if wanted is not None else (np.ones(len(t), bool) if last else t < t1)
+        ts.append(t[keep])
+        xs.append(xseg[keep])
+        us.extend([u] * int(keep.sum()))
+        x, k, nfev = xseg[-1], k + 1, nfev + f
+    return np.concatenate(ts), np.concatenate(xs), us, nfev

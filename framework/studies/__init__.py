@@ -1,0 +1,137 @@
+"""Study runner: a TOML config names a study kind; the kind's module checks and runs it.
+
+Each kind is a module of this package with ``SCHEMA`` (its config keys, see
+:mod:`framework.config`), ``DESCRIPTION`` and ``run(config, out) -> summary``.
+The runner adds what every study shares: the ``study``/``title`` keys, the
+output folder (written atomically), the config it ran, and the provenance in
+``summary.json`` (package versions, git revision, run time).
+"""
+
+from __future__ import annotations
+
+import importlib
+import json
+import platform
+import subprocess
+import time
+from pathlib import Path
+
+from ..config import Key, check, read_toml
+from ..errors import ConfigError
+from ..output import Output
+from ..progress import say
+
+KINDS = {
+    "joint_drive": "framework.studies.joint_drive",
+}
+
+COMMON = {
+    "study": Key("str", doc="the study kind", choices=tuple(KINDS)),
+    "title": Key("str", "", doc="one line shown by `ffsr list` and on the figures"),
+}
+
+
+def kind_module(kind: str):
+    return importlib.import_module(KINDS[kind])
+
+
+def load_config(path: str | Path) -> dict:
+    """Read and check a study config; returns it with defaults filled and paths resolved."""
+    path = Path(path)
+    data = read_toml(path)
+    kind = data.get("study")
+    if kind is None:
+        raise ConfigError(f"{path}: missing key 'study' (one of: {', '.join(KINDS)})")
+    if kind not in KINDS:
+        raise ConfigError(f"{path} key 'study': unknown study kind {kind!r} (one of: {', '.join(KINDS)})")
+    schema = {**COMMON, **kind_module(kind).SCHEMA}
+    config = check(data, schema, str(path), path.parent)
+    config["_source"] = str(path)
+    return config
+
+
+def provenance() -> dict:
+    """Package versions and git revision, recorded in every summary."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    versions = {}
+    for name in ("ffsr", "numpy", "scipy", "casadi", "matplotlib", "control"):
+        try:
+            versions[name] = version(name)
+        except PackageNotFoundError:
+            versions[name] = None
+    versions["python"] = platform.python_version()
+    try:
+        root = Path(__file__).resolve().parents[2]
+        revision = subprocess.run(["git", "-C", str(root), "rev-parse", "HEAD"], capture_output=True, text=True,
+                                  timeout=5).stdout.strip() or None
+        dirty = bool(subprocess.run(["git", "-C", str(root), "status", "--porcelain", "--untracked-files=no"],
+                                    capture_output=True, text=True, timeout=5).stdout.strip())
+    except (OSError, subprocess.SubprocessError):
+        revision, dirty = None, None
+    return {"versions": versions, "git_revision": revision, "git_dirty": dirty}
+
+
+def run_config(config: dict, out_dir: str | Path, quiet: bool = False) -> dict:
+    """Run a checked config, writing ``out_dir`` atomically; returns the summary."""
+    module = kind_module(config["study"])
+    source = Path(config["_source"])
+    start = time.perf_counter()
+    if not quiet:
+        say(f"[{source.stem}] {config['study']}: {config['title'] or module.DESCRIPTION}")
+    with Output(out_dir) as out:
+        summary = module.run(config, out)
+        summary = {
+            "study": source.stem,
+            "kind": config["study"],
+            "title": config["title"],
+            **summary,
+            "config": {k: v for k, v in config.items() if not k.startswith("_")},
+            "provenance": provenance(),
+            "run_time_s": time.perf_counter() - start,
+        }
+        out.json(summary)
+        out.text(source.read_text(), "config.toml")
+    if not quiet:
+        say(f"[{source.stem}] wrote {out_dir} in {summary['run_time_s']:.1f} s")
+    return summary
+
+
+def run_study(path: str | Path, out_dir: str | Path | None = None, quiet: bool = False) -> dict:
+    """Load, check and run the study at ``path``; results go to ``results/<stem>/`` by default."""
+    config = load_config(path)
+    out_dir = Path(out_dir) if out_dir is not None else default_results_dir() / Path(path).stem
+    return run_config(config, out_dir, quiet)
+
+
+def project_root() -> Path:
+    return Path(__file__).resolve().parents[2]
+
+
+def default_studies_dir() -> Path:
+    here = Path.cwd() / "studies"
+    return here if here.is_dir() else project_root() / "studies"
+
+
+def default_results_dir() -> Path:
+    return default_studies_dir().parent / "results"
+
+
+def list_studies(folder: str | Path | None = None) -> list[tuple[str, str, str]]:
+    """``(file, kind, title)`` of every study config in ``folder`` (default ``studies/``)."""
+    folder = Path(folder) if folder else default_studies_dir()
+    rows = []
+    for path in sorted(folder.glob("*.toml")):
+        try:
+            data = read_toml(path)
+        except ConfigError as exc:
+            rows.append((path.name, "?", f"(unreadable: {exc})"))
+            continue
+        kind = data.get("study", "?")
+        title = data.get("title") or (kind_module(kind).DESCRIPTION if kind in KINDS else "(unknown study kind)")
+        rows.append((path.name, kind, title))
+    return rows
+
+
+def summary_of(path: str | Path) -> dict:
+    return json.loads(Path(path).read_text())

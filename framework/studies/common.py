@@ -1,0 +1,68 @@
+"""Config pieces every study shares: the robot (with an optional payload) and the solver."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..config import Key
+from ..errors import ConfigError
+from ..model import Robot, load_robot
+
+PAYLOAD = {
+    "link": Key("str", None, doc="link whose inertial parameters are replaced (none: the file's own)"),
+    "mass": Key("float", 0.0, unit="kg", doc="payload body mass (link and object together)"),
+    "com": Key("floats", [0.0, 0.0, 0.0], length=3, unit="m", doc="mass centre from the link frame origin, link frame"),
+    "inertia": Key("floats", [0.0, 0.0, 0.0], unit="kg m^2",
+                   doc="about the mass centre, link frame: 3 values (diagonal), 6 (Ixx Ixy Ixz Iyy Iyz Izz) or 9"),
+}
+
+ROBOT = {
+    "urdf": Key("path", doc="robot description, relative to the config file"),
+    "hand": Key("str", "hand", doc="name of the end-effector link"),
+    "payload": PAYLOAD,
+}
+
+SOLVER = {
+    "method": Key("str", "DOP853", doc="scipy.integrate.solve_ivp method",
+                  choices=("RK45", "RK23", "DOP853", "Radau", "BDF", "LSODA")),
+    "rtol": Key("float", 1e-10, doc="relative tolerance", minimum=1e-14),
+    "atol": Key("float", 1e-12, doc="absolute tolerance", minimum=0.0),
+    "dt": Key("float", 0.01, unit="s", doc="output interval", minimum=1e-6),
+}
+
+
+def inertia_matrix(values, where: str) -> np.ndarray:
+    """3 values: diagonal; 6: Ixx Ixy Ixz Iyy Iyz Izz; 9: row-major 3x3."""
+    v = np.asarray(values, dtype=float)
+    if v.size == 3:
+        return np.diag(v)
+    if v.size == 6:
+        return np.array([[v[0], v[1], v[2]], [v[1], v[3], v[4]], [v[2], v[4], v[5]]])
+    if v.size == 9:
+        return v.reshape(3, 3)
+    raise ConfigError(f"{where}: inertia needs 3, 6 or 9 numbers, got {v.size}")
+
+
+def robot_from_config(robot_cfg: dict, where: str) -> tuple[Robot, Robot | None]:
+    """The robot of the config, and (if a payload is given) the robot carrying it."""
+    robot = load_robot(robot_cfg["urdf"], hand=robot_cfg["hand"])
+    payload = robot_cfg["payload"]
+    if payload["link"] is None:
+        return robot, None
+    inertia = inertia_matrix(payload["inertia"], f"{where} [robot.payload]")
+    return robot, robot.with_payload(payload["link"], payload["mass"], payload["com"], inertia)
+
+
+def joint_index(robot: Robot, name: str, where: str) -> int:
+    if name not in robot.joint_names:
+        raise ConfigError(f"{where}: no joint named {name!r} in {robot.name} (joints: {', '.join(robot.joint_names)})")
+    return robot.joint_names.index(name)
+
+
+def angles_rad(values, robot: Robot, where: str) -> np.ndarray:
+    """Joint angles given in degrees in a config, checked for length, in radians."""
+    if values is None:
+        return np.zeros(robot.n)
+    if len(values) != robot.n:
+        raise ConfigError(f"{where}: expected {robot.n} joint angles for {robot.name}, got {len(values)}")
+    return np.radians(values)

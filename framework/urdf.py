@@ -1,0 +1,305 @@
+"""Reading a free-floating robot from URDF.
+
+The root link of the file is the free-floating base. Revolute and continuous
+joints are the robot's degrees of freedom; a fixed joint merges its child link
+into the parent body (inertia summed) and keeps the child's frame as a named
+*frame* of that body, which is how a massless ``hand`` link marks the
+end-effector. The result is a :class:`Description`: bodies in topological
+order (parents first), each with its joint and inertial parameters in its own
+frame, and every URDF link as a frame of some body. Nothing here is symbolic.
+
+Joint limits, efforts and visual/collision elements are ignored.
+"""
+
+from __future__ import annotations
+
+import xml.etree.ElementTree as ET
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+
+import numpy as np
+
+from .errors import ModelError
+from .spatial import rpy_matrix, skew_np
+
+SUPPORTED_JOINTS = ("revolute", "continuous", "fixed")
+
+
+@dataclass(frozen=True)
+class Inertial:
+    """Inertial parameters of one body, in the body's frame.
+
+    ``com`` is the mass centre from the frame origin; ``inertia`` the 3x3
+    rotational inertia about the mass centre.
+    """
+
+    mass: float
+    com: np.ndarray
+    inertia: np.ndarray
+
+    def combined(self, other: "Inertial") -> "Inertial":
+        """The two bodies rigidly joined (both given in the same frame)."""
+        m = self.mass + other.mass
+        if m == 0.0:
+            return self
+        c = (self.mass * self.com + other.mass * other.com) / m
+        inertia = np.zeros((3, 3))
+        for part in (self, other):
+            d = skew_np(part.com - c)
+            inertia += part.inertia - part.mass * d @ d  # parallel axis
+        return Inertial(m, c, inertia)
+
+    def transformed(self, R: np.ndarray, t: np.ndarray) -> "Inertial":
+        """The same body described in a frame where this frame sits at (t, R)."""
+        return Inertial(self.mass, t + R @ self.com, R @ self.inertia @ R.T)
+
+    def vector(self) -> np.ndarray:
+        """``(m, com(3), Ixx, Ixy, Ixz, Iyy, Iyz, Izz)``: the layout of the model's parameters."""
+        I = self.inertia
+        return np.array([self.mass, *self.com, I[0, 0], I[0, 1], I[0, 2], I[1, 1], I[1, 2], I[2, 2]])
+
+
+@dataclass(frozen=True)
+class Body:
+    """A rigid body of the model: a URDF link plus the links fixed to it.
+
+    ``origin_xyz`` and ``origin_R`` place the body frame in its parent body's
+    frame at zero joint angle; the joint turns the body about ``axis`` (a unit
+    vector in the body frame). The base has ``parent == -1`` and no joint.
+    """
+
+    name: str
+    parent: int
+    joint: str | None
+    axis: np.ndarray | None
+    origin_xyz: np.ndarray
+    origin_R: np.ndarray
+    inertial: Inertial
+
+
+@dataclass(frozen=True)
+class Frame:
+    """A named frame fixed to body ``body`` at ``(xyz, R)`` in that body's frame."""
+
+    body: int
+    xyz: np.ndarray
+    R: np.ndarray
+
+
+@dataclass(frozen=True)
+class Description:
+    """A free-floating robot as read from a URDF file."""
+
+    name: str
+    source: str
+    bodies: tuple[Body, ...]
+    frames: dict[str, Frame] = field(default_factory=dict)
+
+    @property
+    def joint_names(self) -> list[str]:
+        return [b.joint for b in self.bodies[1:]]
+
+    def body_index(self, name: str) -> int:
+        """Index of the body that carries link ``name`` (a merged link maps to its body)."""
+        if name not in self.frames:
+            raise ModelError(f"{self.source}: no link named '{name}' (links: {', '.join(self.frames)})")
+        return self.frames[name].body
+
+    def with_inertial(self, body: int, inertial: Inertial) -> "Description":
+        bodies = list(self.bodies)
+        bodies[body] = replace(bodies[body], inertial=inertial)
+        return replace(self, bodies=tuple(bodies))
+
+
+# --- parsing --------------------------------------------------------------------------
+
+
+def _floats(text: str | None, n: int, where: str, default: tuple[float, ...]) -> np.ndarray:
+    if text is None:
+        return np.array(default, dtype=float)
+    try:
+        values = [float(s) for s in text.split()]
+    except ValueError:
+        raise ModelError(f"{where}: expected {n} numbers, got '{text}'") from None
+    if len(values) != n or not np.all(np.isfinite(values)):
+        raise ModelError(f"{where}: expected {n} finite numbers, got '{text}'")
+    return np.array(values)
+
+
+def _number(element: ET.Element | None, attribute: str, where: str, default: float | None = None) -> float:
+    if element is None or element.get(attribute) is None:
+        if default is None:
+            raise ModelError(f"{where}: missing attribute '{attribute}'")
+        return default
+    return float(_floats(element.get(attribute), 1, f"{where} attribute '{attribute}'", ())[0])
+
+
+def _origin(element: ET.Element, where: str) -> tuple[np.ndarray, np.ndarray]:
+    origin = element.find("origin")
+    if origin is None:
+        return np.zeros(3), np.eye(3)
+    xyz = _floats(origin.get("xyz"), 3, f"{where} <origin xyz>", (0.0, 0.0, 0.0))
+    rpy = _floats(origin.get("rpy"), 3, f"{where} <origin rpy>", (0.0, 0.0, 0.0))
+    return xyz, rpy_matrix(rpy)
+
+
+def check_inertial(inertial: Inertial, where: str, tol: float = 1e-9) -> None:
+    """Refuse non-physical inertial parameters: negative mass, inertia not positive definite,
+    principal moments breaking the triangle inequality, or inertia on a massless body."""
+    m, I = inertial.mass, inertial.inertia
+    if not np.isfinite(m) or m < 0:
+        raise ModelError(f"{where}: mass must be a finite non-negative number, got {m}")
+    if not np.allclose(I, I.T, atol=1e-12, rtol=0):
+        raise ModelError(f"{where}: inertia is not symmetric")
+    if m == 0:
+        if np.any(I != 0):
+            raise ModelError(f"{where}: a massless link must have zero inertia")
+        return
+    moments = np.linalg.eigvalsh(I)
+    scale = max(moments.max(), 1e-300)
+    if moments.min() <= tol * scale:
+        raise ModelError(
+            f"{where}: inertia is not positive definite (principal moments {np.array2string(moments, precision=4)})"
+        )
+    a, b, c = moments
+    if a + b < c * (1 - tol):
+        raise ModelError(
+            f"{where}: principal moments {a:.6g}, {b:.6g}, {c:.6g} break the triangle inequality "
+            f"({a:.6g} + {b:.6g} < {c:.6g}): no rigid body has this inertia"
+        )
+
+
+def _inertial(link: ET.Element, where: str) -> Inertial:
+    element = link.find("inertial")
+    if element is None:
+        return Inertial(0.0, np.zeros(3), np.zeros((3, 3)))
+    xyz, R = _origin(element, f"{where} <inertial>")
+    mass = _number(element.find("mass"), "value", f"{where} <inertial><mass>")
+    inertia = element.find("inertia")
+    if inertia is None:
+        raise ModelError(f"{where} <inertial>: missing <inertia>")
+    get = {k: _number(inertia, k, f"{where} <inertia>", 0.0) for k in ("ixx", "ixy", "ixz", "iyy", "iyz", "izz")}
+    I = np.array(
+        [
+            [get["ixx"], get["ixy"], get["ixz"]],
+            [get["ixy"], get["iyy"], get["iyz"]],
+            [get["ixz"], get["iyz"], get["izz"]],
+        ]
+    )
+    result = Inertial(mass, xyz, R @ I @ R.T)
+    check_inertial(result, f"{where} <inertial>")
+    return result
+
+
+def parse_urdf(text: str, source: str = "<string>") -> Description:
+    """Build a :class:`Description` from URDF text; ``source`` names it in messages."""
+    try:
+        root = ET.fromstring(text)
+    except ET.ParseError as exc:
+        line, col = exc.position
+        raise ModelError(f"{source}: not well-formed XML at line {line}, column {col}") from None
+    if root.tag != "robot":
+        raise ModelError(f"{source}: root element is <{root.tag}>, expected <robot>")
+
+    links: dict[str, ET.Element] = {}
+    for link in root.findall("link"):
+        name = link.get("name")
+        if not name:
+            raise ModelError(f"{source}: a <link> has no name")
+        if name in links:
+            raise ModelError(f"{source}: <link name=\"{name}\"> is defined twice")
+        links[name] = link
+    if not links:
+        raise ModelError(f"{source}: no <link> elements")
+
+    joints: dict[str, dict] = {}  # keyed by child link
+    for joint in root.findall("joint"):
+        name = joint.get("name")
+        where = f"{source}: <joint name=\"{name}\">"
+        if not name:
+            raise ModelError(f"{source}: a <joint> has no name")
+        kind = joint.get("type")
+        if kind not in SUPPORTED_JOINTS:
+            raise ModelError(f"{where}: unsupported joint type '{kind}' (supported: {', '.join(SUPPORTED_JOINTS)})")
+        ends = {}
+        for end in ("parent", "child"):
+            element = joint.find(end)
+            ends[end] = None if element is None else element.get("link")
+            if ends[end] is None:
+                raise ModelError(f"{where}: missing <{end} link=...>")
+            if ends[end] not in links:
+                raise ModelError(f"{where}: {end} link '{ends[end]}' is not defined")
+        if ends["child"] in joints:
+            raise ModelError(f"{where}: link '{ends['child']}' already has a parent joint (a tree is required)")
+        xyz, R = _origin(joint, where)
+        axis = None
+        if kind != "fixed":
+            axis = _floats(joint.find("axis").get("xyz") if joint.find("axis") is not None else None, 3,
+                           f"{where} <axis xyz>", (1.0, 0.0, 0.0))
+            norm = np.linalg.norm(axis)
+            if norm < 1e-12:
+                raise ModelError(f"{where} <axis xyz>: the axis is the zero vector")
+            axis = axis / norm
+        joints[ends["child"]] = dict(name=name, kind=kind, parent=ends["parent"], xyz=xyz, R=R, axis=axis)
+
+    roots = [name for name in links if name not in joints]
+    if len(roots) != 1:
+        raise ModelError(f"{source}: expected one root link (the free-floating base), found {len(roots)}: {roots}")
+    children: dict[str, list[str]] = {name: [] for name in links}
+    for child, joint in joints.items():
+        children[joint["parent"]].append(child)
+
+    bodies: list[Body] = []
+    frames: dict[str, Frame] = {}
+    inertials: list[Inertial] = []
+
+    def visit(link: str, body: int, xyz: np.ndarray, R: np.ndarray) -> None:
+        """Attach ``link`` (at (xyz, R) in body ``body``) and walk its subtree depth-first."""
+        frames[link] = Frame(body, xyz, R)
+        inertials[body] = inertials[body].combined(_inertial(links[link], f"{source}: <link name=\"{link}\">").transformed(R, xyz))
+        for child in children[link]:
+            joint = joints[child]
+            cxyz, cR = xyz + R @ joint["xyz"], R @ joint["R"]
+            if joint["kind"] == "fixed":
+                visit(child, body, cxyz, cR)
+            else:
+                bodies.append(Body(child, body, joint["name"], joint["axis"], cxyz, cR, None))
+                inertials.append(Inertial(0.0, np.zeros(3), np.zeros((3, 3))))
+                visit(child, len(bodies) - 1, np.zeros(3), np.eye(3))
+
+    bodies.append(Body(roots[0], -1, None, None, np.zeros(3), np.eye(3), None))
+    inertials.append(Inertial(0.0, np.zeros(3), np.zeros((3, 3))))
+    visit(roots[0], 0, np.zeros(3), np.eye(3))
+    if len(frames) != len(links):
+        raise ModelError(f"{source}: links {sorted(set(links) - set(frames))} are not connected to the base (a cycle?)")
+    bodies = [replace(b, inertial=i) for b, i in zip(bodies, inertials)]
+
+    description = Description(root.get("name") or Path(source).stem, source, tuple(bodies), frames)
+    _check_masses(description)
+    return description
+
+
+def _check_masses(description: Description) -> None:
+    """The base needs mass, and every joint must move something with inertia."""
+    base = description.bodies[0]
+    if base.inertial.mass <= 0:
+        raise ModelError(f"{description.source}: the base link '{base.name}' has no mass; a free-floating base needs one")
+    has_mass = [b.inertial.mass > 0 for b in description.bodies]
+    for i in range(len(description.bodies) - 1, 0, -1):
+        if has_mass[i]:
+            has_mass[description.bodies[i].parent] = True
+    for body, massive in zip(description.bodies[1:], has_mass[1:]):
+        if not massive:
+            raise ModelError(
+                f"{description.source}: <joint name=\"{body.joint}\"> moves only massless links: its dynamics are singular"
+            )
+
+
+def load_description(path: str | Path) -> Description:
+    """Read and check a URDF file."""
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except OSError as exc:
+        raise ModelError(f"{path}: cannot read the robot file ({exc.strerror})") from None
+    return parse_urdf(text, str(path))
