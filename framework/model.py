@@ -25,12 +25,12 @@ import casadi as ca
 import numpy as np
 
 from . import dynamics as dyn
-from .compiled import Evaluator, compile_functions
+from .compiled import CompiledFunctions, Evaluator
 from .errors import ModelError
 from .spatial import quat_rate, skew
 from .urdf import Description, Inertial, check_inertial, load_description
 
-_FUNCTION_CACHE: dict[tuple, dict[str, ca.Function]] = {}
+_FUNCTION_CACHE: dict[tuple, CompiledFunctions] = {}
 
 
 def build_functions(desc: Description, hand: str) -> list[ca.Function]:
@@ -183,13 +183,16 @@ class Robot:
         ``com``: mass centre from the link frame origin, ``inertia``: 3x3 about the
         mass centre, both in the link frame. The parameters replace those of the
         whole body (the link and anything fixed to it). A non-physical set
-        (mass <= 0, inertia not positive definite) is refused.
+        (mass <= 0, inertia not positive definite) is refused. For a link fixed to
+        its body by a fixed joint, the parameters are given in that link's frame.
         """
         body = self.description.body_index(link)
+        if not float(mass) > 0:
+            raise ModelError(f"payload for link '{link}': mass must be positive, got {mass}")
         inertial = Inertial(float(mass), np.asarray(com, dtype=float).reshape(3), np.asarray(inertia, dtype=float).reshape(3, 3))
         check_inertial(inertial, f"payload for link '{link}'")
-        if inertial.mass <= 0:
-            raise ModelError(f"payload for link '{link}': mass must be positive, got {inertial.mass}")
+        frame = self.description.frames[link]  # a link merged into its body by a fixed joint
+        inertial = inertial.transformed(frame.R, frame.xyz)
         robot = Robot.__new__(Robot)
         robot.description = self.description.with_inertial(body, inertial)
         robot.hand = self.hand
@@ -202,22 +205,19 @@ class Robot:
     # --- compiled functions -----------------------------------------------------------
 
     @cached_property
-    def _functions(self) -> dict[str, ca.Function]:
+    def _functions(self) -> CompiledFunctions:
         key = _structure_key(self.description, self.hand)
         if key not in _FUNCTION_CACHE:
-            _FUNCTION_CACHE[key] = compile_functions(build_functions(self.description, self.hand), "robot")
+            _FUNCTION_CACHE[key] = CompiledFunctions(build_functions(self.description, self.hand), "robot")
         return _FUNCTION_CACHE[key]
 
     def symbolic(self, name: str) -> ca.Function:
         """The CasADi function ``name`` (inputs ``x, ..., params``), for building further expressions."""
-        return self._functions[name]
+        return self._functions.symbolic[name]
 
     @cached_property
-    def _eval(self) -> dict[str, Evaluator]:
-        out = {}
-        for name, f in self._functions.items():
-            out[name] = Evaluator(f, {f.n_in() - 1: self.params})
-        return out
+    def _eval(self) -> "_Evaluators":
+        return _Evaluators(self._functions, self.params)
 
     def __getstate__(self):
         return {"description": self.description, "hand": self.hand}
@@ -359,6 +359,19 @@ class Robot:
 
     def __repr__(self) -> str:
         return f"Robot({self.name!r}, {self.n} joints, hand={self.hand!r}, mass={self.total_mass:g} kg)"
+
+
+class _Evaluators(dict):
+    """Fast callers of a robot's functions with its parameters bound, made on first use."""
+
+    def __init__(self, functions: CompiledFunctions, params: np.ndarray):
+        super().__init__()
+        self.functions, self.params = functions, params
+
+    def __missing__(self, name: str):
+        f = self.functions[name]
+        call = self[name] = Evaluator(f, {f.n_in() - 1: self.params}).call
+        return call
 
 
 def load_robot(path: str | Path, hand: str = "hand") -> Robot:

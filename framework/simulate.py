@@ -17,6 +17,7 @@ times and the derived signals (hand pose, momentum, energy).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from functools import cached_property
 from typing import Callable
@@ -191,40 +192,52 @@ def simulate(
     return Trajectory(robot, t, x, np.array(tau), np.array(xdot), info)
 
 
+class _NonFinite(Exception):
+    def __init__(self, t):
+        self.t = t
+
+
 def _integrate(rhs, t0, t1, x0, t_eval, options, name):
-    if t_eval is not None:
-        t_eval = t_eval[(t_eval >= t0) & (t_eval <= t1)]
+    def checked(t, x):
+        xd = rhs(t, x)
+        if not math.isfinite(xd.dot(xd)):  # NaN or inf anywhere (0.3 µs, against 2-3 µs for the dynamics)
+            raise _NonFinite(t)
+        return xd
+
     try:
-        sol = solve_ivp(rhs, (t0, t1), x0, t_eval=t_eval, **options)
+        sol = solve_ivp(checked, (t0, t1), x0, t_eval=t_eval, **options)
+    except _NonFinite as exc:
+        raise SimulationError(
+            f"{name}: the dynamics became non-finite at t = {exc.t:.6g} s (a non-finite torque, or a singular state)"
+        ) from None
     except (ValueError, ArithmeticError, np.linalg.LinAlgError) as exc:
         raise SimulationError(f"{name}: the right-hand side failed between t = {t0:.6g} s and {t1:.6g} s: {exc}") from None
     if sol.status < 0:
         raise SimulationError(f"{name}: integration failed at t = {sol.t[-1]:.6g} s ({options['method']}): {sol.message}")
-    x = sol.y.T
-    bad = ~np.all(np.isfinite(x), axis=1)
-    if bad.any():
-        raise SimulationError(f"{name}: the state became non-finite at t = {sol.t[np.argmax(bad)]:.6g} s")
-    return sol.t, x, sol.nfev
+    return sol.t, sol.y.T, sol.nfev
 
 
 def _integrate_held(robot, torque, t_end, x0, t_eval, period, options):
     """Integrate with the torque sampled every ``period`` and held, one solver call per period.
 
-    Returns the output times and states and, at each output time, the torque held there.
+    Returns the output times and states and, at each output time, the torque
+    held there (an output time on a control instant gets the new sample).
     """
+    steps = int(np.ceil(t_end / period - 1e-9))
+    if t_eval is None:
+        t_eval = np.linspace(0.0, t_end, steps + 1)
+    segment = np.minimum(np.floor(t_eval / period + 1e-9).astype(int), steps - 1)
     ts, xs, us, nfev = [], [], [], 0
-    x, k = x0, 0
-    while k * period < t_end - 1e-12 * max(1.0, t_end):
+    x = x0
+    for k in range(steps):
         t0, t1 = k * period, min((k + 1) * period, t_end)
-        last = t1 >= t_end - 1e-12 * max(1.0, t_end)
         u = np.array(torque(t0, x), dtype=float)
-        wanted = None if t_eval is None else t_eval[(t_eval >= t0) & ((t_eval < t1) | last)]
-        seg_eval = np.unique(np.concatenate([[t0, t1], [] if wanted is None else wanted]))
-        t, xseg, f = _integrate(lambda t, x, u=u: robot.forward_dynamics(x, u), t0, t1, x, seg_eval, options,
-                                robot.name)
-        keep = np.isin(t, wanted) if wanted is not None else (np.ones(len(t), bool) if last else t < t1)
-        ts.append(t[keep])
+        wanted = np.clip(t_eval[segment == k], t0, t1)
+        t, xseg, f = _integrate(lambda t, x, u=u: robot.forward_dynamics(x, u), t0, t1, x,
+                                np.unique(np.concatenate([[t0, t1], wanted])), options, robot.name)
+        keep = np.isin(t, wanted)
+        ts.append(t_eval[segment == k])
         xs.append(xseg[keep])
         us.extend([u] * int(keep.sum()))
-        x, k, nfev = xseg[-1], k + 1, nfev + f
+        x, nfev = xseg[-1], nfev + f
     return np.concatenate(ts), np.concatenate(xs), us, nfev

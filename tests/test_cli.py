@@ -1,0 +1,74 @@
+"""The command line as a user runs it: list, run, and clear refusals of bad configs."""
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+from conftest import ROOT
+
+
+def ffsr(*args, cwd=ROOT):
+    return subprocess.run([sys.executable, "-m", "framework", *args], cwd=cwd, capture_output=True, text=True,
+                          timeout=600)
+
+
+def test_list_shows_every_study():
+    result = ffsr("list")
+    assert result.returncode == 0
+    names = [line.split()[0] for line in result.stdout.splitlines()]
+    assert names == sorted(p.name for p in (ROOT / "studies").glob("*.toml"))
+    assert "joint_drive.toml" in names
+
+
+def test_run_joint_drive_writes_everything(tmp_path):
+    out = tmp_path / "jd"
+    result = ffsr("run", "studies/joint_drive.toml", "--out", str(out))
+    assert result.returncode == 0, result.stderr
+    for name in ("joint_drive.png", "joint_drive.pdf", "final.csv", "final.md", "summary.json", "config.toml"):
+        assert (out / name).stat().st_size > 0, name
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["momentum_drift"]["linear_rel"] < 1e-8
+    assert summary["provenance"]["versions"]["casadi"]
+    assert summary["config"]["torque"]["joint"] == "joint2"
+
+
+GOOD = (ROOT / "studies" / "joint_drive.toml").read_text().replace('"robots/', f'"{ROOT}/studies/robots/')
+
+BAD = {
+    "unknown key": (GOOD.replace("[torque]\n", "[torque]\nstrength = 3\n"), r"\[torque\]: unknown key 'strength'"),
+    "wrong type": (GOOD.replace("amplitude = 120.0", 'amplitude = "big"'),
+                   r"\[torque\] key 'amplitude': expected a number \(N m\), got str 'big'"),
+    "missing file": (GOOD.replace("paper6dof.urdf", "nosuch.urdf"), r"\[robot\] key 'urdf': file not found: .*nosuch\.urdf"),
+    "missing key": (GOOD.replace('joint = "joint2"\n', ""), r"\[torque\] key 'joint': missing"),
+    "bad joint name": (GOOD.replace('joint = "joint2"', 'joint = "elbow"'), r"no joint named 'elbow'"),
+    "bad study kind": (GOOD.replace('study = "joint_drive"', 'study = "dance"'), r"unknown study kind 'dance'"),
+    "not toml": ("study = joint_drive\n", r"not valid TOML"),
+    "wrong length": (GOOD.replace("com = [0.72, 0.0, 0.0]", "com = [0.72, 0.0]"), r"\[robot\.payload\] key 'com': expected 3 numbers"),
+}
+
+
+@pytest.mark.parametrize("case", list(BAD))
+def test_bad_config_is_refused_clearly(case, tmp_path):
+    text, pattern = BAD[case]
+    path = tmp_path / "bad.toml"
+    path.write_text(text)
+    result = ffsr("run", str(path), "--out", str(tmp_path / "out"))
+    assert result.returncode == 2
+    assert "Traceback" not in result.stderr
+    assert str(path) in result.stderr
+    import re
+
+    assert re.search(pattern, result.stderr), result.stderr
+    assert not (tmp_path / "out").exists()
+
+
+def test_malformed_robot_file_through_a_config(tmp_path):
+    urdf = tmp_path / "broken.urdf"
+    urdf.write_text("<robot name='b'><link name='base'>")
+    path = tmp_path / "s.toml"
+    path.write_text(GOOD.replace(f"{ROOT}/studies/robots/paper6dof.urdf", str(urdf)))
+    result = ffsr("run", str(path), "--out", str(tmp_path / "out"))
+    assert result.returncode == 2 and "Traceback" not in result.stderr
+    assert "broken.urdf: not well-formed XML" in result.stderr
