@@ -135,18 +135,28 @@ def base_coordinates_rate(x, n, A0):
     return ca.vertcat(A0[0:3] - ca.cross(v_B, w_B) - ca.cross(r_B, alpha), alpha)
 
 
+def accelerations(tree: Tree, qd, A0, qdd):
+    """Spatial accelerations of every body (paper Eqs. 7-12): ``A_i = A_parent + S_i qdd_i + V_i x S_i qd_i``."""
+    A = [A0]
+    for i in range(1, len(tree.M)):
+        A.append(A[tree.parent[i]] + tree.S[i] * qdd[i - 1] + motion_cross(tree.V[i], tree.S[i]) * qd[i - 1])
+    return A
+
+
+def point_acceleration(V, A, point):
+    """Classical acceleration of the body point at ``point`` from the body's twist and spatial acceleration."""
+    v, w = V[0:3], V[3:6]
+    return A[0:3] + ca.cross(A[3:6], point) + ca.cross(w, v + ca.cross(w, point))
+
+
 def rnea(tree: Tree, qd, A0, qdd):
     """Newton-Euler: body wrenches needed for base acceleration ``A0`` and joint accelerations.
 
     Returns the composite wrenches ``Fc`` (``Fc[0]`` is the external wrench on
     the whole system at O) and the joint torques ``tau_i = S_i . Fc_i``.
     """
-    A = [A0]
-    F = [tree.M[0] @ A0 + force_cross(tree.V[0], tree.M[0] @ tree.V[0])]
-    for i in range(1, len(tree.M)):
-        Ai = A[tree.parent[i]] + tree.S[i] * qdd[i - 1] + motion_cross(tree.V[i], tree.S[i]) * qd[i - 1]
-        A.append(Ai)
-        F.append(tree.M[i] @ Ai + force_cross(tree.V[i], tree.M[i] @ tree.V[i]))
+    A = accelerations(tree, qd, A0, qdd)
+    F = [M @ Ai + force_cross(V, M @ V) for M, V, Ai in zip(tree.M, tree.V, A)]
     Fc = tree.composite(F)
     tau = ca.vertcat(*[ca.dot(tree.S[i], Fc[i]) for i in range(1, len(Fc))])
     return Fc, tau

@@ -26,9 +26,11 @@ class CosineRamp:
     duration: float
 
     def __call__(self, t: float) -> tuple[float, float, float]:
-        if t >= self.duration:
+        # the acceleration jumps at both ends; on [0, duration] itself the ramp's own (one-sided)
+        # values are returned, so a record of the ramp is smooth over its whole span
+        if t > self.duration:
             return self.start + self.amplitude, 0.0, 0.0
-        if t <= 0.0:
+        if t < 0.0:
             return self.start, 0.0, 0.0
         w = np.pi / self.duration
         half = 0.5 * self.amplitude
@@ -37,15 +39,30 @@ class CosineRamp:
 
 @dataclass(frozen=True)
 class JointMotion:
-    """Joint ``driven`` follows ``profile``; every other joint is locked at ``q0``."""
+    """Each joint in ``profiles`` (index -> profile) follows its profile; the others are locked at ``q0``.
 
-    q0: np.ndarray
-    driven: int
-    profile: CosineRamp
+    The identification trials drive one joint (``JointMotion.one(q0, j, ramp)``);
+    several entries give any smooth multi-joint motion.
+    """
+
+    q0: tuple
+    profiles: dict
+
+    @classmethod
+    def one(cls, q0, joint: int, profile) -> "JointMotion":
+        return cls(tuple(np.asarray(q0, dtype=float)), {int(joint): profile})
+
+    def __post_init__(self):
+        object.__setattr__(self, "q0", tuple(float(v) for v in self.q0))
+        for j in self.profiles:
+            if not 0 <= j < len(self.q0):
+                raise IndexError(f"joint index {j} out of range for {len(self.q0)} joints")
 
     def __call__(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        q, qd, qdd = np.array(self.q0, dtype=float), np.zeros(len(self.q0)), np.zeros(len(self.q0))
-        q[self.driven], qd[self.driven], qdd[self.driven] = self.profile(t)
+        n = len(self.q0)
+        q, qd, qdd = np.array(self.q0), np.zeros(n), np.zeros(n)
+        for j, profile in self.profiles.items():
+            q[j], qd[j], qdd[j] = profile(t)
         return q, qd, qdd
 
 

@@ -25,22 +25,24 @@ import numpy as np  # noqa: E402
 class Table:
     """Rows of values under named columns, written as CSV and Markdown."""
 
-    def __init__(self, columns: list[str], rows: list[list] | None = None, title: str = ""):
+    def __init__(self, columns: list[str], rows: list[list] | None = None, title: str = "", tiny: float = 0.0):
         self.columns = list(columns)
         self.rows = [list(r) for r in rows or []]
         self.title = title
+        self.tiny = tiny  # Markdown shows numbers smaller than this as ≈0 (round-off); CSV keeps them
 
     def add(self, *row) -> None:
         if len(row) != len(self.columns):
             raise ValueError(f"table '{self.title}': {len(row)} values for {len(self.columns)} columns")
         self.rows.append(list(row))
 
-    @staticmethod
-    def _cell(value, markdown: bool) -> str:
+    def _cell(self, value, markdown: bool) -> str:
         if isinstance(value, (float, np.floating)):
             if not np.isfinite(value):
-                return "∞" if markdown and value > 0 else str(value)
-            return f"{value:.6g}" if markdown else repr(float(value))
+                return ("∞" if value > 0 else "-∞" if value < 0 else "NaN") if markdown else str(value)
+            if markdown and abs(value) < self.tiny:
+                return "≈0"
+            return f"{value:.5g}" if markdown else repr(float(value))
         return "" if value is None else str(value)
 
     def csv(self) -> str:

@@ -47,7 +47,7 @@ def test_nonzero_momentum_is_conserved_too(skewed):
 
 
 def test_prescribed_joint_motion_follows_profile(paper_loaded):
-    motion = fw.JointMotion(np.zeros(6), 1, fw.CosineRamp(0.0, 1.0, np.pi / 2))
+    motion = fw.JointMotion.one(np.zeros(6), 1, fw.CosineRamp(0.0, 1.0, np.pi / 2))
     traj = fw.simulate(paper_loaded, paper_loaded.rest_state(), np.pi / 2, motion=motion, **TIGHT)
     expected = np.array([motion(t)[0] for t in traj.t])
     assert np.abs(traj.q - expected).max() < 1e-8

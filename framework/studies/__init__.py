@@ -23,6 +23,7 @@ from ..progress import say
 
 KINDS = {
     "joint_drive": "framework.studies.joint_drive",
+    "identification": "framework.studies.identification",
 }
 
 COMMON = {

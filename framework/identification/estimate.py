@@ -1,0 +1,163 @@
+"""Least-squares estimation of the unknown body's parameters, with honest identifiability.
+
+The stacked regressor ``A φ = y`` is solved through its singular value
+decomposition after scaling every column to unit norm (so that the rank and
+the condition number do not depend on the units of φ). Directions whose
+singular value is below ``rank_rtol`` times the largest are *undetermined*:
+the data say nothing about them. A parameter is determined when it has no
+component along any undetermined direction. The minimum-norm solution is
+always returned (it is what the paper tabulates when the system is
+indeterminate) but is flagged as not an estimate.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..errors import IdentificationError
+from .regressors import PARAMETERS
+
+PLANAR_PARAMETERS = ("1/m", "a1", "a2", "I33")
+PLANAR_ROWS = (0, 1, 5)  # in-plane linear (x, y) and the angular z equation of each sample
+
+
+@dataclass
+class Estimate:
+    """The solution of one stacked regressor.
+
+    ``phi`` has every parameter of :data:`PARAMETERS`; those not estimated
+    (a reduced set such as the planar one) are NaN. ``determined[k]`` says
+    whether the data fix ``phi[k]``.
+    """
+
+    method: str
+    phi: np.ndarray
+    estimated: tuple[str, ...]
+    rank: int
+    condition: float
+    singular_values: np.ndarray
+    determined: dict[str, bool]
+    undetermined: list[str]
+    residual_rms: float
+    std_error: dict[str, float]
+    samples: int
+    problems: list[str] = field(default_factory=list)
+
+    @property
+    def full_rank(self) -> bool:
+        return self.rank == len(self.estimated)
+
+    def require_full_rank(self) -> "Estimate":
+        """This estimate, or an :class:`IdentificationError` saying what the data leave undetermined."""
+        if not self.full_rank:
+            missing = [n for n, d in self.determined.items() if not d]
+            raise IdentificationError(
+                f"{self.method}: the data determine only {self.rank} of {len(self.estimated)} parameters; "
+                f"undetermined: {', '.join(missing)} (directions: {'; '.join(self.undetermined)}). "
+                "Add trials that excite them.")
+        return self
+
+    @property
+    def mass(self) -> float:
+        return 1.0 / self.phi[0] if self.phi[0] != 0 else np.inf
+
+    @property
+    def com(self) -> np.ndarray:
+        return self.phi[1:4].copy()
+
+    @property
+    def inertia(self) -> np.ndarray:
+        I = self.phi[4:10]
+        return np.array([[I[0], I[1], I[2]], [I[1], I[3], I[4]], [I[2], I[4], I[5]]])
+
+    def physical(self, fill: dict | None = None) -> dict:
+        """``{mass, com, inertia}``; parameters not estimated are taken from ``fill`` (e.g. zeros)."""
+        phi = self.phi.copy()
+        if fill is not None:
+            for k, name in enumerate(PARAMETERS):
+                if np.isnan(phi[k]):
+                    phi[k] = fill[name]
+        I = phi[4:10]
+        return {"mass": 1.0 / phi[0] if phi[0] != 0 else np.inf, "com": phi[1:4].tolist(),
+                "inertia": [[I[0], I[1], I[2]], [I[1], I[3], I[4]], [I[2], I[4], I[5]]]}
+
+
+def solve(A: np.ndarray, y: np.ndarray, method: str, parameters=PARAMETERS, rows=None,
+          rank_rtol: float = 1e-9) -> Estimate:
+    """Least-squares solution of the stacked regressor, restricted to ``parameters`` (and, per
+    sample of six equations, to ``rows``)."""
+    if A.size == 0 or len(y) == 0:
+        raise IdentificationError(f"{method}: no samples to estimate from")
+    unknown = [p for p in parameters if p not in PARAMETERS]
+    if unknown:
+        raise IdentificationError(f"unknown parameter names {unknown} (known: {', '.join(PARAMETERS)})")
+    cols = [PARAMETERS.index(p) for p in parameters]
+    if rows is not None:
+        keep = (np.arange(len(y)) % 6)[:, None] == np.asarray(rows)[None, :]
+        keep = keep.any(axis=1)
+        A, y = A[keep], y[keep]
+    A = A[:, cols]
+    if not (np.all(np.isfinite(A)) and np.all(np.isfinite(y))):
+        raise IdentificationError(f"{method}: the regressor has NaN or inf entries (bad measurements?)")
+    norms = np.linalg.norm(A, axis=0)
+    zero = norms == 0
+    scale = np.where(zero, 1.0, norms)
+    U, s, Vt = np.linalg.svd(A / scale, full_matrices=False)
+    s_max = s[0] if len(s) else 0.0
+    if s_max == 0:
+        raise IdentificationError(f"{method}: the regressor is zero: the motion excites nothing")
+    keep = s > rank_rtol * s_max
+    rank = int(keep.sum())
+    # minimum-norm solution in the scaled coordinates, mapped back
+    coef = (U[:, keep].T @ y) / s[keep]
+    z = Vt[keep].T @ coef
+    sol = z / scale
+    sol[zero] = 0.0
+    null = Vt[~keep]  # rows: undetermined directions (scaled coordinates)
+    determined = {}
+    for j, name in enumerate(parameters):
+        weight = np.linalg.norm(null[:, j]) if len(null) else 0.0
+        determined[name] = bool(weight < 1e-6 and not zero[j])
+    undetermined = [_combination(v, parameters) for v in null]
+    residual = A @ sol - y
+    dof = len(y) - rank
+    residual_rms = float(np.sqrt(np.mean(residual**2)))
+    std_error = {}
+    if dof > 0 and rank == len(parameters):
+        sigma2 = float(residual @ residual) / dof
+        cov = (Vt.T / s**2) @ Vt / np.outer(scale, scale)
+        std_error = {name: float(np.sqrt(sigma2 * cov[j, j])) for j, name in enumerate(parameters)}
+    phi = np.full(len(PARAMETERS), np.nan)
+    phi[cols] = sol
+    estimate = Estimate(method, phi, tuple(parameters), rank, float(s_max / s[-1]) if s[-1] > 0 else np.inf, s,
+                        determined, undetermined, residual_rms, std_error, len(y) // max(len(rows or range(6)), 1))
+    estimate.problems = consistency_problems(estimate)
+    return estimate
+
+
+def _combination(v: np.ndarray, names) -> str:
+    """A null-space direction as a readable combination, largest terms first."""
+    v = v / np.abs(v).max()
+    order = np.argsort(-np.abs(v))
+    terms = [f"{v[k]:+.3g} {names[k]}" for k in order if abs(v[k]) > 1e-6]
+    return " ".join(terms)
+
+
+def consistency_problems(estimate: Estimate) -> list[str]:
+    """Why an estimate is not a physically possible body (empty when it is)."""
+    problems = []
+    if not estimate.full_rank:
+        problems.append(f"rank {estimate.rank} < {len(estimate.estimated)}: not every parameter is determined")
+    if not estimate.phi[0] > 0:
+        problems.append(f"mass is not positive (1/m = {estimate.phi[0]:.3g})")
+    if set(PARAMETERS[4:]) <= set(estimate.estimated):
+        moments = np.linalg.eigvalsh(estimate.inertia)
+        if moments.min() <= 0:
+            problems.append(f"inertia is not positive definite (principal moments {np.round(moments, 4).tolist()})")
+        elif moments[0] + moments[1] < moments[2]:
+            problems.append("principal moments break the triangle inequality")
+    elif "I33" in estimate.estimated and not estimate.phi[9] > 0:
+        problems.append("I33 is not positive")
+    return problems

@@ -1,0 +1,160 @@
+"""The momentum-conservation (MC) and equations-of-motion (EM) regressors.
+
+For the unknown body U (everything else known), each sample gives six
+equations linear in the unknowns, all in U's frame Σ_U (origin p_U):
+
+    φ = (1/m_U, a_U (3), I_U# = (I11, I12, I13, I22, I23, I33))
+
+MC (paper Eqs. 15, 20, 24), from zero total momentum::
+
+    -v_U = P_K (1/m_U) + [ω_U x] a_U
+    -L_K =               [P_K x] a_U + [# ω_U] I_U#
+
+EM (paper Eqs. 33, 43, 46), from zero external force and torque::
+
+    -a_U = f_K (1/m_U) + ([ω̇_U x] + [ω_U x]^2) a_U
+     n_K =               [f_K x] a_U + ([# ω̇_U] + [ω_U x][# ω_U]) I_U#
+
+with K every body but U: ``P_K = Σ m_k ṙ_k``, ``L_K = Σ (I_k ω_k + m_k (r_k - p_U) x ṙ_k)``,
+``f_K = Σ m_k r̈_k``, ``n_K = -Σ (I_k ω̇_k + ω_k x I_k ω_k + (r_k - p_U) x m_k r̈_k)``.
+``v_U``, ``a_U`` are the velocity and acceleration of U's frame origin.
+
+Inputs are *measurements*, not the simulator's state: the base velocities and
+accelerations expressed in the base frame (``^B ṗ_B``, ``^B ω_B``, ``^B p̈_B``,
+``^B ω̇_B``) and the joint angles, rates and accelerations. The kinematics are
+evaluated with the base at the origin and aligned with the evaluation frame:
+every term is a relative position or is re-expressed in Σ_U, so the base pose
+in Σ_I is not needed. MC and EM share everything but the last step.
+"""
+
+from __future__ import annotations
+
+import casadi as ca
+import numpy as np
+
+from .. import dynamics as dyn
+from ..compiled import CompiledFunctions, Evaluator
+from ..errors import IdentificationError
+from ..model import Robot, _structure_key
+from ..spatial import skew
+
+PARAMETERS = ("1/m", "a1", "a2", "a3", "I11", "I12", "I13", "I22", "I23", "I33")
+MEASUREMENTS = ("q", "qd", "qdd", "v_B", "w_B", "a_B", "alpha_B")  # layout of one sample, in this order
+
+_CACHE: dict[tuple, CompiledFunctions] = {}
+
+
+def hash_matrix(v):
+    """``[# v]`` (paper Eq. 22): ``[# v] I# = I v`` for a symmetric I."""
+    z = 0
+    return ca.vertcat(
+        ca.horzcat(v[0], v[1], v[2], z, z, z),
+        ca.horzcat(z, v[0], z, v[1], v[2], z),
+        ca.horzcat(z, z, v[0], z, v[1], v[2]),
+    )
+
+
+def measurement_size(n: int) -> int:
+    return 3 * n + 12
+
+
+def build_regressors(desc, unknown: int) -> ca.Function:
+    """CasADi function ``(measurement, params) -> (A_MC, y_MC, A_EM, y_EM)``, each A 6 x 10."""
+    nb, n = len(desc.bodies), len(desc.bodies) - 1
+    meas = ca.SX.sym("measurement", measurement_size(n))
+    params = ca.SX.sym("params", dyn.PARAMS_PER_BODY * nb)
+    q, qd, qdd = meas[0:n], meas[n : 2 * n], meas[2 * n : 3 * n]
+    v_B, w_B, a_B, alpha_B = (meas[3 * n + 3 * k : 3 * n + 3 * k + 3] for k in range(4))
+    x = ca.vertcat(ca.SX.zeros(3), ca.DM([0, 0, 0, 1]), q, v_B, w_B, qd)
+    tree = dyn.build_tree(desc, x, params)
+    A = dyn.accelerations(tree, qd, dyn.base_acceleration(x, n, ca.vertcat(a_B, alpha_B)), qdd)
+
+    # the unknown body's frame: origin velocity and acceleration, angular velocity and acceleration
+    u = unknown
+    R_U, p_U = tree.R[u], tree.p[u]
+    w_U, dw_U = tree.V[u][3:6], A[u][3:6]
+    v_U = tree.V[u][0:3] + ca.cross(w_U, p_U)
+    a_U = dyn.point_acceleration(tree.V[u], A[u], p_U)
+
+    # the known bodies K: linear and angular momentum, inertial force and moment (about p_U)
+    P_K, L_K, f_K, n_K = ca.SX.zeros(3), ca.SX.zeros(3), ca.SX.zeros(3), ca.SX.zeros(3)
+    for k in range(nb):
+        if k == u:
+            continue
+        m, c, I = tree.mass[k], tree.com[k], tree.inertia[k]
+        w, dw = tree.V[k][3:6], A[k][3:6]
+        rd = tree.V[k][0:3] + ca.cross(w, c)
+        rdd = dyn.point_acceleration(tree.V[k], A[k], c)
+        P_K += m * rd
+        L_K += I @ w + m * ca.cross(c - p_U, rd)
+        f_K += m * rdd
+        n_K -= I @ dw + ca.cross(w, I @ w) + m * ca.cross(c - p_U, rdd)
+
+    # everything in Σ_U
+    to_U = R_U.T
+    P_K, L_K, f_K, n_K = to_U @ P_K, to_U @ L_K, to_U @ f_K, to_U @ n_K
+    v_U, a_U, w_U, dw_U = to_U @ v_U, to_U @ a_U, to_U @ w_U, to_U @ dw_U
+    W, dW = skew(w_U), skew(dw_U)
+    Z31, Z36 = ca.SX.zeros(3, 1), ca.SX.zeros(3, 6)
+    A_mc = ca.vertcat(ca.horzcat(P_K, W, Z36), ca.horzcat(Z31, skew(P_K), hash_matrix(w_U)))
+    y_mc = ca.vertcat(-v_U, -L_K)
+    A_em = ca.vertcat(
+        ca.horzcat(f_K, dW + W @ W, Z36),
+        ca.horzcat(Z31, skew(f_K), hash_matrix(dw_U) + W @ hash_matrix(w_U)),
+    )
+    y_em = ca.vertcat(-a_U, n_K)
+    outputs = [ca.densify(e) for e in (A_mc, y_mc, A_em, y_em)]
+    return ca.Function("regressors", [meas, params], outputs, ["measurement", "params"],
+                       ["A_MC", "y_MC", "A_EM", "y_EM"], {"cse": True})
+
+
+class Regressors:
+    """MC and EM regressors of ``robot`` for the unknown body carrying ``link``.
+
+    ``robot`` supplies the known bodies' parameters; those of the unknown body
+    are never read (test: changing them changes nothing).
+    """
+
+    def __init__(self, robot: Robot, link: str):
+        desc = robot.description
+        if link not in desc.frames:
+            raise IdentificationError(f"{robot.name}: no link named {link!r} to identify (links: {', '.join(desc.frames)})")
+        body = desc.frames[link].body
+        frame = desc.frames[link]
+        if body == 0:
+            raise IdentificationError(f"{robot.name}: the unknown body cannot be the base ({link!r}); the base is known")
+        if np.any(frame.xyz != 0) or np.any(frame.R != np.eye(3)):
+            raise IdentificationError(f"{robot.name}: link {link!r} is fixed to body {desc.bodies[body].name!r}; "
+                                      f"identify that body instead")
+        self.robot, self.link, self.body = robot, link, body
+        key = (_structure_key(desc, robot.hand), body)
+        if key not in _CACHE:
+            _CACHE[key] = CompiledFunctions([build_regressors(desc, body)], "regressors")
+        f = _CACHE[key]["regressors"]
+        self._call = Evaluator(f, {1: robot.params}).call
+
+    @property
+    def n(self) -> int:
+        return self.robot.n
+
+    def sample(self, measurement) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """``(A_MC, y_MC, A_EM, y_EM)`` for one measurement vector (layout :data:`MEASUREMENTS`)."""
+        return self._call(measurement)
+
+    def stack(self, measurements, method: str) -> tuple[np.ndarray, np.ndarray]:
+        """Stacked ``(A, y)`` of one method ("MC" or "EM") over measurement rows ``(N, 3n+12)``."""
+        measurements = np.atleast_2d(np.asarray(measurements, dtype=float))
+        if measurements.shape[1] != measurement_size(self.n):
+            raise IdentificationError(
+                f"measurements need {measurement_size(self.n)} columns ({', '.join(MEASUREMENTS)}), got {measurements.shape[1]}")
+        if not np.all(np.isfinite(measurements)):
+            raise IdentificationError("measurements contain NaN or inf")
+        offset = {"MC": 0, "EM": 2}[method]
+        rows = [self._call(m)[offset : offset + 2] for m in measurements]
+        return np.vstack([r[0] for r in rows]), np.concatenate([r[1] for r in rows])
+
+
+def phi_of(mass: float, com, inertia) -> np.ndarray:
+    """The unknown-parameter vector φ of a body's physical parameters."""
+    I = np.asarray(inertia, dtype=float)
+    return np.array([1.0 / mass, *np.asarray(com, dtype=float), I[0, 0], I[0, 1], I[0, 2], I[1, 1], I[1, 2], I[2, 2]])

@@ -1,0 +1,170 @@
+"""Sensors: what the robot measures during a trial, with noise, and the polynomial preprocessing.
+
+Two sensor suites:
+
+* **inertial** (the paper's simulations): accelerometers and rate gyros on
+  the base give ``^B p̈_B``, ``^B ṗ_B``, ``^B ω̇_B``, ``^B ω_B`` (inertial
+  quantities expressed in the base frame), joint encoders and tachometers give
+  θ, θ̇, θ̈. Each signal gets zero-mean Gaussian noise of its own standard
+  deviation and, optionally, quantization.
+* **camera** (the hardware experiment): a tracker sees two markers on the
+  base (position noise per marker) at its frame rate; the base position and
+  attitude come from the markers, rates from differentiating fitted curves;
+  joint angles come from quantized encoders.
+
+Preprocessing (both): each time history is fitted by a least-squares
+polynomial and samples are taken from the fitted curves. Because the fit is
+linear in the data, fitting and sampling is one matrix per trial
+(:func:`fit_operator`), which makes a Monte Carlo over noise draws cheap.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from ..errors import IdentificationError
+from ..simulate import Trajectory
+from .regressors import MEASUREMENTS
+
+# the paper's Table 3 noise (standard deviations, SI units)
+TABLE3_NOISE = {"a_B": 0.031, "v_B": 0.031, "alpha_B": 0.1, "w_B": 0.1, "qdd": 0.1, "qd": 0.1, "q": 0.1}
+
+
+@dataclass
+class Record:
+    """Time histories of the measured signals: ``t`` (N,) and ``signals[name]`` (N, k).
+
+    Signal names are those of :data:`~framework.identification.regressors.MEASUREMENTS`.
+    """
+
+    t: np.ndarray
+    signals: dict[str, np.ndarray] = field(default_factory=dict)
+
+    def measurements(self) -> np.ndarray:
+        """Rows in the regressors' layout ``[q, qd, qdd, v_B, w_B, a_B, alpha_B]``."""
+        missing = [s for s in MEASUREMENTS if s not in self.signals]
+        if missing:
+            raise IdentificationError(f"the record lacks the signals {missing}")
+        return np.hstack([self.signals[s] for s in MEASUREMENTS])
+
+    def at(self, index) -> "Record":
+        return Record(self.t[index], {k: v[index] for k, v in self.signals.items()})
+
+
+def exact_record(traj: Trajectory) -> Record:
+    """The noise-free inertial-suite signals at the trajectory's output times."""
+    R = Rotation.from_quat(traj.quat_B)
+    dv, dw = traj.base_acceleration
+    to_base = R.inv()
+    return Record(traj.t.copy(), {
+        "q": traj.q.copy(), "qd": traj.qd.copy(), "qdd": traj.qdd.copy(),
+        "v_B": to_base.apply(traj.v_B), "w_B": to_base.apply(traj.w_B),
+        "a_B": to_base.apply(dv), "alpha_B": to_base.apply(dw),
+    })
+
+
+def add_noise(record: Record, sigma: dict[str, float], rng: np.random.Generator,
+              quantum: dict[str, float] | None = None) -> Record:
+    """A copy with zero-mean Gaussian noise (standard deviation per signal) and quantization.
+
+    Signals are drawn in the fixed order of :data:`MEASUREMENTS`, so a seed
+    gives the same noise whatever the dict order.
+    """
+    out = {}
+    for name in MEASUREMENTS:
+        if name not in record.signals:
+            continue
+        values = record.signals[name]
+        s = sigma.get(name, 0.0)
+        noisy = values + (rng.normal(0.0, s, values.shape) if s > 0 else 0.0)
+        step = (quantum or {}).get(name, 0.0)
+        out[name] = np.round(noisy / step) * step if step > 0 else np.array(noisy, dtype=float)
+    return Record(record.t.copy(), out)
+
+
+def fit_operator(t: np.ndarray, degree: int, t_samples: np.ndarray, derivative: int = 0) -> np.ndarray:
+    """Matrix W such that ``W @ y`` is the degree-``degree`` least-squares polynomial fit of the
+    samples ``y(t)`` (or its ``derivative``-th time derivative) evaluated at ``t_samples``.
+
+    The polynomial is in the time scaled to [-1, 1] (Legendre basis) to keep the
+    fit well conditioned.
+    """
+    t = np.asarray(t, dtype=float)
+    if len(t) <= degree:
+        raise IdentificationError(f"a degree-{degree} fit needs more than {degree} samples, the trial has {len(t)}")
+    lo, hi = t[0], t[-1]
+    if hi <= lo:
+        raise IdentificationError("a trial of zero length cannot be fitted")
+    scale = 2.0 / (hi - lo)
+    V = np.polynomial.legendre.legvander(scale * (t - lo) - 1.0, degree)
+    basis = np.eye(degree + 1)
+    Vs = np.column_stack([
+        np.polynomial.legendre.legval(scale * (np.asarray(t_samples) - lo) - 1.0,
+                                      np.polynomial.legendre.legder(basis[k], derivative) * scale**derivative
+                                      if derivative else basis[k])
+        for k in range(degree + 1)
+    ])
+    return Vs @ np.linalg.pinv(V)
+
+
+def fit_record(record: Record, degree: int, t_samples: np.ndarray) -> Record:
+    """Fit every signal by a polynomial and sample the fitted curves at ``t_samples``."""
+    W = fit_operator(record.t, degree, t_samples)
+    return Record(np.asarray(t_samples, dtype=float), {k: W @ v for k, v in record.signals.items()})
+
+
+def interior_samples(t0: float, t1: float, count: int) -> np.ndarray:
+    """``count`` evenly spaced interior instants of [t0, t1] (the ends excluded)."""
+    return t0 + (t1 - t0) * np.arange(1, count + 1) / (count + 1)
+
+
+# --- camera suite (hardware experiment) ------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Camera:
+    """Planar base tracking from two markers on the base x axis, ``baseline`` apart.
+
+    Each marker's measured position has Gaussian noise ``marker_sigma`` per
+    axis in the plane; joint encoders are quantized to ``encoder_step``.
+    """
+
+    rate_hz: float = 60.0
+    marker_sigma: float = 1.6e-3
+    baseline: float = 0.30
+    encoder_step: float = 1.57e-4
+
+    def observe(self, traj: Trajectory, rng: np.random.Generator | None) -> dict[str, np.ndarray]:
+        """Raw tracker and encoder data at the trajectory's output times: base xy, yaw, joint angles."""
+        R = Rotation.from_quat(traj.quat_B)
+        half = R.apply([0.5 * self.baseline, 0.0, 0.0])[:, :2]
+        centre = traj.r_B[:, :2]
+        markers = [centre + half, centre - half]
+        if rng is not None and self.marker_sigma > 0:
+            markers = [m + rng.normal(0.0, self.marker_sigma, m.shape) for m in markers]
+        d = markers[0] - markers[1]
+        q = traj.q if rng is None or self.encoder_step <= 0 else np.round(traj.q / self.encoder_step) * self.encoder_step
+        return {"xy": 0.5 * (markers[0] + markers[1]), "yaw": np.unwrap(np.arctan2(d[:, 1], d[:, 0])), "q": q}
+
+    def record(self, raw: dict[str, np.ndarray], t_samples: np.ndarray, operators) -> Record:
+        """Fitted curves and their derivatives at ``t_samples`` as inertial-suite signals in the base frame.
+
+        ``operators``: the fit operators ``(W0, W1, W2)`` of the record's times for the value and the
+        first and second derivatives at ``t_samples`` (:func:`fit_operator`).
+        """
+        W0, W1, W2 = operators
+        yaw, dyaw, ddyaw = W0 @ raw["yaw"], W1 @ raw["yaw"], W2 @ raw["yaw"]
+        c, s = np.cos(yaw), np.sin(yaw)
+
+        def to_base(u):  # an inertial in-plane vector expressed in the base frame (rotation by -yaw)
+            return np.column_stack([c * u[:, 0] + s * u[:, 1], -s * u[:, 0] + c * u[:, 1], np.zeros(len(u))])
+
+        z = np.zeros(len(t_samples))
+        return Record(np.asarray(t_samples, dtype=float), {
+            "q": W0 @ raw["q"], "qd": W1 @ raw["q"], "qdd": W2 @ raw["q"],
+            "v_B": to_base(W1 @ raw["xy"]), "w_B": np.column_stack([z, z, dyaw]),
+            "a_B": to_base(W2 @ raw["xy"]), "alpha_B": np.column_stack([z, z, ddyaw]),
+        })

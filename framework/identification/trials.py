@@ -1,0 +1,54 @@
+"""Identification trials: motions of the true robot (payload included) from rest.
+
+The paper's protocol drives one joint along a rest-to-rest profile while
+brakes lock the others; any prescribed multi-joint motion works the same way.
+The base floats free, so total momentum stays zero.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..errors import IdentificationError
+from ..model import Robot
+from ..motion import CosineRamp, JointMotion
+from ..simulate import Trajectory, simulate
+
+
+@dataclass(frozen=True)
+class Trial:
+    """From rest at ``q0`` (rad), the joints in ``amplitudes`` (name -> rad) each move along
+    ``theta0 + A (1 - cos(pi t / duration)) / 2``; the others are locked. The record lasts ``duration``."""
+
+    name: str
+    q0: tuple
+    amplitudes: dict
+    duration: float
+
+    def motion(self, robot: Robot) -> JointMotion:
+        profiles = {}
+        for joint, amplitude in self.amplitudes.items():
+            if joint not in robot.joint_names:
+                raise IdentificationError(
+                    f"trial {self.name!r}: no joint named {joint!r} in {robot.name} (joints: {', '.join(robot.joint_names)})")
+            j = robot.joint_names.index(joint)
+            profiles[j] = CosineRamp(self.q0[j], amplitude, self.duration)
+        return JointMotion(tuple(self.q0), profiles)
+
+
+def run_trial(robot: Robot, trial: Trial, rate_hz: float, rtol: float = 1e-11, atol: float = 1e-13) -> Trajectory:
+    """Simulate a trial on ``robot`` (the true one), recording at ``rate_hz``."""
+    if len(trial.q0) != robot.n:
+        raise IdentificationError(f"trial {trial.name!r}: {len(trial.q0)} start angles for {robot.n} joints")
+    if not trial.duration > 0:
+        raise IdentificationError(f"trial {trial.name!r}: duration must be positive, got {trial.duration}")
+    if not trial.amplitudes:
+        raise IdentificationError(f"trial {trial.name!r}: drives no joint")
+    if rate_hz * trial.duration < 2:
+        raise IdentificationError(f"trial {trial.name!r}: {rate_hz} Hz over {trial.duration} s gives too few samples")
+    motion = trial.motion(robot)
+    t = np.arange(int(np.floor(trial.duration * rate_hz + 1e-9)) + 1) / rate_hz
+    return simulate(robot, robot.rest_state(np.asarray(trial.q0)), trial.duration, motion=motion, t_eval=t,
+                    rtol=rtol, atol=atol)

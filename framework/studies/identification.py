@@ -1,0 +1,540 @@
+"""Study ``identification``: the paper's Tables 2, 3 and 4 and anything like them.
+
+A config names the true robot (file plus the real payload), the unknown body,
+the trials, the sensors (noise, quantization, camera), the preprocessing and
+the methods. The run simulates every trial once on the true robot, then
+
+* solves cumulatively along each sequence of trials (Table 2: rank and
+  estimate after each trial),
+* gives one seeded noise draw side by side with the paper (Table 3, 4),
+* repeats the draw over many seeds (Monte Carlo: mean, standard deviation
+  and RMS error of every parameter), and optionally splits the error by noise
+  source (an error budget).
+
+The regressors use the robot file's known bodies only; the unknown body's
+parameters in the file are never read.
+"""
+
+from __future__ import annotations
+
+import math
+
+import matplotlib.pyplot as plt
+import numpy as np
+
+from ..config import Key, read_toml
+from ..errors import ConfigError
+from ..identification import (PARAMETERS, PLANAR_PARAMETERS, PLANAR_ROWS, Camera, Regressors, Trial, add_noise,
+                              exact_record, fit_operator, interior_samples, phi_of, run_trial, solve)
+from ..identification.regressors import MEASUREMENTS
+from ..output import Table
+from ..progress import Progress, say
+from .common import ROBOT, angles_rad, robot_from_config
+
+DESCRIPTION = "payload identification by momentum conservation (MC) and equations of motion (EM)"
+
+SIGNAL_UNITS = {"a_B": "m/s^2", "v_B": "m/s", "alpha_B": "rad/s^2", "w_B": "rad/s", "qdd": "rad/s^2",
+                "qd": "rad/s", "q": "rad"}
+SIGNAL_TEXT = {"a_B": "base acceleration", "v_B": "base velocity", "alpha_B": "base angular acceleration",
+               "w_B": "base angular velocity", "qdd": "joint accelerations", "qd": "joint rates",
+               "q": "joint angles"}
+
+TRIAL = {
+    "name": Key("str", doc="label used in tables and sequences"),
+    "joint": Key("str", None, doc="the driven joint (or use `joints`)"),
+    "joints": Key("strs", None, doc="several joints driven together"),
+    "amplitudes": Key("floats", None, unit="rad", doc="one per driven joint (default: trial_defaults.amplitude)"),
+    "q0_deg": Key("floats", None, unit="deg", doc="start pose (default: trial_defaults.q0_deg)"),
+    "duration": Key("float", None, unit="s", doc="ramp and record length (default: trial_defaults.duration)"),
+}
+
+SCHEMA = {
+    "robot": ROBOT,
+    "identify": {
+        "link": Key("str", doc="the unknown body U (a link of the robot file)"),
+        "methods": Key("strs", ["MC", "EM"], doc="MC and/or EM"),
+        "parameters": Key("str", "all", choices=("all", "planar"),
+                          doc="all ten, or the planar four (1/m, a1, a2, I33) from the in-plane equations"),
+        "rank_rtol": Key("float", 1e-9, doc="singular values below this times the largest are undetermined",
+                         minimum=0.0),
+    },
+    "trial_defaults": {
+        "q0_deg": Key("floats", None, unit="deg", doc="start pose of every trial (default: all zero, straight)"),
+        "amplitude": Key("float", 1.0, unit="rad", doc="joint travel A of theta0 + A (1 - cos(pi t / T)) / 2"),
+        "duration": Key("float", math.pi / 2, unit="s", doc="ramp time T (rest to rest), also the record length",
+                        minimum=0.0),
+    },
+    "trials": Key("tables", doc="the trials, in the order they are driven", item=TRIAL),
+    "sequences": Key("tables", [], doc="cumulative solves: each a name and a list of trial names (default: all)",
+                     item={"name": Key("str"), "trials": Key("strs")}),
+    "sensors": {
+        "suite": Key("str", "inertial", choices=("inertial", "camera"),
+                     doc="inertial: base accelerometers and gyros plus joint sensors; camera: base pose tracker plus encoders"),
+        "rate_hz": Key("float", 1000.0, unit="Hz", doc="sample rate of the records", minimum=1e-3),
+        "seed": Key("int", 1, doc="seed of the single noise draw"),
+        "sigma": {name: Key("float", 0.0, unit=SIGNAL_UNITS[name], doc=f"noise standard deviation, {SIGNAL_TEXT[name]}",
+                            minimum=0.0) for name in SIGNAL_UNITS},
+        "quantum": {name: Key("float", 0.0, unit=SIGNAL_UNITS[name], doc=f"quantization step, {SIGNAL_TEXT[name]}",
+                              minimum=0.0) for name in SIGNAL_UNITS},
+        "camera": {
+            "marker_sigma": Key("float", 1.6e-3, unit="m", doc="tracker noise per marker and axis", minimum=0.0),
+            "baseline": Key("float", 0.30, unit="m", doc="distance between the two base markers", minimum=1e-6),
+            "encoder_step": Key("float", 1.57e-4, unit="rad", doc="joint encoder resolution", minimum=0.0),
+        },
+    },
+    "preprocess": {
+        "fit": Key("bool", True, doc="fit each record by a polynomial and sample the curve (else raw samples)"),
+        "degree": Key("int", 7, doc="polynomial degree (a reconstruction: the paper does not give it)", minimum=1),
+        "samples_per_trial": Key("int", 5, doc="samples taken per trial, evenly spaced in its interior", minimum=1),
+    },
+    "monte_carlo": {
+        "draws": Key("int", 0, doc="noise draws for the Monte Carlo (0: none)", minimum=0),
+        "first_seed": Key("int", 1000, doc="seeds first_seed, first_seed + 1, ..."),
+        "error_budget": Key("bool", False, doc="also run the Monte Carlo with one noise source at a time"),
+    },
+    "compare": {
+        "reference": Key("path", None, doc="file of the paper's numbers (studies/reference/paper.toml)"),
+        "table": Key("str", None, doc="which table of it to show side by side"),
+    },
+    "simulation": {
+        "rtol": Key("float", 1e-11, doc="solver relative tolerance of the trials", minimum=1e-14),
+        "atol": Key("float", 1e-13, doc="solver absolute tolerance", minimum=0.0),
+    },
+}
+
+PHYSICAL = ("m", "a1", "a2", "a3", "I11", "I12", "I13", "I22", "I23", "I33")
+
+
+def physical_vector(phi: np.ndarray) -> np.ndarray:
+    """φ -> (m, a1..3, I#): the mass instead of its inverse (infinite when 1/m = 0)."""
+    out = np.array(phi, dtype=float)
+    out[0] = np.inf if phi[0] == 0 else 1.0 / phi[0]
+    return out
+
+
+class Experiment:
+    """The trials of a config, simulated once on the true robot, and how they are sensed."""
+
+    def __init__(self, config: dict):
+        where = config["_source"]
+        known, loaded = robot_from_config(config["robot"], where)
+        self.plant = loaded or known
+        ident = config["identify"]
+        bad = [m for m in ident["methods"] if m not in ("MC", "EM")]
+        if bad or not ident["methods"]:
+            raise ConfigError(f"{where} [identify] key 'methods': expected a list of 'MC' and/or 'EM', got {ident['methods']}")
+        self.methods = ident["methods"]
+        self.regressors = Regressors(known, ident["link"])
+        body = self.plant.inertial(ident["link"])
+        self.truth = phi_of(body.mass, body.com, body.inertia)
+        self.planar = ident["parameters"] == "planar"
+        self.parameters = PLANAR_PARAMETERS if self.planar else PARAMETERS
+        self.rows = PLANAR_ROWS if self.planar else None
+        self.rank_rtol = ident["rank_rtol"]
+        self.sensors = config["sensors"]
+        self.prep = config["preprocess"]
+        self.camera = None
+        if self.sensors["suite"] == "camera":
+            if not self.prep["fit"]:
+                raise ConfigError(f"{where} [preprocess] key 'fit': the camera suite needs fitted curves (rates come "
+                                  "from differentiating them)")
+            c = self.sensors["camera"]
+            self.camera = Camera(self.sensors["rate_hz"], c["marker_sigma"], c["baseline"], c["encoder_step"])
+        self.trials = self._trials(config, where)
+        self.names = [t.name for t in self.trials]
+        progress = Progress(len(self.trials), f"[{config['_stem']}] simulating trials")
+        self.records, self.exact_samples, self.operators = [], [], []
+        sim = config["simulation"]
+        for trial in self.trials:
+            traj = run_trial(self.plant, trial, self.sensors["rate_hz"], sim["rtol"], sim["atol"])
+            t_samples = interior_samples(traj.t[0], traj.t[-1], self.prep["samples_per_trial"])
+            if self.prep["fit"]:
+                degree = self.prep["degree"]
+                self.operators.append((t_samples, [fit_operator(traj.t, degree, t_samples, d) for d in (0, 1, 2)]))
+            else:
+                index = np.searchsorted(traj.t, t_samples)
+                self.operators.append(index)
+            record = exact_record(traj)
+            self.records.append((traj, record))
+            exact_index = np.searchsorted(traj.t, t_samples)  # nearest output instants at or after the sample times
+            self.exact_samples.append(record.at(exact_index).measurements())
+            progress.step()
+
+    def _trials(self, config, where) -> list[Trial]:
+        defaults = config["trial_defaults"]
+        trials = []
+        for k, item in enumerate(config["trials"]):
+            here = f"{where} [[trials]] #{k + 1} ({item['name']!r})"
+            if (item["joint"] is None) == (item["joints"] is None):
+                raise ConfigError(f"{here}: give exactly one of 'joint' or 'joints'")
+            joints = [item["joint"]] if item["joint"] is not None else item["joints"]
+            amplitudes = item["amplitudes"] or [defaults["amplitude"]] * len(joints)
+            if len(amplitudes) != len(joints):
+                raise ConfigError(f"{here} key 'amplitudes': {len(amplitudes)} values for {len(joints)} joints")
+            for joint in joints:
+                if joint not in self.plant.joint_names:
+                    raise ConfigError(f"{here}: no joint named {joint!r} in {self.plant.name} "
+                                      f"(joints: {', '.join(self.plant.joint_names)})")
+            q0 = item["q0_deg"] if item["q0_deg"] is not None else defaults["q0_deg"]
+            duration = item["duration"] if item["duration"] is not None else defaults["duration"]
+            if not duration > 0:
+                raise ConfigError(f"{here} key 'duration': a trial needs a positive duration, got {duration}")
+            trials.append(Trial(item["name"], tuple(angles_rad(q0, self.plant, f"{here} key 'q0_deg'")),
+                                dict(zip(joints, amplitudes)), duration))
+        names = [t.name for t in trials]
+        if len(set(names)) != len(names):
+            raise ConfigError(f"{where} [[trials]]: trial names must be unique, got {names}")
+        if not trials:
+            raise ConfigError(f"{where}: no [[trials]]: the identification needs at least one motion")
+        return trials
+
+    # --- sensing ------------------------------------------------------------------------
+
+    def samples(self, k: int, seed: int | None, sigma: dict | None = None) -> np.ndarray:
+        """Measurement rows of trial ``k`` for one noise draw (``seed`` None: noise-free)."""
+        traj, record = self.records[k]
+        if seed is None and not self.prep["fit"]:
+            return self.exact_samples[k]
+        rng = None if seed is None else np.random.default_rng([seed, k])
+        if self.camera is not None:
+            t_samples, operators = self.operators[k]
+            return self.camera.record(self.camera.observe(traj, rng), t_samples, operators).measurements()
+        sigma = self.sensors["sigma"] if sigma is None else sigma
+        noisy = record if rng is None else add_noise(record, sigma, rng, self.sensors["quantum"])
+        if not self.prep["fit"]:
+            return noisy.at(self.operators[k]).measurements()
+        W0 = self.operators[k][1][0]
+        return np.hstack([W0 @ noisy.signals[name] for name in MEASUREMENTS])
+
+    def estimate(self, trials: list[int], method: str, seed: int | None, sigma: dict | None = None):
+        rows = np.vstack([self.samples(k, seed, sigma) for k in trials])
+        A, y = self.regressors.stack(rows, method)
+        return solve(A, y, method, self.parameters, self.rows, self.rank_rtol)
+
+    @property
+    def noisy(self) -> bool:
+        return self.camera is not None or any(v > 0 for v in self.sensors["sigma"].values()) or \
+            any(v > 0 for v in self.sensors["quantum"].values())
+
+
+# --- reports ------------------------------------------------------------------------------
+
+
+def _reported(exp: Experiment) -> list[int]:
+    """Indices (into PHYSICAL) of the parameters shown in tables."""
+    if exp.planar:
+        return [PHYSICAL.index(p) for p in ("m", "a1", "a2", "I33")]
+    return list(range(10))
+
+
+def _error_percent(value, truth):
+    return 100.0 * (value - truth) / truth if truth != 0 else None
+
+
+def method_summary(exp: Experiment, estimate) -> dict:
+    truth = physical_vector(exp.truth)
+    est = physical_vector(estimate.phi)
+    fill = dict(zip(PARAMETERS, exp.truth * 0.0))  # parameters not estimated (planar) reported as 0
+    errors = {PHYSICAL[k]: _error_percent(est[k], truth[k]) for k in _reported(exp) if truth[k] != 0}
+    return {
+        "estimate": estimate.physical(fill),
+        "truth": {"mass": float(truth[0]), "com": truth[1:4].tolist(),
+                  "inertia": [[truth[4], truth[5], truth[6]], [truth[5], truth[7], truth[8]], [truth[6], truth[8], truth[9]]]},
+        "error_percent": errors,
+        "rank": estimate.rank,
+        "parameters": list(estimate.estimated),
+        "condition": estimate.condition,
+        "determined": estimate.determined,
+        "undetermined_combinations": estimate.undetermined,
+        "physically_consistent": not estimate.problems,
+        "problems": estimate.problems,
+        "std_error": estimate.std_error,
+        "samples": estimate.samples,
+    }
+
+
+def _paper(config) -> dict | None:
+    cmp = config["compare"]
+    if cmp["reference"] is None or cmp["table"] is None:
+        return None
+    data = read_toml(cmp["reference"])
+    if cmp["table"] not in data:
+        raise ConfigError(f"{config['_source']} [compare] key 'table': {cmp['table']!r} is not in {cmp['reference']} "
+                          f"(tables: {', '.join(data)})")
+    return data[cmp["table"]]
+
+
+def run(config: dict, out) -> dict:
+    from pathlib import Path
+
+    config["_stem"] = Path(config["_source"]).stem
+    exp = Experiment(config)
+    paper = _paper(config)
+    seed = exp.sensors["seed"] if exp.noisy else None
+    shown = _reported(exp)
+    sequences = config["sequences"] or [{"name": "all trials", "trials": exp.names}]
+    for seq in sequences:
+        missing = [t for t in seq["trials"] if t not in exp.names]
+        if missing:
+            raise ConfigError(f"{config['_source']} [[sequences]] {seq['name']!r}: no trials named {missing} "
+                              f"(trials: {exp.names})")
+
+    # 1. cumulative solves along each sequence
+    seq_rows, seq_summary = [], []
+    for seq in sequences:
+        idx = [exp.names.index(t) for t in seq["trials"]]
+        steps = []
+        for j in range(1, len(idx) + 1):
+            for method in exp.methods:
+                e = exp.estimate(idx[:j], method, seed)
+                values = physical_vector(e.phi)
+                seq_rows.append([seq["name"], seq["trials"][j - 1], method, e.rank, e.condition,
+                                 *[values[k] for k in shown],
+                                 ", ".join(n for n, d in e.determined.items() if not d) or "-"])
+                steps.append({"after": seq["trials"][j - 1], "method": method, "rank": e.rank,
+                              "condition": e.condition, "determined": e.determined,
+                              "undetermined_combinations": e.undetermined,
+                              "singular_values": e.singular_values.tolist(),
+                              "minimum_norm_solution": dict(zip(PHYSICAL, values.tolist())),
+                              "is_estimate": e.full_rank})
+        seq_summary.append({"name": seq["name"], "trials": seq["trials"], "steps": steps})
+    columns = ["sequence", "after trial", "method", "rank", "condition", *[PHYSICAL[k] for k in shown], "undetermined"]
+    table = Table(columns, seq_rows, "Cumulative solves (values are minimum-norm solutions where the rank is short: "
+                                     "not estimates; ≈0: below 1e-9, round-off)", tiny=1e-9)
+    out.table(table, "sequence")
+
+    # 2. the single draw with every trial of the first sequence
+    main = [exp.names.index(t) for t in sequences[0]["trials"]]
+    methods = {}
+    for m in exp.methods:
+        estimate = exp.estimate(main, m, seed)
+        methods[m] = method_summary(exp, estimate)
+        if estimate.problems:
+            say(f"[{config['_stem']}] {m}: " + "; ".join(estimate.problems) +
+                ("" if estimate.full_rank else
+                 f" (undetermined: {', '.join(n for n, d in estimate.determined.items() if not d)}; reported as "
+                 "minimum-norm values, not estimates)"))
+
+    # 3. Monte Carlo and error budget
+    mc = config["monte_carlo"]
+    monte_carlo = budget = None
+    if mc["draws"] > 0 and exp.noisy:
+        monte_carlo, draws = _monte_carlo(exp, main, mc["draws"], mc["first_seed"], config["_stem"])
+        out.table(_mc_table(exp, monte_carlo), "monte_carlo")
+        if mc["error_budget"] and exp.camera is None:
+            budget = _error_budget(exp, main, mc["draws"], mc["first_seed"], config["_stem"])
+            out.table(_budget_table(exp, budget), "error_budget")
+        _plot_monte_carlo(exp, draws, budget, out)
+
+    out.table(_side_by_side(exp, methods, paper, seq_summary), "comparison")
+    _plot_sequences(exp, seq_summary, out)
+    if exp.noisy:
+        _plot_fit_example(exp, out)
+    return {
+        "robot": exp.plant.name,
+        "unknown_link": config["identify"]["link"],
+        "noise_seed": seed,
+        "trials": [{"name": t.name, "q0_deg": np.degrees(t.q0).tolist(), "joints": t.amplitudes,
+                    "duration_s": t.duration} for t in exp.trials],
+        "methods": methods,
+        "sequences": seq_summary,
+        "monte_carlo": monte_carlo,
+        "error_budget": budget,
+        "paper": paper,
+    }
+
+
+def _monte_carlo(exp, trials, draws, first_seed, label):
+    progress = Progress(draws, f"[{label}] Monte Carlo")
+    values = {m: [] for m in exp.methods}
+    inconsistent = {m: 0 for m in exp.methods}
+    for d in range(draws):
+        for m in exp.methods:
+            e = exp.estimate(trials, m, first_seed + d)
+            values[m].append(physical_vector(e.phi))
+            inconsistent[m] += bool(e.problems)
+        progress.step()
+    truth = physical_vector(exp.truth)
+    summary = {"draws": draws, "first_seed": first_seed, "methods": {}}
+    arrays = {}
+    for m in exp.methods:
+        v = np.array(values[m])
+        arrays[m] = v
+        stats = {}
+        for k in _reported(exp):
+            col = v[:, k]
+            err = col - truth[k]
+            stats[PHYSICAL[k]] = {
+                "truth": truth[k], "mean": float(np.mean(col)), "std": float(np.std(col, ddof=1)),
+                "rms_error": float(np.sqrt(np.mean(err**2))),
+                "rms_error_percent": float(100 * np.sqrt(np.mean(err**2)) / abs(truth[k])) if truth[k] else None,
+                "bias_percent": float(100 * np.mean(err) / abs(truth[k])) if truth[k] else None,
+            }
+        summary["methods"][m] = {"parameters": stats, "physically_inconsistent_draws": inconsistent[m]}
+    return summary, arrays
+
+
+def _mc_table(exp, mc) -> Table:
+    table = Table(["method", "parameter", "truth", "mean", "std", "rms error", "rms error %", "bias %"],
+                  title=f"Monte Carlo over {mc['draws']} noise draws (seeds {mc['first_seed']}...)")
+    for m, block in mc["methods"].items():
+        for name, s in block["parameters"].items():
+            table.add(m, name, s["truth"], s["mean"], s["std"], s["rms_error"], s["rms_error_percent"], s["bias_percent"])
+    return table
+
+
+def _error_budget(exp, trials, draws, first_seed, label):
+    """RMS error % of each parameter with one noise source at a time (same seeds)."""
+    sources = [s for s, v in exp.sensors["sigma"].items() if v > 0]
+    budget_draws = max(20, draws // 4)
+    progress = Progress(len(sources) * budget_draws, f"[{label}] error budget")
+    truth = physical_vector(exp.truth)
+    result = {"draws": budget_draws, "sources": {}}
+    for source in [None, *sources]:  # None: no noise at all, what the fit alone costs
+        sigma = {k: (v if k == source else 0.0) for k, v in exp.sensors["sigma"].items()}
+        per_method = {}
+        values = {m: [] for m in exp.methods}
+        for d in range(budget_draws if source else 1):
+            for m in exp.methods:
+                values[m].append(physical_vector(exp.estimate(trials, m, first_seed + d, sigma).phi))
+            progress.step(0 if source is None else 1)
+        for m in exp.methods:
+            v = np.array(values[m])
+            per_method[m] = {PHYSICAL[k]: float(100 * np.sqrt(np.mean((v[:, k] - truth[k]) ** 2)) / abs(truth[k]))
+                             for k in _reported(exp) if truth[k] != 0}
+        result["sources"][source or "none"] = {"sigma": exp.sensors["sigma"][source] if source else 0.0,
+                                                "rms_error_percent": per_method}
+    return result
+
+
+def _budget_table(exp, budget) -> Table:
+    names = list(next(iter(next(iter(budget["sources"].values()))["rms_error_percent"].values())))
+    table = Table(["noise source", "sigma", "method", *[f"{n} rms %" for n in names]],
+                  title=f"Error budget: RMS error % with one noise source at a time ({budget['draws']} draws)")
+    for source, block in budget["sources"].items():
+        for m, errs in block["rms_error_percent"].items():
+            table.add(SIGNAL_TEXT.get(source, "none (polynomial fit only)"), block["sigma"], m, *[errs[n] for n in names])
+    return table
+
+
+def _side_by_side(exp, methods, paper, seq_summary) -> Table:
+    """Ours beside the paper's: estimates and errors against the truth."""
+    truth = physical_vector(exp.truth)
+    if paper is not None and "rows" in paper:  # Table 2: one row per cumulative step of the first sequence
+        cols = paper["columns"]
+        table = Table(["after trial", "method", "rank", *[f"{c} ours" for c in cols], *[f"{c} paper" for c in cols]],
+                      title=f"Ours beside the paper: {paper['caption']}")
+        steps = [s for s in seq_summary[0]["steps"] if s["method"] == "MC"] or seq_summary[0]["steps"]
+        for step, row in zip(steps, paper["rows"]):
+            ours = step["minimum_norm_solution"]
+            label = step["after"] + ("" if step["is_estimate"] else " (rank-deficient: min-norm)")
+            table.add(label, step["method"], step["rank"], *[ours[c] for c in cols], *[row[c] for c in cols])
+        return table
+    cols = paper["columns"] if paper else [PHYSICAL[k] for k in _reported(exp)]
+    head = ["method", "parameter", "truth", "ours", "ours error %"]
+    if paper:
+        head += ["paper", "paper error % (recomputed)", "paper error % (printed)"]
+    table = Table(head, title="Ours beside the paper" + (f": {paper['caption']}" if paper else ""))
+    for m, block in methods.items():
+        est = physical_vector(phi_of(block["estimate"]["mass"], block["estimate"]["com"], block["estimate"]["inertia"]))
+        for c in cols:
+            k = PHYSICAL.index(c)
+            row = [m, c, truth[k], est[k], _error_percent(est[k], truth[k])]
+            if paper:
+                theirs = paper.get(m, {}).get(c)
+                printed = paper.get(f"{m}_error_percent", {}).get(c)
+                row += [theirs, None if theirs is None else _error_percent(theirs, truth[k]), printed]
+            table.add(*row)
+    return table
+
+
+# --- figures ------------------------------------------------------------------------------
+
+
+def _plot_sequences(exp, seq_summary, out) -> None:
+    fig, axes = plt.subplots(1, len(seq_summary), figsize=(5.5 * len(seq_summary), 4.2), squeeze=False)
+    for ax, seq in zip(axes[0], seq_summary):
+        for method, marker in (("MC", "o"), ("EM", "s")):
+            steps = [s for s in seq["steps"] if s["method"] == method]
+            if not steps:
+                continue
+            for j, s in enumerate(steps):
+                sv = np.asarray(s["singular_values"]) / s["singular_values"][0]
+                ax.semilogy(np.full(len(sv), j + (0.12 if method == "EM" else -0.12)), np.maximum(sv, 1e-18), marker,
+                            ms=4, alpha=0.7, color="C0" if method == "MC" else "C1",
+                            label=method if j == 0 else None)
+                ax.annotate(str(s["rank"]), (j, 3.0), ha="center", fontsize=8)
+        ax.axhline(exp.rank_rtol, color="grey", lw=0.8, ls="--", label="rank threshold")
+        ax.set_xticks(range(len(seq["trials"])), [f"+ {t}" for t in seq["trials"]], rotation=30, ha="right", fontsize=8)
+        ax.set(ylabel="singular values / largest", title=f"{seq['name']}: spectrum and rank (top) after each trial",
+               ylim=(1e-18, 30))
+        ax.legend(fontsize=8, loc="lower left")
+    fig.tight_layout()
+    out.figure(fig, "rank")
+
+
+def _plot_monte_carlo(exp, draws, budget, out) -> None:
+    truth = physical_vector(exp.truth)
+    names = [PHYSICAL[k] for k in _reported(exp) if truth[k] != 0]
+    idx = [PHYSICAL.index(n) for n in names]
+    fig, ax = plt.subplots(figsize=(7, 4.2))
+    width = 0.8 / len(draws)
+    for j, (m, v) in enumerate(draws.items()):
+        err = 100 * (v[:, idx] - truth[idx]) / truth[idx]
+        ax.boxplot(err, positions=np.arange(len(idx)) + (j - (len(draws) - 1) / 2) * width, widths=width * 0.9,
+                   patch_artist=True, boxprops=dict(facecolor=f"C{j}", alpha=0.5), medianprops=dict(color="k"),
+                   showfliers=False, label=m)
+    ax.axhline(0, color="k", lw=0.6)
+    ax.set_xticks(range(len(idx)), names)
+    ax.set(ylabel="error [%]  (box: quartiles, whiskers: 1.5 IQR)",
+           title=f"Monte Carlo: errors over {len(next(iter(draws.values())))} noise draws")
+    ax.legend()
+    fig.tight_layout()
+    out.figure(fig, "monte_carlo")
+    if not budget:
+        return
+    sources = list(budget["sources"])
+    labels = [SIGNAL_TEXT.get(s, "none (fit only)") for s in sources]
+    fig, axes = plt.subplots(1, len(exp.methods), figsize=(5.2 * len(exp.methods), 0.45 * len(sources) + 1.6),
+                             squeeze=False)
+    for ax, m in zip(axes[0], exp.methods):
+        grid = np.array([[budget["sources"][s]["rms_error_percent"][m][n] for n in names] for s in sources])
+        image = ax.imshow(np.log10(np.maximum(grid, 1e-3)), cmap="magma_r", vmin=-1, vmax=3, aspect="auto")
+        for (r, c), value in np.ndenumerate(grid):
+            ax.text(c, r, f"{value:.2g}", ha="center", va="center", fontsize=8,
+                    color="white" if value > 30 else "black")
+        ax.set_xticks(range(len(names)), names)
+        ax.set_yticks(range(len(sources)), labels if m == exp.methods[0] else [""] * len(sources))
+        ax.set_title(f"{m}: RMS error % with one noise source")
+    fig.colorbar(image, ax=axes[0].tolist(), label="log10 RMS error [%]", shrink=0.8)
+    out.figure(fig, "error_budget")
+
+
+def _plot_fit_example(exp, out) -> None:
+    """One record, noisy, fitted and exact: what the preprocessing does."""
+    k = int(np.argmax([np.abs(rec.signals["v_B"]).max() for _, rec in exp.records]))
+    traj, rec = exp.records[k]
+    rng = np.random.default_rng([exp.sensors["seed"], k])
+    fig, axes = plt.subplots(1, 2, figsize=(11, 3.8))
+    if exp.camera is not None:
+        raw = exp.camera.observe(traj, rng)
+        shown = [("yaw", raw["yaw"], np.unwrap(2 * np.arctan2(traj.quat_B[:, 2], traj.quat_B[:, 3])), "base yaw [rad]"),
+                 ("x", raw["xy"][:, 0], traj.r_B[:, 0], "base x [m]")]
+    else:
+        noisy = add_noise(rec, exp.sensors["sigma"], rng, exp.sensors["quantum"])
+        shown = [("v_B", noisy.signals["v_B"][:, 0], rec.signals["v_B"][:, 0], "base velocity x (base frame) [m/s]"),
+                 ("w_B", noisy.signals["w_B"][:, 1], rec.signals["w_B"][:, 1], "base angular velocity y [rad/s]")]
+    for ax, (_, measured, exact, label) in zip(axes, shown):
+        t = traj.t
+        dense = np.linspace(t[0], t[-1], 300)
+        fit = fit_operator(t, exp.prep["degree"], dense) @ measured if exp.prep["fit"] else None
+        ax.plot(t, measured, ".", ms=1.5, color="0.6", label="measured")
+        ax.plot(t, exact, "k", lw=1.0, label="exact")
+        if fit is not None:
+            ax.plot(dense, fit, "C3", lw=1.6, label=f"fit (degree {exp.prep['degree']})")
+            ts = interior_samples(t[0], t[-1], exp.prep["samples_per_trial"])
+            ax.plot(ts, fit_operator(t, exp.prep["degree"], ts) @ measured, "o", color="C3", label="samples used")
+        ax.set(xlabel="time [s]", ylabel=label, title=f"trial {exp.names[k]!r}")
+        ax.legend(fontsize=8)
+    fig.tight_layout()
+    out.figure(fig, "fit_example")
