@@ -10,6 +10,7 @@ file and the key, with exit code 2; a failure while running exits with 1.
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 
 from .errors import FrameworkError
@@ -32,7 +33,7 @@ def _list(args) -> int:
 def _run(args) -> int:
     from .studies import run_study
 
-    run_study(args.config, args.out, quiet=args.quiet)
+    run_study(args.config, args.out, quiet=args.quiet, workers=args.workers, scheduler=args.scheduler)
     return 0
 
 
@@ -46,6 +47,10 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("config", help="a study config (TOML)")
     p.add_argument("--out", default=None, help="result folder (default: results/<study>/)")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress output")
+    p.add_argument("--workers", type=int, default=os.cpu_count() or 1,
+                   help="local processes for the points of a sweep (default: one per core)")
+    p.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                   help="run the points of a sweep on this Dask distributed scheduler (e.g. tcp://host:8786)")
     p.set_defaults(func=_run)
     args = parser.parse_args(argv)
     try:

@@ -27,7 +27,8 @@ class Key:
     ``kind``: ``"float"``, ``"int"``, ``"str"``, ``"bool"``, ``"path"`` (a file
     that must exist), ``"floats"`` (a list of numbers, ``length`` of them if
     given), ``"strs"`` (a list of strings), ``"table"`` (a free-form table) or
-    ``"tables"`` (a list of tables each checked against ``item``).
+    ``"tables"`` (a list of tables each checked against ``item``) or ``"list"``
+    (a non-empty list of values of any one TOML type).
     """
 
     kind: str
@@ -50,6 +51,7 @@ _KIND_TEXT = {
     "strs": "a list of strings",
     "table": "a table",
     "tables": "a list of tables",
+    "list": "a non-empty list",
 }
 
 
@@ -78,6 +80,8 @@ def _check_value(value, key: Key, where: str, base: Path):
         ok = isinstance(value, list) and all(isinstance(v, str) for v in value)
     elif kind == "table":
         ok = isinstance(value, dict)
+    elif kind == "list":
+        ok = isinstance(value, list) and len(value) > 0
     elif kind == "tables":
         ok = isinstance(value, list) and all(isinstance(v, dict) for v in value)
         if ok:
@@ -152,3 +156,43 @@ def reference(schema: dict, prefix: str = "") -> list[tuple[str, str, str, str, 
         if key.item:
             rows.extend(reference(key.item, f"{full}[]."))
     return rows
+
+
+def dump_toml(data: dict) -> str:
+    """TOML text of a config dict (tables, arrays of tables, numbers, strings, booleans, lists)."""
+    lines: list[str] = []
+
+    def scalar(v) -> str:
+        if isinstance(v, bool):
+            return "true" if v else "false"
+        if isinstance(v, float):
+            return "inf" if v == float("inf") else "-inf" if v == float("-inf") else "nan" if v != v else repr(v)
+        if isinstance(v, int):
+            return str(v)
+        if isinstance(v, str):
+            return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
+        if isinstance(v, list):
+            return "[" + ", ".join(scalar(x) for x in v) + "]"
+        if isinstance(v, dict):
+            return "{ " + ", ".join(f"{k} = {scalar(x)}" for k, x in v.items()) + " }"
+        raise TypeError(f"cannot write {type(v).__name__} to TOML")
+
+    def is_tables(v) -> bool:
+        return isinstance(v, list) and v and all(isinstance(x, dict) for x in v)
+
+    def emit(table: dict, prefix: str) -> None:
+        for k, v in table.items():
+            if not isinstance(v, dict) and not is_tables(v):
+                lines.append(f"{k} = {scalar(v)}")
+        for k, v in table.items():
+            name = f"{prefix}{k}"
+            if isinstance(v, dict):
+                lines.extend(["", f"[{name}]"])
+                emit(v, f"{name}.")
+            elif is_tables(v):
+                for item in v:
+                    lines.extend(["", f"[[{name}]]"])
+                    emit(item, f"{name}.")
+
+    emit(data, "")
+    return "\n".join(lines).lstrip("\n") + "\n"

@@ -88,8 +88,21 @@ class Output:
 
     def __enter__(self) -> "Output":
         self.target.parent.mkdir(parents=True, exist_ok=True)
-        self.dir = Path(tempfile.mkdtemp(prefix=f".{self.target.name}.", suffix=".partial", dir=self.target.parent))
+        self._remove_abandoned()
+        self.dir = Path(tempfile.mkdtemp(prefix=f".{self.target.name}.{os.getpid()}.", suffix=".partial",
+                                         dir=self.target.parent))
         return self
+
+    def _remove_abandoned(self) -> None:
+        """Temporary folders left by runs that were killed (their process is gone)."""
+        for folder in self.target.parent.glob(f".{self.target.name}.*.partial"):
+            try:
+                pid = int(folder.name[len(self.target.name) + 2 :].split(".")[0])
+                os.kill(pid, 0)
+            except ProcessLookupError:
+                shutil.rmtree(folder, ignore_errors=True)
+            except (ValueError, PermissionError):
+                continue
 
     def __exit__(self, kind, value, tb) -> bool:
         if kind is not None:

@@ -2,8 +2,14 @@
 
 from __future__ import annotations
 
+import os
 import sys
 import time
+
+
+def quiet() -> bool:
+    """Sweep points run with ``FFSR_QUIET=1``: their progress would interleave."""
+    return os.environ.get("FFSR_QUIET") == "1"
 
 
 class Progress:
@@ -16,7 +22,7 @@ class Progress:
     def __init__(self, total: int, label: str, stream=None, every: float = 5.0, quiet: bool = False):
         self.total, self.label, self.done = total, label, 0
         self.stream = stream or sys.stderr
-        self.every, self.quiet = every, quiet
+        self.every, self.quiet = every, quiet or globals()["quiet"]()
         self.start = self.last = time.perf_counter()
         self.tty = hasattr(self.stream, "isatty") and self.stream.isatty()
 
@@ -39,4 +45,5 @@ class Progress:
 
 def say(message: str) -> None:
     """A one-line status message on stderr."""
-    print(message, file=sys.stderr, flush=True)
+    if not quiet():
+        print(message, file=sys.stderr, flush=True)

@@ -9,6 +9,7 @@ output folder (written atomically), the config it ran, and the provenance in
 
 from __future__ import annotations
 
+import copy
 import importlib
 import json
 import platform
@@ -29,6 +30,7 @@ KINDS = {
 COMMON = {
     "study": Key("str", doc="the study kind", choices=tuple(KINDS)),
     "title": Key("str", "", doc="one line shown by `ffsr list` and on the figures"),
+    "needs": Key("strs", [], doc="studies whose results this one reads (run first by `ffsr paper` / `ffsr all`)"),
 }
 
 
@@ -36,16 +38,22 @@ def kind_module(kind: str):
     return importlib.import_module(KINDS[kind])
 
 
-def load_config(path: str | Path) -> dict:
-    """Read and check a study config; returns it with defaults filled and paths resolved."""
-    path = Path(path)
-    data = read_toml(path)
+def _schema(path: Path, data: dict) -> dict:
     kind = data.get("study")
     if kind is None:
         raise ConfigError(f"{path}: missing key 'study' (one of: {', '.join(KINDS)})")
     if kind not in KINDS:
         raise ConfigError(f"{path} key 'study': unknown study kind {kind!r} (one of: {', '.join(KINDS)})")
-    schema = {**COMMON, **kind_module(kind).SCHEMA}
+    return {**COMMON, **kind_module(kind).SCHEMA}
+
+
+def load_config(path: str | Path) -> dict:
+    """Read and check a study config; returns it with defaults filled and paths resolved."""
+    path = Path(path)
+    data = read_toml(path)
+    schema = _schema(path, data)
+    if "sweep" in data:
+        raise ConfigError(f"{path}: declares a [sweep]; run it with run_study / `ffsr run`")
     config = check(data, schema, str(path), path.parent)
     config["_source"] = str(path)
     return config
@@ -73,8 +81,11 @@ def provenance() -> dict:
     return {"versions": versions, "git_revision": revision, "git_dirty": dirty}
 
 
-def run_config(config: dict, out_dir: str | Path, quiet: bool = False) -> dict:
-    """Run a checked config, writing ``out_dir`` atomically; returns the summary."""
+def run_config(config: dict, out_dir: str | Path, quiet: bool = False, config_text: str | None = None) -> dict:
+    """Run a checked config, writing ``out_dir`` atomically; returns the summary.
+
+    ``config_text`` is the TOML written as ``config.toml`` (default: the config file's own text).
+    """
     module = kind_module(config["study"])
     source = Path(config["_source"])
     start = time.perf_counter()
@@ -92,17 +103,46 @@ def run_config(config: dict, out_dir: str | Path, quiet: bool = False) -> dict:
             "run_time_s": time.perf_counter() - start,
         }
         out.json(summary)
-        out.text(source.read_text(), "config.toml")
+        out.text(config_text if config_text is not None else source.read_text(), "config.toml")
     if not quiet:
         say(f"[{source.stem}] wrote {out_dir} in {summary['run_time_s']:.1f} s")
     return summary
 
 
-def run_study(path: str | Path, out_dir: str | Path | None = None, quiet: bool = False) -> dict:
-    """Load, check and run the study at ``path``; results go to ``results/<stem>/`` by default."""
-    config = load_config(path)
-    out_dir = Path(out_dir) if out_dir is not None else default_results_dir() / Path(path).stem
-    return run_config(config, out_dir, quiet)
+def run_study(path: str | Path, out_dir: str | Path | None = None, quiet: bool = False, workers: int = 1,
+              scheduler: str | None = None) -> dict:
+    """Load, check and run the study at ``path``; results go to ``results/<stem>/`` by default.
+
+    A config with a ``[sweep]`` runs every point (on ``workers`` local processes,
+    or on the Dask scheduler at ``scheduler``) and tabulates them; if a point
+    fails, everything is still written and a :class:`~framework.sweep.SweepFailure`
+    is raised at the end.
+    """
+    path = Path(path)
+    out_dir = Path(out_dir) if out_dir is not None else default_results_dir() / path.stem
+    data = read_toml(path)
+    if "sweep" not in data:
+        return run_config(load_config(path), out_dir, quiet)
+    from ..sweep import SweepFailure, run_sweep
+
+    schema = _schema(path, data)
+    raw = copy.deepcopy(data)  # what the config says, before the sweep is taken out
+    start = time.perf_counter()
+    with Output(out_dir) as out:
+        body = run_sweep(path, data, schema, kind_module(data["study"]), out, workers, scheduler, quiet)
+        summary = {"study": path.stem, "kind": data["study"], "title": data.get("title", ""), **body,
+                   "config": raw, "provenance": provenance(), "run_time_s": time.perf_counter() - start}
+        out.json(summary)
+        out.text(path.read_text(), "config.toml")
+    if not quiet:
+        say(f"[{path.stem}] wrote {out_dir} in {summary['run_time_s']:.1f} s")
+    if body["failed_points"]:
+        bad = [p for p in body["points"] if not p["ok"]]
+        lines = "; ".join(f"point {p['index']} ({', '.join(f'{k} = {v}' for k, v in p['values'].items())}): "
+                          f"{p['error']}" for p in bad[:3])
+        raise SweepFailure(f"{path}: {len(bad)} of {len(body['points'])} sweep points failed (results written to "
+                           f"{out_dir}, failures marked): {lines}", summary)
+    return summary
 
 
 def project_root() -> Path:

@@ -72,6 +72,8 @@ SCHEMA = {
                      doc="inertial: base accelerometers and gyros plus joint sensors; camera: base pose tracker plus encoders"),
         "rate_hz": Key("float", 1000.0, unit="Hz", doc="sample rate of the records", minimum=1e-3),
         "seed": Key("int", 1, doc="seed of the single noise draw"),
+        "noise_scale": Key("float", 1.0, doc="multiplies every sigma (and the camera's marker noise): one knob for sweeps",
+                           minimum=0.0),
         "sigma": {name: Key("float", 0.0, unit=SIGNAL_UNITS[name], doc=f"noise standard deviation, {SIGNAL_TEXT[name]}",
                             minimum=0.0) for name in SIGNAL_UNITS},
         "quantum": {name: Key("float", 0.0, unit=SIGNAL_UNITS[name], doc=f"quantization step, {SIGNAL_TEXT[name]}",
@@ -131,7 +133,9 @@ class Experiment:
         self.parameters = PLANAR_PARAMETERS if self.planar else PARAMETERS
         self.rows = PLANAR_ROWS if self.planar else None
         self.rank_rtol = ident["rank_rtol"]
-        self.sensors = config["sensors"]
+        self.sensors = dict(config["sensors"])
+        scale = self.sensors["noise_scale"]
+        self.sensors["sigma"] = {k: v * scale for k, v in self.sensors["sigma"].items()}
         self.prep = config["preprocess"]
         self.camera = None
         if self.sensors["suite"] == "camera":
@@ -139,7 +143,7 @@ class Experiment:
                 raise ConfigError(f"{where} [preprocess] key 'fit': the camera suite needs fitted curves (rates come "
                                   "from differentiating them)")
             c = self.sensors["camera"]
-            self.camera = Camera(self.sensors["rate_hz"], c["marker_sigma"], c["baseline"], c["encoder_step"])
+            self.camera = Camera(self.sensors["rate_hz"], c["marker_sigma"] * scale, c["baseline"], c["encoder_step"])
         self.trials = self._trials(config, where)
         self.names = [t.name for t in self.trials]
         progress = Progress(len(self.trials), f"[{config['_stem']}] simulating trials")
@@ -342,6 +346,23 @@ def run(config: dict, out) -> dict:
         "error_budget": budget,
         "paper": paper,
     }
+
+
+def metrics(summary: dict) -> dict[tuple[str, str], float]:
+    """Headline numbers for sweeps and comparisons: per parameter (panel) and method (line), the
+    Monte Carlo RMS error % when there is one, else the single estimate's |error| %; and the rank."""
+    out = {}
+    mc = summary.get("monte_carlo")
+    for method, block in summary["methods"].items():
+        out[("rank", method)] = float(block["rank"])
+        if mc:
+            for name, stats in mc["methods"][method]["parameters"].items():
+                if stats["rms_error_percent"] is not None:
+                    out[(f"{name}: RMS error % ({mc['draws']} draws)", method)] = stats["rms_error_percent"]
+        else:
+            for name, err in block["error_percent"].items():
+                out[(f"{name}: |error| %", method)] = abs(err)
+    return out
 
 
 def _monte_carlo(exp, trials, draws, first_seed, label):

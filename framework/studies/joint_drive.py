@@ -108,3 +108,14 @@ def run(config: dict, out) -> dict:
         "final_base_rpy_deg": rpy[-1].tolist(),
         "solver": traj.solver,
     }
+
+
+def metrics(summary: dict) -> dict[tuple[str, str], float]:
+    """Headline numbers for sweeps and comparisons."""
+    drift = summary["momentum_drift"]
+    out = {("momentum drift (relative)", "linear"): drift["linear_rel"],
+           ("momentum drift (relative)", "angular"): drift["angular_rel"],
+           ("energy balance error [J]", "|T - T0 - work|"): summary["energy_balance_error_J"]}
+    for axis, value in zip("xyz", summary["final_base_displacement_m"]):
+        out[("final base displacement [m]", axis)] = value
+    return out

@@ -1,0 +1,158 @@
+"""Sweeps: the same table whatever runs the points, failures reported, interrupted runs harmless."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+
+from conftest import ROOT
+from test_cli import ffsr
+
+from framework.config import read_toml
+from framework.errors import ConfigError
+from framework.studies import run_study
+from framework.sweep import SweepFailure, set_dotted
+
+SMALL = f"""study = "identification"
+title = "a small noise sweep"
+
+[sweep]
+[[sweep.axes]]
+key = "sensors.noise_scale"
+values = [0.1, 1.0]
+[[sweep.axes]]
+key = "sensors.seed"
+values = [1, 2]
+
+[robot]
+urdf = "{ROOT}/studies/robots/paper6dof.urdf"
+[robot.payload]
+link = "link6"
+mass = 105.0
+com = [0.72, 0.0, 0.0]
+inertia = [10.22, 13.22, 13.67]
+
+[identify]
+link = "link6"
+
+[[trials]]
+name = "joint 2"
+joint = "joint2"
+[[trials]]
+name = "joint 5"
+joint = "joint5"
+[[trials]]
+name = "joint 5 at 90, joint 2"
+joint = "joint2"
+q0_deg = [0, 0, 0, 0, 90, 0]
+
+[sensors]
+rate_hz = 200.0
+[sensors.sigma]
+v_B = 0.031
+w_B = 0.1
+a_B = 0.031
+
+[monte_carlo]
+draws = 3
+"""
+
+
+@pytest.fixture
+def small(tmp_path):
+    path = tmp_path / "small.toml"
+    path.write_text(SMALL)
+    return path
+
+
+def test_same_table_with_one_or_two_workers_and_on_dask(small, tmp_path):
+    one = run_study(small, tmp_path / "one", quiet=True, workers=1)
+    two = run_study(small, tmp_path / "two", quiet=True, workers=2)
+    table = (tmp_path / "one" / "sweep.csv").read_text()
+    assert table == (tmp_path / "two" / "sweep.csv").read_text()
+    assert len(one["points"]) == 4 and all(p["ok"] for p in one["points"])
+    assert [p["values"] for p in one["points"]] == [p["values"] for p in two["points"]]
+    # the noise level matters and the seed too: the points are really different runs
+    metrics = [p["metrics"]["m: RMS error % (3 draws) / MC"] for p in one["points"]]
+    assert metrics[0] < metrics[2]
+    single = [json.loads((tmp_path / "one" / f"points/00{k}" / "summary.json").read_text())["methods"]["MC"]["estimate"]
+              for k in (1, 2)]
+    assert single[0] != single[1]
+    # every point keeps its own outputs and the config it ran
+    point = read_toml(tmp_path / "one" / "points" / "003" / "config.toml")
+    assert point["sensors"]["noise_scale"] == 1.0 and point["sensors"]["seed"] == 1 and "sweep" not in point
+    for name in ("sweep.png", "sweep.pdf", "sweep.md", "summary.json"):
+        assert (tmp_path / "one" / name).exists()
+
+    distributed = pytest.importorskip("dask.distributed")
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cluster:
+        run_study(small, tmp_path / "dask", quiet=True, scheduler=cluster.scheduler_address)
+    assert (tmp_path / "dask" / "sweep.csv").read_text() == table
+
+
+def test_a_failing_point_is_reported_and_the_others_complete(small, tmp_path):
+    text = SMALL.replace('key = "sensors.seed"\nvalues = [1, 2]', 'key = "identify.link"\nvalues = ["link6", "base"]')
+    path = tmp_path / "fails.toml"
+    path.write_text(text)
+    with pytest.raises(SweepFailure, match=r"2 of 4 sweep points failed .*identify\.link = base.*the base is known"):
+        run_study(path, tmp_path / "out", quiet=True, workers=2)
+    summary = json.loads((tmp_path / "out" / "summary.json").read_text())
+    assert [p["ok"] for p in summary["points"]] == [True, False, True, False]
+    assert "the base is known" in summary["points"][1]["error"]
+    table = (tmp_path / "out" / "sweep.md").read_text()
+    assert table.count("FAILED") == 2
+    assert (tmp_path / "out" / "points" / "001" / "summary.json").exists()
+    # through the command line: results written, non-zero exit, no traceback
+    result = ffsr("run", str(path), "--out", str(tmp_path / "cli"), "--workers", "1")
+    assert result.returncode == 1 and "Traceback" not in result.stderr and "sweep points failed" in result.stderr
+    assert (tmp_path / "cli" / "sweep.csv").exists()
+
+
+def test_bad_sweep_values_are_refused_before_anything_runs(small, tmp_path):
+    path = tmp_path / "bad.toml"
+    path.write_text(SMALL.replace("values = [0.1, 1.0]", 'values = [0.1, "loud"]'))
+    with pytest.raises(ConfigError, match=r"sweep point 3: sensors\.noise_scale = loud.*expected a number"):
+        run_study(path, tmp_path / "out", quiet=True)
+    path.write_text(SMALL.replace('key = "sensors.noise_scale"', 'key = "sensors.volume"'))
+    with pytest.raises(ConfigError, match=r"unknown key 'volume'"):
+        run_study(path, tmp_path / "out", quiet=True)
+    assert not (tmp_path / "out").exists()
+
+
+def test_set_dotted_indexes_lists_of_tables():
+    data = {"trials": [{"name": "a"}, {"name": "b"}], "x": {"y": 1}}
+    set_dotted(data, "trials.1.name", "c", "here")
+    set_dotted(data, "x.z", 2, "here")
+    assert data == {"trials": [{"name": "a"}, {"name": "c"}], "x": {"y": 1, "z": 2}}
+    with pytest.raises(ConfigError, match="not an index"):
+        set_dotted(data, "trials.5.name", "c", "here")
+
+
+def test_interrupted_run_leaves_previous_results_intact(small, tmp_path):
+    out = tmp_path / "results" / "small"
+    out.mkdir(parents=True)
+    (out / "summary.json").write_text('{"previous": true}')
+    slow = small.read_text().replace("draws = 3", "draws = 400")
+    small.write_text(slow)
+    proc = subprocess.Popen([sys.executable, "-m", "framework", "run", str(small), "--out", str(out), "--workers", "1"],
+                            cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True)
+    deadline = time.time() + 120
+    partial = []
+    while time.time() < deadline and not partial:  # wait until it is writing its temporary folder
+        time.sleep(0.2)
+        partial = list(out.parent.glob(".small.*.partial"))
+    time.sleep(1.0)
+    os.killpg(proc.pid, signal.SIGKILL)
+    proc.wait()
+    assert partial, "the run never started writing"
+    assert json.loads((out / "summary.json").read_text()) == {"previous": True}
+    assert sorted(p.name for p in out.iterdir()) == ["summary.json"]
+    # the next run removes the abandoned temporary folder and replaces the results
+    small.write_text(SMALL)
+    run_study(small, out, quiet=True, workers=1)
+    assert not list(out.parent.glob(".small.*.partial"))
+    assert "points" in json.loads((out / "summary.json").read_text())
