@@ -1,7 +1,10 @@
 """The ``ffsr`` command line (also ``python -m framework``).
 
     ffsr list [DIR]                 the studies in DIR (default: studies/), one line each
-    ffsr run STUDY.toml [--out DIR] run one study, writing results/<study>/ (or DIR)
+    ffsr run STUDY.toml [--out DIR] run one study (or sweep), writing results/<study>/ (or DIR)
+    ffsr paper                      the paper's studies, then results/README.md (paper beside ours)
+    ffsr all                        every study in studies/, then results/README.md
+    ffsr compare DIR DIR ...        summaries side by side (Markdown table and a plot)
 
 Bad input (config, robot file, request) is reported in one line naming the
 file and the key, with exit code 2; a failure while running exits with 1.
@@ -12,6 +15,7 @@ from __future__ import annotations
 import argparse
 import os
 import sys
+from pathlib import Path
 
 from .errors import FrameworkError
 
@@ -37,6 +41,23 @@ def _run(args) -> int:
     return 0
 
 
+def _paper(args, everything=False) -> int:
+    from .paper import paper
+    from .studies import default_results_dir, default_studies_dir
+
+    studies = default_studies_dir()
+    results = Path(args.results) if args.results else default_results_dir()
+    paper(studies, results, args.workers, everything=everything)
+    return 0
+
+
+def _compare(args) -> int:
+    from .compare import compare
+
+    print(compare(args.dirs, args.out), end="")
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="ffsr", description="Free-flying space robot studies")
     sub = parser.add_subparsers(dest="command", required=True)
@@ -52,6 +73,16 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--scheduler", default=None, metavar="ADDRESS",
                    help="run the points of a sweep on this Dask distributed scheduler (e.g. tcp://host:8786)")
     p.set_defaults(func=_run)
+    for name, everything, text in (("paper", False, "run the paper's studies (Tables 2-4, Figs. 4-5) and write results/README.md"),
+                                   ("all", True, "run every study in studies/ and write results/README.md")):
+        p = sub.add_parser(name, help=text)
+        p.add_argument("--workers", type=int, default=os.cpu_count() or 1, help="studies run in parallel")
+        p.add_argument("--results", default=None, help="results folder (default: results/)")
+        p.set_defaults(func=lambda a, e=everything: _paper(a, e))
+    p = sub.add_parser("compare", help="put the summaries of several result folders side by side")
+    p.add_argument("dirs", nargs="+", help="result folders (each with a summary.json)")
+    p.add_argument("--out", default=None, help="also write compare.md/.csv/.png/.pdf into this folder")
+    p.set_defaults(func=_compare)
     args = parser.parse_args(argv)
     try:
         return args.func(args)

@@ -105,6 +105,15 @@ def _system_inertia_about_com(robot: Robot, x) -> float:
     return float(np.linalg.eigvalsh(H_b[3:, 3:] + m * D @ D).max())
 
 
+def output_times(t_end: float, dt: float) -> np.ndarray:
+    """Every ``dt`` from 0, ending exactly on ``t_end`` (``k dt`` can round past it: 24 * 0.05 > 1.2)."""
+    t = np.arange(int(np.floor(t_end / dt + 1e-9)) + 1) * dt
+    if t_end - t[-1] > 1e-9 * dt:
+        return np.append(t, t_end)
+    t[-1] = t_end
+    return t
+
+
 def _as_torque(torque, n) -> Callable:
     if torque is None:
         zero = np.zeros(n)
@@ -166,9 +175,7 @@ def simulate(
     if t_end <= 0:
         raise SimulationError(f"{robot.name}: t_end must be positive, got {t_end}")
     if t_eval is None and dt:
-        t_eval = np.arange(int(np.floor(t_end / dt + 1e-9)) + 1) * dt
-        if t_eval[-1] < t_end * (1 - 1e-12):
-            t_eval = np.append(t_eval, t_end)
+        t_eval = output_times(t_end, dt)
     t_eval = None if t_eval is None else np.asarray(t_eval, dtype=float)
     options = dict(method=method, rtol=rtol, atol=atol, max_step=max_step)
 

@@ -131,9 +131,9 @@ def run_point(config: dict) -> dict:
         shutil.rmtree(folder, ignore_errors=True)
 
 
-def execute(configs: list[dict], workers: int, scheduler: str | None, label: str) -> list[dict]:
+def execute(configs: list[dict], workers: int, scheduler: str | None, label: str, quiet: bool = False) -> list[dict]:
     """Run every config; results in input order."""
-    progress = Progress(len(configs), f"[{label}] sweep points")
+    progress = Progress(len(configs), f"[{label}] sweep points", quiet=quiet)
     results: list[dict | None] = [None] * len(configs)
     if scheduler:
         try:
@@ -184,7 +184,7 @@ def run_sweep(path: Path, data: dict, schema: dict, module, out, workers: int, s
     if not quiet:
         say(f"[{path.stem}] sweep of {len(pairs)} points over {', '.join(a['key'] for a in sweep['axes'])} "
             f"({'Dask at ' + scheduler if scheduler else f'{workers} local worker(s)'})")
-    results = execute([c for _, c in pairs], workers, scheduler, path.stem)
+    results = execute([c for _, c in pairs], workers, scheduler, path.stem, quiet)
     metric_names: list[tuple[str, str]] = []
     rows = []
     for k, ((values, _), result) in enumerate(zip(pairs, results)):

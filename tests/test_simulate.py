@@ -95,3 +95,10 @@ def test_bad_simulation_requests(paper_loaded, moving_start):
         fw.simulate(paper_loaded, moving_start, 0.0)
     with pytest.raises(SimulationError, match="torque needs 6 values"):
         fw.simulate(paper_loaded, moving_start, 1.0, torque=np.ones(5))
+
+
+def test_output_times_end_exactly_on_t_end():
+    from framework.simulate import output_times
+
+    assert output_times(1.2, 0.05)[-1] == 1.2 and len(output_times(1.2, 0.05)) == 25
+    assert np.allclose(output_times(1.0, 0.3), [0, 0.3, 0.6, 0.9, 1.0])

@@ -24,6 +24,8 @@ from ..progress import say
 
 KINDS = {
     "joint_drive": "framework.studies.joint_drive",
+    "fig5": "framework.studies.fig5",
+    "fig4": "framework.studies.fig4",
     "identification": "framework.studies.identification",
 }
 

@@ -1,0 +1,164 @@
+"""Resolved acceleration control (RAC) of a free-floating robot with the generalized Jacobian.
+
+Under zero momentum the hand twist is ``x_dot = J* q_dot`` (Umetani and
+Yoshida's generalized Jacobian), so the hand acceleration is
+``x_ddot = J* q_ddot + J*_dot q_dot``. The controller, evaluated at the
+measured state, computes
+
+    a_ref  = a_d - Kd (x_dot - x_dot_d) - Kp e     reference hand acceleration
+    q_ddot = J*^+ (a_ref - J*_dot q_dot)            desired joint accelerations
+    tau    = H* q_ddot + c*                         joint torques (H* q_ddot + c* = tau)
+
+with ``e = [p - p_d; phi]``: ``phi`` is the rotation vector of ``R R_d^T``,
+the rotation from the desired to the actual hand attitude, in Σ_I (taken from
+the rotation matrices, not from differences of Euler angles). All in Σ_I,
+twists ``[v; omega]``.
+
+The controller owns its robot *model*: ``J*``, ``J*_dot q_dot``, ``H*`` and
+``c*`` come from it (one compiled call, :meth:`Robot.control_terms`), while the
+hand pose and twist come from the measured state by kinematics alone, which no
+inertial parameter enters. It never sees the plant. With
+``jacobian="fixed_base"`` it is the conventional RAC that ignores the base
+motion: ``J`` and ``J_dot q_dot`` of the arm with its base held, same torque
+law with the model's ``H*`` and ``c*``.
+
+``J^+`` is the inverse through the singular value decomposition; when the
+smallest singular value falls below a threshold it becomes damped least
+squares (:class:`DampedLeastSquares`), and every command reports the smallest
+singular value and the damping used.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import NamedTuple
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from framework.errors import ControlError
+from framework.model import Robot
+
+from .gains import Gains
+
+JACOBIANS = ("generalized", "fixed_base")
+
+
+def rotation_vector(R: np.ndarray) -> np.ndarray:
+    """Rotation vector (axis times angle, angle in [0, pi]) of a rotation matrix: the matrix logarithm."""
+    c = 0.5 * (R[0, 0] + R[1, 1] + R[2, 2] - 1.0)
+    if c < 0.0:  # beyond 90 deg the antisymmetric part loses the axis' accuracy
+        return Rotation.from_matrix(R).as_rotvec()
+    w = 0.5 * np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])  # sin(angle) axis
+    s = np.sqrt(w @ w)
+    return w if s < 1e-12 else (np.arctan2(s, c) / s) * w
+
+
+@dataclass(frozen=True)
+class DampedLeastSquares:
+    """Inverse of the Jacobian, damped near a singularity.
+
+    With singular values ``sigma_i`` of ``J``, the solution of ``J q_ddot = r`` is
+    ``V diag(sigma / (sigma^2 + lambda^2)) U^T r``, that is
+    ``J^T (J J^T + lambda^2 I)^-1 r``. Away from singularities
+    (``sigma_min >= threshold``) ``lambda = 0``, the exact inverse (minimum-norm
+    for a redundant arm); below, the smooth ramp
+    ``lambda^2 = (1 - (sigma_min / threshold)^2) max_damping^2``.
+    With ``threshold = 0`` damping is off, and a Jacobian with
+    ``sigma_min <= rcond sigma_max`` is refused instead of inverted.
+    """
+
+    threshold: float = 0.1
+    max_damping: float = 0.05
+    rcond: float = 1e-10
+
+    def __post_init__(self):
+        if self.threshold < 0 or self.max_damping < 0 or (self.threshold > 0 and self.max_damping == 0):
+            raise ValueError(f"damped least squares needs threshold >= 0 and, with a threshold, max_damping > 0; "
+                             f"got threshold {self.threshold}, max_damping {self.max_damping}")
+
+    def damping(self, sigma_min: float) -> float:
+        """``lambda`` for the smallest singular value ``sigma_min`` (0 above the threshold)."""
+        if sigma_min >= self.threshold:
+            return 0.0
+        return self.max_damping * np.sqrt(1.0 - (sigma_min / self.threshold) ** 2)
+
+    def solve(self, J: np.ndarray, r: np.ndarray) -> tuple[np.ndarray, float, float]:
+        """``(q_ddot, sigma_min, lambda)`` for ``J q_ddot = r``; ControlError if singular and undamped."""
+        U, s, Vt = np.linalg.svd(J, full_matrices=False)
+        sigma_min = s[-1]
+        lam = self.damping(sigma_min)
+        if lam == 0.0 and sigma_min <= self.rcond * s[0]:
+            raise ControlError(f"the Jacobian is singular (smallest singular value {sigma_min:.3g}) and damping is "
+                               "off; set a singularity threshold > 0 to use damped least squares")
+        return Vt.T @ (s / (s * s + lam * lam) * (U.T @ r)), sigma_min, lam
+
+
+class Command(NamedTuple):
+    """One evaluation of the controller.
+
+    ``tau`` (n,) the joint torques sent; ``error`` (6,) ``[p - p_d; phi]``;
+    ``sigma_min`` the smallest singular value of the Jacobian inverted;
+    ``damping`` the ``lambda`` of damped least squares (0: exact inverse);
+    ``saturated`` whether a torque limit clipped the command.
+    """
+
+    tau: np.ndarray
+    error: np.ndarray
+    sigma_min: float
+    damping: float
+    saturated: bool
+
+
+class ResolvedAccelerationController:
+    """RAC of a free-floating robot along a desired hand path (see the module docstring).
+
+    Parameters
+    ----------
+    model : Robot
+        The controller's own model of the robot (nominal, identified or true).
+    path : callable ``t -> HandTarget``
+        Desired hand pose, twist and acceleration in Σ_I (:mod:`controllers.paths`).
+    gains : Gains
+        ``Kp``, ``Kd`` on the hand error (:mod:`controllers.gains`).
+    jacobian : {"generalized", "fixed_base"}
+        ``J*`` of the free-floating robot, or the conventional fixed-base ``J``.
+    inverse : DampedLeastSquares
+        How the Jacobian is inverted near singularities.
+    torque_limit : array (n,) or float, optional
+        Symmetric joint torque limits; commands beyond are clipped.
+    """
+
+    def __init__(self, model: Robot, path, gains: Gains, jacobian: str = "generalized",
+                 inverse: DampedLeastSquares = DampedLeastSquares(), torque_limit=None):
+        if jacobian not in JACOBIANS:
+            raise ValueError(f"jacobian must be one of {', '.join(JACOBIANS)}, got {jacobian!r}")
+        if model.n < 6:
+            raise ValueError(f"{model.name}: resolved acceleration control of the 6-D hand pose needs at least 6 "
+                             f"joints, the robot has {model.n}")
+        self.model, self.path, self.gains, self.jacobian, self.inverse = model, path, gains, jacobian, inverse
+        self.torque_limit = None if torque_limit is None else np.broadcast_to(np.asarray(torque_limit, float),
+                                                                              (model.n,))
+        self.jacobian_terms = ("J_star", "J_star_dot_qd") if jacobian == "generalized" else ("J", "J_dot_qd")
+
+    def evaluate(self, t: float, x) -> Command:
+        """The command for measured state ``x`` at time ``t``, with what went into it."""
+        c = self.model.control_terms(x)
+        target = self.path(t)
+        error = np.concatenate([c["p"] - target.p, rotation_vector(c["R"] @ target.R.T)])
+        a_ref = target.accel - self.gains.Kd @ (c["twist"] - target.twist) - self.gains.Kp @ error
+        J, drift = c[self.jacobian_terms[0]], c[self.jacobian_terms[1]]
+        try:
+            qdd, sigma_min, lam = self.inverse.solve(J, a_ref - drift)
+        except ControlError as exc:
+            raise ControlError(f"RAC ({self.jacobian} Jacobian) at t = {t:.6g} s: {exc}") from None
+        tau = c["H_star"] @ qdd + c["c_star"]
+        saturated = False
+        if self.torque_limit is not None:
+            clipped = np.clip(tau, -self.torque_limit, self.torque_limit)
+            saturated, tau = bool(np.any(clipped != tau)), clipped
+        return Command(tau, error, float(sigma_min), float(lam), saturated)
+
+    def __call__(self, t: float, x) -> np.ndarray:
+        """Joint torques for measured state ``x`` at time ``t`` (the ``torque`` callable of :func:`simulate`)."""
+        return self.evaluate(t, x).tau

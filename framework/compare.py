@@ -1,0 +1,94 @@
+"""``ffsr compare``: the headline numbers of several result folders side by side.
+
+Each study kind names its headline numbers (``metrics(summary)`` in its module:
+per controller the tracking errors, per method and parameter the
+identification errors, ...). Compare tabulates them, one column per result
+folder (one per point for a sweep), and plots them as grouped bars.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from .errors import ConfigError
+from .output import Output, Table
+
+
+def _load(folder: Path) -> dict:
+    path = folder / "summary.json"
+    if not path.is_file():
+        raise ConfigError(f"{folder}: no summary.json (not a result folder of `ffsr run`)")
+    try:
+        return json.loads(path.read_text())
+    except json.JSONDecodeError as exc:
+        raise ConfigError(f"{path}: not valid JSON ({exc})") from None
+
+
+def _columns(folders: list[Path]) -> list[tuple[str, dict]]:
+    """(label, {(panel, line): value}) per run; a sweep contributes one column per point."""
+    from .studies import KINDS, kind_module
+
+    names = [f.name for f in folders]
+    labels = [f"{f.parent.name}/{f.name}" if names.count(f.name) > 1 else f.name for f in folders]
+    columns = []
+    for folder, label in zip(folders, labels):
+        summary = _load(folder)
+        kind = summary.get("kind")
+        if kind not in KINDS:
+            raise ConfigError(f"{folder}/summary.json: unknown study kind {kind!r}")
+        module = kind_module(kind)
+        if not hasattr(module, "metrics"):
+            raise ConfigError(f"{folder}: study kind {kind!r} has no headline metrics to compare")
+        if "points" in summary:  # a sweep: its points' metrics are stored flat as "panel / line"
+            for point in summary["points"]:
+                values = {tuple(k.split(" / ", 1)): v for k, v in point["metrics"].items()}
+                point_label = ", ".join(f"{k.split('.')[-1]}={v}" for k, v in point["values"].items())
+                columns.append((f"{label} [{point_label}]", values))
+        else:
+            columns.append((label, module.metrics(summary)))
+    return columns
+
+
+def compare(dirs: list[str], out: str | None = None) -> str:
+    """The Markdown comparison of the result folders ``dirs``; with ``out``, also files and a plot."""
+    folders = [Path(d) for d in dirs]
+    columns = _columns(folders)
+    keys: list[tuple[str, str]] = []
+    for _, values in columns:
+        keys += [k for k in values if k not in keys]
+    table = Table(["metric", *[label for label, _ in columns]], title="Comparison of " + ", ".join(dirs))
+    for key in keys:
+        table.add(f"{key[0]} / {key[1]}", *[values.get(key, float("nan")) for _, values in columns])
+    if out is not None:
+        with Output(out) as o:
+            o.table(table, "compare")
+            _plot(columns, keys, o)
+    return table.markdown()
+
+
+def _plot(columns, keys, out) -> None:
+    import matplotlib.pyplot as plt
+
+    panels = list(dict.fromkeys(p for p, _ in keys))
+    cols = min(3, len(panels))
+    rows = int(np.ceil(len(panels) / cols))
+    fig, axes = plt.subplots(rows, cols, figsize=(4.8 * cols, 3.4 * rows), squeeze=False)
+    width = 0.8 / len(columns)
+    for ax, panel in zip(axes.flat, panels):
+        lines = [l for p, l in keys if p == panel]
+        for j, (label, values) in enumerate(columns):
+            ys = [values.get((panel, l), np.nan) for l in lines]
+            ax.bar(np.arange(len(lines)) + (j - (len(columns) - 1) / 2) * width, ys, width, label=label)
+        ax.set_xticks(range(len(lines)), lines, rotation=20, fontsize=8)
+        finite = [v for _, values in columns for l in lines if np.isfinite(v := values.get((panel, l), np.nan))]
+        if finite and min(finite) > 0 and max(finite) > 30 * min(finite):
+            ax.set_yscale("log")
+        ax.set_title(panel, fontsize=9)
+        ax.legend(fontsize=7)
+    for ax in list(axes.flat)[len(panels):]:
+        ax.axis("off")
+    fig.tight_layout()
+    out.figure(fig, "compare")

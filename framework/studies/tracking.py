@@ -1,0 +1,341 @@
+"""What the control studies ``fig5`` and ``fig4`` share: config, models, controllers, closed-loop runs.
+
+The plant is the robot file with its grasped object (``[robot.payload]``, the
+true parameters). Each controller owns one model of it:
+
+* ``nominal``: the robot file as it is (link 6 alone, "before identification");
+* ``identified``: the payload link replaced by an identification estimate,
+  read from an identification study's ``summary.json`` (``[identified] source``
+  and ``method``: ``summary["methods"][method]["estimate"]`` with ``mass``,
+  ``com`` and ``inertia``) or given in the config (``mass``, ``com``,
+  ``inertia``); a missing source file is an error, never a silent fallback;
+* ``true``: the plant's own parameters.
+
+A controller is resolved acceleration control with the generalized Jacobian
+J*, or the conventional fixed-base Jacobian (base motion ignored; same torque
+law ``tau = H* q_ddot + c*`` of its model: with the true model the comparison
+isolates the Jacobian).
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from controllers.closed_loop import ClosedLoopRun, loop_gain, simulate_closed_loop
+from controllers.gains import Gains, from_matrices, lqr, pole_placement
+from controllers.paths import StraightLinePath
+from controllers.rac import JACOBIANS, DampedLeastSquares, ResolvedAccelerationController
+
+from ..config import Key
+from ..errors import ConfigError, ModelError
+from ..model import Robot
+from ..progress import say
+from .common import ROBOT, SOLVER, angles_rad, inertia_matrix, robot_from_config
+
+MODELS = ("true", "nominal", "identified")
+
+CONTROLLER = {
+    "name": Key("str", doc="label in figures, tables and summary.json"),
+    "model": Key("str", doc="the controller's robot model", choices=MODELS),
+    "jacobian": Key("str", "generalized", doc="generalized (J*, free-floating) or fixed_base (base motion ignored)",
+                    choices=JACOBIANS),
+}
+
+STANDARD = {
+    "true": {"name": "true", "model": "true", "jacobian": "generalized"},
+    "nominal": {"name": "nominal", "model": "nominal", "jacobian": "generalized"},
+    "identified": {"name": "identified", "model": "identified", "jacobian": "generalized"},
+    "fixed_base": {"name": "fixed_base", "model": "true", "jacobian": "fixed_base"},
+}
+
+
+def controllers_key(names: list[str]) -> Key:
+    """The ``[[controllers]]`` list, defaulting to the named ones of :data:`STANDARD`."""
+    default = [dict(STANDARD[n]) for n in names]
+    return Key("tables", default, item=CONTROLLER, doc="controllers to compare (name, model, jacobian)")
+
+
+SCHEMA = {
+    "robot": ROBOT,
+    "identified": {
+        "source": Key("str", None, doc="summary.json of an identification study, relative to the config file"),
+        "method": Key("str", "MC", doc="which estimate of that summary (its methods.<method>.estimate)"),
+        "mass": Key("float", None, unit="kg", doc="or the estimate itself: payload body mass"),
+        "com": Key("floats", None, length=3, unit="m", doc="estimate: mass centre from the link frame origin"),
+        "inertia": Key("floats", None, unit="kg m^2", doc="estimate: about the mass centre, 3, 6 or 9 numbers"),
+        "physical": Key("str", "require", choices=("require", "project"),
+                        doc="a non-physical inertia estimate: refuse it, or project it onto the nearest physical one "
+                            "(reported)"),
+    },
+    "initial": {"q_deg": Key("floats", doc="start pose (at rest, zero momentum)", unit="deg")},
+    "path": {
+        "displacement": Key("floats", length=3, unit="m", doc="hand displacement in Σ_I"),
+        "rotation_deg": Key("floats", [0.0, 0.0, 0.0], length=3, unit="deg",
+                            doc="hand rotation (rotation vector in Σ_I); zero keeps the orientation"),
+        "duration": Key("float", unit="s", doc="T of s(t) = t/T - sin(2 pi t/T)/(2 pi); then the pose is held",
+                        minimum=1e-6),
+    },
+    "gains": {
+        "design": Key("str", "poles", doc="poles (bandwidth, damping), lqr (Q, R) or matrices (Kp, Kd)",
+                      choices=("poles", "lqr", "matrices")),
+        "bandwidth": Key("float", None, unit="rad/s", doc="natural frequency of every error axis (poles)"),
+        "damping": Key("float", None, doc="damping ratio of every error axis (poles)"),
+        "Q": Key("floats", None, doc="LQR state weight on [e; e_dot]: 1, 12 or 144 numbers"),
+        "R": Key("floats", None, doc="LQR weight on the acceleration: 1, 6 or 36 numbers"),
+        "Kp": Key("floats", None, unit="1/s^2", doc="1, 6 or 36 numbers (matrices)"),
+        "Kd": Key("floats", None, unit="1/s", doc="1, 6 or 36 numbers (matrices)"),
+    },
+    "singularity": {
+        "threshold": Key("float", 0.1, doc="sigma_min(J) below which damped least squares is used (0: off)",
+                         minimum=0.0),
+        "max_damping": Key("float", 0.05, doc="lambda at sigma_min = 0 (ramp lambda^2 = (1-(s/s_th)^2) lambda_max^2)",
+                           minimum=0.0),
+    },
+    "control": {
+        "rate_hz": Key("float", 0.0, unit="Hz", doc="0: evaluated at every solver step (continuous); "
+                       "else sampled at this rate with zero-order hold", minimum=0.0),
+        "torque_limit": Key("floats", None, unit="N m", doc="symmetric joint torque limits, 1 or n numbers "
+                            "(clipped and reported); none: unlimited", minimum=1e-12),
+    },
+    "simulation": {"t_end": Key("float", 6.0, unit="s", doc="simulated time", minimum=1e-6), **SOLVER},
+}
+
+_GAIN_KEYS = {"poles": ("bandwidth", "damping"), "lqr": ("Q", "R"), "matrices": ("Kp", "Kd")}
+
+
+@dataclass
+class Setup:
+    """Everything a control study runs: plant, models, start state, path and controller settings."""
+
+    plant: Robot
+    models: dict[str, Robot]
+    link: str
+    x0: np.ndarray
+    path: StraightLinePath
+    gains: Gains
+    inverse: DampedLeastSquares
+    torque_limit: np.ndarray | None
+    identified: dict | None
+    specs: list[dict]
+
+    def controller(self, spec: dict) -> ResolvedAccelerationController:
+        return ResolvedAccelerationController(self.models[spec["model"]], self.path, self.gains, spec["jacobian"],
+                                              self.inverse, self.torque_limit)
+
+
+def gains_from_config(cfg: dict, where: str) -> Gains:
+    """The feedback gains of ``[gains]``; keys of another design are refused."""
+    design = cfg["design"]
+    for other, keys in _GAIN_KEYS.items():
+        for key in keys:
+            if other != design and cfg[key] is not None:
+                raise ConfigError(f"{where} [gains] key '{key}': only used with design = '{other}' "
+                                  f"(design is '{design}')")
+    for key in _GAIN_KEYS[design]:
+        if cfg[key] is None:
+            raise ConfigError(f"{where} [gains] key '{key}': missing (needed by design = '{design}')")
+    try:
+        if design == "poles":
+            return pole_placement(cfg["bandwidth"], cfg["damping"])
+        if design == "lqr":
+            return lqr(cfg["Q"], cfg["R"])
+        return from_matrices(cfg["Kp"], cfg["Kd"])
+    except (ValueError, np.linalg.LinAlgError) as exc:
+        raise ConfigError(f"{where} [gains]: {exc}") from None
+
+
+def identified_estimate(cfg: dict, where: str, base: Path) -> dict:
+    """The payload estimate of ``[identified]``: ``mass``, ``com``, ``inertia`` (3x3) and where it came from."""
+    direct = [k for k in ("mass", "com", "inertia") if cfg[k] is not None]
+    if cfg["source"] is not None and direct:
+        raise ConfigError(f"{where} [identified]: give either 'source' or the estimate ({', '.join(direct)}), not both")
+    if direct:
+        missing = [k for k in ("mass", "com", "inertia") if cfg[k] is None]
+        if missing:
+            raise ConfigError(f"{where} [identified] key '{missing[0]}': missing "
+                              "(the estimate needs mass, com, inertia)")
+        return {"mass": cfg["mass"], "com": np.array(cfg["com"]),
+                "inertia": inertia_matrix(cfg["inertia"], f"{where} [identified]"), "source": "config"}
+    if cfg["source"] is None:
+        raise ConfigError(f"{where} [identified]: a controller uses the identified model; give 'source' "
+                          "(an identification summary.json) or the estimate (mass, com, inertia)")
+    path = (base / cfg["source"]).resolve()
+    label = f"{where} [identified] key 'source'"
+    if not path.is_file():
+        raise ConfigError(f"{label}: {path} not found; run the identification study first "
+                          f"(ffsr run studies/{path.parent.name}.toml), or give the estimate as mass, com, inertia")
+    try:
+        methods = json.loads(path.read_text()).get("methods", {})
+    except (OSError, json.JSONDecodeError, AttributeError) as exc:
+        raise ConfigError(f"{label}: {path} is not a readable summary.json: {exc}") from None
+    method = cfg["method"]
+    try:
+        estimate = methods[method]["estimate"]
+        mass, com = float(estimate["mass"]), np.asarray(estimate["com"], float).reshape(3)
+        inertia = np.asarray(estimate["inertia"], float).reshape(3, 3)
+    except (KeyError, TypeError, ValueError):
+        raise ConfigError(f"{label}: {path} has no methods.{method}.estimate with mass, com (3) and inertia (3x3) "
+                          f"(methods there: {', '.join(methods) or 'none'}; key 'method' picks one)") from None
+    if not (np.isfinite(mass) and np.all(np.isfinite(com)) and np.all(np.isfinite(inertia))):
+        raise ConfigError(f"{label}: {path}: the {method} estimate is not finite (mass {mass}, com {com.tolist()})")
+    return {"mass": mass, "com": com, "inertia": inertia, "source": str(path), "method": method}
+
+
+def physical_inertia(inertia: np.ndarray) -> np.ndarray:
+    """The nearest physically consistent inertia, by the body's second moment of mass.
+
+    A rigid body's inertia about its mass centre is ``I = tr(S) 1 - S`` with
+    ``S = tr(I)/2 1 - I`` the second moment of its mass distribution, which is
+    positive semi-definite exactly when ``I`` is positive definite and obeys
+    the triangle inequality. The projection clips the eigenvalues of ``S`` at a
+    small positive floor (1e-6 of the largest) and maps back; a physical
+    inertia is returned unchanged.
+    """
+    I = 0.5 * (inertia + inertia.T)
+    values, vectors = np.linalg.eigh(0.5 * np.trace(I) * np.eye(3) - I)
+    if values.max() <= 0:
+        raise ValueError(f"inertia {np.round(I, 4).tolist()} has no physical neighbour (trace {np.trace(I):.4g} <= 0)")
+    floor = 1e-6 * values.max()
+    if values.min() >= floor:
+        return I
+    S = vectors @ np.diag(np.maximum(values, floor)) @ vectors.T
+    return np.trace(S) * np.eye(3) - S
+
+
+def identified_model(robot: Robot, link: str, estimate: dict, physical: str, where: str) -> Robot:
+    """The robot with ``link`` replaced by the estimate; a non-physical inertia is refused or projected
+    (then ``estimate`` records ``inertia_projected``)."""
+    label = f"{where} [identified] ({estimate['source']})"
+    inertia = estimate["inertia"]
+    if physical == "project":
+        try:
+            projected = physical_inertia(inertia)
+        except ValueError as exc:
+            raise ConfigError(f"{label}: {exc}") from None
+        if not np.allclose(projected, inertia, rtol=0, atol=1e-12):
+            estimate["inertia_projected"] = inertia = projected
+            say(f"  identified: the inertia estimate is not physical; using its nearest physical neighbour "
+                f"(principal moments {np.round(np.linalg.eigvalsh(projected), 3).tolist()} kg m^2)")
+    try:
+        return robot.with_payload(link, estimate["mass"], estimate["com"], inertia)
+    except ModelError as exc:
+        hint = " (physical = 'project' uses the nearest physical inertia instead)" if physical == "require" else ""
+        raise ConfigError(f"{label}: not a physical payload, so no controller model: {exc}{hint}") from None
+
+
+def setup(config: dict) -> Setup:
+    """Check the config's content beyond its types and build the plant, models, path and controller settings."""
+    where = config["_source"]
+    robot, plant = robot_from_config(config["robot"], where)
+    if plant is None:
+        raise ConfigError(f"{where} [robot.payload]: the control studies need the grasped object (link, mass, com, "
+                          "inertia): the plant is the robot carrying it")
+    link = config["robot"]["payload"]["link"]
+    specs = config["controllers"]
+    names = [s["name"] for s in specs]
+    if not specs or len(set(names)) != len(names):
+        raise ConfigError(f"{where} key 'controllers': need at least one, with distinct names (got {names})")
+    models = {"true": plant, "nominal": robot}
+    identified = None
+    if any(s["model"] == "identified" for s in specs):
+        identified = identified_estimate(config["identified"], where, Path(where).parent)
+        models["identified"] = identified_model(robot, link, identified, config["identified"]["physical"], where)
+    q0 = angles_rad(config["initial"]["q_deg"], plant, f"{where} [initial] key 'q_deg'")
+    x0 = plant.rest_state(q0)  # at rest: zero momentum, system mass centre at Σ_I's origin
+    p0, R0 = plant.hand_pose(x0)
+    pc = config["path"]
+    path = StraightLinePath(p0, R0, np.array(pc["displacement"]), np.radians(pc["rotation_deg"]), pc["duration"])
+    sc = config["singularity"]
+    try:
+        inverse = DampedLeastSquares(sc["threshold"], sc["max_damping"])
+    except ValueError as exc:
+        raise ConfigError(f"{where} [singularity]: {exc}") from None
+    limit = config["control"]["torque_limit"]
+    if limit is not None and len(limit) not in (1, plant.n):
+        raise ConfigError(f"{where} [control] key 'torque_limit': 1 or {plant.n} numbers, got {len(limit)}")
+    return Setup(plant, models, link, x0, path, gains_from_config(config["gains"], where), inverse,
+                 None if limit is None else np.array(limit), identified, specs)
+
+
+def run_controllers(config: dict, s: Setup) -> dict[str, ClosedLoopRun]:
+    """Every configured controller in closed loop with the plant, from the start state."""
+    sim = config["simulation"]
+    runs = {}
+    for spec in s.specs:
+        runs[spec["name"]] = run = simulate_closed_loop(
+            s.plant, s.controller(spec), s.x0, sim["t_end"], config["control"]["rate_hz"] or None,
+            method=sim["method"], rtol=sim["rtol"], atol=sim["atol"], dt=sim["dt"])
+        m = run.metrics
+        say(f"  {spec['name']:>12}: peak {m['max_position_error_m']:.3g} m, {m['max_orientation_error_rad']:.3g} rad;"
+            f" sigma_min {m['min_singular_value']:.3g}")
+        if m["damped_fraction"] > 0:
+            say(f"  {spec['name']:>12}: damped least squares active for {100 * m['damped_fraction']:.1f} % of the run")
+    return runs
+
+
+def payload_parameters(model: Robot, link: str) -> dict:
+    inertial = model.inertial(link)
+    return {"mass": inertial.mass, "com": inertial.com.tolist(), "inertia": inertial.inertia.tolist()}
+
+
+def poles_json(poles) -> list[list[float]]:
+    """Complex poles as ``[real, imag]`` pairs (JSON has no complex numbers)."""
+    return [[float(p.real), float(p.imag)] for p in poles]
+
+
+def summarise(config: dict, s: Setup, runs: dict[str, ClosedLoopRun]) -> dict:
+    """The summary both studies write: setup, gains and poles, and per controller its errors and model."""
+    controllers, notes = {}, []
+    for spec in s.specs:
+        run = runs[spec["name"]]
+        m = dict(run.metrics)
+        poles = s.gains.poles(loop_gain(s.plant, run.controller, s.x0))
+        controllers[spec["name"]] = {
+            "model": spec["model"],
+            "jacobian": spec["jacobian"],
+            **m,
+            "payload": payload_parameters(run.controller.model, s.link),
+            "linearised_poles_at_start": poles_json(poles),
+            "slowest_pole_real": float(poles.real.max()),
+        }
+        if m["damped_fraction"] > 0:
+            notes.append(f"{spec['name']}: damped least squares active for {100 * m['damped_fraction']:.1f} % of the "
+                         f"samples (sigma_min down to {m['min_singular_value']:.3g}, threshold "
+                         f"{s.inverse.threshold:g}, lambda up to {m['max_damping']:.3g})")
+        if spec["model"] == "identified" and "inertia_projected" in s.identified:
+            notes.append(f"{spec['name']}: the identified inertia is not physical; the model uses its nearest "
+                         "physical projection (identified.inertia_projected)")
+        if m["saturated_fraction"] > 0:
+            notes.append(f"{spec['name']}: torque limits clipped the command in "
+                         f"{100 * m['saturated_fraction']:.1f} % of the samples")
+    rate = config["control"]["rate_hz"]
+    identified = None if s.identified is None else {
+        k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in s.identified.items()}
+    return {
+        "robot": s.plant.name,
+        "payload_link": s.link,
+        "start_pose_deg": config["initial"]["q_deg"],
+        "start_hand_position_m": s.path.p0.tolist(),
+        "gains": {"design": s.gains.design, "Kp": s.gains.Kp.tolist(), "Kd": s.gains.Kd.tolist(),
+                  "designed_poles": poles_json(s.gains.poles())},
+        "control": "continuous (every solver step)" if not rate else f"zero-order hold at {rate:g} Hz",
+        "singularity": {"threshold": s.inverse.threshold, "max_damping": s.inverse.max_damping},
+        "identified": identified,
+        "error_definition": "e1..e3 = p - p_d in Σ_I (m); e4..e6 = roll, pitch, yaw of R R_d^T (rad); orientation "
+                            "error = rotation angle of R R_d^T; RMS over the output samples",
+        "controllers": controllers,
+        "notes": notes,
+    }
+
+
+def metrics(summary: dict) -> dict[tuple[str, str], float]:
+    """Headline numbers for sweeps and comparisons: per error measure (panel), each controller (line)."""
+    measures = (("max_position_error_m", "peak position error [m]"), ("rms_position_error_m", "RMS position error [m]"),
+                ("max_orientation_error_rad", "peak orientation error [rad]"),
+                ("rms_orientation_error_rad", "RMS orientation error [rad]"),
+                ("min_singular_value", "smallest singular value of the Jacobian"))
+    return {(label, name): c[key] for key, label in measures for name, c in summary["controllers"].items()}

@@ -1,0 +1,64 @@
+"""Reports: the README's config reference, `ffsr compare`, and the ordering and report of `ffsr paper`."""
+
+import pytest
+
+from conftest import ROOT
+from test_cli import ffsr
+
+from framework.docs import END, START, config_reference
+from framework.errors import ConfigError
+from framework.paper import study_levels, write_report
+from framework.studies import run_study
+
+
+def test_readme_config_reference_is_current():
+    text = (ROOT / "README.md").read_text()
+    block = text.split(START, 1)[1].split(END, 1)[0].strip()
+    assert block == config_reference().strip(), "run: python -m framework.docs --write"
+
+
+def test_readme_starts_with_the_two_commands():
+    head = (ROOT / "README.md").read_text().split("\n## ", 1)[0]
+    assert "make reproduce" in head and "make test" in head
+
+
+def test_study_levels_follow_needs(tmp_path):
+    for name, needs in (("a", []), ("b", ["a"]), ("c", ["b", "a"]), ("d", [])):
+        (tmp_path / f"{name}.toml").write_text(f'study = "joint_drive"\nneeds = {needs!r}\n'.replace("'", '"'))
+    levels = study_levels(sorted(tmp_path.glob("*.toml")))
+    assert [[p.stem for p in level] for level in levels] == [["a", "d"], ["b"], ["c"]]
+    (tmp_path / "a.toml").write_text('study = "joint_drive"\nneeds = ["c"]\n')
+    with pytest.raises(ConfigError, match="cycle"):
+        study_levels(sorted(tmp_path.glob("*.toml")))
+    with pytest.raises(ConfigError, match=r"key 'needs': \['zz'\]"):
+        (tmp_path / "e.toml").write_text('study = "joint_drive"\nneeds = ["zz"]\n')
+        study_levels([tmp_path / "e.toml"])
+
+
+def test_paper_configs_declare_what_they_read():
+    levels = study_levels([ROOT / "studies" / f"{s}.toml" for s in ("table2", "table3", "table4", "fig5", "fig4")])
+    first = {p.stem for p in levels[0]}
+    assert {"table2", "table3", "table4"} <= first and "fig5" not in first
+
+
+def test_report_puts_the_paper_beside_ours(tmp_path):
+    text = (ROOT / "studies" / "table2.toml").read_text().replace('"robots/', f'"{ROOT}/studies/robots/').replace(
+        '"reference/', f'"{ROOT}/studies/reference/')
+    path = tmp_path / "table2.toml"
+    path.write_text(text)
+    summary = run_study(path, tmp_path / "table2", quiet=True)
+    report = write_report(tmp_path, {"table2": summary}, 1.0, {"table3": "it broke"}).read_text()
+    assert "## Table 2" in report and "rank MC / EM" in report
+    assert "-1.9e+09" in report  # the paper's printed number, beside ours
+    assert "Our ranks are 5, 9, 9, 9, 10, 10" in report
+    assert "## table3: FAILED" in report and "it broke" in report
+
+
+def test_compare_two_runs(tmp_path):
+    out = tmp_path / "cmp"
+    result = ffsr("compare", "results/table3", "results/table4", "--out", str(out))
+    assert result.returncode == 0, result.stderr
+    assert "| m: RMS error % (200 draws) / MC |" in result.stdout
+    assert (out / "compare.png").exists() and (out / "compare.csv").exists()
+    bad = ffsr("compare", "results/table3", str(tmp_path / "nothing"))
+    assert bad.returncode == 2 and "no summary.json" in bad.stderr and "Traceback" not in bad.stderr
