@@ -19,7 +19,7 @@ $(VENV)/.installed-test: pyproject.toml | $(BIN)/python
 	touch $@ $(VENV)/.installed
 
 reproduce: $(VENV)/.installed
-	$(BIN)/ffsr paper
+	$(BIN)/ffsr all
 
 test: $(VENV)/.installed-test
 	$(BIN)/python -m pytest -q

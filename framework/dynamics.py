@@ -26,18 +26,16 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import casadi as ca
-import numpy as np
 
 from .spatial import (
     axis_rotation,
     force_cross,
+    ldl_solve,
     motion_cross,
     quat_rate,
     quat_to_matrix,
-    rigid_inertia_inverse,
     skew,
     spatial_inertia,
-    ldl_solve,
 )
 from .urdf import Description
 

@@ -27,7 +27,7 @@ import numpy as np
 from . import dynamics as dyn
 from .compiled import CompiledFunctions, Evaluator
 from .errors import ModelError
-from .spatial import quat_rate, skew
+from .spatial import quat_rate, rigid_inertia_inverse, skew
 from .urdf import Description, Inertial, check_inertial, load_description
 
 _FUNCTION_CACHE: dict[tuple, CompiledFunctions] = {}
@@ -55,7 +55,7 @@ def build_functions(desc: Description, hand: str) -> list[ca.Function]:
 
     # prescribed joint accelerations: the base moves so that no external wrench acts
     m_tot, com_tot, I_tot = dyn.system_inertia(tree)
-    Mc0_inv = dyn.rigid_inertia_inverse(m_tot, com_tot, I_tot)
+    Mc0_inv = rigid_inertia_inverse(m_tot, com_tot, I_tot)
     zero6 = ca.SX.zeros(6)
     Fc_bias, tau_bias = dyn.rnea(tree, qd, zero6, qdd)
     A0_pres = -Mc0_inv @ Fc_bias[0]

@@ -53,10 +53,13 @@ class Table:
         return buffer.getvalue()
 
     def markdown(self) -> str:
+        def escape(text: str) -> str:  # a "|" inside a cell would end it
+            return text.replace("|", "\\|")
+
         lines = [f"**{self.title}**", ""] if self.title else []
-        lines.append("| " + " | ".join(self.columns) + " |")
+        lines.append("| " + " | ".join(escape(c) for c in self.columns) + " |")
         lines.append("|" + "---|" * len(self.columns))
-        lines += ["| " + " | ".join(self._cell(v, True) for v in row) + " |" for row in self.rows]
+        lines += ["| " + " | ".join(escape(self._cell(v, True)) for v in row) + " |" for row in self.rows]
         return "\n".join(lines) + "\n"
 
 
@@ -124,7 +127,7 @@ class Output:
     def figure(self, fig, name: str) -> None:
         """Save a matplotlib figure as ``name.png`` and ``name.pdf``."""
         fig.savefig(self.path(f"{name}.png"), dpi=130, bbox_inches="tight")
-        fig.savefig(self.path(f"{name}.pdf"), bbox_inches="tight")
+        fig.savefig(self.path(f"{name}.pdf"), bbox_inches="tight", metadata={"CreationDate": None})  # reproducible
         plt.close(fig)
 
     def table(self, table: Table, name: str) -> None:

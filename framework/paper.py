@@ -13,10 +13,9 @@ import time
 from datetime import datetime, timezone
 from pathlib import Path
 
-import numpy as np
-
 from .config import read_toml
 from .errors import ConfigError, FrameworkError
+from .output import Table
 from .progress import say
 
 PAPER_STUDIES = ("table2", "table3", "table4", "fig5", "fig4")
@@ -84,7 +83,7 @@ def paper(studies: Path, results: Path, workers: int, everything: bool = False) 
     elapsed = time.perf_counter() - start
     summaries = {s: r["summary"] for s, r in outcome.items() if r["ok"]}
     report = write_report(results, summaries, elapsed, failed)
-    say(f"ffsr paper: {len(summaries)} studies in {elapsed:.1f} s; report: {report}")
+    say(f"ffsr {'all' if everything else 'paper'}: {len(summaries)} studies in {elapsed:.1f} s; report: {report}")
     if failed:
         raise FrameworkError("studies failed: " + "; ".join(f"{s}: {e}" for s, e in failed.items()))
     return report
@@ -93,28 +92,12 @@ def paper(studies: Path, results: Path, workers: int, everything: bool = False) 
 # --- the report ---------------------------------------------------------------------------
 
 
-def _num(v, digits=4) -> str:
-    if v is None:
-        return ""
-    if isinstance(v, str):
-        return v
-    if isinstance(v, float) and math.isinf(v):
-        return "∞" if v > 0 else "-∞"
-    if v == 0:
-        return "0"
-    if abs(v) < 1e-9:
-        return "≈0"
-    return f"{v:.{digits}g}"
-
-
 def _pct(v) -> str:
     return "" if v is None else f"{v:+.1f} %"
 
 
-def _md_table(header: list[str], rows: list[list]) -> str:
-    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
-    lines += ["| " + " | ".join(_num(c) if not isinstance(c, str) else c for c in row) + " |" for row in rows]
-    return "\n".join(lines) + "\n"
+def _md_table(header: list[str], rows: list[list], tiny: float = 0.0) -> str:
+    return Table(header, rows, tiny=tiny).markdown()
 
 
 def _err(value, truth):
@@ -147,7 +130,8 @@ def section_table2(s: dict) -> str:
     text = ["## Table 2: identification without noise (MC)", "",
             "Rank of the stacked regressor (MC / EM) and the solution after each trial, ours beside the paper's. "
             "Where the rank is short, our numbers are the minimum-norm solution, marked, not an estimate.", "",
-            _md_table(["after", "rank MC / EM", *[f"{c} ours" for c in cols], *[f"{c} paper" for c in cols]], rows)]
+            _md_table(["after", "rank MC / EM", *[f"{c} ours" for c in cols], *[f"{c} paper" for c in cols]], rows,
+                      tiny=1e-9)]
     final_ok = all(abs(_err(steps[-1]["minimum_norm_solution"][c], _truth(s["methods"]["MC"])[c]) or 0) < 1e-6
                    for c in cols if _truth(s["methods"]["MC"])[c] != 0)
     undetermined = {st["after"]: [n for n, d in st["determined"].items() if not d] for st in steps}
@@ -186,9 +170,11 @@ def section_noise(s: dict, heading: str) -> str:
                          "" if not theirs else theirs[c], "" if not theirs else _pct(_err(theirs[c], truth[c])),
                          "" if not theirs else _pct(paper[f"{method}_error_percent"][c]),
                          "" if not stats else f"{stats['rms_error_percent']:.1f} %",
+                         "" if not stats else f"{stats['median_abs_error_percent']:.1f} %",
                          "" if not stats else f"{stats['bias_percent']:+.1f} %"])
     header = ["method", "parameter", "true", "ours (seed %d)" % s["noise_seed"], "ours error", "paper", "paper error",
-              "paper error (printed)", f"our RMS error ({mc['draws']} draws)" if mc else "RMS", "our bias"]
+              "paper error (printed)", f"our RMS error ({mc['draws']} draws)" if mc else "RMS", "our median |error|",
+              "our bias"]
     text = [f"## {heading}", "", _md_table(header, rows)]
     return "\n".join(text)
 
@@ -214,10 +200,11 @@ def section_table3(s: dict) -> str:
         f"I22 {rms['MC']['I22']['rms_error_percent']:.0f} %; EM: m {rms['EM']['m']['rms_error_percent']:.0f} %, "
         f"a1 {rms['EM']['a1']['rms_error_percent']:.0f} %) are much larger than the paper's single draw "
         "(1.5 %, 0.3 %, 15 %), and largely bias: least squares with a regressor built from noisy measurements "
-        "(errors in variables) shrinks the estimates. The paper's one draw sits below the Cramér-Rao bound quoted in "
-        "MODEL.md for these trials (about 1 % on m, 2 % on a, 17-64 % on the inertias with accelerometers) and is "
-        "not reproducible by any draw we make; its motions, fit degree and sample times are not given, ours are "
-        "the reconstructions of MODEL.md (1 rad in pi/2 s, degree 7, five interior samples, 1 kHz). "
+        "(errors in variables) shrinks the estimates. The paper's one draw is even below a Cramér-Rao bound made "
+        "independently for these trials before this project (about 1 % on m, 2 % on a, 17-64 % on the inertias "
+        "with accelerometers, the joint motion known exactly), so no estimator could be expected to match it "
+        "draw for draw; the paper's motions, fit degree and sample times are not given, ours are reconstructions "
+        "(1 rad in pi/2 s, degree 7, five interior samples, 1 kHz; README, Reconstruction choices). "
         f"The paper finds MC better than EM; here MC is better for {', '.join(better) if better else 'none'} of the "
         f"five parameters. The error budget (below) says why: each method is dominated by the base's translational "
         f"signal it uses ({dominant}); "
@@ -239,7 +226,9 @@ def section_table4(s: dict) -> str:
         f"{mc['MC']['parameters']['m']['rms_error_percent']:.1f} %, a1 {mc['MC']['parameters']['a1']['rms_error_percent']:.1f} %, "
         f"I33 {mc['MC']['parameters']['I33']['rms_error_percent']:.1f} %), the size of the paper's errors "
         "(4.4 %, 12 %, 3.5 %), and EM, which needs the tracked pose differentiated twice, is poor "
-        f"(RMS m {mc['EM']['parameters']['m']['rms_error_percent']:.0f} %), as the paper reports without numbers. "
+        f"(median |error| on m {mc['EM']['parameters']['m']['median_abs_error_percent']:.0f} %, a1 "
+        f"{mc['EM']['parameters']['a1']['median_abs_error_percent']:.0f} %; its RMS is dominated by draws where "
+        "1/m comes out near zero), as the paper reports without numbers. "
         "**What differs.** The hardware's motions, postures and marker layout are not given; ours are "
         "reconstructions (see the config), so only the order of magnitude is comparable.")
     text += ["", "![Monte Carlo errors, planar robot](table4/monte_carlo.png)", ""]

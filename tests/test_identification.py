@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from conftest import OBJECT, PLANAR_URDF, SKEWED_URDF
+from conftest import OBJECT, PLANAR_URDF
 
 import framework as fw
 from framework.errors import IdentificationError

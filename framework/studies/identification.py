@@ -389,6 +389,7 @@ def _monte_carlo(exp, trials, draws, first_seed, label):
                 "truth": truth[k], "mean": float(np.mean(col)), "std": float(np.std(col, ddof=1)),
                 "rms_error": float(np.sqrt(np.mean(err**2))),
                 "rms_error_percent": float(100 * np.sqrt(np.mean(err**2)) / abs(truth[k])) if truth[k] else None,
+                "median_abs_error_percent": float(100 * np.median(np.abs(err)) / abs(truth[k])) if truth[k] else None,
                 "bias_percent": float(100 * np.mean(err) / abs(truth[k])) if truth[k] else None,
             }
         summary["methods"][m] = {"parameters": stats, "physically_inconsistent_draws": inconsistent[m]}
@@ -396,11 +397,12 @@ def _monte_carlo(exp, trials, draws, first_seed, label):
 
 
 def _mc_table(exp, mc) -> Table:
-    table = Table(["method", "parameter", "truth", "mean", "std", "rms error", "rms error %", "bias %"],
-                  title=f"Monte Carlo over {mc['draws']} noise draws (seeds {mc['first_seed']}...)")
+    table = Table(["method", "parameter", "truth", "mean", "std", "rms error", "rms error %", "median |error| %",
+                   "bias %"], title=f"Monte Carlo over {mc['draws']} noise draws (seeds {mc['first_seed']}...)")
     for m, block in mc["methods"].items():
         for name, s in block["parameters"].items():
-            table.add(m, name, s["truth"], s["mean"], s["std"], s["rms_error"], s["rms_error_percent"], s["bias_percent"])
+            table.add(m, name, s["truth"], s["mean"], s["std"], s["rms_error"], s["rms_error_percent"],
+                      s["median_abs_error_percent"], s["bias_percent"])
     return table
 
 
