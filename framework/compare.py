@@ -22,9 +22,12 @@ def _load(folder: Path) -> dict:
     if not path.is_file():
         raise ConfigError(f"{folder}: no summary.json (not a result folder of `ffsr run`)")
     try:
-        return json.loads(path.read_text())
+        summary = json.loads(path.read_text())
     except json.JSONDecodeError as exc:
         raise ConfigError(f"{path}: not valid JSON ({exc})") from None
+    if not isinstance(summary, dict):
+        raise ConfigError(f"{path}: not a study summary (a JSON object is expected)")
+    return summary
 
 
 def _columns(folders: list[Path]) -> list[tuple[str, dict]]:
@@ -48,7 +51,10 @@ def _columns(folders: list[Path]) -> list[tuple[str, dict]]:
                 point_label = ", ".join(f"{k.split('.')[-1]}={v}" for k, v in point["values"].items())
                 columns.append((f"{label} [{point_label}]", values))
         else:
-            columns.append((label, module.metrics(summary)))
+            try:
+                columns.append((label, module.metrics(summary)))
+            except (KeyError, TypeError, AttributeError) as exc:
+                raise ConfigError(f"{folder}/summary.json: not a complete {kind} summary (missing {exc})") from None
     return columns
 
 

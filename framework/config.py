@@ -10,6 +10,7 @@ reference in the README (:func:`reference`).
 
 from __future__ import annotations
 
+import math
 import tomllib
 from dataclasses import dataclass
 from pathlib import Path
@@ -65,6 +66,8 @@ def _check_value(value, key: Key, where: str, base: Path):
     if kind == "float":
         ok = _is_number(value)
         value = float(value) if ok else value
+        if ok and not math.isfinite(value):
+            raise ConfigError(f"{where}: expected a finite number{f' ({key.unit})' if key.unit else ''}, got {value}")
     elif kind == "int":
         ok = isinstance(value, int) and not isinstance(value, bool)
     elif kind in ("str", "path"):
@@ -76,6 +79,8 @@ def _check_value(value, key: Key, where: str, base: Path):
         if ok and key.length is not None and len(value) != key.length:
             raise ConfigError(f"{where}: expected {key.length} numbers, got {len(value)}")
         value = [float(v) for v in value] if ok else value
+        if ok and not all(math.isfinite(v) for v in value):
+            raise ConfigError(f"{where}: expected finite numbers, got {value}")
     elif kind == "strs":
         ok = isinstance(value, list) and all(isinstance(v, str) for v in value)
     elif kind == "table":

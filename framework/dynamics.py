@@ -43,7 +43,8 @@ PARAMS_PER_BODY = 10
 
 
 def unpack_inertial(params, i):
-    """Mass, mass centre and symmetric inertia of body ``i`` from the parameter vector."""
+    """Mass, mass centre and symmetric inertia of body ``i`` from the parameter vector
+    (layout of :meth:`framework.urdf.Inertial.vector`, written out here for CasADi expressions)."""
     m, c, I = params[10 * i], params[10 * i + 1 : 10 * i + 4], params[10 * i + 4 : 10 * i + 10]
     inertia = ca.vertcat(
         ca.horzcat(I[0], I[1], I[2]), ca.horzcat(I[1], I[3], I[4]), ca.horzcat(I[2], I[4], I[5])

@@ -102,7 +102,7 @@ def build_functions(desc: Description, hand: str) -> list[ca.Function]:
         fn("inverse_dynamics", [x, nu_dot, params], [Q], ["x", "nu_dot", P], ["Q"]),
         fn("link_poses", [x, params], [rotations, origins, coms], ["x", P], ["R", "p", "com"]),
         fn("hand_state", [x, params], [p_hand, R_hand, twist_hand], ["x", P], ["p", "R", "twist"]),
-        fn("momentum", [x, params], [momentum, energy, com_tot], ["x", P], ["h", "T", "com"]),
+        fn("momentum", [x, params], [momentum, energy, com_tot, I_tot], ["x", P], ["h", "T", "com", "I"]),
         fn("inertia_blocks", [x, params], [XB.T @ Mc[0] @ XB, XB.T @ B, Hm, c_full], ["x", P], ["H_b", "H_bm", "H_m", "c"]),
         fn("generalized_inertia", [x, params], [H_star, c_star], ["x", P], ["H_star", "c_star"]),
         fn("generalized_jacobian", [x, params], [J_star], ["x", P], ["J_star"]),
@@ -270,10 +270,6 @@ class Robot:
         R, p, _ = self._eval["link_poses"](x)
         return R.reshape(3, -1, 3).transpose(1, 0, 2), p.T
 
-    def link_coms(self, x) -> np.ndarray:
-        """Mass centres ``(nb, 3)`` of every body in Σ_I."""
-        return self._eval["link_poses"](x)[2].T
-
     def frame_pose(self, x, frame: str) -> tuple[np.ndarray, np.ndarray]:
         """Position and rotation of any named link frame in Σ_I."""
         f = self.description.frames[frame] if frame in self.description.frames else None
@@ -294,6 +290,11 @@ class Robot:
     def system_com(self, x) -> np.ndarray:
         """The system mass centre in Σ_I."""
         return self._eval["momentum"](x)[2]
+
+    def system_inertia(self, x) -> tuple[float, np.ndarray, np.ndarray]:
+        """Total mass, mass centre (Σ_I) and rotational inertia about it (Σ_I axes), joints locked."""
+        _, _, com, inertia = self._eval["momentum"](x)
+        return self.total_mass, com, inertia
 
     # --- momentum and inertia -----------------------------------------------------------
 

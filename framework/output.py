@@ -15,7 +15,9 @@ import shutil
 import tempfile
 from pathlib import Path
 
-import matplotlib
+from .errors import ConfigError
+
+import matplotlib  # noqa: E402
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
@@ -80,10 +82,20 @@ def _jsonable(value):
     return value
 
 
+MARKER = ".ffsr-results"  # written into every result folder: only such folders are ever replaced
+
+
 class Output:
     """The folder a study writes into. Use as a context manager; on success the
     temporary folder replaces ``target``, on failure it is removed and ``target``
-    is untouched."""
+    is untouched.
+
+    Only a previous result (a folder holding the marker file or a
+    ``summary.json``) or an empty folder is replaced: pointing ``--out`` at any
+    other folder is refused before anything runs, so no user file is ever lost.
+    A run killed between the two renames of the swap leaves the old result
+    aside; the next run restores it first.
+    """
 
     def __init__(self, target: str | Path):
         self.target = Path(target).resolve()
@@ -91,21 +103,36 @@ class Output:
 
     def __enter__(self) -> "Output":
         self.target.parent.mkdir(parents=True, exist_ok=True)
-        self._remove_abandoned()
+        self._recover()
+        if self.target.exists() and not replaceable(self.target):
+            raise ConfigError(f"{self.target}: exists and is not a result folder of ffsr (no {MARKER} or "
+                              "summary.json); refusing to replace it: choose another --out")
         self.dir = Path(tempfile.mkdtemp(prefix=f".{self.target.name}.{os.getpid()}.", suffix=".partial",
                                          dir=self.target.parent))
+        (self.dir / MARKER).write_text("written by ffsr; this folder is replaced by the next run\n")
         return self
 
-    def _remove_abandoned(self) -> None:
-        """Temporary folders left by runs that were killed (their process is gone)."""
-        for folder in self.target.parent.glob(f".{self.target.name}.*.partial"):
+    def _siblings(self, kind: str):
+        """``(folder, pid)`` of the temporary (``partial``) or set-aside (``old``) folders of this target
+        whose process is gone."""
+        for folder in self.target.parent.glob(f".{self.target.name}.*.{kind}"):
             try:
                 pid = int(folder.name[len(self.target.name) + 2 :].split(".")[0])
                 os.kill(pid, 0)
             except ProcessLookupError:
-                shutil.rmtree(folder, ignore_errors=True)
+                yield folder
             except (ValueError, PermissionError):
                 continue
+
+    def _recover(self) -> None:
+        """Undo what killed runs left: restore a result set aside mid-swap, remove temporary folders."""
+        for old in self._siblings("old"):
+            if not self.target.exists():
+                os.replace(old, self.target)
+            else:
+                shutil.rmtree(old, ignore_errors=True)
+        for partial in self._siblings("partial"):
+            shutil.rmtree(partial, ignore_errors=True)
 
     def __exit__(self, kind, value, tb) -> bool:
         if kind is not None:
@@ -113,7 +140,7 @@ class Output:
             return False
         old = None
         if self.target.exists():
-            old = self.target.with_name(f".{self.target.name}.old-{os.getpid()}")
+            old = self.target.with_name(f".{self.target.name}.{os.getpid()}.old")
             os.replace(self.target, old)
         os.replace(self.dir, self.target)
         if old is not None:
@@ -140,3 +167,9 @@ class Output:
 
     def text(self, text: str, name: str) -> None:
         self.path(name).write_text(text)
+
+
+def replaceable(folder: Path) -> bool:
+    """Empty, or a result folder of an earlier run."""
+    return folder.is_dir() and ((folder / MARKER).exists() or (folder / "summary.json").exists()
+                                or not any(folder.iterdir()))

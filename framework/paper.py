@@ -8,6 +8,7 @@ stay true when a config changes.
 
 from __future__ import annotations
 
+import json
 import math
 import time
 from datetime import datetime, timezone
@@ -82,6 +83,10 @@ def paper(studies: Path, results: Path, workers: int, everything: bool = False) 
     failed = {s: r["error"] for s, r in outcome.items() if not r["ok"]}
     elapsed = time.perf_counter() - start
     summaries = {s: r["summary"] for s, r in outcome.items() if r["ok"]}
+    for path in sorted(studies.glob("*.toml")):  # studies not run now: their last results, if any
+        earlier = results / path.stem / "summary.json"
+        if path.stem not in summaries and path.stem not in failed and earlier.is_file():
+            summaries[path.stem] = json.loads(earlier.read_text())
     report = write_report(results, summaries, elapsed, failed)
     say(f"ffsr {'all' if everything else 'paper'}: {len(summaries)} studies in {elapsed:.1f} s; report: {report}")
     if failed:
@@ -116,7 +121,7 @@ def _truth(block: dict) -> dict:
     return _physical({"estimate": block["truth"]})
 
 
-def section_table2(s: dict) -> str:
+def section_table2(s: dict, others: dict) -> str:
     paper = s["paper"]
     cols = paper["columns"]
     steps = [st for st in s["sequences"][0]["steps"] if st["method"] == "MC"]
@@ -179,82 +184,126 @@ def section_noise(s: dict, heading: str) -> str:
     return "\n".join(text)
 
 
-def section_table3(s: dict) -> str:
-    text = [section_noise(s, "Table 3: identification under the paper's sensor noise")]
-    mc = s["monte_carlo"]
-    rms = {m: mc["methods"][m]["parameters"] for m in mc["methods"]}
-    better = [c for c in ("m", "a1", "I11", "I22", "I33") if rms["MC"][c]["rms_error_percent"] < rms["EM"][c]["rms_error_percent"]]
+PARAMS5 = ("m", "a1", "I11", "I22", "I33")
+
+
+def _ranked(stats: dict, key: str) -> str:
+    """Parameters from best to worst by ``stats[name][key]`` (percent)."""
+    order = sorted(stats, key=lambda n: stats[n][key])
+    return " < ".join(f"{n} ({stats[n][key]:.0f} %)" for n in order)
+
+
+def section_table3(s: dict, others: dict) -> str:
     from .studies.identification import SIGNAL_TEXT
 
+    text = [section_noise(s, "Table 3: identification under the paper's sensor noise")]
+    mc = s["monte_carlo"]
+    stats = {m: {c: mc["methods"][m]["parameters"][c] for c in PARAMS5} for m in mc["methods"]}
+    paper = s["paper"]
+    paper_err = {m: {c: abs(paper[f"{m}_error_percent"][c]) for c in PARAMS5} for m in ("MC", "EM")}
+    worst_ours = {m: sorted(PARAMS5, key=lambda c: -stats[m][c]["rms_error_percent"])[:2] for m in stats}
+    worst_paper = {m: sorted(PARAMS5, key=lambda c: -paper_err[m][c])[:2] for m in paper_err}
+    biased = {m: [c for c in PARAMS5 if abs(stats[m][c]["bias_percent"]) > 0.5 * stats[m][c]["rms_error_percent"]]
+              for m in stats}
+    better = [c for c in PARAMS5 if stats["MC"][c]["rms_error_percent"] < stats["EM"][c]["rms_error_percent"]]
+    ratio_v = s["noise_sigma"]["v_B"] / s["signal_peaks"]["v_B"]
+    ratio_a = s["noise_sigma"]["a_B"] / s["signal_peaks"]["a_B"]
     budget = s.get("error_budget")
     dominant = ""
     if budget:
         worst = {m: max((src for src in budget["sources"] if src != "none"),
                         key=lambda src: budget["sources"][src]["rms_error_percent"][m]["m"]) for m in s["methods"]}
-        dominant = ", ".join(f"{m} by the {SIGNAL_TEXT[src]}" for m, src in worst.items())
+        dominant = "; ".join(f"{m}: the {SIGNAL_TEXT[src]}" for m, src in worst.items())
+    same = [m for m in stats if set(worst_ours[m]) == set(worst_paper[m])]
     text.append(
-        f"**What matches.** Mass and mass centre are the best-determined parameters and the inertia the worst, as in "
-        f"the paper; the rotational inertia is weakly observable (13 kg m^2 of the object against 1500 kg m^2 of the "
-        f"base and the arm's orbital inertia). **What differs, and why.** Over {mc['draws']} noise draws our RMS "
-        f"errors (MC: m {rms['MC']['m']['rms_error_percent']:.0f} %, a1 {rms['MC']['a1']['rms_error_percent']:.0f} %, "
-        f"I22 {rms['MC']['I22']['rms_error_percent']:.0f} %; EM: m {rms['EM']['m']['rms_error_percent']:.0f} %, "
-        f"a1 {rms['EM']['a1']['rms_error_percent']:.0f} %) are much larger than the paper's single draw "
-        "(1.5 %, 0.3 %, 15 %), and largely bias: least squares with a regressor built from noisy measurements "
-        "(errors in variables) shrinks the estimates. The paper's one draw is even below a Cramér-Rao bound made "
-        "independently for these trials before this project (about 1 % on m, 2 % on a, 17-64 % on the inertias "
-        "with accelerometers, the joint motion known exactly), so no estimator could be expected to match it "
-        "draw for draw; the paper's motions, fit degree and sample times are not given, ours are reconstructions "
-        "(1 rad in pi/2 s, degree 7, five interior samples, 1 kHz; README, Reconstruction choices). "
-        f"The paper finds MC better than EM; here MC is better for {', '.join(better) if better else 'none'} of the "
-        f"five parameters. The error budget (below) says why: each method is dominated by the base's translational "
-        f"signal it uses ({dominant}); "
-        "the base velocity noise (0.031 m/s) is about a third of the base's peak velocity in these trials, the "
-        "acceleration noise (0.031 m/s^2) about an eighth of its peak acceleration, and either enters the "
-        "equations multiplied by the 2000 kg base and its 7 m lever arm.")
+        f"**What matches.** Ranked by RMS error over {mc['draws']} draws, MC: {_ranked(stats['MC'], 'rms_error_percent')}; "
+        f"EM: {_ranked(stats['EM'], 'rms_error_percent')}. Our two worst parameters are "
+        f"{' and '.join(worst_ours['MC'])} (MC) and {' and '.join(worst_ours['EM'])} (EM); the paper's draw has its "
+        f"largest errors on {' and '.join(worst_paper['MC'])} (MC) and {' and '.join(worst_paper['EM'])} (EM)"
+        f"{': the same for ' + ' and '.join(same) if same else ''}. The rotational inertia is weakly observable: "
+        "the object's 13 kg m^2 moves the base little beside the base's own inertia and the arm's orbital one. "
+        "**What differs, and why.** Our errors are much larger than the paper's single draw (MC: 1.5 %, 0.3 %, 7.8 %, "
+        "15 %, 4.7 % on m, a1, I11, I22, I33), and for "
+        f"{len(biased['MC'])} of 5 parameters (MC) and {len(biased['EM'])} of 5 (EM) the mean error (bias) is more "
+        "than half the RMS error: least squares on a regressor built from noisy measurements (errors in variables) "
+        "is biased, not only scattered. The paper's one draw is even below a Cramér-Rao bound made independently "
+        "for these trials before this project (about 1 % on m, 2 % on a, 17-64 % on the inertias with "
+        "accelerometers, the joint motion known exactly), so no estimator could be expected to match it draw for "
+        "draw; the paper's motions, fit degree and sample times are not given, ours are reconstructions (README, "
+        "Reconstruction choices). "
+        + (f"The paper finds MC better than EM; here MC has the smaller RMS error for {', '.join(better)} only. "
+           if better and len(better) < 5 else
+           "The paper finds MC better than EM; so do we, for every parameter. " if len(better) == 5 else
+           "The paper finds MC better than EM; here EM has the smaller RMS error for every parameter. ")
+        + (f"The error budget says why: the largest error on m comes from the base signal each method uses ({dominant}). "
+           if dominant else "")
+        + f"The base velocity noise is {100 * ratio_v:.0f} % of the base's peak velocity in these trials and the base "
+        f"acceleration noise {100 * ratio_a:.0f} % of its peak acceleration, and either enters the equations "
+        f"multiplied by the {s['base_mass_kg']:.0f} kg base and its {s['base_to_unknown_m']:.1f} m lever arm to the "
+        "object.")
     text += ["", "![Monte Carlo errors](table3/monte_carlo.png)", "",
              "![error budget by noise source](table3/error_budget.png)", "",
              "![a noisy record, its polynomial fit and the five samples](table3/fit_example.png)", ""]
     return "\n".join(text)
 
 
-def section_table4(s: dict) -> str:
+def section_table4(s: dict, others: dict) -> str:
     text = [section_noise(s, "Table 4: the planar hardware experiment, simulated")]
-    mc = s["monte_carlo"]["methods"]
+    mc = {m: s["monte_carlo"]["methods"][m]["parameters"] for m in s["monte_carlo"]["methods"]}
+    names = ("m", "a1", "I33")
+    worst_mc = max(mc["MC"][n]["rms_error_percent"] for n in names)
+    paper_worst = max(abs(v) for v in s["paper"]["MC_error_percent"].values())
+    em_worse = all(mc["EM"][n]["median_abs_error_percent"] > mc["MC"][n]["median_abs_error_percent"] for n in names)
     text.append(
-        f"**What matches.** With the tracker's noise (1.6 mm per marker at 60 Hz) and the encoders' quantization, "
-        f"MC identifies the planar four to a few percent (RMS over {s['monte_carlo']['draws']} draws: m "
-        f"{mc['MC']['parameters']['m']['rms_error_percent']:.1f} %, a1 {mc['MC']['parameters']['a1']['rms_error_percent']:.1f} %, "
-        f"I33 {mc['MC']['parameters']['I33']['rms_error_percent']:.1f} %), the size of the paper's errors "
-        "(4.4 %, 12 %, 3.5 %), and EM, which needs the tracked pose differentiated twice, is poor "
-        f"(median |error| on m {mc['EM']['parameters']['m']['median_abs_error_percent']:.0f} %, a1 "
-        f"{mc['EM']['parameters']['a1']['median_abs_error_percent']:.0f} %; its RMS is dominated by draws where "
-        "1/m comes out near zero), as the paper reports without numbers. "
-        "**What differs.** The hardware's motions, postures and marker layout are not given; ours are "
+        f"**What matches.** With the tracker's noise and the encoders' quantization, MC identifies the planar "
+        f"parameters to within {worst_mc:.1f} % RMS over {s['monte_carlo']['draws']} draws (m "
+        f"{mc['MC']['m']['rms_error_percent']:.1f} %, a1 {mc['MC']['a1']['rms_error_percent']:.1f} %, I33 "
+        f"{mc['MC']['I33']['rms_error_percent']:.1f} %); the paper's errors reach {paper_worst:.0f} %. "
+        + ("EM, which needs the tracked pose differentiated twice, is worse on every parameter (median |error| on m "
+           f"{mc['EM']['m']['median_abs_error_percent']:.0f} %, a1 {mc['EM']['a1']['median_abs_error_percent']:.0f} %), "
+           "as the paper reports without numbers. " if em_worse else
+           "Unlike the paper's report, EM is not worse than MC here on every parameter. ")
+        + "**What differs.** The hardware's motions, postures and marker layout are not given; ours are "
         "reconstructions (see the config), so only the order of magnitude is comparable.")
     text += ["", "![Monte Carlo errors, planar robot](table4/monte_carlo.png)", ""]
     return "\n".join(text)
 
 
-def section_fig5(s: dict) -> str:
+def section_fig5(s: dict, others: dict) -> str:
     ctrl = s["controllers"]
     rows = [[name, c["model"], c["jacobian"], c["max_position_error_m"], c["rms_position_error_m"],
              c["max_orientation_error_rad"], c["rms_orientation_error_rad"], c["min_singular_value"]]
             for name, c in ctrl.items()]
     text = ["## Fig. 5: hand tracking error before and after identification", "",
             _md_table(["controller", "model", "Jacobian", "peak position error [m]", "RMS position error [m]",
-                       "peak orientation error [rad]", "RMS orientation error [rad]", "min σ(J*)"], rows)]
+                       "peak orientation error [rad]", "RMS orientation error [rad]",
+                       "min σ of the Jacobian it inverts"], rows)]
     nominal, identified = ctrl.get("nominal"), ctrl.get("identified")
     true = ctrl.get("true")
     parts = []
     if nominal and identified:
         ratio = nominal["max_position_error_m"] / max(identified["max_position_error_m"], 1e-300)
+        verdict = (f"{ratio:.0f} times smaller: the paper's claim holds" if ratio >= 10 else
+                   f"only {ratio:.1f} times smaller: the paper's claim holds weakly here" if ratio > 1 else
+                   "no smaller: the paper's claim does not hold here")
+        projected = (s.get("identified") or {}).get("inertia_projected") is not None
         parts.append(f"**What matches.** Before identification (the object not modelled) the hand errs by "
-                     f"{nominal['max_position_error_m']:.2g} m at its peak; with the MC estimate of Table 3 in the "
-                     f"controller's model the peak error falls to {identified['max_position_error_m']:.2g} m, "
-                     f"{ratio:.0f} times smaller: the paper's claim.")
+                     f"{nominal['max_position_error_m']:.2g} m at its peak; with the {s['identified'].get('method', '')} "
+                     f"estimate of Table 3 in the controller's model the peak error is "
+                     f"{identified['max_position_error_m']:.2g} m, {verdict}."
+                     + (" (Our seeded Table 3 inertia estimate is not physical; the controller uses its nearest "
+                        "physical neighbour, see fig5/summary.json.)" if projected else ""))
     if true:
-        parts.append(f"With the true parameters the hand follows the path to "
-                     f"{true['max_position_error_m']:.1e} m (the integrator's tolerance), the paper's 'without error'.")
+        exact = true["max_position_error_m"] < 1e-6
+        parts.append(f"With the true parameters the hand follows the path to {true['max_position_error_m']:.1e} m"
+                     + (" (numerical accuracy: the integrator's tolerance), the paper's 'without error'." if exact else
+                        ", not to numerical accuracy: see the damping and saturation notes in fig5/summary.json."))
+    paper_estimate = others.get("fig5_paper_estimate", {}).get("controllers", {})
+    paper_run = next((c for name, c in paper_estimate.items() if c["model"] == "identified"), None)
+    if paper_run:
+        parts.append(f"With the paper's own Table 3 MC estimate in the model instead (study fig5_paper_estimate) the "
+                     f"peak error is {paper_run['max_position_error_m']:.2g} m: the better the estimate, the closer "
+                     "the tracking.")
     if "fixed_base" in ctrl:
         fb = ctrl["fixed_base"]
         parts.append(f"The conventional fixed-base Jacobian, with the true model's H* and c*, errs by "
@@ -266,7 +315,7 @@ def section_fig5(s: dict) -> str:
     return "\n".join(text)
 
 
-def section_fig4(s: dict) -> str:
+def section_fig4(s: dict, others: dict) -> str:
     return "\n".join(["## Fig. 4: the robot drawn every second", "",
                       "Base, links, hand path and desired path in Σ_I, for the controllers before and after "
                       "identification. The paper's figure is lost in our copy; ours shows the same motion: the base "
@@ -293,7 +342,7 @@ def write_report(results: Path, summaries: dict[str, dict], elapsed: float, fail
             lines += [f"## {stem}: FAILED", "", f"    {failed[stem]}", ""]
         elif stem in summaries:
             try:
-                lines.append(SECTIONS[stem](summaries[stem]))
+                lines.append(SECTIONS[stem](summaries[stem], summaries))
             except (KeyError, TypeError, IndexError) as exc:
                 lines += [f"## {stem}", "", f"(report section could not be written: {type(exc).__name__}: {exc})", ""]
     others = [s for s in summaries if s not in PAPER_STUDIES]

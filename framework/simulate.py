@@ -89,20 +89,10 @@ class Trajectory:
         dL = float(np.max(np.linalg.norm(L - L[0], axis=1)))
         T = max(float(self.energy.max()), 1e-300)
         m = self.robot.total_mass
-        inertia = _system_inertia_about_com(self.robot, self.x[0])
+        inertia = float(np.linalg.eigvalsh(self.robot.system_inertia(self.x[0])[2]).max())
         P_scale = max(np.linalg.norm(P[0]), np.sqrt(2 * m * T))
         L_scale = max(np.linalg.norm(L[0]), np.sqrt(2 * inertia * T))
         return {"linear_abs": dP, "angular_abs": dL, "linear_rel": dP / P_scale, "angular_rel": dL / L_scale}
-
-
-def _system_inertia_about_com(robot: Robot, x) -> float:
-    """Largest principal inertia of the whole system about its mass centre at state ``x``."""
-    H_b = robot.inertia_blocks(x)[0]
-    m = robot.total_mass
-    # H_b is the locked system's spatial inertia about the base origin: shift it to the mass centre.
-    d = robot.system_com(x) - x[0:3]
-    D = np.array([[0, -d[2], d[1]], [d[2], 0, -d[0]], [-d[1], d[0], 0]])
-    return float(np.linalg.eigvalsh(H_b[3:, 3:] + m * D @ D).max())
 
 
 def output_times(t_end: float, dt: float) -> np.ndarray:

@@ -117,7 +117,8 @@ def run_point(config: dict) -> dict:
     """Run one point in a private folder; return its summary and files, or the error (never raises)."""
     from .studies import run_config
 
-    os.environ["FFSR_QUIET"] = "1"
+    previous = os.environ.get("FFSR_QUIET")
+    os.environ["FFSR_QUIET"] = "1"  # a point's own progress lines would interleave with the sweep's
     folder = Path(tempfile.mkdtemp(prefix="ffsr-point-"))
     try:
         summary = run_config(config, folder / "out", quiet=True, config_text=config.get("_text"))
@@ -129,6 +130,10 @@ def run_point(config: dict) -> dict:
         return {"ok": False, "error": f"{type(exc).__name__}: {exc}", "traceback": traceback.format_exc()}
     finally:
         shutil.rmtree(folder, ignore_errors=True)
+        if previous is None:
+            os.environ.pop("FFSR_QUIET", None)
+        else:
+            os.environ["FFSR_QUIET"] = previous
 
 
 def execute(configs: list[dict], workers: int, scheduler: str | None, label: str, quiet: bool = False) -> list[dict]:

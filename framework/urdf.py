@@ -54,9 +54,20 @@ class Inertial:
         return Inertial(self.mass, t + R @ self.com, R @ self.inertia @ R.T)
 
     def vector(self) -> np.ndarray:
-        """``(m, com(3), Ixx, Ixy, Ixz, Iyy, Iyz, Izz)``: the layout of the model's parameters."""
-        I = self.inertia
-        return np.array([self.mass, *self.com, I[0, 0], I[0, 1], I[0, 2], I[1, 1], I[1, 2], I[2, 2]])
+        """``(m, com(3), I#)``: the layout of the model's parameters (see :func:`inertia_sharp`)."""
+        return np.array([self.mass, *self.com, *inertia_sharp(self.inertia)])
+
+
+def inertia_sharp(inertia) -> np.ndarray:
+    """The vector ``I# = (I11, I12, I13, I22, I23, I33)`` of a symmetric inertia (paper Eq. 23)."""
+    I = np.asarray(inertia, dtype=float)
+    return np.array([I[0, 0], I[0, 1], I[0, 2], I[1, 1], I[1, 2], I[2, 2]])
+
+
+def inertia_from_sharp(v) -> np.ndarray:
+    """The symmetric 3x3 inertia of ``I# = (I11, I12, I13, I22, I23, I33)``."""
+    v = np.asarray(v, dtype=float)
+    return np.array([[v[0], v[1], v[2]], [v[1], v[3], v[4]], [v[2], v[4], v[5]]])
 
 
 @dataclass(frozen=True)
@@ -149,6 +160,8 @@ def check_inertial(inertial: Inertial, where: str, tol: float = 1e-9) -> None:
     m, I = inertial.mass, inertial.inertia
     if not np.isfinite(m) or m < 0:
         raise ModelError(f"{where}: mass must be a finite non-negative number, got {m}")
+    if not (np.all(np.isfinite(inertial.com)) and np.all(np.isfinite(I))):
+        raise ModelError(f"{where}: mass centre and inertia must be finite, got com {inertial.com.tolist()}")
     if not np.allclose(I, I.T, atol=1e-12, rtol=0):
         raise ModelError(f"{where}: inertia is not symmetric")
     if m == 0:

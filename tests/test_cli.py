@@ -72,3 +72,34 @@ def test_malformed_robot_file_through_a_config(tmp_path):
     result = ffsr("run", str(path), "--out", str(tmp_path / "out"))
     assert result.returncode == 2 and "Traceback" not in result.stderr
     assert "broken.urdf: not well-formed XML" in result.stderr
+
+
+@pytest.mark.parametrize("command", [[], ["list"], ["run"], ["paper"], ["all"], ["compare"]])
+def test_help_of_every_command(command):
+    result = ffsr(*command, "--help")
+    assert result.returncode == 0 and "usage: ffsr" in result.stdout
+
+
+def test_list_refuses_a_missing_folder_and_survives_odd_configs(tmp_path):
+    result = ffsr("list", str(tmp_path / "nowhere"))
+    assert result.returncode == 2 and "not a folder of study configs" in result.stderr
+    (tmp_path / "odd.toml").write_text("study = 3\n")
+    (tmp_path / "broken.toml").write_text("study = \n")
+    result = ffsr("list", str(tmp_path))
+    assert result.returncode == 0 and "unknown study kind 3" in result.stdout and "unreadable" in result.stdout
+
+
+def test_out_never_replaces_a_folder_that_is_not_a_result(tmp_path):
+    victim = tmp_path / "mine"
+    victim.mkdir()
+    (victim / "important.txt").write_text("keep me")
+    result = ffsr("run", "studies/joint_drive.toml", "--out", str(victim))
+    assert result.returncode == 2 and "refusing to replace it" in result.stderr
+    assert (victim / "important.txt").read_text() == "keep me"
+
+
+def test_non_finite_numbers_are_refused(tmp_path):
+    path = tmp_path / "nan.toml"
+    path.write_text(GOOD.replace("amplitude = 120.0", "amplitude = nan"))
+    result = ffsr("run", str(path), "--out", str(tmp_path / "out"))
+    assert result.returncode == 2 and "expected a finite number (N m), got nan" in result.stderr

@@ -326,3 +326,23 @@ def test_non_physical_inertia_projects_to_a_physical_neighbour():
     # one direction v of the second moment S was lifted by d: I changes by d (1 - v v^T), eigenvalues 0, d, d
     change = np.linalg.eigvalsh(projected - noisy)
     assert abs(change[0]) < 1e-9 and change[1] > 1.0 and change[1] == pytest.approx(change[2])
+
+
+def test_the_real_pipeline_table3_estimate_into_fig5(tmp_path):
+    """The identified controller built from an identification run (not a hand-typed estimate) tracks far
+    better than the nominal one: the paper's Fig. 5 claim, end to end."""
+    from conftest import ROOT
+    from framework.studies import run_study
+
+    t3 = (ROOT / "studies" / "table3.toml").read_text().replace('"robots/', f'"{ROOT}/studies/robots/').replace(
+        '"reference/', f'"{ROOT}/studies/reference/').replace("draws = 200", "draws = 0")
+    (tmp_path / "table3.toml").write_text(t3)
+    run_study(tmp_path / "table3.toml", tmp_path / "results" / "table3", quiet=True)
+    f5 = (ROOT / "studies" / "fig5.toml").read_text().replace('"robots/', f'"{ROOT}/studies/robots/')
+    f5 = f5.replace('source = "../results/table3/summary.json"', f'source = "{tmp_path}/results/table3/summary.json"')
+    f5 = f5.split("[[controllers]]")[0] + ('[[controllers]]\nname = "nominal"\nmodel = "nominal"\n'
+                                           '[[controllers]]\nname = "identified"\nmodel = "identified"\n')
+    (tmp_path / "fig5.toml").write_text(f5)
+    summary = run_study(tmp_path / "fig5.toml", tmp_path / "results" / "fig5", quiet=True)
+    c = summary["controllers"]
+    assert c["nominal"]["max_position_error_m"] > 20 * c["identified"]["max_position_error_m"]

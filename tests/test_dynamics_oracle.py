@@ -148,6 +148,10 @@ def test_momentum_and_energy(case, seed):
     P, L = robot.momentum(x)
     assert rel(P, P_ref) < 1e-12 and rel(L, L_ref) < 1e-12
     assert rel(robot.system_com(x), com) < 1e-12
+    pin.ccrba(o.model, o.data, q, v)  # centroidal inertia: about the mass centre, Σ_I axes
+    mass, c, inertia = robot.system_inertia(x)
+    assert mass == pytest.approx(o.data.Ig.mass, rel=1e-12) and rel(c, com) < 1e-12
+    assert rel(inertia, o.data.Ig.inertia) < 1e-12
     assert abs(robot.kinetic_energy(x) - pin.computeKineticEnergy(o.model, o.data, q, v)) < 1e-10 * robot.kinetic_energy(x)
 
 
@@ -167,6 +171,11 @@ def test_hand_pose_and_fixed_base_jacobian(case, seed):
     # the hand twist from the full state, with the base moving
     twist = robot.hand_velocity(x)
     assert np.allclose(twist, J_pin @ o.v(x), atol=1e-11)
+    # every named frame, merged links included
+    for name in robot.description.frames:
+        f = o.data.oMf[o.model.getFrameId(name)]
+        p, R = robot.frame_pose(x, name)
+        assert np.allclose(p, f.translation, atol=1e-12) and np.allclose(R, f.rotation, atol=1e-12), name
 
 
 @pytest.mark.parametrize("seed", SEEDS)

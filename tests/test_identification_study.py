@@ -85,3 +85,35 @@ def test_cli_exit_code_for_a_bad_trial(tmp_path):
     path = write(tmp_path, TABLE2.replace('joint = "joint3"', 'joint = "joint9"'))
     result = ffsr("run", str(path), "--out", str(tmp_path / "out"))
     assert result.returncode == 2 and "Traceback" not in result.stderr and "joint9" in result.stderr
+
+
+def test_readme_tour_example_recovers_the_object_exactly(tmp_path):
+    """The config the README's tour shows, run as written (no noise: exact samples, no fit)."""
+    readme = (ROOT / "README.md").read_text()
+    text = readme.split("# studies/my_object.toml\n", 1)[1].split("```", 1)[0]
+    text = text.replace('"robots/', f'"{ROOT}/studies/robots/')
+    summary = run_study(write(tmp_path, text, "my_object.toml"), tmp_path / "out", quiet=True)
+    for method in ("MC", "EM"):
+        block = summary["methods"][method]
+        assert block["rank"] == 10 and block["physically_consistent"]
+        assert max(abs(e) for e in block["error_percent"].values()) < 1e-5, block["error_percent"]
+
+
+def test_fit_only_error_is_reported_with_noise(tmp_path):
+    text = TABLE3.replace("draws = 200", "draws = 0")
+    summary = run_study(write(tmp_path, text), tmp_path / "out", quiet=True)
+    floor = summary["methods"]["MC"]["fit_only_error_percent"]
+    assert set(floor) == {"m", "a1", "I11", "I22", "I33"} and 0 < max(abs(v) for v in floor.values()) < 5
+    assert summary["signal_peaks"]["v_B"] > 0.05 and summary["noise_sigma"]["v_B"] == 0.031
+
+
+@pytest.mark.parametrize("edit, pattern", [
+    (lambda t: t.replace('methods = ["MC", "EM"]', 'methods = ["MC", "EM"]\nparameters = "planar"'),
+     r"'planar' needs every joint axis along the unknown body's z axis; in trial 'joint 1' joint1, joint2"),
+    (lambda t: t.replace('trials = ["joint 2", "joint 5", "joint 5 at 90 deg, joint 2"]', "trials = []"),
+     r"'short sequence': key 'trials' is empty"),
+    (lambda t: t.replace('table = "table2"', 'table = "caption"'), r"'caption' is not a table of"),
+])
+def test_more_ill_posed_configs(tmp_path, edit, pattern):
+    with pytest.raises(ConfigError, match=pattern):
+        run_study(write(tmp_path, edit(TABLE2)), tmp_path / "out", quiet=True)

@@ -62,3 +62,24 @@ def test_compare_two_runs(tmp_path):
     assert (out / "compare.png").exists() and (out / "compare.csv").exists()
     bad = ffsr("compare", "results/table3", str(tmp_path / "nothing"))
     assert bad.returncode == 2 and "no summary.json" in bad.stderr and "Traceback" not in bad.stderr
+
+
+def test_compare_puts_the_runs_numbers_side_by_side(tmp_path):
+    import json
+
+    base = (ROOT / "studies" / "joint_drive.toml").read_text().replace('"robots/', f'"{ROOT}/studies/robots/')
+    base = base.replace("t_end = 10.0", "t_end = 2.0")
+    for name, amplitude in (("soft", "40.0"), ("hard", "160.0")):
+        path = tmp_path / f"{name}.toml"
+        path.write_text(base.replace("amplitude = 120.0", f"amplitude = {amplitude}"))
+        run_study(path, tmp_path / name, quiet=True)
+    out = tmp_path / "cmp"
+    result = ffsr("compare", str(tmp_path / "soft"), str(tmp_path / "hard"), "--out", str(out))
+    assert result.returncode == 0, result.stderr
+    rows = {line.split(",")[0]: line.split(",")[1:] for line in (out / "compare.csv").read_text().splitlines()[1:]}
+    for k, name in enumerate(("soft", "hard")):
+        summary = json.loads((tmp_path / name / "summary.json").read_text())
+        assert float(rows["final base displacement [m] / x"][k]) == summary["final_base_displacement_m"][0]
+    soft, hard = (float(v) for v in rows["final base displacement [m] / x"])
+    assert abs(hard) > 2 * abs(soft)  # four times the torque moves the base further
+    assert (out / "compare.png").exists()

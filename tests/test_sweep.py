@@ -156,3 +156,20 @@ def test_interrupted_run_leaves_previous_results_intact(small, tmp_path):
     run_study(small, out, quiet=True, workers=1)
     assert not list(out.parent.glob(".small.*.partial"))
     assert "points" in json.loads((out / "summary.json").read_text())
+
+
+def test_a_result_set_aside_by_a_killed_swap_is_restored(tmp_path):
+    """A run killed between the two renames of the swap leaves the old result aside and no target:
+    the next run puts it back before anything else (and a run that then fails leaves it in place)."""
+    from framework.output import Output
+
+    dead = subprocess.Popen([sys.executable, "-c", "pass"])
+    dead.wait()
+    aside = tmp_path / f".res.{dead.pid}.old"
+    aside.mkdir()
+    (aside / "summary.json").write_text('{"previous": true}')
+    with pytest.raises(RuntimeError):
+        with Output(tmp_path / "res"):
+            raise RuntimeError("the study failed")
+    assert json.loads((tmp_path / "res" / "summary.json").read_text()) == {"previous": True}
+    assert not aside.exists()

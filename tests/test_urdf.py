@@ -78,6 +78,10 @@ def test_with_payload_changes_only_that_body(paper):
         paper.with_payload("link6", 1.0, [0, 0, 0], np.diag([1.0, 1.0, 3.0]))
     with pytest.raises(ModelError, match="no link named 'link9'"):
         paper.with_payload("link9", 1.0, [0, 0, 0], np.eye(3))
+    with pytest.raises(ModelError, match="mass centre and inertia must be finite"):
+        paper.with_payload("link6", 1.0, [np.nan, 0, 0], np.eye(3))
+    with pytest.raises(ModelError, match="mass centre and inertia must be finite"):
+        paper.with_payload("link6", 1.0, [0, 0, 0], np.diag([1.0, 1.0, np.inf]))
 
 
 REFUSALS = {

@@ -16,7 +16,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..errors import IdentificationError
+from ..errors import IdentificationError, ModelError
+from ..urdf import Inertial, check_inertial, inertia_from_sharp
 from .regressors import PARAMETERS
 
 PLANAR_PARAMETERS = ("1/m", "a1", "a2", "I33")
@@ -69,8 +70,7 @@ class Estimate:
 
     @property
     def inertia(self) -> np.ndarray:
-        I = self.phi[4:10]
-        return np.array([[I[0], I[1], I[2]], [I[1], I[3], I[4]], [I[2], I[4], I[5]]])
+        return inertia_from_sharp(self.phi[4:10])
 
     def physical(self, fill: dict | None = None) -> dict:
         """``{mass, com, inertia}``; parameters not estimated are taken from ``fill`` (e.g. zeros)."""
@@ -79,9 +79,8 @@ class Estimate:
             for k, name in enumerate(PARAMETERS):
                 if np.isnan(phi[k]):
                     phi[k] = fill[name]
-        I = phi[4:10]
         return {"mass": 1.0 / phi[0] if phi[0] != 0 else np.inf, "com": phi[1:4].tolist(),
-                "inertia": [[I[0], I[1], I[2]], [I[1], I[3], I[4]], [I[2], I[4], I[5]]]}
+                "inertia": inertia_from_sharp(phi[4:10]).tolist()}
 
 
 def solve(A: np.ndarray, y: np.ndarray, method: str, parameters=PARAMETERS, rows=None,
@@ -152,12 +151,11 @@ def consistency_problems(estimate: Estimate) -> list[str]:
         problems.append(f"rank {estimate.rank} < {len(estimate.estimated)}: not every parameter is determined")
     if not estimate.phi[0] > 0:
         problems.append(f"mass is not positive (1/m = {estimate.phi[0]:.3g})")
-    if set(PARAMETERS[4:]) <= set(estimate.estimated):
-        moments = np.linalg.eigvalsh(estimate.inertia)
-        if moments.min() <= 0:
-            problems.append(f"inertia is not positive definite (principal moments {np.round(moments, 4).tolist()})")
-        elif moments[0] + moments[1] < moments[2]:
-            problems.append("principal moments break the triangle inequality")
+    elif set(PARAMETERS[4:]) <= set(estimate.estimated):
+        try:  # the same test a robot model applies to its bodies
+            check_inertial(Inertial(estimate.mass, estimate.com, estimate.inertia), "estimate")
+        except ModelError as exc:
+            problems.append(str(exc).removeprefix("estimate: "))
     elif "I33" in estimate.estimated and not estimate.phi[9] > 0:
         problems.append("I33 is not positive")
     return problems

@@ -37,6 +37,7 @@ from ..compiled import CompiledFunctions, Evaluator
 from ..errors import IdentificationError
 from ..model import Robot, _structure_key
 from ..spatial import skew
+from ..urdf import inertia_sharp
 
 PARAMETERS = ("1/m", "a1", "a2", "a3", "I11", "I12", "I13", "I22", "I23", "I33")
 MEASUREMENTS = ("q", "qd", "qdd", "v_B", "w_B", "a_B", "alpha_B")  # layout of one sample, in this order
@@ -156,5 +157,4 @@ class Regressors:
 
 def phi_of(mass: float, com, inertia) -> np.ndarray:
     """The unknown-parameter vector φ of a body's physical parameters."""
-    I = np.asarray(inertia, dtype=float)
-    return np.array([1.0 / mass, *np.asarray(com, dtype=float), I[0, 0], I[0, 1], I[0, 2], I[1, 1], I[1, 2], I[2, 2]])
+    return np.array([1.0 / mass, *np.asarray(com, dtype=float), *inertia_sharp(inertia)])

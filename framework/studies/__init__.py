@@ -61,6 +61,18 @@ def load_config(path: str | Path) -> dict:
     return config
 
 
+def portable(value, root: Path | None = None):
+    """``value`` with absolute paths inside the project made relative to its root (summaries are committed)."""
+    prefix = str(root or project_root()) + "/"
+    if isinstance(value, dict):
+        return {k: portable(v, root) for k, v in value.items()}
+    if isinstance(value, list):
+        return [portable(v, root) for v in value]
+    if isinstance(value, str) and value.startswith(prefix):
+        return value[len(prefix):]
+    return value
+
+
 def provenance() -> dict:
     """Package versions and git revision, recorded in every summary."""
     from importlib.metadata import PackageNotFoundError, version
@@ -104,6 +116,7 @@ def run_config(config: dict, out_dir: str | Path, quiet: bool = False, config_te
             "provenance": provenance(),
             "run_time_s": time.perf_counter() - start,
         }
+        summary = portable(summary)
         out.json(summary)
         out.text(config_text if config_text is not None else source.read_text(), "config.toml")
     if not quiet:
@@ -132,8 +145,8 @@ def run_study(path: str | Path, out_dir: str | Path | None = None, quiet: bool =
     start = time.perf_counter()
     with Output(out_dir) as out:
         body = run_sweep(path, data, schema, kind_module(data["study"]), out, workers, scheduler, quiet)
-        summary = {"study": path.stem, "kind": data["study"], "title": data.get("title", ""), **body,
-                   "config": raw, "provenance": provenance(), "run_time_s": time.perf_counter() - start}
+        summary = portable({"study": path.stem, "kind": data["study"], "title": data.get("title", ""), **body,
+                            "config": raw, "provenance": provenance(), "run_time_s": time.perf_counter() - start})
         out.json(summary)
         out.text(path.read_text(), "config.toml")
     if not quiet:
@@ -163,6 +176,8 @@ def default_results_dir() -> Path:
 def list_studies(folder: str | Path | None = None) -> list[tuple[str, str, str]]:
     """``(file, kind, title)`` of every study config in ``folder`` (default ``studies/``)."""
     folder = Path(folder) if folder else default_studies_dir()
+    if not folder.is_dir():
+        raise ConfigError(f"{folder}: not a folder of study configs")
     rows = []
     for path in sorted(folder.glob("*.toml")):
         try:
@@ -171,8 +186,10 @@ def list_studies(folder: str | Path | None = None) -> list[tuple[str, str, str]]
             rows.append((path.name, "?", f"(unreadable: {exc})"))
             continue
         kind = data.get("study", "?")
-        title = data.get("title") or (kind_module(kind).DESCRIPTION if kind in KINDS else "(unknown study kind)")
-        rows.append((path.name, kind, title))
+        known = isinstance(kind, str) and kind in KINDS
+        title = data.get("title") if isinstance(data.get("title"), str) and data.get("title") else (
+            kind_module(kind).DESCRIPTION if known else f"(unknown study kind {kind!r})")
+        rows.append((path.name, str(kind), title))
     return rows
 
 

@@ -7,6 +7,7 @@ import numpy as np
 from ..config import Key
 from ..errors import ConfigError
 from ..model import Robot, load_robot
+from ..urdf import inertia_from_sharp
 
 PAYLOAD = {
     "link": Key("str", None, doc="link whose inertial parameters are replaced (none: the file's own)"),
@@ -37,7 +38,7 @@ def inertia_matrix(values, where: str) -> np.ndarray:
     if v.size == 3:
         return np.diag(v)
     if v.size == 6:
-        return np.array([[v[0], v[1], v[2]], [v[1], v[3], v[4]], [v[2], v[4], v[5]]])
+        return inertia_from_sharp(v)
     if v.size == 9:
         return v.reshape(3, 3)
     raise ConfigError(f"{where}: inertia needs 3, 6 or 9 numbers, got {v.size}")

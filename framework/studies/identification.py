@@ -28,6 +28,7 @@ from ..identification import (PARAMETERS, PLANAR_PARAMETERS, PLANAR_ROWS, Camera
                               exact_record, fit_operator, interior_samples, phi_of, run_trial, solve)
 from ..identification.regressors import MEASUREMENTS
 from ..output import Table
+from ..urdf import inertia_from_sharp
 from ..progress import Progress, say
 from .common import ROBOT, angles_rad, robot_from_config
 
@@ -85,7 +86,8 @@ SCHEMA = {
         },
     },
     "preprocess": {
-        "fit": Key("bool", True, doc="fit each record by a polynomial and sample the curve (else raw samples)"),
+        "fit": Key("bool", None, doc="fit each record by a polynomial and sample the curve, or take raw samples "
+                   "(default: fit when the sensors are noisy, raw exact samples when they are not)"),
         "degree": Key("int", 7, doc="polynomial degree (a reconstruction: the paper does not give it)", minimum=1),
         "samples_per_trial": Key("int", 5, doc="samples taken per trial, evenly spaced in its interior", minimum=1),
     },
@@ -136,16 +138,20 @@ class Experiment:
         self.sensors = dict(config["sensors"])
         scale = self.sensors["noise_scale"]
         self.sensors["sigma"] = {k: v * scale for k, v in self.sensors["sigma"].items()}
-        self.prep = config["preprocess"]
+        self.prep = dict(config["preprocess"])
         self.camera = None
         if self.sensors["suite"] == "camera":
-            if not self.prep["fit"]:
+            if self.prep["fit"] is False:
                 raise ConfigError(f"{where} [preprocess] key 'fit': the camera suite needs fitted curves (rates come "
                                   "from differentiating them)")
             c = self.sensors["camera"]
             self.camera = Camera(self.sensors["rate_hz"], c["marker_sigma"] * scale, c["baseline"], c["encoder_step"])
+        if self.prep["fit"] is None:
+            self.prep["fit"] = self.noisy  # exact signals need no smoothing, and a fit would only bias them
         self.trials = self._trials(config, where)
         self.names = [t.name for t in self.trials]
+        if self.planar:
+            self._check_planar(ident["link"], where)
         progress = Progress(len(self.trials), f"[{config['_stem']}] simulating trials")
         self.records, self.exact_samples, self.operators = [], [], []
         sim = config["simulation"]
@@ -163,6 +169,21 @@ class Experiment:
             exact_index = np.searchsorted(traj.t, t_samples)  # nearest output instants at or after the sample times
             self.exact_samples.append(record.at(exact_index).measurements())
             progress.step()
+
+    def _check_planar(self, link: str, where: str) -> None:
+        """The planar equations assume every joint turns about U's z axis (the plane's normal) in every trial."""
+        u = self.plant.description.body_index(link)
+        for trial in self.trials:
+            x = self.plant.rest_state(np.asarray(trial.q0))
+            R, _ = self.plant.link_poses(x)
+            J, _ = self.plant.fixed_base_jacobian(x)
+            normal = R[u][:, 2]
+            axes = J[3:].T
+            off = [self.plant.joint_names[j] for j, a in enumerate(axes)
+                   if np.linalg.norm(a) > 0 and np.linalg.norm(np.cross(a, normal)) > 1e-9]
+            if off:
+                raise ConfigError(f"{where} [identify] key 'parameters': 'planar' needs every joint axis along the "
+                                  f"unknown body's z axis; in trial {trial.name!r} {', '.join(off)} are not")
 
     def _trials(self, config, where) -> list[Trial]:
         defaults = config["trial_defaults"]
@@ -242,8 +263,7 @@ def method_summary(exp: Experiment, estimate) -> dict:
     errors = {PHYSICAL[k]: _error_percent(est[k], truth[k]) for k in _reported(exp) if truth[k] != 0}
     return {
         "estimate": estimate.physical(fill),
-        "truth": {"mass": float(truth[0]), "com": truth[1:4].tolist(),
-                  "inertia": [[truth[4], truth[5], truth[6]], [truth[5], truth[7], truth[8]], [truth[6], truth[8], truth[9]]]},
+        "truth": {"mass": float(truth[0]), "com": truth[1:4].tolist(), "inertia": inertia_from_sharp(truth[4:10]).tolist()},
         "error_percent": errors,
         "rank": estimate.rank,
         "parameters": list(estimate.estimated),
@@ -262,9 +282,10 @@ def _paper(config) -> dict | None:
     if cmp["reference"] is None or cmp["table"] is None:
         return None
     data = read_toml(cmp["reference"])
-    if cmp["table"] not in data:
-        raise ConfigError(f"{config['_source']} [compare] key 'table': {cmp['table']!r} is not in {cmp['reference']} "
-                          f"(tables: {', '.join(data)})")
+    tables = [k for k, v in data.items() if isinstance(v, dict) and "columns" in v]
+    if cmp["table"] not in tables:
+        raise ConfigError(f"{config['_source']} [compare] key 'table': {cmp['table']!r} is not a table of "
+                          f"{cmp['reference']} (tables: {', '.join(tables)})")
     return data[cmp["table"]]
 
 
@@ -279,6 +300,8 @@ def run(config: dict, out) -> dict:
     sequences = config["sequences"] or [{"name": "all trials", "trials": exp.names}]
     for seq in sequences:
         missing = [t for t in seq["trials"] if t not in exp.names]
+        if not seq["trials"]:
+            raise ConfigError(f"{config['_source']} [[sequences]] {seq['name']!r}: key 'trials' is empty")
         if missing:
             raise ConfigError(f"{config['_source']} [[sequences]] {seq['name']!r}: no trials named {missing} "
                               f"(trials: {exp.names})")
@@ -319,9 +342,21 @@ def run(config: dict, out) -> dict:
                  f" (undetermined: {', '.join(n for n, d in estimate.determined.items() if not d)}; reported as "
                  "minimum-norm values, not estimates)"))
 
+    # what the polynomial fit alone costs: the same estimate from noise-free fitted records
+    if exp.prep["fit"]:
+        for m in exp.methods:
+            floor = method_summary(exp, exp.estimate(main, m, None))["error_percent"]
+            methods[m]["fit_only_error_percent"] = floor
+            worst = max(floor, key=lambda k: abs(floor[k]), default=None)
+            if worst is not None and abs(floor[worst]) > 1.0:
+                say(f"[{config['_stem']}] {m}: the polynomial fit alone (degree {exp.prep['degree']}, no noise) errs "
+                    f"by {floor[worst]:+.2g} % on {worst}; a higher preprocess.degree lowers this bias")
+
     # 3. Monte Carlo and error budget
     mc = config["monte_carlo"]
     monte_carlo = budget = None
+    if mc["draws"] > 0 and not exp.noisy:
+        say(f"[{config['_stem']}] monte_carlo.draws = {mc['draws']} but the sensors have no noise: no Monte Carlo")
     if mc["draws"] > 0 and exp.noisy:
         monte_carlo, draws = _monte_carlo(exp, main, mc["draws"], mc["first_seed"], config["_stem"])
         out.table(_mc_table(exp, monte_carlo), "monte_carlo")
@@ -334,10 +369,18 @@ def run(config: dict, out) -> dict:
     _plot_sequences(exp, seq_summary, out)
     if exp.noisy:
         _plot_fit_example(exp, out)
+    peaks = {name: float(max(np.abs(rec.signals[name]).max() for _, rec in exp.records)) for name in MEASUREMENTS}
+    x0 = exp.plant.rest_state(np.asarray(exp.trials[0].q0))
+    _, origins = exp.plant.link_poses(x0)
+    u = exp.plant.description.body_index(config["identify"]["link"])
     return {
         "robot": exp.plant.name,
         "unknown_link": config["identify"]["link"],
         "noise_seed": seed,
+        "signal_peaks": peaks,  # largest |signal| over every trial, exact: what the noise compares with
+        "noise_sigma": exp.sensors["sigma"],
+        "base_mass_kg": exp.plant.description.bodies[0].inertial.mass,
+        "base_to_unknown_m": float(np.linalg.norm(origins[u] - origins[0])),  # lever arm in the first trial's pose
         "trials": [{"name": t.name, "q0_deg": np.degrees(t.q0).tolist(), "joints": t.amplitudes,
                     "duration_s": t.duration} for t in exp.trials],
         "methods": methods,

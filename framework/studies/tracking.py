@@ -223,7 +223,8 @@ def identified_model(robot: Robot, link: str, estimate: dict, physical: str, whe
     try:
         return robot.with_payload(link, estimate["mass"], estimate["com"], inertia)
     except ModelError as exc:
-        hint = " (physical = 'project' uses the nearest physical inertia instead)" if physical == "require" else ""
+        hint = (" (physical = 'project' uses the nearest physical inertia instead)"
+                if physical == "require" and estimate["mass"] > 0 else "")
         raise ConfigError(f"{label}: not a physical payload, so no controller model: {exc}{hint}") from None
 
 
