@@ -10,6 +10,8 @@ poles (designed, and linearised at the start pose with each model).
 
 from __future__ import annotations
 
+import re
+
 import matplotlib.pyplot as plt
 import numpy as np
 
@@ -130,7 +132,7 @@ def write_tables(out, s, runs, summary) -> None:
         series = Table(["t_s", "e1_m", "e2_m", "e3_m", "e4_rad", "e5_rad", "e6_rad", "sigma_min", "damping"])
         for k in range(len(run.t)):
             series.add(run.t[k], *run.error[k], run.sigma_min[k], run.damping[k])
-        out.path(f"errors_{name}.csv").write_text(series.csv())
+        out.path(f"errors_{re.sub(r'[^A-Za-z0-9_-]+', '_', name).strip('_')}.csv").write_text(series.csv())
     out.table(errors, "errors")
     out.table(models, "models")
     out.table(poles, "poles")
