@@ -88,7 +88,7 @@ def paper(studies: Path, results: Path, workers: int, everything: bool = False) 
         if path.stem not in summaries and path.stem not in failed and earlier.is_file():
             summaries[path.stem] = json.loads(earlier.read_text())
     report = write_report(results, summaries, elapsed, failed)
-    say(f"ffsr {'all' if everything else 'paper'}: {len(summaries)} studies in {elapsed:.1f} s; report: {report}")
+    say(f"ffsr {'all' if everything else 'paper'}: {len(outcome)} studies run in {elapsed:.1f} s; report: {report}")
     if failed:
         raise FrameworkError("studies failed: " + "; ".join(f"{s}: {e}" for s, e in failed.items()))
     return report
