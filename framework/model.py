@@ -89,7 +89,6 @@ def build_functions(desc: Description, hand: str) -> list[ca.Function]:
     energy = 0.5 * sum(ca.dot(tree.V[i], tree.M[i] @ tree.V[i]) for i in range(nb))
     rotations = ca.horzcat(*tree.R)
     origins = ca.horzcat(*tree.p)
-    coms = ca.horzcat(*tree.com)
 
     def fn(name, inputs, outputs, in_names, out_names):
         outputs = [ca.densify(o) for o in outputs]
@@ -100,7 +99,7 @@ def build_functions(desc: Description, hand: str) -> list[ca.Function]:
         fn("forward_dynamics", [x, tau, params], [forward], ["x", "tau", P], ["xdot"]),
         fn("prescribed_dynamics", [x, qdd, params], [prescribed, tau_pres], ["x", "qdd", P], ["xdot", "tau"]),
         fn("inverse_dynamics", [x, nu_dot, params], [Q], ["x", "nu_dot", P], ["Q"]),
-        fn("link_poses", [x, params], [rotations, origins, coms], ["x", P], ["R", "p", "com"]),
+        fn("link_poses", [x, params], [rotations, origins], ["x", P], ["R", "p"]),
         fn("hand_state", [x, params], [p_hand, R_hand, twist_hand], ["x", P], ["p", "R", "twist"]),
         fn("momentum", [x, params], [momentum, energy, com_tot, I_tot], ["x", P], ["h", "T", "com", "I"]),
         fn("inertia_blocks", [x, params], [XB.T @ Mc[0] @ XB, XB.T @ B, Hm, c_full], ["x", P], ["H_b", "H_bm", "H_m", "c"]),
@@ -267,7 +266,7 @@ class Robot:
 
     def link_poses(self, x) -> tuple[np.ndarray, np.ndarray]:
         """Rotations ``(nb, 3, 3)`` (body -> Σ_I) and frame origins ``(nb, 3)`` of every body in Σ_I."""
-        R, p, _ = self._eval["link_poses"](x)
+        R, p = self._eval["link_poses"](x)
         return R.reshape(3, -1, 3).transpose(1, 0, 2), p.T
 
     def frame_pose(self, x, frame: str) -> tuple[np.ndarray, np.ndarray]:

@@ -229,11 +229,12 @@ def _integrate_held(robot, torque, t_end, x0, t_eval, period, options):
     for k in range(steps):
         t0, t1 = k * period, min((k + 1) * period, t_end)
         u = np.array(torque(t0, x), dtype=float)
-        wanted = np.clip(t_eval[segment == k], t0, t1)
+        here = segment == k
+        wanted = np.clip(t_eval[here], t0, t1)
         t, xseg, f = _integrate(lambda t, x, u=u: robot.forward_dynamics(x, u), t0, t1, x,
                                 np.unique(np.concatenate([[t0, t1], wanted])), options, robot.name)
         keep = np.isin(t, wanted)
-        ts.append(t_eval[segment == k])
+        ts.append(t_eval[here])
         xs.append(xseg[keep])
         us.extend([u] * int(keep.sum()))
         x, nfev = xseg[-1], nfev + f

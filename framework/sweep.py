@@ -140,6 +140,16 @@ def execute(configs: list[dict], workers: int, scheduler: str | None, label: str
     """Run every config; results in input order."""
     progress = Progress(len(configs), f"[{label}] sweep points", quiet=quiet)
     results: list[dict | None] = [None] * len(configs)
+
+    def collect(futures: dict, as_completed) -> None:
+        for future in as_completed(futures):
+            k = futures[future]
+            try:
+                results[k] = future.result()
+            except Exception as exc:  # the worker process died (killed, crashed)
+                results[k] = {"ok": False, "error": f"worker failed: {type(exc).__name__}: {exc}"}
+            progress.step()
+
     if scheduler:
         try:
             from dask.distributed import Client, as_completed
@@ -150,27 +160,13 @@ def execute(configs: list[dict], workers: int, scheduler: str | None, label: str
         except (OSError, TimeoutError) as exc:
             raise ConfigError(f"cannot reach the Dask scheduler at {scheduler}: {exc}") from None
         with client:
-            futures = {client.submit(run_point, c, pure=False): k for k, c in enumerate(configs)}
-            for future in as_completed(futures):
-                k = futures[future]
-                try:
-                    results[k] = future.result()
-                except Exception as exc:  # the worker died
-                    results[k] = {"ok": False, "error": f"worker failed: {type(exc).__name__}: {exc}"}
-                progress.step()
+            collect({client.submit(run_point, c, pure=False): k for k, c in enumerate(configs)}, as_completed)
     elif workers > 1 and len(configs) > 1:
         from concurrent.futures import ProcessPoolExecutor, as_completed
         from multiprocessing import get_context
 
         with ProcessPoolExecutor(min(workers, len(configs)), mp_context=get_context("spawn")) as pool:
-            futures = {pool.submit(run_point, c): k for k, c in enumerate(configs)}
-            for future in as_completed(futures):
-                k = futures[future]
-                try:
-                    results[k] = future.result()
-                except Exception as exc:  # the process died (e.g. killed)
-                    results[k] = {"ok": False, "error": f"worker failed: {type(exc).__name__}: {exc}"}
-                progress.step()
+            collect({pool.submit(run_point, c): k for k, c in enumerate(configs)}, as_completed)
     else:
         for k, c in enumerate(configs):
             results[k] = run_point(c)

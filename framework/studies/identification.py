@@ -408,22 +408,30 @@ def metrics(summary: dict) -> dict[tuple[str, str], float]:
     return out
 
 
-def _monte_carlo(exp, trials, draws, first_seed, label):
-    progress = Progress(draws, f"[{label}] Monte Carlo")
+def _draws(exp, trials, seeds, progress, sigma=None) -> tuple[dict, dict]:
+    """Physical estimates (draws x 10) per method over the noise seeds, and the count of
+    physically inconsistent ones."""
     values = {m: [] for m in exp.methods}
     inconsistent = {m: 0 for m in exp.methods}
-    for d in range(draws):
+    for seed in seeds:
         for m in exp.methods:
-            e = exp.estimate(trials, m, first_seed + d)
+            e = exp.estimate(trials, m, seed, sigma)
             values[m].append(physical_vector(e.phi))
             inconsistent[m] += bool(e.problems)
         progress.step()
+    return {m: np.array(v) for m, v in values.items()}, inconsistent
+
+
+def _rms_percent(err: np.ndarray, truth: float) -> float:
+    return float(100 * np.sqrt(np.mean(err**2)) / abs(truth))
+
+
+def _monte_carlo(exp, trials, draws, first_seed, label):
+    progress = Progress(draws, f"[{label}] Monte Carlo")
+    arrays, inconsistent = _draws(exp, trials, range(first_seed, first_seed + draws), progress)
     truth = physical_vector(exp.truth)
     summary = {"draws": draws, "first_seed": first_seed, "methods": {}}
-    arrays = {}
-    for m in exp.methods:
-        v = np.array(values[m])
-        arrays[m] = v
+    for m, v in arrays.items():
         stats = {}
         for k in _reported(exp):
             col = v[:, k]
@@ -431,7 +439,7 @@ def _monte_carlo(exp, trials, draws, first_seed, label):
             stats[PHYSICAL[k]] = {
                 "truth": truth[k], "mean": float(np.mean(col)), "std": float(np.std(col, ddof=1)),
                 "rms_error": float(np.sqrt(np.mean(err**2))),
-                "rms_error_percent": float(100 * np.sqrt(np.mean(err**2)) / abs(truth[k])) if truth[k] else None,
+                "rms_error_percent": _rms_percent(err, truth[k]) if truth[k] else None,
                 "median_abs_error_percent": float(100 * np.median(np.abs(err)) / abs(truth[k])) if truth[k] else None,
                 "bias_percent": float(100 * np.mean(err) / abs(truth[k])) if truth[k] else None,
             }
@@ -453,21 +461,15 @@ def _error_budget(exp, trials, draws, first_seed, label):
     """RMS error % of each parameter with one noise source at a time (same seeds)."""
     sources = [s for s, v in exp.sensors["sigma"].items() if v > 0]
     budget_draws = max(20, draws // 4)
-    progress = Progress(len(sources) * budget_draws, f"[{label}] error budget")
+    progress = Progress(1 + len(sources) * budget_draws, f"[{label}] error budget")
     truth = physical_vector(exp.truth)
     result = {"draws": budget_draws, "sources": {}}
     for source in [None, *sources]:  # None: no noise at all, what the fit alone costs
         sigma = {k: (v if k == source else 0.0) for k, v in exp.sensors["sigma"].items()}
-        per_method = {}
-        values = {m: [] for m in exp.methods}
-        for d in range(budget_draws if source else 1):
-            for m in exp.methods:
-                values[m].append(physical_vector(exp.estimate(trials, m, first_seed + d, sigma).phi))
-            progress.step(0 if source is None else 1)
-        for m in exp.methods:
-            v = np.array(values[m])
-            per_method[m] = {PHYSICAL[k]: float(100 * np.sqrt(np.mean((v[:, k] - truth[k]) ** 2)) / abs(truth[k]))
-                             for k in _reported(exp) if truth[k] != 0}
+        seeds = range(first_seed, first_seed + (budget_draws if source else 1))
+        arrays, _ = _draws(exp, trials, seeds, progress, sigma)
+        per_method = {m: {PHYSICAL[k]: _rms_percent(v[:, k] - truth[k], truth[k])
+                          for k in _reported(exp) if truth[k] != 0} for m, v in arrays.items()}
         result["sources"][source or "none"] = {"sigma": exp.sensors["sigma"][source] if source else 0.0,
                                                 "rms_error_percent": per_method}
     return result
