@@ -9,10 +9,14 @@ order (parents first), each with its joint and inertial parameters in its own
 frame, and every URDF link as a frame of some body. Nothing here is symbolic.
 
 Joint limits, efforts and visual/collision elements are ignored.
+:func:`write_inertial` writes an identified body back into a copy of the file.
 """
 
 from __future__ import annotations
 
+import os
+import re
+import tempfile
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -316,3 +320,96 @@ def load_description(path: str | Path) -> Description:
     except OSError as exc:
         raise ModelError(f"{path}: cannot read the robot file ({exc.strerror})") from None
     return parse_urdf(text, str(path))
+
+
+# --- writing --------------------------------------------------------------------------
+
+_PROLOG = re.compile(r"(?:\s+|<\?.*?\?>|<!--.*?-->|<!DOCTYPE[^>\[]*>)*", re.S)  # before <robot>
+
+
+def _number_text(v: float) -> str:
+    return repr(float(v))  # the shortest text that reads back as the same float
+
+
+def write_inertial(source: str | Path, link: str, inertial: Inertial, out: str | Path, note: str = "") -> Path:
+    """Write a copy of the URDF ``source`` to ``out`` in which the body carrying ``link`` has ``inertial``.
+
+    ``inertial``: mass, mass centre from the ``link`` frame origin and inertia about the mass
+    centre, in the ``link`` frame (as :meth:`Robot.with_payload`); it is the whole body's, the
+    link and everything fixed to it. It goes into ``link``'s ``<inertial>``, with a comment
+    saying it was identified (and ``note``); the ``<inertial>`` of every other link of that body
+    is replaced by a comment, so nothing is counted twice. ``link`` may itself be fixed to its
+    body's link: the reader places its inertial by the fixed joints, as ``with_payload`` does.
+    Everything else in the file stays as it was. Refused: an unknown link, a link of the base
+    body (known, not identified), a non-physical ``inertial``, and ``out`` the same file as
+    ``source``. The file is written to a temporary name and renamed.
+    """
+    source, out = Path(source), Path(out)
+    where = f"{source}: identified inertial for link '{link}'"
+    if out.resolve() == source.resolve() or (out.exists() and source.exists() and os.path.samefile(out, source)):
+        raise ModelError(f"{where}: the output {out} is the source file itself; write to another file")
+    try:
+        text = source.read_text()
+    except OSError as exc:
+        raise ModelError(f"{source}: cannot read the robot file ({exc.strerror})") from None
+    description = parse_urdf(text, str(source))
+    body = description.body_index(link)
+    if body == 0:
+        raise ModelError(f"{where}: '{link}' is part of the base body '{description.bodies[0].name}', "
+                         "whose parameters are known, not identified")
+    inertial = Inertial(float(inertial.mass), np.asarray(inertial.com, dtype=float).reshape(3),
+                        np.asarray(inertial.inertia, dtype=float).reshape(3, 3))
+    if not inertial.mass > 0:
+        raise ModelError(f"{where}: mass must be positive, got {inertial.mass}")
+    check_inertial(inertial, where)
+
+    root = ET.fromstring(text, parser=ET.XMLParser(target=ET.TreeBuilder(insert_comments=True)))
+    merged = {name for name, frame in description.frames.items() if frame.body == body}
+    for element in root.findall("link"):
+        name = element.get("name")
+        if name not in merged:
+            continue
+        old = element.find("inertial")
+        if name != link:
+            if old is not None:  # counted in the identified body: replace by a comment in place
+                index, tail = list(element).index(old), old.tail
+                element.remove(old)
+                comment = ET.Comment(f" inertial removed: included in the identified inertial of link '{link}' ")
+                comment.tail = tail
+                element.insert(index, comment)
+            continue
+        if old is not None:
+            index, tail = list(element).index(old), old.tail
+            element.remove(old)
+        else:
+            index, tail = 0, element.text
+        before = element.text if index == 0 else element[index - 1].tail
+        new = ET.Element("inertial")
+        ET.SubElement(new, "origin", xyz=" ".join(map(_number_text, inertial.com)), rpy="0 0 0")
+        mass = ET.SubElement(new, "mass", value=_number_text(inertial.mass))
+        if before and not before.strip():
+            mass.tail = before + "  "  # the inertia on a line of its own, as in the files
+        I = inertial.inertia
+        ET.SubElement(new, "inertia", ixx=_number_text(I[0, 0]), ixy=_number_text(I[0, 1]), ixz=_number_text(I[0, 2]),
+                      iyy=_number_text(I[1, 1]), iyz=_number_text(I[1, 2]), izz=_number_text(I[2, 2]))
+        said = " ".join(f"identified inertial of the whole body (link '{link}' and the links fixed to it) {note}".split())
+        comment = ET.Comment(" " + re.sub("-(?=-)", "- ", said) + " ")  # "--" may not appear in a comment
+        comment.tail, new.tail = before, tail
+        element.insert(index, new)
+        element.insert(index, comment)
+
+    xml = ET.tostring(root, encoding="unicode")
+    xml = re.sub(r"(<!--.*?-->)| />", lambda m: m.group(1) or "/>", xml, flags=re.S)  # ET writes "<a />"
+    result = _PROLOG.match(text).group(0) + xml + "\n"  # the prolog (declaration, comments) as it was
+    parse_urdf(result, str(out))  # never write a file the reader refuses
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{out.name}.", suffix=".partial", dir=out.parent)
+    try:
+        with os.fdopen(fd, "w") as f:
+            f.write(result)
+        os.chmod(tmp, source.stat().st_mode & 0o777)
+        os.replace(tmp, out)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return out

@@ -1,0 +1,359 @@
+"""The measurement model of a trial, its Fisher information, the Cramér-Rao bound and the
+maximum-likelihood (output-error) estimate.
+
+During a trial the joints follow their commanded motion and the base floats
+with zero total momentum. The base's velocities and accelerations, expressed
+in the base frame, are then functions of the joint motion and the unknown
+body's parameters alone (no integration is needed)::
+
+    ^B ν_B = -H_b(q)^-1 H_bm(q) q̇          (zero momentum)
+    ^B ν̇_B = the base acceleration of the prescribed-motion dynamics
+
+so each sample of the base sensors is ``y_i = h(q_i, q̇_i, q̈_i; θ) + e_i`` with
+``θ = (m, c, I#)`` the unknown body's mass, mass centre and inertia about it
+(its frame), and ``e_i`` the sensors' zero-mean Gaussian noise. CasADi builds
+``h`` and ``∂h/∂θ`` once per robot structure; both are compiled and evaluated
+in chunks of samples.
+
+With the joint motion known (it is commanded; the joint sensors then carry no
+information about θ) the Fisher information of a set of samples is
+``F = Σ_i J_i^T Σ^-1 J_i`` with ``J_i = ∂h/∂θ``, and no unbiased estimator has a
+covariance below ``F^-1`` (the Cramér-Rao bound). The maximum-likelihood
+estimate minimises ``Σ_i |Σ^-1/2 (y_i - h_i(θ))|²`` (Gauss-Newton with a
+Levenberg-Marquardt safeguard): "the parameters that make the modelled base
+motion match the measured one". The *MC data* are the base velocities
+(``v_B``, ``w_B``); the *EM data* add the accelerometers (``a_B``, ``alpha_B``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import casadi as ca
+import numpy as np
+
+from .. import dynamics as dyn
+from ..compiled import compile_function
+from ..errors import IdentificationError
+from ..model import Robot, _structure_key
+from ..spatial import rigid_inertia_inverse
+from ..urdf import inertia_from_sharp
+
+THETA = ("m", "a1", "a2", "a3", "I11", "I12", "I13", "I22", "I23", "I33")  # θ: mass, mass centre, inertia (sharp)
+CHANNELS = ("v_B", "w_B", "a_B", "alpha_B")  # the model's outputs, three components each, base frame
+DATA = {"MC": ("v_B", "w_B"), "EM": ("v_B", "w_B", "a_B", "alpha_B")}  # what each method's sensors give
+CHUNK = 256  # samples per call of the compiled, mapped model
+
+_CACHE: dict[tuple, ca.Function] = {}
+
+
+def build_signals(desc, unknown: int) -> ca.Function:
+    """``(joints (3n), theta (10), params) -> (y (12), dy/dtheta (12 x 10))`` for one sample.
+
+    ``joints`` is ``[q, q̇, q̈]``; ``params`` the robot's parameter vector (the
+    unknown body's slice is replaced by ``theta``). The base is put at Σ_I's
+    origin, aligned with it, so Σ_I is the base frame at that instant.
+    """
+    nb, n = len(desc.bodies), len(desc.bodies) - 1
+    joints = ca.SX.sym("joints", 3 * n)
+    theta = ca.SX.sym("theta", dyn.PARAMS_PER_BODY)
+    params = ca.SX.sym("params", dyn.PARAMS_PER_BODY * nb)
+    u = dyn.PARAMS_PER_BODY * unknown
+    p = ca.vertcat(params[:u], theta, params[u + dyn.PARAMS_PER_BODY :])
+    q, qd, qdd = joints[:n], joints[n : 2 * n], joints[2 * n :]
+    origin = ca.vertcat(ca.SX.zeros(3), ca.DM([0, 0, 0, 1]), q)
+
+    # zero momentum: the base twist (at the base origin = O) that cancels the joints' momentum
+    still = dyn.build_tree(desc, ca.vertcat(origin, ca.SX.zeros(6), qd), p)
+    h_joints = sum(still.M[i] @ still.V[i] for i in range(nb))
+    m_tot, com_tot, I_tot = dyn.system_inertia(still)
+    twist = -rigid_inertia_inverse(m_tot, com_tot, I_tot) @ h_joints  # with r_B = 0: (v_B, w_B)
+
+    # the base acceleration under the prescribed joint acceleration (no external wrench)
+    x = ca.vertcat(origin, twist, qd)
+    tree = dyn.build_tree(desc, x, p)
+    Fc_bias, _ = dyn.rnea(tree, qd, ca.SX.zeros(6), qdd)
+    m_tot, com_tot, I_tot = dyn.system_inertia(tree)
+    A0 = -rigid_inertia_inverse(m_tot, com_tot, I_tot) @ Fc_bias[0]
+    rate = dyn.base_coordinates_rate(x, n, A0)  # (dv_B, dw_B) in Σ_I
+    y = ca.vertcat(twist, rate)
+    return ca.Function("base_signals", [joints, theta, params], [y, ca.jacobian(y, theta)],
+                       ["joints", "theta", "params"], ["y", "dy_dtheta"], {"cse": True})
+
+
+class SignalModel:
+    """The base signals of ``robot`` as functions of the joint motion and the parameters θ of
+    the body carrying ``link`` (the other bodies' parameters are those of ``robot``)."""
+
+    def __init__(self, robot: Robot, link: str):
+        desc = robot.description
+        if link not in desc.frames:
+            raise IdentificationError(f"{robot.name}: no link named {link!r} (links: {', '.join(desc.frames)})")
+        self.robot, self.link, self.body = robot, link, desc.frames[link].body
+        if self.body == 0:
+            raise IdentificationError(f"{robot.name}: the unknown body cannot be the base ({link!r})")
+        key = (_structure_key(desc, robot.hand), self.body)
+        if key not in _CACHE:
+            _CACHE[key] = compile_function(build_signals(desc, self.body).map(CHUNK), "likelihood")
+        self._mapped = _CACHE[key]
+        self.n = robot.n
+
+    def __call__(self, joints: np.ndarray, theta) -> tuple[np.ndarray, np.ndarray]:
+        """``(y (N, 12), J (N, 12, 10))`` at joint rows ``(N, 3n)`` ([q, q̇, q̈]) and parameters θ."""
+        joints = np.atleast_2d(np.asarray(joints, dtype=float))
+        theta = np.asarray(theta, dtype=float)
+        if joints.shape[1] != 3 * self.n or theta.shape != (10,):
+            raise IdentificationError(f"the signal model needs joint rows of {3 * self.n} values and 10 parameters")
+        N = len(joints)
+        blocks = -(-N // CHUNK)
+        pad = np.zeros((blocks * CHUNK, 3 * self.n))
+        pad[:N] = joints
+        ys, Js = [], []
+        for b in range(blocks):
+            y, J = self._mapped(pad[b * CHUNK : (b + 1) * CHUNK].T, theta, self.robot.params)
+            ys.append(y.full().T)
+            Js.append(J.full().reshape(12, CHUNK, 10).transpose(1, 0, 2))
+        y, J = np.concatenate(ys)[:N], np.concatenate(Js)[:N]
+        if not (np.all(np.isfinite(y)) and np.all(np.isfinite(J))):
+            raise IdentificationError(f"the base-signal model is not finite at theta = {np.round(theta, 4).tolist()}")
+        return y, J
+
+
+def chebyshev_nodes(t0: float, t1: float, count: int) -> np.ndarray:
+    """Chebyshev points of the first kind on [t0, t1], increasing."""
+    k = np.arange(count)
+    return t0 + 0.5 * (t1 - t0) * (1 - np.cos((2 * k + 1) * np.pi / (2 * count)))
+
+
+def interpolation_matrix(nodes: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """E (len(t), len(nodes)) with ``E @ f(nodes)`` the polynomial interpolant of f at ``t``
+    (barycentric formula for Chebyshev points of the first kind)."""
+    M = len(nodes)
+    k = np.arange(M)
+    w = (-1.0) ** k * np.sin((2 * k + 1) * np.pi / (2 * M))
+    w = w[::-1] if nodes[0] < nodes[-1] else w  # the weights follow the nodes' order (increasing here)
+    diff = np.asarray(t, dtype=float)[:, None] - nodes[None, :]
+    exact = diff == 0
+    diff[exact] = 1.0
+    E = w / diff
+    E /= E.sum(axis=1, keepdims=True)
+    rows = exact.any(axis=1)
+    E[rows] = exact[rows].astype(float)
+    return E
+
+
+@dataclass
+class TrialGrid:
+    """One trial as the likelihood sees it: the record instants, and the commanded joint motion at
+    Chebyshev nodes from which the model's signals are interpolated to every record instant.
+
+    The base signals are analytic in time over a smooth joint motion, so a few dozen nodes
+    reproduce them at every one of a thousand samples to round-off (tested); the Fisher
+    information and the likelihood are nevertheless sums over every record instant.
+    """
+
+    t: np.ndarray  # (N,) record instants
+    nodes: np.ndarray  # (M,)
+    joints: np.ndarray  # (M, 3n): [q, q̇, q̈] at the nodes
+    E: np.ndarray  # (N, M)
+
+    def __post_init__(self):
+        self.G = self.E.T @ self.E  # (M, M): sums over the record instants, done once
+
+    @classmethod
+    def of(cls, motion, t: np.ndarray, nodes: int = 40) -> "TrialGrid":
+        """From a joint motion ``motion(t) -> (q, q̇, q̈)`` and the record instants."""
+        t = np.asarray(t, dtype=float)
+        tau = chebyshev_nodes(t[0], t[-1], nodes)
+        joints = np.array([np.concatenate(motion(s)) for s in tau])
+        return cls(t, tau, joints, interpolation_matrix(tau, t))
+
+    @property
+    def samples(self) -> int:
+        return len(self.t)
+
+
+def predict(model: SignalModel, grids, theta) -> list[tuple[np.ndarray, np.ndarray]]:
+    """The model's signals at each grid's nodes, ``(y (M, 12), J (M, 12, 10))`` per grid (one call)."""
+    y, J = model(np.vstack([g.joints for g in grids]), theta)
+    cuts = np.cumsum([len(g.nodes) for g in grids])[:-1]
+    return list(zip(np.split(y, cuts), np.split(J, cuts)))
+
+
+def theta_of(mass: float, com, inertia) -> np.ndarray:
+    """θ = (m, c, I#) of a body."""
+    from ..urdf import inertia_sharp
+
+    return np.array([float(mass), *np.asarray(com, dtype=float), *inertia_sharp(inertia)])
+
+
+def phi_of_theta(theta) -> np.ndarray:
+    """θ -> the regressors' φ = (1/m, c, I#)."""
+    phi = np.array(theta, dtype=float)
+    phi[0] = 1.0 / theta[0] if theta[0] != 0 else np.inf
+    return phi
+
+
+def theta_of_phi(phi) -> np.ndarray:
+    return phi_of_theta(phi)  # the map is its own inverse
+
+
+def scales(theta_true) -> np.ndarray:
+    """What an error is a percentage of: each parameter's true value, or for a parameter whose true
+    value is zero, the distance from the frame origin to the mass centre (a) or the largest
+    principal moment (I)."""
+    theta_true = np.asarray(theta_true, dtype=float)
+    out = np.abs(theta_true).copy()
+    dist = np.linalg.norm(theta_true[1:4])
+    moment = np.linalg.eigvalsh(inertia_from_sharp(theta_true[4:10])).max()
+    for k in range(1, 10):
+        if out[k] == 0:
+            out[k] = dist if k < 4 else moment
+    if np.any(out == 0):
+        raise IdentificationError("cannot express errors in percent: the body has zero mass, offset and inertia")
+    return out
+
+
+def weights(sigma: dict, channels) -> np.ndarray:
+    """The 12 inverse standard deviations of the model's outputs; channels not used get 0."""
+    w = np.zeros(12)
+    for k, name in enumerate(CHANNELS):
+        if name in channels:
+            s = float(sigma.get(name, 0.0))
+            if not s > 0:
+                raise IdentificationError(f"channel {name!r} is used but its noise sigma is {s}: "
+                                          "the likelihood needs a positive standard deviation")
+            w[3 * k : 3 * k + 3] = 1.0 / s
+    return w
+
+
+@dataclass
+class Bound:
+    """The Cramér-Rao bound of a design: standard deviations of θ, and what the data cannot determine."""
+
+    std: np.ndarray  # (10,) NaN where undetermined
+    percent: np.ndarray  # std as percent of :func:`scales`
+    covariance: np.ndarray
+    fisher: np.ndarray
+    rank: int
+    determined: dict[str, bool]
+    samples: int
+    undetermined: list[str] = field(default_factory=list)
+
+    def table_row(self) -> dict:
+        return {name: (None if np.isnan(v) else float(v)) for name, v in zip(THETA, self.percent)}
+
+
+def _weighted(J: np.ndarray, w: np.ndarray) -> np.ndarray:
+    return J * w[None, :, None]
+
+
+def fisher_information(model: SignalModel, grids, theta, w: np.ndarray) -> np.ndarray:
+    """``Σ_i J_i^T W J_i`` over every record instant of every trial, ``w`` the 12 inverse sigmas."""
+    F = np.zeros((10, 10))
+    for grid, (_, J) in zip(grids, predict(model, grids, theta)):
+        Jw = _weighted(J, w)
+        F += np.einsum("jak,jl,lam->km", Jw, grid.G, Jw, optimize=True)
+    return F
+
+
+def bound_of(F: np.ndarray, theta_true, samples: int, rank_rtol: float = 1e-9) -> Bound:
+    """The Cramér-Rao bound from a Fisher information; a rank-deficient one leaves the parameters
+    along its null space undetermined (their bound is infinite: reported as NaN)."""
+    scale = scales(theta_true)
+    cov, rank, null = _inverse(F, scale, rank_rtol)
+    determined = {name: bool(np.linalg.norm(null[k]) < 1e-6) for k, name in enumerate(THETA)}
+    std = np.sqrt(np.diag(cov))
+    std[~np.array(list(determined.values()))] = np.nan
+    undetermined = [" ".join(f"{v:+.3g} {THETA[k]}" for k, v in enumerate(col / np.abs(col).max()) if abs(v) > 1e-6)
+                    for col in null.T]
+    return Bound(std, 100 * std / scale, cov, F, rank, determined, samples, undetermined)
+
+
+def _inverse(F: np.ndarray, scale: np.ndarray, rank_rtol: float):
+    """Pseudo-inverse of an information matrix in scaled coordinates: (covariance, rank, null space)."""
+    values, vectors = np.linalg.eigh(F * np.outer(scale, scale))
+    keep = values > rank_rtol * max(values.max(), 0.0)
+    cov = ((vectors[:, keep] / values[keep]) @ vectors[:, keep].T) * np.outer(scale, scale)
+    return cov, int(keep.sum()), vectors[:, ~keep]
+
+
+def cramer_rao(model: SignalModel, grids, theta, sigma: dict, channels, rank_rtol: float = 1e-9) -> Bound:
+    """The bound of the trials ``grids`` (each sensed at every record instant) at the parameters θ."""
+    F = fisher_information(model, grids, theta, weights(sigma, channels))
+    return bound_of(F, theta, sum(g.samples for g in grids), rank_rtol)
+
+
+@dataclass
+class Fit:
+    """A maximum-likelihood estimate."""
+
+    theta: np.ndarray
+    covariance: np.ndarray  # inverse Fisher information at the estimate
+    cost: float  # Σ |Σ^-1/2 residual|² at the estimate
+    iterations: int
+    converged: bool
+    rank: int
+    message: str = ""
+
+
+def maximum_likelihood(model: SignalModel, grids, measured, sigma: dict, channels, theta0,
+                       max_iterations: int = 40, tol: float = 1e-10, rank_rtol: float = 1e-9, step=None) -> Fit:
+    """The θ that makes the modelled base signals match ``measured`` best, weighted by the noise.
+
+    ``measured``: per trial, the measured base signals ``(N, 12)`` at the grid's record instants
+    (layout :data:`CHANNELS`; the channels not used are ignored). Gauss-Newton from ``theta0`` with a
+    Levenberg-Marquardt safeguard (a step that raises the cost is retried with more damping).
+    Converged when the step's squared length in the Fisher metric (the Newton decrement) is below
+    ``tol``: what is left to change is far below the estimate's own uncertainty.
+    ``step(theta, F, g) -> theta_new`` replaces the plain Gauss-Newton step ``theta + F^-1 g``
+    (e.g. by one that stays physically consistent).
+    """
+    w = weights(sigma, channels)
+    used = w > 0
+    data = []
+    for grid, y in zip(grids, measured, strict=True):
+        y = np.asarray(y, dtype=float)
+        if y.shape != (grid.samples, 12) or not np.all(np.isfinite(y[:, used])):
+            raise IdentificationError(f"measured base signals must be finite and shaped ({grid.samples}, 12), "
+                                      f"got {y.shape}")
+        data.append(y)
+
+    def evaluate(theta):
+        cost, F, g = 0.0, np.zeros((10, 10)), np.zeros(10)
+        for grid, y, (yn, Jn) in zip(grids, data, predict(model, grids, theta)):
+            r = (y - grid.E @ yn) * w  # weighted residual at every record instant
+            Jw = _weighted(Jn, w)
+            F += np.einsum("jak,jl,lam->km", Jw, grid.G, Jw, optimize=True)
+            g += np.einsum("jak,ja->k", Jw, grid.E.T @ r)
+            cost += float(np.sum(r * r))
+        return cost, F, g
+
+    theta = np.asarray(theta0, dtype=float).copy()
+    cost, F, g = evaluate(theta)
+    damping, converged, decrement, it = 0.0, False, np.inf, 0
+    for it in range(1, max_iterations + 1):
+        d = np.sqrt(np.diag(F))
+        d[d == 0] = 1.0
+        while True:
+            damped = F + damping * np.diag(np.diag(F))
+            if step is None:
+                delta = np.linalg.lstsq(damped / np.outer(d, d), g / d, rcond=rank_rtol)[0] / d
+                candidate = theta + delta
+            else:
+                candidate = step(theta, damped, g)
+                delta = candidate - theta
+            new = evaluate(candidate)
+            if new[0] <= cost * (1 + 1e-12) or damping > 1e8:
+                break
+            damping = max(1e-6, 10 * damping)
+        decrement = float(delta @ F @ delta)
+        theta, (cost, F, g) = candidate, new
+        damping = damping / 10 if damping > 1e-6 else 0.0
+        if decrement < tol:
+            converged = True
+            break
+    diag = np.diag(F)
+    cov, rank, _ = _inverse(F, 1 / np.sqrt(np.where(diag > 0, diag, 1.0)), rank_rtol)
+    message = "" if converged else f"not converged after {it} iterations (Newton decrement {decrement:.3g})"
+    return Fit(theta, cov, cost, it, converged, rank, message)
