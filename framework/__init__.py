@@ -5,10 +5,18 @@ The flow of data (see README): URDF -> :class:`Robot` (compiled dynamics) ->
 controllers -> studies writing ``results/<study>/``.
 """
 
+import os
+
+# Our matrices are small (at most a few hundred rows by a hundred columns) and studies run in
+# parallel processes: a multi-threaded BLAS only adds contention (measured: 5x slower maximum
+# likelihood on 2 busy cores). Set before NumPy loads; a value in the environment wins.
+for _name in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_name, "1")
+
 from .errors import ConfigError, FrameworkError, ModelError, SimulationError
 from .model import Robot, load_robot
-from .motion import CosineRamp, JointMotion, SinePulse
+from .motion import CosineRamp, JointMotion, SinePulse, SineSeries
 from .simulate import Trajectory, simulate
 
-__all__ = ["Robot", "load_robot", "simulate", "Trajectory", "CosineRamp", "JointMotion", "SinePulse", "FrameworkError", "ModelError", "ConfigError", "SimulationError"]
+__all__ = ["Robot", "load_robot", "simulate", "Trajectory", "CosineRamp", "JointMotion", "SinePulse", "SineSeries", "FrameworkError", "ModelError", "ConfigError", "SimulationError"]
 __version__ = "0.1.0"

@@ -16,6 +16,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from .errors import ConfigError
 
 REQUIRED = object()
@@ -171,9 +173,9 @@ def dump_toml(data: dict) -> str:
         if isinstance(v, bool):
             return "true" if v else "false"
         if isinstance(v, float):
-            return "inf" if v == float("inf") else "-inf" if v == float("-inf") else "nan" if v != v else repr(v)
-        if isinstance(v, int):
-            return str(v)
+            return "inf" if v == float("inf") else "-inf" if v == float("-inf") else "nan" if v != v else repr(float(v))
+        if isinstance(v, (int, np.integer)):
+            return str(int(v))
         if isinstance(v, str):
             return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
         if isinstance(v, list):

@@ -38,6 +38,45 @@ class CosineRamp:
 
 
 @dataclass(frozen=True)
+class SineSeries:
+    """``theta'(t) = sum_l rates[l-1] sin(l pi t / duration)`` on ``[0, duration]``, from ``start``; held after.
+
+    Rest to rest (the rate is zero at both ends) for any coefficients; the angle is
+    ``start + sum_l rates[l-1] duration / (l pi) (1 - cos(l pi t / duration))``. The paper's
+    :class:`CosineRamp` is the one-term series with ``rates = (amplitude pi / (2 duration),)``.
+    Optimal excitation designs these coefficients.
+    """
+
+    start: float
+    rates: tuple
+    duration: float
+
+    def __post_init__(self):
+        object.__setattr__(self, "rates", tuple(float(c) for c in self.rates))
+
+    def basis(self, t) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Angle (less the start), rate and acceleration per unit coefficient: three (len(t), L) arrays."""
+        return sine_basis(self.duration, len(self.rates), np.clip(np.atleast_1d(t), 0.0, self.duration))
+
+    def __call__(self, t: float) -> tuple[float, float, float]:
+        if t < 0.0:
+            return self.start, 0.0, 0.0
+        if t > self.duration:  # held at the end
+            angle, _, _ = self.basis(self.duration)
+            return self.start + float(angle[0] @ self.rates), 0.0, 0.0
+        angle, rate, acc = self.basis(t)
+        c = np.asarray(self.rates)
+        return self.start + float(angle[0] @ c), float(rate[0] @ c), float(acc[0] @ c)
+
+
+def sine_basis(duration: float, terms: int, t) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The :class:`SineSeries` basis at times ``t``: angle, rate and acceleration, each (len(t), terms)."""
+    w = np.pi * np.arange(1, terms + 1) / duration
+    wt = np.outer(np.asarray(t, dtype=float), w)
+    return (1 - np.cos(wt)) / w, np.sin(wt), np.cos(wt) * w
+
+
+@dataclass(frozen=True)
 class JointMotion:
     """Each joint in ``profiles`` (index -> profile) follows its profile; the others are locked at ``q0``.
 

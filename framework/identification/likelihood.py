@@ -248,12 +248,17 @@ def _weighted(J: np.ndarray, w: np.ndarray) -> np.ndarray:
     return J * w[None, :, None]
 
 
+def _information(Jw: np.ndarray, G: np.ndarray) -> np.ndarray:
+    """``Σ_jl G_jl Jw_j^T Jw_l`` for weighted node Jacobians ``(M, 12, 10)`` and the node Gram matrix ``G``."""
+    flat = Jw.reshape(len(Jw), -1)
+    return np.einsum("akal->kl", (flat.T @ G @ flat).reshape(12, 10, 12, 10))
+
+
 def fisher_information(model: SignalModel, grids, theta, w: np.ndarray) -> np.ndarray:
     """``Σ_i J_i^T W J_i`` over every record instant of every trial, ``w`` the 12 inverse sigmas."""
     F = np.zeros((10, 10))
     for grid, (_, J) in zip(grids, predict(model, grids, theta)):
-        Jw = _weighted(J, w)
-        F += np.einsum("jak,jl,lam->km", Jw, grid.G, Jw, optimize=True)
+        F += _information(_weighted(J, w), grid.G)
     return F
 
 
@@ -297,6 +302,14 @@ class Fit:
     message: str = ""
 
 
+def cost(model: SignalModel, grids, measured, sigma: dict, channels, theta) -> float:
+    """The weighted sum of squared residuals ``Σ_i |Σ^-1/2 (y_i - h_i(θ))|²`` (minus twice the log-likelihood,
+    up to a constant)."""
+    w = weights(sigma, channels)
+    return float(sum(np.sum(((np.asarray(y) - grid.E @ yn) * w) ** 2)
+                     for grid, y, (yn, _) in zip(grids, measured, predict(model, grids, theta))))
+
+
 def maximum_likelihood(model: SignalModel, grids, measured, sigma: dict, channels, theta0,
                        max_iterations: int = 40, tol: float = 1e-10, rank_rtol: float = 1e-9, step=None) -> Fit:
     """The θ that makes the modelled base signals match ``measured`` best, weighted by the noise.
@@ -324,7 +337,7 @@ def maximum_likelihood(model: SignalModel, grids, measured, sigma: dict, channel
         for grid, y, (yn, Jn) in zip(grids, data, predict(model, grids, theta)):
             r = (y - grid.E @ yn) * w  # weighted residual at every record instant
             Jw = _weighted(Jn, w)
-            F += np.einsum("jak,jl,lam->km", Jw, grid.G, Jw, optimize=True)
+            F += _information(Jw, grid.G)
             g += np.einsum("jak,ja->k", Jw, grid.E.T @ r)
             cost += float(np.sum(r * r))
         return cost, F, g

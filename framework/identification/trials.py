@@ -7,34 +7,40 @@ The base floats free, so total momentum stays zero.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
 from ..errors import IdentificationError
 from ..model import Robot
-from ..motion import CosineRamp, JointMotion
+from ..motion import CosineRamp, JointMotion, SineSeries
 from ..simulate import Trajectory, simulate
 
 
 @dataclass(frozen=True)
 class Trial:
     """From rest at ``q0`` (rad), the joints in ``amplitudes`` (name -> rad) each move along
-    ``theta0 + A (1 - cos(pi t / duration)) / 2``; the others are locked. The record lasts ``duration``."""
+    ``theta0 + A (1 - cos(pi t / duration)) / 2``, those in ``series`` (name -> rate coefficients,
+    rad/s) along a :class:`~framework.motion.SineSeries`; the others are locked. The record lasts
+    ``duration``."""
 
     name: str
     q0: tuple
     amplitudes: dict
     duration: float
+    series: dict = field(default_factory=dict)
 
     def motion(self, robot: Robot) -> JointMotion:
         profiles = {}
-        for joint, amplitude in self.amplitudes.items():
+        for joint in [*self.amplitudes, *self.series]:
             if joint not in robot.joint_names:
                 raise IdentificationError(
                     f"trial {self.name!r}: no joint named {joint!r} in {robot.name} (joints: {', '.join(robot.joint_names)})")
             j = robot.joint_names.index(joint)
-            profiles[j] = CosineRamp(self.q0[j], amplitude, self.duration)
+            if joint in self.series:
+                profiles[j] = SineSeries(self.q0[j], tuple(self.series[joint]), self.duration)
+            else:
+                profiles[j] = CosineRamp(self.q0[j], self.amplitudes[joint], self.duration)
         return JointMotion(tuple(self.q0), profiles)
 
 
@@ -44,7 +50,7 @@ def run_trial(robot: Robot, trial: Trial, rate_hz: float, rtol: float = 1e-11, a
         raise IdentificationError(f"trial {trial.name!r}: {len(trial.q0)} start angles for {robot.n} joints")
     if not trial.duration > 0:
         raise IdentificationError(f"trial {trial.name!r}: duration must be positive, got {trial.duration}")
-    if not trial.amplitudes:
+    if not trial.amplitudes and not trial.series:
         raise IdentificationError(f"trial {trial.name!r}: drives no joint")
     if rate_hz * trial.duration < 2:
         raise IdentificationError(f"trial {trial.name!r}: {rate_hz} Hz over {trial.duration} s gives too few samples")

@@ -27,6 +27,8 @@ KINDS = {
     "fig5": "framework.studies.fig5",
     "fig4": "framework.studies.fig4",
     "identification": "framework.studies.identification",
+    "estimators": "framework.studies.estimators",
+    "excitation": "framework.studies.excitation",
 }
 
 COMMON = {

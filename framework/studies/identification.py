@@ -47,6 +47,8 @@ TRIAL = {
     "amplitudes": Key("floats", None, unit="rad", doc="one per driven joint (default: trial_defaults.amplitude)"),
     "q0_deg": Key("floats", None, unit="deg", doc="start pose (default: trial_defaults.q0_deg)"),
     "duration": Key("float", None, unit="s", doc="ramp and record length (default: trial_defaults.duration)"),
+    "series": Key("table", None, unit="rad/s", doc="instead of joint(s): joint name -> rate coefficients c_l of "
+                  "sum_l c_l sin(l pi t / duration), a rest-to-rest motion (what `excitation` designs)"),
 }
 
 SCHEMA = {
@@ -119,7 +121,8 @@ def physical_vector(phi: np.ndarray) -> np.ndarray:
 class Experiment:
     """The trials of a config, simulated once on the true robot, and how they are sensed."""
 
-    def __init__(self, config: dict):
+    def __init__(self, config: dict, trials: list[Trial] | None = None):
+        """``trials`` replaces the config's own (e.g. designed ones)."""
         where = config["_source"]
         known, loaded = robot_from_config(config["robot"], where)
         self.plant = loaded or known
@@ -148,7 +151,7 @@ class Experiment:
             self.camera = Camera(self.sensors["rate_hz"], c["marker_sigma"] * scale, c["baseline"], c["encoder_step"])
         if self.prep["fit"] is None:
             self.prep["fit"] = self.noisy  # exact signals need no smoothing, and a fit would only bias them
-        self.trials = self._trials(config, where)
+        self.trials = self._trials(config, where) if trials is None else list(trials)
         self.names = [t.name for t in self.trials]
         if self.planar:
             self._check_planar(ident["link"], where)
@@ -190,9 +193,10 @@ class Experiment:
         trials = []
         for k, item in enumerate(config["trials"]):
             here = f"{where} [[trials]] #{k + 1} ({item['name']!r})"
-            if (item["joint"] is None) == (item["joints"] is None):
-                raise ConfigError(f"{here}: give exactly one of 'joint' or 'joints'")
-            joints = [item["joint"]] if item["joint"] is not None else item["joints"]
+            if sum(item[key] is not None for key in ("joint", "joints", "series")) != 1:
+                raise ConfigError(f"{here}: give exactly one of 'joint', 'joints' or 'series'")
+            series = self._series(item["series"], here) if item["series"] is not None else {}
+            joints = [item["joint"]] if item["joint"] is not None else item["joints"] or []
             amplitudes = item["amplitudes"] or [defaults["amplitude"]] * len(joints)
             if len(amplitudes) != len(joints):
                 raise ConfigError(f"{here} key 'amplitudes': {len(amplitudes)} values for {len(joints)} joints")
@@ -205,13 +209,29 @@ class Experiment:
             if not duration > 0:
                 raise ConfigError(f"{here} key 'duration': a trial needs a positive duration, got {duration}")
             trials.append(Trial(item["name"], tuple(angles_rad(q0, self.plant, f"{here} key 'q0_deg'")),
-                                dict(zip(joints, amplitudes)), duration))
+                                dict(zip(joints, amplitudes)), duration, series))
         names = [t.name for t in trials]
         if len(set(names)) != len(names):
             raise ConfigError(f"{where} [[trials]]: trial names must be unique, got {names}")
         if not trials:
             raise ConfigError(f"{where}: no [[trials]]: the identification needs at least one motion")
         return trials
+
+    def _series(self, table: dict, here: str) -> dict:
+        out = {}
+        for joint, rates in table.items():
+            if joint not in self.plant.joint_names:
+                raise ConfigError(f"{here} key 'series': no joint named {joint!r} in {self.plant.name} "
+                                  f"(joints: {', '.join(self.plant.joint_names)})")
+            ok = isinstance(rates, list) and rates and all(isinstance(v, (int, float)) and not isinstance(v, bool)
+                                                           and math.isfinite(v) for v in rates)
+            if not ok:
+                raise ConfigError(f"{here} key 'series.{joint}': expected a non-empty list of finite numbers "
+                                  f"(rad/s), got {rates!r}")
+            out[joint] = tuple(float(v) for v in rates)
+        if not out:
+            raise ConfigError(f"{here} key 'series': names no joint")
+        return out
 
     # --- sensing ------------------------------------------------------------------------
 
@@ -220,16 +240,24 @@ class Experiment:
         traj, record = self.records[k]
         if seed is None and not self.prep["fit"]:
             return self.exact_samples[k]
-        rng = None if seed is None else np.random.default_rng([seed, k])
         if self.camera is not None:
+            rng = None if seed is None else np.random.default_rng([seed, k])
             t_samples, operators = self.operators[k]
             return self.camera.record(self.camera.observe(traj, rng), t_samples, operators).measurements()
-        sigma = self.sensors["sigma"] if sigma is None else sigma
-        noisy = record if rng is None else add_noise(record, sigma, rng, self.sensors["quantum"])
+        noisy = self.noisy_record(k, seed, sigma)
         if not self.prep["fit"]:
             return noisy.at(self.operators[k]).measurements()
         W0 = self.operators[k][1][0]
         return np.hstack([W0 @ noisy.signals[name] for name in MEASUREMENTS])
+
+    def noisy_record(self, k: int, seed: int | None, sigma: dict | None = None):
+        """The inertial suite's raw record of trial ``k`` for one noise draw (``seed`` None: exact).
+        Every estimator of a draw reads this same record."""
+        record = self.records[k][1]
+        if seed is None:
+            return record
+        sigma = self.sensors["sigma"] if sigma is None else sigma
+        return add_noise(record, sigma, np.random.default_rng([seed, k]), self.sensors["quantum"])
 
     def estimate(self, trials: list[int], method: str, seed: int | None, sigma: dict | None = None):
         rows = np.vstack([self.samples(k, seed, sigma) for k in trials])

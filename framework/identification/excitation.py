@@ -1,0 +1,148 @@
+"""Optimal excitation: trial motions that make the payload's parameters as observable as possible.
+
+Each designed trial moves every joint at once along a rest-to-rest sine series
+(:class:`~framework.motion.SineSeries`) from a start pose; the design chooses the
+start poses and the rate coefficients, within joint angle, rate and acceleration
+limits checked on a dense time grid. The criterion is computed from the
+measurement model of :mod:`.likelihood`: the Fisher information of the base
+sensors over the trials (at the sample rate, ``F ≈ rate ∫ J^T Σ^-1 J dt`` by
+Gauss-Legendre quadrature), in relative parameters ``θ_k / scale_k``:
+
+* ``D``: maximise ``log det F`` (the volume of the confidence ellipsoid shrinks);
+* ``A``: minimise the mean relative variance ``tr F^-1 / 10``.
+
+(A minimax criterion on the largest relative variance, through a bound variable and ten
+constraints, took over 15 minutes for the default design and was dropped.)
+
+CasADi builds the criterion and its gradient by automatic differentiation
+through the model; IPOPT solves (limited-memory Hessian). A design depends on
+the parameters it is computed at (the prior): a local design, as usual.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+
+from ..errors import IdentificationError
+from ..motion import sine_basis
+from .likelihood import SignalModel, build_signals, scales, weights
+from .trials import Trial
+
+CRITERIA = ("D", "A")
+
+
+@dataclass(frozen=True)
+class Limits:
+    """Joint limits a design keeps to: ``|θ_j| <= angle``, ``|θ̇_j| <= rate``, ``|θ̈_j| <= acceleration``.
+
+    The defaults are the paper's trials' own peaks (1 rad of travel from the straight pose, 1 rad/s
+    and 2 rad/s^2 for the 1 rad ramp in π/2 s).
+    """
+
+    angle: float = 1.0
+    rate: float = 1.0
+    acceleration: float = 2.0
+
+
+@dataclass
+class Design:
+    trials: list[Trial]
+    criterion: str
+    objective: float
+    iterations: int
+    status: str
+    peaks: dict  # largest |angle|, |rate|, |acceleration| over the trials, on the check grid
+
+
+def _information(model: SignalModel, theta, w) -> ca.Function:
+    """``joints (3n) -> J^T W J (10 x 10)`` at θ, for one sample, in the scaled parameters."""
+    f = build_signals(model.robot.description, model.body)
+    joints = ca.SX.sym("joints", 3 * model.n)
+    _, J = f(joints, ca.DM(theta), ca.DM(model.robot.params))
+    Jw = ca.diag(ca.DM(w)) @ J @ ca.diag(ca.DM(scales(theta)))
+    return ca.Function("information", [joints], [Jw.T @ Jw], {"cse": True})
+
+
+def design(model: SignalModel, theta, sigma: dict, channels, trials: int = 4, duration: float = 15.0,
+           harmonics: int = 12, limits: Limits = Limits(), rate_hz: float = 1000.0, criterion: str = "D",
+           seed: int = 0, quadrature: int | None = None, checks: int | None = None, max_iter: int = 300,
+           name: str = "designed") -> Design:
+    """Design ``trials`` trials of ``duration`` s each (every joint moving, ``harmonics`` terms each)."""
+    if criterion not in CRITERIA:
+        raise IdentificationError(f"excitation criterion {criterion!r}: choose one of {', '.join(CRITERIA)}")
+    if trials < 1 or harmonics < 1 or not duration > 0:
+        raise IdentificationError("an excitation design needs at least one trial and one harmonic, and a positive duration")
+    n, L, K = model.n, harmonics, trials
+    Q = quadrature or max(40, 3 * L + 10)
+    P = checks or max(100, 12 * L)
+    info = _information(model, theta, weights(sigma, channels))
+
+    # decision vector: per trial, start pose (n) then rate coefficients (n x L, row per joint)
+    per = n * (1 + L)
+    x = ca.MX.sym("x", K * per)
+    gl_t, gl_w = np.polynomial.legendre.leggauss(Q)
+    t_q = 0.5 * duration * (gl_t + 1)
+    Bq, Bd, Ba = sine_basis(duration, L, t_q)
+    t_c = np.linspace(0.0, duration, P)
+    Cq, Cd, Ca = sine_basis(duration, L, t_c)
+
+    columns, g = [], []
+    for k in range(K):
+        q0 = x[k * per : k * per + n]
+        C = ca.reshape(x[k * per + n : (k + 1) * per], L, n)  # column j: joint j's coefficients
+        q = ca.repmat(q0.T, Q, 1) + ca.DM(Bq) @ C  # (Q, n)
+        columns.append(ca.horzcat(q, ca.DM(Bd) @ C, ca.DM(Ba) @ C).T)  # (3n, Q)
+        g += [ca.vec(ca.repmat(q0.T, P, 1) + ca.DM(Cq) @ C), ca.vec(ca.DM(Cd) @ C), ca.vec(ca.DM(Ca) @ C)]
+    nodes = ca.horzcat(*columns)
+    weights_q = np.tile(0.5 * duration * gl_w, K) * rate_hz
+    blocks = info.map(K * Q, "serial")(nodes)  # (10, 10 K Q)
+    F = sum(weights_q[i] * blocks[:, 10 * i : 10 * (i + 1)] for i in range(K * Q))
+    F = 0.5 * (F + F.T)
+
+    lower, upper = [], []
+    for _ in range(K):
+        for bound in (limits.angle, limits.rate, limits.acceleration):
+            lower.append(np.full(P * n, -bound))
+            upper.append(np.full(P * n, bound))
+    if criterion == "D":
+        objective = -ca.log(ca.det(F)) / 10
+    else:
+        objective = ca.trace(ca.solve(F, ca.DM.eye(10))) / 10
+    problem = {"x": x, "f": objective, "g": ca.vertcat(*g)}
+    solver = ca.nlpsol("excitation", "ipopt", problem, {
+        "ipopt.print_level": 0, "print_time": False, "ipopt.max_iter": max_iter, "ipopt.tol": 1e-6,
+        "ipopt.hessian_approximation": "limited-memory", "ipopt.sb": "yes"})
+
+    x0 = _start(n, L, K, duration, limits, seed)
+    result = solver(x0=x0, lbg=np.concatenate(lower), ubg=np.concatenate(upper))
+    stats = solver.stats()
+    xs = np.array(result["x"]).ravel()[: K * per]
+    designed, peaks = [], {"angle": 0.0, "rate": 0.0, "acceleration": 0.0}
+    for k in range(K):
+        q0 = xs[k * per : k * per + n]
+        C = xs[k * per + n : (k + 1) * per].reshape(n, L)  # row j: joint j (column-major reshape above)
+        names = model.robot.joint_names
+        designed.append(Trial(f"{name} {k + 1}", tuple(q0), {}, duration, {names[j]: tuple(C[j]) for j in range(n)}))
+        peaks["angle"] = max(peaks["angle"], float(np.abs(q0 + Cq @ C.T).max()))
+        peaks["rate"] = max(peaks["rate"], float(np.abs(Cd @ C.T).max()))
+        peaks["acceleration"] = max(peaks["acceleration"], float(np.abs(Ca @ C.T).max()))
+    return Design(designed, criterion, float(result["f"]), int(stats.get("iter_count", -1)),
+                  str(stats.get("return_status", "")), peaks)
+
+
+def _start(n, L, K, duration, limits: Limits, seed: int) -> np.ndarray:
+    """A random feasible start: poses within half the angle limit, coefficients scaled to half the limits."""
+    rng = np.random.default_rng(seed)
+    t = np.linspace(0.0, duration, 400)
+    Bq, Bd, Ba = sine_basis(duration, L, t)
+    x = []
+    for _ in range(K):
+        q0 = rng.uniform(-0.4, 0.4, n) * limits.angle
+        C = rng.normal(size=(n, L)) / np.arange(1, L + 1)
+        scale = max(np.abs(Bd @ C.T).max() / limits.rate, np.abs(Ba @ C.T).max() / limits.acceleration,
+                    np.abs(Bq @ C.T).max() / (0.5 * limits.angle)) * 2
+        x += [q0, (C / scale).ravel()]
+    return np.concatenate(x)

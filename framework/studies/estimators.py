@@ -1,0 +1,302 @@
+"""Study ``estimators``: how close each estimator comes to the Cramér-Rao bound.
+
+The config is an identification config (robot, unknown link, trials, sensors,
+preprocessing) plus ``[estimators]``. The run simulates the trials once, then
+
+* computes the Cramér-Rao bound of the trials for the *MC data* (base
+  velocities) and the *EM data* (velocities and accelerations), with the
+  joint motion known (it is commanded);
+* draws the sensor noise ``monte_carlo.draws`` times and, on each draw's same
+  records, runs every estimator for each method's data: the paper's procedure
+  (least squares on a few fitted samples), the weighted least squares on all
+  fitted samples, instrumental variables, maximum likelihood (output error)
+  and its physically consistent form;
+* reports each estimator's RMS error per parameter beside the bound, its
+  efficiency (RMS / bound) and how often its estimate is not a physical body;
+* repeats a shorter Monte Carlo at several noise levels (the error-against-noise figure).
+
+Errors are percentages of each parameter's true value, or for a parameter whose
+true value is zero, of the distance to the mass centre (a) or the largest
+principal moment (I).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import matplotlib.pyplot as plt
+import numpy as np
+
+from ..config import Key
+from ..errors import ConfigError, IdentificationError
+from ..identification import likelihood as lk
+from ..identification.physical import is_physical, nearest_physical
+from ..output import Table
+from ..progress import Progress, say
+from . import identification as ident
+
+DESCRIPTION = "identification estimators against the Cramér-Rao bound (Monte Carlo)"
+
+ESTIMATORS = {
+    "paper": "least squares on the fitted samples (the paper's procedure)",
+    "wls": "weighted least squares on every fitted sample",
+    "iv": "instrumental variables (split-sample instruments)",
+    "ml": "maximum likelihood (output error)",
+    "ml_physical": "maximum likelihood, physically consistent",
+}
+
+SCHEMA = {
+    **{k: v for k, v in ident.SCHEMA.items() if k != "compare"},
+    "estimators": {
+        "use": Key("strs", list(ESTIMATORS), doc="estimators to compare: " + ", ".join(ESTIMATORS)),
+        "nodes": Key("int", 40, doc="Chebyshev nodes per trial at which the likelihood's model is evaluated "
+                     "and interpolated to every record instant (doubled until it matches the simulated records "
+                     "to 1e-8)", minimum=8),
+        "noise_levels": Key("floats", [0.25, 0.5, 1.0, 2.0], doc="noise multiples for the error-against-noise figure"),
+        "level_draws": Key("int", 40, doc="noise draws per level of that figure (0: no figure)", minimum=0),
+    },
+}
+
+
+class Estimators:
+    """Every estimator on one experiment; a draw's records are shared by all of them."""
+
+    def __init__(self, exp: ident.Experiment, trials: list[int], names: list[str], nodes: int):
+        bad = [n for n in names if n not in ESTIMATORS]
+        if bad:
+            raise ConfigError(f"[estimators] key 'use': unknown estimators {bad} (known: {', '.join(ESTIMATORS)})")
+        if exp.camera is not None or exp.planar:
+            raise ConfigError("[estimators]: the likelihood estimators need the inertial sensor suite and all ten "
+                              "parameters")
+        self.exp, self.trials, self.names = exp, trials, names
+        self.model = lk.SignalModel(exp.regressors.robot, exp.regressors.link)
+        self.truth = lk.theta_of_phi(exp.truth)
+        # the fewest nodes (from ``nodes``, doubling) at which the interpolated model reproduces the
+        # simulator's exact records: the model and its interpolation, checked on every run
+        while True:
+            self.grids = [lk.TrialGrid.of(exp.trials[k].motion(exp.plant), exp.records[k][0].t, nodes) for k in trials]
+            self.nodes, self.agreement = nodes, self._agreement()
+            if self.agreement < 1e-8:
+                break
+            if nodes >= 1024:
+                raise IdentificationError(f"the likelihood's model differs from the simulated records by "
+                                          f"{self.agreement:.2g} of their peaks even with {nodes} nodes per trial")
+            nodes *= 2
+
+    def _agreement(self) -> float:
+        """Largest gap between the likelihood's interpolated model (true parameters) and the simulator's
+        exact base signals, relative to each channel's peak."""
+        gap = 0.0
+        for k, grid, (yn, _) in zip(self.trials, self.grids, lk.predict(self.model, self.grids, self.truth)):
+            exact = np.hstack([self.exp.records[k][1].signals[c] for c in lk.CHANNELS])
+            peak = np.maximum(np.abs(exact).max(axis=0), 1e-300)
+            gap = max(gap, float((np.abs(grid.E @ yn - exact) / peak).max()))
+        return gap
+
+    def bound(self, method: str, sigma: dict | None = None, grids=None) -> lk.Bound:
+        """The Cramér-Rao bound of the trials (or of ``grids``, a subset) for ``method``'s data."""
+        return lk.cramer_rao(self.model, self.grids if grids is None else grids, self.truth,
+                             sigma or self.exp.sensors["sigma"], lk.DATA[method], self.exp.rank_rtol)
+
+    def start(self, least_squares, measured, sigma, channels) -> np.ndarray:
+        """Where maximum likelihood starts: the least-squares estimate, unless the robot file's own
+        (nominal) parameters of the link fit the data better. (On rich motions the paper's five
+        fitted samples per trial can give a negative mass, and Gauss-Newton started there finds
+        the mirror minimum of negative mass.)"""
+        body = self.exp.regressors.robot.inertial(self.exp.regressors.link)
+        candidates = [lk.theta_of(body.mass, body.com, body.inertia)]
+        if np.all(np.isfinite(least_squares)) and least_squares[0] > 0:
+            candidates.insert(0, least_squares)
+        costs = [lk.cost(self.model, self.grids, measured, sigma, channels, c) for c in candidates]
+        return candidates[int(np.argmin(costs))]
+
+    def run(self, method: str, seed: int | None, sigma: dict | None = None) -> dict[str, np.ndarray]:
+        """θ of every estimator for one draw."""
+        exp = self.exp
+        sigma = exp.sensors["sigma"] if sigma is None else sigma
+        out = {}
+        paper = lk.theta_of_phi(exp.estimate(self.trials, method, seed, sigma).phi)
+        if "paper" in self.names:
+            out["paper"] = paper
+        if "wls" in self.names or "iv" in self.names:
+            from ..identification import regression
+
+            if "wls" in self.names:
+                out["wls"] = lk.theta_of_phi(regression.estimate_wls(exp, self.trials, method, seed, sigma).phi)
+            if "iv" in self.names:
+                out["iv"] = lk.theta_of_phi(regression.estimate_iv(exp, self.trials, method, seed, sigma).phi)
+        if "ml" in self.names or "ml_physical" in self.names:
+            measured = [np.hstack([exp.noisy_record(k, seed, sigma).signals[c] for c in lk.CHANNELS])
+                        for k in self.trials]
+            channels = lk.DATA[method]
+            start = self.start(paper, measured, sigma, channels)
+            if "ml" in self.names:
+                out["ml"] = lk.maximum_likelihood(self.model, self.grids, measured, sigma, channels, start).theta
+            if "ml_physical" in self.names:
+                out["ml_physical"] = physical_ml(self.model, self.grids, measured, sigma, channels, start).theta
+        return out
+
+
+def physical_ml(model, grids, measured, sigma, channels, start) -> lk.Fit:
+    """Maximum likelihood over physically consistent bodies: each Gauss-Newton step is the nearest
+    physical point, in the Fisher metric, to the unconstrained step (a constrained Gauss-Newton)."""
+    def step(theta, F, g):
+        target = theta + np.linalg.lstsq(F, g, rcond=1e-12)[0]
+        return nearest_physical(target, F, space="theta", prior=theta if is_physical(theta) else None).theta
+
+    if not is_physical(start):
+        start = nearest_physical(start, np.diag(1 / lk.scales(np.abs(start) + 1e-12) ** 2), space="theta").theta
+    return lk.maximum_likelihood(model, grids, measured, sigma, channels, start, step=step)
+
+
+def monte_carlo(est: Estimators, seeds, method: str, progress, sigma=None) -> dict[str, np.ndarray]:
+    values: dict[str, list] = {n: [] for n in est.names}
+    for seed in seeds:
+        for name, theta in est.run(method, seed, sigma).items():
+            values[name].append(theta)
+        progress.step()
+    return {n: np.array(v) for n, v in values.items()}
+
+
+def statistics(draws: np.ndarray, truth: np.ndarray, bound: lk.Bound) -> dict:
+    scale = lk.scales(truth)
+    err = draws - truth
+    rms = 100 * np.sqrt(np.mean(err**2, axis=0)) / scale
+    return {
+        "rms_error_percent": dict(zip(lk.THETA, rms.tolist())),
+        "bias_percent": dict(zip(lk.THETA, (100 * err.mean(axis=0) / scale).tolist())),
+        "rms_over_bound": dict(zip(lk.THETA, (rms / bound.percent).tolist())),
+        "physically_inconsistent_draws": int(sum(not is_physical(t) for t in draws)),
+    }
+
+
+def run(config: dict, out) -> dict:
+    config["_stem"] = Path(config["_source"]).stem
+    cfg = config["estimators"]
+    exp = ident.Experiment(config)
+    if not exp.noisy:
+        raise ConfigError(f"{config['_source']} [sensors.sigma]: the estimators study needs noisy sensors")
+    main = list(range(len(exp.trials)))
+    est = Estimators(exp, main, cfg["use"], cfg["nodes"])
+    draws = config["monte_carlo"]["draws"]
+    if draws < 2:
+        raise ConfigError(f"{config['_source']} [monte_carlo] key 'draws': the estimators study needs at least 2")
+    first = config["monte_carlo"]["first_seed"]
+    truth, scale = est.truth, lk.scales(est.truth)
+
+    bounds = {m: est.bound(m) for m in exp.methods}
+    progress = Progress(draws * len(exp.methods), f"[{config['_stem']}] Monte Carlo of {len(est.names)} estimators")
+    results = {}
+    for m in exp.methods:
+        arrays = monte_carlo(est, range(first, first + draws), m, progress)
+        results[m] = {name: statistics(v, truth, bounds[m]) for name, v in arrays.items()}
+
+    levels = {}
+    if cfg["level_draws"] > 0 and cfg["noise_levels"]:
+        progress = Progress(len(cfg["noise_levels"]) * cfg["level_draws"] * len(exp.methods),
+                            f"[{config['_stem']}] error against noise level")
+        for level in cfg["noise_levels"]:
+            sigma = {k: v * level for k, v in exp.sensors["sigma"].items()}
+            levels[level] = {}
+            for m in exp.methods:
+                b = est.bound(m, sigma)
+                arrays = monte_carlo(est, range(first, first + cfg["level_draws"]), m, progress, sigma)
+                levels[level][m] = {"bound_percent": dict(zip(lk.THETA, b.percent.tolist())),
+                                    **{n: statistics(v, truth, b)["rms_error_percent"] for n, v in arrays.items()}}
+
+    out.table(_bound_table(bounds, truth), "bound")
+    out.table(_mc_table(results, bounds, draws), "monte_carlo")
+    _plot_efficiency(results, bounds, est.names, out)
+    if levels:
+        _plot_levels(levels, est.names, exp.methods, out)
+    efficient = {m: _best(results[m], bounds[m]) for m in exp.methods}
+    for m, best in efficient.items():
+        say(f"[{config['_stem']}] {m} data: best estimator {best['estimator']} (worst RMS / bound "
+            f"{best['worst_ratio']:.2f} over {draws} draws)")
+    return {
+        "robot": exp.plant.name, "unknown_link": config["identify"]["link"],
+        "truth": dict(zip(lk.THETA, truth.tolist())), "scale": dict(zip(lk.THETA, scale.tolist())),
+        "noise_sigma": exp.sensors["sigma"], "draws": draws, "first_seed": first,
+        "samples": bounds[exp.methods[0]].samples,
+        "estimators": {n: ESTIMATORS[n] for n in est.names},
+        "bound": {m: {"std": dict(zip(lk.THETA, b.std.tolist())), "percent": dict(zip(lk.THETA, b.percent.tolist())),
+                      "rank": b.rank, "determined": b.determined, "undetermined": b.undetermined}
+                  for m, b in bounds.items()},
+        "monte_carlo": results, "best": efficient,
+        "noise_levels": {str(k): v for k, v in levels.items()},
+    }
+
+
+def _best(stats: dict, bound: lk.Bound) -> dict:
+    """The estimator whose worst RMS / bound over the determined parameters is smallest."""
+    determined = [p for p, d in bound.determined.items() if d]
+    worst = {n: max(s["rms_over_bound"][p] for p in determined) for n, s in stats.items()}
+    name = min(worst, key=worst.get)
+    return {"estimator": name, "worst_ratio": worst[name], "worst_ratio_by_estimator": worst}
+
+
+def metrics(summary: dict) -> dict[tuple[str, str], float]:
+    out = {}
+    for m, stats in summary["monte_carlo"].items():
+        for name, s in stats.items():
+            for p, v in s["rms_error_percent"].items():
+                out[(f"{p}: RMS error %", f"{m} {name}")] = v
+        for p, v in summary["bound"][m]["percent"].items():
+            if v is not None:
+                out[(f"{p}: RMS error %", f"{m} bound")] = v
+    return out
+
+
+def _bound_table(bounds, truth) -> Table:
+    table = Table(["data", "parameter", "truth", "bound (std)", "bound %"],
+                  title="Cramér-Rao bound of the trials (joint motion known, every record instant)")
+    for m, b in bounds.items():
+        for k, p in enumerate(lk.THETA):
+            table.add(m, p, truth[k], b.std[k], b.percent[k])
+    return table
+
+
+def _mc_table(results, bounds, draws) -> Table:
+    table = Table(["data", "estimator", *[f"{p} %" for p in lk.THETA], "worst RMS / bound", "non-physical draws"],
+                  title=f"RMS error % over {draws} noise draws, beside the Cramér-Rao bound")
+    for m, stats in results.items():
+        b = bounds[m]
+        table.add(m, "Cramér-Rao bound", *b.percent.tolist(), 1.0, None)
+        determined = [p for p, d in b.determined.items() if d]
+        for name, s in stats.items():
+            table.add(m, ESTIMATORS[name], *[s["rms_error_percent"][p] for p in lk.THETA],
+                      max(s["rms_over_bound"][p] for p in determined), s["physically_inconsistent_draws"])
+    return table
+
+
+def _plot_efficiency(results, bounds, names, out) -> None:
+    fig, axes = plt.subplots(1, len(results), figsize=(6.2 * len(results), 4.2), squeeze=False)
+    x = np.arange(10)
+    for ax, (m, stats) in zip(axes[0], results.items()):
+        ax.semilogy(x, bounds[m].percent, "k_", ms=22, mew=2.5, label="Cramér-Rao bound")
+        for j, name in enumerate(names):
+            rms = [stats[name]["rms_error_percent"][p] for p in lk.THETA]
+            ax.semilogy(x + (j - (len(names) - 1) / 2) * 0.12, rms, "o", ms=5, color=f"C{j}", label=ESTIMATORS[name])
+        ax.set_xticks(x, lk.THETA)
+        ax.set(ylabel="RMS error [% of scale]", title=f"{m} data: estimators against the bound")
+        ax.grid(True, which="major", alpha=0.3)
+        ax.legend(fontsize=7)
+    fig.tight_layout()
+    out.figure(fig, "efficiency")
+
+
+def _plot_levels(levels, names, methods, out) -> None:
+    shown = ("m", "a1", "I22")
+    fig, axes = plt.subplots(len(methods), len(shown), figsize=(4.2 * len(shown), 3.4 * len(methods)), squeeze=False)
+    xs = sorted(levels)
+    for r, m in enumerate(methods):
+        for c, p in enumerate(shown):
+            ax = axes[r][c]
+            ax.loglog(xs, [levels[x][m]["bound_percent"][p] for x in xs], "k-", lw=2.5, label="bound")
+            for j, name in enumerate(names):
+                ax.loglog(xs, [levels[x][m][name][p] for x in xs], "o-", color=f"C{j}", ms=4, label=ESTIMATORS[name])
+            ax.set(xlabel="noise level (x Table 3 noise)", ylabel=f"{p}: RMS error [%]", title=f"{m} data: {p}")
+            ax.grid(True, which="both", alpha=0.3)
+    axes[0][0].legend(fontsize=7)
+    fig.tight_layout()
+    out.figure(fig, "error_vs_noise")
