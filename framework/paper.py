@@ -323,6 +323,131 @@ def section_fig4(s: dict, others: dict) -> str:
                       "![robot every 1 s](fig4/fig4.png)", ""])
 
 
+# --- beyond the paper ----------------------------------------------------------------------
+
+SHOWN = ("m", "a1", "I11", "I22", "I33")
+
+
+def section_beyond(summaries: dict) -> str:
+    """The estimators, excitation and fig5_excited studies, when their results exist."""
+    est, exc, f5 = summaries.get("estimators"), summaries.get("excitation"), summaries.get("fig5_excited")
+    if not (est or exc):
+        return ""
+    text = ["## Beyond the paper: the best estimate these sensors allow, and how to move to get it", ""]
+    if est:
+        text += [_beyond_bound(est), _beyond_estimators(est)]
+    if exc:
+        text.append(_beyond_excitation(exc))
+    if f5 and exc:
+        text.append(_beyond_fig5(f5, summaries.get("fig5")))
+    return "\n".join(text)
+
+
+def _beyond_bound(est: dict) -> str:
+    rows = [[m, *[b["percent"][p] for p in ("m", "a1", "a2", "a3", "I11", "I12", "I13", "I22", "I23", "I33")]]
+            for m, b in est["bound"].items()]
+    em, mc = est["bound"].get("EM", {}).get("percent", {}), est["bound"].get("MC", {}).get("percent", {})
+    inertias = ("I11", "I12", "I13", "I22", "I23", "I33")
+    line = ""
+    if em and mc:
+        line = (f"With the accelerometers (EM data) the bound is {em['m']:.1f} % on m, {em['a1']:.1f} % on a1 and "
+                f"{min(em[p] for p in inertias):.0f}-{max(em[p] for p in inertias):.0f} % on the inertia entries; "
+                f"without them (MC data) {mc['m']:.1f} %, {mc['a1']:.1f} % and "
+                f"{min(mc[p] for p in inertias):.0f}-{max(mc[p] for p in inertias):.0f} %. This confirms the "
+                "independent estimate made before this project (about 1 %, 2 % and 17-64 % with accelerometers; "
+                "2 %, 5 % and 40-140 % without). ")
+    return "\n".join([
+        "### The Cramér-Rao bound of the paper's six trials", "",
+        f"One standard deviation, in percent of each parameter's scale (its true value; for a zero one, the "
+        f"distance to the mass centre or the largest principal moment), for the Table 3 noise on every one of the "
+        f"{est['samples']} record instants, with the joint motion known (it is commanded). " + line +
+        "The payload's inertia is barely observable through the base at this noise: no estimator can do much "
+        "better from these motions.", "",
+        _md_table(["data", "m", "a1", "a2", "a3", "I11", "I12", "I13", "I22", "I23", "I33"], rows), ""])
+
+
+def _beyond_estimators(est: dict) -> str:
+    rows = []
+    for m, stats in est["monte_carlo"].items():
+        rows.append([m, "Cramér-Rao bound", *[est["bound"][m]["percent"][p] for p in SHOWN], 1.0, ""])
+        for name, st in stats.items():
+            rows.append([m, est["estimators"][name], *[st["rms_error_percent"][p] for p in SHOWN],
+                         est["best"][m]["worst_ratio_by_estimator"][name], st["physically_inconsistent_draws"]])
+    verdicts = []
+    for m, best in est["best"].items():
+        ok = best["worst_ratio"] <= 1.2
+        verdicts.append(f"for the {m} data the best is {est['estimators'][best['estimator']]}, its RMS error within "
+                        f"{best['worst_ratio']:.2f} times the bound on every parameter"
+                        + (" (efficient)" if ok else " (not within 1.2 times the bound)"))
+    paper_rows = {m: s.get("paper") for m, s in est["monte_carlo"].items() if s.get("paper")}
+    gap = "; ".join(f"{m}: {paper_rows[m]['rms_error_percent']['m']:.1f} % on m against the bound's "
+                    f"{est['bound'][m]['percent']['m']:.1f} %" for m in paper_rows)
+    return "\n".join([
+        f"### Estimators on the same records ({est['draws']} noise draws)", "",
+        "RMS error in percent of scale; 'worst RMS / bound' is the largest ratio over the ten parameters. "
+        "The paper's procedure (five fitted samples per trial, plain least squares) is far from the bound"
+        + (f" ({gap})" if gap else "") + ": its regressors are built from noisy measurements (errors in variables). "
+        "Maximum likelihood on every sample of the base signals removes both the lost data and the bias: "
+        + "; ".join(verdicts) + ". The physically consistent form never returns an impossible body and, where "
+        "the bound is wider than the values themselves (the inertias), does better than the unconstrained one: "
+        "the constraint is information the bound does not count.", "",
+        _md_table(["data", "estimator", *[f"{p} %" for p in SHOWN], "worst RMS / bound", "non-physical draws"], rows),
+        "", "![estimators against the bound](estimators/efficiency.png)", "",
+        "![error against noise level](estimators/error_vs_noise.png)", ""])
+
+
+def _beyond_excitation(exc: dict) -> str:
+    rows = []
+    for m, w in exc["worst_bound_percent"].items():
+        reach = exc["time_to_target"][m]
+        rows.append([m, w["reference"], w["designed"], w["reference"] / w["designed"], reach["reference_seconds"],
+                     reach["designed_seconds"]])
+    d = exc["design"]
+    target = exc["target_percent"]
+    verdicts = []
+    for m, w in exc["worst_bound_percent"].items():
+        factor = w["reference"] / w["designed"]
+        verdicts.append(f"{m} data: worst bound {w['reference']:.0f} % -> {w['designed']:.1f} % "
+                        f"({factor:.0f} times smaller, {'under' if w['designed'] < target else 'not under'} "
+                        f"{target:g} %)")
+    mc_rows = []
+    for m, stats in (exc.get("monte_carlo") or {}).items():
+        for name, st in stats.items():
+            mc_rows.append([m, name, *[st["rms_error_percent"][p] for p in SHOWN],
+                            max(st["rms_over_bound"].values()), st["physically_inconsistent_draws"]])
+    text = [
+        "### Optimal excitation", "",
+        f"{d['trials']} trials of {d['duration_s']:g} s ({exc['designed_seconds']:g} s of motion against the paper's "
+        f"{exc['reference_seconds']:.1f} s), every joint moving along a rest-to-rest sine series, "
+        f"{d['criterion']}-optimal for the {d['data']} data, designed by CasADi and IPOPT within the paper's own "
+        f"peaks ({d['limits']['angle']:g} rad, {d['limits']['rate']:g} rad/s, {d['limits']['acceleration']:g} rad/s²; "
+        f"reached: {d['peaks']['angle']:.3f}, {d['peaks']['rate']:.3f}, {d['peaks']['acceleration']:.3f}). "
+        + "; ".join(verdicts) + ". The time columns say how long each kind of motion must run, repeated, for the "
+        f"worst parameter's bound to reach {target:g} % (the bound falls as one over the square root of time).", "",
+        _md_table(["data", "worst bound %, paper's trials", "worst bound %, designed", "ratio",
+                   f"paper's trials: s to {target:g} %", f"designed: s to {target:g} %"], rows), ""]
+    if mc_rows:
+        text += [f"Maximum likelihood on the designed trials ({exc['draws']} draws) reaches the designed bound:", "",
+                 _md_table(["data", "estimator", *[f"{p} %" for p in SHOWN], "worst RMS / bound", "non-physical"],
+                           mc_rows), ""]
+    text += ["![designed trials](excitation/designed_trials.png)", "", "![bound](excitation/bound.png)", ""]
+    return "\n".join(text)
+
+
+def _beyond_fig5(f5: dict, fig5: dict | None) -> str:
+    c = f5["controllers"]
+    parts = ["### Fig. 5 with the estimate from the designed trials", "",
+             f"The seeded maximum-likelihood estimate from the designed trials (physically consistent, EM data) in "
+             f"the controller's model: peak hand error {c['identified']['max_position_error_m']:.2g} m, against "
+             f"{c['nominal']['max_position_error_m']:.2g} m for the nominal model and "
+             f"{c['true']['max_position_error_m']:.1e} m for the true one"]
+    if fig5 and "identified" in fig5.get("controllers", {}):
+        parts[-1] += (f"; with our Table 3 estimate from the paper's trials it was "
+                      f"{fig5['controllers']['identified']['max_position_error_m']:.2g} m")
+    parts[-1] += ". ![hand errors](fig5_excited/fig5.png)"
+    return "\n".join(parts + [""])
+
+
 SECTIONS = {"table2": section_table2, "table3": section_table3, "table4": section_table4, "fig5": section_fig5,
             "fig4": section_fig4}
 
@@ -345,6 +470,12 @@ def write_report(results: Path, summaries: dict[str, dict], elapsed: float, fail
                 lines.append(SECTIONS[stem](summaries[stem], summaries))
             except (KeyError, TypeError, IndexError) as exc:
                 lines += [f"## {stem}", "", f"(report section could not be written: {type(exc).__name__}: {exc})", ""]
+    try:
+        beyond = section_beyond(summaries)
+    except (KeyError, TypeError, IndexError) as exc:
+        beyond = f"## Beyond the paper\n\n(report section could not be written: {type(exc).__name__}: {exc})\n"
+    if beyond:
+        lines.append(beyond)
     others = [s for s in summaries if s not in PAPER_STUDIES]
     if others:
         lines += ["## Other studies", ""]

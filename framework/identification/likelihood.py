@@ -31,6 +31,7 @@ from dataclasses import dataclass, field
 
 import casadi as ca
 import numpy as np
+from scipy.linalg import solve_triangular
 
 from .. import dynamics as dyn
 from ..compiled import compile_function
@@ -38,6 +39,7 @@ from ..errors import IdentificationError
 from ..model import Robot, _structure_key
 from ..spatial import rigid_inertia_inverse
 from ..urdf import inertia_from_sharp
+from .physical import phi_of_theta, theta_of, theta_of_phi  # noqa: F401  (re-exported: the likelihood's θ layout)
 
 THETA = ("m", "a1", "a2", "a3", "I11", "I12", "I13", "I22", "I23", "I33")  # θ: mass, mass centre, inertia (sharp)
 CHANNELS = ("v_B", "w_B", "a_B", "alpha_B")  # the model's outputs, three components each, base frame
@@ -158,7 +160,15 @@ class TrialGrid:
     E: np.ndarray  # (N, M)
 
     def __post_init__(self):
-        self.G = self.E.T @ self.E  # (M, M): sums over the record instants, done once
+        # sums over the record instants reduce to the nodes: Σ_i (E u)_i (E v)_i = u^T G v with
+        # G = E^T E = L L^T, so a residual at every instant is measured by L^T (node values)
+        self.L = np.linalg.cholesky(self.E.T @ self.E)
+
+    def project(self, y: np.ndarray) -> tuple[np.ndarray, float]:
+        """Weighted data at every instant ``y (N, 12)`` -> ``(c (M, 12), rest)`` with
+        ``Σ_i |y_i - (E u)_i|² = |c - L^T u|² + rest`` for any node values ``u``."""
+        c = solve_triangular(self.L, self.E.T @ y, lower=True)
+        return c, float(np.sum(y * y) - np.sum(c * c))
 
     @classmethod
     def of(cls, motion, t: np.ndarray, nodes: int = 40) -> "TrialGrid":
@@ -178,24 +188,6 @@ def predict(model: SignalModel, grids, theta) -> list[tuple[np.ndarray, np.ndarr
     y, J = model(np.vstack([g.joints for g in grids]), theta)
     cuts = np.cumsum([len(g.nodes) for g in grids])[:-1]
     return list(zip(np.split(y, cuts), np.split(J, cuts)))
-
-
-def theta_of(mass: float, com, inertia) -> np.ndarray:
-    """θ = (m, c, I#) of a body."""
-    from ..urdf import inertia_sharp
-
-    return np.array([float(mass), *np.asarray(com, dtype=float), *inertia_sharp(inertia)])
-
-
-def phi_of_theta(theta) -> np.ndarray:
-    """θ -> the regressors' φ = (1/m, c, I#)."""
-    phi = np.array(theta, dtype=float)
-    phi[0] = 1.0 / theta[0] if theta[0] != 0 else np.inf
-    return phi
-
-
-def theta_of_phi(phi) -> np.ndarray:
-    return phi_of_theta(phi)  # the map is its own inverse
 
 
 def scales(theta_true) -> np.ndarray:
@@ -248,17 +240,17 @@ def _weighted(J: np.ndarray, w: np.ndarray) -> np.ndarray:
     return J * w[None, :, None]
 
 
-def _information(Jw: np.ndarray, G: np.ndarray) -> np.ndarray:
-    """``Σ_jl G_jl Jw_j^T Jw_l`` for weighted node Jacobians ``(M, 12, 10)`` and the node Gram matrix ``G``."""
-    flat = Jw.reshape(len(Jw), -1)
-    return np.einsum("akal->kl", (flat.T @ G @ flat).reshape(12, 10, 12, 10))
+def _at_instants(grid: TrialGrid, values: np.ndarray) -> np.ndarray:
+    """Node values ``(M, ...)`` -> ``L^T values``: what sums over every record instant see of them."""
+    return (grid.L.T @ values.reshape(len(values), -1)).reshape(values.shape)
 
 
 def fisher_information(model: SignalModel, grids, theta, w: np.ndarray) -> np.ndarray:
     """``Σ_i J_i^T W J_i`` over every record instant of every trial, ``w`` the 12 inverse sigmas."""
     F = np.zeros((10, 10))
     for grid, (_, J) in zip(grids, predict(model, grids, theta)):
-        F += _information(_weighted(J, w), grid.G)
+        LJ = _at_instants(grid, _weighted(J, w))
+        F += np.einsum("jak,jal->kl", LJ, LJ)
     return F
 
 
@@ -302,16 +294,46 @@ class Fit:
     message: str = ""
 
 
+def _projected(grids, measured, w) -> list[tuple[np.ndarray, float]]:
+    used = w > 0
+    out = []
+    for grid, y in zip(grids, measured, strict=True):
+        y = np.asarray(y, dtype=float)
+        if y.shape != (grid.samples, 12) or not np.all(np.isfinite(y[:, used])):
+            raise IdentificationError(f"measured base signals must be finite and shaped ({grid.samples}, 12), "
+                                      f"got {y.shape}")
+        out.append(grid.project(np.where(used, y, 0.0) * w))
+    return out
+
+
+def _evaluate(model, grids, data, w, theta):
+    """Cost, Fisher information and gradient ``J^T W r`` at θ (sums over every record instant)."""
+    cost, F, g = 0.0, np.zeros((10, 10)), np.zeros(10)
+    for grid, (c, rest), (yn, Jn) in zip(grids, data, predict(model, grids, theta)):
+        r = c - _at_instants(grid, yn * w)
+        LJ = _at_instants(grid, _weighted(Jn, w))
+        F += np.einsum("jak,jal->kl", LJ, LJ)
+        g += np.einsum("jak,ja->k", LJ, r)
+        cost += float(np.sum(r * r)) + rest
+    return cost, F, g
+
+
+def _truncated_step(F: np.ndarray, g: np.ndarray, rtol: float) -> np.ndarray:
+    """``F^+ g`` with the eigen-directions of ``F`` below ``rtol`` times its largest eigenvalue dropped."""
+    values, vectors = np.linalg.eigh(F)
+    keep = values > rtol * max(values.max(), 0.0)
+    return vectors[:, keep] @ ((vectors[:, keep].T @ g) / values[keep])
+
+
 def cost(model: SignalModel, grids, measured, sigma: dict, channels, theta) -> float:
-    """The weighted sum of squared residuals ``Σ_i |Σ^-1/2 (y_i - h_i(θ))|²`` (minus twice the log-likelihood,
-    up to a constant)."""
+    """The weighted sum of squared residuals ``Σ_i |Σ^-1/2 (y_i - h_i(θ))|²`` over every record instant
+    (minus twice the log-likelihood, up to a constant)."""
     w = weights(sigma, channels)
-    return float(sum(np.sum(((np.asarray(y) - grid.E @ yn) * w) ** 2)
-                     for grid, y, (yn, _) in zip(grids, measured, predict(model, grids, theta))))
+    return _evaluate(model, grids, _projected(grids, measured, w), w, theta)[0]
 
 
 def maximum_likelihood(model: SignalModel, grids, measured, sigma: dict, channels, theta0,
-                       max_iterations: int = 40, tol: float = 1e-10, rank_rtol: float = 1e-9, step=None) -> Fit:
+                       max_iterations: int = 40, tol: float = 1e-8, rank_rtol: float = 1e-7, step=None) -> Fit:
     """The θ that makes the modelled base signals match ``measured`` best, weighted by the noise.
 
     ``measured``: per trial, the measured base signals ``(N, 12)`` at the grid's record instants
@@ -319,28 +341,20 @@ def maximum_likelihood(model: SignalModel, grids, measured, sigma: dict, channel
     Levenberg-Marquardt safeguard (a step that raises the cost is retried with more damping).
     Converged when the step's squared length in the Fisher metric (the Newton decrement) is below
     ``tol``: what is left to change is far below the estimate's own uncertainty.
-    ``step(theta, F, g) -> theta_new`` replaces the plain Gauss-Newton step ``theta + F^-1 g``
-    (e.g. by one that stays physically consistent).
+    Directions whose information is below ``rank_rtol`` of the largest (scaled) are not stepped
+    along: the data do not determine them, and away from the truth the model's curvature would
+    otherwise let the estimate drift along them fitting the noise. ``step(theta, F, target) ->
+    theta_new`` replaces the plain Gauss-Newton step to ``target`` (e.g. by the nearest physically
+    consistent body).
+
+    The data enter once, projected onto the nodes (:meth:`TrialGrid.project`); each iteration then
+    costs a model evaluation at the nodes, whatever the number of record instants.
     """
     w = weights(sigma, channels)
-    used = w > 0
-    data = []
-    for grid, y in zip(grids, measured, strict=True):
-        y = np.asarray(y, dtype=float)
-        if y.shape != (grid.samples, 12) or not np.all(np.isfinite(y[:, used])):
-            raise IdentificationError(f"measured base signals must be finite and shaped ({grid.samples}, 12), "
-                                      f"got {y.shape}")
-        data.append(y)
+    data = _projected(grids, measured, w)
 
     def evaluate(theta):
-        cost, F, g = 0.0, np.zeros((10, 10)), np.zeros(10)
-        for grid, y, (yn, Jn) in zip(grids, data, predict(model, grids, theta)):
-            r = (y - grid.E @ yn) * w  # weighted residual at every record instant
-            Jw = _weighted(Jn, w)
-            F += _information(Jw, grid.G)
-            g += np.einsum("jak,ja->k", Jw, grid.E.T @ r)
-            cost += float(np.sum(r * r))
-        return cost, F, g
+        return _evaluate(model, grids, data, w, theta)
 
     theta = np.asarray(theta0, dtype=float).copy()
     cost, F, g = evaluate(theta)
@@ -350,12 +364,9 @@ def maximum_likelihood(model: SignalModel, grids, measured, sigma: dict, channel
         d[d == 0] = 1.0
         while True:
             damped = F + damping * np.diag(np.diag(F))
-            if step is None:
-                delta = np.linalg.lstsq(damped / np.outer(d, d), g / d, rcond=rank_rtol)[0] / d
-                candidate = theta + delta
-            else:
-                candidate = step(theta, damped, g)
-                delta = candidate - theta
+            delta = _truncated_step(damped / np.outer(d, d), g / d, rank_rtol) / d
+            candidate = theta + delta if step is None else step(theta, damped, theta + delta)
+            delta = candidate - theta
             new = evaluate(candidate)
             if new[0] <= cost * (1 + 1e-12) or damping > 1e8:
                 break

@@ -90,15 +90,15 @@ def theta_of(mass: float, com, inertia) -> np.ndarray:
 
 
 def phi_of_theta(theta) -> np.ndarray:
-    """``phi = (1/m, c, I#)`` of ``theta``."""
-    theta = np.asarray(theta, dtype=float)
-    return np.array([1.0 / theta[0], *theta[1:]])
+    """``phi = (1/m, c, I#)`` of ``theta`` (1/m infinite for m = 0)."""
+    phi = np.array(theta, dtype=float)
+    phi[0] = 1.0 / phi[0] if phi[0] != 0 else np.inf
+    return phi
 
 
 def theta_of_phi(phi) -> np.ndarray:
-    """``theta`` of ``phi = (1/m, c, I#)``."""
-    phi = np.asarray(phi, dtype=float)
-    return np.array([1.0 / phi[0], *phi[1:]])
+    """``theta`` of ``phi = (1/m, c, I#)``: the same map (m = 1/(1/m))."""
+    return phi_of_theta(phi)
 
 
 def pseudo_inertia(theta) -> np.ndarray:

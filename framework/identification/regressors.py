@@ -154,7 +154,76 @@ class Regressors:
         rows = [self._call(m)[offset : offset + 2] for m in measurements]
         return np.vstack([r[0] for r in rows]), np.concatenate([r[1] for r in rows])
 
+    # noise propagation (used by :mod:`.regression`): compiled on first use, once per structure and method
+
+    def residual_jacobian(self, measurement, phi, method: str) -> tuple[np.ndarray, np.ndarray]:
+        """``(r, dr/dmeasurement)`` of one method at one measurement vector and parameter vector ``phi``:
+        ``r = A phi - y`` (6) and its Jacobian (6 x (3n+12)) (:func:`build_residual_jacobian`)."""
+        return self._noise_call("residual_jacobian", method)(measurement, phi)
+
+    def regressor_jacobian(self, measurement, method: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(A, y, J)`` of one method at one measurement vector, ``J`` the Jacobian of ``[A, -y]``
+        (:func:`build_regressor_jacobian`)."""
+        return self._noise_call("regressor_jacobian", method)(measurement)
+
+    def _noise_call(self, kind: str, method: str):
+        calls = self.__dict__.setdefault("_noise_calls", {})
+        if (kind, method) not in calls:
+            if method not in METHODS:
+                raise IdentificationError(f"unknown method {method!r} (MC or EM)")
+            desc = self.robot.description
+            key = (_structure_key(desc, self.robot.hand), self.body, kind, method)
+            if key not in _NOISE_CACHE:
+                build = {"residual_jacobian": build_residual_jacobian,
+                         "regressor_jacobian": build_regressor_jacobian}[kind]
+                _NOISE_CACHE[key] = CompiledFunctions([build(desc, self.body, method)], "regressors")
+            calls[(kind, method)] = Evaluator(_NOISE_CACHE[key][f"{kind}_{method}"], {1: self.robot.params}).call
+        return calls[(kind, method)]
+
 
 def phi_of(mass: float, com, inertia) -> np.ndarray:
     """The unknown-parameter vector φ of a body's physical parameters."""
     return np.array([1.0 / mass, *np.asarray(com, dtype=float), *inertia_sharp(inertia)])
+
+
+# --- noise propagation through the regressors (used by :mod:`.regression`) ---------------------
+
+METHODS = ("MC", "EM")
+_NOISE_CACHE: dict[tuple, CompiledFunctions] = {}
+
+
+def _method_expressions(desc, unknown: int, method: str):
+    """Symbols ``(measurement, params)`` and the method's ``(A, y)`` as expressions of them."""
+    if method not in METHODS:
+        raise IdentificationError(f"unknown method {method!r} (MC or EM)")
+    f = build_regressors(desc, unknown)
+    meas = ca.SX.sym("measurement", f.size1_in(0))
+    params = ca.SX.sym("params", f.size1_in(1))
+    offset = {"MC": 0, "EM": 2}[method]
+    out = f(meas, params)
+    return meas, params, out[offset], out[offset + 1]
+
+
+def build_residual_jacobian(desc, unknown: int, method: str) -> ca.Function:
+    """CasADi function ``(measurement, params, phi) -> (r, dr/dmeasurement)`` of one method, with the
+    residual ``r = A(measurement) phi - y(measurement)`` (6) and its Jacobian (6 x (3n+12))."""
+    meas, params, A, y = _method_expressions(desc, unknown, method)
+    phi = ca.SX.sym("phi", len(PARAMETERS))
+    r = A @ phi - y
+    return ca.Function(f"residual_jacobian_{method}", [meas, params, phi],
+                       [ca.densify(r), ca.densify(ca.jacobian(r, meas))],
+                       ["measurement", "params", "phi"], ["r", "dr_dmeasurement"], {"cse": True})
+
+
+def build_regressor_jacobian(desc, unknown: int, method: str) -> ca.Function:
+    """CasADi function ``(measurement, params) -> (A, y, J)`` of one method.
+
+    ``J`` ((6*11) x (3n+12)) is the Jacobian of the augmented rows ``a = [A, -y]`` (6 x 11, so that
+    ``a @ [phi; 1]`` is the residual) with respect to the measurement: row ``k*6 + j`` holds
+    ``d a[j, k] / d measurement`` (``vec`` order). It does not depend on ``phi``: the residual's
+    Jacobian at any ``phi`` is ``sum_k [phi; 1]_k  J[k*6:(k+1)*6]``.
+    """
+    meas, params, A, y = _method_expressions(desc, unknown, method)
+    J = ca.jacobian(ca.vec(ca.horzcat(A, -y)), meas)
+    return ca.Function(f"regressor_jacobian_{method}", [meas, params], [ca.densify(A), ca.densify(y), ca.densify(J)],
+                       ["measurement", "params"], ["A", "y", "J"], {"cse": True})

@@ -30,6 +30,7 @@ import numpy as np
 from ..config import Key
 from ..errors import ConfigError, IdentificationError
 from ..identification import likelihood as lk
+from ..identification import regression
 from ..identification.physical import is_physical, nearest_physical
 from ..output import Table
 from ..progress import Progress, say
@@ -41,6 +42,7 @@ ESTIMATORS = {
     "paper": "least squares on the fitted samples (the paper's procedure)",
     "wls": "weighted least squares on every fitted sample",
     "iv": "instrumental variables (split-sample instruments)",
+    "tls": "generalized total least squares (propagated noise covariance)",
     "ml": "maximum likelihood (output error)",
     "ml_physical": "maximum likelihood, physically consistent",
 }
@@ -49,6 +51,8 @@ SCHEMA = {
     **{k: v for k, v in ident.SCHEMA.items() if k != "compare"},
     "estimators": {
         "use": Key("strs", list(ESTIMATORS), doc="estimators to compare: " + ", ".join(ESTIMATORS)),
+        "instants": Key("int", 200, doc="instants per trial at which wls, iv and tls evaluate the fitted curves "
+                        "(200 gives the same table as every record instant, at an eighth of the cost)", minimum=2),
         "nodes": Key("int", 40, doc="Chebyshev nodes per trial at which the likelihood's model is evaluated "
                      "and interpolated to every record instant (doubled until it matches the simulated records "
                      "to 1e-8)", minimum=8),
@@ -61,14 +65,14 @@ SCHEMA = {
 class Estimators:
     """Every estimator on one experiment; a draw's records are shared by all of them."""
 
-    def __init__(self, exp: ident.Experiment, trials: list[int], names: list[str], nodes: int):
+    def __init__(self, exp: ident.Experiment, trials: list[int], names: list[str], nodes: int, instants: int = 200):
         bad = [n for n in names if n not in ESTIMATORS]
         if bad:
             raise ConfigError(f"[estimators] key 'use': unknown estimators {bad} (known: {', '.join(ESTIMATORS)})")
         if exp.camera is not None or exp.planar:
             raise ConfigError("[estimators]: the likelihood estimators need the inertial sensor suite and all ten "
                               "parameters")
-        self.exp, self.trials, self.names = exp, trials, names
+        self.exp, self.trials, self.names, self.instants = exp, trials, names, instants
         self.model = lk.SignalModel(exp.regressors.robot, exp.regressors.link)
         self.truth = lk.theta_of_phi(exp.truth)
         # the fewest nodes (from ``nodes``, doubling) at which the interpolated model reproduces the
@@ -118,13 +122,11 @@ class Estimators:
         paper = lk.theta_of_phi(exp.estimate(self.trials, method, seed, sigma).phi)
         if "paper" in self.names:
             out["paper"] = paper
-        if "wls" in self.names or "iv" in self.names:
-            from ..identification import regression
-
-            if "wls" in self.names:
-                out["wls"] = lk.theta_of_phi(regression.estimate_wls(exp, self.trials, method, seed, sigma).phi)
-            if "iv" in self.names:
-                out["iv"] = lk.theta_of_phi(regression.estimate_iv(exp, self.trials, method, seed, sigma).phi)
+        for name, estimator in (("wls", regression.estimate_wls), ("iv", regression.estimate_iv),
+                                ("tls", regression.estimate_tls)):
+            if name in self.names:
+                e = estimator(exp, self.trials, method, seed, sigma, instants=self.instants)
+                out[name] = lk.theta_of_phi(e.phi)
         if "ml" in self.names or "ml_physical" in self.names:
             measured = [np.hstack([exp.noisy_record(k, seed, sigma).signals[c] for c in lk.CHANNELS])
                         for k in self.trials]
@@ -139,14 +141,22 @@ class Estimators:
 
 def physical_ml(model, grids, measured, sigma, channels, start) -> lk.Fit:
     """Maximum likelihood over physically consistent bodies: each Gauss-Newton step is the nearest
-    physical point, in the Fisher metric, to the unconstrained step (a constrained Gauss-Newton)."""
-    def step(theta, F, g):
-        target = theta + np.linalg.lstsq(F, g, rcond=1e-12)[0]
-        return nearest_physical(target, F, space="theta", prior=theta if is_physical(theta) else None).theta
+    physical body, in the Fisher metric, to the unconstrained step (a constrained Gauss-Newton; at
+    its fixed point the constrained optimality conditions of the likelihood hold). The estimate is
+    always physical; where the data leave directions undetermined the message says they came from
+    the prior (the previous iterate), not from the data."""
+    last = {}
+
+    def step(theta, F, target):
+        last["fit"] = nearest_physical(target, F, space="theta", prior=theta if is_physical(theta) else None)
+        return last["fit"].theta
 
     if not is_physical(start):
         start = nearest_physical(start, np.diag(1 / lk.scales(np.abs(start) + 1e-12) ** 2), space="theta").theta
-    return lk.maximum_likelihood(model, grids, measured, sigma, channels, start, step=step)
+    fit = lk.maximum_likelihood(model, grids, measured, sigma, channels, start, step=step)
+    if "fit" in last and last["fit"].undetermined:
+        fit.message = " ".join(filter(None, [fit.message, last["fit"].message]))
+    return fit
 
 
 def monte_carlo(est: Estimators, seeds, method: str, progress, sigma=None) -> dict[str, np.ndarray]:
@@ -177,7 +187,7 @@ def run(config: dict, out) -> dict:
     if not exp.noisy:
         raise ConfigError(f"{config['_source']} [sensors.sigma]: the estimators study needs noisy sensors")
     main = list(range(len(exp.trials)))
-    est = Estimators(exp, main, cfg["use"], cfg["nodes"])
+    est = Estimators(exp, main, cfg["use"], cfg["nodes"], cfg["instants"])
     draws = config["monte_carlo"]["draws"]
     if draws < 2:
         raise ConfigError(f"{config['_source']} [monte_carlo] key 'draws': the estimators study needs at least 2")

@@ -1,0 +1,142 @@
+"""The estimators and excitation studies as a user runs them, and the estimators' guarantees:
+exact without noise, physically consistent always (rank-deficient data included), and the
+excitation's estimate usable by a controller config and as a URDF."""
+
+import json
+
+import numpy as np
+import pytest
+
+from conftest import ROOT
+from test_cli import ffsr
+
+import framework as fw
+from framework.errors import ConfigError
+from framework.identification import likelihood as lk
+from framework.identification.physical import is_physical
+from framework.studies import load_config, run_study
+from framework.studies import estimators as es
+from framework.studies.identification import Experiment
+
+
+def localized(name: str) -> str:
+    return (ROOT / "studies" / f"{name}.toml").read_text().replace('"robots/', f'"{ROOT}/studies/robots/')
+
+
+# the paper's six trials at 200 Hz (cheap), 4 draws
+SMALL = localized("estimators").replace("rate_hz = 1000.0", "rate_hz = 200.0").replace(
+    "draws = 200", "draws = 4").replace("level_draws = 40", "level_draws = 2").replace(
+    "noise_levels = [0.125, 0.25, 0.5, 1.0, 2.0]", "noise_levels = [0.5, 1.0]")
+
+
+def write(tmp_path, text, name="study.toml"):
+    path = tmp_path / name
+    path.write_text(text)
+    return path
+
+
+def before_trials(name: str) -> str:
+    """A study config up to its first [[trials]]: robot, unknown link, trial defaults."""
+    return localized(name).split("[[trials]]")[0]
+
+
+@pytest.fixture(scope="module")
+def small_experiment(tmp_path_factory):
+    """Noisy sensors (the likelihood's weights; noise-free draws use seed None) and a degree-15 fit,
+    whose own error on these smooth records is below 1e-8."""
+    path = write(tmp_path_factory.mktemp("est"), SMALL.replace("degree = 7 ", "degree = 15 "))
+    config = load_config(path)
+    config["_stem"] = "small"
+    return Experiment(config)
+
+
+@pytest.mark.parametrize("method", ["MC", "EM"])
+def test_every_estimator_is_exact_without_noise(small_experiment, method):
+    exp = small_experiment
+    est = es.Estimators(exp, list(range(len(exp.trials))), list(es.ESTIMATORS), 40)
+    truth = est.truth
+    for name, theta in est.run(method, None).items():
+        assert np.abs(theta - truth).max() < 1e-6 * np.abs(truth).max(), name
+
+
+def test_physical_ml_is_physical_and_says_what_data_leave_open(small_experiment):
+    """One trial (joint 1 about the straight arm's axis) determines five parameters: the physically
+    consistent estimate is still a body, and says the rest came from the prior."""
+    exp = small_experiment
+    est = es.Estimators(exp, [0], ["ml_physical"], 40)
+    assert est.bound("EM").rank == 5
+    sigma = exp.sensors["sigma"]
+    for seed in range(3):
+        measured = [np.hstack([exp.noisy_record(0, seed).signals[c] for c in lk.CHANNELS])]
+        paper = lk.theta_of_phi(exp.estimate([0], "EM", seed).phi)
+        fit = es.physical_ml(est.model, est.grids, measured, sigma, lk.DATA["EM"],
+                             est.start(paper, measured, sigma, lk.DATA["EM"]))
+        assert np.all(np.isfinite(fit.theta)) and is_physical(fit.theta)
+        assert "prior" in fit.message  # the undetermined directions are named as not from the data
+
+
+def test_estimators_study_outputs(tmp_path):
+    out = tmp_path / "est"
+    summary = run_study(write(tmp_path, SMALL), out, quiet=True)
+    for name in ("bound.md", "bound.csv", "monte_carlo.md", "monte_carlo.csv", "efficiency.png", "efficiency.pdf",
+                 "error_vs_noise.png", "summary.json"):
+        assert (out / name).stat().st_size > 0, name
+    on_disk = json.loads((out / "summary.json").read_text())
+    for method in ("MC", "EM"):
+        assert set(on_disk["monte_carlo"][method]) == set(es.ESTIMATORS)
+        assert on_disk["bound"][method]["rank"] == 10
+        assert on_disk["best"][method]["estimator"] in es.ESTIMATORS
+    # the accelerometers add information: the EM data's bound is tighter on every parameter
+    assert all(summary["bound"]["EM"]["percent"][p] < summary["bound"]["MC"]["percent"][p] for p in lk.THETA)
+    assert summary["noise_levels"]["0.5"]["EM"]["bound_percent"]["m"] == pytest.approx(
+        0.5 * summary["bound"]["EM"]["percent"]["m"], rel=1e-9)  # the bound is linear in the noise
+
+
+@pytest.mark.parametrize("edit, pattern", [
+    (('use = ["paper", "wls", "iv", "tls", "ml", "ml_physical"]', 'use = ["ml", "magic"]'), "unknown estimators"),
+    (("draws = 4", "draws = 1"), "at least 2"),
+])
+def test_estimators_study_refusals(tmp_path, edit, pattern):
+    with pytest.raises(ConfigError, match=pattern):
+        run_study(write(tmp_path, SMALL.replace(*edit)), tmp_path / "out", quiet=True)
+
+
+EXCITATION = localized("excitation").replace("rate_hz = 1000.0", "rate_hz = 200.0").replace(
+    "draws = 100", "draws = 3").replace("trials = 4\n", "trials = 1\n").replace(
+    "duration = 15.0\n", "duration = 4.0\n").replace("harmonics = 12", "harmonics = 3").replace(
+    "max_iter = 300", "max_iter = 25").replace("nodes_designed = 160", "nodes_designed = 40")
+
+
+def test_excitation_study_feeds_a_controller_and_a_urdf(tmp_path):
+    """A small design end to end: the bound falls below the paper trials', the designed trials load
+    as config trials, the estimate is written as a URDF that loads, and a fig5 config reads it."""
+    out = tmp_path / "results" / "excitation"
+    summary = run_study(write(tmp_path, EXCITATION, "excitation.toml"), out, quiet=True)
+    worst = summary["worst_bound_percent"]["EM"]
+    assert worst["designed"] < worst["reference"]
+    peaks = summary["design"]["peaks"]
+    assert peaks["angle"] <= 1.0 + 1e-6 and peaks["rate"] <= 1.0 + 1e-6 and peaks["acceleration"] <= 2.0 + 1e-6
+    # the designed trials as [[trials]] of an identification config
+    ident = before_trials("table2") + (out / "designed_trials.toml").read_text()
+    sub = run_study(write(tmp_path, ident, "designed.toml"), tmp_path / "designed", quiet=True)
+    assert sub["methods"]["EM"]["rank"] == 10
+    # the estimate written back into the robot file
+    urdf = out / summary["methods"]["EM"]["urdf"]
+    loaded = fw.load_robot(urdf).inertial("link6")
+    est = summary["methods"]["EM"]["estimate"]
+    assert loaded.mass == pytest.approx(est["mass"], rel=1e-12)
+    assert np.allclose(loaded.inertia, est["inertia"], rtol=1e-12)
+    # and read by a controller study
+    fig5 = localized("fig5_excited").replace('"../results/excitation/summary.json"', f'"{out}/summary.json"').replace(
+        "t_end = 6.0", "t_end = 0.5")
+    run = run_study(write(tmp_path, fig5, "fig5.toml"), tmp_path / "fig5", quiet=True)
+    assert run["identified"]["mass"] == pytest.approx(est["mass"])
+
+
+def test_series_trials_are_checked(tmp_path):
+    bad = before_trials("table2") + '[[trials]]\nname = "x"\nseries = { joint9 = [0.1] }\n'
+    result = ffsr("run", str(write(tmp_path, bad)), "--out", str(tmp_path / "o"))
+    assert result.returncode == 2 and "no joint named 'joint9'" in result.stderr
+    bad = bad.replace("joint9 = [0.1]", 'joint1 = ["x"]')
+    result = ffsr("run", str(write(tmp_path, bad)), "--out", str(tmp_path / "o"))
+    assert result.returncode == 2 and "series.joint1" in result.stderr and "Traceback" not in result.stderr
