@@ -149,3 +149,14 @@ def test_design_keeps_the_limits_and_gains_information(model):
     assert np.abs(qdd).max() <= limits.acceleration + tol
     assert np.abs(qd[0]).max() < 1e-12 and np.abs(qd[-1]).max() < 1e-12  # from rest, to rest
     assert d.objective < start.objective - 0.1  # -log det F / 10: at least a factor e^1 in det F
+
+
+def test_design_keeps_a_torque_limit(model, paper_loaded):
+    """The torques the designed motion needs (simulated on the true robot, at 1 kHz) stay within a limit
+    set below what the design without one needs."""
+    kwargs = dict(trials=1, duration=3.0, harmonics=3, rate_hz=200.0, max_iter=40)
+    free = design(model, THETA, TABLE3_NOISE, lk.DATA["EM"], **kwargs)
+    peak = np.abs(run_trial(paper_loaded, free.trials[0], 1000.0).tau).max()
+    limit = 0.6 * peak
+    held = design(model, THETA, TABLE3_NOISE, lk.DATA["EM"], limits=Limits(torque=(limit,)), **kwargs)
+    assert np.abs(run_trial(paper_loaded, held.trials[0], 1000.0).tau).max() <= 1.01 * limit

@@ -28,7 +28,7 @@ import numpy as np
 
 from ..errors import IdentificationError
 from ..motion import sine_basis
-from .likelihood import SignalModel, build_signals, scales, weights
+from .likelihood import SignalModel, base_motion, build_signals, scales, weights
 from .trials import Trial
 
 CRITERIA = ("D", "A")
@@ -36,15 +36,17 @@ CRITERIA = ("D", "A")
 
 @dataclass(frozen=True)
 class Limits:
-    """Joint limits a design keeps to: ``|θ_j| <= angle``, ``|θ̇_j| <= rate``, ``|θ̈_j| <= acceleration``.
+    """Joint limits a design keeps to: ``|θ_j| <= angle``, ``|θ̇_j| <= rate``, ``|θ̈_j| <= acceleration``
+    and, if given, ``|τ_j| <= torque[j]`` (the torques the motion needs, from the model at the prior).
 
     The defaults are the paper's trials' own peaks (1 rad of travel from the straight pose, 1 rad/s
-    and 2 rad/s^2 for the 1 rad ramp in π/2 s).
+    and 2 rad/s^2 for the 1 rad ramp in π/2 s); no torque limit.
     """
 
     angle: float = 1.0
     rate: float = 1.0
     acceleration: float = 2.0
+    torque: tuple | None = None
 
 
 @dataclass
@@ -64,6 +66,14 @@ def _information(model: SignalModel, theta, w) -> ca.Function:
     _, J = f(joints, ca.DM(theta), ca.DM(model.robot.params))
     Jw = ca.diag(ca.DM(w)) @ J @ ca.diag(ca.DM(scales(theta)))
     return ca.Function("information", [joints], [Jw.T @ Jw], {"cse": True})
+
+
+def _torques(model: SignalModel, theta) -> ca.Function:
+    """``joints (3n) -> τ (n)``: the joint torques of the zero-momentum motion at θ."""
+    robot, u = model.robot, 10 * model.body
+    p = ca.DM(np.concatenate([robot.params[:u], theta, robot.params[u + 10 :]]))
+    joints = ca.SX.sym("joints", 3 * model.n)
+    return ca.Function("torques", [joints], [base_motion(robot.description, joints, p)[2]], {"cse": True})
 
 
 def design(model: SignalModel, theta, sigma: dict, channels, trials: int = 4, duration: float = 15.0,
@@ -89,13 +99,17 @@ def design(model: SignalModel, theta, sigma: dict, channels, trials: int = 4, du
     t_c = np.linspace(0.0, duration, P)
     Cq, Cd, Ca = sine_basis(duration, L, t_c)
 
-    columns, g = [], []
+    torque = None if limits.torque is None else np.broadcast_to(np.asarray(limits.torque, dtype=float), (n,))
+    columns, torque_columns, g = [], [], []
     for k in range(K):
         q0 = x[k * per : k * per + n]
         C = ca.reshape(x[k * per + n : (k + 1) * per], L, n)  # column j: joint j's coefficients
         q = ca.repmat(q0.T, Q, 1) + ca.DM(Bq) @ C  # (Q, n)
         columns.append(ca.horzcat(q, ca.DM(Bd) @ C, ca.DM(Ba) @ C).T)  # (3n, Q)
         g += [ca.vec(ca.repmat(q0.T, P, 1) + ca.DM(Cq) @ C), ca.vec(ca.DM(Cd) @ C), ca.vec(ca.DM(Ca) @ C)]
+        if torque is not None:
+            # at the same checks as the kinematic limits (sparser ones let the peaks overshoot by 15 %)
+            torque_columns.append(ca.horzcat(ca.repmat(q0.T, P, 1) + ca.DM(Cq) @ C, ca.DM(Cd) @ C, ca.DM(Ca) @ C).T)
     nodes = ca.horzcat(*columns)
     weights_q = np.tile(0.5 * duration * gl_w, K) * rate_hz
     blocks = info.map(K * Q, "serial")(nodes)  # (10, 10 K Q)
@@ -107,6 +121,11 @@ def design(model: SignalModel, theta, sigma: dict, channels, trials: int = 4, du
         for bound in (limits.angle, limits.rate, limits.acceleration):
             lower.append(np.full(P * n, -bound))
             upper.append(np.full(P * n, bound))
+    if torque is not None:
+        tau = _torques(model, theta).map(K * P, "serial")(ca.horzcat(*torque_columns))  # (n, K P)
+        g.append(ca.vec(tau.T))  # joint-major: every check of joint 0, then joint 1, ...
+        lower.append(np.repeat(-torque, K * P))
+        upper.append(np.repeat(torque, K * P))
     if criterion == "D":
         objective = -ca.log(ca.det(F)) / 10
     else:

@@ -49,6 +49,29 @@ CHUNK = 256  # samples per call of the compiled, mapped model
 _CACHE: dict[tuple, ca.Function] = {}
 
 
+def base_motion(desc, joints, p):
+    """Symbolic zero-momentum base motion for joint motion ``joints = [q, q̇, q̈]`` and parameters ``p``
+    (base at Σ_I's origin, aligned with it): ``(twist (v_B, w_B), rate (dv_B, dw_B), joint torques)``."""
+    nb, n = len(desc.bodies), len(desc.bodies) - 1
+    q, qd, qdd = joints[:n], joints[n : 2 * n], joints[2 * n :]
+    origin = ca.vertcat(ca.SX.zeros(3), ca.DM([0, 0, 0, 1]), q)
+
+    # zero momentum: the base twist (at the base origin = O) that cancels the joints' momentum
+    still = dyn.build_tree(desc, ca.vertcat(origin, ca.SX.zeros(6), qd), p)
+    h_joints = sum(still.M[i] @ still.V[i] for i in range(nb))
+    m_tot, com_tot, I_tot = dyn.system_inertia(still)
+    twist = -rigid_inertia_inverse(m_tot, com_tot, I_tot) @ h_joints  # with r_B = 0: (v_B, w_B)
+
+    # the base acceleration under the prescribed joint acceleration (no external wrench)
+    x = ca.vertcat(origin, twist, qd)
+    tree = dyn.build_tree(desc, x, p)
+    Fc_bias, tau_bias = dyn.rnea(tree, qd, ca.SX.zeros(6), qdd)
+    m_tot, com_tot, I_tot = dyn.system_inertia(tree)
+    A0 = -rigid_inertia_inverse(m_tot, com_tot, I_tot) @ Fc_bias[0]
+    _, B, _ = dyn.crba(tree)
+    return twist, dyn.base_coordinates_rate(x, n, A0), tau_bias + B.T @ A0
+
+
 def build_signals(desc, unknown: int) -> ca.Function:
     """``(joints (3n), theta (10), params) -> (y (12), dy/dtheta (12 x 10))`` for one sample.
 
@@ -62,22 +85,7 @@ def build_signals(desc, unknown: int) -> ca.Function:
     params = ca.SX.sym("params", dyn.PARAMS_PER_BODY * nb)
     u = dyn.PARAMS_PER_BODY * unknown
     p = ca.vertcat(params[:u], theta, params[u + dyn.PARAMS_PER_BODY :])
-    q, qd, qdd = joints[:n], joints[n : 2 * n], joints[2 * n :]
-    origin = ca.vertcat(ca.SX.zeros(3), ca.DM([0, 0, 0, 1]), q)
-
-    # zero momentum: the base twist (at the base origin = O) that cancels the joints' momentum
-    still = dyn.build_tree(desc, ca.vertcat(origin, ca.SX.zeros(6), qd), p)
-    h_joints = sum(still.M[i] @ still.V[i] for i in range(nb))
-    m_tot, com_tot, I_tot = dyn.system_inertia(still)
-    twist = -rigid_inertia_inverse(m_tot, com_tot, I_tot) @ h_joints  # with r_B = 0: (v_B, w_B)
-
-    # the base acceleration under the prescribed joint acceleration (no external wrench)
-    x = ca.vertcat(origin, twist, qd)
-    tree = dyn.build_tree(desc, x, p)
-    Fc_bias, _ = dyn.rnea(tree, qd, ca.SX.zeros(6), qdd)
-    m_tot, com_tot, I_tot = dyn.system_inertia(tree)
-    A0 = -rigid_inertia_inverse(m_tot, com_tot, I_tot) @ Fc_bias[0]
-    rate = dyn.base_coordinates_rate(x, n, A0)  # (dv_B, dw_B) in Σ_I
+    twist, rate, _ = base_motion(desc, joints, p)
     y = ca.vertcat(twist, rate)
     return ca.Function("base_signals", [joints, theta, params], [y, ca.jacobian(y, theta)],
                        ["joints", "theta", "params"], ["y", "dy_dtheta"], {"cse": True})

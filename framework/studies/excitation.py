@@ -57,6 +57,8 @@ SCHEMA = {
             "rate": Key("float", 1.0, unit="rad/s", doc="|joint rate| limit (the paper's peak)", minimum=0.0),
             "acceleration": Key("float", 2.0, unit="rad/s^2", doc="|joint acceleration| limit (the paper's peak)",
                                 minimum=0.0),
+            "torque": Key("floats", None, unit="N m", doc="|joint torque| limits, one per joint or one for all "
+                          "(default: none; the study reports the torques its trials need)", minimum=0.0),
         },
         "prior": {
             "mass": Key("float", None, unit="kg", doc="the parameters the design assumes (default: the true payload)"),
@@ -94,7 +96,12 @@ def run(config: dict, out) -> dict:
     ref_bounds = {m: ref.bound(m) for m in methods}
 
     prior, prior_text = _prior(d["prior"], truth, where)
-    limits = ex.Limits(**d["limits"])
+    torque = d["limits"]["torque"]
+    if torque is not None and len(torque) not in (1, reference.plant.n):
+        raise ConfigError(f"{where} [design.limits] key 'torque': give one value or {reference.plant.n}, "
+                          f"got {len(torque)}")
+    limits = ex.Limits(d["limits"]["angle"], d["limits"]["rate"], d["limits"]["acceleration"],
+                       None if torque is None else tuple(torque))
     say(f"[{stem}] designing {d['trials']} trials of {d['duration']:g} s ({d['criterion']}-optimal for the "
         f"{d['data']} data, {d['harmonics']} harmonics, at most {d['max_iter']} IPOPT iterations)")
     design = ex.design(ref.model, prior, sigma, lk.DATA[d["data"]], d["trials"], d["duration"], d["harmonics"], limits,
