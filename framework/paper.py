@@ -328,42 +328,58 @@ def section_fig4(s: dict, others: dict) -> str:
 SHOWN = ("m", "a1", "I11", "I22", "I33")
 
 
-def section_beyond(summaries: dict) -> str:
+BEYOND = ("estimators", "excitation", "fig5_excited")
+
+
+def section_beyond(summaries: dict, failed: dict | None = None) -> str:
     """The estimators, excitation and fig5_excited studies, when their results exist."""
     est, exc, f5 = summaries.get("estimators"), summaries.get("excitation"), summaries.get("fig5_excited")
-    if not (est or exc):
+    failed = {s: e for s, e in (failed or {}).items() if s in BEYOND}
+    if not (est or exc or failed):
         return ""
     text = ["## Beyond the paper: the best estimate these sensors allow, and how to move to get it", ""]
+    for stem, error in failed.items():
+        text += [f"### {stem}: FAILED", "", f"    {error}", ""]
     if est:
         text += [_beyond_bound(est), _beyond_estimators(est)]
     if exc:
         text.append(_beyond_excitation(exc))
     if f5 and exc:
-        text.append(_beyond_fig5(f5, summaries.get("fig5")))
+        text.append(_beyond_fig5(f5, summaries.get("fig5"), exc))
     return "\n".join(text)
 
 
+# the bound estimated before this project (independent implementation): m, a1, inertia range, in %
+EARLIER_BOUND = {"EM": (1.0, 2.0, 17.0, 64.0), "MC": (2.0, 5.0, 40.0, 140.0)}
+INERTIAS = ("I11", "I12", "I13", "I22", "I23", "I33")
+
+
+def _agrees(ours: float, earlier: float) -> bool:
+    """Within the rounding of the earlier figures: a factor 1.5 either way."""
+    return earlier / 1.5 <= ours <= earlier * 1.5
+
+
 def _beyond_bound(est: dict) -> str:
-    rows = [[m, *[b["percent"][p] for p in ("m", "a1", "a2", "a3", "I11", "I12", "I13", "I22", "I23", "I33")]]
-            for m, b in est["bound"].items()]
-    em, mc = est["bound"].get("EM", {}).get("percent", {}), est["bound"].get("MC", {}).get("percent", {})
-    inertias = ("I11", "I12", "I13", "I22", "I23", "I33")
-    line = ""
-    if em and mc:
-        line = (f"With the accelerometers (EM data) the bound is {em['m']:.1f} % on m, {em['a1']:.1f} % on a1 and "
-                f"{min(em[p] for p in inertias):.0f}-{max(em[p] for p in inertias):.0f} % on the inertia entries; "
-                f"without them (MC data) {mc['m']:.1f} %, {mc['a1']:.1f} % and "
-                f"{min(mc[p] for p in inertias):.0f}-{max(mc[p] for p in inertias):.0f} %. This confirms the "
-                "independent estimate made before this project (about 1 %, 2 % and 17-64 % with accelerometers; "
-                "2 %, 5 % and 40-140 % without). ")
+    rows = [[m, *[b["percent"][p] for p in ("m", "a1", "a2", "a3", *INERTIAS)]] for m, b in est["bound"].items()]
+    lines = []
+    for m, b in est["bound"].items():
+        pc = b["percent"]
+        if m not in EARLIER_BOUND or any(pc[p] is None for p in ("m", "a1", *INERTIAS)):
+            continue
+        lo, hi = min(pc[p] for p in INERTIAS), max(pc[p] for p in INERTIAS)
+        e = EARLIER_BOUND[m]
+        ok = all(_agrees(x, y) for x, y in zip((pc["m"], pc["a1"], lo, hi), e))
+        lines.append(f"{m} data: {pc['m']:.1f} % on m, {pc['a1']:.1f} % on a1, {lo:.0f}-{hi:.0f} % on the inertia "
+                     f"entries, against the earlier {e[0]:g} %, {e[1]:g} % and {e[2]:g}-{e[3]:g} % "
+                     f"({'confirmed' if ok else 'corrected'})")
     return "\n".join([
         "### The Cramér-Rao bound of the paper's six trials", "",
         f"One standard deviation, in percent of each parameter's scale (its true value; for a zero one, the "
-        f"distance to the mass centre or the largest principal moment), for the Table 3 noise on every one of the "
-        f"{est['samples']} record instants, with the joint motion known (it is commanded). " + line +
-        "The payload's inertia is barely observable through the base at this noise: no estimator can do much "
-        "better from these motions.", "",
-        _md_table(["data", "m", "a1", "a2", "a3", "I11", "I12", "I13", "I22", "I23", "I33"], rows), ""])
+        f"distance to the mass centre or the largest principal moment), for the config's noise on every one of "
+        f"the {est['samples']} record instants, with the joint motion known (it is commanded). The MC data are "
+        "the base velocities, the EM data add the accelerometers. Against the estimate made before this project "
+        "with an independent implementation: " + "; ".join(lines) + ".", "",
+        _md_table(["data", "m", "a1", "a2", "a3", *INERTIAS], rows), ""])
 
 
 def _beyond_estimators(est: dict) -> str:
@@ -373,24 +389,28 @@ def _beyond_estimators(est: dict) -> str:
         for name, st in stats.items():
             rows.append([m, est["estimators"][name], *[st["rms_error_percent"][p] for p in SHOWN],
                          est["best"][m]["worst_ratio_by_estimator"][name], st["physically_inconsistent_draws"]])
-    verdicts = []
-    for m, best in est["best"].items():
-        ok = best["worst_ratio"] <= 1.2
-        verdicts.append(f"for the {m} data the best is {est['estimators'][best['estimator']]}, its RMS error within "
-                        f"{best['worst_ratio']:.2f} times the bound on every parameter"
-                        + (" (efficient)" if ok else " (not within 1.2 times the bound)"))
-    paper_rows = {m: s.get("paper") for m, s in est["monte_carlo"].items() if s.get("paper")}
-    gap = "; ".join(f"{m}: {paper_rows[m]['rms_error_percent']['m']:.1f} % on m against the bound's "
-                    f"{est['bound'][m]['percent']['m']:.1f} %" for m in paper_rows)
+    parts = []
+    for m, stats in est["monte_carlo"].items():
+        worst = est["best"][m]["worst_ratio_by_estimator"]
+        best = est["best"][m]
+        text = (f"For the {m} data the best is {est['estimators'][best['estimator']]}, within "
+                f"{best['worst_ratio']:.2f} times the bound on every parameter the data determine"
+                + (" (efficient)" if best["worst_ratio"] <= 1.2 else " (not within 1.2 times the bound)"))
+        if "paper" in worst:
+            text += f"; the paper's procedure is {worst['paper']:.1f} times the bound at worst"
+        if "ml" in worst and "ml_physical" in stats:
+            inertia = lambda n: max(stats[n]["rms_error_percent"][p] for p in INERTIAS)  # noqa: E731
+            plain, phys = inertia("ml"), inertia("ml_physical")
+            text += (f"; the physical constraint {'lowers' if phys < plain else 'does not lower'} the worst inertia "
+                     f"error ({plain:.0f} % -> {phys:.0f} %) and leaves "
+                     f"{stats['ml_physical']['physically_inconsistent_draws']} non-physical draws "
+                     f"(unconstrained: {stats['ml']['physically_inconsistent_draws']})")
+        parts.append(text + ".")
     return "\n".join([
         f"### Estimators on the same records ({est['draws']} noise draws)", "",
-        "RMS error in percent of scale; 'worst RMS / bound' is the largest ratio over the ten parameters. "
-        "The paper's procedure (five fitted samples per trial, plain least squares) is far from the bound"
-        + (f" ({gap})" if gap else "") + ": its regressors are built from noisy measurements (errors in variables). "
-        "Maximum likelihood on every sample of the base signals removes both the lost data and the bias: "
-        + "; ".join(verdicts) + ". The physically consistent form never returns an impossible body and, where "
-        "the bound is wider than the values themselves (the inertias), does better than the unconstrained one: "
-        "the constraint is information the bound does not count.", "",
+        "RMS error in percent of scale; 'worst RMS / bound' is the largest ratio over the parameters the data "
+        "determine. A constrained estimator is biased and may go below the bound (the constraint is "
+        "information the bound does not count). " + " ".join(parts), "",
         _md_table(["data", "estimator", *[f"{p} %" for p in SHOWN], "worst RMS / bound", "non-physical draws"], rows),
         "", "![estimators against the bound](estimators/efficiency.png)", "",
         "![error against noise level](estimators/error_vs_noise.png)", ""])
@@ -410,42 +430,55 @@ def _beyond_excitation(exc: dict) -> str:
         verdicts.append(f"{m} data: worst bound {w['reference']:.0f} % -> {w['designed']:.1f} % "
                         f"({factor:.0f} times smaller, {'under' if w['designed'] < target else 'not under'} "
                         f"{target:g} %)")
-    mc_rows = []
+    kept = d.get("limits_kept", {})
+    held = ("not checked" if not kept else "kept" if all(kept.values()) else
+            "NOT kept (" + ", ".join(k for k, v in kept.items() if not v) + ")")
+    lim = d["limits"]
+    mc_rows, ratios = [], []
     for m, stats in (exc.get("monte_carlo") or {}).items():
         for name, st in stats.items():
-            mc_rows.append([m, name, *[st["rms_error_percent"][p] for p in SHOWN],
-                            max(st["rms_over_bound"].values()), st["physically_inconsistent_draws"]])
+            ratio = max(st["rms_over_bound"].values())
+            ratios.append(ratio)
+            mc_rows.append([m, name, *[st["rms_error_percent"][p] for p in SHOWN], ratio,
+                            st["physically_inconsistent_draws"]])
     text = [
         "### Optimal excitation", "",
         f"{d['trials']} trials of {d['duration_s']:g} s ({exc['designed_seconds']:g} s of motion against the paper's "
         f"{exc['reference_seconds']:.1f} s), every joint moving along a rest-to-rest sine series, "
-        f"{d['criterion']}-optimal for the {d['data']} data, designed by CasADi and IPOPT within the paper's own "
-        f"peaks ({d['limits']['angle']:g} rad, {d['limits']['rate']:g} rad/s, {d['limits']['acceleration']:g} rad/s²; "
-        f"reached: {d['peaks']['angle']:.3f}, {d['peaks']['rate']:.3f}, {d['peaks']['acceleration']:.3f}). "
+        f"{d['criterion']}-optimal for the {d['data']} data, designed by CasADi and IPOPT (status "
+        f"{d['status']}) for the limits {lim['angle']:g} rad, {lim['rate']:g} rad/s, {lim['acceleration']:g} rad/s²"
+        + (f", {lim['torque']} N m" if lim.get("torque") else "")
+        + f"; on the simulated motion the limits are {held} (peaks {d['peaks']['angle']:.3f}, "
+        f"{d['peaks']['rate']:.3f}, {d['peaks']['acceleration']:.3f}; torques up to "
+        f"{max(d['torque_peaks']):.0f} N m against the paper's trials' {max(d['reference_torque_peaks']):.0f} N m). "
         + "; ".join(verdicts) + ". The time columns say how long each kind of motion must run, repeated, for the "
         f"worst parameter's bound to reach {target:g} % (the bound falls as one over the square root of time).", "",
         _md_table(["data", "worst bound %, paper's trials", "worst bound %, designed", "ratio",
                    f"paper's trials: s to {target:g} %", f"designed: s to {target:g} %"], rows), ""]
     if mc_rows:
-        text += [f"Maximum likelihood on the designed trials ({exc['draws']} draws) reaches the designed bound:", "",
+        reached = max(ratios) <= 1.2
+        text += [f"Maximum likelihood on the designed trials ({exc['draws']} draws): worst RMS / bound "
+                 f"{max(ratios):.2f}, {'so it reaches the designed bound' if reached else 'short of the bound'}.", "",
                  _md_table(["data", "estimator", *[f"{p} %" for p in SHOWN], "worst RMS / bound", "non-physical"],
                            mc_rows), ""]
     text += ["![designed trials](excitation/designed_trials.png)", "", "![bound](excitation/bound.png)", ""]
     return "\n".join(text)
 
 
-def _beyond_fig5(f5: dict, fig5: dict | None) -> str:
+def _beyond_fig5(f5: dict, fig5: dict | None, exc: dict) -> str:
     c = f5["controllers"]
-    parts = ["### Fig. 5 with the estimate from the designed trials", "",
-             f"The seeded maximum-likelihood estimate from the designed trials (physically consistent, EM data) in "
-             f"the controller's model: peak hand error {c['identified']['max_position_error_m']:.2g} m, against "
-             f"{c['nominal']['max_position_error_m']:.2g} m for the nominal model and "
-             f"{c['true']['max_position_error_m']:.1e} m for the true one"]
+    method = (f5.get("identified") or {}).get("method", "")
+    block = exc.get("methods", {}).get(method, {})
+    kind = "physically consistent" if block.get("physically_consistent") else "not physically consistent"
+    line = (f"The seeded maximum-likelihood estimate from the designed trials ({kind}, {method} data) in the "
+            f"controller's model: peak hand error {c['identified']['max_position_error_m']:.2g} m, against "
+            f"{c['nominal']['max_position_error_m']:.2g} m for the nominal model and "
+            f"{c['true']['max_position_error_m']:.1e} m for the true one")
     if fig5 and "identified" in fig5.get("controllers", {}):
-        parts[-1] += (f"; with our Table 3 estimate from the paper's trials it was "
-                      f"{fig5['controllers']['identified']['max_position_error_m']:.2g} m")
-    parts[-1] += ". ![hand errors](fig5_excited/fig5.png)"
-    return "\n".join(parts + [""])
+        line += (f"; with our Table 3 estimate from the paper's trials it was "
+                 f"{fig5['controllers']['identified']['max_position_error_m']:.2g} m")
+    return "\n".join(["### Fig. 5 with the estimate from the designed trials", "",
+                      line + ".", "", "![hand errors](fig5_excited/fig5.png)", ""])
 
 
 SECTIONS = {"table2": section_table2, "table3": section_table3, "table4": section_table4, "fig5": section_fig5,
@@ -471,7 +504,7 @@ def write_report(results: Path, summaries: dict[str, dict], elapsed: float, fail
             except (KeyError, TypeError, IndexError) as exc:
                 lines += [f"## {stem}", "", f"(report section could not be written: {type(exc).__name__}: {exc})", ""]
     try:
-        beyond = section_beyond(summaries)
+        beyond = section_beyond(summaries, failed)
     except (KeyError, TypeError, IndexError) as exc:
         beyond = f"## Beyond the paper\n\n(report section could not be written: {type(exc).__name__}: {exc})\n"
     if beyond:

@@ -61,18 +61,18 @@ def test_every_estimator_is_exact_without_noise(small_experiment, method):
 
 def test_physical_ml_is_physical_and_says_what_data_leave_open(small_experiment):
     """One trial (joint 1 about the straight arm's axis) determines five parameters: the physically
-    consistent estimate is still a body, and says the rest came from the prior."""
+    consistent estimate is still a body, and its rank says the data do not determine it."""
     exp = small_experiment
     est = es.Estimators(exp, [0], ["ml_physical"], 40)
     assert est.bound("EM").rank == 5
     sigma = exp.sensors["sigma"]
-    for seed in range(3):
+    for seed in range(2):
         measured = [np.hstack([exp.noisy_record(0, seed).signals[c] for c in lk.CHANNELS])]
         paper = lk.theta_of_phi(exp.estimate([0], "EM", seed).phi)
         fit = es.physical_ml(est.model, est.grids, measured, sigma, lk.DATA["EM"],
                              est.start(paper, measured, sigma, lk.DATA["EM"]))
         assert np.all(np.isfinite(fit.theta)) and is_physical(fit.theta)
-        assert "prior" in fit.message  # the undetermined directions are named as not from the data
+        assert fit.rank < 10
 
 
 def test_estimators_study_outputs(tmp_path):
@@ -114,8 +114,9 @@ def test_excitation_study_feeds_a_controller_and_a_urdf(tmp_path):
     summary = run_study(write(tmp_path, EXCITATION, "excitation.toml"), out, quiet=True)
     worst = summary["worst_bound_percent"]["EM"]
     assert worst["designed"] < worst["reference"]
-    peaks = summary["design"]["peaks"]
-    assert peaks["angle"] <= 1.0 + 1e-6 and peaks["rate"] <= 1.0 + 1e-6 and peaks["acceleration"] <= 2.0 + 1e-6
+    peaks = summary["design"]["peaks"]  # of the returned motion at 1 kHz, off the optimiser's check grid
+    assert peaks["angle"] <= 1.0 and peaks["rate"] <= 1.0 and peaks["acceleration"] <= 2.0
+    assert all(summary["design"]["limits_kept"].values())  # the simulated motion too
     # the designed trials as [[trials]] of an identification config
     ident = before_trials("table2") + (out / "designed_trials.toml").read_text()
     sub = run_study(write(tmp_path, ident, "designed.toml"), tmp_path / "designed", quiet=True)

@@ -160,3 +160,29 @@ def test_design_keeps_a_torque_limit(model, paper_loaded):
     limit = 0.6 * peak
     held = design(model, THETA, TABLE3_NOISE, lk.DATA["EM"], limits=Limits(torque=(limit,)), **kwargs)
     assert np.abs(run_trial(paper_loaded, held.trials[0], 1000.0).tau).max() <= 1.01 * limit
+
+
+@pytest.mark.parametrize("noise", [0.0, 1.0])
+def test_maximum_likelihood_on_rank_deficient_data_stays_put(model, paper, short_case, noise):
+    """Joints 2 and 5 from the straight pose leave I11 undetermined (rank 9): maximum likelihood recovers
+    the nine determined parameters (exactly without noise, within the bound with it) and says the rank is
+    9; with noise the estimate leaves the plane (a3 != 0), where I11 is weakly visible, and its error
+    bar says the data do not pin it."""
+    records, grids = short_case[0][:2], short_case[1][:2]
+    bound = lk.cramer_rao(model, grids, THETA, TABLE3_NOISE, lk.DATA["EM"])
+    assert bound.rank == 9 and bound.determined == {p: p != "I11" for p in lk.THETA}
+    nominal = paper.inertial("link6")
+    start = lk.theta_of(nominal.mass, nominal.com, nominal.inertia)
+    w = lk.weights(TABLE3_NOISE, lk.DATA["EM"])
+    rng = np.random.default_rng(3)
+    measured = [signals(r) + noise * rng.normal(size=(len(r.t), 12)) / np.where(w > 0, w, 1.0) for r in records]
+    fit = lk.maximum_likelihood(model, grids, measured, TABLE3_NOISE, lk.DATA["EM"], start)
+    assert fit.converged
+    if noise == 0:
+        assert fit.rank == 9
+    else:  # noise puts the estimate off the plane, where I11 is weakly visible: its own error bar says so
+        assert fit.rank == 9 or np.sqrt(fit.covariance[4, 4]) > 10 * lk.scales(THETA)[4]
+    known = np.array(list(bound.determined.values()))
+    tol = 1e-6 * np.abs(THETA[known]).max() if noise == 0 else 5 * bound.std[known]
+    assert np.all(np.abs(fit.theta[known] - THETA[known]) < tol)
+    assert np.all(np.isfinite(fit.theta)) and 0 < fit.theta[0] < 2 * THETA[0]

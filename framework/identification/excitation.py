@@ -32,6 +32,7 @@ from .likelihood import SignalModel, base_motion, build_signals, scales, weights
 from .trials import Trial
 
 CRITERIA = ("D", "A")
+MARGIN = 3e-3  # the limits the checks enforce are this much tighter than the limits asked for
 
 
 @dataclass(frozen=True)
@@ -56,7 +57,7 @@ class Design:
     objective: float
     iterations: int
     status: str
-    peaks: dict  # largest |angle|, |rate|, |acceleration| over the trials, on the check grid
+    peaks: dict  # largest |angle|, |rate|, |acceleration| over the trials, at 1 kHz
 
 
 def _information(model: SignalModel, theta, w) -> ca.Function:
@@ -86,8 +87,8 @@ def design(model: SignalModel, theta, sigma: dict, channels, trials: int = 4, du
     if trials < 1 or harmonics < 1 or not duration > 0:
         raise IdentificationError("an excitation design needs at least one trial and one harmonic, and a positive duration")
     n, L, K = model.n, harmonics, trials
-    Q = quadrature or max(40, 3 * L + 10)
-    P = checks or max(100, 12 * L)
+    Q = quadrature or max(40, 7 * L + 10)  # Gauss points per trial: det F to 0.1 % (3L + 10 lost 2.4 %)
+    P = checks or max(100, 16 * L)  # limit checks per trial; between them a limit overshoots by < 0.3 %
     info = _information(model, theta, weights(sigma, channels))
 
     # decision vector: per trial, start pose (n) then rate coefficients (n x L, row per joint)
@@ -117,15 +118,16 @@ def design(model: SignalModel, theta, sigma: dict, channels, trials: int = 4, du
     F = 0.5 * (F + F.T)
 
     lower, upper = [], []
+    keep = 1 - MARGIN  # the checks keep a margin, so that the motion between them stays within the limits
     for _ in range(K):
         for bound in (limits.angle, limits.rate, limits.acceleration):
-            lower.append(np.full(P * n, -bound))
-            upper.append(np.full(P * n, bound))
+            lower.append(np.full(P * n, -bound * keep))
+            upper.append(np.full(P * n, bound * keep))
     if torque is not None:
         tau = _torques(model, theta).map(K * P, "serial")(ca.horzcat(*torque_columns))  # (n, K P)
         g.append(ca.vec(tau.T))  # joint-major: every check of joint 0, then joint 1, ...
-        lower.append(np.repeat(-torque, K * P))
-        upper.append(np.repeat(torque, K * P))
+        lower.append(np.repeat(-torque * keep, K * P))
+        upper.append(np.repeat(torque * keep, K * P))
     if criterion == "D":
         objective = -ca.log(ca.det(F)) / 10
     else:
@@ -140,6 +142,7 @@ def design(model: SignalModel, theta, sigma: dict, channels, trials: int = 4, du
     stats = solver.stats()
     xs = np.array(result["x"]).ravel()[: K * per]
     designed, peaks = [], {"angle": 0.0, "rate": 0.0, "acceleration": 0.0}
+    Cq, Cd, Ca = sine_basis(duration, L, np.linspace(0.0, duration, int(1000 * duration) + 1))  # peaks at 1 kHz
     for k in range(K):
         q0 = xs[k * per : k * per + n]
         C = xs[k * per + n : (k + 1) * per].reshape(n, L)  # row j: joint j (column-major reshape above)

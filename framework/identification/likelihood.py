@@ -39,7 +39,12 @@ from ..errors import IdentificationError
 from ..model import Robot, _structure_key
 from ..spatial import rigid_inertia_inverse
 from ..urdf import inertia_from_sharp
-from .physical import phi_of_theta, theta_of, theta_of_phi  # noqa: F401  (re-exported: the likelihood's θ layout)
+from .physical import phi_of_theta, theta_of, theta_of_phi
+
+__all__ = ["THETA", "CHANNELS", "DATA", "SignalModel", "TrialGrid", "Bound", "Fit", "build_signals", "base_motion",
+           "predict", "scales", "weights", "fisher_information", "bound_of", "cramer_rao", "cost",
+           "maximum_likelihood", "theta_of", "phi_of_theta", "theta_of_phi", "chebyshev_nodes",
+           "interpolation_matrix"]
 
 THETA = ("m", "a1", "a2", "a3", "I11", "I12", "I13", "I22", "I23", "I33")  # θ: mass, mass centre, inertia (sharp)
 CHANNELS = ("v_B", "w_B", "a_B", "alpha_B")  # the model's outputs, three components each, base frame
@@ -139,9 +144,10 @@ def interpolation_matrix(nodes: np.ndarray, t: np.ndarray) -> np.ndarray:
     """E (len(t), len(nodes)) with ``E @ f(nodes)`` the polynomial interpolant of f at ``t``
     (barycentric formula for Chebyshev points of the first kind)."""
     M = len(nodes)
+    if np.any(np.diff(nodes) <= 0):
+        raise ValueError("interpolation_matrix needs the Chebyshev nodes in increasing order (chebyshev_nodes)")
     k = np.arange(M)
-    w = (-1.0) ** k * np.sin((2 * k + 1) * np.pi / (2 * M))
-    w = w[::-1] if nodes[0] < nodes[-1] else w  # the weights follow the nodes' order (increasing here)
+    w = (-1.0) ** k * np.sin((2 * k + 1) * np.pi / (2 * M))  # barycentric weights (their common sign cancels)
     diff = np.asarray(t, dtype=float)[:, None] - nodes[None, :]
     exact = diff == 0
     diff[exact] = 1.0
@@ -170,7 +176,14 @@ class TrialGrid:
     def __post_init__(self):
         # sums over the record instants reduce to the nodes: Σ_i (E u)_i (E v)_i = u^T G v with
         # G = E^T E = L L^T, so a residual at every instant is measured by L^T (node values)
-        self.L = np.linalg.cholesky(self.E.T @ self.E)
+        if 2 * len(self.nodes) > len(self.t):
+            raise IdentificationError(f"{len(self.nodes)} interpolation nodes for a record of {len(self.t)} samples: "
+                                      "the record is too short or the motion too rich for its sample rate")
+        try:
+            self.L = np.linalg.cholesky(self.E.T @ self.E)
+        except np.linalg.LinAlgError:
+            raise IdentificationError(f"the interpolation from {len(self.nodes)} nodes to the {len(self.t)} record "
+                                      "instants is singular") from None
 
     def project(self, y: np.ndarray) -> tuple[np.ndarray, float]:
         """Weighted data at every instant ``y (N, 12)`` -> ``(c (M, 12), rest)`` with
@@ -200,18 +213,20 @@ def predict(model: SignalModel, grids, theta) -> list[tuple[np.ndarray, np.ndarr
 
 def scales(theta_true) -> np.ndarray:
     """What an error is a percentage of: each parameter's true value, or for a parameter whose true
-    value is zero, the distance from the frame origin to the mass centre (a) or the largest
-    principal moment (I)."""
+    value is zero, the distance from the frame origin to the mass centre (a) or the largest principal
+    moment (I). A value smaller than a thousandth of its group's scale (the distance, or the radius of
+    gyration when the mass centre is at the origin; the largest moment) counts as zero, so that
+    percentages of near-zero entries do not explode."""
     theta_true = np.asarray(theta_true, dtype=float)
-    out = np.abs(theta_true).copy()
-    dist = np.linalg.norm(theta_true[1:4])
-    moment = np.linalg.eigvalsh(inertia_from_sharp(theta_true[4:10])).max()
-    for k in range(1, 10):
-        if out[k] == 0:
-            out[k] = dist if k < 4 else moment
-    if np.any(out == 0):
-        raise IdentificationError("cannot express errors in percent: the body has zero mass, offset and inertia")
-    return out
+    if not (np.all(np.isfinite(theta_true)) and theta_true[0] != 0):
+        raise IdentificationError(f"cannot express errors in percent of {np.round(theta_true, 4).tolist()}")
+    moment = float(np.abs(np.linalg.eigvalsh(inertia_from_sharp(theta_true[4:10]))).max())
+    dist = float(np.linalg.norm(theta_true[1:4])) or np.sqrt(moment / abs(theta_true[0]))
+    if not (dist > 0 and moment > 0):
+        raise IdentificationError("cannot express errors in percent: the body has no offset and no inertia")
+    group = np.array([abs(theta_true[0]), *[dist] * 3, *[moment] * 6])
+    out = np.abs(theta_true)
+    return np.where(out >= 1e-3 * group, out, group)
 
 
 def weights(sigma: dict, channels) -> np.ndarray:
@@ -326,6 +341,18 @@ def _evaluate(model, grids, data, w, theta):
     return cost, F, g
 
 
+def _units(theta) -> np.ndarray:
+    """The parameters' own scales (:func:`scales`) at θ: the units in which information is compared.
+
+    Measured on the paper's robot, determined directions keep at least 1e-9 of the largest information
+    in these units, even far from the truth (at the nominal 5 kg link), while directions the motion
+    cannot see stay below 1e-17: a threshold of 1e-12 separates them."""
+    try:
+        return scales(theta)
+    except IdentificationError:
+        return np.maximum(np.abs(np.asarray(theta, dtype=float)), 1.0)
+
+
 def _truncated_step(F: np.ndarray, g: np.ndarray, rtol: float) -> np.ndarray:
     """``F^+ g`` with the eigen-directions of ``F`` below ``rtol`` times its largest eigenvalue dropped."""
     values, vectors = np.linalg.eigh(F)
@@ -341,7 +368,7 @@ def cost(model: SignalModel, grids, measured, sigma: dict, channels, theta) -> f
 
 
 def maximum_likelihood(model: SignalModel, grids, measured, sigma: dict, channels, theta0,
-                       max_iterations: int = 40, tol: float = 1e-8, rank_rtol: float = 1e-7, step=None) -> Fit:
+                       max_iterations: int = 40, tol: float = 1e-8, rank_rtol: float = 1e-12, step=None) -> Fit:
     """The θ that makes the modelled base signals match ``measured`` best, weighted by the noise.
 
     ``measured``: per trial, the measured base signals ``(N, 12)`` at the grid's record instants
@@ -349,11 +376,13 @@ def maximum_likelihood(model: SignalModel, grids, measured, sigma: dict, channel
     Levenberg-Marquardt safeguard (a step that raises the cost is retried with more damping).
     Converged when the step's squared length in the Fisher metric (the Newton decrement) is below
     ``tol``: what is left to change is far below the estimate's own uncertainty.
-    Directions whose information is below ``rank_rtol`` of the largest (scaled) are not stepped
-    along: the data do not determine them, and away from the truth the model's curvature would
-    otherwise let the estimate drift along them fitting the noise. ``step(theta, F, target) ->
-    theta_new`` replaces the plain Gauss-Newton step to ``target`` (e.g. by the nearest physically
-    consistent body).
+    Directions whose information (in the current estimate's own units, :func:`_units`) is below
+    ``rank_rtol`` of the largest are not stepped along: the data do not determine them, and away from the truth the
+    model's curvature would otherwise let the estimate drift along them fitting the noise.
+    ``step(theta, F, target) -> theta_new`` replaces the plain Gauss-Newton step to ``target``
+    (e.g. by the nearest physically consistent body; ``None`` when it fails). Converged when the
+    undamped step's squared length in the Fisher metric is below ``tol``; a step is taken only if
+    it lowers the cost (damped until it does).
 
     The data enter once, projected onto the nodes (:meth:`TrialGrid.project`); each iteration then
     costs a model evaluation at the nodes, whatever the number of record instants.
@@ -365,27 +394,35 @@ def maximum_likelihood(model: SignalModel, grids, measured, sigma: dict, channel
         return _evaluate(model, grids, data, w, theta)
 
     theta = np.asarray(theta0, dtype=float).copy()
+
+    def gauss_newton(F, g):
+        """The target of a step: the Gauss-Newton point, along determined directions only."""
+        d = _units(theta)
+        target = theta + _truncated_step(F * np.outer(d, d), g * d, rank_rtol) * d
+        return target if step is None else step(theta, F, target)
+
     cost, F, g = evaluate(theta)
-    damping, converged, decrement, it = 0.0, False, np.inf, 0
+    converged, decrement, it, message = False, np.inf, 0, ""
     for it in range(1, max_iterations + 1):
-        d = np.sqrt(np.diag(F))
-        d[d == 0] = 1.0
-        while True:
-            damped = F + damping * np.diag(np.diag(F))
-            delta = _truncated_step(damped / np.outer(d, d), g / d, rank_rtol) / d
-            candidate = theta + delta if step is None else step(theta, damped, theta + delta)
-            delta = candidate - theta
-            new = evaluate(candidate)
-            if new[0] <= cost * (1 + 1e-12) or damping > 1e8:
-                break
-            damping = max(1e-6, 10 * damping)
-        decrement = float(delta @ F @ delta)
-        theta, (cost, F, g) = candidate, new
-        damping = damping / 10 if damping > 1e-6 else 0.0
-        if decrement < tol:
+        candidate = gauss_newton(F, g)
+        if candidate is None:
+            message = "the constrained step failed"
+            break
+        decrement = float((candidate - theta) @ F @ (candidate - theta))
+        if decrement < tol:  # the undamped (projected) step is negligible: a (constrained) optimum
             converged = True
             break
-    diag = np.diag(F)
-    cov, rank, _ = _inverse(F, 1 / np.sqrt(np.where(diag > 0, diag, 1.0)), rank_rtol)
-    message = "" if converged else f"not converged after {it} iterations (Newton decrement {decrement:.3g})"
+        damping = 1e-6
+        while (new := evaluate(candidate))[0] >= cost:  # Levenberg-Marquardt: damp until the cost falls
+            damping *= 10
+            candidate = gauss_newton(F + damping * np.diag(np.diag(F)), g) if damping <= 1e8 else None
+            if candidate is None:
+                break
+        if candidate is None:
+            message = f"no step lowers the cost any more (Newton decrement {decrement:.3g})"
+            break
+        theta, (cost, F, g) = candidate, new
+    cov, rank, _ = _inverse(F, _units(theta), rank_rtol)
+    if not converged and not message:
+        message = f"not converged after {it} iterations (Newton decrement {decrement:.3g})"
     return Fit(theta, cov, cost, it, converged, rank, message)

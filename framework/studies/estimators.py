@@ -22,6 +22,7 @@ principal moment (I).
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import matplotlib.pyplot as plt
@@ -47,8 +48,23 @@ ESTIMATORS = {
     "ml_physical": "maximum likelihood, physically consistent",
 }
 
+def identification_schema(drop: dict) -> dict:
+    """The identification study's schema without the keys a likelihood study does not read (so that a
+    config giving them is refused, not silently ignored): ``drop`` maps a section to the keys dropped
+    from it, or to None to drop the whole section."""
+    out = {}
+    for section, keys in ident.SCHEMA.items():
+        if section in drop and drop[section] is None:
+            continue
+        out[section] = {k: v for k, v in keys.items() if k not in drop.get(section, ())} if isinstance(keys, dict) \
+            else keys
+    return out
+
+
+# the likelihood's weights assume Gaussian noise only; the Monte Carlo's seeds replace the single draw
 SCHEMA = {
-    **{k: v for k, v in ident.SCHEMA.items() if k != "compare"},
+    **identification_schema({"compare": None, "sequences": None, "monte_carlo": ("error_budget",),
+                             "sensors": ("quantum", "seed")}),
     "estimators": {
         "use": Key("strs", list(ESTIMATORS), doc="estimators to compare: " + ", ".join(ESTIMATORS)),
         "instants": Key("int", 200, doc="instants per trial at which wls, iv and tls evaluate the fitted curves "
@@ -89,12 +105,13 @@ class Estimators:
 
     def _agreement(self) -> float:
         """Largest gap between the likelihood's interpolated model (true parameters) and the simulator's
-        exact base signals, relative to each channel's peak."""
+        exact base signals, relative to each signal's peak (over its three components)."""
         gap = 0.0
         for k, grid, (yn, _) in zip(self.trials, self.grids, lk.predict(self.model, self.grids, self.truth)):
             exact = np.hstack([self.exp.records[k][1].signals[c] for c in lk.CHANNELS])
-            peak = np.maximum(np.abs(exact).max(axis=0), 1e-300)
-            gap = max(gap, float((np.abs(grid.E @ yn - exact) / peak).max()))
+            error = np.abs(grid.E @ yn - exact).reshape(-1, 4, 3).max(axis=(0, 2))  # per signal (3-vector)
+            peak = np.abs(exact).reshape(-1, 4, 3).max(axis=(0, 2))
+            gap = max(gap, float(np.max(error / np.maximum(peak, 1e-12 * peak.max() + 1e-300))))
         return gap
 
     def bound(self, method: str, sigma: dict | None = None, grids=None) -> lk.Bound:
@@ -148,13 +165,17 @@ def physical_ml(model, grids, measured, sigma, channels, start) -> lk.Fit:
     last = {}
 
     def step(theta, F, target):
-        last["fit"] = nearest_physical(target, F, space="theta", prior=theta if is_physical(theta) else None)
-        return last["fit"].theta
+        fit = nearest_physical(target, F, space="theta", prior=theta if is_physical(theta) else None)
+        last["fit"] = fit
+        solved = fit.status.startswith(("Solve_Succeeded", "Solved_To_Acceptable", "not needed"))
+        if not solved and np.allclose(fit.theta, theta, rtol=1e-12, atol=0):
+            return None  # IPOPT failed and handed back the start: no step, not an optimum
+        return fit.theta
 
     if not is_physical(start):
         start = nearest_physical(start, np.diag(1 / lk.scales(np.abs(start) + 1e-12) ** 2), space="theta").theta
     fit = lk.maximum_likelihood(model, grids, measured, sigma, channels, start, step=step)
-    if "fit" in last and last["fit"].undetermined:
+    if "fit" in last and (last["fit"].undetermined or not fit.converged):
         fit.message = " ".join(filter(None, [fit.message, last["fit"].message]))
     return fit
 
@@ -246,13 +267,19 @@ def _best(stats: dict, bound: lk.Bound) -> dict:
 
 
 def metrics(summary: dict) -> dict[tuple[str, str], float]:
+    """Per parameter (panel) and estimator or bound (line): the RMS error %; undetermined ones left out."""
     out = {}
+
+    def number(v) -> bool:
+        return isinstance(v, (int, float)) and math.isfinite(v)
+
     for m, stats in summary["monte_carlo"].items():
         for name, s in stats.items():
             for p, v in s["rms_error_percent"].items():
-                out[(f"{p}: RMS error %", f"{m} {name}")] = v
+                if number(v):
+                    out[(f"{p}: RMS error %", f"{m} {name}")] = v
         for p, v in summary["bound"][m]["percent"].items():
-            if v is not None:
+            if number(v):
                 out[(f"{p}: RMS error %", f"{m} bound")] = v
     return out
 

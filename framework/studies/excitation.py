@@ -41,7 +41,8 @@ from .common import inertia_matrix
 DESCRIPTION = "optimal excitation: designed trials against the paper's, bound and Monte Carlo"
 
 SCHEMA = {
-    **{k: v for k, v in ident.SCHEMA.items() if k != "compare"},
+    **es.identification_schema({"compare": None, "sequences": None, "monte_carlo": ("error_budget",),
+                                "sensors": ("quantum",)}),
     "design": {
         "trials": Key("int", 4, doc="designed trials", minimum=1),
         "duration": Key("float", 15.0, unit="s", doc="length of each designed trial", minimum=0.1),
@@ -86,6 +87,9 @@ def _prior(cfg: dict, truth: np.ndarray, where: str) -> tuple[np.ndarray, str]:
 def run(config: dict, out) -> dict:
     config["_stem"] = stem = Path(config["_source"]).stem
     where, d = config["_source"], config["design"]
+    if not {"ml", "ml_physical"} & set(config["estimators"]["use"]):
+        raise ConfigError(f"{where} [estimators] key 'use': the excitation study needs 'ml' or 'ml_physical' "
+                          f"(its estimate comes from maximum likelihood), got {config['estimators']['use']}")
     reference = ident.Experiment(config)
     if not reference.noisy:
         raise ConfigError(f"{where} [sensors.sigma]: a design needs the sensors' noise")
@@ -110,6 +114,13 @@ def run(config: dict, out) -> dict:
         raise ConfigError(f"{where} [design]: IPOPT failed ({design.status}); try another seed or fewer harmonics")
     say(f"[{stem}] design: {design.status} after {design.iterations} iterations; peaks {design.peaks}")
     designed = ident.Experiment(config, trials=design.trials)
+    kept = _limits_kept(designed, limits)
+    if not all(kept.values()):
+        over = ", ".join(k for k, v in kept.items() if not v)
+        if design.status == "Maximum_Iterations_Exceeded":
+            raise ConfigError(f"{where} [design]: after {design.iterations} IPOPT iterations the motion still "
+                              f"exceeds its {over} limit; raise design.max_iter")
+        say(f"[{stem}] warning: the simulated designed motion exceeds its {over} limit (see summary.json)")
     des = es.Estimators(designed, list(range(len(design.trials))), config["estimators"]["use"],
                         config["estimators"]["nodes_designed"])
     des_bounds = {m: des.bound(m) for m in methods}
@@ -119,16 +130,16 @@ def run(config: dict, out) -> dict:
     growth = {m: [] for m in methods}
     for m in methods:
         for j in range(1, len(design.trials) + 1):
-            growth[m].append(float(np.nanmax(des.bound(m, grids=des.grids[:j]).percent)))
+            growth[m].append(_worst(des.bound(m, grids=des.grids[:j])))
     target = d["target_percent"]
     reach = {}
     for m in methods:
-        worst_ref = float(np.nanmax(ref_bounds[m].percent))
+        worst_ref = _worst(ref_bounds[m])
         worst_des = growth[m][-1]
         total = len(design.trials) * d["duration"]
         reach[m] = {  # the bound falls as 1 / sqrt(time) when a set of trials is repeated
             "reference_seconds": time_ref * (worst_ref / target) ** 2 if np.isfinite(worst_ref) else None,
-            "designed_seconds": total * (worst_des / target) ** 2,
+            "designed_seconds": total * (worst_des / target) ** 2 if np.isfinite(worst_des) else None,
         }
 
     # Monte Carlo on the designed trials
@@ -168,7 +179,7 @@ def run(config: dict, out) -> dict:
         "robot": reference.plant.name, "unknown_link": config["identify"]["link"],
         "truth": dict(zip(lk.THETA, truth.tolist())), "scale": dict(zip(lk.THETA, lk.scales(truth).tolist())),
         "noise_sigma": sigma, "prior": prior_text,
-        "design": {"criterion": design.criterion, "data": d["data"], "status": design.status,
+        "design": {"criterion": design.criterion, "data": d["data"], "status": design.status, "limits_kept": kept,
                    "iterations": design.iterations, "objective": design.objective, "peaks": design.peaks,
                    "limits": d["limits"], "trials": len(design.trials), "duration_s": d["duration"],
                    "torque_peaks": _torque_peaks(designed), "reference_torque_peaks": _torque_peaks(reference)},
@@ -176,8 +187,8 @@ def run(config: dict, out) -> dict:
         "reference_seconds": time_ref, "designed_seconds": len(design.trials) * d["duration"],
         "bound": {"reference": {m: dict(zip(lk.THETA, b.percent.tolist())) for m, b in ref_bounds.items()},
                   "designed": {m: dict(zip(lk.THETA, b.percent.tolist())) for m, b in des_bounds.items()}},
-        "worst_bound_percent": {m: {"reference": float(np.nanmax(ref_bounds[m].percent)),
-                                    "designed": float(np.nanmax(des_bounds[m].percent))} for m in methods},
+        "worst_bound_percent": {m: {"reference": _worst(ref_bounds[m]), "designed": _worst(des_bounds[m])}
+                                for m in methods},
         "bound_after_each_trial": growth, "time_to_target": reach, "target_percent": target,
         "monte_carlo": results, "draws": draws,
         "methods": estimates,
@@ -190,6 +201,22 @@ def metrics(summary: dict) -> dict[tuple[str, str], float]:
         out[("worst bound %", f"{m} reference")] = block["reference"]
         out[("worst bound %", f"{m} designed")] = block["designed"]
     return out
+
+
+def _worst(bound) -> float:
+    """The worst parameter's bound in percent: infinite when the data leave a parameter undetermined."""
+    return float(np.max(bound.percent)) if np.all(np.isfinite(bound.percent)) else float("inf")
+
+
+def _limits_kept(exp, limits: ex.Limits, slack: float = 1e-3) -> dict[str, bool]:
+    """Whether the simulated trials keep every limit (to ``slack``, relative)."""
+    peak = {name: max(float(np.abs(getattr(traj, attr)).max()) for traj, _ in exp.records)
+            for name, attr in (("angle", "q"), ("rate", "qd"), ("acceleration", "qdd"))}
+    kept = {name: peak[name] <= getattr(limits, name) * (1 + slack) for name in peak}
+    if limits.torque is not None:
+        torque = np.broadcast_to(np.asarray(limits.torque, dtype=float), (exp.plant.n,))
+        kept["torque"] = bool(np.all(np.array(_torque_peaks(exp)) <= torque * (1 + slack)))
+    return kept
 
 
 def _torque_peaks(exp) -> list[float]:
@@ -219,7 +246,7 @@ def _reach_table(growth, duration, ref_bounds, time_ref, reach, target) -> Table
     table = Table(["data", "motion", "motion time s", "worst bound %", f"time to {target:g} % on every parameter s"],
                   title="How the worst parameter's bound falls with motion time")
     for m in growth:
-        table.add(m, "the paper's trials", time_ref, float(np.nanmax(ref_bounds[m].percent)),
+        table.add(m, "the paper's trials", time_ref, _worst(ref_bounds[m]),
                   reach[m]["reference_seconds"])
         for j, worst in enumerate(growth[m], start=1):
             table.add(m, f"designed trials 1-{j}", j * duration, worst,
@@ -257,7 +284,7 @@ def _plot_bounds(ref_bounds, des_bounds, growth, duration, time_ref, target, out
     ax.set(ylabel="Cramér-Rao bound [% of scale]", title="Bound per parameter")
     ax.legend(fontsize=7)
     for j, m in enumerate(growth):
-        worst_ref = float(np.nanmax(ref_bounds[m].percent))
+        worst_ref = _worst(ref_bounds[m])
         t = np.geomspace(time_ref, 100 * time_ref, 50)
         bx.loglog(t, worst_ref * np.sqrt(time_ref / t), "-", color=f"C{j}", label=f"{m}: paper's trials, repeated")
         bx.loglog(duration * np.arange(1, len(growth[m]) + 1), growth[m], "s-", color=f"C{j}", mfc="none",

@@ -139,6 +139,8 @@ class Experiment:
         self.rows = PLANAR_ROWS if self.planar else None
         self.rank_rtol = ident["rank_rtol"]
         self.sensors = dict(config["sensors"])
+        self.sensors.setdefault("quantum", {k: 0.0 for k in SIGNAL_UNITS})  # schemas without these keys
+        self.sensors.setdefault("seed", None)
         scale = self.sensors["noise_scale"]
         self.sensors["sigma"] = {k: v * scale for k, v in self.sensors["sigma"].items()}
         self.prep = dict(config["preprocess"])
