@@ -58,6 +58,7 @@ class Design:
     iterations: int
     status: str
     peaks: dict  # largest |angle|, |rate|, |acceleration| over the trials, at 1 kHz
+    shrunk: list  # per trial, the factor its motion was divided by to keep the rate and acceleration limits
 
 
 def _information(model: SignalModel, theta, w) -> ca.Function:
@@ -141,18 +142,23 @@ def design(model: SignalModel, theta, sigma: dict, channels, trials: int = 4, du
     result = solver(x0=x0, lbg=np.concatenate(lower), ubg=np.concatenate(upper))
     stats = solver.stats()
     xs = np.array(result["x"]).ravel()[: K * per]
-    designed, peaks = [], {"angle": 0.0, "rate": 0.0, "acceleration": 0.0}
+    designed, peaks, shrunk = [], {"angle": 0.0, "rate": 0.0, "acceleration": 0.0}, []
     Cq, Cd, Ca = sine_basis(duration, L, np.linspace(0.0, duration, int(1000 * duration) + 1))  # peaks at 1 kHz
+    names = model.robot.joint_names
     for k in range(K):
         q0 = xs[k * per : k * per + n]
         C = xs[k * per + n : (k + 1) * per].reshape(n, L)  # row j: joint j (column-major reshape above)
-        names = model.robot.joint_names
+        # an unconverged solve may leave the rates or accelerations slightly over their limits: shrink the
+        # excursion (angles stay between the start pose and the designed ones, so within theirs)
+        over = max(np.abs(Cd @ C.T).max() / limits.rate, np.abs(Ca @ C.T).max() / limits.acceleration, 1.0)
+        C = C / over
+        shrunk.append(float(over))
         designed.append(Trial(f"{name} {k + 1}", tuple(q0), {}, duration, {names[j]: tuple(C[j]) for j in range(n)}))
         peaks["angle"] = max(peaks["angle"], float(np.abs(q0 + Cq @ C.T).max()))
         peaks["rate"] = max(peaks["rate"], float(np.abs(Cd @ C.T).max()))
         peaks["acceleration"] = max(peaks["acceleration"], float(np.abs(Ca @ C.T).max()))
     return Design(designed, criterion, float(result["f"]), int(stats.get("iter_count", -1)),
-                  str(stats.get("return_status", "")), peaks)
+                  str(stats.get("return_status", "")), peaks, shrunk)
 
 
 def _start(n, L, K, duration, limits: Limits, seed: int) -> np.ndarray:

@@ -342,15 +342,20 @@ def _evaluate(model, grids, data, w, theta):
 
 
 def _units(theta) -> np.ndarray:
-    """The parameters' own scales (:func:`scales`) at θ: the units in which information is compared.
+    """Units at θ in which information is compared: the mass, a length ``d`` (the mass centre's
+    distance, or the radius of gyration when it is smaller) and an inertia ``max(largest moment, m d²)``.
 
     Measured on the paper's robot, determined directions keep at least 1e-9 of the largest information
-    in these units, even far from the truth (at the nominal 5 kg link), while directions the motion
-    cannot see stay below 1e-17: a threshold of 1e-12 separates them."""
-    try:
-        return scales(theta)
-    except IdentificationError:
-        return np.maximum(np.abs(np.asarray(theta, dtype=float)), 1.0)
+    in such units, even far from the truth (at the nominal 5 kg link), while directions the motion
+    cannot see stay below 1e-17: a threshold of 1e-12 separates them. The inertia unit never collapses
+    (a start with no inertia would otherwise make every inertia look undetermined)."""
+    theta = np.asarray(theta, dtype=float)
+    m = abs(theta[0]) if np.isfinite(theta[0]) and theta[0] != 0 else 1.0
+    moment = float(np.abs(np.linalg.eigvalsh(inertia_from_sharp(theta[4:10]))).max()) if np.all(np.isfinite(theta)) \
+        else 0.0
+    d = max(float(np.linalg.norm(theta[1:4])) if np.all(np.isfinite(theta[1:4])) else 0.0, np.sqrt(moment / m))
+    d = d if d > 0 else 1.0
+    return np.array([m, d, d, d, *[max(moment, m * d * d)] * 6])
 
 
 def _truncated_step(F: np.ndarray, g: np.ndarray, rtol: float) -> np.ndarray:

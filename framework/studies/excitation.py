@@ -181,6 +181,7 @@ def run(config: dict, out) -> dict:
         "noise_sigma": sigma, "prior": prior_text,
         "design": {"criterion": design.criterion, "data": d["data"], "status": design.status, "limits_kept": kept,
                    "iterations": design.iterations, "objective": design.objective, "peaks": design.peaks,
+                   "shrunk_by": design.shrunk,
                    "limits": d["limits"], "trials": len(design.trials), "duration_s": d["duration"],
                    "torque_peaks": _torque_peaks(designed), "reference_torque_peaks": _torque_peaks(reference)},
         "model_agreement": {"reference": ref.agreement, "designed": des.agreement},
