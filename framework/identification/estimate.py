@@ -119,7 +119,7 @@ def solve(A: np.ndarray, y: np.ndarray, method: str, parameters=PARAMETERS, rows
     for j, name in enumerate(parameters):
         weight = np.linalg.norm(null[:, j]) if len(null) else 0.0
         determined[name] = bool(weight < 1e-6 and not zero[j])
-    undetermined = [_combination(v, parameters) for v in null]
+    undetermined = [combination(v, parameters) for v in null]
     residual = A @ sol - y
     dof = len(y) - rank
     residual_rms = float(np.sqrt(np.mean(residual**2)))
@@ -136,7 +136,7 @@ def solve(A: np.ndarray, y: np.ndarray, method: str, parameters=PARAMETERS, rows
     return estimate
 
 
-def _combination(v: np.ndarray, names) -> str:
+def combination(v: np.ndarray, names) -> str:
     """A null-space direction as a readable combination, largest terms first."""
     v = v / np.abs(v).max()
     order = np.argsort(-np.abs(v))

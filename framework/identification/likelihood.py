@@ -39,7 +39,7 @@ from ..errors import IdentificationError
 from ..model import Robot, _structure_key
 from ..spatial import rigid_inertia_inverse
 from ..urdf import inertia_from_sharp
-from .physical import phi_of_theta, theta_of, theta_of_phi
+from .physical import combinations, phi_of_theta, theta_of, theta_of_phi
 
 __all__ = ["THETA", "CHANNELS", "DATA", "SignalModel", "TrialGrid", "Bound", "Fit", "build_signals", "base_motion",
            "predict", "scales", "weights", "fisher_information", "bound_of", "cramer_rao", "cost",
@@ -285,9 +285,7 @@ def bound_of(F: np.ndarray, theta_true, samples: int, rank_rtol: float = 1e-9) -
     determined = {name: bool(np.linalg.norm(null[k]) < 1e-6) for k, name in enumerate(THETA)}
     std = np.sqrt(np.diag(cov))
     std[~np.array(list(determined.values()))] = np.nan
-    undetermined = [" ".join(f"{v:+.3g} {THETA[k]}" for k, v in enumerate(col / np.abs(col).max()) if abs(v) > 1e-6)
-                    for col in null.T]
-    return Bound(std, 100 * std / scale, cov, F, rank, determined, samples, undetermined)
+    return Bound(std, 100 * std / scale, cov, F, rank, determined, samples, combinations(null, THETA))
 
 
 def _inverse(F: np.ndarray, scale: np.ndarray, rank_rtol: float):

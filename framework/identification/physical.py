@@ -46,6 +46,7 @@ import scipy.linalg
 
 from ..errors import ModelError
 from ..urdf import Inertial, check_inertial, inertia_from_sharp, inertia_sharp
+from .estimate import combination
 from .regressors import PARAMETERS
 
 __all__ = ["THETA", "LOG_CHOLESKY", "PhysicalFit", "is_physical", "log_cholesky", "nearest_physical", "phi_of_theta",
@@ -323,7 +324,7 @@ def _neighbour(t, margin):
     return start
 
 
-def _combinations(free: np.ndarray, names) -> list[str]:
+def combinations(free: np.ndarray, names) -> list[str]:
     """The undetermined subspace (orthonormal columns ``free``) as readable combinations, largest terms
     first, in a basis as close to single parameters as it allows (reduced echelon form on pivot rows chosen
     by a pivoted QR): two parameters the data never see are listed apart, not as two mixtures."""
@@ -331,12 +332,7 @@ def _combinations(free: np.ndarray, names) -> list[str]:
         return []
     pivots = scipy.linalg.qr(free.T, pivoting=True)[2][: free.shape[1]]
     basis = free @ np.linalg.inv(free[pivots, :])
-    texts = []
-    for v in basis.T:
-        v = v / np.abs(v).max()
-        order = np.argsort(-np.abs(v))
-        texts.append(" ".join(f"{v[k]:+.3g} {names[k]}" for k in order if abs(v[k]) > 1e-6))
-    return texts
+    return [combination(v, names) for v in basis.T]
 
 
 def _why_not_physical(theta) -> str:
@@ -422,7 +418,7 @@ def nearest_physical(target, metric, space: str = "theta", prior=None, margin: f
         M, values = np.zeros((10, 10)), np.zeros(10)
     null = values <= rank_rtol
     free = vectors[:, null]
-    undetermined = _combinations(free, names)
+    undetermined = combinations(free, names)
     eps = max(regularization, 100.0 * values[null].max(initial=0.0))
 
     # the unconstrained minimiser: (M + eps N)(v - t) = eps N (p - t), solved on the eigenvectors

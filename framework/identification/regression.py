@@ -495,8 +495,7 @@ def setup_of(exp, trials, instants=None, sigma: dict | None = None) -> Setup:
 
 def experiment_draw(exp, trials, seed: int | None, sigma: dict | None = None) -> list[Record]:
     """The noisy records of ``trials`` for the draw ``seed``: the noise ``exp.samples(k, seed, sigma)`` adds."""
-    sigma = exp.sensors["sigma"] if sigma is None else sigma
-    return noisy_records([exp.records[k][1] for k in trials], sigma, seed, list(trials), exp.sensors["quantum"])
+    return [exp.noisy_record(k, seed, sigma) for k in trials]
 
 
 def _run(estimator, exp, trials, method, seed, sigma, instants, options) -> Estimate:

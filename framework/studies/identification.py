@@ -254,12 +254,18 @@ class Experiment:
 
     def noisy_record(self, k: int, seed: int | None, sigma: dict | None = None):
         """The inertial suite's raw record of trial ``k`` for one noise draw (``seed`` None: exact).
-        Every estimator of a draw reads this same record."""
+        Every estimator of a draw reads this same record: the current draw's records are kept, so
+        that they are drawn once (read them, do not modify them)."""
         record = self.records[k][1]
         if seed is None:
             return record
         sigma = self.sensors["sigma"] if sigma is None else sigma
-        return add_noise(record, sigma, np.random.default_rng([seed, k]), self.sensors["quantum"])
+        draw = (seed, tuple(sorted(sigma.items())))
+        if getattr(self, "_draw", None) != draw:
+            self._draw, self._drawn = draw, {}
+        if k not in self._drawn:
+            self._drawn[k] = add_noise(record, sigma, np.random.default_rng([seed, k]), self.sensors["quantum"])
+        return self._drawn[k]
 
     def estimate(self, trials: list[int], method: str, seed: int | None, sigma: dict | None = None):
         rows = np.vstack([self.samples(k, seed, sigma) for k in trials])
