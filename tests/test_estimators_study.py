@@ -69,7 +69,7 @@ def test_physical_ml_is_physical_and_says_what_data_leave_open(small_experiment)
     for seed in range(2):
         measured = [np.hstack([exp.noisy_record(0, seed).signals[c] for c in lk.CHANNELS])]
         paper = lk.theta_of_phi(exp.estimate([0], "EM", seed).phi)
-        fit = es.physical_ml(est.model, est.grids, measured, sigma, lk.DATA["EM"],
+        fit = lk.physical_maximum_likelihood(est.model, est.grids, measured, sigma, lk.DATA["EM"],
                              est.start(paper, measured, sigma, lk.DATA["EM"]))
         assert np.all(np.isfinite(fit.theta)) and is_physical(fit.theta)
         assert fit.rank < 10

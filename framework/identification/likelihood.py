@@ -39,11 +39,11 @@ from ..errors import IdentificationError
 from ..model import Robot, _structure_key
 from ..spatial import rigid_inertia_inverse
 from ..urdf import inertia_from_sharp
-from .physical import combinations, phi_of_theta, theta_of, theta_of_phi
+from .physical import combinations, is_physical, nearest_physical, phi_of_theta, theta_of, theta_of_phi
 
 __all__ = ["THETA", "CHANNELS", "DATA", "SignalModel", "TrialGrid", "Bound", "Fit", "build_signals", "base_motion",
            "predict", "scales", "weights", "fisher_information", "bound_of", "cramer_rao", "cost",
-           "maximum_likelihood", "theta_of", "phi_of_theta", "theta_of_phi", "chebyshev_nodes",
+           "maximum_likelihood", "physical_maximum_likelihood", "theta_of", "phi_of_theta", "theta_of_phi", "chebyshev_nodes",
            "interpolation_matrix"]
 
 THETA = ("m", "a1", "a2", "a3", "I11", "I12", "I13", "I22", "I23", "I33")  # θ: mass, mass centre, inertia (sharp)
@@ -429,3 +429,27 @@ def maximum_likelihood(model: SignalModel, grids, measured, sigma: dict, channel
     if not converged and not message:
         message = f"not converged after {it} iterations (Newton decrement {decrement:.3g})"
     return Fit(theta, cov, cost, it, converged, rank, message)
+
+
+def physical_maximum_likelihood(model: SignalModel, grids, measured, sigma: dict, channels, start) -> Fit:
+    """Maximum likelihood over physically consistent bodies: each Gauss-Newton step is the nearest
+    physical body, in the Fisher metric, to the unconstrained step (a constrained Gauss-Newton; at
+    its fixed point the constrained optimality conditions of the likelihood hold). The estimate is
+    always physical; where the data leave directions undetermined the message says they came from
+    the prior (the previous iterate), not from the data."""
+    last = {}
+
+    def step(theta, F, target):
+        fit = nearest_physical(target, F, space="theta", prior=theta if is_physical(theta) else None)
+        last["fit"] = fit
+        solved = fit.status.startswith(("Solve_Succeeded", "Solved_To_Acceptable", "not needed"))
+        if not solved and np.allclose(fit.theta, theta, rtol=1e-12, atol=0):
+            return None  # IPOPT failed and handed back the start: no step, not an optimum
+        return fit.theta
+
+    if not is_physical(start):
+        start = nearest_physical(start, np.diag(1 / scales(np.abs(start) + 1e-12) ** 2), space="theta").theta
+    fit = maximum_likelihood(model, grids, measured, sigma, channels, start, step=step)
+    if "fit" in last and (last["fit"].undetermined or not fit.converged):
+        fit.message = " ".join(filter(None, [fit.message, last["fit"].message]))
+    return fit

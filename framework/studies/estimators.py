@@ -32,7 +32,7 @@ from ..config import Key
 from ..errors import ConfigError, IdentificationError
 from ..identification import likelihood as lk
 from ..identification import regression
-from ..identification.physical import is_physical, nearest_physical
+from ..identification.physical import is_physical
 from ..output import Table
 from ..progress import Progress, say
 from . import identification as ident
@@ -152,32 +152,8 @@ class Estimators:
             if "ml" in self.names:
                 out["ml"] = lk.maximum_likelihood(self.model, self.grids, measured, sigma, channels, start).theta
             if "ml_physical" in self.names:
-                out["ml_physical"] = physical_ml(self.model, self.grids, measured, sigma, channels, start).theta
+                out["ml_physical"] = lk.physical_maximum_likelihood(self.model, self.grids, measured, sigma, channels, start).theta
         return out
-
-
-def physical_ml(model, grids, measured, sigma, channels, start) -> lk.Fit:
-    """Maximum likelihood over physically consistent bodies: each Gauss-Newton step is the nearest
-    physical body, in the Fisher metric, to the unconstrained step (a constrained Gauss-Newton; at
-    its fixed point the constrained optimality conditions of the likelihood hold). The estimate is
-    always physical; where the data leave directions undetermined the message says they came from
-    the prior (the previous iterate), not from the data."""
-    last = {}
-
-    def step(theta, F, target):
-        fit = nearest_physical(target, F, space="theta", prior=theta if is_physical(theta) else None)
-        last["fit"] = fit
-        solved = fit.status.startswith(("Solve_Succeeded", "Solved_To_Acceptable", "not needed"))
-        if not solved and np.allclose(fit.theta, theta, rtol=1e-12, atol=0):
-            return None  # IPOPT failed and handed back the start: no step, not an optimum
-        return fit.theta
-
-    if not is_physical(start):
-        start = nearest_physical(start, np.diag(1 / lk.scales(np.abs(start) + 1e-12) ** 2), space="theta").theta
-    fit = lk.maximum_likelihood(model, grids, measured, sigma, channels, start, step=step)
-    if "fit" in last and (last["fit"].undetermined or not fit.converged):
-        fit.message = " ".join(filter(None, [fit.message, last["fit"].message]))
-    return fit
 
 
 def monte_carlo(est: Estimators, seeds, method: str, progress, sigma=None) -> dict[str, np.ndarray]:
