@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import argparse
 import os
-import statistics
 import sys
 import tempfile
 import time
@@ -27,36 +26,10 @@ sys.path.insert(0, str(ROOT))
 import framework as fw  # noqa: E402
 from framework.compiled import Evaluator  # noqa: E402
 from framework.model import build_functions  # noqa: E402
+from timing import per_call, row, wall  # noqa: E402
 
 URDF = ROOT / "studies" / "robots" / "paper6dof.urdf"
 OBJECT = dict(link="link6", mass=105.0, com=[0.72, 0.0, 0.0], inertia=np.diag([10.22, 13.22, 13.67]))
-
-
-def per_call(f, calls=20000, repeat=7):
-    """Median and (min, max) microseconds per call over ``repeat`` batches."""
-    f()
-    times = []
-    for _ in range(repeat):
-        t = time.perf_counter()
-        for _ in range(calls):
-            f()
-        times.append((time.perf_counter() - t) / calls * 1e6)
-    return statistics.median(times), min(times), max(times)
-
-
-def wall(f, repeat=7):
-    f()
-    times = []
-    for _ in range(repeat):
-        t = time.perf_counter()
-        f()
-        times.append(time.perf_counter() - t)
-    return statistics.median(times), min(times), max(times)
-
-
-def row(label, stats, unit):
-    med, lo, hi = stats
-    print(f"  {label:<52} {med:10.3f} {unit}   (min {lo:.3f}, max {hi:.3f})")
 
 
 def pinocchio_setup(robot, x):

@@ -15,9 +15,7 @@ from __future__ import annotations
 
 import argparse
 import os
-import statistics
 import sys
-import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -30,22 +28,10 @@ from framework.identification import likelihood as lk  # noqa: E402
 from framework.studies import load_config  # noqa: E402
 from framework.studies import estimators as es  # noqa: E402
 from framework.studies.identification import Experiment  # noqa: E402
+from timing import row, wall  # noqa: E402
 
 
-def timed(f, repeat):
-    """Median and (min, max) seconds of ``repeat`` calls (after one warm-up)."""
-    f()
-    times = []
-    for _ in range(repeat):
-        t = time.perf_counter()
-        f()
-        times.append(time.perf_counter() - t)
-    return statistics.median(times), min(times), max(times)
-
-
-def show(label, stats, unit="ms", scale=1e3):
-    med, lo, hi = (v * scale for v in stats)
-    print(f"  {label:<58s} {med:9.2f} {unit}  ({lo:.2f} .. {hi:.2f})")
+MS = ("ms", 1e3)  # unit and scale of the printed rows
 
 
 def main() -> None:
@@ -70,8 +56,8 @@ def main() -> None:
         return np.einsum("nak,nal->kl", J, J)
 
     print("Fisher information of the trials")
-    show("through the nodes", timed(lambda: lk.fisher_information(est.model, est.grids, theta, w), args.repeat))
-    show("baseline: the model at every instant, summed", timed(fisher_direct, args.repeat))
+    row("through the nodes", wall(lambda: lk.fisher_information(est.model, est.grids, theta, w), args.repeat), *MS)
+    row("baseline: the model at every instant, summed", wall(fisher_direct, args.repeat), *MS)
 
     measured = [np.hstack([exp.noisy_record(k, 1).signals[c] for c in lk.CHANNELS]) for k in trials]
 
@@ -79,16 +65,16 @@ def main() -> None:
         return sum(np.sum(((y - est.model(j, theta)[0]) * w) ** 2) for y, j in zip(measured, joints))
 
     print("likelihood cost at one θ")
-    show("through the nodes (projection of the data included)",
-         timed(lambda: lk.cost(est.model, est.grids, measured, sigma, lk.DATA["EM"], theta), args.repeat))
-    show("baseline: the model at every instant, summed", timed(cost_direct, args.repeat))
+    row("through the nodes (projection of the data included)",
+        wall(lambda: lk.cost(est.model, est.grids, measured, sigma, lk.DATA["EM"], theta), args.repeat), *MS)
+    row("baseline: the model at every instant, summed", wall(cost_direct, args.repeat), *MS)
 
     print("one noise draw, EM data (the draw's records made once and shared)")
     seeds = iter(range(10**6))
     for name in ("paper", "tls", "ml", "ml_physical"):
         est.names = [name] if name == "paper" else ["paper", name]
-        stats = timed(lambda: est.run("EM", next(seeds)), args.repeat)
-        show(name + ("" if name == "paper" else " (+ the paper's LS, always run: the ML start)"), stats)
+        stats = wall(lambda: est.run("EM", next(seeds)), args.repeat)
+        row(name + ("" if name == "paper" else " (+ the paper's LS: the ML start)"), stats, *MS)
 
 
 if __name__ == "__main__":
