@@ -108,7 +108,13 @@ def run_config(config: dict, out_dir: str | Path, quiet: bool = False, config_te
     if not quiet:
         say(f"[{source.stem}] {config['study']}: {config['title'] or module.DESCRIPTION}")
     with Output(out_dir) as out:
-        summary = module.run(config, out)
+        if config["study"] in ("joint_drive", "fig5", "fig4"):  # TRANSITION: converted kinds
+            from ..report import write as write_report
+            result = module.run(config)
+            write_report(config["study"], result, out)
+            summary = result.summary()
+        else:
+            summary = module.run(config, out)
         summary = {
             "study": source.stem,
             "kind": config["study"],

@@ -34,6 +34,7 @@ from ..config import Key
 from ..errors import ConfigError, ModelError
 from ..model import Robot
 from ..progress import say
+from .result import StudyResult, series
 from .common import ROBOT, SOLVER, angles_rad, inertia_matrix, robot_from_config
 
 MODELS = ("true", "nominal", "identified")
@@ -288,49 +289,70 @@ def poles_json(poles) -> list[list[float]]:
     return [[float(p.real), float(p.imag)] for p in poles]
 
 
+@dataclass
+class TrackingResult(StudyResult):
+    """The control studies' result: the setup, the gains and poles, and per controller its errors and model.
+
+    ``controllers.<name>`` holds the controller's ``model`` and ``jacobian``,
+    its error measures (``max_position_error_m``, ``rms_position_error_m``,
+    ``final_position_error_m``, the same for the orientation in rad,
+    ``min_singular_value``, ``damped_fraction``, ``max_damping``,
+    ``saturated_fraction``, ``max_abs_torque_Nm``), its ``payload`` parameters
+    and the loop's poles linearised at the start pose. ``identified`` is the
+    injected estimate and where it came from (``inertia_projected`` when the
+    estimate was not physical). ``runs`` (the closed-loop runs) feeds the figures.
+    """
+
+    robot: str
+    payload_link: str
+    start_pose_deg: list
+    start_hand_position_m: list
+    gains: dict
+    control: str
+    singularity: dict
+    identified: dict | None
+    error_definition: str
+    controllers: dict
+    title: str = series("")
+    move_duration_s: float = series(0.0)
+    labels: dict = series()
+    runs: dict = series()
+
+
 def summarise(config: dict, s: Setup, runs: dict[str, ClosedLoopRun]) -> dict:
-    """The summary both studies write: setup, gains and poles, and per controller its errors and model."""
-    controllers, notes = {}, []
+    """The fields both control studies share: setup, gains and poles, and per controller its errors and model."""
+    controllers = {}
     for spec in s.specs:
         run = runs[spec["name"]]
-        m = dict(run.metrics)
         poles = s.gains.poles(loop_gain(s.plant, run.controller, s.x0))
         controllers[spec["name"]] = {
             "model": spec["model"],
             "jacobian": spec["jacobian"],
-            **m,
+            **run.metrics,
             "payload": payload_parameters(run.controller.model, s.link),
             "linearised_poles_at_start": poles_json(poles),
             "slowest_pole_real": float(poles.real.max()),
         }
-        if m["damped_fraction"] > 0:
-            notes.append(f"{spec['name']}: damped least squares active for {100 * m['damped_fraction']:.1f} % of the "
-                         f"samples (sigma_min down to {m['min_singular_value']:.3g}, threshold "
-                         f"{s.inverse.threshold:g}, lambda up to {m['max_damping']:.3g})")
-        if spec["model"] == "identified" and "inertia_projected" in s.identified:
-            notes.append(f"{spec['name']}: the identified inertia is not physical; the model uses its nearest "
-                         "physical projection (identified.inertia_projected)")
-        if m["saturated_fraction"] > 0:
-            notes.append(f"{spec['name']}: torque limits clipped the command in "
-                         f"{100 * m['saturated_fraction']:.1f} % of the samples")
     rate = config["control"]["rate_hz"]
     identified = None if s.identified is None else {
         k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in s.identified.items()}
-    return {
-        "robot": s.plant.name,
-        "payload_link": s.link,
-        "start_pose_deg": config["initial"]["q_deg"],
-        "start_hand_position_m": s.path.p0.tolist(),
-        "gains": {"design": s.gains.design, "Kp": s.gains.Kp.tolist(), "Kd": s.gains.Kd.tolist(),
-                  "designed_poles": poles_json(s.gains.poles())},
-        "control": "continuous (every solver step)" if not rate else f"zero-order hold at {rate:g} Hz",
-        "singularity": {"threshold": s.inverse.threshold, "max_damping": s.inverse.max_damping},
-        "identified": identified,
-        "error_definition": "e1..e3 = p - p_d in Σ_I (m); e4..e6 = roll, pitch, yaw of R R_d^T (rad); orientation "
-                            "error = rotation angle of R R_d^T; RMS over the output samples",
-        "controllers": controllers,
-        "notes": notes,
-    }
+    return dict(
+        robot=s.plant.name,
+        payload_link=s.link,
+        start_pose_deg=config["initial"]["q_deg"],
+        start_hand_position_m=s.path.p0.tolist(),
+        gains={"design": s.gains.design, "Kp": s.gains.Kp.tolist(), "Kd": s.gains.Kd.tolist(),
+               "designed_poles": poles_json(s.gains.poles())},
+        control="continuous (every solver step)" if not rate else f"zero-order hold at {rate:g} Hz",
+        singularity={"threshold": s.inverse.threshold, "max_damping": s.inverse.max_damping},
+        identified=identified,
+        error_definition="e1..e3 = p - p_d in Σ_I (m); e4..e6 = roll, pitch, yaw of R R_d^T (rad); orientation "
+                         "error = rotation angle of R R_d^T; RMS over the output samples",
+        controllers=controllers,
+        move_duration_s=config["path"]["duration"],
+        labels={sp["name"]: f"model {sp['model']}, {sp['jacobian']} Jacobian" for sp in s.specs},
+        runs=runs,
+    )
 
 
 def metrics(summary: dict) -> dict[tuple[str, str], float]:
