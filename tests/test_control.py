@@ -295,7 +295,7 @@ def test_fig4_study_reads_the_identified_estimate_from_a_summary(tmp_path):
     extra = "[drawing]\nfps = 5\n[singularity]\nthreshold = 0.7\n"  # above sigma_min (0.6): damping is used
     config = study_config(tmp_path, "fig4", f'source = "{source}"\nmethod = "MC"', extra)
     summary = run_config(load_config(config), tmp_path / "out", quiet=True)
-    assert [n.split(":")[0] for n in summary["notes"] if "damped least squares active" in n] == ["nominal", "identified"]
+    assert [n for n, c in summary["controllers"].items() if c["damped_fraction"] > 0] == ["nominal", "identified"]
     assert 0 < summary["controllers"]["identified"]["damped_fraction"] <= 1
     assert (tmp_path / "out" / "fig4.gif").stat().st_size > 0 and (tmp_path / "out" / "fig4.png").exists()
     assert summary["animation"]["frames"] == 7
