@@ -7,7 +7,9 @@ from test_cli import ffsr
 
 from framework.docs import END, START, config_reference
 from framework.errors import ConfigError
-from framework.paper import study_levels, write_report
+from framework.config import read_toml
+from framework.paper import study_levels
+from framework.report.paper import ReportError, write_report
 from framework.studies import run_study
 
 
@@ -47,11 +49,23 @@ def test_report_puts_the_paper_beside_ours(tmp_path):
     path = tmp_path / "table2.toml"
     path.write_text(text)
     summary = run_study(path, tmp_path / "table2", quiet=True)
-    report = write_report(tmp_path, {"table2": summary}, 1.0, {"table3": "it broke"}).read_text()
+    reference = read_toml(ROOT / "studies" / "reference" / "paper.toml")
+    clean = {"git_revision": "0123456789abcdef", "git_dirty": False}
+    report = write_report(tmp_path, {"table2": summary}, 1.0, {"table3": "it broke"}, reference, clean).read_text()
     assert "## Table 2" in report and "rank MC / EM" in report
     assert "-1.9e+09" in report  # the paper's printed number, beside ours
-    assert "Our ranks are 5, 9, 9, 9, 10, 10" in report
+    assert "Ours are 5, 9, 9, 9, 10, 10" in report
+    assert "after joint 5, joint 6" in report.split("**What matches.**")[1].split("**")[0]
     assert "## table3: FAILED" in report and "it broke" in report
+    assert "uncommitted" not in report and "`0123456789ab`" in report
+    # the verdicts follow the numbers: a paper that printed the truth after joint 2 agrees with us there
+    reference["table2"]["rows"][1].update(m=105.0, a1=0.72, I11=10.22, I22=13.22)
+    report = write_report(tmp_path, {"table2": summary}, 1.0, {}, reference, clean).read_text()
+    assert "joint 2" in report.split("**What matches.**")[1].split("**")[0]
+    # a summary without a key the report reads is an error, not a sentence in the report
+    del summary["sequences"]
+    with pytest.raises(ReportError, match="section table2"):
+        write_report(tmp_path, {"table2": summary}, 1.0, {}, reference, clean)
 
 
 def test_compare_two_runs(tmp_path):
