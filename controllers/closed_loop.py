@@ -6,16 +6,64 @@ the controller sees only the plant's state.
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass
 from functools import cached_property
 
 import numpy as np
+from scipy.integrate import trapezoid
 from scipy.spatial.transform import Rotation
 
+from framework.errors import ControlError
 from framework.model import Robot
 from framework.simulate import Trajectory, simulate
 
 from .rac import ResolvedAccelerationController
+
+
+@dataclass
+class StepLog:
+    """What the controller did, recorded as the loop ran: one row per control step.
+
+    ``t`` (K,) the step times, ``tau`` (K, n) the commands, ``compute_s`` (K,)
+    the wall time of each call, ``diagnostics`` the controller's own numbers
+    per step (each a (K,) or (K, m) array). A continuous controller (evaluated
+    at every solver step) logs every call of the integrator here.
+    """
+
+    t: np.ndarray
+    tau: np.ndarray
+    compute_s: np.ndarray
+    diagnostics: dict[str, np.ndarray]
+
+
+class Recorder:
+    """Wraps a controller for the plant's integrator: calls it, times it, and logs what it returned."""
+
+    def __init__(self, controller, n: int):
+        self.controller, self.n = controller, n
+        self.t, self.tau, self.compute, self.diagnostics = [], [], [], []
+
+    def __call__(self, t: float, x: np.ndarray) -> np.ndarray:
+        start = time.perf_counter()
+        out = self.controller(t, x)
+        elapsed = time.perf_counter() - start
+        tau, diagnostics = out if isinstance(out, tuple) else (out, {})
+        tau = np.asarray(tau, dtype=float)
+        if tau.shape != (self.n,) or not np.all(np.isfinite(tau)):
+            raise ControlError(f"controller {type(self.controller).__name__} at t = {t:.6g} s returned "
+                               f"{'a non-finite torque' if tau.shape == (self.n,) else f'shape {tau.shape}'}; "
+                               f"it must return {self.n} finite joint torques")
+        self.t.append(t)
+        self.tau.append(tau)
+        self.compute.append(elapsed)
+        self.diagnostics.append(diagnostics)
+        return tau
+
+    def log(self) -> StepLog:
+        keys = list(dict.fromkeys(k for d in self.diagnostics for k in d))
+        diagnostics = {k: np.array([d.get(k, np.nan) for d in self.diagnostics], dtype=float) for k in keys}
+        return StepLog(np.array(self.t), np.array(self.tau).reshape(-1, self.n), np.array(self.compute), diagnostics)
 
 
 @dataclass
@@ -25,68 +73,138 @@ class ClosedLoopRun:
     ``error`` (N, 6) is ``e1..e6``: the hand position error ``p - p_d`` in Σ_I
     (m) and the roll, pitch, yaw angles (rad, ``R = Rz(yaw) Ry(pitch) Rx(roll)``)
     of the orientation error ``R R_d^T`` (desired to actual attitude, in Σ_I).
-    ``sigma_min``, ``damping`` and ``saturated`` are the controller's
-    diagnostics (:class:`~controllers.rac.Command`) at the output samples.
+    ``steps`` is the controller's log (:class:`StepLog`); ``diagnostics`` its
+    numbers at the output samples (the step in force there; for a continuous
+    controller, its value at that state). ``control_period`` is None for a
+    continuous controller.
     """
 
-    controller: ResolvedAccelerationController
+    controller: object
     trajectory: Trajectory
     error: np.ndarray
     position_error: np.ndarray  # |p - p_d| (m)
     orientation_error: np.ndarray  # rotation angle of R R_d^T (rad)
-    sigma_min: np.ndarray
-    damping: np.ndarray
-    saturated: np.ndarray
+    steps: StepLog
+    diagnostics: dict[str, np.ndarray]
+    control_period: float | None = None
 
     @property
     def t(self) -> np.ndarray:
         return self.trajectory.t
 
+    @property
+    def sigma_min(self) -> np.ndarray:
+        return self.diagnostics["sigma_min"]
+
+    @property
+    def damping(self) -> np.ndarray:
+        return self.diagnostics["damping"]
+
+    @cached_property
+    def base_rotation(self) -> np.ndarray:
+        """Angle (rad) of the base's rotation from its start attitude, at every output sample."""
+        q = self.trajectory.quat_B
+        return (Rotation.from_quat(q) * Rotation.from_quat(q[0]).inv()).magnitude()
+
     @cached_property
     def metrics(self) -> dict:
-        """Peak and RMS errors (RMS over the output samples), singular values, damping, saturation."""
+        """Peak, RMS and final errors (RMS over the output samples), base rotation, torque, effort,
+        the controller's compute time, and its diagnostics' summaries where it reports them."""
         rms = lambda v: float(np.sqrt(np.mean(v**2)))  # noqa: E731
-        return {
+        out = {
             "max_position_error_m": float(self.position_error.max()),
             "rms_position_error_m": rms(self.position_error),
             "final_position_error_m": float(self.position_error[-1]),
             "max_orientation_error_rad": float(self.orientation_error.max()),
             "rms_orientation_error_rad": rms(self.orientation_error),
             "final_orientation_error_rad": float(self.orientation_error[-1]),
-            "min_singular_value": float(self.sigma_min.min()),
-            "damped_fraction": float(np.mean(self.damping > 0)),
-            "max_damping": float(self.damping.max()),
-            "saturated_fraction": float(np.mean(self.saturated)),
+            **_rac_metrics(self.diagnostics),
             "max_abs_torque_Nm": np.abs(self.trajectory.tau).max(axis=0).tolist(),
             "momentum_drift": self.trajectory.momentum_drift(),
             "nfev": int(self.trajectory.solver["nfev"]),
         }
+        return out
+
+    @cached_property
+    def effort(self) -> dict:
+        """Base rotation, peak torque, control effort and the controller's compute time per step."""
+        t, tau = self.trajectory.t, self.trajectory.tau
+        compute = self.steps.compute_s
+        return {
+            "max_base_rotation_rad": float(self.base_rotation.max()),
+            "peak_torque_Nm": float(np.abs(tau).max()),
+            "control_effort_N2m2s": float(trapezoid(np.sum(tau**2, axis=1), t)),
+            "control_steps": int(len(compute)),
+            "compute_time_per_step_s": {"median": float(np.median(compute)), "max": float(compute.max())},
+            "real_time_factor": float(t[-1] / max(compute.sum(), 1e-300)),
+        }
 
 
-def simulate_closed_loop(plant: Robot, controller: ResolvedAccelerationController, x0, t_end: float,
-                         control_rate_hz: float | None = None, **solver) -> ClosedLoopRun:
-    """Simulate ``plant`` under ``controller`` from ``x0`` for ``t_end`` seconds.
+def _rac_metrics(diagnostics: dict) -> dict:
+    """The singular-value, damping and saturation summaries of a controller that reports them (RAC)."""
+    out = {}
+    if "sigma_min" in diagnostics:
+        out["min_singular_value"] = float(np.nanmin(diagnostics["sigma_min"]))
+    if "damping" in diagnostics:
+        damping = diagnostics["damping"]
+        out["damped_fraction"] = float(np.mean(damping > 0))
+        out["max_damping"] = float(np.nanmax(damping))
+    if "saturated" in diagnostics:
+        out["saturated_fraction"] = float(np.mean(diagnostics["saturated"] > 0))
+    return out
 
-    With ``control_rate_hz`` None (or 0) the controller is evaluated at every
-    right-hand-side call (continuous control); otherwise it is sampled at that
-    rate and its torque held (zero-order hold). ``solver``: keywords of
-    :func:`framework.simulate` (``method``, ``rtol``, ``atol``, ``dt``, ...).
-    """
-    period = 1.0 / control_rate_hz if control_rate_hz else None
-    traj = simulate(plant, x0, t_end, torque=controller, control_period=period, **solver)
-    commands = [controller.evaluate(t, x) for t, x in zip(traj.t, traj.x)]
+
+def tracking_errors(traj: Trajectory, path) -> tuple[np.ndarray, np.ndarray]:
+    """``e1..e6`` (N, 6) and the orientation error angle (N,) of the hand against ``path``."""
     p, R = traj.hand
     error = np.empty((len(traj.t), 6))
     angle = np.empty(len(traj.t))
     for k, t in enumerate(traj.t):
-        target = controller.path(t)
+        target = path(t)
         R_error = Rotation.from_matrix(R[k] @ target.R.T)
         error[k, :3] = p[k] - target.p
         error[k, 3:] = R_error.as_euler("xyz")
         angle[k] = R_error.magnitude()
-    return ClosedLoopRun(controller, traj, error, np.linalg.norm(error[:, :3], axis=1), angle,
-                         np.array([c.sigma_min for c in commands]), np.array([c.damping for c in commands]),
-                         np.array([c.saturated for c in commands]))
+    return error, angle
+
+
+def _at_samples(log: StepLog, t: np.ndarray, period: float) -> dict[str, np.ndarray]:
+    """Each diagnostic at the output times: the value of the control step in force there."""
+    index = np.minimum(np.floor(t / period + 1e-9).astype(int), len(log.t) - 1)
+    return {k: v[index] for k, v in log.diagnostics.items()}
+
+
+def simulate_closed_loop(plant: Robot, controller, x0, t_end: float, control_rate_hz: float | None = None,
+                         **solver) -> ClosedLoopRun:
+    """Simulate ``plant`` under ``controller`` (the contract of :mod:`controllers.registry`) from ``x0``.
+
+    With a control rate the controller is called once per control step and its
+    torque held (zero-order hold); every call is logged as it happens. Without
+    one (None or 0) it is evaluated at every right-hand-side call, which only a
+    controller declaring ``continuous = True`` (a pure function of the state)
+    allows; its diagnostics at the output samples are then its values there.
+    ``solver``: keywords of :func:`framework.simulate` (``method``, ``rtol``, ``atol``, ``dt``, ...).
+    """
+    continuous = not control_rate_hz
+    if continuous and not getattr(controller, "continuous", False):
+        raise ControlError(f"controller {type(controller).__name__} is not a pure function of the state "
+                           "(it has no 'continuous = True'): give it a control rate ([control] rate_hz)")
+    period = None if continuous else 1.0 / control_rate_hz
+    if hasattr(controller, "reset"):
+        controller.reset(0.0, np.array(x0, dtype=float))
+    recorder = Recorder(controller, plant.n)
+    traj = simulate(plant, x0, t_end, torque=recorder, control_period=period, **solver)
+    steps = recorder.log()
+    if continuous:
+        probe = Recorder(controller, plant.n)
+        for t, x in zip(traj.t, traj.x):
+            probe(t, x)
+        diagnostics = probe.log().diagnostics
+    else:
+        diagnostics = _at_samples(steps, traj.t, period)
+    error, angle = tracking_errors(traj, controller.path)
+    return ClosedLoopRun(controller, traj, error, np.linalg.norm(error[:, :3], axis=1), angle, steps, diagnostics,
+                         period)
 
 
 def loop_gain(plant: Robot, controller: ResolvedAccelerationController, x) -> np.ndarray:

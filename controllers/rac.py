@@ -36,6 +36,7 @@ from typing import NamedTuple
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from framework.config import Key
 from framework.errors import ControlError
 from framework.model import Robot
 
@@ -110,6 +111,16 @@ class Command(NamedTuple):
     saturated: bool
 
 
+@dataclass(frozen=True)
+class ControlSettings:
+    """What a control study's ``[gains]``, ``[singularity]`` and ``[control]`` sections give every built-in
+    controller: the hand-error gains, the Jacobian inverse and the joint torque limits (None: unlimited)."""
+
+    gains: Gains
+    inverse: DampedLeastSquares = DampedLeastSquares()
+    torque_limit: np.ndarray | None = None
+
+
 class ResolvedAccelerationController:
     """RAC of a free-floating robot along a desired hand path (see the module docstring).
 
@@ -128,6 +139,16 @@ class ResolvedAccelerationController:
     torque_limit : array (n,) or float, optional
         Symmetric joint torque limits; commands beyond are clipped.
     """
+
+    continuous = True  # a pure function of (t, x): may be evaluated at every solver step
+    SERIES = ("sigma_min", "damping")  # the diagnostics worth a column in a report's time series
+    OPTIONS = {"jacobian": Key("str", "generalized", choices=JACOBIANS,
+                               doc="generalized (J*, free-floating) or fixed_base (base motion ignored)")}
+
+    @classmethod
+    def from_config(cls, model: Robot, path, options: dict, settings: ControlSettings):
+        """The built-in ``rac`` of a control study: its ``options`` and the study's shared settings."""
+        return cls(model, path, settings.gains, options["jacobian"], settings.inverse, settings.torque_limit)
 
     def __init__(self, model: Robot, path, gains: Gains, jacobian: str = "generalized",
                  inverse: DampedLeastSquares = DampedLeastSquares(), torque_limit=None):
@@ -159,6 +180,9 @@ class ResolvedAccelerationController:
             saturated, tau = bool(np.any(clipped != tau)), clipped
         return Command(tau, error, float(sigma_min), float(lam), saturated)
 
-    def __call__(self, t: float, x) -> np.ndarray:
-        """Joint torques for measured state ``x`` at time ``t`` (the ``torque`` callable of :func:`simulate`)."""
-        return self.evaluate(t, x).tau
+    def __call__(self, t: float, x) -> tuple[np.ndarray, dict]:
+        """Joint torques for measured state ``x`` at time ``t``, and the step's diagnostics
+        (``sigma_min``, ``damping``, ``saturated``): the controller contract of :mod:`controllers.registry`."""
+        command = self.evaluate(t, x)
+        return command.tau, {"sigma_min": command.sigma_min, "damping": command.damping,
+                             "saturated": float(command.saturated)}

@@ -73,7 +73,10 @@ def comparison_figure(runs, threshold: float):
     ax.grid(axis="y", alpha=0.3)
     ax = axes[1, 1]
     for name, style in zip(names, ("-", "--", "-.", ":") * len(names)):  # styles: equal models overlap
-        ax.plot(runs[name].t, runs[name].sigma_min, style, label=f"{name} ({runs[name].controller.jacobian})")
+        run = runs[name]
+        if "sigma_min" in run.diagnostics:  # a controller that inverts a Jacobian reports it
+            kind = getattr(run.controller, "jacobian", type(run.controller).__name__)
+            ax.plot(run.t, run.sigma_min, style, label=f"{name} ({kind})")
     if threshold > 0:
         ax.axhline(threshold, color="k", ls="--", lw=0.8, label="damping threshold")
     ax.set(xlabel="time [s]", ylabel="σ_min", title="smallest singular value of the controller's Jacobian")
@@ -102,16 +105,18 @@ def write_tables(out, r: TrackingResult) -> None:
     poles.add("designed (exact model)", r.gains["designed_poles"][0][0],
               _pole_text(r.gains["designed_poles"]))
     for name, c in r.controllers.items():
-        errors.add(name, c["model"], c["jacobian"], *[c[k] for k in keys])
+        errors.add(name, c["model"], c["jacobian"], *[c.get(k) for k in keys])
         I = np.array(c["payload"]["inertia"])
         models.add(name, c["model"], c["payload"]["mass"], *c["payload"]["com"], I[0, 0], I[1, 1], I[2, 2], I[0, 1],
                    I[0, 2], I[1, 2])
-        poles.add(f"{name}, linearised at the start pose", c["slowest_pole_real"],
-                  _pole_text(c["linearised_poles_at_start"]))
+        if c["linearised_poles_at_start"] is not None:
+            poles.add(f"{name}, linearised at the start pose", c["slowest_pole_real"],
+                      _pole_text(c["linearised_poles_at_start"]))
         run = r.runs[name]
-        series = Table(["t_s", "e1_m", "e2_m", "e3_m", "e4_rad", "e5_rad", "e6_rad", "sigma_min", "damping"])
+        shown = [k for k in getattr(run.controller, "SERIES", run.diagnostics) if k in run.diagnostics]
+        series = Table(["t_s", "e1_m", "e2_m", "e3_m", "e4_rad", "e5_rad", "e6_rad", *shown])
         for k in range(len(run.t)):
-            series.add(run.t[k], *run.error[k], run.sigma_min[k], run.damping[k])
+            series.add(run.t[k], *run.error[k], *[run.diagnostics[d][k] for d in shown])
         out.path(f"errors_{re.sub(r'[^A-Za-z0-9_-]+', '_', name).strip('_')}.csv").write_text(series.csv())
     out.table(errors, "errors")
     out.table(models, "models")

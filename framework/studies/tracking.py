@@ -28,7 +28,8 @@ import numpy as np
 from controllers.closed_loop import ClosedLoopRun, loop_gain, simulate_closed_loop
 from controllers.gains import Gains, from_matrices, lqr, pole_placement
 from controllers.paths import StraightLinePath
-from controllers.rac import JACOBIANS, DampedLeastSquares, ResolvedAccelerationController
+from controllers.rac import JACOBIANS, ControlSettings, DampedLeastSquares, ResolvedAccelerationController
+from controllers.registry import BUILTIN, build, checked_options, controller_class
 
 from ..config import Key
 from ..errors import ConfigError, ModelError
@@ -42,22 +43,25 @@ MODELS = ("true", "nominal", "identified")
 CONTROLLER = {
     "name": Key("str", doc="label in figures, tables and summary.json"),
     "model": Key("str", doc="the controller's robot model", choices=MODELS),
-    "jacobian": Key("str", "generalized", doc="generalized (J*, free-floating) or fixed_base (base motion ignored)",
-                    choices=JACOBIANS),
+    "type": Key("str", "rac", doc=f"a built-in controller ({', '.join(BUILTIN)}) or 'module:Class' (your own, "
+                "importable from the config's folder)"),
+    "jacobian": Key("str", None, doc="rac: generalized (J*, free-floating) or fixed_base (base motion ignored); "
+                    "the same as options.jacobian", choices=JACOBIANS),
+    "options": Key("table", {}, doc="the controller's own settings (checked against its OPTIONS)"),
 }
 
 STANDARD = {
-    "true": {"name": "true", "model": "true", "jacobian": "generalized"},
-    "nominal": {"name": "nominal", "model": "nominal", "jacobian": "generalized"},
-    "identified": {"name": "identified", "model": "identified", "jacobian": "generalized"},
+    "true": {"name": "true", "model": "true"},
+    "nominal": {"name": "nominal", "model": "nominal"},
+    "identified": {"name": "identified", "model": "identified"},
     "fixed_base": {"name": "fixed_base", "model": "true", "jacobian": "fixed_base"},
 }
 
 
 def controllers_key(names: list[str]) -> Key:
     """The ``[[controllers]]`` list, defaulting to the named ones of :data:`STANDARD`."""
-    default = [dict(STANDARD[n]) for n in names]
-    return Key("tables", default, item=CONTROLLER, doc="controllers to compare (name, model, jacobian)")
+    default = [{"type": "rac", "jacobian": None, "options": {}, **STANDARD[n]} for n in names]
+    return Key("tables", default, item=CONTROLLER, doc="controllers to compare (name, model, type, options)")
 
 
 SCHEMA = {
@@ -123,9 +127,26 @@ class Setup:
     identified: dict | None
     specs: list[dict]
 
-    def controller(self, spec: dict) -> ResolvedAccelerationController:
-        return ResolvedAccelerationController(self.models[spec["model"]], self.path, self.gains, spec["jacobian"],
-                                              self.inverse, self.torque_limit)
+    def controller(self, spec: dict):
+        """The controller of a ``[[controllers]]`` entry (checked by :func:`controller_options` first)."""
+        settings = ControlSettings(self.gains, self.inverse, self.torque_limit)
+        return build(spec["class"], self.models[spec["model"]], self.path, spec["checked_options"],
+                     spec["where"], settings)
+
+
+def controller_options(spec: dict, where: str, folder: Path) -> dict:
+    """A ``[[controllers]]`` entry with its class and checked options; ``jacobian`` is rac's option."""
+    here = f"{where} [[controllers]] {spec['name']!r}"
+    cls = controller_class(spec["type"], here, folder)
+    options = dict(spec["options"])
+    if spec["jacobian"] is not None:
+        if "jacobian" not in getattr(cls, "OPTIONS", {}):
+            raise ConfigError(f"{here} key 'jacobian': controller type {spec['type']!r} takes no Jacobian choice")
+        if options.setdefault("jacobian", spec["jacobian"]) != spec["jacobian"]:
+            raise ConfigError(f"{here}: 'jacobian' and 'options.jacobian' disagree")
+    checked = checked_options(cls, options, here, folder)
+    return {**spec, "class": cls, "checked_options": checked, "where": here,
+            "jacobian": checked.get("jacobian")}
 
 
 def gains_from_config(cfg: dict, where: str) -> Gains:
@@ -237,10 +258,10 @@ def setup(config: dict) -> Setup:
         raise ConfigError(f"{where} [robot.payload]: the control studies need the grasped object (link, mass, com, "
                           "inertia): the plant is the robot carrying it")
     link = config["robot"]["payload"]["link"]
-    specs = config["controllers"]
-    names = [s["name"] for s in specs]
-    if not specs or len(set(names)) != len(names):
+    names = [s["name"] for s in config["controllers"]]
+    if not names or len(set(names)) != len(names):
         raise ConfigError(f"{where} key 'controllers': need at least one, with distinct names (got {names})")
+    specs = [controller_options(spec, where, Path(where).parent) for spec in config["controllers"]]
     models = {"true": plant, "nominal": robot}
     identified = None
     if any(s["model"] == "identified" for s in specs):
@@ -324,14 +345,15 @@ def summarise(config: dict, s: Setup, runs: dict[str, ClosedLoopRun]) -> dict:
     controllers = {}
     for spec in s.specs:
         run = runs[spec["name"]]
-        poles = s.gains.poles(loop_gain(s.plant, run.controller, s.x0))
+        rac = isinstance(run.controller, ResolvedAccelerationController)
+        poles = s.gains.poles(loop_gain(s.plant, run.controller, s.x0)) if rac else None
         controllers[spec["name"]] = {
             "model": spec["model"],
             "jacobian": spec["jacobian"],
             **run.metrics,
             "payload": payload_parameters(run.controller.model, s.link),
-            "linearised_poles_at_start": poles_json(poles),
-            "slowest_pole_real": float(poles.real.max()),
+            "linearised_poles_at_start": None if poles is None else poles_json(poles),
+            "slowest_pole_real": None if poles is None else float(poles.real.max()),
         }
     rate = config["control"]["rate_hz"]
     identified = None if s.identified is None else {
@@ -350,7 +372,8 @@ def summarise(config: dict, s: Setup, runs: dict[str, ClosedLoopRun]) -> dict:
                          "error = rotation angle of R R_d^T; RMS over the output samples",
         controllers=controllers,
         move_duration_s=config["path"]["duration"],
-        labels={sp["name"]: f"model {sp['model']}, {sp['jacobian']} Jacobian" for sp in s.specs},
+        labels={sp["name"]: f"model {sp['model']}, {sp['jacobian']} Jacobian" if sp["type"] == "rac" else
+                f"model {sp['model']}, {sp['type']}" for sp in s.specs},
         runs=runs,
     )
 
