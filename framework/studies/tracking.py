@@ -293,9 +293,10 @@ def run_controllers(config: dict, s: Setup) -> dict[str, ClosedLoopRun]:
             s.plant, s.controller(spec), s.x0, sim["t_end"], config["control"]["rate_hz"] or None,
             method=sim["method"], rtol=sim["rtol"], atol=sim["atol"], dt=sim["dt"])
         m = run.metrics
-        say(f"  {spec['name']:>12}: peak {m['max_position_error_m']:.3g} m, {m['max_orientation_error_rad']:.3g} rad;"
-            f" sigma_min {m['min_singular_value']:.3g}")
-        if m["damped_fraction"] > 0:
+        sigma = f"; sigma_min {m['min_singular_value']:.3g}" if "min_singular_value" in m else ""
+        say(f"  {spec['name']:>12}: peak {m['max_position_error_m']:.3g} m, {m['max_orientation_error_rad']:.3g} rad"
+            + sigma)
+        if m.get("damped_fraction", 0) > 0:
             say(f"  {spec['name']:>12}: damped least squares active for {100 * m['damped_fraction']:.1f} % of the run")
     return runs
 
@@ -351,6 +352,7 @@ def summarise(config: dict, s: Setup, runs: dict[str, ClosedLoopRun]) -> dict:
             "model": spec["model"],
             "jacobian": spec["jacobian"],
             **run.metrics,
+            **run.effort,
             "payload": payload_parameters(run.controller.model, s.link),
             "linearised_poles_at_start": None if poles is None else poles_json(poles),
             "slowest_pole_real": None if poles is None else float(poles.real.max()),

@@ -1,0 +1,98 @@
+"""The controller plug-in contract: a user's controller by "module:Class", refusals, steps seen once."""
+
+import json
+import shutil
+
+import numpy as np
+import pytest
+
+from conftest import ROOT
+from test_cli import ffsr
+
+EXAMPLE = ROOT / "studies" / "examples"
+
+
+def copy_example(tmp_path, edit=None):
+    """The worked example (config and module) in a temporary folder, the config edited by ``edit``."""
+    for name in ("user_controller.toml", "my_rac.py"):
+        shutil.copy(EXAMPLE / name, tmp_path / name)
+    config = tmp_path / "user_controller.toml"
+    text = config.read_text().replace('"../robots/', f'"{ROOT}/studies/robots/')
+    if edit:
+        old, new = edit
+        assert old in text, f"the example config has no {old!r}"
+        text = text.replace(old, new)
+    config.write_text(text)
+    return config
+
+
+def test_a_user_rac_reproduces_the_builtin(tmp_path):
+    config = copy_example(tmp_path)
+    result = ffsr("run", str(config), "--out", str(tmp_path / "out"), "-q")
+    assert result.returncode == 0, result.stderr
+    builtin = np.loadtxt(tmp_path / "out" / "errors_rac.csv", delimiter=",", skiprows=1)[:, 1:7]
+    mine = np.loadtxt(tmp_path / "out" / "errors_my_rac.csv", delimiter=",", skiprows=1)[:, 1:7]
+    scale = np.abs(builtin).max(axis=0)
+    assert scale[:3].max() > 0.1  # the nominal model errs: a comparison that could fail
+    assert np.all(np.abs(mine - builtin) <= 1e-6 * scale)
+    summary = json.loads((tmp_path / "out" / "summary.json").read_text())
+    steps = summary["controllers"]["my_rac"]["compute_time_per_step_s"]
+    assert 0 < steps["median"] <= steps["max"]
+
+
+@pytest.mark.parametrize("edit, message", [
+    (('type = "my_rac:MyRAC"', 'type = "pid"'), "unknown controller type 'pid'"),
+    (('type = "my_rac:MyRAC"', 'type = "no_such_module:MyRAC"'), "cannot import module 'no_such_module'"),
+    (('type = "my_rac:MyRAC"', 'type = "my_rac:Missing"'), "has no class 'Missing'"),
+    (("damping = 1.0 }", "damping = 1.0, gain = 3 }"), "unknown key 'gain'"),
+    (("bandwidth = 4.0, damping", 'bandwidth = "fast", damping'), "key 'bandwidth'"),
+    (('type = "my_rac:MyRAC"', 'type = "my_rac:MyRAC"\njacobian = "fixed_base"'), "takes no Jacobian choice"),
+])
+def test_bad_controller_configs_are_refused_in_one_line(tmp_path, edit, message):
+    result = ffsr("run", str(copy_example(tmp_path, edit)), "--out", str(tmp_path / "out"), "-q")
+    assert result.returncode == 2 and message in result.stderr, result.stderr
+    assert "Traceback" not in result.stderr and len(result.stderr.strip().splitlines()) == 1
+
+
+def test_a_constructor_that_fails_is_reported(tmp_path):
+    config = copy_example(tmp_path)
+    (tmp_path / "my_rac.py").write_text((tmp_path / "my_rac.py").read_text().replace(
+        "self.model, self.path = model, path", "raise RuntimeError('no licence')"))
+    result = ffsr("run", str(config), "--out", str(tmp_path / "out"), "-q")
+    assert result.returncode == 2 and "cannot be constructed: RuntimeError: no licence" in result.stderr
+
+
+COUNTER = '''
+import numpy as np
+
+class Counter:
+    """Holds zero torque; records each call, so a step seen twice (or recomputed) shows."""
+
+    def __init__(self, model, path, options):
+        self.model, self.path, self.n, self.calls = model, path, model.n, []
+
+    def reset(self, t0, x0):
+        self.calls = []
+
+    def __call__(self, t, x):
+        self.calls.append(t)
+        return np.zeros(self.n), {"count": len(self.calls)}
+'''
+
+
+def test_a_stateful_controller_sees_each_control_step_once(tmp_path, paper, paper_loaded):
+    from controllers.closed_loop import simulate_closed_loop
+    from controllers.paths import StraightLinePath
+    from controllers.registry import build, controller_class
+
+    (tmp_path / "counter.py").write_text(COUNTER)
+    cls = controller_class("counter:Counter", "test", tmp_path)
+    x0 = paper_loaded.rest_state(np.radians([0, 75, -60, 60, 0, 0]))
+    p0, R0 = paper_loaded.hand_pose(x0)
+    controller = build(cls, paper, StraightLinePath(p0, R0), {}, "test")
+    run = simulate_closed_loop(paper_loaded, controller, x0, 1.0, 20.0, dt=0.01, rtol=1e-8, atol=1e-10)
+    assert np.allclose(controller.calls, np.arange(20) * 0.05, atol=1e-12)  # once per step, in order
+    assert run.steps.diagnostics["count"].tolist() == list(range(1, 21))
+    assert run.diagnostics["count"][-1] == 20 and run.diagnostics["count"][0] == 1  # held between steps
+    with pytest.raises(Exception, match="not a pure function of the state"):
+        simulate_closed_loop(paper_loaded, controller, x0, 1.0, None, dt=0.1)
