@@ -29,6 +29,7 @@ KINDS = {
     "identification": "framework.studies.identification",
     "estimators": "framework.studies.estimators",
     "excitation": "framework.studies.excitation",
+    "controllers": "framework.studies.controllers",
 }
 
 COMMON = {
@@ -108,7 +109,7 @@ def run_config(config: dict, out_dir: str | Path, quiet: bool = False, config_te
     if not quiet:
         say(f"[{source.stem}] {config['study']}: {config['title'] or module.DESCRIPTION}")
     with Output(out_dir) as out:
-        if config["study"] in ("joint_drive", "fig5", "fig4"):  # TRANSITION: converted kinds
+        if config["study"] in ("joint_drive", "fig5", "fig4", "controllers"):  # TRANSITION: converted kinds
             from ..report import write as write_report
             result = module.run(config)
             write_report(config["study"], result, out)

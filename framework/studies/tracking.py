@@ -32,7 +32,7 @@ from controllers.rac import JACOBIANS, ControlSettings, DampedLeastSquares, Reso
 from controllers.registry import BUILTIN, build, checked_options, controller_class
 
 from ..config import Key
-from ..errors import ConfigError, ModelError
+from ..errors import ConfigError, ControlError, ModelError
 from ..model import Robot
 from ..progress import say
 from .result import StudyResult, series
@@ -48,6 +48,8 @@ CONTROLLER = {
     "jacobian": Key("str", None, doc="rac: generalized (J*, free-floating) or fixed_base (base motion ignored); "
                     "the same as options.jacobian", choices=JACOBIANS),
     "options": Key("table", {}, doc="the controller's own settings (checked against its OPTIONS)"),
+    "rate_hz": Key("float", None, unit="Hz", minimum=0.0,
+                   doc="this controller's control rate (zero-order hold; 0: continuous); default [control] rate_hz"),
 }
 
 STANDARD = {
@@ -60,7 +62,7 @@ STANDARD = {
 
 def controllers_key(names: list[str]) -> Key:
     """The ``[[controllers]]`` list, defaulting to the named ones of :data:`STANDARD`."""
-    default = [{"type": "rac", "jacobian": None, "options": {}, **STANDARD[n]} for n in names]
+    default = [{"type": "rac", "jacobian": None, "options": {}, "rate_hz": None, **STANDARD[n]} for n in names]
     return Key("tables", default, item=CONTROLLER, doc="controllers to compare (name, model, type, options)")
 
 
@@ -262,6 +264,11 @@ def setup(config: dict) -> Setup:
     if not names or len(set(names)) != len(names):
         raise ConfigError(f"{where} key 'controllers': need at least one, with distinct names (got {names})")
     specs = [controller_options(spec, where, Path(where).parent) for spec in config["controllers"]]
+    for spec in specs:
+        rate = config["control"]["rate_hz"] if spec["rate_hz"] is None else spec["rate_hz"]
+        if not rate and not getattr(spec["class"], "continuous", False):
+            raise ConfigError(f"{spec['where']}: controller type {spec['type']!r} keeps state between steps, so it "
+                              "needs a control rate: give 'rate_hz' (here or in [control])")
     models = {"true": plant, "nominal": robot}
     identified = None
     if any(s["model"] == "identified" for s in specs):
@@ -289,9 +296,13 @@ def run_controllers(config: dict, s: Setup) -> dict[str, ClosedLoopRun]:
     sim = config["simulation"]
     runs = {}
     for spec in s.specs:
-        runs[spec["name"]] = run = simulate_closed_loop(
-            s.plant, s.controller(spec), s.x0, sim["t_end"], config["control"]["rate_hz"] or None,
-            method=sim["method"], rtol=sim["rtol"], atol=sim["atol"], dt=sim["dt"])
+        rate = config["control"]["rate_hz"] if spec["rate_hz"] is None else spec["rate_hz"]
+        try:
+            runs[spec["name"]] = run = simulate_closed_loop(
+                s.plant, s.controller(spec), s.x0, sim["t_end"], rate or None,
+                method=sim["method"], rtol=sim["rtol"], atol=sim["atol"], dt=sim["dt"])
+        except ControlError as exc:
+            raise ControlError(f"{spec['where']}: {exc}") from None
         m = run.metrics
         sigma = f"; sigma_min {m['min_singular_value']:.3g}" if "min_singular_value" in m else ""
         say(f"  {spec['name']:>12}: peak {m['max_position_error_m']:.3g} m, {m['max_orientation_error_rad']:.3g} rad"
@@ -338,6 +349,7 @@ class TrackingResult(StudyResult):
     title: str = series("")
     move_duration_s: float = series(0.0)
     labels: dict = series()
+    types: dict = series()
     runs: dict = series()
 
 
@@ -376,6 +388,7 @@ def summarise(config: dict, s: Setup, runs: dict[str, ClosedLoopRun]) -> dict:
         move_duration_s=config["path"]["duration"],
         labels={sp["name"]: f"model {sp['model']}, {sp['jacobian']} Jacobian" if sp["type"] == "rac" else
                 f"model {sp['model']}, {sp['type']}" for sp in s.specs},
+        types={sp["name"]: sp["type"] for sp in s.specs},
         runs=runs,
     )
 
