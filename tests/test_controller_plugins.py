@@ -96,3 +96,23 @@ def test_a_stateful_controller_sees_each_control_step_once(tmp_path, paper, pape
     assert run.diagnostics["count"][-1] == 20 and run.diagnostics["count"][0] == 1  # held between steps
     with pytest.raises(Exception, match="not a pure function of the state"):
         simulate_closed_loop(paper_loaded, controller, x0, 1.0, None, dt=0.1)
+
+
+def test_controllers_study_tabulates_every_controller(tmp_path):
+    config = copy_example(tmp_path, ('study = "fig5"', 'study = "controllers"'))
+    text = config.read_text()
+    config.write_text(text.replace("options = { bandwidth = 4.0, damping = 1.0 }",
+                                   "options = { bandwidth = 4.0, damping = 1.0 }\nrate_hz = 50.0"))
+    result = ffsr("run", str(config), "--out", str(tmp_path / "out"), "-q")
+    assert result.returncode == 0, result.stderr
+    summary = json.loads((tmp_path / "out" / "summary.json").read_text())
+    mine, rac = summary["controllers"]["my_rac"], summary["controllers"]["rac"]
+    for key in ("max_position_error_m", "final_position_error_m", "max_orientation_error_rad",
+                "max_base_rotation_rad", "peak_torque_Nm", "control_effort_N2m2s"):
+        assert mine[key] > 0 and rac[key] > 0
+    assert mine["control_steps"] == 300  # 6 s at 50 Hz, each step logged once
+    assert 0.5 < mine["max_base_rotation_rad"] < 1.5  # the base turns about 50 deg during the move
+    # the same law sampled at 50 Hz tracks nearly as the continuous one (the nominal model dominates the error)
+    assert abs(mine["max_position_error_m"] - rac["max_position_error_m"]) < 0.05 * rac["max_position_error_m"]
+    assert {"controllers.csv", "controllers.md", "controllers.png", "controllers.pdf"} <= {
+        p.name for p in (tmp_path / "out").iterdir()}
