@@ -22,6 +22,7 @@ reproduce: $(VENV)/.installed
 	$(BIN)/ffsr all
 
 test: $(VENV)/.installed-test
+	$(BIN)/lint-imports --no-logo    # the layers of ARCHITECTURE.md (contract in pyproject.toml)
 	$(BIN)/python -m pytest -q
 
 bench: $(VENV)/.installed-test

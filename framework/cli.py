@@ -17,12 +17,12 @@ import os
 import sys
 from pathlib import Path
 
+from .compare import compare
 from .errors import FrameworkError
+from .runner import default_results_dir, default_studies_dir, list_studies, paper, run_study
 
 
 def _list(args) -> int:
-    from .studies import list_studies
-
     rows = list_studies(args.dir)
     if not rows:
         print(f"no study configs (*.toml) in {args.dir or 'studies/'}")
@@ -35,16 +35,11 @@ def _list(args) -> int:
 
 
 def _run(args) -> int:
-    from .studies import run_study
-
     run_study(args.config, args.out, quiet=args.quiet, workers=args.workers, scheduler=args.scheduler)
     return 0
 
 
 def _paper(args, everything=False) -> int:
-    from .paper import paper
-    from .studies import default_results_dir, default_studies_dir
-
     studies = default_studies_dir()
     results = Path(args.results) if args.results else default_results_dir()
     paper(studies, results, args.workers, everything=everything)
@@ -52,8 +47,6 @@ def _paper(args, everything=False) -> int:
 
 
 def _compare(args) -> int:
-    from .compare import compare
-
     print(compare(args.dirs, args.out), end="")
     return 0
 

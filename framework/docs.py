@@ -12,15 +12,14 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
+from . import sweep
 from .config import reference
+from .studies import COMMON, KINDS, kind_module
 
 START, END = "<!-- config-reference:start -->", "<!-- config-reference:end -->"
 
 
 def config_reference() -> str:
-    from . import sweep
-    from .studies import COMMON, KINDS, kind_module
-
     def table(schema: dict) -> list[str]:
         lines = ["| key | type | default | unit | meaning |", "|---|---|---|---|---|"]
         for key, kind, default, unit, doc in reference(schema):

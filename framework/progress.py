@@ -7,8 +7,8 @@ import sys
 import time
 
 
-def quiet() -> bool:
-    """Sweep points run with ``FFSR_QUIET=1``: their progress would interleave."""
+def silenced() -> bool:
+    """True under ``FFSR_QUIET=1`` (sweep points run so: their progress would interleave)."""
     return os.environ.get("FFSR_QUIET") == "1"
 
 
@@ -22,7 +22,7 @@ class Progress:
     def __init__(self, total: int, label: str, stream=None, every: float = 5.0, quiet: bool = False):
         self.total, self.label, self.done = total, label, 0
         self.stream = stream or sys.stderr
-        self.every, self.quiet = every, quiet or globals()["quiet"]()
+        self.every, self.quiet = every, quiet or silenced()
         self.start = self.last = time.perf_counter()
         self.tty = hasattr(self.stream, "isatty") and self.stream.isatty()
 
@@ -45,5 +45,5 @@ class Progress:
 
 def say(message: str) -> None:
     """A one-line status message on stderr."""
-    if not quiet():
+    if not silenced():
         print(message, file=sys.stderr, flush=True)

@@ -7,6 +7,7 @@ import sys
 import pytest
 
 from conftest import ROOT
+from helpers import edit, study_text
 
 
 def ffsr(*args, cwd=ROOT):
@@ -34,18 +35,18 @@ def test_run_joint_drive_writes_everything(tmp_path):
     assert summary["config"]["torque"]["joint"] == "joint2"
 
 
-GOOD = (ROOT / "studies" / "joint_drive.toml").read_text().replace('"robots/', f'"{ROOT}/studies/robots/')
+GOOD = study_text("joint_drive")
 
 BAD = {
-    "unknown key": (GOOD.replace("[torque]\n", "[torque]\nstrength = 3\n"), r"\[torque\]: unknown key 'strength'"),
-    "wrong type": (GOOD.replace("amplitude = 120.0", 'amplitude = "big"'),
+    "unknown key": (edit(GOOD, "[torque]\n", "[torque]\nstrength = 3\n"), r"\[torque\]: unknown key 'strength'"),
+    "wrong type": (edit(GOOD, "amplitude = 120.0", 'amplitude = "big"'),
                    r"\[torque\] key 'amplitude': expected a number \(N m\), got str 'big'"),
-    "missing file": (GOOD.replace("paper6dof.urdf", "nosuch.urdf"), r"\[robot\] key 'urdf': file not found: .*nosuch\.urdf"),
-    "missing key": (GOOD.replace('joint = "joint2"\n', ""), r"\[torque\] key 'joint': missing"),
-    "bad joint name": (GOOD.replace('joint = "joint2"', 'joint = "elbow"'), r"no joint named 'elbow'"),
-    "bad study kind": (GOOD.replace('study = "joint_drive"', 'study = "dance"'), r"unknown study kind 'dance'"),
+    "missing file": (edit(GOOD, "paper6dof.urdf", "nosuch.urdf"), r"\[robot\] key 'urdf': file not found: .*nosuch\.urdf"),
+    "missing key": (edit(GOOD, 'joint = "joint2"\n', ""), r"\[torque\] key 'joint': missing"),
+    "bad joint name": (edit(GOOD, 'joint = "joint2"', 'joint = "elbow"'), r"no joint named 'elbow'"),
+    "bad study kind": (edit(GOOD, 'study = "joint_drive"', 'study = "dance"'), r"unknown study kind 'dance'"),
     "not toml": ("study = joint_drive\n", r"not valid TOML"),
-    "wrong length": (GOOD.replace("com = [0.72, 0.0, 0.0]", "com = [0.72, 0.0]"), r"\[robot\.payload\] key 'com': expected 3 numbers"),
+    "wrong length": (edit(GOOD, "com = [0.72, 0.0, 0.0]", "com = [0.72, 0.0]"), r"\[robot\.payload\] key 'com': expected 3 numbers"),
 }
 
 
@@ -68,7 +69,7 @@ def test_malformed_robot_file_through_a_config(tmp_path):
     urdf = tmp_path / "broken.urdf"
     urdf.write_text("<robot name='b'><link name='base'>")
     path = tmp_path / "s.toml"
-    path.write_text(GOOD.replace(f"{ROOT}/studies/robots/paper6dof.urdf", str(urdf)))
+    path.write_text(edit(GOOD, f"{ROOT}/studies/robots/paper6dof.urdf", str(urdf)))
     result = ffsr("run", str(path), "--out", str(tmp_path / "out"))
     assert result.returncode == 2 and "Traceback" not in result.stderr
     assert "broken.urdf: not well-formed XML" in result.stderr
@@ -100,6 +101,6 @@ def test_out_never_replaces_a_folder_that_is_not_a_result(tmp_path):
 
 def test_non_finite_numbers_are_refused(tmp_path):
     path = tmp_path / "nan.toml"
-    path.write_text(GOOD.replace("amplitude = 120.0", "amplitude = nan"))
+    path.write_text(edit(GOOD, "amplitude = 120.0", "amplitude = nan"))
     result = ffsr("run", str(path), "--out", str(tmp_path / "out"))
     assert result.returncode == 2 and "expected a finite number (N m), got nan" in result.stderr

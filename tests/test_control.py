@@ -12,11 +12,13 @@ from controllers.gains import from_matrices, lqr, pole_placement
 from controllers.paths import StraightLinePath, smooth_step
 from controllers.rac import DampedLeastSquares, ResolvedAccelerationController, rotation_vector
 from framework.errors import ConfigError, ControlError
-from framework.studies import load_config, run_config
+from framework.runner import run_config, run_study
+from framework.studies import load_config
 from framework.studies.tracking import physical_inertia
 from framework.urdf import Inertial, check_inertial
 
 from conftest import PAPER_URDF
+from helpers import edit, study_text
 
 START_DEG = [0, 75, -60, 60, 0, 0]  # MODEL.md section 3: sigma_min(J*) about 0.6 along the path
 PAPER_MC = dict(mass=103.4, com=[0.72, 0.0, 0.0], inertia=np.diag([11.02, 11.29, 14.31]))  # paper Table 3, MC
@@ -331,15 +333,11 @@ def test_non_physical_inertia_projects_to_a_physical_neighbour():
 def test_the_real_pipeline_table3_estimate_into_fig5(tmp_path):
     """The identified controller built from an identification run (not a hand-typed estimate) tracks far
     better than the nominal one: the paper's Fig. 5 claim, end to end."""
-    from conftest import ROOT
-    from framework.studies import run_study
-
-    t3 = (ROOT / "studies" / "table3.toml").read_text().replace('"robots/', f'"{ROOT}/studies/robots/').replace(
-        '"reference/', f'"{ROOT}/studies/reference/').replace("draws = 200", "draws = 0")
+    t3 = edit(study_text("table3"), "draws = 200", "draws = 0")
     (tmp_path / "table3.toml").write_text(t3)
     run_study(tmp_path / "table3.toml", tmp_path / "results" / "table3", quiet=True)
-    f5 = (ROOT / "studies" / "fig5.toml").read_text().replace('"robots/', f'"{ROOT}/studies/robots/')
-    f5 = f5.replace('source = "../results/table3/summary.json"', f'source = "{tmp_path}/results/table3/summary.json"')
+    f5 = edit(study_text("fig5"), 'source = "../results/table3/summary.json"',
+              f'source = "{tmp_path}/results/table3/summary.json"', count=1)
     f5 = f5.split("[[controllers]]")[0] + ('[[controllers]]\nname = "nominal"\nmodel = "nominal"\n'
                                            '[[controllers]]\nname = "identified"\nmodel = "identified"\n')
     (tmp_path / "fig5.toml").write_text(f5)

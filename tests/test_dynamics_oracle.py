@@ -11,10 +11,11 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from conftest import OBJECT, PAPER_URDF, SKEWED_URDF, random_state
+from helpers import require
 
 import framework as fw
 
-pin = pytest.importorskip("pinocchio")
+pin = require("pinocchio", "the independent dynamics oracle: pip install pin")
 
 
 class Oracle:

@@ -7,26 +7,23 @@ import json
 import numpy as np
 import pytest
 
-from conftest import ROOT
+from helpers import edit, edits, study_text
 from test_cli import ffsr
 
 import framework as fw
 from framework.errors import ConfigError
 from framework.identification import likelihood as lk
 from framework.identification.physical import is_physical
-from framework.studies import load_config, run_study
+from framework.runner import run_study
 from framework.studies import estimators as es
+from framework.studies import load_config
 from framework.studies.identification import Experiment
 
 
-def localized(name: str) -> str:
-    return (ROOT / "studies" / f"{name}.toml").read_text().replace('"robots/', f'"{ROOT}/studies/robots/')
-
-
 # the paper's six trials at 200 Hz (cheap), 4 draws
-SMALL = localized("estimators").replace("rate_hz = 1000.0", "rate_hz = 200.0").replace(
-    "draws = 200", "draws = 4").replace("level_draws = 40", "level_draws = 2").replace(
-    "noise_levels = [0.125, 0.25, 0.5, 1.0, 2.0]", "noise_levels = [0.5, 1.0]")
+SMALL = edits(study_text("estimators"), ("rate_hz = 1000.0", "rate_hz = 200.0"), ("draws = 200", "draws = 4"),
+              ("level_draws = 40", "level_draws = 2"),
+              ("noise_levels = [0.125, 0.25, 0.5, 1.0, 2.0]", "noise_levels = [0.5, 1.0]"))
 
 
 def write(tmp_path, text, name="study.toml"):
@@ -37,14 +34,14 @@ def write(tmp_path, text, name="study.toml"):
 
 def before_trials(name: str) -> str:
     """A study config up to its first [[trials]]: robot, unknown link, trial defaults."""
-    return localized(name).split("[[trials]]")[0]
+    return study_text(name).split("[[trials]]")[0]
 
 
 @pytest.fixture(scope="module")
 def small_experiment(tmp_path_factory):
     """Noisy sensors (the likelihood's weights; noise-free draws use seed None) and a degree-15 fit,
     whose own error on these smooth records is below 1e-8."""
-    path = write(tmp_path_factory.mktemp("est"), SMALL.replace("degree = 7 ", "degree = 15 "))
+    path = write(tmp_path_factory.mktemp("est"), edit(SMALL, "degree = 7 ", "degree = 15 "))
     config = load_config(path)
     config["_stem"] = "small"
     return Experiment(config)
@@ -92,19 +89,19 @@ def test_estimators_study_outputs(tmp_path):
         0.5 * summary["bound"]["EM"]["percent"]["m"], rel=1e-9)  # the bound is linear in the noise
 
 
-@pytest.mark.parametrize("edit, pattern", [
+@pytest.mark.parametrize("change, pattern", [
     (('use = ["paper", "wls", "iv", "tls", "ml", "ml_physical"]', 'use = ["ml", "magic"]'), "unknown estimators"),
     (("draws = 4", "draws = 1"), "at least 2"),
 ])
-def test_estimators_study_refusals(tmp_path, edit, pattern):
+def test_estimators_study_refusals(tmp_path, change, pattern):
     with pytest.raises(ConfigError, match=pattern):
-        run_study(write(tmp_path, SMALL.replace(*edit)), tmp_path / "out", quiet=True)
+        run_study(write(tmp_path, edit(SMALL, *change)), tmp_path / "out", quiet=True)
 
 
-EXCITATION = localized("excitation").replace("rate_hz = 1000.0", "rate_hz = 200.0").replace(
-    "draws = 100", "draws = 3").replace("trials = 4\n", "trials = 1\n").replace(
-    "duration = 15.0\n", "duration = 4.0\n").replace("harmonics = 12", "harmonics = 3").replace(
-    "max_iter = 300", "max_iter = 25").replace("nodes_designed = 160", "nodes_designed = 40")
+EXCITATION = edits(study_text("excitation"), ("rate_hz = 1000.0", "rate_hz = 200.0"), ("draws = 100", "draws = 3"),
+                   ("trials = 4\n", "trials = 1\n"), ("duration = 15.0\n", "duration = 4.0\n"),
+                   ("harmonics = 12", "harmonics = 3"), ("max_iter = 300", "max_iter = 25"),
+                   ("nodes_designed = 160", "nodes_designed = 40"))
 
 
 def test_excitation_study_feeds_a_controller_and_a_urdf(tmp_path):
@@ -128,8 +125,8 @@ def test_excitation_study_feeds_a_controller_and_a_urdf(tmp_path):
     assert loaded.mass == pytest.approx(est["mass"], rel=1e-12)
     assert np.allclose(loaded.inertia, est["inertia"], rtol=1e-12)
     # and read by a controller study
-    fig5 = localized("fig5_excited").replace('"../results/excitation/summary.json"', f'"{out}/summary.json"').replace(
-        "t_end = 6.0", "t_end = 0.5")
+    fig5 = edits(study_text("fig5_excited"), ('"../results/excitation/summary.json"', f'"{out}/summary.json"'),
+                 ("t_end = 6.0", "t_end = 0.5"))
     run = run_study(write(tmp_path, fig5, "fig5.toml"), tmp_path / "fig5", quiet=True)
     assert run["identified"]["mass"] == pytest.approx(est["mass"])
 
@@ -138,6 +135,6 @@ def test_series_trials_are_checked(tmp_path):
     bad = before_trials("table2") + '[[trials]]\nname = "x"\nseries = { joint9 = [0.1] }\n'
     result = ffsr("run", str(write(tmp_path, bad)), "--out", str(tmp_path / "o"))
     assert result.returncode == 2 and "no joint named 'joint9'" in result.stderr
-    bad = bad.replace("joint9 = [0.1]", 'joint1 = ["x"]')
+    bad = edit(bad, "joint9 = [0.1]", 'joint1 = ["x"]')
     result = ffsr("run", str(write(tmp_path, bad)), "--out", str(tmp_path / "o"))
     assert result.returncode == 2 and "series.joint1" in result.stderr and "Traceback" not in result.stderr

@@ -6,15 +6,14 @@ import re
 import pytest
 
 from conftest import ROOT
+from helpers import edit, edits, study_text
 from test_cli import ffsr
 
 from framework.errors import ConfigError
-from framework.studies import run_study
+from framework.runner import run_study
 
-TABLE2 = (ROOT / "studies" / "table2.toml").read_text().replace('"robots/', f'"{ROOT}/studies/robots/').replace(
-    '"reference/', f'"{ROOT}/studies/reference/')
-TABLE3 = (ROOT / "studies" / "table3.toml").read_text().replace('"robots/', f'"{ROOT}/studies/robots/').replace(
-    '"reference/', f'"{ROOT}/studies/reference/')
+TABLE2 = study_text("table2")
+TABLE3 = study_text("table3")
 
 
 def write(tmp_path, text, name="study.toml"):
@@ -45,12 +44,12 @@ def test_table2_outputs_and_summary(tmp_path):
 
 
 def test_table3_monte_carlo_is_reproducible(tmp_path):
-    text = TABLE3.replace("draws = 200", "draws = 6").replace("error_budget = true", "error_budget = false")
+    text = edits(TABLE3, ("draws = 200", "draws = 6"), ("error_budget = true", "error_budget = false"))
     a = run_study(write(tmp_path, text), tmp_path / "a", quiet=True)
     b = run_study(write(tmp_path, text), tmp_path / "b", quiet=True)
     assert a["monte_carlo"]["methods"] == b["monte_carlo"]["methods"]
     assert a["methods"]["MC"]["estimate"] == b["methods"]["MC"]["estimate"]
-    c = run_study(write(tmp_path, text.replace("seed = 1\n", "seed = 2\n")), tmp_path / "c", quiet=True)
+    c = run_study(write(tmp_path, edit(text, "seed = 1\n", "seed = 2\n")), tmp_path / "c", quiet=True)
     assert c["methods"]["MC"]["estimate"] != a["methods"]["MC"]["estimate"]
     for name in ("monte_carlo.png", "monte_carlo.md", "fit_example.png", "comparison.md"):
         assert (tmp_path / "a" / name).exists()
@@ -68,21 +67,21 @@ def test_one_trial_is_rank_deficient_and_says_so(tmp_path, capsys):
     assert block["determined"]["I11"] and not block["determined"]["I33"]
 
 
-@pytest.mark.parametrize("edit, pattern", [
-    (lambda t: t.replace('joint = "joint3"', 'joint = "joint9"'), r"\(\'joint 3\'\): no joint named 'joint9'"),
-    (lambda t: t.replace('name = "joint 4"\njoint = "joint4"', 'name = "joint 4"\njoint = "joint4"\nduration = 0.0'),
+@pytest.mark.parametrize("change, pattern", [
+    (('joint = "joint3"', 'joint = "joint9"'), r"\(\'joint 3\'\): no joint named 'joint9'"),
+    (('name = "joint 4"\njoint = "joint4"', 'name = "joint 4"\njoint = "joint4"\nduration = 0.0'),
      r"\(\'joint 4\'\) key 'duration': a trial needs a positive duration"),
-    (lambda t: t.replace('"joint 5", "joint 6"]', '"joint 5", "joint 7"]'), r"no trials named \['joint 7'\]"),
-    (lambda t: t.replace('methods = ["MC", "EM"]', 'methods = ["MC", "LS"]'), r"\[identify\] key 'methods'"),
+    (('"joint 5", "joint 6"]', '"joint 5", "joint 7"]'), r"no trials named \['joint 7'\]"),
+    (('methods = ["MC", "EM"]', 'methods = ["MC", "LS"]'), r"\[identify\] key 'methods'"),
 ])
-def test_ill_posed_configs_are_refused(tmp_path, edit, pattern):
+def test_ill_posed_configs_are_refused(tmp_path, change, pattern):
     with pytest.raises(ConfigError, match=pattern):
-        run_study(write(tmp_path, edit(TABLE2)), tmp_path / "out", quiet=True)
+        run_study(write(tmp_path, edit(TABLE2, *change)), tmp_path / "out", quiet=True)
     assert not (tmp_path / "out").exists()
 
 
 def test_cli_exit_code_for_a_bad_trial(tmp_path):
-    path = write(tmp_path, TABLE2.replace('joint = "joint3"', 'joint = "joint9"'))
+    path = write(tmp_path, edit(TABLE2, 'joint = "joint3"', 'joint = "joint9"'))
     result = ffsr("run", str(path), "--out", str(tmp_path / "out"))
     assert result.returncode == 2 and "Traceback" not in result.stderr and "joint9" in result.stderr
 
@@ -91,7 +90,7 @@ def test_readme_tour_example_recovers_the_object_exactly(tmp_path):
     """The config the README's tour shows, run as written (no noise: exact samples, no fit)."""
     readme = (ROOT / "README.md").read_text()
     text = readme.split("# studies/my_object.toml\n", 1)[1].split("```", 1)[0]
-    text = text.replace('"robots/', f'"{ROOT}/studies/robots/')
+    text = edit(text, '"robots/', f'"{ROOT}/studies/robots/')
     summary = run_study(write(tmp_path, text, "my_object.toml"), tmp_path / "out", quiet=True)
     for method in ("MC", "EM"):
         block = summary["methods"][method]
@@ -100,20 +99,20 @@ def test_readme_tour_example_recovers_the_object_exactly(tmp_path):
 
 
 def test_fit_only_error_is_reported_with_noise(tmp_path):
-    text = TABLE3.replace("draws = 200", "draws = 0")
+    text = edit(TABLE3, "draws = 200", "draws = 0")
     summary = run_study(write(tmp_path, text), tmp_path / "out", quiet=True)
     floor = summary["methods"]["MC"]["fit_only_error_percent"]
     assert set(floor) == {"m", "a1", "I11", "I22", "I33"} and 0 < max(abs(v) for v in floor.values()) < 5
     assert summary["signal_peaks"]["v_B"] > 0.05 and summary["noise_sigma"]["v_B"] == 0.031
 
 
-@pytest.mark.parametrize("edit, pattern", [
-    (lambda t: t.replace('methods = ["MC", "EM"]', 'methods = ["MC", "EM"]\nparameters = "planar"'),
+@pytest.mark.parametrize("change, pattern", [
+    (('methods = ["MC", "EM"]', 'methods = ["MC", "EM"]\nparameters = "planar"'),
      r"'planar' needs every joint axis along the unknown body's z axis; in trial 'joint 1' joint1, joint2"),
-    (lambda t: t.replace('trials = ["joint 2", "joint 5", "joint 5 at 90 deg, joint 2"]', "trials = []"),
+    (('trials = ["joint 2", "joint 5", "joint 5 at 90 deg, joint 2"]', "trials = []"),
      r"'short sequence': key 'trials' is empty"),
-    (lambda t: t.replace('table = "table2"', 'table = "caption"'), r"'caption' is not a table of"),
+    (('table = "table2"', 'table = "caption"'), r"'caption' is not a table of"),
 ])
-def test_more_ill_posed_configs(tmp_path, edit, pattern):
+def test_more_ill_posed_configs(tmp_path, change, pattern):
     with pytest.raises(ConfigError, match=pattern):
-        run_study(write(tmp_path, edit(TABLE2)), tmp_path / "out", quiet=True)
+        run_study(write(tmp_path, edit(TABLE2, *change)), tmp_path / "out", quiet=True)

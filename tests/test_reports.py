@@ -1,16 +1,18 @@
 """Reports: the README's config reference, `ffsr compare`, and the ordering and report of `ffsr paper`."""
 
+import json
+
 import pytest
 
 from conftest import ROOT
+from helpers import edit, edits, study_text
 from test_cli import ffsr
 
+from framework.config import read_toml
 from framework.docs import END, START, config_reference
 from framework.errors import ConfigError
-from framework.config import read_toml
-from framework.paper import study_levels
 from framework.report.paper import ReportError, write_report
-from framework.studies import run_study
+from framework.runner import run_study, study_levels
 
 
 def test_readme_config_reference_is_current():
@@ -26,7 +28,7 @@ def test_readme_starts_with_the_two_commands():
 
 def test_study_levels_follow_needs(tmp_path):
     for name, needs in (("a", []), ("b", ["a"]), ("c", ["b", "a"]), ("d", [])):
-        (tmp_path / f"{name}.toml").write_text(f'study = "joint_drive"\nneeds = {needs!r}\n'.replace("'", '"'))
+        (tmp_path / f"{name}.toml").write_text(f'study = "joint_drive"\nneeds = {json.dumps(needs)}\n')
     levels = study_levels(sorted(tmp_path.glob("*.toml")))
     assert [[p.stem for p in level] for level in levels] == [["a", "d"], ["b"], ["c"]]
     (tmp_path / "a.toml").write_text('study = "joint_drive"\nneeds = ["c"]\n')
@@ -44,10 +46,8 @@ def test_paper_configs_declare_what_they_read():
 
 
 def test_report_puts_the_paper_beside_ours(tmp_path):
-    text = (ROOT / "studies" / "table2.toml").read_text().replace('"robots/', f'"{ROOT}/studies/robots/').replace(
-        '"reference/', f'"{ROOT}/studies/reference/')
     path = tmp_path / "table2.toml"
-    path.write_text(text)
+    path.write_text(study_text("table2"))
     summary = run_study(path, tmp_path / "table2", quiet=True)
     reference = read_toml(ROOT / "studies" / "reference" / "paper.toml")
     clean = {"git_revision": "0123456789abcdef", "git_dirty": False}
@@ -69,23 +69,26 @@ def test_report_puts_the_paper_beside_ours(tmp_path):
 
 
 def test_compare_two_runs(tmp_path):
+    """Two identification studies (Tables 3 and 4 with 3 draws each), run here, side by side."""
+    cheap = {"table3": [("draws = 200", "draws = 3"), ("error_budget = true", "error_budget = false")],
+             "table4": [("draws = 200", "draws = 3")]}
+    for name, changes in cheap.items():
+        (tmp_path / f"{name}.toml").write_text(edits(study_text(name), *changes))
+        run_study(tmp_path / f"{name}.toml", tmp_path / name, quiet=True)
     out = tmp_path / "cmp"
-    result = ffsr("compare", "results/table3", "results/table4", "--out", str(out))
+    result = ffsr("compare", str(tmp_path / "table3"), str(tmp_path / "table4"), "--out", str(out))
     assert result.returncode == 0, result.stderr
-    assert "| m: RMS error % (200 draws) / MC |" in result.stdout
+    assert "| m: RMS error % (3 draws) / MC |" in result.stdout
     assert (out / "compare.png").exists() and (out / "compare.csv").exists()
-    bad = ffsr("compare", "results/table3", str(tmp_path / "nothing"))
+    bad = ffsr("compare", str(tmp_path / "table3"), str(tmp_path / "nothing"))
     assert bad.returncode == 2 and "no summary.json" in bad.stderr and "Traceback" not in bad.stderr
 
 
 def test_compare_puts_the_runs_numbers_side_by_side(tmp_path):
-    import json
-
-    base = (ROOT / "studies" / "joint_drive.toml").read_text().replace('"robots/', f'"{ROOT}/studies/robots/')
-    base = base.replace("t_end = 10.0", "t_end = 2.0")
+    base = edit(study_text("joint_drive"), "t_end = 10.0", "t_end = 2.0")
     for name, amplitude in (("soft", "40.0"), ("hard", "160.0")):
         path = tmp_path / f"{name}.toml"
-        path.write_text(base.replace("amplitude = 120.0", f"amplitude = {amplitude}"))
+        path.write_text(edit(base, "amplitude = 120.0", f"amplitude = {amplitude}"))
         run_study(path, tmp_path / name, quiet=True)
     out = tmp_path / "cmp"
     result = ffsr("compare", str(tmp_path / "soft"), str(tmp_path / "hard"), "--out", str(out))

@@ -10,12 +10,14 @@ import time
 import pytest
 
 from conftest import ROOT
+from helpers import edit, require
 from test_cli import ffsr
 
 from framework.config import read_toml
 from framework.errors import ConfigError
-from framework.studies import run_study
-from framework.sweep import SweepFailure, set_dotted
+from framework.output import Output
+from framework.runner import SweepFailure, run_study
+from framework.sweep import set_dotted
 
 SMALL = f"""study = "identification"
 title = "a small noise sweep"
@@ -88,14 +90,14 @@ def test_same_table_with_one_or_two_workers_and_on_dask(small, tmp_path):
     for name in ("sweep.png", "sweep.pdf", "sweep.md", "summary.json"):
         assert (tmp_path / "one" / name).exists()
 
-    distributed = pytest.importorskip("dask.distributed")
+    distributed = require("dask.distributed", "sweeps on a Dask cluster")
     with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cluster:
         run_study(small, tmp_path / "dask", quiet=True, scheduler=cluster.scheduler_address)
     assert (tmp_path / "dask" / "sweep.csv").read_text() == table
 
 
 def test_a_failing_point_is_reported_and_the_others_complete(small, tmp_path):
-    text = SMALL.replace('key = "sensors.seed"\nvalues = [1, 2]', 'key = "identify.link"\nvalues = ["link6", "base"]')
+    text = edit(SMALL, 'key = "sensors.seed"\nvalues = [1, 2]', 'key = "identify.link"\nvalues = ["link6", "base"]')
     path = tmp_path / "fails.toml"
     path.write_text(text)
     with pytest.raises(SweepFailure, match=r"2 of 4 sweep points failed .*identify\.link = base.*the base is known"):
@@ -114,10 +116,10 @@ def test_a_failing_point_is_reported_and_the_others_complete(small, tmp_path):
 
 def test_bad_sweep_values_are_refused_before_anything_runs(small, tmp_path):
     path = tmp_path / "bad.toml"
-    path.write_text(SMALL.replace("values = [0.1, 1.0]", 'values = [0.1, "loud"]'))
+    path.write_text(edit(SMALL, "values = [0.1, 1.0]", 'values = [0.1, "loud"]'))
     with pytest.raises(ConfigError, match=r"sweep point 3: sensors\.noise_scale = loud.*expected a number"):
         run_study(path, tmp_path / "out", quiet=True)
-    path.write_text(SMALL.replace('key = "sensors.noise_scale"', 'key = "sensors.volume"'))
+    path.write_text(edit(SMALL, 'key = "sensors.noise_scale"', 'key = "sensors.volume"'))
     with pytest.raises(ConfigError, match=r"unknown key 'volume'"):
         run_study(path, tmp_path / "out", quiet=True)
     assert not (tmp_path / "out").exists()
@@ -136,7 +138,7 @@ def test_interrupted_run_leaves_previous_results_intact(small, tmp_path):
     out = tmp_path / "results" / "small"
     out.mkdir(parents=True)
     (out / "summary.json").write_text('{"previous": true}')
-    slow = small.read_text().replace("draws = 3", "draws = 400")
+    slow = edit(small.read_text(), "draws = 3", "draws = 400")
     small.write_text(slow)
     proc = subprocess.Popen([sys.executable, "-m", "framework", "run", str(small), "--out", str(out), "--workers", "1"],
                             cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True)
@@ -161,8 +163,6 @@ def test_interrupted_run_leaves_previous_results_intact(small, tmp_path):
 def test_a_result_set_aside_by_a_killed_swap_is_restored(tmp_path):
     """A run killed between the two renames of the swap leaves the old result aside and no target:
     the next run puts it back before anything else (and a run that then fails leaves it in place)."""
-    from framework.output import Output
-
     dead = subprocess.Popen([sys.executable, "-c", "pass"])
     dead.wait()
     aside = tmp_path / f".res.{dead.pid}.old"

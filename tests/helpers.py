@@ -1,0 +1,51 @@
+"""Helpers that keep a test from passing by accident.
+
+``edit`` changes a config's text and raises when the text to change is not
+there (a silent ``str.replace`` miss would run the unchanged config, or read
+results the test did not make). ``require`` imports an optional test
+dependency: outside CI its absence skips the test; under CI (``CI=true``) it fails.
+"""
+
+from __future__ import annotations
+
+import importlib
+import os
+
+import pytest
+
+from conftest import ROOT
+
+
+def edit(text: str, old: str, new: str, count: int | None = None) -> str:
+    """``text`` with every ``old`` replaced by ``new``; raises unless ``old`` occurs (exactly ``count`` times)."""
+    found = text.count(old)
+    if found == 0 or (count is not None and found != count):
+        expected = "at least once" if count is None else f"{count} times"
+        raise AssertionError(f"edit: {old!r} occurs {found} times in the text, expected {expected}")
+    return text.replace(old, new)
+
+
+def edits(text: str, *changes: tuple[str, str]) -> str:
+    """``text`` with each ``(old, new)`` of ``changes`` applied in turn by :func:`edit`."""
+    for old, new in changes:
+        text = edit(text, old, new)
+    return text
+
+
+def study_text(name: str) -> str:
+    """``studies/<name>.toml`` with its robot (and reference) paths absolute, to be run from a temporary folder."""
+    text = edit((ROOT / "studies" / f"{name}.toml").read_text(), '"robots/', f'"{ROOT}/studies/robots/')
+    if '"reference/' in text:  # only the configs that compare with the paper name the reference file
+        text = edit(text, '"reference/', f'"{ROOT}/studies/reference/')
+    return text
+
+
+def require(module: str, why: str):
+    """Import ``module``; outside CI a missing one skips the test, under CI it fails the run."""
+    if os.environ.get("CI") != "true":
+        return pytest.importorskip(module, reason=f"{module} is not installed ({why})")
+    try:
+        return importlib.import_module(module)
+    except ImportError as exc:
+        pytest.fail(f"{module} is needed under CI ({why}) and cannot be imported: {exc}; "
+                    "install the test extras: pip install -e '.[test]'", pytrace=False)
