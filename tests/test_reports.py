@@ -10,9 +10,9 @@ from test_cli import ffsr
 
 from framework.config import read_toml
 from framework.docs import END, START, config_reference
-from framework.errors import ConfigError
+from framework.errors import ConfigError, FrameworkError
 from framework.report.paper import ReportError, write_report
-from framework.runner import run_study, study_levels
+from framework.runner import paper, run_study, study_levels
 
 
 def test_readme_config_reference_is_current():
@@ -100,3 +100,23 @@ def test_compare_puts_the_runs_numbers_side_by_side(tmp_path):
     soft, hard = (float(v) for v in rows["final base displacement [m] / x"])
     assert abs(hard) > 2 * abs(soft)  # four times the torque moves the base further
     assert (out / "compare.png").exists()
+
+
+def test_all_runs_the_levels_in_parallel_and_reports_a_failure(tmp_path):
+    """`ffsr all` on a folder of three small studies: b needs a, c fails; two workers run a and c together."""
+    studies = tmp_path / "studies"
+    (studies / "reference").mkdir(parents=True)
+    (studies / "reference" / "paper.toml").write_text((ROOT / "studies" / "reference" / "paper.toml").read_text())
+    short = edit(study_text("joint_drive"), "t_end = 10.0", "t_end = 0.5")
+    (studies / "a.toml").write_text(short)
+    (studies / "b.toml").write_text(edit(short, 'study = "joint_drive"', 'study = "joint_drive"\nneeds = ["a"]'))
+    (studies / "c.toml").write_text(edit(short, 'joint = "joint2"', 'joint = "elbow"'))
+    assert [[p.stem for p in level] for level in study_levels(sorted(studies.glob("*.toml")))] == [["a", "c"], ["b"]]
+    results = tmp_path / "results"
+    with pytest.raises(FrameworkError, match=r"studies failed: c: .*no joint named 'elbow'"):
+        paper(studies, results, workers=2, everything=True)
+    for stem in ("a", "b"):
+        assert json.loads((results / stem / "summary.json").read_text())["study"] == stem
+    assert not (results / "c").exists()
+    report = (results / "README.md").read_text()
+    assert "## Other studies" in report and "- [`a`](a/)" in report and "- [`b`](b/)" in report
