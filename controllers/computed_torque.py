@@ -1,0 +1,190 @@
+"""Joint-space computed torque on a joint reference resolved from the hand path with the controller's own model.
+
+The joint reference is the solution of the resolved-rate (closed-loop inverse kinematics) equation
+under zero momentum, with the model's generalized Jacobian ``J*`` (Umetani and Yoshida):
+
+    q_ref_dot = J*^+(x_ref) (v_d - K e_ref),     e_ref = [p(x_ref) - p_d; phi(R(x_ref) R_d^T)]
+
+where ``x_ref`` is the model's state along the reference: its joints ``q_ref``, and the base pose
+carried by the base twist the model predicts, ``nu_b = -H_b^-1 H_bm q_ref_dot`` (zero momentum).
+A wrong model therefore gives a wrong reference: the plant's base moves otherwise and its hand
+misses the path even if the joints track perfectly. Differentiating ``J* q_ref_dot = v_d - K e_ref``
+gives the reference acceleration
+
+    q_ref_ddot = J*^+ (a_d - K (J* q_ref_dot - v_d) - J*_dot q_ref_dot)
+
+(the exact derivative for a square ``J*``; for ``n > 6`` the rate of the minimum-norm solution's
+null-space part is left out). The torque is the computed-torque law on the measured state,
+
+    tau = H*(x) (q_ref_ddot + Kd (q_ref_dot - q_dot) + Kp (q_ref - q)) + c*(x),
+
+``Kp = w^2``, ``Kd = 2 zeta w`` (every joint error a critically damped second-order system at
+``zeta = 1``), with the model's ``H*``, ``c*`` (``H* q_ddot + c* = tau``).
+
+The reference is integrated with :func:`scipy.integrate.solve_ivp` from the state given to
+:meth:`ComputedTorque.reset`, in fixed one-second segments made as the run reaches them (so its
+value at ``t`` does not depend on the order of the calls): the controller is then a pure function
+of ``(t, x)``, ``continuous``, and may be evaluated at every solver step, as RAC is.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+from scipy.integrate import solve_ivp
+
+from framework.config import Key
+from framework.errors import ConfigError, ControlError
+from framework.model import Robot
+
+from .rac import ControlSettings, DampedLeastSquares, rotation_vector
+
+
+class Reference(NamedTuple):
+    """The joint reference at one instant, in the controller's model.
+
+    ``x`` the model's zero-momentum state along the reference (its ``q`` and ``qd`` are
+    ``q_ref``, ``q_ref_dot``); ``qdd`` ``q_ref_ddot``; ``error`` ``e_ref`` (6,), the model's hand
+    error of the reference against the path; ``sigma_min`` and ``damping`` of the inverse of ``J*``.
+    """
+
+    x: np.ndarray
+    qdd: np.ndarray
+    error: np.ndarray
+    sigma_min: float
+    damping: float
+
+
+def position_rate(x: np.ndarray, n: int) -> np.ndarray:
+    """``d/dt [r_B, quat_B, q]`` of a state: ``v_B``, ``1/2 (w_B, 0) (x) quat_B`` (Σ_I angular velocity), ``qd``."""
+    v, w = x[3:6], x[6]
+    w_B = x[10 + n : 13 + n]
+    quat_dot = np.concatenate([0.5 * (w * w_B + np.cross(w_B, v)), [-0.5 * (w_B @ v)]])
+    return np.concatenate([x[7 + n : 10 + n], quat_dot, x[13 + n :]])
+
+
+class ComputedTorque:
+    """Computed torque in joint space along a resolved-rate reference of the hand path (module docstring).
+
+    Parameters
+    ----------
+    model : Robot
+        The controller's own model (nominal, identified or true): reference, ``H*`` and ``c*``.
+    path : callable ``t -> HandTarget``
+        Desired hand pose, twist and acceleration in Σ_I.
+    bandwidth, damping : float
+        ``w`` (rad/s) and ``zeta`` of every joint's error dynamics.
+    reference_gain : float
+        ``K`` (1/s) pulling the reference's hand back onto the path (0: open-loop resolved rates).
+    inverse : DampedLeastSquares
+        How ``J*`` is inverted near singularities.
+    torque_limit : array (n,) or float, optional
+        Symmetric joint torque limits; commands beyond are clipped.
+    """
+
+    continuous = True  # the reference is a fixed function of t once reset: the command is a function of (t, x)
+    SERIES = ("sigma_min", "damping", "joint_error", "reference_error")
+    OPTIONS = {
+        "bandwidth": Key("float", 10.0, unit="rad/s", minimum=0.0, doc="w: natural frequency of every joint's error "
+                         "dynamics (Kp = w^2, Kd = 2 zeta w)"),
+        "damping": Key("float", 1.0, minimum=0.0, doc="zeta: damping ratio of every joint's error dynamics"),
+        "reference_gain": Key("float", 10.0, unit="1/s", minimum=0.0, doc="K of the resolved-rate reference: pulls "
+                              "the model's hand back onto the path (0: open-loop resolved rates)"),
+    }
+    SEGMENT_S = 1.0  # length of each integrated piece of the reference
+    TOLERANCES = {"rtol": 1e-11, "atol": 1e-12}  # of the reference integration
+
+    @classmethod
+    def from_config(cls, model: Robot, path, options: dict, settings: ControlSettings):
+        """The built-in ``computed_torque`` of a control study: its ``options``; of the study's shared settings
+        the Jacobian inverse and the torque limits (the hand-error gains are RAC's and not used here)."""
+        for key in ("bandwidth", "damping"):
+            if not options[key] > 0:
+                raise ConfigError(f"computed_torque [controllers.options] key '{key}': must be positive (a stable "
+                                  f"joint error), got {options[key]!r}")
+        return cls(model, path, options["bandwidth"], options["damping"], options["reference_gain"],
+                   settings.inverse, settings.torque_limit)
+
+    def __init__(self, model: Robot, path, bandwidth: float = 10.0, damping: float = 1.0,
+                 reference_gain: float = 10.0, inverse: DampedLeastSquares = DampedLeastSquares(), torque_limit=None):
+        for name, value, floor in (("bandwidth", bandwidth, 0.0), ("damping", damping, 0.0)):
+            if not (np.isfinite(value) and value > floor):
+                raise ValueError(f"{name} must be finite and positive, got {value}")
+        if not (np.isfinite(reference_gain) and reference_gain >= 0):
+            raise ValueError(f"reference_gain must be finite and >= 0, got {reference_gain}")
+        if model.n < 6:
+            raise ValueError(f"{model.name}: a joint reference for the 6-D hand pose needs at least 6 joints, "
+                             f"the robot has {model.n}")
+        self.model, self.path, self.inverse = model, path, inverse
+        self.Kp, self.Kd, self.K = bandwidth**2, 2.0 * damping * bandwidth, float(reference_gain)
+        self.torque_limit = None if torque_limit is None else np.broadcast_to(np.asarray(torque_limit, float),
+                                                                              (model.n,))
+        self.t0, self.segments = None, []
+
+    def reset(self, t0: float, x0) -> None:
+        """Start the reference at the pose of ``x0`` (base pose and joints) at time ``t0``."""
+        self.t0 = float(t0)
+        self.start = np.array(x0, dtype=float)[: 7 + self.model.n]
+        self.segments = []
+
+    def _resolved_rates(self, t: float, pos: np.ndarray):
+        """``(x_ref, target, J*, e_ref, sigma_min, damping)`` at reference position ``pos`` and time ``t``."""
+        n = self.model.n
+        c = self.model.control_terms(np.concatenate([pos, np.zeros(6 + n)]))
+        target = self.path(t)
+        error = np.concatenate([c["p"] - target.p, rotation_vector(c["R"] @ target.R.T)])
+        try:
+            qd, sigma_min, lam = self.inverse.solve(c["J_star"], target.twist - self.K * error)
+        except ControlError as exc:
+            raise ControlError(f"computed torque reference at t = {t:.6g} s: {exc}") from None
+        x_ref = self.model.zero_momentum_state(pos[7:], qd, r_B=pos[:3], quat_B=pos[3:7])
+        return x_ref, target, c["J_star"], error, float(sigma_min), float(lam)
+
+    def _ode(self, t: float, pos: np.ndarray) -> np.ndarray:
+        return position_rate(self._resolved_rates(t, pos)[0], self.model.n)
+
+    def _segment(self, k: int):
+        """The ``k``-th piece of the reference (dense output), integrating the pieces before it as needed."""
+        while len(self.segments) <= k:
+            i = len(self.segments)
+            start = self.start if i == 0 else self.segments[-1].sol(self.segments[-1].t[-1])
+            t_a = self.t0 + i * self.SEGMENT_S
+            sol = solve_ivp(self._ode, (t_a, t_a + self.SEGMENT_S), start, method="DOP853", dense_output=True,
+                            **self.TOLERANCES)
+            if not sol.success:
+                raise ControlError(f"computed torque reference from t = {t_a:.6g} s: {sol.message}")
+            self.segments.append(sol)
+        return self.segments[k].sol
+
+    def reference(self, t: float) -> Reference:
+        """The joint reference at time ``t`` (after :meth:`reset`): the model's state along it, ``q_ref_ddot``, ..."""
+        if self.t0 is None:
+            raise ControlError("computed torque: call reset(t0, x0) before the first command (it starts the "
+                               "joint reference)")
+        k = max(int(np.floor((t - self.t0) / self.SEGMENT_S)), 0)
+        x_ref, target, J, error, sigma_min, lam = self._resolved_rates(t, self._segment(k)(max(t, self.t0)))
+        qd_ref = x_ref[13 + self.model.n :]
+        drift = self.model.generalized_jacobian_drift(x_ref)
+        rhs = target.accel - self.K * (J @ qd_ref - target.twist) - drift
+        qdd_ref = self.inverse.solve(J, rhs)[0]
+        return Reference(x_ref, qdd_ref, error, sigma_min, lam)
+
+    def __call__(self, t: float, x) -> tuple[np.ndarray, dict]:
+        """Joint torques for measured state ``x`` at time ``t``, and the step's diagnostics (``sigma_min``,
+        ``damping`` of the reference's ``J*``, ``saturated``, ``joint_error`` |q_ref - q| in rad,
+        ``reference_error`` |p_ref - p_d| in m): the controller contract of :mod:`controllers.registry`."""
+        n = self.model.n
+        x = np.asarray(x, dtype=float)
+        ref = self.reference(t)
+        q_ref, qd_ref = ref.x[7 : 7 + n], ref.x[13 + n :]
+        q, qd = x[7 : 7 + n], x[13 + n :]
+        H, c = self.model.generalized_inertia(x)
+        tau = H @ (ref.qdd + self.Kd * (qd_ref - qd) + self.Kp * (q_ref - q)) + c
+        saturated = False
+        if self.torque_limit is not None:
+            clipped = np.clip(tau, -self.torque_limit, self.torque_limit)
+            saturated, tau = bool(np.any(clipped != tau)), clipped
+        return tau, {"sigma_min": ref.sigma_min, "damping": ref.damping, "saturated": float(saturated),
+                     "joint_error": float(np.linalg.norm(q_ref - q)),
+                     "reference_error": float(np.linalg.norm(ref.error[:3]))}
