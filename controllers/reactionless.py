@@ -90,7 +90,8 @@ class ReactionlessRAC(ResolvedAccelerationController):
             if not (np.isfinite(value) and value >= 0):
                 raise ValueError(f"{name} must be finite and >= 0, got {value}")
         super().__init__(model, path, gains, "generalized", inverse, torque_limit)
-        self.rate_gain, self.attitude_gain, self.null_damping = float(rate_gain), float(attitude_gain), float(null_damping)
+        self.rate_gain, self.attitude_gain = float(rate_gain), float(attitude_gain)
+        self.null_damping = float(null_damping)
         self.R_B0 = None
 
     def reset(self, t0: float, x0) -> None:
