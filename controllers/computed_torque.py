@@ -1,7 +1,8 @@
 """Joint-space computed torque on a joint reference resolved from the hand path with the controller's own model.
 
-The joint reference is the solution of the resolved-rate (closed-loop inverse kinematics) equation
-under zero momentum, with the model's generalized Jacobian ``J*`` (Umetani and Yoshida):
+The joint reference is the solution of the resolved-rate equation (Whitney 1969), closed on the
+model's own hand error (closed-loop inverse kinematics, Siciliano 1990), under zero momentum with the
+model's generalized Jacobian ``J*`` (Umetani and Yoshida 1989):
 
     q_ref_dot = J*^+(x_ref) (v_d - K e_ref),     e_ref = [p(x_ref) - p_d; phi(R(x_ref) R_d^T)]
 
@@ -14,7 +15,8 @@ gives the reference acceleration
     q_ref_ddot = J*^+ (a_d - K (J* q_ref_dot - v_d) - J*_dot q_ref_dot)
 
 (the exact derivative for a square ``J*``; for ``n > 6`` the rate of the minimum-norm solution's
-null-space part is left out). The torque is the computed-torque law on the measured state,
+null-space part is left out). The torque is the computed-torque law (Luh, Walker and Paul 1980) of
+the free-floating arm on the measured state,
 
     tau = H*(x) (q_ref_ddot + Kd (q_ref_dot - q_dot) + Kp (q_ref - q)) + c*(x),
 
@@ -158,12 +160,13 @@ class ComputedTorque:
         return self.segments[k].sol
 
     def reference(self, t: float) -> Reference:
-        """The joint reference at time ``t`` (after :meth:`reset`): the model's state along it, ``q_ref_ddot``, ..."""
+        """The joint reference at time ``t`` (after :meth:`reset`; held at its start before ``t0``)."""
         if self.t0 is None:
             raise ControlError("computed torque: call reset(t0, x0) before the first command (it starts the "
                                "joint reference)")
-        k = max(int(np.floor((t - self.t0) / self.SEGMENT_S)), 0)
-        x_ref, target, J, error, sigma_min, lam = self._resolved_rates(t, self._segment(k)(max(t, self.t0)))
+        t = max(float(t), self.t0)
+        k = int(np.floor((t - self.t0) / self.SEGMENT_S))
+        x_ref, target, J, error, sigma_min, lam = self._resolved_rates(t, self._segment(k)(t))
         qd_ref = x_ref[13 + self.model.n :]
         drift = self.model.generalized_jacobian_drift(x_ref)
         rhs = target.accel - self.K * (J @ qd_ref - target.twist) - drift

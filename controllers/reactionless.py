@@ -1,16 +1,18 @@
 """Reactionless resolved acceleration control: a redundant arm's null space keeps the base attitude still.
 
 For a free-floating robot with ``n > 6`` joints the hand task ``x_ddot = J* q_ddot + J*_dot q_dot``
-leaves ``n - 6`` joint accelerations free: the null space of ``J*`` (Nenchev, Yoshida and Umetani's
-*reaction null space* uses it to move the arm without disturbing the base). Without external
-forces the base accelerations are affine in the joint accelerations,
+leaves ``n - 6`` joint accelerations free: the null space of ``J*`` (Nenchev, Umetani and Yoshida
+1992 use it on a redundant free-flying arm; the *reaction null space* of Nenchev et al. 1999 moves
+the arm without disturbing its base). Without external forces the base accelerations are affine
+in the joint accelerations (the base rows of ``H nu_dot + c = [0; tau]``),
 
     H_b nu_b_dot + H_bm q_ddot + c_b = 0   =>   w_B_dot = A_w q_ddot + b_w,
     A_w, b_w = the angular rows of -H_b^-1 H_bm and -H_b^-1 c_b
 
-(the free-floating equation of motion split into base and arm rows; ``-H_b^-1 H_bm`` is also the
-base twist per joint rate under zero momentum). The controller takes the RAC solution ``q_ddot_0``
-and adds the null-space term ``N z`` (``N`` an orthonormal basis of ker ``J*``) that minimises
+(``-H_b^-1 H_bm`` is also the base twist per joint rate under zero momentum; the model compiles no
+base Jacobian or drift, so both come from :meth:`Robot.inertia_blocks`, one 6x6 solve). The
+controller takes the RAC solution ``q_ddot_0`` and adds the null-space term ``N z`` (``N`` an
+orthonormal basis of ker ``J*``) that minimises
 
     | w_B_dot + Kw w_B + Kr phi_B |^2 + mu^2 |z|^2,
     z = -(M^T M + mu^2 I)^-1 M^T (A_w q_ddot_0 + b_w + Kw w_B + Kr phi_B),   M = A_w N,
@@ -18,7 +20,8 @@ and adds the null-space term ``N z`` (``N`` an orthonormal basis of ker ``J*``) 
 with ``phi_B`` the rotation vector of ``R_B R_B0^T`` (the base's turn from its attitude at
 :meth:`reset`) and ``mu`` a damping that bounds ``z`` where the null space barely reaches the base.
 The hand acceleration is untouched (``J* N = 0``), so the hand tracks as with RAC; with one redundant
-joint only the component of the base motion along ``M`` is controlled. All terms come from the
+joint only the component of the base motion along ``M`` is controlled (a planar motion's reaction,
+about the plane's normal, can be cancelled; a general one only in part). All terms come from the
 controller's own model (``control_terms`` and ``inertia_blocks``): the plant is never shown to it.
 """
 

@@ -106,7 +106,8 @@ def test_the_null_term_leaves_the_hand_alone_and_opposes_the_base(plant, start):
     x0, path = start
     controller = reactionless(plant, path)
     controller.reset(0.0, x0)
-    x = plant.zero_momentum_state(np.radians(START_DEG), np.radians([0, 5, -10, 20, -5, 0, 0]), quat_B=Rotation.from_rotvec([0, 0, 0.1]).as_quat())
+    x = plant.zero_momentum_state(np.radians(START_DEG), np.radians([0, 5, -10, 20, -5, 0, 0]),
+                                  quat_B=Rotation.from_rotvec([0, 0, 0.1]).as_quat())
     J = plant.generalized_jacobian(x)
     qdd0 = np.zeros(plant.n)
     null, base_rate, base_angle, authority = controller.null_term(x, J, qdd0)
