@@ -142,4 +142,4 @@ def test_bad_options_are_refused_naming_the_key(plant, start, options, message):
 def test_the_options_have_their_defaults(plant, start):
     controller = reactionless(plant, start[1])
     assert (controller.rate_gain, controller.attitude_gain, controller.null_damping) == (4.0, 4.0, 0.01)
-    assert controller.jacobian == "generalized" and controller.continuous
+    assert isinstance(controller, ReactionlessRAC) and controller.jacobian == "generalized" and controller.continuous
