@@ -32,6 +32,10 @@ class Key:
     given), ``"strs"`` (a list of strings), ``"table"`` (a free-form table) or
     ``"tables"`` (a list of tables each checked against ``item``) or ``"list"``
     (a non-empty list of values of any one TOML type).
+
+    ``minimum`` (kinds ``"int"``, ``"float"`` and ``"floats"``): the smallest value allowed (for
+    ``"floats"``, of every number); a smaller one is refused on load, e.g. ``Key("int", 1, minimum=0)``
+    for a random seed.
     """
 
     kind: str
@@ -42,6 +46,10 @@ class Key:
     length: int | None = None
     item: dict | None = None
     minimum: float | None = None
+
+    def __post_init__(self):
+        if self.minimum is not None and self.kind not in ("int", "float", "floats"):
+            raise TypeError(f"Key({self.kind!r}): a minimum applies only to int, float and floats keys")
 
 
 _KIND_TEXT = {
@@ -139,12 +147,27 @@ def check(data: dict, schema: dict, where: str, base: Path) -> dict:
     return out
 
 
-def read_toml(path: Path) -> dict:
+def read_text(path: Path, what: str = "file") -> str:
+    """The UTF-8 text of ``path``; a missing, unreadable or non-UTF-8 file is a :class:`ConfigError`
+    naming it (``what`` says what the file is, for the message)."""
     try:
-        with open(path, "rb") as handle:
-            return tomllib.load(handle)
+        data = Path(path).read_bytes()
     except FileNotFoundError:
         raise ConfigError(f"{path}: file not found") from None
+    except OSError as exc:
+        raise ConfigError(f"{path}: cannot read the {what} ({exc.strerror or exc})") from None
+    try:
+        return data.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise ConfigError(f"{path}: the {what} is not UTF-8 text (byte 0x{data[exc.start]:02x} at offset "
+                          f"{exc.start}); save it as UTF-8") from None
+
+
+def read_toml(path: Path) -> dict:
+    """A TOML file as a dict; a missing, unreadable, non-UTF-8 or malformed file is a :class:`ConfigError`."""
+    text = read_text(path, "config")
+    try:
+        return tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"{path}: not valid TOML: {exc}") from None
 

@@ -12,6 +12,13 @@ class FrameworkError(Exception):
     exit_code = 1
 
 
+class InputError(FrameworkError, ValueError):
+    """A wrong argument to a public function or method (shape, a non-finite value, an impossible
+    request): the message names the function and the argument. Also a :class:`ValueError`."""
+
+    exit_code = 2
+
+
 class ModelError(FrameworkError):
     """A robot description (URDF) that cannot be used: malformed, unsupported or non-physical."""
 
@@ -26,6 +33,12 @@ class ConfigError(FrameworkError):
 
 class SimulationError(FrameworkError):
     """An integration that failed; the message gives the time and the solver's reason."""
+
+
+class SimulationInputError(SimulationError, InputError):
+    """A simulation asked for with a wrong argument (state, torque, times): refused before integrating."""
+
+    exit_code = 2
 
 
 class IdentificationError(FrameworkError):

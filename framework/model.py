@@ -18,6 +18,7 @@ compiled (:mod:`framework.compiled`); inertial parameters are an input, so
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from functools import cached_property
 from pathlib import Path
 
@@ -31,89 +32,134 @@ from .spatial import quat_rate, rigid_inertia_inverse, skew
 from .urdf import Description, Inertial, check_inertial, load_description
 
 _FUNCTION_CACHE: dict[tuple, CompiledFunctions] = {}
+CONTROL_TERMS = ("p", "R", "twist", "J_star", "J_star_dot_qd", "H_star", "c_star", "J", "J_dot_qd")
 
 
 def build_functions(desc: Description, hand: str) -> list[ca.Function]:
     """Every model function, as CasADi functions of ``(x, ..., params)``."""
-    nb, n = len(desc.bodies), len(desc.bodies) - 1
-    x = ca.SX.sym("x", 13 + 2 * n)
-    params = ca.SX.sym("params", dyn.PARAMS_PER_BODY * nb)
-    tau = ca.SX.sym("tau", n)
-    qdd = ca.SX.sym("qdd", n)
-    nu_dot = ca.SX.sym("nu_dot", 6 + n)
-    r_B, quat, q, v_B, w_B, qd = dyn.split_state(x, n)
-    pos = x[: 7 + n]
-    pos_rate = dyn.position_rate(x, n)
-    tree = dyn.build_tree(desc, x, params)
+    s = _Symbols.of(desc)
+    e: dict[str, ca.SX] = {}
+    _free_dynamics(s, e)
+    _prescribed_dynamics(s, e)
+    _inverse_dynamics(s, e)
+    _generalized_terms(s, e, desc.frames[hand])
+    _bookkeeping(s, e)
+    return _functions(s, e)
 
-    def xdot(nu_dot_base, joint_acc):
+
+@dataclass
+class _Symbols:
+    """The symbolic inputs of the model functions and the tree evaluated at the state."""
+
+    n: int
+    x: ca.SX
+    params: ca.SX
+    tau: ca.SX
+    qdd: ca.SX
+    nu_dot: ca.SX
+    parts: tuple  # r_B, quat, q, v_B, w_B, qd
+    pos: ca.SX  # [r_B, quat, q]
+    pos_rate: ca.SX
+    tree: dyn.Tree
+
+    @classmethod
+    def of(cls, desc: Description) -> "_Symbols":
+        nb, n = len(desc.bodies), len(desc.bodies) - 1
+        x = ca.SX.sym("x", 13 + 2 * n)
+        params = ca.SX.sym("params", dyn.PARAMS_PER_BODY * nb)
+        tau, qdd, nu_dot = ca.SX.sym("tau", n), ca.SX.sym("qdd", n), ca.SX.sym("nu_dot", 6 + n)
+        parts = dyn.split_state(x, n)
+        pos, pos_rate = x[: 7 + n], dyn.position_rate(x, n)
+        return cls(n, x, params, tau, qdd, nu_dot, parts, pos, pos_rate, dyn.build_tree(desc, x, params))
+
+    def xdot(self, nu_dot_base, joint_acc):
+        """The state derivative from the base's coordinate accelerations and the joint accelerations."""
+        _, quat, _, v_B, w_B, qd = self.parts
         return ca.vertcat(v_B, quat_rate(quat, w_B), qd, nu_dot_base, joint_acc)
 
-    # forward dynamics (ABA)
-    A0, qdd_fd = dyn.aba(tree, qd, tau)
-    forward = xdot(dyn.base_coordinates_rate(x, n, A0), qdd_fd)
 
-    # prescribed joint accelerations: the base moves so that no external wrench acts
-    m_tot, com_tot, I_tot = dyn.system_inertia(tree)
-    Mc0_inv = rigid_inertia_inverse(m_tot, com_tot, I_tot)
-    zero6 = ca.SX.zeros(6)
-    Fc_bias, tau_bias = dyn.rnea(tree, qd, zero6, qdd)
+def _free_dynamics(s: _Symbols, e: dict) -> None:
+    """Forward dynamics by the articulated-body algorithm: ``forward``."""
+    A0, qdd_fd = dyn.aba(s.tree, s.parts[5], s.tau)
+    e["forward"] = s.xdot(dyn.base_coordinates_rate(s.x, s.n, A0), qdd_fd)
+
+
+def _prescribed_dynamics(s: _Symbols, e: dict) -> None:
+    """Prescribed joint accelerations: the base moves so that no external wrench acts (``prescribed``,
+    ``tau_pres``); also the system inertia and the CRBA blocks the later terms share."""
+    qd = s.parts[5]
+    e["m_tot"], e["com_tot"], e["I_tot"] = dyn.system_inertia(s.tree)
+    e["Mc0_inv"] = Mc0_inv = rigid_inertia_inverse(e["m_tot"], e["com_tot"], e["I_tot"])
+    e["zero6"] = zero6 = ca.SX.zeros(6)
+    Fc_bias, tau_bias = dyn.rnea(s.tree, qd, zero6, s.qdd)
     A0_pres = -Mc0_inv @ Fc_bias[0]
-    Mc, B, Hm = dyn.crba(tree)
-    tau_pres = tau_bias + B.T @ A0_pres
-    prescribed = xdot(dyn.base_coordinates_rate(x, n, A0_pres), qdd)
+    e["Mc"], e["B"], e["Hm"] = dyn.crba(s.tree)
+    e["tau_pres"] = tau_bias + e["B"].T @ A0_pres
+    e["prescribed"] = s.xdot(dyn.base_coordinates_rate(s.x, s.n, A0_pres), s.qdd)
 
-    # full inverse dynamics in the state's coordinates: Q = H nu_dot + c
-    XB = ca.vertcat(ca.horzcat(ca.SX.eye(3), skew(r_B)), ca.horzcat(ca.SX.zeros(3, 3), ca.SX.eye(3)))
-    Fc_id, tau_id = dyn.rnea(tree, qd, dyn.base_acceleration(x, n, nu_dot[:6]), nu_dot[6:])
-    Q = ca.vertcat(XB.T @ Fc_id[0], tau_id)
-    Fc_c, tau_c = dyn.rnea(tree, qd, dyn.base_acceleration(x, n, zero6), ca.SX.zeros(n))
-    c_full = ca.vertcat(XB.T @ Fc_c[0], tau_c)
 
-    # generalized inertia and Jacobian (zero momentum)
-    Fc0, tau0 = dyn.rnea(tree, qd, zero6, ca.SX.zeros(n))
-    H_star = Hm - B.T @ Mc0_inv @ B
-    c_star = tau0 - B.T @ Mc0_inv @ Fc0[0]
-    frame = desc.frames[hand]
+def _inverse_dynamics(s: _Symbols, e: dict) -> None:
+    """Full inverse dynamics in the state's coordinates, ``Q = H nu_dot + c`` (``Q``, ``c_full``, ``XB``)."""
+    r_B, qd = s.parts[0], s.parts[5]
+    e["XB"] = XB = ca.vertcat(ca.horzcat(ca.SX.eye(3), skew(r_B)), ca.horzcat(ca.SX.zeros(3, 3), ca.SX.eye(3)))
+    Fc_id, tau_id = dyn.rnea(s.tree, qd, dyn.base_acceleration(s.x, s.n, s.nu_dot[:6]), s.nu_dot[6:])
+    e["Q"] = ca.vertcat(XB.T @ Fc_id[0], tau_id)
+    Fc_c, tau_c = dyn.rnea(s.tree, qd, dyn.base_acceleration(s.x, s.n, e["zero6"]), ca.SX.zeros(s.n))
+    e["c_full"] = ca.vertcat(XB.T @ Fc_c[0], tau_c)
+
+
+def _generalized_terms(s: _Symbols, e: dict, frame) -> None:
+    """Generalized inertia and Jacobian (zero momentum) and the hand's pose, twist and Jacobians."""
+    q, qd, tree = s.parts[2], s.parts[5], s.tree
+    Fc0, tau0 = dyn.rnea(tree, qd, e["zero6"], ca.SX.zeros(s.n))
+    e["H_star"] = e["Hm"] - e["B"].T @ e["Mc0_inv"] @ e["B"]
+    e["c_star"] = tau0 - e["B"].T @ e["Mc0_inv"] @ Fc0[0]
     hb = frame.body
-    p_hand = tree.p[hb] + tree.R[hb] @ ca.DM(frame.xyz)
-    R_hand = tree.R[hb] @ ca.DM(frame.R)
+    e["p_hand"] = p_hand = tree.p[hb] + tree.R[hb] @ ca.DM(frame.xyz)
+    e["R_hand"] = tree.R[hb] @ ca.DM(frame.R)
     T_hand = dyn.point_twist_map(p_hand)
-    twist_hand = T_hand @ tree.V[hb]
-    J_fixed = T_hand @ dyn.joint_columns(tree, hb)
-    J_star = J_fixed - T_hand @ Mc0_inv @ B
-    J_star_drift = ca.jtimes(J_star @ qd, pos, pos_rate)
-    J_fixed_drift = ca.jtimes(J_fixed @ qd, q, qd)
+    e["twist_hand"] = T_hand @ tree.V[hb]
+    e["J_fixed"] = J_fixed = T_hand @ dyn.joint_columns(tree, hb)
+    e["J_star"] = J_star = J_fixed - T_hand @ e["Mc0_inv"] @ e["B"]
+    e["J_star_drift"] = ca.jtimes(J_star @ qd, s.pos, s.pos_rate)
+    e["J_fixed_drift"] = ca.jtimes(J_fixed @ qd, q, qd)
 
-    momentum = sum(tree.M[i] @ tree.V[i] for i in range(1, nb)) + tree.M[0] @ tree.V[0]
-    energy = 0.5 * sum(ca.dot(tree.V[i], tree.M[i] @ tree.V[i]) for i in range(nb))
-    rotations = ca.horzcat(*tree.R)
-    origins = ca.horzcat(*tree.p)
+
+def _bookkeeping(s: _Symbols, e: dict) -> None:
+    """Momentum, kinetic energy and every body's pose."""
+    tree, nb = s.tree, len(s.tree.M)
+    e["momentum"] = sum(tree.M[i] @ tree.V[i] for i in range(1, nb)) + tree.M[0] @ tree.V[0]
+    e["energy"] = 0.5 * sum(ca.dot(tree.V[i], tree.M[i] @ tree.V[i]) for i in range(nb))
+    e["rotations"] = ca.horzcat(*tree.R)
+    e["origins"] = ca.horzcat(*tree.p)
+
+
+def _functions(s: _Symbols, e: dict) -> list[ca.Function]:
+    """The CasADi functions (dense outputs, common subexpressions shared) of the expressions ``e``."""
 
     def fn(name, inputs, outputs, in_names, out_names):
         outputs = [ca.densify(o) for o in outputs]
         return ca.Function(name, inputs, outputs, in_names, out_names, {"cse": True})
 
-    P = "params"
+    x, P, XB = s.x, "params", e["XB"]
+    hand = [e["p_hand"], e["R_hand"], e["twist_hand"]]
+    control = [*hand, e["J_star"], e["J_star_drift"], e["H_star"], e["c_star"], e["J_fixed"], e["J_fixed_drift"]]
     return [
-        fn("forward_dynamics", [x, tau, params], [forward], ["x", "tau", P], ["xdot"]),
-        fn("prescribed_dynamics", [x, qdd, params], [prescribed, tau_pres], ["x", "qdd", P], ["xdot", "tau"]),
-        fn("inverse_dynamics", [x, nu_dot, params], [Q], ["x", "nu_dot", P], ["Q"]),
-        fn("link_poses", [x, params], [rotations, origins], ["x", P], ["R", "p"]),
-        fn("hand_state", [x, params], [p_hand, R_hand, twist_hand], ["x", P], ["p", "R", "twist"]),
-        fn("momentum", [x, params], [momentum, energy, com_tot, I_tot], ["x", P], ["h", "T", "com", "I"]),
-        fn("inertia_blocks", [x, params], [XB.T @ Mc[0] @ XB, XB.T @ B, Hm, c_full], ["x", P], ["H_b", "H_bm", "H_m", "c"]),
-        fn("generalized_inertia", [x, params], [H_star, c_star], ["x", P], ["H_star", "c_star"]),
-        fn("generalized_jacobian", [x, params], [J_star], ["x", P], ["J_star"]),
-        fn("generalized_jacobian_drift", [x, params], [J_star_drift], ["x", P], ["J_star_dot_qd"]),
-        fn("fixed_base_jacobian", [x, params], [J_fixed, J_fixed_drift], ["x", P], ["J", "J_dot_qd"]),
-        fn(
-            "control_terms",
-            [x, params],
-            [p_hand, R_hand, twist_hand, J_star, J_star_drift, H_star, c_star, J_fixed, J_fixed_drift],
-            ["x", P],
-            ["p", "R", "twist", "J_star", "J_star_dot_qd", "H_star", "c_star", "J", "J_dot_qd"],
-        ),
+        fn("forward_dynamics", [x, s.tau, s.params], [e["forward"]], ["x", "tau", P], ["xdot"]),
+        fn("prescribed_dynamics", [x, s.qdd, s.params], [e["prescribed"], e["tau_pres"]], ["x", "qdd", P],
+           ["xdot", "tau"]),
+        fn("inverse_dynamics", [x, s.nu_dot, s.params], [e["Q"]], ["x", "nu_dot", P], ["Q"]),
+        fn("link_poses", [x, s.params], [e["rotations"], e["origins"]], ["x", P], ["R", "p"]),
+        fn("hand_state", [x, s.params], hand, ["x", P], ["p", "R", "twist"]),
+        fn("momentum", [x, s.params], [e["momentum"], e["energy"], e["com_tot"], e["I_tot"]], ["x", P],
+           ["h", "T", "com", "I"]),
+        fn("inertia_blocks", [x, s.params], [XB.T @ e["Mc"][0] @ XB, XB.T @ e["B"], e["Hm"], e["c_full"]], ["x", P],
+           ["H_b", "H_bm", "H_m", "c"]),
+        fn("generalized_inertia", [x, s.params], [e["H_star"], e["c_star"]], ["x", P], ["H_star", "c_star"]),
+        fn("generalized_jacobian", [x, s.params], [e["J_star"]], ["x", P], ["J_star"]),
+        fn("generalized_jacobian_drift", [x, s.params], [e["J_star_drift"]], ["x", P], ["J_star_dot_qd"]),
+        fn("fixed_base_jacobian", [x, s.params], [e["J_fixed"], e["J_fixed_drift"]], ["x", P], ["J", "J_dot_qd"]),
+        fn("control_terms", [x, s.params], control, ["x", P], list(CONTROL_TERMS)),
     ]
 
 

@@ -210,14 +210,37 @@ def _inertial(link: ET.Element, where: str) -> Inertial:
 
 def parse_urdf(text: str, source: str = "<string>") -> Description:
     """Build a :class:`Description` from URDF text; ``source`` names it in messages."""
+    root = _xml_root(text, source)
+    links = _links(root, source)
+    joints = _joints(root, links, source)
+    roots = [name for name in links if name not in joints]
+    if len(roots) != 1:
+        raise ModelError(f"{source}: expected one root link (the free-floating base), found {len(roots)}: {roots}")
+    bodies, frames = _walk(roots[0], links, joints, source)
+    if len(frames) != len(links):
+        raise ModelError(f"{source}: links {sorted(set(links) - set(frames))} are not connected to the base (a cycle?)")
+    description = Description(root.get("name") or Path(source).stem, source, tuple(bodies), frames)
+    _check_masses(description)
+    return description
+
+
+def _xml_root(text: str, source: str, keep_comments: bool = False) -> ET.Element:
+    """The ``<robot>`` element of URDF text."""
+    parser = ET.XMLParser(target=ET.TreeBuilder(insert_comments=True)) if keep_comments else None
     try:
-        root = ET.fromstring(text)
+        root = ET.fromstring(text, parser=parser)
     except ET.ParseError as exc:
         line, col = exc.position
         raise ModelError(f"{source}: not well-formed XML at line {line}, column {col}") from None
+    except ValueError as exc:  # e.g. an encoding declaration the parser cannot honour
+        raise ModelError(f"{source}: cannot parse the XML ({exc})") from None
     if root.tag != "robot":
         raise ModelError(f"{source}: root element is <{root.tag}>, expected <robot>")
+    return root
 
+
+def _links(root: ET.Element, source: str) -> dict[str, ET.Element]:
+    """The ``<link>`` elements by name (each name once)."""
     links: dict[str, ET.Element] = {}
     for link in root.findall("link"):
         name = link.get("name")
@@ -228,72 +251,82 @@ def parse_urdf(text: str, source: str = "<string>") -> Description:
         links[name] = link
     if not links:
         raise ModelError(f"{source}: no <link> elements")
+    return links
 
-    joints: dict[str, dict] = {}  # keyed by child link
+
+def _joints(root: ET.Element, links: dict[str, ET.Element], source: str) -> dict[str, dict]:
+    """Every ``<joint>``, keyed by its child link: name, kind, parent link, origin and unit axis."""
+    joints: dict[str, dict] = {}
+    names: set[str] = set()
     for joint in root.findall("joint"):
         name = joint.get("name")
         where = f"{source}: <joint name=\"{name}\">"
         if not name:
             raise ModelError(f"{source}: a <joint> has no name")
+        if name in names:
+            raise ModelError(f"{where} is defined twice (joint names must be unique)")
+        names.add(name)
         kind = joint.get("type")
         if kind not in SUPPORTED_JOINTS:
             raise ModelError(f"{where}: unsupported joint type '{kind}' (supported: {', '.join(SUPPORTED_JOINTS)})")
-        ends = {}
-        for end in ("parent", "child"):
-            element = joint.find(end)
-            ends[end] = None if element is None else element.get("link")
-            if ends[end] is None:
-                raise ModelError(f"{where}: missing <{end} link=...>")
-            if ends[end] not in links:
-                raise ModelError(f"{where}: {end} link '{ends[end]}' is not defined")
-        if ends["child"] in joints:
-            raise ModelError(f"{where}: link '{ends['child']}' already has a parent joint (a tree is required)")
+        parent, child = (_joint_end(joint, end, links, where) for end in ("parent", "child"))
+        if child in joints:
+            raise ModelError(f"{where}: link '{child}' already has a parent joint (a tree is required)")
         xyz, R = _origin(joint, where)
-        axis = None
-        if kind != "fixed":
-            axis = _floats(joint.find("axis").get("xyz") if joint.find("axis") is not None else None, 3,
-                           f"{where} <axis xyz>", (1.0, 0.0, 0.0))
-            norm = np.linalg.norm(axis)
-            if norm < 1e-12:
-                raise ModelError(f"{where} <axis xyz>: the axis is the zero vector")
-            axis = axis / norm
-        joints[ends["child"]] = dict(name=name, kind=kind, parent=ends["parent"], xyz=xyz, R=R, axis=axis)
+        axis = None if kind == "fixed" else _axis(joint, where)
+        joints[child] = dict(name=name, kind=kind, parent=parent, xyz=xyz, R=R, axis=axis)
+    return joints
 
-    roots = [name for name in links if name not in joints]
-    if len(roots) != 1:
-        raise ModelError(f"{source}: expected one root link (the free-floating base), found {len(roots)}: {roots}")
+
+def _joint_end(joint: ET.Element, end: str, links: dict, where: str) -> str:
+    """The link named by the joint's ``<parent>`` or ``<child>`` (which must be defined)."""
+    element = joint.find(end)
+    link = None if element is None else element.get("link")
+    if link is None:
+        raise ModelError(f"{where}: missing <{end} link=...>")
+    if link not in links:
+        raise ModelError(f"{where}: {end} link '{link}' is not defined")
+    return link
+
+
+def _axis(joint: ET.Element, where: str) -> np.ndarray:
+    """The joint's unit axis (URDF default: x)."""
+    element = joint.find("axis")
+    axis = _floats(element.get("xyz") if element is not None else None, 3, f"{where} <axis xyz>", (1.0, 0.0, 0.0))
+    norm = np.linalg.norm(axis)
+    if norm < 1e-12:
+        raise ModelError(f"{where} <axis xyz>: the axis is the zero vector")
+    return axis / norm
+
+
+def _walk(base: str, links: dict[str, ET.Element], joints: dict[str, dict], source: str):
+    """Bodies in depth-first order from ``base`` (fixed joints merged) and every link as a frame.
+
+    Iterative (an explicit stack), so a long chain needs no recursion; children are visited in
+    the file's order.
+    """
     children: dict[str, list[str]] = {name: [] for name in links}
     for child, joint in joints.items():
         children[joint["parent"]].append(child)
-
     bodies: list[Body] = []
-    frames: dict[str, Frame] = {}
     inertials: list[Inertial] = []
-
-    def visit(link: str, body: int, xyz: np.ndarray, R: np.ndarray) -> None:
-        """Attach ``link`` (at (xyz, R) in body ``body``) and walk its subtree depth-first."""
+    frames: dict[str, Frame] = {}
+    stack = [(base, -1, np.zeros(3), np.eye(3), None)]  # (link, body or parent body, xyz, R, movable joint)
+    while stack:
+        link, body, xyz, R, joint = stack.pop()
+        if joint is not None or body < 0:  # the link starts a body: the base, or the child of a moving joint
+            bodies.append(Body(link, body, None if joint is None else joint["name"],
+                               None if joint is None else joint["axis"], xyz, R, None))
+            inertials.append(Inertial(0.0, np.zeros(3), np.zeros((3, 3))))
+            body, xyz, R = len(bodies) - 1, np.zeros(3), np.eye(3)
         frames[link] = Frame(body, xyz, R)
-        inertials[body] = inertials[body].combined(_inertial(links[link], f"{source}: <link name=\"{link}\">").transformed(R, xyz))
-        for child in children[link]:
-            joint = joints[child]
-            cxyz, cR = xyz + R @ joint["xyz"], R @ joint["R"]
-            if joint["kind"] == "fixed":
-                visit(child, body, cxyz, cR)
-            else:
-                bodies.append(Body(child, body, joint["name"], joint["axis"], cxyz, cR, None))
-                inertials.append(Inertial(0.0, np.zeros(3), np.zeros((3, 3))))
-                visit(child, len(bodies) - 1, np.zeros(3), np.eye(3))
-
-    bodies.append(Body(roots[0], -1, None, None, np.zeros(3), np.eye(3), None))
-    inertials.append(Inertial(0.0, np.zeros(3), np.zeros((3, 3))))
-    visit(roots[0], 0, np.zeros(3), np.eye(3))
-    if len(frames) != len(links):
-        raise ModelError(f"{source}: links {sorted(set(links) - set(frames))} are not connected to the base (a cycle?)")
-    bodies = [replace(b, inertial=i) for b, i in zip(bodies, inertials)]
-
-    description = Description(root.get("name") or Path(source).stem, source, tuple(bodies), frames)
-    _check_masses(description)
-    return description
+        own = _inertial(links[link], f"{source}: <link name=\"{link}\">").transformed(R, xyz)
+        inertials[body] = inertials[body].combined(own)
+        for child in reversed(children[link]):
+            j = joints[child]
+            cxyz, cR = xyz + R @ j["xyz"], R @ j["R"]
+            stack.append((child, body, cxyz, cR, None if j["kind"] == "fixed" else j))
+    return [replace(b, inertial=i) for b, i in zip(bodies, inertials)], frames
 
 
 def _check_masses(description: Description) -> None:
@@ -315,11 +348,20 @@ def _check_masses(description: Description) -> None:
 def load_description(path: str | Path) -> Description:
     """Read and check a URDF file."""
     path = Path(path)
+    return parse_urdf(_read_text(path), str(path))
+
+
+def _read_text(path: Path) -> str:
+    """The UTF-8 text of a robot file; unreadable or not UTF-8 is a :class:`ModelError` naming it."""
     try:
-        text = path.read_text()
+        data = path.read_bytes()
     except OSError as exc:
-        raise ModelError(f"{path}: cannot read the robot file ({exc.strerror})") from None
-    return parse_urdf(text, str(path))
+        raise ModelError(f"{path}: cannot read the robot file ({exc.strerror or exc})") from None
+    try:
+        return data.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise ModelError(f"{path}: the robot file is not UTF-8 text (byte 0x{data[exc.start]:02x} at offset "
+                         f"{exc.start}); save it as UTF-8") from None
 
 
 # --- writing --------------------------------------------------------------------------
@@ -348,10 +390,7 @@ def write_inertial(source: str | Path, link: str, inertial: Inertial, out: str |
     where = f"{source}: identified inertial for link '{link}'"
     if out.resolve() == source.resolve() or (out.exists() and source.exists() and os.path.samefile(out, source)):
         raise ModelError(f"{where}: the output {out} is the source file itself; write to another file")
-    try:
-        text = source.read_text()
-    except OSError as exc:
-        raise ModelError(f"{source}: cannot read the robot file ({exc.strerror})") from None
+    text = _read_text(source)
     description = parse_urdf(text, str(source))
     body = description.body_index(link)
     if body == 0:
@@ -363,53 +402,67 @@ def write_inertial(source: str | Path, link: str, inertial: Inertial, out: str |
         raise ModelError(f"{where}: mass must be positive, got {inertial.mass}")
     check_inertial(inertial, where)
 
-    root = ET.fromstring(text, parser=ET.XMLParser(target=ET.TreeBuilder(insert_comments=True)))
+    root = _xml_root(text, str(source), keep_comments=True)
     merged = {name for name, frame in description.frames.items() if frame.body == body}
     for element in root.findall("link"):
         name = element.get("name")
-        if name not in merged:
-            continue
-        old = element.find("inertial")
-        if name != link:
-            if old is not None:  # counted in the identified body: replace by a comment in place
-                index, tail = list(element).index(old), old.tail
-                element.remove(old)
-                comment = ET.Comment(f" inertial removed: included in the identified inertial of link '{link}' ")
-                comment.tail = tail
-                element.insert(index, comment)
-            continue
-        if old is not None:
-            index, tail = list(element).index(old), old.tail
-            element.remove(old)
-        else:
-            index, tail = 0, element.text
-        before = element.text if index == 0 else element[index - 1].tail
-        new = ET.Element("inertial")
-        ET.SubElement(new, "origin", xyz=" ".join(map(_number_text, inertial.com)), rpy="0 0 0")
-        mass = ET.SubElement(new, "mass", value=_number_text(inertial.mass))
-        if before and not before.strip():
-            mass.tail = before + "  "  # the inertia on a line of its own, as in the files
-        I = inertial.inertia
-        ET.SubElement(new, "inertia", ixx=_number_text(I[0, 0]), ixy=_number_text(I[0, 1]), ixz=_number_text(I[0, 2]),
-                      iyy=_number_text(I[1, 1]), iyz=_number_text(I[1, 2]), izz=_number_text(I[2, 2]))
-        said = " ".join(f"identified inertial of the whole body (link '{link}' and the links fixed to it) {note}".split())
-        comment = ET.Comment(" " + re.sub("-(?=-)", "- ", said) + " ")  # "--" may not appear in a comment
-        comment.tail, new.tail = before, tail
-        element.insert(index, new)
-        element.insert(index, comment)
-
+        if name == link:
+            _set_inertial(element, inertial, link, note)
+        elif name in merged:
+            _remove_inertial(element, link)
     xml = ET.tostring(root, encoding="unicode")
     xml = re.sub(r"(<!--.*?-->)| />", lambda m: m.group(1) or "/>", xml, flags=re.S)  # ET writes "<a />"
     result = _PROLOG.match(text).group(0) + xml + "\n"  # the prolog (declaration, comments) as it was
     parse_urdf(result, str(out))  # never write a file the reader refuses
+    _write_atomically(out, result, source.stat().st_mode & 0o777)
+    return out
+
+
+def _remove_inertial(element: ET.Element, link: str) -> None:
+    """Replace the link's ``<inertial>`` (counted in the identified body ``link``) by a comment in place."""
+    old = element.find("inertial")
+    if old is None:
+        return
+    index, tail = list(element).index(old), old.tail
+    element.remove(old)
+    comment = ET.Comment(f" inertial removed: included in the identified inertial of link '{link}' ")
+    comment.tail = tail
+    element.insert(index, comment)
+
+
+def _set_inertial(element: ET.Element, inertial: Inertial, link: str, note: str) -> None:
+    """Put ``inertial`` into the link ``element`` (where its old one was, else first), after a comment."""
+    old = element.find("inertial")
+    if old is not None:
+        index, tail = list(element).index(old), old.tail
+        element.remove(old)
+    else:
+        index, tail = 0, element.text
+    before = element.text if index == 0 else element[index - 1].tail
+    new = ET.Element("inertial")
+    ET.SubElement(new, "origin", xyz=" ".join(map(_number_text, inertial.com)), rpy="0 0 0")
+    mass = ET.SubElement(new, "mass", value=_number_text(inertial.mass))
+    if before and not before.strip():
+        mass.tail = before + "  "  # the inertia on a line of its own, as in the files
+    I = inertial.inertia
+    ET.SubElement(new, "inertia", ixx=_number_text(I[0, 0]), ixy=_number_text(I[0, 1]), ixz=_number_text(I[0, 2]),
+                  iyy=_number_text(I[1, 1]), iyz=_number_text(I[1, 2]), izz=_number_text(I[2, 2]))
+    said = " ".join(f"identified inertial of the whole body (link '{link}' and the links fixed to it) {note}".split())
+    comment = ET.Comment(" " + re.sub("-(?=-)", "- ", said) + " ")  # "--" may not appear in a comment
+    comment.tail, new.tail = before, tail
+    element.insert(index, new)
+    element.insert(index, comment)
+
+
+def _write_atomically(out: Path, text: str, mode: int) -> None:
+    """Write ``text`` to a temporary file beside ``out`` and rename it into place."""
     out.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{out.name}.", suffix=".partial", dir=out.parent)
     try:
-        with os.fdopen(fd, "w") as f:
-            f.write(result)
-        os.chmod(tmp, source.stat().st_mode & 0o777)
+        with os.fdopen(fd, "w", encoding="utf-8") as f:
+            f.write(text)
+        os.chmod(tmp, mode)
         os.replace(tmp, out)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
-    return out

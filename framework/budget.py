@@ -1,0 +1,56 @@
+"""A memory budget: refuse a run whose arrays would not fit before allocating them.
+
+A config can ask for far more memory than a machine has (``[simulation] t_end = 1e9`` with
+``dt = 0.01`` is 1e11 output samples, hundreds of GiB). Code that is about to allocate a large
+array estimates its size and calls :func:`check_memory` first, so the run stops at once with a
+message that gives the estimate, instead of dying in NumPy (or in the kernel's OOM killer).
+
+The budget is :data:`DEFAULT_GIB` GiB (2^30 bytes) unless the environment variable
+``FFSR_MEMORY_BUDGET_GB`` gives another number of GiB (e.g. ``FFSR_MEMORY_BUDGET_GB=32``).
+It bounds one allocation site's estimate, not the whole process.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+
+from .errors import ConfigError
+
+DEFAULT_GIB = 4.0
+ENVIRONMENT = "FFSR_MEMORY_BUDGET_GB"
+GIB = 2**30
+
+
+def memory_budget() -> float:
+    """The budget in bytes: ``FFSR_MEMORY_BUDGET_GB`` GiB if set, else :data:`DEFAULT_GIB` GiB."""
+    text = os.environ.get(ENVIRONMENT, "").strip()
+    if not text:
+        return DEFAULT_GIB * GIB
+    try:
+        gib = float(text)
+    except ValueError:
+        gib = math.nan
+    if not (math.isfinite(gib) and gib > 0):
+        raise ConfigError(f"environment variable {ENVIRONMENT}={text!r}: expected a positive number of GiB")
+    return gib * GIB
+
+
+def size_text(nbytes: float) -> str:
+    """``nbytes`` in readable units (``745 GiB``, ``12.3 MiB``)."""
+    for unit, scale in (("TiB", 2**40), ("GiB", GIB), ("MiB", 2**20), ("KiB", 2**10)):
+        if nbytes >= scale:
+            return f"{nbytes / scale:.3g} {unit}"
+    return f"{nbytes:.0f} B"
+
+
+def check_memory(nbytes: float, what: str, where: str) -> None:
+    """Refuse (:class:`~framework.errors.ConfigError`) an allocation of about ``nbytes`` bytes over the budget.
+
+    ``what`` says what would be allocated (``"1e11 output samples x 56 values"``), ``where`` who asks
+    (a config file and key, or a function); both appear in the message with the estimate and the budget.
+    """
+    budget = memory_budget()
+    if not nbytes <= budget:  # also refuses NaN
+        raise ConfigError(f"{where}: {what} would need about {size_text(nbytes)} of memory, over the budget of "
+                          f"{size_text(budget)} (set {ENVIRONMENT} to a number of GiB to allow more)")
