@@ -8,53 +8,57 @@ folder (one per point for a sweep), and plots them as grouped bars.
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
+import matplotlib.pyplot as plt
 import numpy as np
 
 from .errors import ConfigError
-from .output import Output, Table
+from .output import Output, Table, read_json
+from .studies import KINDS, kind_module
 
 
 def _load(folder: Path) -> dict:
     path = folder / "summary.json"
     if not path.is_file():
         raise ConfigError(f"{folder}: no summary.json (not a result folder of `ffsr run`)")
-    try:
-        summary = json.loads(path.read_text())
-    except json.JSONDecodeError as exc:
-        raise ConfigError(f"{path}: not valid JSON ({exc})") from None
-    if not isinstance(summary, dict):
-        raise ConfigError(f"{path}: not a study summary (a JSON object is expected)")
-    return summary
+    return read_json(path)
+
+
+def _number(value, path: Path, metric) -> float:
+    """A metric as a float (None: not available, NaN); anything else is not a summary of ours."""
+    if value is None:
+        return float("nan")
+    if isinstance(value, (int, float)) and not isinstance(value, bool):
+        return float(value)
+    raise ConfigError(f"{path}: metric '{' / '.join(metric)}' is not a number: {value!r}")
 
 
 def _columns(folders: list[Path]) -> list[tuple[str, dict]]:
     """(label, {(panel, line): value}) per run; a sweep contributes one column per point."""
-    from .studies import KINDS, kind_module
-
     names = [f.name for f in folders]
     labels = [f"{f.parent.name}/{f.name}" if names.count(f.name) > 1 else f.name for f in folders]
     columns = []
     for folder, label in zip(folders, labels):
-        summary = _load(folder)
+        summary, path = _load(folder), folder / "summary.json"
         kind = summary.get("kind")
         if kind not in KINDS:
-            raise ConfigError(f"{folder}/summary.json: unknown study kind {kind!r}")
+            raise ConfigError(f"{path}: unknown study kind {kind!r}")
         module = kind_module(kind)
         if not hasattr(module, "metrics"):
             raise ConfigError(f"{folder}: study kind {kind!r} has no headline metrics to compare")
-        if "points" in summary:  # a sweep: its points' metrics are stored flat as "panel / line"
-            for point in summary["points"]:
-                values = {tuple(k.split(" / ", 1)): v for k, v in point["metrics"].items()}
-                point_label = ", ".join(f"{k.split('.')[-1]}={v}" for k, v in point["values"].items())
-                columns.append((f"{label} [{point_label}]", values))
-        else:
-            try:
+        first = len(columns)
+        try:
+            if "points" in summary:  # a sweep: its points' metrics are stored flat as "panel / line"
+                for point in summary["points"]:
+                    values = {tuple(k.split(" / ", 1)): v for k, v in point["metrics"].items()}
+                    point_label = ", ".join(f"{k.split('.')[-1]}={v}" for k, v in point["values"].items())
+                    columns.append((f"{label} [{point_label}]", values))
+            else:
                 columns.append((label, module.metrics(summary)))
-            except (KeyError, TypeError, AttributeError) as exc:
-                raise ConfigError(f"{folder}/summary.json: not a complete {kind} summary (missing {exc})") from None
+        except (KeyError, TypeError, AttributeError, ValueError) as exc:
+            raise ConfigError(f"{path}: not a complete {kind} summary (missing or malformed: {exc})") from None
+        columns[first:] = [(name, {k: _number(v, path, k) for k, v in values.items()}) for name, values in columns[first:]]
     return columns
 
 
@@ -76,8 +80,6 @@ def compare(dirs: list[str], out: str | None = None) -> str:
 
 
 def _plot(columns, keys, out) -> None:
-    import matplotlib.pyplot as plt
-
     panels = list(dict.fromkeys(p for p, _ in keys))
     cols = min(3, len(panels))
     rows = int(np.ceil(len(panels) / cols))
@@ -86,7 +88,7 @@ def _plot(columns, keys, out) -> None:
     for ax, panel in zip(axes.flat, panels):
         lines = [l for p, l in keys if p == panel]
         for j, (label, values) in enumerate(columns):
-            ys = [values.get((panel, l), np.nan) for l in lines]
+            ys = [v if np.isfinite(v := values.get((panel, l), np.nan)) else np.nan for l in lines]  # ∞: table only
             ax.bar(np.arange(len(lines)) + (j - (len(columns) - 1) / 2) * width, ys, width, label=label)
         ax.set_xticks(range(len(lines)), lines, rotation=20, fontsize=8)
         finite = [v for _, values in columns for l in lines if np.isfinite(v := values.get((panel, l), np.nan))]

@@ -18,6 +18,7 @@ compiled (:mod:`framework.compiled`); inertial parameters are an input, so
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from functools import cached_property
 from pathlib import Path
@@ -27,7 +28,7 @@ import numpy as np
 
 from . import dynamics as dyn
 from .compiled import CompiledFunctions, Evaluator
-from .errors import ModelError
+from .errors import InputError, ModelError
 from .spatial import quat_rate, rigid_inertia_inverse, skew
 from .urdf import Description, Inertial, check_inertial, load_description
 
@@ -173,11 +174,21 @@ def _structure_key(desc: Description, hand: str) -> tuple:
     return geometry, frame.body, tuple(frame.xyz), tuple(frame.R.ravel())
 
 
+MAX_JOINTS = 100  # the expressions grow with the square of the joints: 60 take 10 s to build, 100 about 30 s
+
+
 class Robot:
     """A free-floating robot: base, joints, bodies, a hand frame and compiled dynamics.
 
     Build one with :func:`load_robot`. A robot is immutable; :meth:`with_payload`
     returns a changed copy that shares the compiled functions.
+
+    Every public method checks its arguments: a state of the wrong length, a torque of the
+    wrong shape (a scalar is not spread over the joints), a non-finite value or a zero base
+    quaternion is an :class:`~framework.errors.InputError` (also a ``ValueError``) that names
+    the method and the argument. The dynamics methods check shapes before and finiteness
+    after the call (a finite result needs finite inputs), so a call costs well under a
+    microsecond more; :meth:`evaluator` gives the unchecked callers for hot loops.
     """
 
     def __init__(self, description: Description, hand: str = "hand"):
@@ -186,10 +197,19 @@ class Robot:
                 f"{description.source}: no hand frame '{hand}' (links: {', '.join(description.frames)}); "
                 "name the end-effector link with hand=..."
             )
+        joints = len(description.bodies) - 1
+        if joints > MAX_JOINTS:
+            raise ModelError(f"{description.source}: {joints} joints; the model supports at most {MAX_JOINTS} "
+                             "(its symbolic expressions grow with the square of the joint count)")
+        self._set(description, hand)
+
+    def _set(self, description: Description, hand: str) -> None:
         self.description = description
         self.hand = hand
         self.params = np.concatenate([b.inertial.vector() for b in description.bodies])
         self.params.flags.writeable = False
+        n = len(description.bodies) - 1
+        self._x_shape, self._n_shape, self._nu_shape = (13 + 2 * n,), (n,), (6 + n,)
 
     # --- structure --------------------------------------------------------------------
 
@@ -234,15 +254,15 @@ class Robot:
         body = self.description.body_index(link)
         if not float(mass) > 0:
             raise ModelError(f"payload for link '{link}': mass must be positive, got {mass}")
-        inertial = Inertial(float(mass), np.asarray(com, dtype=float).reshape(3), np.asarray(inertia, dtype=float).reshape(3, 3))
+        where = f"payload for link '{link}'"
+        com = _numbers(com, (3,), "com", where, finite=False, reshape=True)  # finiteness: check_inertial
+        inertia = _numbers(inertia, (3, 3), "inertia", where, finite=False, reshape=True)
+        inertial = Inertial(float(mass), com, inertia)
         check_inertial(inertial, f"payload for link '{link}'")
         frame = self.description.frames[link]  # a link merged into its body by a fixed joint
         inertial = inertial.transformed(frame.R, frame.xyz)
         robot = Robot.__new__(Robot)
-        robot.description = self.description.with_inertial(body, inertial)
-        robot.hand = self.hand
-        robot.params = np.concatenate([b.inertial.vector() for b in robot.description.bodies])
-        robot.params.flags.writeable = False
+        robot._set(self.description.with_inertial(body, inertial), self.hand)
         if "_functions" in self.__dict__:
             robot.__dict__["_functions"] = self._functions
         return robot
@@ -258,7 +278,20 @@ class Robot:
 
     def symbolic(self, name: str) -> ca.Function:
         """The CasADi function ``name`` (inputs ``x, ..., params``), for building further expressions."""
+        if name not in self._functions:
+            raise InputError(f"{self.name}.symbolic: no function '{name}' (functions: {', '.join(self._functions)})")
         return self._functions.symbolic[name]
+
+    def evaluator(self, name: str):
+        """The compiled function ``name`` with this robot's parameters bound, *unchecked*.
+
+        For hot loops whose inputs the caller has checked once (the simulator's right-hand
+        side): float arrays of the function's input sizes (see :meth:`symbolic`); a wrong size
+        is broadcast or refused by NumPy, a non-finite value is not noticed.
+        """
+        if name not in self._functions:
+            raise InputError(f"{self.name}.evaluator: no function '{name}' (functions: {', '.join(self._functions)})")
+        return self._eval[name]
 
     @cached_property
     def _eval(self) -> "_Evaluators":
@@ -268,25 +301,80 @@ class Robot:
         return {"description": self.description, "hand": self.hand}
 
     def __setstate__(self, state):
-        self.description, self.hand = state["description"], state["hand"]
-        self.params = np.concatenate([b.inertial.vector() for b in self.description.bodies])
-        self.params.flags.writeable = False
+        self._set(state["description"], state["hand"])
+
+    # --- arguments --------------------------------------------------------------------
+
+    def _shape_checked(self, x, method: str) -> np.ndarray:
+        """``x`` as a float array of the state's length (no finiteness check)."""
+        try:
+            x = np.asarray(x, dtype=float)
+        except (TypeError, ValueError):
+            raise InputError(f"{self.name}.{method}: x must be {self._x_shape[0]} numbers (the state), "
+                             f"got {type(x).__name__}") from None
+        if x.shape != self._x_shape:
+            raise InputError(f"{self.name}.{method}: x needs {self._x_shape[0]} values (the state: 7 + 2 x "
+                             f"{self.n} joints + 6), got {_shape_text(x)}")
+        return x
+
+    def _checked(self, x, method: str) -> np.ndarray:
+        """``x`` as a float array of the state's length, finite, with a non-zero base quaternion."""
+        x = self._shape_checked(x, method)
+        a, b, c, d = x[3:7].tolist()
+        if not (math.isfinite(x.dot(x)) and a * a + b * b + c * c + d * d > _MIN_QUAT_NORM2):
+            self._refuse(method, x)
+        return x
+
+    def _vector(self, value, shape: tuple, name: str, method: str) -> np.ndarray:
+        try:
+            array = np.asarray(value, dtype=float)
+        except (TypeError, ValueError):
+            raise InputError(f"{self.name}.{method}: {name} must be {shape[0]} numbers, "
+                             f"got {type(value).__name__}") from None
+        if array.shape != shape:
+            raise InputError(f"{self.name}.{method}: {name} needs {shape[0]} values (one per "
+                             f"{'joint' if shape == self._n_shape else 'coordinate'}), got {_shape_text(array)}")
+        return array
+
+    def _refuse(self, method: str, x: np.ndarray, **others: np.ndarray) -> None:
+        """Raise :class:`InputError` naming the non-finite argument (or a zero quaternion); return if all is well
+        (a result that is not finite for finite inputs: a singular state, reported by the caller)."""
+        where = f"{self.name}.{method}"
+        bad = ~np.isfinite(x)
+        if bad.any():
+            k = int(np.argmax(bad))
+            raise InputError(f"{where}: x is not finite ({_state_entry(k, self.n)} = {x[k]})")
+        quat = x[3:7]
+        if not float(quat @ quat) > _MIN_QUAT_NORM2:
+            raise InputError(f"{where}: x holds a zero base quaternion quat_B = {quat.tolist()} "
+                             "(a unit quaternion x y z w is needed)")
+        for name, value in others.items():
+            bad = ~np.isfinite(value)
+            if bad.any():
+                k = int(np.argmax(bad))
+                raise InputError(f"{where}: {name} is not finite ({name}[{k}] = {value[k]})")
 
     # --- state ------------------------------------------------------------------------
 
     def state(self, q=None, qd=None, r_B=(0, 0, 0), quat_B=(0, 0, 0, 1), v_B=(0, 0, 0), w_B=(0, 0, 0)) -> np.ndarray:
         """Assemble a state vector (see the module docstring for the layout)."""
         n = self.n
-        q = np.zeros(n) if q is None else np.asarray(q, dtype=float)
-        qd = np.zeros(n) if qd is None else np.asarray(qd, dtype=float)
-        if q.shape != (n,) or qd.shape != (n,):
-            raise ValueError(f"{self.name}: q and qd need {n} values each")
-        return np.concatenate([r_B, quat_B, q, v_B, w_B, qd]).astype(float)
+        parts = dict(r_B=(r_B, 3), quat_B=(quat_B, 4), q=(np.zeros(n) if q is None else q, n), v_B=(v_B, 3),
+                     w_B=(w_B, 3), qd=(np.zeros(n) if qd is None else qd, n))
+        arrays = [_numbers(value, (size,), name, f"{self.name}.state", finite=True)
+                  for name, (value, size) in parts.items()]
+        if not float(arrays[1] @ arrays[1]) > _MIN_QUAT_NORM2:
+            raise InputError(f"{self.name}.state: quat_B = {arrays[1].tolist()} is zero (a unit quaternion "
+                             "x y z w is needed)")
+        return np.concatenate(arrays)
 
     def split(self, x) -> dict[str, np.ndarray]:
-        """The state's parts by name: r_B, quat_B, q, v_B, w_B, qd."""
+        """The state's parts by name: r_B, quat_B, q, v_B, w_B, qd (of one state or of states along the last axis)."""
         n = self.n
         x = np.asarray(x)
+        if x.ndim == 0 or x.shape[-1] != self._x_shape[0]:
+            raise InputError(f"{self.name}.split: x needs {self._x_shape[0]} values along its last axis, "
+                             f"got {_shape_text(x)}")
         return dict(r_B=x[..., 0:3], quat_B=x[..., 3:7], q=x[..., 7 : 7 + n], v_B=x[..., 7 + n : 10 + n],
                     w_B=x[..., 10 + n : 13 + n], qd=x[..., 13 + n :])
 
@@ -312,7 +400,7 @@ class Robot:
 
     def link_poses(self, x) -> tuple[np.ndarray, np.ndarray]:
         """Rotations ``(nb, 3, 3)`` (body -> Σ_I) and frame origins ``(nb, 3)`` of every body in Σ_I."""
-        R, p = self._eval["link_poses"](x)
+        R, p = self._eval["link_poses"](self._checked(x, "link_poses"))
         return R.reshape(3, -1, 3).transpose(1, 0, 2), p.T
 
     def frame_pose(self, x, frame: str) -> tuple[np.ndarray, np.ndarray]:
@@ -325,37 +413,37 @@ class Robot:
 
     def hand_pose(self, x) -> tuple[np.ndarray, np.ndarray]:
         """Hand position and rotation (hand -> Σ_I) in Σ_I."""
-        p, R, _ = self._eval["hand_state"](x)
+        p, R, _ = self._eval["hand_state"](self._checked(x, "hand_pose"))
         return p, R
 
     def hand_velocity(self, x) -> np.ndarray:
         """``[v; omega]`` of the hand point in Σ_I."""
-        return self._eval["hand_state"](x)[2]
+        return self._eval["hand_state"](self._checked(x, "hand_velocity"))[2]
 
     def system_com(self, x) -> np.ndarray:
         """The system mass centre in Σ_I."""
-        return self._eval["momentum"](x)[2]
+        return self._eval["momentum"](self._checked(x, "system_com"))[2]
 
     def system_inertia(self, x) -> tuple[float, np.ndarray, np.ndarray]:
         """Total mass, mass centre (Σ_I) and rotational inertia about it (Σ_I axes), joints locked."""
-        _, _, com, inertia = self._eval["momentum"](x)
+        _, _, com, inertia = self._eval["momentum"](self._checked(x, "system_inertia"))
         return self.total_mass, com, inertia
 
     # --- momentum and inertia -----------------------------------------------------------
 
     def momentum(self, x) -> tuple[np.ndarray, np.ndarray]:
         """Total linear momentum P and angular momentum L about Σ_I's origin, in Σ_I."""
-        h = self._eval["momentum"](x)[0]
+        h = self._eval["momentum"](self._checked(x, "momentum"))[0]
         return h[:3], h[3:]
 
     def kinetic_energy(self, x) -> float:
-        return float(self._eval["momentum"](x)[1][0])
+        return float(self._eval["momentum"](self._checked(x, "kinetic_energy"))[1][0])
 
     def inertia_blocks(self, x):
         """``(H_b, H_bm, H_m, c)``: blocks of the mass matrix in ``nu = [v_B, w_B, qd]`` and the
         nonlinear term, so that ``H nu_dot + c = [F_B; N_B; tau]`` (``F_B``, ``N_B``: external
         force and torque about the base origin, zero for a free-floating robot)."""
-        return self._eval["inertia_blocks"](x)
+        return self._eval["inertia_blocks"](self._checked(x, "inertia_blocks"))
 
     def mass_matrix(self, x) -> np.ndarray:
         H_b, H_bm, H_m, _ = self.inertia_blocks(x)
@@ -366,45 +454,93 @@ class Robot:
 
         ``H* = H_m - H_bm^T H_b^-1 H_bm``; ``c*`` the matching nonlinear term.
         """
-        return self._eval["generalized_inertia"](x)
+        return self._eval["generalized_inertia"](self._checked(x, "generalized_inertia"))
 
     def generalized_jacobian(self, x) -> np.ndarray:
         """``J*`` (6 x n): joint rates to the hand's ``[v; omega]`` in Σ_I under zero momentum."""
-        return self._eval["generalized_jacobian"](x)
+        return self._eval["generalized_jacobian"](self._checked(x, "generalized_jacobian"))
 
     def generalized_jacobian_drift(self, x) -> np.ndarray:
         """``J̇* qd`` (6,), so that the hand acceleration is ``J* qdd + J̇* qd`` under zero momentum."""
-        return self._eval["generalized_jacobian_drift"](x)
+        return self._eval["generalized_jacobian_drift"](self._checked(x, "generalized_jacobian_drift"))
 
     def fixed_base_jacobian(self, x) -> tuple[np.ndarray, np.ndarray]:
         """The conventional hand Jacobian with the base held still, and its drift ``J̇ qd``."""
-        return self._eval["fixed_base_jacobian"](x)
+        return self._eval["fixed_base_jacobian"](self._checked(x, "fixed_base_jacobian"))
 
     def control_terms(self, x) -> dict[str, np.ndarray]:
         """Everything a resolved-acceleration controller needs, from one compiled call."""
-        values = self._eval["control_terms"](x)
-        names = ("p", "R", "twist", "J_star", "J_star_dot_qd", "H_star", "c_star", "J", "J_dot_qd")
-        return dict(zip(names, values))
+        return dict(zip(CONTROL_TERMS, self._eval["control_terms"](self._checked(x, "control_terms"))))
 
     # --- dynamics ---------------------------------------------------------------------
 
     def forward_dynamics(self, x, tau) -> np.ndarray:
         """State derivative for joint torques ``tau`` and no external force (same layout as ``x``)."""
-        return self._eval["forward_dynamics"](x, tau)
+        x = self._shape_checked(x, "forward_dynamics")
+        tau = self._vector(tau, self._n_shape, "tau", "forward_dynamics")
+        xdot = self._eval["forward_dynamics"](x, tau)
+        if not math.isfinite(xdot.dot(xdot)):
+            self._refuse("forward_dynamics", x, tau=tau)
+        return xdot
 
     def prescribed_dynamics(self, x, qdd) -> tuple[np.ndarray, np.ndarray]:
         """For prescribed joint accelerations: the state derivative and the joint torques they need.
 
         The base is free: its acceleration is what makes the external wrench zero.
         """
-        return self._eval["prescribed_dynamics"](x, qdd)
+        x = self._shape_checked(x, "prescribed_dynamics")
+        qdd = self._vector(qdd, self._n_shape, "qdd", "prescribed_dynamics")
+        xdot, tau = self._eval["prescribed_dynamics"](x, qdd)
+        if not math.isfinite(xdot.dot(xdot) + tau.dot(tau)):
+            self._refuse("prescribed_dynamics", x, qdd=qdd)
+        return xdot, tau
 
     def inverse_dynamics(self, x, nu_dot) -> np.ndarray:
         """Generalized forces ``H nu_dot + c``: ``[F_B; N_B; tau]`` (see :meth:`inertia_blocks`)."""
-        return self._eval["inverse_dynamics"](x, nu_dot)
+        x = self._shape_checked(x, "inverse_dynamics")
+        nu_dot = self._vector(nu_dot, self._nu_shape, "nu_dot", "inverse_dynamics")
+        Q = self._eval["inverse_dynamics"](x, nu_dot)
+        if not math.isfinite(Q.dot(Q)):
+            self._refuse("inverse_dynamics", x, nu_dot=nu_dot)
+        return Q
 
     def __repr__(self) -> str:
         return f"Robot({self.name!r}, {self.n} joints, hand={self.hand!r}, mass={self.total_mass:g} kg)"
+
+
+_MIN_QUAT_NORM2 = 1e-12  # a base quaternion shorter than 1e-6 is taken for a zero one (not normalisable)
+_STATE_PARTS = (("r_B", 3), ("quat_B", 4), ("q", None), ("v_B", 3), ("w_B", 3), ("qd", None))
+
+
+def _state_entry(k: int, n: int) -> str:
+    """The name of entry ``k`` of a state (``q[2]``, ``w_B[0]``)."""
+    for name, size in _STATE_PARTS:
+        size = n if size is None else size
+        if k < size:
+            return f"{name}[{k}]"
+        k -= size
+    return f"x[{k}]"
+
+
+def _shape_text(array: np.ndarray) -> str:
+    return "a single number" if array.ndim == 0 else f"shape {array.shape}"
+
+
+def _numbers(value, shape: tuple, name: str, where: str, finite: bool = True, reshape: bool = False) -> np.ndarray:
+    """``value`` as a float array of ``shape`` (finite, if asked; with ``reshape``, any array of as many
+    values is reshaped), or an :class:`InputError` naming ``name``."""
+    try:
+        array = np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        raise InputError(f"{where}: {name} must be numbers of shape {shape}, got {type(value).__name__}") from None
+    if reshape and array.size == math.prod(shape):
+        array = array.reshape(shape)
+    if array.shape != shape:
+        raise InputError(f"{where}: {name} needs {shape[0] if len(shape) == 1 else shape} values, "
+                         f"got {_shape_text(array)}")
+    if finite and not np.all(np.isfinite(array)):
+        raise InputError(f"{where}: {name} is not finite: {array.tolist()}")
+    return array
 
 
 class _Evaluators(dict):

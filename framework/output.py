@@ -10,10 +10,18 @@ from __future__ import annotations
 import csv
 import io
 import json
+import math
 import os
+import re
 import shutil
+import socket
 import tempfile
 from pathlib import Path
+
+try:
+    import fcntl
+except ImportError:  # pragma: no cover - not POSIX: runs are not locked
+    fcntl = None
 
 from .errors import ConfigError
 
@@ -66,6 +74,7 @@ class Table:
 
 
 def _jsonable(value):
+    """``value`` with NumPy scalars and arrays as Python numbers and lists (non-finite floats kept)."""
     if isinstance(value, dict):
         return {str(k): _jsonable(v) for k, v in value.items()}
     if isinstance(value, (list, tuple)):
@@ -73,8 +82,7 @@ def _jsonable(value):
     if isinstance(value, np.ndarray):
         return _jsonable(value.tolist())
     if isinstance(value, (np.floating, float)):
-        v = float(value)
-        return v if np.isfinite(v) else ("inf" if v > 0 else "-inf" if v < 0 else "nan")
+        return float(value)
     if isinstance(value, (np.integer,)):
         return int(value)
     if isinstance(value, np.bool_):
@@ -82,7 +90,58 @@ def _jsonable(value):
     return value
 
 
-MARKER = ".ffsr-results"  # written into every result folder: only such folders are ever replaced
+def dumps(data) -> str:
+    """The JSON text of ``data`` as :meth:`Output.json` writes it.
+
+    Non-finite numbers are JSON's ``Infinity``, ``-Infinity`` and ``NaN`` tokens, which Python's
+    :mod:`json` writes and reads as floats: a summary read back equals the one written.
+    """
+    return json.dumps(_jsonable(data), indent=2, allow_nan=True) + "\n"
+
+
+_LEGACY_NON_FINITE = {"inf": math.inf, "-inf": -math.inf, "nan": math.nan}
+
+
+def _numbers_back(value):
+    """Summaries written before the tokens held non-finite numbers as the strings "inf", "-inf", "nan"."""
+    if isinstance(value, dict):
+        return {k: _numbers_back(v) for k, v in value.items()}
+    if isinstance(value, list):
+        return [_numbers_back(v) for v in value]
+    if isinstance(value, str) and value in _LEGACY_NON_FINITE:
+        return _LEGACY_NON_FINITE[value]
+    return value
+
+
+def read_json(path: str | Path) -> dict:
+    """A JSON object written by :meth:`Output.json` (``summary.json``), non-finite numbers as floats.
+
+    A missing, unreadable, non-UTF-8 or malformed file, or one that does not hold a JSON object,
+    is a :class:`~framework.errors.ConfigError` in one line naming it.
+    """
+    path = Path(path)
+    try:
+        data = path.read_bytes()
+    except FileNotFoundError:
+        raise ConfigError(f"{path}: file not found") from None
+    except OSError as exc:
+        raise ConfigError(f"{path}: cannot read it ({exc.strerror or exc})") from None
+    try:
+        value = json.loads(data.decode("utf-8"))
+    except UnicodeDecodeError as exc:
+        raise ConfigError(f"{path}: not UTF-8 text (byte 0x{data[exc.start]:02x} at offset {exc.start})") from None
+    except json.JSONDecodeError as exc:
+        raise ConfigError(f"{path}: not valid JSON ({exc.msg} at line {exc.lineno}, column {exc.colno})") from None
+    except RecursionError:
+        raise ConfigError(f"{path}: not a summary (JSON nested too deeply)") from None
+    if not isinstance(value, dict):
+        raise ConfigError(f"{path}: not a study summary (a JSON object is expected, got {type(value).__name__})")
+    return _numbers_back(value)
+
+
+MARKER = ".ffsr-results"  # in every result folder: what the run wrote; only such folders are replaced
+PREVIOUS = ".ffsr-previous"  # inside a temporary folder during the swap: the result it replaces
+_LOCK_SUFFIX = ".lock"
 
 
 class Output:
@@ -90,61 +149,79 @@ class Output:
     temporary folder replaces ``target``, on failure it is removed and ``target``
     is untouched.
 
-    Only a previous result (a folder holding the marker file or a
-    ``summary.json``) or an empty folder is replaced: pointing ``--out`` at any
-    other folder is refused before anything runs, so no user file is ever lost.
-    A run killed between the two renames of the swap leaves the old result
-    aside; the next run restores it first.
+    Only an empty folder or a previous result is replaced: a folder holding the marker file
+    ``.ffsr-results`` and nothing but the files it lists (what that run wrote). Anything else
+    (a user's folder, a result with files added to it, a file) is refused before anything
+    runs, so no user file is ever lost. Summaries-only folders (``summary.json`` alone) from
+    before the marker are results too; so are folders with the marker of earlier versions,
+    which did not list their files.
+
+    A run holds a lock on its target (``.<name>.lock`` beside it, an ``flock`` the kernel
+    releases when the process dies): a second run on the same target is refused in one line
+    naming the first. Its temporary folder ``.<name>.<pid>.<random>.partial`` holds the marker
+    with its owner (pid, process start time, host, target); a later run removes such a folder
+    only if it names the same target and its owner is gone. The previous result is moved into
+    the temporary folder before the temporary folder takes its place, so a run killed between
+    the two renames leaves it there and the next run puts it back.
     """
 
     def __init__(self, target: str | Path):
         self.target = Path(target).resolve()
         self.files: list[str] = []
+        self._lock: _Lock | None = None
 
     def __enter__(self) -> "Output":
-        self.target.parent.mkdir(parents=True, exist_ok=True)
-        self._recover()
-        if self.target.exists() and not replaceable(self.target):
-            raise ConfigError(f"{self.target}: exists and is not a result folder of ffsr (no {MARKER} or "
-                              "summary.json); refusing to replace it: choose another --out")
-        self.dir = Path(tempfile.mkdtemp(prefix=f".{self.target.name}.{os.getpid()}.", suffix=".partial",
-                                         dir=self.target.parent))
-        (self.dir / MARKER).write_text("written by ffsr; this folder is replaced by the next run\n")
+        _writable_parent(self.target)
+        self._lock = _Lock.acquire(self.target)
+        try:
+            self._recover()
+            _check_replaceable(self.target)
+            self.dir = self._temporary()
+        except BaseException:
+            self._lock.release()
+            raise
         return self
 
-    def _siblings(self, kind: str):
-        """``(folder, pid)`` of the temporary (``partial``) or set-aside (``old``) folders of this target
-        whose process is gone."""
-        for folder in self.target.parent.glob(f".{self.target.name}.*.{kind}"):
-            try:
-                pid = int(folder.name[len(self.target.name) + 2 :].split(".")[0])
-                os.kill(pid, 0)
-            except ProcessLookupError:
-                yield folder
-            except (ValueError, PermissionError):
-                continue
+    def _temporary(self) -> Path:
+        try:
+            folder = Path(tempfile.mkdtemp(prefix=f".{self.target.name}.{os.getpid()}.", suffix=".partial",
+                                           dir=self.target.parent))
+            _write_marker(folder, {"owner": _me(self.target), "files": []})
+        except OSError as exc:
+            raise ConfigError(f"{self.target}: cannot write in {self.target.parent} ({exc.strerror or exc})") from None
+        return folder
 
     def _recover(self) -> None:
-        """Undo what killed runs left: restore a result set aside mid-swap, remove temporary folders."""
-        for old in self._siblings("old"):
-            if not self.target.exists():
-                os.replace(old, self.target)
-            else:
-                shutil.rmtree(old, ignore_errors=True)
-        for partial in self._siblings("partial"):
-            shutil.rmtree(partial, ignore_errors=True)
+        """Undo what killed runs on this target left: put back a result caught mid-swap, remove temporary folders."""
+        name = re.escape(self.target.name)
+        partial, old = re.compile(rf"\.{name}\.(\d+)\.[a-z0-9_]+\.partial"), re.compile(rf"\.{name}\.(\d+)\.old")
+        for entry in list(self.target.parent.iterdir()):
+            if (m := partial.fullmatch(entry.name)) and entry.is_dir() and not _in_use(entry, int(m.group(1)),
+                                                                                       self.target):
+                self._restore(entry / PREVIOUS)
+                shutil.rmtree(entry, ignore_errors=True)
+            elif (m := old.fullmatch(entry.name)) and entry.is_dir() and not _pid_alive(int(m.group(1))):
+                self._restore(entry)  # set aside by an earlier version's swap (no owner file then)
+                shutil.rmtree(entry, ignore_errors=True)
+        if (self.target / PREVIOUS).exists() and (self.target / MARKER).exists():  # killed before the clean-up
+            shutil.rmtree(self.target / PREVIOUS, ignore_errors=True)
+
+    def _restore(self, previous: Path) -> None:
+        if previous.is_dir() and not os.path.lexists(self.target):
+            os.replace(previous, self.target)
 
     def __exit__(self, kind, value, tb) -> bool:
-        if kind is not None:
-            shutil.rmtree(self.dir, ignore_errors=True)
-            return False
-        old = None
-        if self.target.exists():
-            old = self.target.with_name(f".{self.target.name}.{os.getpid()}.old")
-            os.replace(self.target, old)
-        os.replace(self.dir, self.target)
-        if old is not None:
-            shutil.rmtree(old, ignore_errors=True)
+        try:
+            if kind is not None:
+                shutil.rmtree(self.dir, ignore_errors=True)
+                return False
+            _write_marker(self.dir, {"owner": _me(self.target), "files": _files_in(self.dir)})
+            if os.path.lexists(self.target):
+                os.replace(self.target, self.dir / PREVIOUS)
+            os.replace(self.dir, self.target)
+            shutil.rmtree(self.target / PREVIOUS, ignore_errors=True)
+        finally:
+            self._lock.release()
         return False
 
     def path(self, name: str) -> Path:
@@ -163,13 +240,213 @@ class Output:
         self.path(f"{name}.md").write_text(table.markdown())
 
     def json(self, data: dict, name: str = "summary.json") -> None:
-        self.path(name).write_text(json.dumps(_jsonable(data), indent=2) + "\n")
+        """Save ``data`` as JSON (non-finite numbers as JSON's tokens, see :func:`dumps`); read it with :func:`read_json`."""
+        self.path(name).write_text(dumps(data))
 
     def text(self, text: str, name: str) -> None:
         self.path(name).write_text(text)
 
 
+# --- the target folder ------------------------------------------------------------------
+
+
+def _writable_parent(target: Path) -> None:
+    """Create the target's parent folder; refuse (one line) a parent that is a file or cannot be written."""
+    parent = target.parent
+    for folder in (parent, *parent.parents):  # the nearest existing ancestor must be a folder
+        if os.path.lexists(folder):
+            if not folder.is_dir():
+                raise ConfigError(f"{target}: cannot write there: {folder} is a file, not a folder")
+            break
+    try:
+        parent.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise ConfigError(f"{target}: cannot create the folder {parent} ({exc.strerror or exc})") from None
+    if not os.access(parent, os.W_OK | os.X_OK):
+        raise ConfigError(f"{target}: the folder {parent} is not writable")
+
+
+def _files_in(folder: Path) -> list[str]:
+    """Every file (and symbolic link) under ``folder`` as a relative POSIX path, sorted; the marker excluded."""
+    found = []
+    for root, dirs, files in os.walk(folder):
+        here = Path(root).relative_to(folder)
+        links = [d for d in dirs if os.path.islink(os.path.join(root, d))]
+        found += [(here / f).as_posix() for f in (*files, *links)]
+        dirs[:] = [d for d in dirs if d not in links]
+    return sorted(f for f in found if f != MARKER)
+
+
+def _foreign(folder: Path) -> list[str]:
+    """What in ``folder`` this program did not write (empty: it may be replaced)."""
+    if not folder.is_dir():
+        return [folder.name]
+    files = _files_in(folder)
+    marker = _read_marker(folder)
+    if marker is None:  # before the marker, a result was known by its summary.json: one with nothing else still is
+        return [f for f in files if f != "summary.json"] + _empty_dirs(folder)
+    if not isinstance(marker.get("files"), list):  # the marker of an earlier version: it listed nothing
+        return []
+    listed = set(marker["files"])
+    parents = {p.as_posix() for f in listed for p in Path(f).parents}
+    return [f for f in files if f not in listed] + [d for d in _empty_dirs(folder) if d not in parents]
+
+
+def _empty_dirs(folder: Path) -> list[str]:
+    return sorted(Path(root).relative_to(folder).as_posix() for root, dirs, files in os.walk(folder)
+                  if not dirs and not files and Path(root) != folder)
+
+
+def _check_replaceable(target: Path) -> None:
+    if not os.path.lexists(target):
+        return
+    foreign = _foreign(target)
+    if not foreign:
+        return
+    if not target.is_dir():
+        raise ConfigError(f"{target}: exists and is not a folder; refusing to replace it: choose another --out")
+    shown = ", ".join(foreign[:3]) + (f" and {len(foreign) - 3} more" if len(foreign) > 3 else "")
+    if (target / MARKER).exists():
+        raise ConfigError(f"{target}: holds files ffsr did not write ({shown}); refusing to replace it: move them "
+                          "away or choose another --out")
+    raise ConfigError(f"{target}: exists and is not a result folder of ffsr (no {MARKER}; it holds {shown}); "
+                      "refusing to replace it: choose another --out")
+
+
 def replaceable(folder: Path) -> bool:
-    """Empty, or a result folder of an earlier run."""
-    return folder.is_dir() and ((folder / MARKER).exists() or (folder / "summary.json").exists()
-                                or not any(folder.iterdir()))
+    """Empty, or a result folder that holds nothing but what its run wrote."""
+    return Path(folder).is_dir() and not _foreign(Path(folder))
+
+
+def _write_marker(folder: Path, content: dict) -> None:
+    body = {"written_by": "ffsr", "note": "this folder is replaced by the next run unless it holds files not "
+            "listed here", **content}
+    (folder / MARKER).write_text(json.dumps(body, indent=1) + "\n")
+
+
+def _read_marker(folder: Path) -> dict | None:
+    """The marker's content; ``{}`` for an earlier version's plain-text marker; None without one."""
+    try:
+        text = (folder / MARKER).read_text(encoding="utf-8", errors="replace")
+    except OSError:
+        return None
+    try:
+        content = json.loads(text)
+    except json.JSONDecodeError:
+        return {}
+    return content if isinstance(content, dict) else {}
+
+
+# --- who owns a temporary folder or a lock -------------------------------------------------
+
+
+def _start_time(pid: int) -> int | None:
+    """The process's start time (clock ticks after boot, /proc/<pid>/stat), None where not known."""
+    try:
+        with open(f"/proc/{pid}/stat", "rb") as handle:
+            fields = handle.read().rsplit(b")", 1)[1].split()
+        return int(fields[19])
+    except (OSError, IndexError, ValueError):
+        return None
+
+
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except (PermissionError, OverflowError, ValueError):
+        return pid > 0  # exists (another user's); out of range: not a pid we ever wrote
+    return True
+
+
+def _me(target: Path) -> dict:
+    return {"pid": os.getpid(), "start": _start_time(os.getpid()), "host": socket.gethostname(), "target": str(target)}
+
+
+def _alive(owner: dict) -> bool:
+    """Whether the owner process still runs (on another host: cannot tell, taken as alive)."""
+    if owner.get("host") != socket.gethostname() or not isinstance(owner.get("pid"), int):
+        return True
+    if not _pid_alive(owner["pid"]):
+        return False
+    start = _start_time(owner["pid"])
+    return owner.get("start") is None or start is None or start == owner["start"]  # else: the pid was reused
+
+
+def _in_use(folder: Path, pid: int, target: Path) -> bool:
+    """Whether a temporary folder of this target's name belongs to a live run (or to another target)."""
+    owner = (_read_marker(folder) or {}).get("owner")
+    if isinstance(owner, dict):
+        return owner.get("target") != str(target) or _alive(owner)
+    return _pid_alive(pid)  # no owner recorded (an earlier version, or just created): the pid of its name
+
+
+def _describe(owner: dict) -> str:
+    if not owner:
+        return "owner unknown"
+    return f"pid {owner.get('pid')} on {owner.get('host')}"
+
+
+class _Lock:
+    """An exclusive lock on a target for the whole run: ``.<name>.lock`` beside it, ``flock``-ed.
+
+    The kernel releases the lock when its process dies, so a lock is never stale; the file
+    holds its owner (for the message of a refused run) and is removed on release. Where
+    ``flock`` is missing or not supported (some network file systems), runs are not locked.
+    """
+
+    def __init__(self, path: Path | None, fd: int | None):
+        self.path, self.fd = path, fd
+
+    @classmethod
+    def acquire(cls, target: Path) -> "_Lock":
+        path = target.with_name(f".{target.name}{_LOCK_SUFFIX}")
+        for _ in range(20):
+            try:
+                fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+            except OSError as exc:
+                raise ConfigError(f"{target}: cannot write in {target.parent} ({exc.strerror or exc})") from None
+            if fcntl is None:
+                return cls(path, fd)
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except BlockingIOError:
+                owner = _read_owner(fd)
+                os.close(fd)
+                raise ConfigError(f"{target}: another ffsr run ({_describe(owner)}) is writing this folder; wait for "
+                                  "it to finish or choose another --out") from None
+            except OSError:
+                return cls(path, fd)  # no locks here: run unlocked
+            if _same_file(path, fd):  # not unlinked by its last holder between our open and flock
+                os.ftruncate(fd, 0)
+                os.write(fd, json.dumps(_me(target)).encode())
+                return cls(path, fd)
+            os.close(fd)
+        raise ConfigError(f"{target}: could not lock {path} (other runs keep replacing it)")
+
+    def release(self) -> None:
+        if self.fd is None:
+            return
+        try:
+            if _same_file(self.path, self.fd):
+                os.unlink(self.path)
+        except OSError:
+            pass
+        os.close(self.fd)
+        self.fd = None
+
+
+def _same_file(path: Path, fd: int) -> bool:
+    try:
+        return os.stat(path).st_ino == os.fstat(fd).st_ino
+    except OSError:
+        return False
+
+
+def _read_owner(fd: int) -> dict:
+    try:
+        owner = json.loads(os.pread(fd, 4096, 0) or b"{}")
+    except (OSError, ValueError):
+        return {}
+    return owner if isinstance(owner, dict) else {}

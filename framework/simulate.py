@@ -25,7 +25,8 @@ from typing import Callable
 import numpy as np
 from scipy.integrate import solve_ivp
 
-from .errors import SimulationError
+from .budget import check_memory
+from .errors import FrameworkError, SimulationError, SimulationInputError
 from .model import Robot
 
 
@@ -45,10 +46,35 @@ class Trajectory:
     xdot: np.ndarray
     solver: dict = field(default_factory=dict)
 
-    def __getattr__(self, name):  # r_B, quat_B, q, v_B, w_B, qd as (N, k) arrays
-        if name in ("r_B", "quat_B", "q", "v_B", "w_B", "qd"):
-            return self.robot.split(self.x)[name]
-        raise AttributeError(name)
+    @property
+    def r_B(self) -> np.ndarray:
+        """Base frame origin in Σ_I, (N, 3)."""
+        return self.robot.split(self.x)["r_B"]
+
+    @property
+    def quat_B(self) -> np.ndarray:
+        """Base attitude quaternions (x y z w, base frame -> Σ_I), (N, 4)."""
+        return self.robot.split(self.x)["quat_B"]
+
+    @property
+    def q(self) -> np.ndarray:
+        """Joint angles, (N, n)."""
+        return self.robot.split(self.x)["q"]
+
+    @property
+    def v_B(self) -> np.ndarray:
+        """Inertial velocity of the base frame origin in Σ_I, (N, 3)."""
+        return self.robot.split(self.x)["v_B"]
+
+    @property
+    def w_B(self) -> np.ndarray:
+        """Base angular velocity in Σ_I, (N, 3)."""
+        return self.robot.split(self.x)["w_B"]
+
+    @property
+    def qd(self) -> np.ndarray:
+        """Joint rates, (N, n)."""
+        return self.robot.split(self.x)["qd"]
 
     @property
     def qdd(self) -> np.ndarray:
@@ -104,18 +130,6 @@ def output_times(t_end: float, dt: float) -> np.ndarray:
     return t
 
 
-def _as_torque(torque, n) -> Callable:
-    if torque is None:
-        zero = np.zeros(n)
-        return lambda t, x: zero
-    if callable(torque):
-        return torque
-    constant = np.asarray(torque, dtype=float)
-    if constant.shape != (n,):
-        raise SimulationError(f"torque needs {n} values, got shape {constant.shape}")
-    return lambda t, x: constant
-
-
 def simulate(
     robot: Robot,
     x0,
@@ -147,46 +161,151 @@ def simulate(
     method, rtol, atol, max_step
         Passed to :func:`scipy.integrate.solve_ivp`.
     dt, t_eval
-        Output times: every ``dt`` seconds (and ``t_end``), or exactly ``t_eval``.
+        Output times: every ``dt`` seconds (and ``t_end``; ``dt`` may not exceed ``t_end``),
+        or exactly ``t_eval`` (increasing, within ``[0, t_end]``); neither: the solver's steps.
     control_period : float, optional
         Sample and hold the torque every ``control_period`` seconds.
 
     Raises
     ------
+    SimulationInputError
+        A wrong argument (shape, non-finite value, times), before integrating (also a
+        :class:`SimulationError` and a ``ValueError``).
+    ConfigError
+        The output samples would exceed the memory budget (:mod:`framework.budget`).
     SimulationError
         If the solver fails or the state stops being finite; the message gives the time.
     """
-    n = robot.n
-    x0 = np.array(x0, dtype=float)
-    if x0.shape != (robot.nx,):
-        raise SimulationError(f"{robot.name}: the state needs {robot.nx} values, got shape {x0.shape}")
-    if not np.all(np.isfinite(x0)):
-        raise SimulationError(f"{robot.name}: the initial state is not finite")
-    if t_end <= 0:
-        raise SimulationError(f"{robot.name}: t_end must be positive, got {t_end}")
-    if t_eval is None and dt:
-        t_eval = output_times(t_end, dt)
-    t_eval = None if t_eval is None else np.asarray(t_eval, dtype=float)
+    x0 = _initial_state(robot, x0)
+    t_end = _positive(t_end, "t_end", robot)
+    control_period = None if control_period is None else _positive(control_period, "control_period", robot)
+    t_eval = _output_grid(robot, t_end, dt, t_eval, control_period)
     options = dict(method=method, rtol=rtol, atol=atol, max_step=max_step)
-
     if motion is not None:
-        q0, qd0, _ = motion(0.0)
-        x0[7 : 7 + n], x0[13 + n :] = q0, qd0
-        t, x, nfev = _integrate(lambda t, x: robot.prescribed_dynamics(x, motion(t)[2])[0], 0.0, t_end, x0,
-                                t_eval, options, robot.name)
-        pairs = [robot.prescribed_dynamics(xk, motion(tk)[2]) for tk, xk in zip(t, x)]
-        xdot, tau = [p[0] for p in pairs], [p[1] for p in pairs]
+        t, x, tau, xdot, nfev = _run_prescribed(robot, motion, x0, t_end, t_eval, options)
     else:
-        torque = _as_torque(torque, n)
-        if control_period is None:
-            t, x, nfev = _integrate(lambda t, x: robot.forward_dynamics(x, torque(t, x)), 0.0, t_end, x0,
-                                    t_eval, options, robot.name)
-            tau = [np.asarray(torque(tk, xk), dtype=float) for tk, xk in zip(t, x)]
-        else:
-            t, x, tau, nfev = _integrate_held(robot, torque, t_end, x0, t_eval, control_period, options)
-        xdot = [robot.forward_dynamics(xk, uk) for xk, uk in zip(x, tau)]
+        t, x, tau, xdot, nfev = _run_torque(robot, torque, x0, t_end, t_eval, control_period, options)
     info = dict(method=method, rtol=rtol, atol=atol, nfev=nfev, control_period=control_period)
     return Trajectory(robot, t, x, np.array(tau), np.array(xdot), info)
+
+
+def _refuse(robot: Robot, message: str) -> SimulationInputError:
+    return SimulationInputError(f"{robot.name}: {message}")
+
+
+def _initial_state(robot: Robot, x0) -> np.ndarray:
+    """``x0`` as a new float array: the state's length, finite, with a non-zero base quaternion."""
+    try:
+        x0 = np.array(x0, dtype=float)
+    except (TypeError, ValueError):
+        raise _refuse(robot, f"the initial state x0 must be {robot.nx} numbers, got {type(x0).__name__}") from None
+    if x0.shape != (robot.nx,):
+        raise _refuse(robot, f"the state needs {robot.nx} values, got shape {x0.shape}")
+    if not np.all(np.isfinite(x0)):
+        raise _refuse(robot, "the initial state is not finite")
+    if not float(x0[3:7] @ x0[3:7]) > 1e-12:
+        raise _refuse(robot, f"the initial state has a zero base quaternion quat_B = {x0[3:7].tolist()}")
+    return x0
+
+
+def _positive(value, name: str, robot: Robot) -> float:
+    """A finite positive number of seconds."""
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
+        raise _refuse(robot, f"{name} must be a number of seconds, got {type(value).__name__} {value!r}")
+    if not (math.isfinite(value) and value > 0):
+        raise _refuse(robot, f"{name} must be positive, got {value}")
+    return float(value)
+
+
+def _output_grid(robot: Robot, t_end: float, dt, t_eval, control_period) -> np.ndarray | None:
+    """The output times (None: the solver's own steps), checked against ``t_end`` and the memory budget."""
+    if t_eval is not None:
+        t_eval = np.asarray(t_eval, dtype=float)
+        if t_eval.ndim != 1 or t_eval.size == 0 or not np.all(np.isfinite(t_eval)):
+            raise _refuse(robot, f"t_eval must be a non-empty list of finite times, got shape {t_eval.shape}")
+        if t_eval[0] < 0 or t_eval[-1] > t_end or np.any(np.diff(t_eval) <= 0):
+            raise _refuse(robot, f"t_eval must increase within [0, t_end = {t_end:g}] s")
+        samples = t_eval.size
+    elif dt:
+        dt = _positive(dt, "dt", robot)
+        if dt > t_end:
+            raise _refuse(robot, f"the output interval dt = {dt:g} s is longer than t_end = {t_end:g} s: only the "
+                                 "two end samples would be kept; choose dt <= t_end")
+        samples = math.floor(t_end / dt + 1e-9) + 2
+    elif control_period is not None:
+        samples = math.ceil(t_end / control_period - 1e-9) + 1
+    else:
+        return None
+    per_sample = _sample_bytes(robot)
+    check_memory(samples * per_sample, f"{samples:.3g} output samples of {per_sample} bytes (state, its rate and "
+                 "the torque, with the solver's copy)", f"simulate ({robot.name})")
+    if t_eval is None and dt:
+        t_eval = output_times(t_end, dt)
+    return t_eval
+
+
+def _sample_bytes(robot: Robot) -> int:
+    """Memory per output sample: the solver's state, ours and its rate (3 nx floats), the torque (n),
+    and the Python objects of the per-sample rate and torque arrays (about 100 bytes each)."""
+    return 8 * (3 * robot.nx + robot.n) + 2 * 100
+
+
+def _run_prescribed(robot: Robot, motion, x0, t_end, t_eval, options):
+    """Prescribed joint motion: integrate, then the state rates and torques at the output times."""
+    n, prescribed = robot.n, robot.evaluator("prescribed_dynamics")
+    q0, qd0, qdd0 = (_joint_values(robot, v, f"motion(0)[{k}]") for k, v in enumerate(motion(0.0)))
+    x0[7 : 7 + n], x0[13 + n :] = q0, qd0
+
+    def joint_accelerations(t):
+        qdd = motion(t)[2]
+        if np.shape(qdd) != (n,):
+            raise _refuse(robot, f"motion({t:g}) gives joint accelerations of shape {np.shape(qdd)}, not ({n},)")
+        return qdd
+
+    t, x, nfev = _integrate(lambda t, x: prescribed(x, joint_accelerations(t))[0], 0.0, t_end, x0,
+                            t_eval, options, robot.name)
+    pairs = [prescribed(xk, joint_accelerations(tk)) for tk, xk in zip(t, x)]
+    return t, x, [p[1] for p in pairs], [p[0] for p in pairs], nfev
+
+
+def _run_torque(robot: Robot, torque, x0, t_end, t_eval, control_period, options):
+    """Torque-driven motion (continuous or sampled and held): states, torques and state rates."""
+    torque = _as_torque(robot, torque)
+    forward = robot.evaluator("forward_dynamics")
+    if control_period is None:
+        t, x, nfev = _integrate(lambda t, x: forward(x, torque(t, x)), 0.0, t_end, x0, t_eval, options, robot.name)
+        tau = [np.asarray(torque(tk, xk), dtype=float) for tk, xk in zip(t, x)]
+    else:
+        t, x, tau, nfev = _integrate_held(robot, torque, t_end, x0, t_eval, control_period, options)
+    return t, x, tau, [forward(xk, uk) for xk, uk in zip(x, tau)], nfev
+
+
+def _joint_values(robot: Robot, value, name: str) -> np.ndarray:
+    array = np.asarray(value, dtype=float)
+    if array.shape != (robot.n,) or not np.all(np.isfinite(array)):
+        raise _refuse(robot, f"{name} must be {robot.n} finite values (one per joint), got {array.tolist()}")
+    return array
+
+
+def _as_torque(robot: Robot, torque) -> Callable:
+    """``(t, x) -> tau`` of shape (n,): a callable's result is checked at every call (a scalar is refused)."""
+    n = robot.n
+    if torque is None:
+        zero = np.zeros(n)
+        return lambda t, x: zero
+    if callable(torque):
+        def checked(t, x):
+            tau = torque(t, x)
+            if np.shape(tau) != (n,):
+                raise _refuse(robot, f"the torque callable returned shape {np.shape(tau)} at t = {t:g} s; "
+                                     f"the torque needs {n} values (one per joint)")
+            return tau
+
+        return checked
+    constant = np.asarray(torque, dtype=float)
+    if constant.shape != (n,):
+        raise SimulationInputError(f"torque needs {n} values, got shape {constant.shape}")
+    return lambda t, x: constant
 
 
 class _NonFinite(Exception):
@@ -207,6 +326,8 @@ def _integrate(rhs, t0, t1, x0, t_eval, options, name):
         raise SimulationError(
             f"{name}: the dynamics became non-finite at t = {exc.t:.6g} s (a non-finite torque, or a singular state)"
         ) from None
+    except FrameworkError:  # a refused argument (a torque of the wrong shape), a controller's error: as raised
+        raise
     except (ValueError, ArithmeticError, np.linalg.LinAlgError) as exc:
         raise SimulationError(f"{name}: the right-hand side failed between t = {t0:.6g} s and {t1:.6g} s: {exc}") from None
     if sol.status < 0:
@@ -221,6 +342,7 @@ def _integrate_held(robot, torque, t_end, x0, t_eval, period, options):
     held there (an output time on a control instant gets the new sample).
     """
     steps = int(np.ceil(t_end / period - 1e-9))
+    forward = robot.evaluator("forward_dynamics")
     if t_eval is None:
         t_eval = np.linspace(0.0, t_end, steps + 1)
     segment = np.minimum(np.floor(t_eval / period + 1e-9).astype(int), steps - 1)
@@ -231,7 +353,7 @@ def _integrate_held(robot, torque, t_end, x0, t_eval, period, options):
         u = np.array(torque(t0, x), dtype=float)
         here = segment == k
         wanted = np.clip(t_eval[here], t0, t1)
-        t, xseg, f = _integrate(lambda t, x, u=u: robot.forward_dynamics(x, u), t0, t1, x,
+        t, xseg, f = _integrate(lambda t, x, u=u: forward(x, u), t0, t1, x,
                                 np.unique(np.concatenate([[t0, t1], wanted])), options, robot.name)
         keep = np.isin(t, wanted)
         ts.append(t_eval[here])
