@@ -305,36 +305,42 @@ class Robot:
 
     # --- arguments --------------------------------------------------------------------
 
-    def _shape_checked(self, x, method: str) -> np.ndarray:
-        """``x`` as a float array of the state's length (no finiteness check)."""
+    def _checked(self, x, method: str) -> np.ndarray:
+        """``x`` as a float array of the state's length, finite, with a non-zero base quaternion."""
         try:
             x = np.asarray(x, dtype=float)
         except (TypeError, ValueError):
-            raise InputError(f"{self.name}.{method}: x must be {self._x_shape[0]} numbers (the state), "
-                             f"got {type(x).__name__}") from None
+            self._refuse_types(method, x=x)
         if x.shape != self._x_shape:
-            raise InputError(f"{self.name}.{method}: x needs {self._x_shape[0]} values (the state: 7 + 2 x "
-                             f"{self.n} joints + 6), got {_shape_text(x)}")
-        return x
-
-    def _checked(self, x, method: str) -> np.ndarray:
-        """``x`` as a float array of the state's length, finite, with a non-zero base quaternion."""
-        x = self._shape_checked(x, method)
-        a, b, c, d = x[3:7].tolist()
-        if not (math.isfinite(x.dot(x)) and a * a + b * b + c * c + d * d > _MIN_QUAT_NORM2):
+            self._refuse_shapes(method, x=x)
+        quat = x[3:7]
+        if not (math.isfinite(x.dot(x)) and quat.dot(quat) > _MIN_QUAT_NORM2):
             self._refuse(method, x)
         return x
 
-    def _vector(self, value, shape: tuple, name: str, method: str) -> np.ndarray:
-        try:
-            array = np.asarray(value, dtype=float)
-        except (TypeError, ValueError):
-            raise InputError(f"{self.name}.{method}: {name} must be {shape[0]} numbers, "
-                             f"got {type(value).__name__}") from None
-        if array.shape != shape:
-            raise InputError(f"{self.name}.{method}: {name} needs {shape[0]} values (one per "
-                             f"{'joint' if shape == self._n_shape else 'coordinate'}), got {_shape_text(array)}")
-        return array
+    def _sizes(self) -> dict[str, tuple[int, str]]:
+        n = self.n
+        return {"x": (13 + 2 * n, f"the state: 7 + 2 x {n} joints + 6"), "tau": (n, "one per joint"),
+                "qdd": (n, "one per joint"), "nu_dot": (6 + n, "one per coordinate")}
+
+    def _refuse_types(self, method: str, **arguments) -> None:
+        """Raise :class:`InputError` naming the first argument that is not an array of numbers."""
+        for name, value in arguments.items():
+            try:
+                np.asarray(value, dtype=float)
+            except (TypeError, ValueError):
+                size, _ = self._sizes()[name]
+                raise InputError(f"{self.name}.{method}: {name} must be {size} numbers, "
+                                 f"got {type(value).__name__}") from None
+        raise InputError(f"{self.name}.{method}: the arguments must be arrays of numbers")
+
+    def _refuse_shapes(self, method: str, **arguments: np.ndarray) -> None:
+        """Raise :class:`InputError` naming the first argument of the wrong shape."""
+        for name, value in arguments.items():
+            size, meaning = self._sizes()[name]
+            if value.shape != (size,):
+                raise InputError(f"{self.name}.{method}: {name} needs {size} values ({meaning}), "
+                                 f"got {_shape_text(value)}")
 
     def _refuse(self, method: str, x: np.ndarray, **others: np.ndarray) -> None:
         """Raise :class:`InputError` naming the non-finite argument (or a zero quaternion); return if all is well
@@ -476,10 +482,14 @@ class Robot:
 
     def forward_dynamics(self, x, tau) -> np.ndarray:
         """State derivative for joint torques ``tau`` and no external force (same layout as ``x``)."""
-        x = self._shape_checked(x, "forward_dynamics")
-        tau = self._vector(tau, self._n_shape, "tau", "forward_dynamics")
+        try:  # the checks are written out: this is the hottest public method
+            x, tau = np.asarray(x, dtype=float), np.asarray(tau, dtype=float)
+        except (TypeError, ValueError):
+            self._refuse_types("forward_dynamics", x=x, tau=tau)
+        if x.shape != self._x_shape or tau.shape != self._n_shape:
+            self._refuse_shapes("forward_dynamics", x=x, tau=tau)
         xdot = self._eval["forward_dynamics"](x, tau)
-        if not math.isfinite(xdot.dot(xdot)):
+        if not math.isfinite(xdot.dot(xdot)):  # a finite result needs finite inputs: look only if it is not
             self._refuse("forward_dynamics", x, tau=tau)
         return xdot
 
@@ -488,8 +498,12 @@ class Robot:
 
         The base is free: its acceleration is what makes the external wrench zero.
         """
-        x = self._shape_checked(x, "prescribed_dynamics")
-        qdd = self._vector(qdd, self._n_shape, "qdd", "prescribed_dynamics")
+        try:
+            x, qdd = np.asarray(x, dtype=float), np.asarray(qdd, dtype=float)
+        except (TypeError, ValueError):
+            self._refuse_types("prescribed_dynamics", x=x, qdd=qdd)
+        if x.shape != self._x_shape or qdd.shape != self._n_shape:
+            self._refuse_shapes("prescribed_dynamics", x=x, qdd=qdd)
         xdot, tau = self._eval["prescribed_dynamics"](x, qdd)
         if not math.isfinite(xdot.dot(xdot) + tau.dot(tau)):
             self._refuse("prescribed_dynamics", x, qdd=qdd)
@@ -497,8 +511,12 @@ class Robot:
 
     def inverse_dynamics(self, x, nu_dot) -> np.ndarray:
         """Generalized forces ``H nu_dot + c``: ``[F_B; N_B; tau]`` (see :meth:`inertia_blocks`)."""
-        x = self._shape_checked(x, "inverse_dynamics")
-        nu_dot = self._vector(nu_dot, self._nu_shape, "nu_dot", "inverse_dynamics")
+        try:
+            x, nu_dot = np.asarray(x, dtype=float), np.asarray(nu_dot, dtype=float)
+        except (TypeError, ValueError):
+            self._refuse_types("inverse_dynamics", x=x, nu_dot=nu_dot)
+        if x.shape != self._x_shape or nu_dot.shape != self._nu_shape:
+            self._refuse_shapes("inverse_dynamics", x=x, nu_dot=nu_dot)
         Q = self._eval["inverse_dynamics"](x, nu_dot)
         if not math.isfinite(Q.dot(Q)):
             self._refuse("inverse_dynamics", x, nu_dot=nu_dot)
