@@ -215,11 +215,13 @@ class Output:
             if kind is not None:
                 shutil.rmtree(self.dir, ignore_errors=True)
                 return False
-            _write_marker(self.dir, {"owner": _me(self.target), "files": _files_in(self.dir)})
+            files = _files_in(self.dir)
+            _write_marker(self.dir, {"owner": _me(self.target), "files": files})  # still ours during the swap
             if os.path.lexists(self.target):
                 os.replace(self.target, self.dir / PREVIOUS)
             os.replace(self.dir, self.target)
             shutil.rmtree(self.target / PREVIOUS, ignore_errors=True)
+            _write_marker(self.target, {"files": files})  # a result names no host, pid or absolute path
         finally:
             self._lock.release()
         return False

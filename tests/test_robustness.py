@@ -68,7 +68,7 @@ def test_a_result_with_files_added_is_refused_one_untouched_is_replaced(tmp_path
         (out.dir / "sub").mkdir()
         out.text("b", "sub/b.txt")
     marker = json.loads((target / MARKER).read_text())
-    assert marker["files"] == ["a.txt", "sub/b.txt"]
+    assert marker["files"] == ["a.txt", "sub/b.txt"] and "owner" not in marker  # no host or pid in a result
     with Output(target) as out:  # nothing but what it wrote: replaced
         out.text("c", "c.txt")
     assert sorted(p.name for p in target.iterdir()) == [MARKER, "c.txt"]
