@@ -186,9 +186,13 @@ class Robot:
     Every public method checks its arguments: a state of the wrong length, a torque of the
     wrong shape (a scalar is not spread over the joints), a non-finite value or a zero base
     quaternion is an :class:`~framework.errors.InputError` (also a ``ValueError``) that names
-    the method and the argument. The dynamics methods check shapes before and finiteness
-    after the call (a finite result needs finite inputs), so a call costs well under a
-    microsecond more; :meth:`evaluator` gives the unchecked callers for hot loops.
+    the method and the argument. The state methods check ``x`` before the call. The dynamics
+    methods check shapes before the call and look for a non-finite input only when the result
+    is not finite: the forward dynamics' last joint acceleration, and the torque of the last
+    joint in the prescribed dynamics, depend on every input (through the free base, every
+    joint's motion and torque moves every other joint), so one non-finite entry, or a zero
+    quaternion, makes them NaN (a test checks every entry). That keeps the cost of a call to
+    about half a microsecond more; :meth:`evaluator` gives the unchecked callers for hot loops.
     """
 
     def __init__(self, description: Description, hand: str = "hand"):
@@ -313,8 +317,8 @@ class Robot:
             self._refuse_types(method, x=x)
         if x.shape != self._x_shape:
             self._refuse_shapes(method, x=x)
-        quat = x[3:7]
-        if not (math.isfinite(x.dot(x)) and quat.dot(quat) > _MIN_QUAT_NORM2):
+        a, b, c, d = x[3:7].tolist()  # (cheaper than a second dot product)
+        if not (math.isfinite(x.dot(x)) and a * a + b * b + c * c + d * d > _MIN_QUAT_NORM2):
             self._refuse(method, x)
         return x
 
@@ -489,7 +493,7 @@ class Robot:
         if x.shape != self._x_shape or tau.shape != self._n_shape:
             self._refuse_shapes("forward_dynamics", x=x, tau=tau)
         xdot = self._eval["forward_dynamics"](x, tau)
-        if not math.isfinite(xdot.dot(xdot)):  # a finite result needs finite inputs: look only if it is not
+        if not math.isfinite(xdot[-1]):  # the inputs are examined only if the result is not finite (see below)
             self._refuse("forward_dynamics", x, tau=tau)
         return xdot
 
@@ -505,7 +509,7 @@ class Robot:
         if x.shape != self._x_shape or qdd.shape != self._n_shape:
             self._refuse_shapes("prescribed_dynamics", x=x, qdd=qdd)
         xdot, tau = self._eval["prescribed_dynamics"](x, qdd)
-        if not math.isfinite(xdot.dot(xdot) + tau.dot(tau)):
+        if not math.isfinite(tau[-1]):
             self._refuse("prescribed_dynamics", x, qdd=qdd)
         return xdot, tau
 

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 import framework as fw
-from conftest import random_state
+from conftest import PAPER_URDF, PLANAR_URDF, SKEWED_URDF, random_state
 from framework.errors import FrameworkError, InputError, SimulationError, SimulationInputError
 
 
@@ -72,6 +72,33 @@ def test_state_names_the_part(paper_loaded):
     refused(r"split: x needs 25 values along its last axis, got shape \(3, 24\)", r.split, np.zeros((3, 24)))
     refused(r"payload for link 'link6': com needs 3 values, got shape \(2,\)", r.with_payload, "link6", 1.0,
             [0, 0], np.eye(3))
+
+
+@pytest.mark.parametrize("urdf", [PAPER_URDF, SKEWED_URDF, PLANAR_URDF])
+def test_one_non_finite_entry_anywhere_is_refused_by_the_dynamics(urdf):
+    """The dynamics methods look at the inputs only when one output entry is not finite: that entry
+    must depend on every input, on a chain and on a tree."""
+    robot = fw.load_robot(urdf)
+    x, tau, nu_dot = random_state(robot, 1), np.ones(robot.n), np.ones(robot.n + 6)
+    for bad in (np.nan, np.inf, -np.inf):
+        for k in range(robot.nx):
+            y = x.copy()
+            y[k] = bad
+            for call, other in ((robot.forward_dynamics, tau), (robot.prescribed_dynamics, tau),
+                                (robot.inverse_dynamics, nu_dot)):
+                with pytest.raises(InputError, match=r"x is not finite"):
+                    call(y, other)
+        for k in range(robot.n):
+            t = tau.copy()
+            t[k] = bad
+            with pytest.raises(InputError, match=r"tau is not finite"):
+                robot.forward_dynamics(x, t)
+            with pytest.raises(InputError, match=r"qdd is not finite"):
+                robot.prescribed_dynamics(x, t)
+        n = np.ones(robot.n + 6)
+        n[robot.n + 5] = bad
+        with pytest.raises(InputError, match=r"nu_dot is not finite"):
+            robot.inverse_dynamics(x, n)
 
 
 def test_checks_do_not_change_the_numbers(paper_loaded, x):
