@@ -285,8 +285,8 @@ def _foreign(folder: Path) -> list[str]:
         return [folder.name]
     files = _files_in(folder)
     marker = _read_marker(folder)
-    if marker is None:  # before the marker, a result was known by its summary.json: one with nothing else still is
-        return [f for f in files if f != "summary.json"] + _empty_dirs(folder)
+    if marker is None:  # no marker: not a folder this program wrote, whatever it holds
+        return files + _empty_dirs(folder)
     if not isinstance(marker.get("files"), list):  # the marker of an earlier version: it listed nothing
         return []
     listed = set(marker["files"])

@@ -138,8 +138,9 @@ def test_a_result_caught_mid_swap_is_put_back(tmp_path):
 
     gone = dead_pid()
     folder = partial_folder(tmp_path, "res", {**_me(tmp_path / "res"), "pid": gone}, gone)
-    (folder / PREVIOUS).mkdir()
-    (folder / PREVIOUS / "summary.json").write_text('{"previous": true}')
+    with Output(tmp_path / "earlier") as out:  # a result this program wrote (its marker lists its files)
+        out.json({"previous": True})
+    (tmp_path / "earlier").rename(folder / PREVIOUS)
     with pytest.raises(RuntimeError):
         with Output(tmp_path / "res"):
             raise RuntimeError("the study failed")
@@ -391,3 +392,12 @@ def test_comments_cite_only_files_of_the_repository(name):
     cited = set(re.findall(r"\b((?:[\w-]+/)*[A-Z][\w-]*\.md)\b", text))
     missing = [c for c in cited if not (ROOT / c).exists()]
     assert not missing, missing
+
+
+def test_a_folder_without_the_marker_is_never_replaced_even_with_only_a_summary(tmp_path):
+    (tmp_path / "d").mkdir()
+    (tmp_path / "d" / "summary.json").write_text("{}")  # a user's own file of that name
+    with pytest.raises(ConfigError, match="not a result folder of ffsr"):
+        with Output(tmp_path / "d"):
+            pass
+    assert (tmp_path / "d" / "summary.json").read_text() == "{}"

@@ -136,8 +136,8 @@ def test_set_dotted_indexes_lists_of_tables():
 
 def test_interrupted_run_leaves_previous_results_intact(small, tmp_path):
     out = tmp_path / "results" / "small"
-    out.mkdir(parents=True)
-    (out / "summary.json").write_text('{"previous": true}')
+    run_study(small, out, quiet=True, workers=1)  # the previous result
+    previous = {p.relative_to(out): p.read_bytes() for p in out.rglob("*") if p.is_file()}
     slow = edit(small.read_text(), "draws = 3", "draws = 400")
     small.write_text(slow)
     proc = subprocess.Popen([sys.executable, "-m", "framework", "run", str(small), "--out", str(out), "--workers", "1"],
@@ -151,8 +151,7 @@ def test_interrupted_run_leaves_previous_results_intact(small, tmp_path):
     os.killpg(proc.pid, signal.SIGKILL)
     proc.wait()
     assert partial, "the run never started writing"
-    assert json.loads((out / "summary.json").read_text()) == {"previous": True}
-    assert sorted(p.name for p in out.iterdir()) == ["summary.json"]
+    assert {p.relative_to(out): p.read_bytes() for p in out.rglob("*") if p.is_file()} == previous
     # the next run removes the abandoned temporary folder and replaces the results
     small.write_text(SMALL)
     run_study(small, out, quiet=True, workers=1)
@@ -166,8 +165,9 @@ def test_a_result_set_aside_by_a_killed_swap_is_restored(tmp_path):
     dead = subprocess.Popen([sys.executable, "-c", "pass"])
     dead.wait()
     aside = tmp_path / f".res.{dead.pid}.old"
-    aside.mkdir()
-    (aside / "summary.json").write_text('{"previous": true}')
+    with Output(tmp_path / "earlier") as out:  # a result this program wrote (its marker lists its files)
+        out.json({"previous": True})
+    (tmp_path / "earlier").rename(aside)
     with pytest.raises(RuntimeError):
         with Output(tmp_path / "res"):
             raise RuntimeError("the study failed")
