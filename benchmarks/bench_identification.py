@@ -40,8 +40,7 @@ def main() -> None:
     args = parser.parse_args()
 
     config = load_config(ROOT / "studies" / "estimators.toml")
-    config["_stem"] = "bench"
-    exp = Experiment(config)
+    exp = Experiment(config, label="bench")
     trials = list(range(len(exp.trials)))
     est = es.Estimators(exp, trials, ["paper", "tls", "ml", "ml_physical"], 40)
     theta, sigma = est.truth, exp.sensors["sigma"]
@@ -59,14 +58,15 @@ def main() -> None:
     row("through the nodes", wall(lambda: lk.fisher_information(est.model, est.grids, theta, w), args.repeat), *MS)
     row("baseline: the model at every instant, summed", wall(fisher_direct, args.repeat), *MS)
 
-    measured = [np.hstack([exp.noisy_record(k, 1).signals[c] for c in lk.CHANNELS]) for k in trials]
+    data = exp.draw(1).subset(trials)
+    measured = lk.measured_signals(data)
 
     def cost_direct():
         return sum(np.sum(((y - est.model(j, theta)[0]) * w) ** 2) for y, j in zip(measured, joints))
 
     print("likelihood cost at one θ")
     row("through the nodes (projection of the data included)",
-        wall(lambda: lk.cost(est.model, est.grids, measured, sigma, lk.DATA["EM"], theta), args.repeat), *MS)
+        wall(lambda: lk.cost(est.model, est.grids, data, lk.DATA["EM"], theta), args.repeat), *MS)
     row("baseline: the model at every instant, summed", wall(cost_direct, args.repeat), *MS)
 
     print("one noise draw, EM data (the draw's records made once and shared)")

@@ -319,13 +319,19 @@ def test_bad_identified_estimate_is_refused_with_a_clear_message(tmp_path, ident
 
 def test_non_physical_inertia_projects_to_a_physical_neighbour():
     physical = np.diag([10.22, 13.22, 13.67])
-    assert np.array_equal(physical_inertia(physical), physical)
+    assert np.array_equal(physical_inertia(100.0, [0.72, 0.0, 0.0], physical), physical)
     noisy = np.array([[14.65, 12.28, -6.53], [12.28, -8.02, -12.18], [-6.53, -12.18, 20.29]])  # a real noisy draw
-    projected = physical_inertia(noisy)
+    projected = physical_inertia(100.0, np.zeros(3), noisy)
     check_inertial(Inertial(100.0, np.zeros(3), projected), "projected")  # raises if not physical
-    # one direction v of the second moment S was lifted by d: I changes by d (1 - v v^T), eigenvalues 0, d, d
-    change = np.linalg.eigvalsh(projected - noisy)
-    assert abs(change[0]) < 1e-9 and change[1] > 1.0 and change[1] == pytest.approx(change[2])
+    # the nearest in |dI|_F: the second moment S = tr(I)/2 1 - I keeps its eigenvectors; its eigenvalues
+    # (-18.4, 2.8, 29.1) move to (0, 0, 29.1 - (18.4 - 2.8)/2), the closed form of min (sum d)^2 + |d|^2
+    second = lambda inertia: 0.5 * np.trace(inertia) * np.eye(3) - inertia  # noqa: E731
+    tau, V = np.linalg.eigh(second(noisy))
+    D = V.T @ (second(projected) - second(noisy)) @ V
+    assert np.abs(D - np.diag(np.diag(D))).max() < 1e-9 * np.abs(tau).max()
+    moved = tau + np.diag(D)
+    assert np.all(moved[:2] >= 0) and np.all(moved[:2] <= 1e-5 * moved.sum())
+    assert np.diag(D)[2] == pytest.approx((tau[0] + tau[1]) / 2, rel=1e-5)
 
 
 def test_the_real_pipeline_table3_estimate_into_fig5(tmp_path):

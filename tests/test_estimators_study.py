@@ -46,8 +46,7 @@ def small_experiment(tmp_path_factory):
     whose own error on these smooth records is below 1e-8."""
     path = write(tmp_path_factory.mktemp("est"), SMALL.replace("degree = 7 ", "degree = 15 "))
     config = load_config(path)
-    config["_stem"] = "small"
-    return Experiment(config)
+    return Experiment(config, label="small")
 
 
 @pytest.mark.parametrize("method", ["MC", "EM"])
@@ -65,12 +64,11 @@ def test_physical_ml_is_physical_and_says_what_data_leave_open(small_experiment)
     exp = small_experiment
     est = es.Estimators(exp, [0], ["ml_physical"], 40)
     assert est.bound("EM").rank == 5
-    sigma = exp.sensors["sigma"]
     for seed in range(2):
-        measured = [np.hstack([exp.noisy_record(0, seed).signals[c] for c in lk.CHANNELS])]
+        data = exp.draw(seed).subset([0])
         paper = lk.theta_of_phi(exp.estimate([0], "EM", seed).phi)
-        fit = lk.physical_maximum_likelihood(est.model, est.grids, measured, sigma, lk.DATA["EM"],
-                             est.start(paper, measured, sigma, lk.DATA["EM"]))
+        fit = lk.physical_maximum_likelihood(est.model, est.grids, data, lk.DATA["EM"],
+                                             est.start(paper, data, lk.DATA["EM"]))
         assert np.all(np.isfinite(fit.theta)) and is_physical(fit.theta)
         assert fit.rank < 10
 

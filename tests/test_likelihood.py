@@ -7,7 +7,7 @@ import pytest
 from conftest import OBJECT
 
 from framework.errors import IdentificationError
-from framework.identification import TABLE3_NOISE, Trial, exact_record, run_trial
+from framework.identification import TABLE3_NOISE, IdentificationData, Record, Trial, exact_record, run_trial
 from framework.identification import likelihood as lk
 from framework.identification.excitation import Limits, design
 from framework.motion import CosineRamp, SineSeries
@@ -35,6 +35,15 @@ def short_case(paper_loaded):
 
 def signals(record):
     return np.hstack([record.signals[c] for c in lk.CHANNELS])
+
+
+def dataset(records, measured=None, sigma=TABLE3_NOISE):
+    """The records as identification data of link 6, their base signals replaced by ``measured`` (per trial,
+    (N, 12) in the layout of lk.CHANNELS) if given."""
+    if measured is not None:
+        records = [Record(r.t, {**r.signals, **{c: y[:, 3 * k : 3 * k + 3] for k, c in enumerate(lk.CHANNELS)}})
+                   for r, y in zip(records, measured)]
+    return IdentificationData.from_records("link6", records, sigma)
 
 
 def joints(record):
@@ -90,7 +99,7 @@ def test_maximum_likelihood_is_exact_without_noise(model, paper, short_case):
     records, grids = short_case
     nominal = paper.inertial("link6")
     start = lk.theta_of(nominal.mass, nominal.com, nominal.inertia)
-    fit = lk.maximum_likelihood(model, grids, [signals(r) for r in records], TABLE3_NOISE, lk.DATA["EM"], start)
+    fit = lk.maximum_likelihood(model, grids, dataset(records), lk.DATA["EM"], start)
     assert fit.converged
     assert np.abs(fit.theta - THETA).max() < 1e-7 * np.abs(THETA).max()
 
@@ -107,7 +116,7 @@ def test_bound_matches_the_spread_of_maximum_likelihood(model, short_case):
     draws = []
     for _ in range(300):
         measured = [signals(r) + rng.normal(size=(len(r.t), 12)) / np.where(w > 0, w, 1.0) for r in records]
-        draws.append(lk.maximum_likelihood(model, grids, measured, sigma, lk.DATA["EM"], THETA).theta)
+        draws.append(lk.maximum_likelihood(model, grids, dataset(records, measured, sigma), lk.DATA["EM"], THETA).theta)
     draws = np.array(draws)
     bound = lk.cramer_rao(model, grids, THETA, sigma, lk.DATA["EM"])
     ratio = draws.std(axis=0, ddof=1) / bound.std
@@ -176,7 +185,7 @@ def test_maximum_likelihood_on_rank_deficient_data_stays_put(model, paper, short
     w = lk.weights(TABLE3_NOISE, lk.DATA["EM"])
     rng = np.random.default_rng(3)
     measured = [signals(r) + noise * rng.normal(size=(len(r.t), 12)) / np.where(w > 0, w, 1.0) for r in records]
-    fit = lk.maximum_likelihood(model, grids, measured, TABLE3_NOISE, lk.DATA["EM"], start)
+    fit = lk.maximum_likelihood(model, grids, dataset(records, measured), lk.DATA["EM"], start)
     assert fit.converged
     if noise == 0:
         assert fit.rank == 9

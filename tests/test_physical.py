@@ -214,7 +214,7 @@ def test_least_squares_with_i33_undetermined_says_the_prior_chose_it():
         fit = physical_least_squares(A, A @ phi)
         assert is_physical(fit.theta) and accepted(fit.theta)
         assert fit.undetermined == ["+1 I33"]
-        assert "I33" in fit.message and "chose them from the prior, not from the data" in fit.message
+        assert "from_prior" in fit.flags  # the prior chose I33, not the data
         # the data fix the other nine; I33 only had to make the body physical
         assert close(fit.phi[:9], phi[:9], 1e-8)
         I11, I22 = fit.phi[4], fit.phi[7]
@@ -259,7 +259,7 @@ def test_never_nan_never_unphysical_on_random_rank_deficient_noisy_problems():
         prior = phi_of_theta(body(rng)) if k % 5 == 0 else None
         fit = physical_least_squares(A, y, prior=prior)
         assert np.all(np.isfinite(fit.theta)) and np.all(np.isfinite(fit.phi)) and np.isfinite(fit.objective)
-        assert is_physical(fit.theta) and accepted(fit.theta), fit.message
+        assert is_physical(fit.theta) and accepted(fit.theta), (fit.flags, fit.status)
         assert len(fit.undetermined) == 10 - rank
         if prior is None and fit.active:  # then IPOPT started at the prior, and the estimate fits no worse
             start = phi_of_theta(fit.start)
@@ -280,7 +280,7 @@ def test_a_mass_of_the_wrong_sign_is_held_at_a_bound_and_said(space, word):
     assert fit.active and is_physical(fit.theta) and accepted(fit.theta)
     assert fit.mass == pytest.approx(theta[0] * (1e-6 if word == "zero" else 1e6), rel=1e-6)
     assert np.allclose(fit.theta[1:], theta[1:], rtol=0, atol=1e-12 * np.abs(theta).max())
-    assert f"drives the mass to {word}" in fit.message
+    assert "mass_at_bound" in fit.flags  # the mass went to zero or infinity, held at the box's bound
 
 
 def test_a_failed_solve_falls_back_to_the_physical_start(monkeypatch):
@@ -298,7 +298,7 @@ def test_a_failed_solve_falls_back_to_the_physical_start(monkeypatch):
     monkeypatch.setattr(physical, "_solver", broken)
     fit = nearest_physical(target, np.eye(10))
     assert np.array_equal(fit.theta, fit.start) and is_physical(fit.theta) and accepted(fit.theta)
-    assert "failed" in fit.message and "start point" in fit.message
+    assert "solver_failed" in fit.flags and not fit.solved
 
 
 def test_bad_input_is_refused():

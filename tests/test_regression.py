@@ -6,14 +6,14 @@ import pytest
 from conftest import PLANAR_URDF, ROOT
 
 import framework as fw
-from framework.identification import (PARAMETERS, PLANAR_PARAMETERS, PLANAR_ROWS, TABLE3_NOISE, Regressors, Trial,
-                                      exact_record, fit_operator, interior_samples, phi_of, run_trial)
+from framework.identification import (PARAMETERS, PLANAR_PARAMETERS, PLANAR_ROWS, TABLE3_NOISE, IdentificationData,
+                                      NoiseModel, Regressors, Trial, exact_record, fit_operator,
+                                      interior_samples, least_squares, phi_of, run_trial)
 from framework.identification import regression as rg
 from framework.studies import load_config
 from framework.studies.identification import Experiment, physical_vector
 
 ESTIMATORS = {"wls": rg.weighted_all_samples, "iv": rg.instrumental_variables, "tls": rg.total_least_squares}
-ADAPTERS = {"wls": rg.estimate_wls, "iv": rg.estimate_iv, "tls": rg.estimate_tls}
 
 
 @pytest.fixture(scope="module")
@@ -21,9 +21,8 @@ def exp250():
     """Table 3 (paper6dof, the six one-joint trials, Table 3 noise, degree 7) recorded at 250 Hz: the
     fitted noise is twice the 1 kHz one, so the errors-in-variables bias is large and cheap to see."""
     config = load_config(ROOT / "studies" / "table3.toml")
-    config["_stem"] = "test_regression"
     config["sensors"]["rate_hz"] = 250.0
-    return Experiment(config)
+    return Experiment(config, label="test_regression")
 
 
 def close(phi, truth, rtol):
@@ -37,7 +36,7 @@ def test_fit_plan_is_the_fit_operator(exp250):
     row sum of squares (the fitted-curve variance over sigma^2)."""
     rec = exp250.records[1][1]
     t_eval = np.linspace(rec.t[0], rec.t[-1], 37)
-    setup = rg.prepare(exp250.regressors, [rec], 7, [t_eval])
+    setup = rg.prepare(exp250.regressors, exp250.data.subset([1]), 7, [t_eval])
     plan = setup.plans[0]
     values = rec.measurements() + np.random.default_rng(0).normal(size=rec.measurements().shape)
     for part, sel in (("all", slice(None)), ("even", slice(0, None, 2)), ("odd", slice(1, None, 2))):
@@ -50,13 +49,17 @@ def test_fit_plan_is_the_fit_operator(exp250):
 
 def test_draws_are_the_experiments_draws(exp250):
     """A draw of the estimators is the paper procedure's draw: fitted at the five interior samples,
-    it gives exactly Experiment.samples (same seed, same trial index streams)."""
+    it gives exactly the rows the paper's least squares solves (same seed, same trial index streams)."""
     trials = [2, 4]
-    noisy = rg.experiment_draw(exp250, trials, 11)
+    noisy = exp250.draw(11).subset(trials)
     five = [interior_samples(exp250.records[k][1].t[0], exp250.records[k][1].t[-1], 5) for k in trials]
-    setup = rg.prepare(exp250.regressors, [exp250.records[k][1] for k in trials], 7, five)
-    for plan, rec, k in zip(setup.plans, noisy, trials):
-        assert np.allclose(plan.fit(rec.measurements()), exp250.samples(k, 11), rtol=1e-9, atol=1e-9)
+    setup = rg.prepare(exp250.regressors, exp250.data.subset(trials), 7, five)
+    for plan, rec, k in zip(setup.plans, noisy.records, trials):
+        rows = exp250.sampler.subset([k]).rows([exp250.draw(11).records[k]])
+        assert np.allclose(plan.fit(rec.measurements()), rows, rtol=1e-9, atol=1e-9)
+    # and the paper's least squares on those rows is what the experiment reports
+    paper = least_squares(exp250.regressors, noisy, "MC", exp250.sampler.subset(trials))
+    assert np.array_equal(paper.phi, exp250.estimate(trials, "MC", 11).phi)
 
 
 @pytest.mark.parametrize("method", ["MC", "EM"])
@@ -96,8 +99,8 @@ def test_residual_jacobian_matches_central_differences(exp250, method):
 def exact_setup(exp250):
     """Exact records of the six trials, fitted at degree 15 (the fit then costs < 1e-8), 60 instants
     per trial; the weights still come from Table 3's noise."""
-    records = [rec for _, rec in exp250.records]
-    return rg.prepare(exp250.regressors, records, 15, 60, TABLE3_NOISE), records
+    data = exp250.data.with_noise(NoiseModel(TABLE3_NOISE))
+    return rg.prepare(exp250.regressors, data, 15, 60), data
 
 
 @pytest.mark.parametrize("name", list(ESTIMATORS))
@@ -105,8 +108,8 @@ def exact_setup(exp250):
 def test_noise_free_recovers_the_true_parameters(exp250, exact_setup, name, method):
     """Exact data: every estimator (weights, instruments and noise moments all computed from
     Table 3's sigma) gives the true ten parameters; measured error <= 6e-9 of each group's scale."""
-    setup, records = exact_setup
-    e = ESTIMATORS[name](setup, records, method)
+    setup, data = exact_setup
+    e = ESTIMATORS[name](setup, data, method)
     assert e.rank == 10 and all(e.determined.values()) and not e.problems
     assert close(e.phi, exp250.truth, 1e-6)
     assert e.mass == pytest.approx(105.0, rel=1e-6)
@@ -116,13 +119,14 @@ def test_noise_free_recovers_the_true_parameters(exp250, exact_setup, name, meth
 def test_rank_deficient_trials_are_reported_like_solve(exp250, exact_setup, trials, rank):
     """Too few trials: the rank and the determined parameters are those the paper procedure reports
     (solve on its five samples), and the determined parameters are still exact."""
-    setup, records = exact_setup
-    sub = rg.prepare(exp250.regressors, [records[k] for k in trials], 15, 60, TABLE3_NOISE)
+    setup, data = exact_setup
+    sub = rg.prepare(exp250.regressors, data.subset(trials), 15, 60)
+    assert [p.leverage["all"].tolist() for p in sub.plans] == [setup.plans[k].leverage["all"].tolist() for k in trials]
     for method in ("MC", "EM"):
         paper = exp250.estimate(trials, method, None)
         assert paper.rank == rank
         for name, estimator in ESTIMATORS.items():
-            e = estimator(sub, [records[k] for k in trials], method)
+            e = estimator(sub, data.subset(trials), method)
             assert e.rank == rank and not e.full_rank, (method, name)
             assert e.determined == paper.determined, (method, name)
             for k, p in enumerate(PARAMETERS):
@@ -140,10 +144,11 @@ def test_planar_subset_of_parameters_and_rows():
     reg = Regressors(robot, "link2")
     body = robot.inertial("link2")
     truth = phi_of(body.mass, body.com, body.inertia)
-    setup = rg.prepare(reg, records, 15, 40, TABLE3_NOISE)
+    data = IdentificationData.from_records("link2", records, TABLE3_NOISE)
+    setup = rg.prepare(reg, data, 15, 40)
     for method in ("MC", "EM"):
         for name, estimator in ESTIMATORS.items():
-            e = estimator(setup, records, method, parameters=PLANAR_PARAMETERS, rows=PLANAR_ROWS)
+            e = estimator(setup, data, method, parameters=PLANAR_PARAMETERS, rows=PLANAR_ROWS)
             assert e.rank == 4 and not e.problems and e.estimated == PLANAR_PARAMETERS, (method, name)
             for p in PLANAR_PARAMETERS:
                 k = PARAMETERS.index(p)
@@ -154,13 +159,11 @@ def test_planar_subset_of_parameters_and_rows():
 def test_an_overall_sigma_scale_changes_nothing(exp250):
     """The weights are relative and TLS estimates the noise level: the same draw with every sigma
     of the setup tripled gives the same estimates."""
-    trials = list(range(6))
-    noisy = rg.experiment_draw(exp250, trials, 5)
-    records = [exp250.records[k][1] for k in trials]
-    base = rg.prepare(exp250.regressors, records, 7, 40, TABLE3_NOISE)
-    tripled = rg.prepare(exp250.regressors, records, 7, 40, {k: 3 * v for k, v in TABLE3_NOISE.items()})
+    noisy = exp250.draw(5).with_noise(NoiseModel(TABLE3_NOISE))
+    tripled = noisy.with_noise(NoiseModel({k: 3 * v for k, v in TABLE3_NOISE.items()}))
+    setup = rg.prepare(exp250.regressors, noisy, 7, 40)
     for name, estimator in ESTIMATORS.items():
-        a, b = estimator(base, noisy, "EM"), estimator(tripled, noisy, "EM")
+        a, b = estimator(setup, noisy, "EM"), estimator(setup, tripled, "EM")
         assert np.allclose(a.phi, b.phi, rtol=1e-8, atol=0), name
         assert not np.allclose(a.phi, exp250.truth, rtol=1e-3)  # a real noisy estimate
 
@@ -181,12 +184,13 @@ def test_less_biased_than_the_paper_procedure(exp250):
     """
     trials = list(range(6))
     truth = physical_vector(exp250.truth)[[0, 1]]
+    setup = rg.prepare(exp250.regressors, exp250.data, 7, 60)
     for method in ("MC", "EM"):
-        errors = {name: [] for name in ["paper", *ADAPTERS]}
+        errors = {name: [] for name in ["paper", *ESTIMATORS]}
         for seed in range(30):
             errors["paper"].append(physical_vector(exp250.estimate(trials, method, seed).phi)[[0, 1]])
-            for name, adapter in ADAPTERS.items():
-                errors[name].append(physical_vector(adapter(exp250, trials, method, seed, instants=60).phi)[[0, 1]])
+            for name, estimator in ESTIMATORS.items():
+                errors[name].append(physical_vector(estimator(setup, exp250.draw(seed), method).phi)[[0, 1]])
         bias = {name: 100 * (np.mean(v, axis=0) - truth) / truth for name, v in errors.items()}
         paper = np.abs(bias["paper"])
         assert np.all(paper > 15), (method, bias)  # the bias the estimators must remove is there

@@ -17,10 +17,13 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..errors import IdentificationError, ModelError
-from ..urdf import Inertial, check_inertial, inertia_from_sharp
-from .regressors import PARAMETERS
+from ..inertia import PLANAR_NAMES, from_sharp, phi_names
+from ..urdf import Inertial, check_inertial
+from .data import IdentificationData, check_link
+from .regressors import PARAMETERS, Regressors
+from .sensors import Sampler
 
-PLANAR_PARAMETERS = ("1/m", "a1", "a2", "I33")
+PLANAR_PARAMETERS = phi_names(PLANAR_NAMES)
 PLANAR_ROWS = (0, 1, 5)  # in-plane linear (x, y) and the angular z equation of each sample
 
 
@@ -70,7 +73,7 @@ class Estimate:
 
     @property
     def inertia(self) -> np.ndarray:
-        return inertia_from_sharp(self.phi[4:10])
+        return from_sharp(self.phi[4:10])
 
     def physical(self, fill: dict | None = None) -> dict:
         """``{mass, com, inertia}``; parameters not estimated are taken from ``fill`` (e.g. zeros)."""
@@ -80,7 +83,7 @@ class Estimate:
                 if np.isnan(phi[k]):
                     phi[k] = fill[name]
         return {"mass": 1.0 / phi[0] if phi[0] != 0 else np.inf, "com": phi[1:4].tolist(),
-                "inertia": inertia_from_sharp(phi[4:10]).tolist()}
+                "inertia": from_sharp(phi[4:10]).tolist()}
 
 
 def solve(A: np.ndarray, y: np.ndarray, method: str, parameters=PARAMETERS, rows=None,
@@ -89,6 +92,29 @@ def solve(A: np.ndarray, y: np.ndarray, method: str, parameters=PARAMETERS, rows
     sample of six equations, to ``rows``)."""
     if A.size == 0 or len(y) == 0:
         raise IdentificationError(f"{method}: no samples to estimate from")
+    cols, A, y = _restricted(A, y, method, parameters, rows)
+    scaled = _ScaledSolution.of(A, y, method, rank_rtol)
+    sol, s, Vt, scale, zero = scaled.solution, scaled.s, scaled.Vt, scaled.scale, scaled.zero
+    null = Vt[~scaled.keep]  # rows: undetermined directions (scaled coordinates)
+    determined = {}
+    for j, name in enumerate(parameters):
+        weight = np.linalg.norm(null[:, j]) if len(null) else 0.0
+        determined[name] = bool(weight < 1e-6 and not zero[j])
+    undetermined = [combination(v, parameters) for v in null]
+    residual = A @ sol - y
+    residual_rms = float(np.sqrt(np.mean(residual**2)))
+    std_error = _std_errors(residual, len(y) - scaled.rank, scaled, parameters)
+    phi = np.full(len(PARAMETERS), np.nan)
+    phi[cols] = sol
+    estimate = Estimate(method, phi, tuple(parameters), scaled.rank, float(s[0] / s[-1]) if s[-1] > 0 else np.inf, s,
+                        determined, undetermined, residual_rms, std_error, len(y) // max(len(rows or range(6)), 1))
+    estimate.problems = consistency_problems(estimate)
+    return estimate
+
+
+def _restricted(A, y, method, parameters, rows):
+    """The columns of ``parameters`` (their indices in :data:`PARAMETERS`) and the rows ``rows`` of each
+    sample's six, checked finite."""
     unknown = [p for p in parameters if p not in PARAMETERS]
     if unknown:
         raise IdentificationError(f"unknown parameter names {unknown} (known: {', '.join(PARAMETERS)})")
@@ -100,40 +126,58 @@ def solve(A: np.ndarray, y: np.ndarray, method: str, parameters=PARAMETERS, rows
     A = A[:, cols]
     if not (np.all(np.isfinite(A)) and np.all(np.isfinite(y))):
         raise IdentificationError(f"{method}: the regressor has NaN or inf entries (bad measurements?)")
-    norms = np.linalg.norm(A, axis=0)
-    zero = norms == 0
-    scale = np.where(zero, 1.0, norms)
-    U, s, Vt = np.linalg.svd(A / scale, full_matrices=False)
-    s_max = s[0] if len(s) else 0.0
-    if s_max == 0:
-        raise IdentificationError(f"{method}: the regressor is zero: the motion excites nothing")
-    keep = s > rank_rtol * s_max
-    rank = int(keep.sum())
-    # minimum-norm solution in the scaled coordinates, mapped back
-    coef = (U[:, keep].T @ y) / s[keep]
-    z = Vt[keep].T @ coef
-    sol = z / scale
-    sol[zero] = 0.0
-    null = Vt[~keep]  # rows: undetermined directions (scaled coordinates)
-    determined = {}
-    for j, name in enumerate(parameters):
-        weight = np.linalg.norm(null[:, j]) if len(null) else 0.0
-        determined[name] = bool(weight < 1e-6 and not zero[j])
-    undetermined = [combination(v, parameters) for v in null]
-    residual = A @ sol - y
-    dof = len(y) - rank
-    residual_rms = float(np.sqrt(np.mean(residual**2)))
-    std_error = {}
-    if dof > 0 and rank == len(parameters):
-        sigma2 = float(residual @ residual) / dof
-        cov = (Vt.T / s**2) @ Vt / np.outer(scale, scale)
-        std_error = {name: float(np.sqrt(sigma2 * cov[j, j])) for j, name in enumerate(parameters)}
-    phi = np.full(len(PARAMETERS), np.nan)
-    phi[cols] = sol
-    estimate = Estimate(method, phi, tuple(parameters), rank, float(s_max / s[-1]) if s[-1] > 0 else np.inf, s,
-                        determined, undetermined, residual_rms, std_error, len(y) // max(len(rows or range(6)), 1))
-    estimate.problems = consistency_problems(estimate)
-    return estimate
+    return cols, A, y
+
+
+@dataclass
+class _ScaledSolution:
+    """The SVD of ``A`` with unit-norm columns (``scale``: the norms, 1 for a zero column) and the
+    minimum-norm solution mapped back (``solution``); ``keep`` marks the determined singular values."""
+
+    scale: np.ndarray
+    zero: np.ndarray
+    s: np.ndarray
+    Vt: np.ndarray
+    keep: np.ndarray
+    solution: np.ndarray
+
+    @property
+    def rank(self) -> int:
+        return int(self.keep.sum())
+
+    @classmethod
+    def of(cls, A, y, method, rank_rtol) -> "_ScaledSolution":
+        norms = np.linalg.norm(A, axis=0)
+        zero = norms == 0
+        scale = np.where(zero, 1.0, norms)
+        U, s, Vt = np.linalg.svd(A / scale, full_matrices=False)
+        s_max = s[0] if len(s) else 0.0
+        if s_max == 0:
+            raise IdentificationError(f"{method}: the regressor is zero: the motion excites nothing")
+        keep = s > rank_rtol * s_max
+        coef = (U[:, keep].T @ y) / s[keep]
+        sol = (Vt[keep].T @ coef) / scale
+        sol[zero] = 0.0
+        return cls(scale, zero, s, Vt, keep, sol)
+
+
+def _std_errors(residual, dof, scaled: _ScaledSolution, parameters) -> dict[str, float]:
+    """Standard errors from the residual variance and ``(A^T A)^-1`` (full rank and spare rows only)."""
+    if not (dof > 0 and scaled.rank == len(parameters)):
+        return {}
+    sigma2 = float(residual @ residual) / dof
+    cov = (scaled.Vt.T / scaled.s**2) @ scaled.Vt / np.outer(scaled.scale, scaled.scale)
+    return {name: float(np.sqrt(sigma2 * cov[j, j])) for j, name in enumerate(parameters)}
+
+
+def least_squares(regressors: Regressors, data: IdentificationData, method: str, sampler: Sampler,
+                  parameters=PARAMETERS, rows=None, rank_rtol: float = 1e-9) -> Estimate:
+    """The paper's procedure on a dataset: each record sampled by ``sampler`` (a polynomial fit and a few
+    interior samples, :class:`~.sensors.Sampling`), the regressor of ``method`` ("MC" or "EM") stacked
+    over every trial and solved by :func:`solve`."""
+    check_link(regressors, data)
+    A, y = regressors.stack(sampler.rows(data.records), method)
+    return solve(A, y, method, parameters, rows, rank_rtol)
 
 
 def combination(v: np.ndarray, names) -> str:

@@ -91,65 +91,92 @@ def design(model: SignalModel, theta, sigma: dict, channels, trials: int = 4, du
     Q = quadrature or max(40, 7 * L + 10)  # Gauss points per trial: det F to 0.1 % (3L + 10 lost 2.4 %)
     P = checks or max(100, 16 * L)  # limit checks per trial; between them a limit overshoots by < 0.3 %
     info = _information(model, theta, weights(sigma, channels))
+    motion = _motion(n, L, K, duration, Q, P)
+    F = _fisher(info, motion.nodes, K, Q, duration, rate_hz)
+    g, lower, upper = _constraints(model, theta, motion, limits, K, P)
+    objective = -ca.log(ca.det(F)) / 10 if criterion == "D" else ca.trace(ca.solve(F, ca.DM.eye(10))) / 10
+    solver = ca.nlpsol("excitation", "ipopt", {"x": motion.x, "f": objective, "g": g}, {
+        "ipopt.print_level": 0, "print_time": False, "ipopt.max_iter": max_iter, "ipopt.tol": 1e-6,
+        "ipopt.hessian_approximation": "limited-memory", "ipopt.sb": "yes"})
+    result = solver(x0=_start(n, L, K, duration, limits, seed), lbg=lower, ubg=upper)
+    stats = solver.stats()
+    designed, peaks, shrunk = _designed(np.array(result["x"]).ravel(), model.robot.joint_names, L, K, duration,
+                                        limits, name)
+    return Design(designed, criterion, float(result["f"]), int(stats.get("iter_count", -1)),
+                  str(stats.get("return_status", "")), peaks, shrunk)
 
-    # decision vector: per trial, start pose (n) then rate coefficients (n x L, row per joint)
+
+@dataclass
+class _Motion:
+    """The decision vector ``x`` (per trial: start pose (n), then rate coefficients (n x L, row per joint))
+    and the motion as expressions of it: the joint rows ``[q, q̇, q̈]`` at the quadrature points (``nodes``,
+    3n x KQ) and at the limit checks (``checked``, 3n x KP), and the checked angles, rates and
+    accelerations (``limited``: per trial, three vectors)."""
+
+    x: ca.MX
+    nodes: ca.MX
+    checked: ca.MX
+    limited: list
+
+
+def _motion(n, L, K, duration, Q, P) -> _Motion:
     per = n * (1 + L)
     x = ca.MX.sym("x", K * per)
-    gl_t, gl_w = np.polynomial.legendre.leggauss(Q)
-    t_q = 0.5 * duration * (gl_t + 1)
-    Bq, Bd, Ba = sine_basis(duration, L, t_q)
-    t_c = np.linspace(0.0, duration, P)
-    Cq, Cd, Ca = sine_basis(duration, L, t_c)
-
-    torque = None if limits.torque is None else np.broadcast_to(np.asarray(limits.torque, dtype=float), (n,))
-    columns, torque_columns, g = [], [], []
+    gl_t, _ = np.polynomial.legendre.leggauss(Q)
+    Bq, Bd, Ba = sine_basis(duration, L, 0.5 * duration * (gl_t + 1))
+    Cq, Cd, Ca = sine_basis(duration, L, np.linspace(0.0, duration, P))
+    columns, checked, limited = [], [], []
     for k in range(K):
         q0 = x[k * per : k * per + n]
         C = ca.reshape(x[k * per + n : (k + 1) * per], L, n)  # column j: joint j's coefficients
         q = ca.repmat(q0.T, Q, 1) + ca.DM(Bq) @ C  # (Q, n)
         columns.append(ca.horzcat(q, ca.DM(Bd) @ C, ca.DM(Ba) @ C).T)  # (3n, Q)
-        g += [ca.vec(ca.repmat(q0.T, P, 1) + ca.DM(Cq) @ C), ca.vec(ca.DM(Cd) @ C), ca.vec(ca.DM(Ca) @ C)]
-        if torque is not None:
-            # at the same checks as the kinematic limits (sparser ones let the peaks overshoot by 15 %)
-            torque_columns.append(ca.horzcat(ca.repmat(q0.T, P, 1) + ca.DM(Cq) @ C, ca.DM(Cd) @ C, ca.DM(Ca) @ C).T)
-    nodes = ca.horzcat(*columns)
+        limited += [ca.vec(ca.repmat(q0.T, P, 1) + ca.DM(Cq) @ C), ca.vec(ca.DM(Cd) @ C), ca.vec(ca.DM(Ca) @ C)]
+        # the torques at the same checks as the kinematic limits (sparser ones let the peaks overshoot by 15 %)
+        checked.append(ca.horzcat(ca.repmat(q0.T, P, 1) + ca.DM(Cq) @ C, ca.DM(Cd) @ C, ca.DM(Ca) @ C).T)
+    return _Motion(x, ca.horzcat(*columns), ca.horzcat(*checked), limited)
+
+
+def _fisher(info: ca.Function, nodes, K, Q, duration, rate_hz):
+    """``F ≈ rate ∫ J^T Σ^-1 J dt`` over every trial by Gauss-Legendre quadrature (scaled parameters)."""
+    _, gl_w = np.polynomial.legendre.leggauss(Q)
     weights_q = np.tile(0.5 * duration * gl_w, K) * rate_hz
     blocks = info.map(K * Q, "serial")(nodes)  # (10, 10 K Q)
     F = sum(weights_q[i] * blocks[:, 10 * i : 10 * (i + 1)] for i in range(K * Q))
-    F = 0.5 * (F + F.T)
+    return 0.5 * (F + F.T)
 
-    lower, upper = [], []
-    keep = 1 - MARGIN  # the checks keep a margin, so that the motion between them stays within the limits
+
+def _constraints(model, theta, motion: _Motion, limits: Limits, K, P):
+    """``(g, lower, upper)``: the angle, rate and acceleration limits at every check (a margin tighter, so
+    that the motion between the checks stays within them) and, if asked, the joint torques'."""
+    n = model.n
+    keep = 1 - MARGIN
+    g, lower, upper = list(motion.limited), [], []
     for _ in range(K):
         for bound in (limits.angle, limits.rate, limits.acceleration):
             lower.append(np.full(P * n, -bound * keep))
             upper.append(np.full(P * n, bound * keep))
-    if torque is not None:
-        tau = _torques(model, theta).map(K * P, "serial")(ca.horzcat(*torque_columns))  # (n, K P)
+    if limits.torque is not None:
+        torque = np.broadcast_to(np.asarray(limits.torque, dtype=float), (n,))
+        tau = _torques(model, theta).map(K * P, "serial")(motion.checked)  # (n, K P)
         g.append(ca.vec(tau.T))  # joint-major: every check of joint 0, then joint 1, ...
         lower.append(np.repeat(-torque * keep, K * P))
         upper.append(np.repeat(torque * keep, K * P))
-    if criterion == "D":
-        objective = -ca.log(ca.det(F)) / 10
-    else:
-        objective = ca.trace(ca.solve(F, ca.DM.eye(10))) / 10
-    problem = {"x": x, "f": objective, "g": ca.vertcat(*g)}
-    solver = ca.nlpsol("excitation", "ipopt", problem, {
-        "ipopt.print_level": 0, "print_time": False, "ipopt.max_iter": max_iter, "ipopt.tol": 1e-6,
-        "ipopt.hessian_approximation": "limited-memory", "ipopt.sb": "yes"})
+    return ca.vertcat(*g), np.concatenate(lower), np.concatenate(upper)
 
-    x0 = _start(n, L, K, duration, limits, seed)
-    result = solver(x0=x0, lbg=np.concatenate(lower), ubg=np.concatenate(upper))
-    stats = solver.stats()
-    xs = np.array(result["x"]).ravel()[: K * per]
+
+def _designed(xs, names, L, K, duration, limits: Limits, name):
+    """The designed trials of the solution ``xs``, their peaks at 1 kHz and the factor each was shrunk by.
+
+    An unconverged solve may leave the rates or accelerations slightly over their limits: the excursion is
+    shrunk (the angles stay between the start pose and the designed ones, so within theirs)."""
+    n = len(names)
+    per = n * (1 + L)
     designed, peaks, shrunk = [], {"angle": 0.0, "rate": 0.0, "acceleration": 0.0}, []
     Cq, Cd, Ca = sine_basis(duration, L, np.linspace(0.0, duration, int(1000 * duration) + 1))  # peaks at 1 kHz
-    names = model.robot.joint_names
     for k in range(K):
         q0 = xs[k * per : k * per + n]
         C = xs[k * per + n : (k + 1) * per].reshape(n, L)  # row j: joint j (column-major reshape above)
-        # an unconverged solve may leave the rates or accelerations slightly over their limits: shrink the
-        # excursion (angles stay between the start pose and the designed ones, so within theirs)
         over = max(np.abs(Cd @ C.T).max() / limits.rate, np.abs(Ca @ C.T).max() / limits.acceleration, 1.0)
         C = C / over
         shrunk.append(float(over))
@@ -157,8 +184,7 @@ def design(model: SignalModel, theta, sigma: dict, channels, trials: int = 4, du
         peaks["angle"] = max(peaks["angle"], float(np.abs(q0 + Cq @ C.T).max()))
         peaks["rate"] = max(peaks["rate"], float(np.abs(Cd @ C.T).max()))
         peaks["acceleration"] = max(peaks["acceleration"], float(np.abs(Ca @ C.T).max()))
-    return Design(designed, criterion, float(result["f"]), int(stats.get("iter_count", -1)),
-                  str(stats.get("return_status", "")), peaks, shrunk)
+    return designed, peaks, shrunk
 
 
 def _start(n, L, K, duration, limits: Limits, seed: int) -> np.ndarray:

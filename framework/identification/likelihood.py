@@ -36,17 +36,18 @@ from scipy.linalg import solve_triangular
 from .. import dynamics as dyn
 from ..compiled import compile_function
 from ..errors import IdentificationError
+from ..inertia import PARAMETER_NAMES as THETA  # θ: mass, mass centre, inertia (sharp)
+from ..inertia import from_sharp, is_physical, phi_of_theta, theta_of, theta_of_phi
 from ..model import Robot, _structure_key
 from ..spatial import rigid_inertia_inverse
-from ..urdf import inertia_from_sharp
-from .physical import combinations, is_physical, nearest_physical, phi_of_theta, theta_of, theta_of_phi
+from .data import IdentificationData, check_link
+from .physical import PhysicalFit, combinations, nearest_physical
 
 __all__ = ["THETA", "CHANNELS", "DATA", "SignalModel", "TrialGrid", "Bound", "Fit", "build_signals", "base_motion",
-           "predict", "scales", "weights", "fisher_information", "bound_of", "cramer_rao", "cost",
-           "maximum_likelihood", "physical_maximum_likelihood", "theta_of", "phi_of_theta", "theta_of_phi", "chebyshev_nodes",
-           "interpolation_matrix"]
+           "predict", "scales", "weights", "fisher_information", "bound_of", "cramer_rao", "cost", "grids_of",
+           "measured_signals", "maximum_likelihood", "physical_maximum_likelihood", "theta_of", "phi_of_theta",
+           "theta_of_phi", "chebyshev_nodes", "interpolation_matrix"]
 
-THETA = ("m", "a1", "a2", "a3", "I11", "I12", "I13", "I22", "I23", "I33")  # θ: mass, mass centre, inertia (sharp)
 CHANNELS = ("v_B", "w_B", "a_B", "alpha_B")  # the model's outputs, three components each, base frame
 DATA = {"MC": ("v_B", "w_B"), "EM": ("v_B", "w_B", "a_B", "alpha_B")}  # what each method's sensors give
 CHUNK = 256  # samples per call of the compiled, mapped model
@@ -220,7 +221,7 @@ def scales(theta_true) -> np.ndarray:
     theta_true = np.asarray(theta_true, dtype=float)
     if not (np.all(np.isfinite(theta_true)) and theta_true[0] != 0):
         raise IdentificationError(f"cannot express errors in percent of {np.round(theta_true, 4).tolist()}")
-    moment = float(np.abs(np.linalg.eigvalsh(inertia_from_sharp(theta_true[4:10]))).max())
+    moment = float(np.abs(np.linalg.eigvalsh(from_sharp(theta_true[4:10]))).max())
     dist = float(np.linalg.norm(theta_true[1:4])) or np.sqrt(moment / abs(theta_true[0]))
     if not (dist > 0 and moment > 0):
         raise IdentificationError("cannot express errors in percent: the body has no offset and no inertia")
@@ -302,9 +303,20 @@ def cramer_rao(model: SignalModel, grids, theta, sigma: dict, channels, rank_rto
     return bound_of(F, theta, sum(g.samples for g in grids), rank_rtol)
 
 
+#: what a maximum-likelihood fit's ``status`` says
+STATUSES = {
+    "converged": "the undamped (projected) step's Newton decrement is below the tolerance",
+    "step_failed": "the constrained step failed (the nearest physical body could not be found)",
+    "stalled": "no step lowers the cost any more (see the fit's decrement)",
+    "max_iterations": "not converged within the iterations allowed (see the fit's decrement)",
+}
+
+
 @dataclass
 class Fit:
-    """A maximum-likelihood estimate."""
+    """A maximum-likelihood estimate: ``status`` is a key of :data:`STATUSES`, ``decrement`` the last Newton
+    decrement; ``projection`` (:func:`physical_maximum_likelihood`) the last step's nearest physical body,
+    whose ``undetermined`` and ``flags`` say what came from the prior rather than the data."""
 
     theta: np.ndarray
     covariance: np.ndarray  # inverse Fisher information at the estimate
@@ -312,14 +324,38 @@ class Fit:
     iterations: int
     converged: bool
     rank: int
-    message: str = ""
+    status: str = "converged"
+    decrement: float = float("nan")
+    projection: PhysicalFit | None = None
 
 
-def _projected(grids, measured, w) -> list[tuple[np.ndarray, float]]:
+def measured_signals(data: IdentificationData) -> list[np.ndarray]:
+    """Per trial, the record's base signals ``(N, 12)`` (layout :data:`CHANNELS`; a channel the record lacks
+    is NaN, fine where it is not used)."""
+    out = []
+    for rec in data.records:
+        missing = np.full((len(rec.t), 3), np.nan)
+        out.append(np.hstack([rec.signals.get(c, missing) for c in CHANNELS]))
+    return out
+
+
+def grids_of(data: IdentificationData, nodes: int = 40) -> list[TrialGrid]:
+    """The grid of every trial of ``data``, from its commanded motion and its record's instants."""
+    missing = [t.name for t in data.trials if t.motion is None]
+    if missing:
+        raise IdentificationError(f"the likelihood needs the commanded joint motion of every trial; "
+                                  f"{', '.join(map(repr, missing))} have none")
+    return [TrialGrid.of(t.motion, t.record.t, nodes) for t in data.trials]
+
+
+def _projected(model, grids, data: IdentificationData, w) -> list[tuple[np.ndarray, float]]:
+    """The data's weighted signals projected onto each grid's nodes (:meth:`TrialGrid.project`)."""
+    check_link(model, data)
+    if len(grids) != len(data.trials):
+        raise IdentificationError(f"{len(grids)} grids for {len(data.trials)} trials of data")
     used = w > 0
     out = []
-    for grid, y in zip(grids, measured, strict=True):
-        y = np.asarray(y, dtype=float)
+    for grid, y in zip(grids, measured_signals(data), strict=True):
         if y.shape != (grid.samples, 12) or not np.all(np.isfinite(y[:, used])):
             raise IdentificationError(f"measured base signals must be finite and shaped ({grid.samples}, 12), "
                                       f"got {y.shape}")
@@ -327,10 +363,10 @@ def _projected(grids, measured, w) -> list[tuple[np.ndarray, float]]:
     return out
 
 
-def _evaluate(model, grids, data, w, theta):
+def _evaluate(model, grids, projected, w, theta):
     """Cost, Fisher information and gradient ``J^T W r`` at θ (sums over every record instant)."""
     cost, F, g = 0.0, np.zeros((10, 10)), np.zeros(10)
-    for grid, (c, rest), (yn, Jn) in zip(grids, data, predict(model, grids, theta)):
+    for grid, (c, rest), (yn, Jn) in zip(grids, projected, predict(model, grids, theta)):
         r = c - _at_instants(grid, yn * w)
         LJ = _at_instants(grid, _weighted(Jn, w))
         F += np.einsum("jak,jal->kl", LJ, LJ)
@@ -349,7 +385,7 @@ def _units(theta) -> np.ndarray:
     (a start with no inertia would otherwise make every inertia look undetermined)."""
     theta = np.asarray(theta, dtype=float)
     m = abs(theta[0]) if np.isfinite(theta[0]) and theta[0] != 0 else 1.0
-    moment = float(np.abs(np.linalg.eigvalsh(inertia_from_sharp(theta[4:10]))).max()) if np.all(np.isfinite(theta)) \
+    moment = float(np.abs(np.linalg.eigvalsh(from_sharp(theta[4:10]))).max()) if np.all(np.isfinite(theta)) \
         else 0.0
     d = max(float(np.linalg.norm(theta[1:4])) if np.all(np.isfinite(theta[1:4])) else 0.0, np.sqrt(moment / m))
     d = d if d > 0 else 1.0
@@ -363,93 +399,90 @@ def _truncated_step(F: np.ndarray, g: np.ndarray, rtol: float) -> np.ndarray:
     return vectors[:, keep] @ ((vectors[:, keep].T @ g) / values[keep])
 
 
-def cost(model: SignalModel, grids, measured, sigma: dict, channels, theta) -> float:
-    """The weighted sum of squared residuals ``Σ_i |Σ^-1/2 (y_i - h_i(θ))|²`` over every record instant
-    (minus twice the log-likelihood, up to a constant)."""
-    w = weights(sigma, channels)
-    return _evaluate(model, grids, _projected(grids, measured, w), w, theta)[0]
+def cost(model: SignalModel, grids, data: IdentificationData, channels, theta) -> float:
+    """The weighted sum of squared residuals ``Σ_i |Σ^-1/2 (y_i - h_i(θ))|²`` of ``data`` (its records and
+    noise sigmas) over every record instant (minus twice the log-likelihood, up to a constant)."""
+    w = weights(data.noise.sigma, channels)
+    return _evaluate(model, grids, _projected(model, grids, data, w), w, theta)[0]
 
 
-def maximum_likelihood(model: SignalModel, grids, measured, sigma: dict, channels, theta0,
+def _target(theta, F, g, rank_rtol, step):
+    """The target of a step from θ: the Gauss-Newton point along determined directions only (in θ's own
+    units, :func:`_units`), or what ``step`` makes of it."""
+    d = _units(theta)
+    target = theta + _truncated_step(F * np.outer(d, d), g * d, rank_rtol) * d
+    return target if step is None else step(theta, F, target)
+
+
+def _damped(evaluate, theta, cost, F, g, candidate, rank_rtol, step):
+    """Levenberg-Marquardt: ``(candidate, its evaluation)``, damped until the cost falls; ``(None, _)`` when
+    no damping up to 1e8 lowers it (or the constrained step fails)."""
+    damping = 1e-6
+    while (new := evaluate(candidate))[0] >= cost:
+        damping *= 10
+        candidate = _target(theta, F + damping * np.diag(np.diag(F)), g, rank_rtol, step) if damping <= 1e8 else None
+        if candidate is None:
+            break
+    return candidate, new
+
+
+def maximum_likelihood(model: SignalModel, grids, data: IdentificationData, channels, theta0,
                        max_iterations: int = 40, tol: float = 1e-8, rank_rtol: float = 1e-12, step=None) -> Fit:
-    """The θ that makes the modelled base signals match ``measured`` best, weighted by the noise.
+    """The θ that makes the modelled base signals match ``data``'s records best, weighted by its noise.
 
-    ``measured``: per trial, the measured base signals ``(N, 12)`` at the grid's record instants
-    (layout :data:`CHANNELS`; the channels not used are ignored). Gauss-Newton from ``theta0`` with a
-    Levenberg-Marquardt safeguard (a step that raises the cost is retried with more damping).
-    Converged when the step's squared length in the Fisher metric (the Newton decrement) is below
-    ``tol``: what is left to change is far below the estimate's own uncertainty.
-    Directions whose information (in the current estimate's own units, :func:`_units`) is below
-    ``rank_rtol`` of the largest are not stepped along: the data do not determine them, and away from the truth the
-    model's curvature would otherwise let the estimate drift along them fitting the noise.
-    ``step(theta, F, target) -> theta_new`` replaces the plain Gauss-Newton step to ``target``
-    (e.g. by the nearest physically consistent body; ``None`` when it fails). Converged when the
-    undamped step's squared length in the Fisher metric is below ``tol``; a step is taken only if
-    it lowers the cost (damped until it does).
-
-    The data enter once, projected onto the nodes (:meth:`TrialGrid.project`); each iteration then
-    costs a model evaluation at the nodes, whatever the number of record instants.
+    ``grids``: one per trial of ``data`` (:func:`grids_of`); ``channels``: the signals used (:data:`DATA`).
+    Gauss-Newton from ``theta0`` with a Levenberg-Marquardt safeguard (:func:`_damped`). Directions whose
+    information (in the estimate's own units) is below ``rank_rtol`` of the largest are not stepped along:
+    the data do not determine them, and the model's curvature would otherwise let the estimate drift along
+    them fitting the noise. ``step(theta, F, target) -> theta_new`` replaces the plain step to ``target``
+    (e.g. by the nearest physical body; ``None`` when it fails). Converged when the undamped step's squared
+    length in the Fisher metric (the Newton decrement) is below ``tol``. The data enter once, projected
+    onto the nodes: each iteration costs a model evaluation at the nodes, whatever the record length.
     """
-    w = weights(sigma, channels)
-    data = _projected(grids, measured, w)
+    w = weights(data.noise.sigma, channels)
+    projected = _projected(model, grids, data, w)
 
     def evaluate(theta):
-        return _evaluate(model, grids, data, w, theta)
+        return _evaluate(model, grids, projected, w, theta)
 
     theta = np.asarray(theta0, dtype=float).copy()
-
-    def gauss_newton(F, g):
-        """The target of a step: the Gauss-Newton point, along determined directions only."""
-        d = _units(theta)
-        target = theta + _truncated_step(F * np.outer(d, d), g * d, rank_rtol) * d
-        return target if step is None else step(theta, F, target)
-
     cost, F, g = evaluate(theta)
-    converged, decrement, it, message = False, np.inf, 0, ""
+    status, decrement, it = "max_iterations", np.inf, 0
     for it in range(1, max_iterations + 1):
-        candidate = gauss_newton(F, g)
+        candidate = _target(theta, F, g, rank_rtol, step)
         if candidate is None:
-            message = "the constrained step failed"
+            status = "step_failed"
             break
         decrement = float((candidate - theta) @ F @ (candidate - theta))
         if decrement < tol:  # the undamped (projected) step is negligible: a (constrained) optimum
-            converged = True
+            status = "converged"
             break
-        damping = 1e-6
-        while (new := evaluate(candidate))[0] >= cost:  # Levenberg-Marquardt: damp until the cost falls
-            damping *= 10
-            candidate = gauss_newton(F + damping * np.diag(np.diag(F)), g) if damping <= 1e8 else None
-            if candidate is None:
-                break
+        candidate, new = _damped(evaluate, theta, cost, F, g, candidate, rank_rtol, step)
         if candidate is None:
-            message = f"no step lowers the cost any more (Newton decrement {decrement:.3g})"
+            status = "stalled"
             break
         theta, (cost, F, g) = candidate, new
     cov, rank, _ = _inverse(F, _units(theta), rank_rtol)
-    if not converged and not message:
-        message = f"not converged after {it} iterations (Newton decrement {decrement:.3g})"
-    return Fit(theta, cov, cost, it, converged, rank, message)
+    return Fit(theta, cov, cost, it, status == "converged", rank, status, decrement)
 
 
-def physical_maximum_likelihood(model: SignalModel, grids, measured, sigma: dict, channels, start) -> Fit:
+def physical_maximum_likelihood(model: SignalModel, grids, data: IdentificationData, channels, start) -> Fit:
     """Maximum likelihood over physically consistent bodies: each Gauss-Newton step is the nearest
-    physical body, in the Fisher metric, to the unconstrained step (a constrained Gauss-Newton; at
-    its fixed point the constrained optimality conditions of the likelihood hold). The estimate is
-    always physical; where the data leave directions undetermined the message says they came from
-    the prior (the previous iterate), not from the data."""
+    physical body, in the Fisher metric, to the unconstrained step (a constrained Gauss-Newton; at its
+    fixed point the constrained optimality conditions of the likelihood hold). The estimate is always
+    physical; ``fit.projection`` (the last step's) says which directions came from the prior (the previous
+    iterate) rather than the data."""
     last = {}
 
     def step(theta, F, target):
         fit = nearest_physical(target, F, space="theta", prior=theta if is_physical(theta) else None)
         last["fit"] = fit
-        solved = fit.status.startswith(("Solve_Succeeded", "Solved_To_Acceptable", "not needed"))
-        if not solved and np.allclose(fit.theta, theta, rtol=1e-12, atol=0):
+        if not fit.solved and np.allclose(fit.theta, theta, rtol=1e-12, atol=0):
             return None  # IPOPT failed and handed back the start: no step, not an optimum
         return fit.theta
 
     if not is_physical(start):
         start = nearest_physical(start, np.diag(1 / scales(np.abs(start) + 1e-12) ** 2), space="theta").theta
-    fit = maximum_likelihood(model, grids, measured, sigma, channels, start, step=step)
-    if "fit" in last and (last["fit"].undetermined or not fit.converged):
-        fit.message = " ".join(filter(None, [fit.message, last["fit"].message]))
+    fit = maximum_likelihood(model, grids, data, channels, start, step=step)
+    fit.projection = last.get("fit")
     return fit

@@ -35,11 +35,9 @@ import numpy as np
 from .. import dynamics as dyn
 from ..compiled import CompiledFunctions, Evaluator
 from ..errors import IdentificationError
+from ..inertia import PHI_NAMES as PARAMETERS  # φ's coordinates: the regressors' columns, in this order
 from ..model import Robot, _structure_key
 from ..spatial import skew
-from ..urdf import inertia_sharp
-
-PARAMETERS = ("1/m", "a1", "a2", "a3", "I11", "I12", "I13", "I22", "I23", "I33")
 MEASUREMENTS = ("q", "qd", "qdd", "v_B", "w_B", "a_B", "alpha_B")  # layout of one sample, in this order
 
 _CACHE: dict[tuple, CompiledFunctions] = {}
@@ -179,11 +177,6 @@ class Regressors:
                 _NOISE_CACHE[key] = CompiledFunctions([build(desc, self.body, method)], "regressors")
             calls[(kind, method)] = Evaluator(_NOISE_CACHE[key][f"{kind}_{method}"], {1: self.robot.params}).call
         return calls[(kind, method)]
-
-
-def phi_of(mass: float, com, inertia) -> np.ndarray:
-    """The unknown-parameter vector φ of a body's physical parameters."""
-    return np.array([1.0 / mass, *np.asarray(com, dtype=float), *inertia_sharp(inertia)])
 
 
 # --- noise propagation through the regressors (used by :mod:`.regression`) ---------------------

@@ -121,6 +121,57 @@ def interior_samples(t0: float, t1: float, count: int) -> np.ndarray:
     return t0 + (t1 - t0) * np.arange(1, count + 1) / (count + 1)
 
 
+@dataclass(frozen=True)
+class Sampling:
+    """The paper's preprocessing: ``samples_per_trial`` evenly spaced interior instants of each record,
+    taken from its polynomial fit of degree ``degree`` (``fit``) or from the record itself (its next
+    instant at or after each); ``samples_per_trial = None``: every instant of the record, as it is."""
+
+    fit: bool = True
+    degree: int = 7
+    samples_per_trial: int | None = 5
+
+
+class Sampler:
+    """:class:`Sampling` of records with given times, its operators made once (they depend on the times
+    alone): the measurement rows of each record, in the regressors' layout."""
+
+    def __init__(self, times, sampling: Sampling):
+        self.sampling = sampling
+        self.plans = [self._plan(np.asarray(t, dtype=float)) for t in times]
+
+    def _plan(self, t: np.ndarray):
+        s = self.sampling
+        if s.samples_per_trial is None:
+            return len(t), None
+        t_samples = interior_samples(t[0], t[-1], s.samples_per_trial)
+        if s.fit:
+            return len(t), fit_operator(t, s.degree, t_samples)
+        return len(t), np.searchsorted(t, t_samples)
+
+    def subset(self, indices) -> "Sampler":
+        out = Sampler.__new__(Sampler)
+        out.sampling, out.plans = self.sampling, [self.plans[k] for k in indices]
+        return out
+
+    def rows(self, records) -> np.ndarray:
+        """The stacked measurement rows of ``records`` (one per trial, with the times this was made for)."""
+        records = list(records)
+        if len(records) != len(self.plans):
+            raise IdentificationError(f"{len(records)} records for a sampler of {len(self.plans)} trials")
+        return np.vstack([self._rows(plan, rec) for plan, rec in zip(self.plans, records)])
+
+    def _rows(self, plan, record: Record) -> np.ndarray:
+        size, operator = plan
+        if len(record.t) != size:
+            raise IdentificationError(f"a record of {len(record.t)} instants for a sampler made for {size}")
+        if operator is None:
+            return record.measurements()
+        if self.sampling.fit:
+            return np.hstack([operator @ record.signals[name] for name in MEASUREMENTS])
+        return record.at(operator).measurements()
+
+
 # --- camera suite (hardware experiment) ------------------------------------------------
 
 

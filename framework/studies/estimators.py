@@ -32,7 +32,7 @@ from ..config import Key
 from ..errors import ConfigError, IdentificationError
 from ..identification import likelihood as lk
 from ..identification import regression
-from ..identification.physical import is_physical
+from ..inertia import is_physical
 from ..output import Table
 from ..progress import Progress, say
 from . import identification as ident
@@ -78,8 +78,12 @@ SCHEMA = {
 }
 
 
+REGRESSION = {"wls": regression.weighted_all_samples, "iv": regression.instrumental_variables,
+              "tls": regression.total_least_squares}
+
+
 class Estimators:
-    """Every estimator on one experiment; a draw's records are shared by all of them."""
+    """Every estimator on one experiment; a draw's dataset is shared by all of them."""
 
     def __init__(self, exp: ident.Experiment, trials: list[int], names: list[str], nodes: int, instants: int = 200):
         bad = [n for n in names if n not in ESTIMATORS]
@@ -91,11 +95,18 @@ class Estimators:
         self.exp, self.trials, self.names, self.instants = exp, trials, names, instants
         self.model = lk.SignalModel(exp.regressors.robot, exp.regressors.link)
         self.truth = lk.theta_of_phi(exp.truth)
+        exact = exp.data.subset(trials)
+        self.setup = None
+        if set(REGRESSION) & set(names):
+            if not exp.prep["fit"]:
+                raise IdentificationError("the estimators of framework.identification.regression fit the records "
+                                          "(preprocess.fit = false is not supported)")
+            self.setup = regression.prepare(exp.regressors, exact, exp.prep["degree"], instants)
         # the fewest nodes (from ``nodes``, doubling) at which the interpolated model reproduces the
         # simulator's exact records: the model and its interpolation, checked on every run
         while True:
-            self.grids = [lk.TrialGrid.of(exp.trials[k].motion(exp.plant), exp.records[k][0].t, nodes) for k in trials]
-            self.nodes, self.agreement = nodes, self._agreement()
+            self.grids = lk.grids_of(exact, nodes)
+            self.nodes, self.agreement = nodes, self._agreement(exact)
             if self.agreement < 1e-8:
                 break
             if nodes >= 1024:
@@ -103,14 +114,14 @@ class Estimators:
                                           f"{self.agreement:.2g} of their peaks even with {nodes} nodes per trial")
             nodes *= 2
 
-    def _agreement(self) -> float:
+    def _agreement(self, exact) -> float:
         """Largest gap between the likelihood's interpolated model (true parameters) and the simulator's
         exact base signals, relative to each signal's peak (over its three components)."""
         gap = 0.0
-        for k, grid, (yn, _) in zip(self.trials, self.grids, lk.predict(self.model, self.grids, self.truth)):
-            exact = np.hstack([self.exp.records[k][1].signals[c] for c in lk.CHANNELS])
-            error = np.abs(grid.E @ yn - exact).reshape(-1, 4, 3).max(axis=(0, 2))  # per signal (3-vector)
-            peak = np.abs(exact).reshape(-1, 4, 3).max(axis=(0, 2))
+        predicted = lk.predict(self.model, self.grids, self.truth)
+        for grid, signals, (yn, _) in zip(self.grids, lk.measured_signals(exact), predicted):
+            error = np.abs(grid.E @ yn - signals).reshape(-1, 4, 3).max(axis=(0, 2))  # per signal (3-vector)
+            peak = np.abs(signals).reshape(-1, 4, 3).max(axis=(0, 2))
             gap = max(gap, float(np.max(error / np.maximum(peak, 1e-12 * peak.max() + 1e-300))))
         return gap
 
@@ -119,7 +130,7 @@ class Estimators:
         return lk.cramer_rao(self.model, self.grids if grids is None else grids, self.truth,
                              sigma or self.exp.sensors["sigma"], lk.DATA[method], self.exp.rank_rtol)
 
-    def start(self, least_squares, measured, sigma, channels) -> np.ndarray:
+    def start(self, least_squares, data, channels) -> np.ndarray:
         """Where maximum likelihood starts: the least-squares estimate, unless the robot file's own
         (nominal) parameters of the link fit the data better. (On rich motions the paper's five
         fitted samples per trial can give a negative mass, and Gauss-Newton started there finds
@@ -128,31 +139,29 @@ class Estimators:
         candidates = [lk.theta_of(body.mass, body.com, body.inertia)]
         if np.all(np.isfinite(least_squares)) and least_squares[0] > 0:
             candidates.insert(0, least_squares)
-        costs = [lk.cost(self.model, self.grids, measured, sigma, channels, c) for c in candidates]
+        costs = [lk.cost(self.model, self.grids, data, channels, c) for c in candidates]
         return candidates[int(np.argmin(costs))]
 
     def run(self, method: str, seed: int | None, sigma: dict | None = None) -> dict[str, np.ndarray]:
         """θ of every estimator for one draw."""
         exp = self.exp
-        sigma = exp.sensors["sigma"] if sigma is None else sigma
+        data = exp.draw(seed, sigma).subset(self.trials)
         out = {}
         paper = lk.theta_of_phi(exp.estimate(self.trials, method, seed, sigma).phi)
         if "paper" in self.names:
             out["paper"] = paper
-        for name, estimator in (("wls", regression.estimate_wls), ("iv", regression.estimate_iv),
-                                ("tls", regression.estimate_tls)):
+        for name, estimator in REGRESSION.items():
             if name in self.names:
-                e = estimator(exp, self.trials, method, seed, sigma, instants=self.instants)
+                e = estimator(self.setup, data, method, parameters=exp.parameters, rows=exp.rows,
+                              rank_rtol=exp.rank_rtol)
                 out[name] = lk.theta_of_phi(e.phi)
         if "ml" in self.names or "ml_physical" in self.names:
-            measured = [np.hstack([exp.noisy_record(k, seed, sigma).signals[c] for c in lk.CHANNELS])
-                        for k in self.trials]
             channels = lk.DATA[method]
-            start = self.start(paper, measured, sigma, channels)
+            start = self.start(paper, data, channels)
             if "ml" in self.names:
-                out["ml"] = lk.maximum_likelihood(self.model, self.grids, measured, sigma, channels, start).theta
+                out["ml"] = lk.maximum_likelihood(self.model, self.grids, data, channels, start).theta
             if "ml_physical" in self.names:
-                out["ml_physical"] = lk.physical_maximum_likelihood(self.model, self.grids, measured, sigma, channels, start).theta
+                out["ml_physical"] = lk.physical_maximum_likelihood(self.model, self.grids, data, channels, start).theta
         return out
 
 
@@ -178,9 +187,9 @@ def statistics(draws: np.ndarray, truth: np.ndarray, bound: lk.Bound) -> dict:
 
 
 def run(config: dict, out) -> dict:
-    config["_stem"] = Path(config["_source"]).stem
+    stem = Path(config["_source"]).stem
     cfg = config["estimators"]
-    exp = ident.Experiment(config)
+    exp = ident.Experiment(config, label=stem)
     if not exp.noisy:
         raise ConfigError(f"{config['_source']} [sensors.sigma]: the estimators study needs noisy sensors")
     main = list(range(len(exp.trials)))
@@ -192,7 +201,7 @@ def run(config: dict, out) -> dict:
     truth, scale = est.truth, lk.scales(est.truth)
 
     bounds = {m: est.bound(m) for m in exp.methods}
-    progress = Progress(draws * len(exp.methods), f"[{config['_stem']}] Monte Carlo of {len(est.names)} estimators")
+    progress = Progress(draws * len(exp.methods), f"[{stem}] Monte Carlo of {len(est.names)} estimators")
     results = {}
     for m in exp.methods:
         arrays = monte_carlo(est, range(first, first + draws), m, progress)
@@ -201,7 +210,7 @@ def run(config: dict, out) -> dict:
     levels = {}
     if cfg["level_draws"] > 0 and cfg["noise_levels"]:
         progress = Progress(len(cfg["noise_levels"]) * cfg["level_draws"] * len(exp.methods),
-                            f"[{config['_stem']}] error against noise level")
+                            f"[{stem}] error against noise level")
         for level in cfg["noise_levels"]:
             sigma = {k: v * level for k, v in exp.sensors["sigma"].items()}
             levels[level] = {}
@@ -218,7 +227,7 @@ def run(config: dict, out) -> dict:
         _plot_levels(levels, est.names, exp.methods, out)
     efficient = {m: _best(results[m], bounds[m]) for m in exp.methods}
     for m, best in efficient.items():
-        say(f"[{config['_stem']}] {m} data: best estimator {best['estimator']} (worst RMS / bound "
+        say(f"[{stem}] {m} data: best estimator {best['estimator']} (worst RMS / bound "
             f"{best['worst_ratio']:.2f} over {draws} draws)")
     return {
         "robot": exp.plant.name, "unknown_link": config["identify"]["link"],

@@ -30,7 +30,7 @@ from ..config import Key, dump_toml
 from ..errors import ConfigError
 from ..identification import excitation as ex
 from ..identification import likelihood as lk
-from ..identification.physical import is_physical
+from ..inertia import is_physical
 from ..output import Table
 from ..progress import Progress, say
 from ..urdf import Inertial, inertia_from_sharp, write_inertial
@@ -85,12 +85,12 @@ def _prior(cfg: dict, truth: np.ndarray, where: str) -> tuple[np.ndarray, str]:
 
 
 def run(config: dict, out) -> dict:
-    config["_stem"] = stem = Path(config["_source"]).stem
+    stem = Path(config["_source"]).stem
     where, d = config["_source"], config["design"]
     if not {"ml", "ml_physical"} & set(config["estimators"]["use"]):
         raise ConfigError(f"{where} [estimators] key 'use': the excitation study needs 'ml' or 'ml_physical' "
                           f"(its estimate comes from maximum likelihood), got {config['estimators']['use']}")
-    reference = ident.Experiment(config)
+    reference = ident.Experiment(config, label=stem)
     if not reference.noisy:
         raise ConfigError(f"{where} [sensors.sigma]: a design needs the sensors' noise")
     sigma = reference.sensors["sigma"]
@@ -113,7 +113,7 @@ def run(config: dict, out) -> dict:
     if design.status not in ("Solve_Succeeded", "Solved_To_Acceptable_Level", "Maximum_Iterations_Exceeded"):
         raise ConfigError(f"{where} [design]: IPOPT failed ({design.status}); try another seed or fewer harmonics")
     say(f"[{stem}] design: {design.status} after {design.iterations} iterations; peaks {design.peaks}")
-    designed = ident.Experiment(config, trials=design.trials)
+    designed = ident.Experiment(config, trials=design.trials, label=stem)
     kept = _limits_kept(designed, limits)
     if not all(kept.values()):
         over = ", ".join(k for k, v in kept.items() if not v)

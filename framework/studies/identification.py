@@ -18,15 +18,19 @@ parameters in the file are never read.
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import matplotlib.pyplot as plt
 import numpy as np
 
 from ..config import Key, read_toml
 from ..errors import ConfigError
-from ..identification import (PARAMETERS, PLANAR_PARAMETERS, PLANAR_ROWS, Camera, Regressors, Trial, add_noise,
-                              exact_record, fit_operator, interior_samples, phi_of, run_trial, solve)
+from ..identification import (PARAMETERS, PLANAR_PARAMETERS, PLANAR_ROWS, Camera, IdentificationData, NoiseModel,
+                              Regressors, Sampler, Sampling, Trial, TrialData, add_noise, exact_record, fit_operator,
+                              interior_samples, least_squares, phi_of, run_trial)
 from ..identification.regressors import MEASUREMENTS
+from ..inertia import PARAMETER_NAMES as PHYSICAL  # the table columns: the mass, not its inverse
+from ..inertia import BodyInertia
 from ..output import Table
 from ..urdf import inertia_from_sharp
 from ..progress import Progress, say
@@ -108,8 +112,6 @@ SCHEMA = {
     },
 }
 
-PHYSICAL = ("m", "a1", "a2", "a3", "I11", "I12", "I13", "I22", "I23", "I33")
-
 
 def physical_vector(phi: np.ndarray) -> np.ndarray:
     """φ -> (m, a1..3, I#): the mass instead of its inverse (infinite when 1/m = 0)."""
@@ -119,14 +121,40 @@ def physical_vector(phi: np.ndarray) -> np.ndarray:
 
 
 class Experiment:
-    """The trials of a config, simulated once on the true robot, and how they are sensed."""
+    """The trials of a config, simulated once on the true robot, and how they are sensed: the exact
+    dataset (``data``), its noise draws (:meth:`draw`) and the paper's least squares on them."""
 
-    def __init__(self, config: dict, trials: list[Trial] | None = None):
-        """``trials`` replaces the config's own (e.g. designed ones)."""
+    def __init__(self, config: dict, trials: list[Trial] | None = None, label: str | None = None):
+        """``trials`` replaces the config's own (e.g. designed ones); ``label`` prefixes progress lines
+        (default: the config file's name)."""
         where = config["_source"]
+        self.label = Path(where).stem if label is None else label
         known, loaded = robot_from_config(config["robot"], where)
         self.plant = loaded or known
-        ident = config["identify"]
+        self._identify(config["identify"], known, where)
+        self._sensing(config, where)
+        self.trials = self._trials(config, where) if trials is None else list(trials)
+        self.names = [t.name for t in self.trials]
+        if self.planar:
+            self._check_planar(config["identify"]["link"], where)
+        self.records = self._simulate(config["simulation"])
+        self.data = IdentificationData(self.regressors.link,
+                                       [TrialData(t.name, rec, t.motion(self.plant)) for t, (_, rec) in
+                                        zip(self.trials, self.records)],
+                                       NoiseModel(self.sensors["sigma"], self.sensors["quantum"]),
+                                       BodyInertia.of(self.plant.inertial(self.regressors.link)))
+        times = [rec.t for _, rec in self.records]
+        if self.camera is None:
+            self.sampler = Sampler(times, Sampling(self.prep["fit"], self.prep["degree"],
+                                                   self.prep["samples_per_trial"]))
+        else:  # the camera's records are already the fitted samples
+            self._camera_samples = [interior_samples(t[0], t[-1], self.prep["samples_per_trial"]) for t in times]
+            self._camera_operators = [[fit_operator(t, self.prep["degree"], ts, d) for d in (0, 1, 2)]
+                                      for t, ts in zip(times, self._camera_samples)]
+            self.sampler = Sampler(self._camera_samples, Sampling(fit=False, samples_per_trial=None))
+        self._draw, self._drawn = None, None
+
+    def _identify(self, ident: dict, known, where: str) -> None:
         bad = [m for m in ident["methods"] if m not in ("MC", "EM")]
         if bad or not ident["methods"]:
             raise ConfigError(f"{where} [identify] key 'methods': expected a list of 'MC' and/or 'EM', got {ident['methods']}")
@@ -138,6 +166,8 @@ class Experiment:
         self.parameters = PLANAR_PARAMETERS if self.planar else PARAMETERS
         self.rows = PLANAR_ROWS if self.planar else None
         self.rank_rtol = ident["rank_rtol"]
+
+    def _sensing(self, config: dict, where: str) -> None:
         self.sensors = dict(config["sensors"])
         self.sensors.setdefault("quantum", {k: 0.0 for k in SIGNAL_UNITS})  # schemas without these keys
         self.sensors.setdefault("seed", None)
@@ -153,27 +183,16 @@ class Experiment:
             self.camera = Camera(self.sensors["rate_hz"], c["marker_sigma"] * scale, c["baseline"], c["encoder_step"])
         if self.prep["fit"] is None:
             self.prep["fit"] = self.noisy  # exact signals need no smoothing, and a fit would only bias them
-        self.trials = self._trials(config, where) if trials is None else list(trials)
-        self.names = [t.name for t in self.trials]
-        if self.planar:
-            self._check_planar(ident["link"], where)
-        progress = Progress(len(self.trials), f"[{config['_stem']}] simulating trials")
-        self.records, self.exact_samples, self.operators = [], [], []
-        sim = config["simulation"]
+
+    def _simulate(self, sim: dict) -> list:
+        """Every trial on the true robot: ``(trajectory, exact record)`` per trial."""
+        progress = Progress(len(self.trials), f"[{self.label}] simulating trials")
+        records = []
         for trial in self.trials:
             traj = run_trial(self.plant, trial, self.sensors["rate_hz"], sim["rtol"], sim["atol"])
-            t_samples = interior_samples(traj.t[0], traj.t[-1], self.prep["samples_per_trial"])
-            if self.prep["fit"]:
-                degree = self.prep["degree"]
-                self.operators.append((t_samples, [fit_operator(traj.t, degree, t_samples, d) for d in (0, 1, 2)]))
-            else:
-                index = np.searchsorted(traj.t, t_samples)
-                self.operators.append(index)
-            record = exact_record(traj)
-            self.records.append((traj, record))
-            exact_index = np.searchsorted(traj.t, t_samples)  # nearest output instants at or after the sample times
-            self.exact_samples.append(record.at(exact_index).measurements())
+            records.append((traj, exact_record(traj)))
             progress.step()
+        return records
 
     def _check_planar(self, link: str, where: str) -> None:
         """The planar equations assume every joint turns about U's z axis (the plane's normal) in every trial."""
@@ -237,40 +256,35 @@ class Experiment:
 
     # --- sensing ------------------------------------------------------------------------
 
-    def samples(self, k: int, seed: int | None, sigma: dict | None = None) -> np.ndarray:
-        """Measurement rows of trial ``k`` for one noise draw (``seed`` None: noise-free)."""
-        traj, record = self.records[k]
-        if seed is None and not self.prep["fit"]:
-            return self.exact_samples[k]
-        if self.camera is not None:
-            rng = None if seed is None else np.random.default_rng([seed, k])
-            t_samples, operators = self.operators[k]
-            return self.camera.record(self.camera.observe(traj, rng), t_samples, operators).measurements()
-        noisy = self.noisy_record(k, seed, sigma)
-        if not self.prep["fit"]:
-            return noisy.at(self.operators[k]).measurements()
-        W0 = self.operators[k][1][0]
-        return np.hstack([W0 @ noisy.signals[name] for name in MEASUREMENTS])
-
-    def noisy_record(self, k: int, seed: int | None, sigma: dict | None = None):
-        """The inertial suite's raw record of trial ``k`` for one noise draw (``seed`` None: exact).
-        Every estimator of a draw reads this same record: the current draw's records are kept, so
-        that they are drawn once (read them, do not modify them)."""
-        record = self.records[k][1]
-        if seed is None:
-            return record
+    def draw(self, seed: int | None, sigma: dict | None = None) -> IdentificationData:
+        """The dataset of one noise draw of every trial (``seed`` None: noise-free; ``sigma`` replaces the
+        config's noise). Inertial suite: trial ``k``'s exact record with the noise of
+        ``np.random.default_rng([seed, k])``. Camera suite: the tracker's fitted curves at the samples (their
+        noise model is empty: the fitted errors are not white). Every estimator of a draw reads this same
+        dataset: the current draw is kept, so that it is drawn once (read it, do not modify it)."""
+        if seed is None and self.camera is None:  # exact records; ``sigma`` only describes the noise
+            return self.data if sigma is None else self.data.with_noise(NoiseModel(sigma, self.sensors["quantum"]))
         sigma = self.sensors["sigma"] if sigma is None else sigma
-        draw = (seed, tuple(sorted(sigma.items())))
-        if getattr(self, "_draw", None) != draw:
-            self._draw, self._drawn = draw, {}
-        if k not in self._drawn:
-            self._drawn[k] = add_noise(record, sigma, np.random.default_rng([seed, k]), self.sensors["quantum"])
-        return self._drawn[k]
+        key = (seed, tuple(sorted(sigma.items())))
+        if self._draw != key:
+            self._draw, self._drawn = key, self._make_draw(seed, sigma)
+        return self._drawn
+
+    def _make_draw(self, seed: int | None, sigma: dict) -> IdentificationData:
+        if self.camera is not None:
+            records = []
+            for k, (traj, _) in enumerate(self.records):
+                rng = None if seed is None else np.random.default_rng([seed, k])
+                raw = self.camera.observe(traj, rng)
+                records.append(self.camera.record(raw, self._camera_samples[k], self._camera_operators[k]))
+            return self.data.with_records(records, NoiseModel())
+        return self.data.drawn(seed, NoiseModel(sigma, self.sensors["quantum"]))
 
     def estimate(self, trials: list[int], method: str, seed: int | None, sigma: dict | None = None):
-        rows = np.vstack([self.samples(k, seed, sigma) for k in trials])
-        A, y = self.regressors.stack(rows, method)
-        return solve(A, y, method, self.parameters, self.rows, self.rank_rtol)
+        """The paper's least squares on ``trials`` (indices) of the draw ``seed``."""
+        data = self.draw(seed, sigma).subset(trials)
+        return least_squares(self.regressors, data, method, self.sampler.subset(trials), self.parameters, self.rows,
+                             self.rank_rtol)
 
     @property
     def noisy(self) -> bool:
@@ -326,10 +340,8 @@ def _paper(config) -> dict | None:
 
 
 def run(config: dict, out) -> dict:
-    from pathlib import Path
-
-    config["_stem"] = Path(config["_source"]).stem
-    exp = Experiment(config)
+    stem = Path(config["_source"]).stem
+    exp = Experiment(config, label=stem)
     paper = _paper(config)
     seed = exp.sensors["seed"] if exp.noisy else None
     shown = _reported(exp)
@@ -373,7 +385,7 @@ def run(config: dict, out) -> dict:
         estimate = exp.estimate(main, m, seed)
         methods[m] = method_summary(exp, estimate)
         if estimate.problems:
-            say(f"[{config['_stem']}] {m}: " + "; ".join(estimate.problems) +
+            say(f"[{stem}] {m}: " + "; ".join(estimate.problems) +
                 ("" if estimate.full_rank else
                  f" (undetermined: {', '.join(n for n, d in estimate.determined.items() if not d)}; reported as "
                  "minimum-norm values, not estimates)"))
@@ -385,19 +397,19 @@ def run(config: dict, out) -> dict:
             methods[m]["fit_only_error_percent"] = floor
             worst = max(floor, key=lambda k: abs(floor[k]), default=None)
             if worst is not None and abs(floor[worst]) > 1.0:
-                say(f"[{config['_stem']}] {m}: the polynomial fit alone (degree {exp.prep['degree']}, no noise) errs "
+                say(f"[{stem}] {m}: the polynomial fit alone (degree {exp.prep['degree']}, no noise) errs "
                     f"by {floor[worst]:+.2g} % on {worst}; a higher preprocess.degree lowers this bias")
 
     # 3. Monte Carlo and error budget
     mc = config["monte_carlo"]
     monte_carlo = budget = None
     if mc["draws"] > 0 and not exp.noisy:
-        say(f"[{config['_stem']}] monte_carlo.draws = {mc['draws']} but the sensors have no noise: no Monte Carlo")
+        say(f"[{stem}] monte_carlo.draws = {mc['draws']} but the sensors have no noise: no Monte Carlo")
     if mc["draws"] > 0 and exp.noisy:
-        monte_carlo, draws = _monte_carlo(exp, main, mc["draws"], mc["first_seed"], config["_stem"])
+        monte_carlo, draws = _monte_carlo(exp, main, mc["draws"], mc["first_seed"], stem)
         out.table(_mc_table(exp, monte_carlo), "monte_carlo")
         if mc["error_budget"] and exp.camera is None:
-            budget = _error_budget(exp, main, mc["draws"], mc["first_seed"], config["_stem"])
+            budget = _error_budget(exp, main, mc["draws"], mc["first_seed"], stem)
             out.table(_budget_table(exp, budget), "error_budget")
         _plot_monte_carlo(exp, draws, budget, out)
 

@@ -32,6 +32,8 @@ from controllers.rac import JACOBIANS, DampedLeastSquares, ResolvedAccelerationC
 
 from ..config import Key
 from ..errors import ConfigError, ModelError
+from ..identification.physical import BODY_METRIC, nearest_physical
+from ..inertia import theta_of
 from ..model import Robot
 from ..progress import say
 from .common import ROBOT, SOLVER, angles_rad, inertia_matrix, robot_from_config
@@ -185,25 +187,13 @@ def identified_estimate(cfg: dict, where: str, base: Path) -> dict:
     return {"mass": mass, "com": com, "inertia": inertia, "source": str(path), "method": method}
 
 
-def physical_inertia(inertia: np.ndarray) -> np.ndarray:
-    """The nearest physically consistent inertia, by the body's second moment of mass.
-
-    A rigid body's inertia about its mass centre is ``I = tr(S) 1 - S`` with
-    ``S = tr(I)/2 1 - I`` the second moment of its mass distribution, which is
-    positive semi-definite exactly when ``I`` is positive definite and obeys
-    the triangle inequality. The projection clips the eigenvalues of ``S`` at a
-    small positive floor (1e-6 of the largest) and maps back; a physical
-    inertia is returned unchanged.
-    """
-    I = 0.5 * (inertia + inertia.T)
-    values, vectors = np.linalg.eigh(0.5 * np.trace(I) * np.eye(3) - I)
-    if values.max() <= 0:
-        raise ValueError(f"inertia {np.round(I, 4).tolist()} has no physical neighbour (trace {np.trace(I):.4g} <= 0)")
-    floor = 1e-6 * values.max()
-    if values.min() >= floor:
-        return I
-    S = vectors @ np.diag(np.maximum(values, floor)) @ vectors.T
-    return np.trace(S) * np.eye(3) - S
+def physical_inertia(mass: float, com, inertia: np.ndarray) -> np.ndarray:
+    """The inertia of the nearest physical body to ``(mass, com, inertia)`` (a positive mass), in the plain
+    distance between bodies (``physical.BODY_METRIC``: the inertia's Frobenius norm; the mass and mass
+    centre, free to stay, stay); a physical inertia is returned unchanged."""
+    theta = theta_of(mass, com, inertia)
+    fit = nearest_physical(theta, BODY_METRIC)
+    return np.asarray(inertia, dtype=float) if not fit.active else fit.inertia
 
 
 def identified_model(robot: Robot, link: str, estimate: dict, physical: str, where: str) -> Robot:
@@ -211,9 +201,9 @@ def identified_model(robot: Robot, link: str, estimate: dict, physical: str, whe
     (then ``estimate`` records ``inertia_projected``)."""
     label = f"{where} [identified] ({estimate['source']})"
     inertia = estimate["inertia"]
-    if physical == "project":
+    if physical == "project" and estimate["mass"] > 0:  # a body without positive mass has no physical neighbour
         try:
-            projected = physical_inertia(inertia)
+            projected = physical_inertia(estimate["mass"], estimate["com"], inertia)
         except ValueError as exc:
             raise ConfigError(f"{label}: {exc}") from None
         if not np.allclose(projected, inertia, rtol=0, atol=1e-12):
