@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..errors import IdentificationError, ModelError
-from ..inertia import PLANAR_NAMES, from_sharp, phi_names
+from ..inertia import PLANAR_NAMES, BodyInertia, from_sharp, phi_names
 from ..urdf import Inertial, check_inertial
 from .data import IdentificationData, check_link
 from .regressors import PARAMETERS, Regressors
@@ -74,6 +74,11 @@ class Estimate:
     @property
     def inertia(self) -> np.ndarray:
         return from_sharp(self.phi[4:10])
+
+    @property
+    def body(self) -> BodyInertia:
+        """The estimate as a body (NaN where a parameter is not estimated; not necessarily physical)."""
+        return BodyInertia(self.mass, self.com, self.inertia)
 
     def physical(self, fill: dict | None = None) -> dict:
         """``{mass, com, inertia}``; parameters not estimated are taken from ``fill`` (e.g. zeros)."""

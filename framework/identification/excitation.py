@@ -11,9 +11,6 @@ Gauss-Legendre quadrature), in relative parameters ``θ_k / scale_k``:
 * ``D``: maximise ``log det F`` (the volume of the confidence ellipsoid shrinks);
 * ``A``: minimise the mean relative variance ``tr F^-1 / 10``.
 
-(A minimax criterion on the largest relative variance, through a bound variable and ten
-constraints, took over 15 minutes for the default design and was dropped.)
-
 CasADi builds the criterion and its gradient by automatic differentiation
 through the model; IPOPT solves (limited-memory Hessian). A design depends on
 the parameters it is computed at (the prior): a local design, as usual.
