@@ -18,9 +18,9 @@ import numpy as np
 import scipy.linalg
 
 from ..errors import ModelError
-from ..inertia import (LOG_CHOLESKY_NAMES, PARAMETER_NAMES, PHI_NAMES, BodyInertia, cholesky_factor, from_sharp,
-                       is_physical, log_cholesky, phi_of_theta, pseudo_inertia, second_moment, sharp, theta_of,
-                       theta_of_factor, theta_of_log_cholesky, theta_of_phi, theta_of_pseudo)
+from ..inertia import (LOG_CHOLESKY_NAMES, PARAMETER_NAMES, PHI_NAMES, BodyInertia, cholesky_factor, coordinates,
+                       from_sharp, is_physical, log_cholesky, phi_of_theta, pseudo_inertia, second_moment, sharp,
+                       theta_of, theta_of_factor, theta_of_log_cholesky, theta_of_phi, theta_of_pseudo)
 from ..urdf import Inertial, check_inertial
 from .estimate import combination
 
@@ -77,9 +77,7 @@ def _solver_coordinates(theta, margin: float) -> np.ndarray:
 
 
 def _theta_of_solver_coordinates(w, margin=0.0):
-    if not isinstance(w, (ca.SX, ca.MX, ca.DM)):
-        w = np.asarray(w, dtype=float)
-    exp = ca.exp if isinstance(w, (ca.SX, ca.MX, ca.DM)) else np.exp
+    w, exp = coordinates(w)
     root = exp(w[0])
     return theta_of_factor(root * root, w[7:10], [exp(w[1]), exp(w[2]), exp(w[3])], w[4], w[5], w[6], margin)
 
