@@ -24,6 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import ModelError
+from .inertia import sharp
 from .spatial import rpy_matrix, skew_np
 
 SUPPORTED_JOINTS = ("revolute", "continuous", "fixed")
@@ -58,20 +59,8 @@ class Inertial:
         return Inertial(self.mass, t + R @ self.com, R @ self.inertia @ R.T)
 
     def vector(self) -> np.ndarray:
-        """``(m, com(3), I#)``: the layout of the model's parameters (see :func:`inertia_sharp`)."""
-        return np.array([self.mass, *self.com, *inertia_sharp(self.inertia)])
-
-
-def inertia_sharp(inertia) -> np.ndarray:
-    """The vector ``I# = (I11, I12, I13, I22, I23, I33)`` of a symmetric inertia (paper Eq. 23)."""
-    I = np.asarray(inertia, dtype=float)
-    return np.array([I[0, 0], I[0, 1], I[0, 2], I[1, 1], I[1, 2], I[2, 2]])
-
-
-def inertia_from_sharp(v) -> np.ndarray:
-    """The symmetric 3x3 inertia of ``I# = (I11, I12, I13, I22, I23, I33)``."""
-    v = np.asarray(v, dtype=float)
-    return np.array([[v[0], v[1], v[2]], [v[1], v[3], v[4]], [v[2], v[4], v[5]]])
+        """``(m, com(3), I#)``: the layout of the model's parameters (see :func:`framework.inertia.sharp`)."""
+        return np.array([self.mass, *self.com, *sharp(self.inertia)])
 
 
 @dataclass(frozen=True)
