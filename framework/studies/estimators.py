@@ -23,9 +23,9 @@ principal moment (I).
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 from pathlib import Path
 
-import matplotlib.pyplot as plt
 import numpy as np
 
 from ..config import Key
@@ -33,9 +33,9 @@ from ..errors import ConfigError, IdentificationError
 from ..identification import likelihood as lk
 from ..identification import regression
 from ..inertia import is_physical
-from ..output import Table
 from ..progress import Progress, say
 from . import identification as ident
+from .result import StudyResult
 
 DESCRIPTION = "identification estimators against the Cramér-Rao bound (Monte Carlo)"
 
@@ -186,61 +186,87 @@ def statistics(draws: np.ndarray, truth: np.ndarray, bound: lk.Bound) -> dict:
     }
 
 
-def run(config: dict, out) -> dict:
-    stem = Path(config["_source"]).stem
-    cfg = config["estimators"]
+@dataclass
+class EstimatorsResult(StudyResult):
+    """Every estimator on the same noise draws, beside the Cramér-Rao bound.
+
+    ``truth`` and ``scale`` per parameter (θ coordinates, :data:`framework.likelihood.THETA`);
+    ``bound.<data>``: the bound's ``std``, ``percent`` (of scale), ``rank``, ``determined`` and
+    ``undetermined`` directions; ``monte_carlo.<data>.<estimator>``: its RMS error % and RMS / bound
+    per parameter and its physically inconsistent draws; ``best.<data>``: the estimator whose worst
+    RMS / bound is smallest; ``noise_levels.<level>.<data>``: the bound and each estimator's RMS error %
+    at that multiple of the config's noise.
+    """
+
+    robot: str
+    unknown_link: str
+    truth: dict
+    scale: dict
+    noise_sigma: dict
+    draws: int
+    first_seed: int
+    samples: int
+    estimators: dict
+    bound: dict
+    monte_carlo: dict
+    best: dict
+    noise_levels: dict
+
+
+def _noise_levels(cfg: dict, exp, est, truth, first: int, stem: str) -> dict:
+    """The bound and each estimator's RMS error % at each multiple of the config's noise."""
+    levels = {}
+    if not (cfg["level_draws"] > 0 and cfg["noise_levels"]):
+        return levels
+    progress = Progress(len(cfg["noise_levels"]) * cfg["level_draws"] * len(exp.methods),
+                        f"[{stem}] error against noise level")
+    for level in cfg["noise_levels"]:
+        sigma = {k: v * level for k, v in exp.sensors["sigma"].items()}
+        levels[level] = {}
+        for m in exp.methods:
+            b = est.bound(m, sigma)
+            arrays = monte_carlo(est, range(first, first + cfg["level_draws"]), m, progress, sigma)
+            levels[level][m] = {"bound_percent": dict(zip(lk.THETA, b.percent.tolist())),
+                                **{n: statistics(v, truth, b)["rms_error_percent"] for n, v in arrays.items()}}
+    return levels
+
+
+def _experiment(config: dict, stem: str):
     exp = ident.Experiment(config, label=stem)
     if not exp.noisy:
         raise ConfigError(f"{config['_source']} [sensors.sigma]: the estimators study needs noisy sensors")
-    main = list(range(len(exp.trials)))
-    est = Estimators(exp, main, cfg["use"], cfg["nodes"], cfg["instants"])
-    draws = config["monte_carlo"]["draws"]
-    if draws < 2:
+    if config["monte_carlo"]["draws"] < 2:
         raise ConfigError(f"{config['_source']} [monte_carlo] key 'draws': the estimators study needs at least 2")
-    first = config["monte_carlo"]["first_seed"]
-    truth, scale = est.truth, lk.scales(est.truth)
+    return exp
 
+
+def run(config: dict) -> EstimatorsResult:
+    stem = Path(config["_source"]).stem
+    cfg = config["estimators"]
+    exp = _experiment(config, stem)
+    est = Estimators(exp, list(range(len(exp.trials))), cfg["use"], cfg["nodes"], cfg["instants"])
+    draws, first = config["monte_carlo"]["draws"], config["monte_carlo"]["first_seed"]
+    truth, scale = est.truth, lk.scales(est.truth)
     bounds = {m: est.bound(m) for m in exp.methods}
     progress = Progress(draws * len(exp.methods), f"[{stem}] Monte Carlo of {len(est.names)} estimators")
     results = {}
     for m in exp.methods:
         arrays = monte_carlo(est, range(first, first + draws), m, progress)
         results[m] = {name: statistics(v, truth, bounds[m]) for name, v in arrays.items()}
-
-    levels = {}
-    if cfg["level_draws"] > 0 and cfg["noise_levels"]:
-        progress = Progress(len(cfg["noise_levels"]) * cfg["level_draws"] * len(exp.methods),
-                            f"[{stem}] error against noise level")
-        for level in cfg["noise_levels"]:
-            sigma = {k: v * level for k, v in exp.sensors["sigma"].items()}
-            levels[level] = {}
-            for m in exp.methods:
-                b = est.bound(m, sigma)
-                arrays = monte_carlo(est, range(first, first + cfg["level_draws"]), m, progress, sigma)
-                levels[level][m] = {"bound_percent": dict(zip(lk.THETA, b.percent.tolist())),
-                                    **{n: statistics(v, truth, b)["rms_error_percent"] for n, v in arrays.items()}}
-
-    out.table(_bound_table(bounds, truth), "bound")
-    out.table(_mc_table(results, bounds, draws), "monte_carlo")
-    _plot_efficiency(results, bounds, est.names, out)
-    if levels:
-        _plot_levels(levels, est.names, exp.methods, out)
+    levels = _noise_levels(cfg, exp, est, truth, first, stem)
     efficient = {m: _best(results[m], bounds[m]) for m in exp.methods}
     for m, best in efficient.items():
         say(f"[{stem}] {m} data: best estimator {best['estimator']} (worst RMS / bound "
             f"{best['worst_ratio']:.2f} over {draws} draws)")
-    return {
-        "robot": exp.plant.name, "unknown_link": config["identify"]["link"],
-        "truth": dict(zip(lk.THETA, truth.tolist())), "scale": dict(zip(lk.THETA, scale.tolist())),
-        "noise_sigma": exp.sensors["sigma"], "draws": draws, "first_seed": first,
-        "samples": bounds[exp.methods[0]].samples,
-        "estimators": {n: ESTIMATORS[n] for n in est.names},
-        "bound": {m: {"std": dict(zip(lk.THETA, b.std.tolist())), "percent": dict(zip(lk.THETA, b.percent.tolist())),
-                      "rank": b.rank, "determined": b.determined, "undetermined": b.undetermined}
-                  for m, b in bounds.items()},
-        "monte_carlo": results, "best": efficient,
-        "noise_levels": {str(k): v for k, v in levels.items()},
-    }
+    return EstimatorsResult(
+        robot=exp.plant.name, unknown_link=config["identify"]["link"],
+        truth=dict(zip(lk.THETA, truth.tolist())), scale=dict(zip(lk.THETA, scale.tolist())),
+        noise_sigma=exp.sensors["sigma"], draws=draws, first_seed=first, samples=bounds[exp.methods[0]].samples,
+        estimators={n: ESTIMATORS[n] for n in est.names},
+        bound={m: {"std": dict(zip(lk.THETA, b.std.tolist())), "percent": dict(zip(lk.THETA, b.percent.tolist())),
+                   "rank": b.rank, "determined": b.determined, "undetermined": b.undetermined}
+               for m, b in bounds.items()},
+        monte_carlo=results, best=efficient, noise_levels={str(k): v for k, v in levels.items()})
 
 
 def _best(stats: dict, bound: lk.Bound) -> dict:
@@ -267,61 +293,3 @@ def metrics(summary: dict) -> dict[tuple[str, str], float]:
             if number(v):
                 out[(f"{p}: RMS error %", f"{m} bound")] = v
     return out
-
-
-def _bound_table(bounds, truth) -> Table:
-    table = Table(["data", "parameter", "truth", "bound (std)", "bound %"],
-                  title="Cramér-Rao bound of the trials (joint motion known, every record instant)")
-    for m, b in bounds.items():
-        for k, p in enumerate(lk.THETA):
-            table.add(m, p, truth[k], b.std[k], b.percent[k])
-    return table
-
-
-def _mc_table(results, bounds, draws) -> Table:
-    table = Table(["data", "estimator", *[f"{p} %" for p in lk.THETA], "worst RMS / bound", "non-physical draws"],
-                  title=f"RMS error % over {draws} noise draws, beside the Cramér-Rao bound")
-    for m, stats in results.items():
-        b = bounds[m]
-        table.add(m, "Cramér-Rao bound", *b.percent.tolist(), 1.0, None)
-        determined = [p for p, d in b.determined.items() if d]
-        for name, s in stats.items():
-            table.add(m, ESTIMATORS[name], *[s["rms_error_percent"][p] for p in lk.THETA],
-                      max(s["rms_over_bound"][p] for p in determined), s["physically_inconsistent_draws"])
-    return table
-
-
-def _plot_efficiency(results, bounds, names, out) -> None:
-    fig, axes = plt.subplots(1, len(results), figsize=(6.2 * len(results), 4.2), squeeze=False)
-    x = np.arange(10)
-    for ax, (m, stats) in zip(axes[0], results.items()):
-        ax.semilogy(x, bounds[m].percent, "k_", ms=22, mew=2.5, label="Cramér-Rao bound")
-        for j, name in enumerate(names):
-            rms = [stats[name]["rms_error_percent"][p] for p in lk.THETA]
-            ax.semilogy(x + (j - (len(names) - 1) / 2) * 0.12, rms, "o", ms=5, color=f"C{j}", label=ESTIMATORS[name])
-        ax.set_xticks(x, lk.THETA)
-        ax.set(ylabel="RMS error [% of scale]", title=f"{m} data: estimators against the bound")
-        ax.grid(True, which="major", alpha=0.3)
-        ax.legend(fontsize=7)
-    fig.tight_layout()
-    out.figure(fig, "efficiency")
-
-
-def _plot_levels(levels, names, methods, out) -> None:
-    shown = ("m", "a1", "I22")
-    fig, axes = plt.subplots(len(methods), len(shown), figsize=(4.2 * len(shown), 3.4 * len(methods)), squeeze=False)
-    xs = sorted(levels)
-    for r, m in enumerate(methods):
-        for c, p in enumerate(shown):
-            ax = axes[r][c]
-            ax.loglog(xs, [levels[x][m]["bound_percent"][p] for x in xs], "k-", lw=2.5, label="bound")
-            for j, name in enumerate(names):
-                ax.loglog(xs, [levels[x][m][name][p] for x in xs], "o-", color=f"C{j}", ms=4, label=ESTIMATORS[name])
-            ax.set_xticks(xs, [f"{x:g}" for x in xs])
-            ax.xaxis.set_minor_locator(plt.NullLocator())
-            ax.set(xlabel="noise level (x the config's noise)", ylabel=f"{p}: RMS error [%]", title=f"{m} data: {p}")
-            ax.grid(True, which="both", alpha=0.3)
-    handles, labels = axes[0][0].get_legend_handles_labels()
-    fig.legend(handles, labels, loc="lower center", ncol=3, fontsize=8, frameon=False)
-    fig.tight_layout(rect=(0, 0.08, 1, 1))
-    out.figure(fig, "error_vs_noise")
