@@ -21,9 +21,9 @@ The config is an identification config whose ``[[trials]]`` are the reference
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from pathlib import Path
 
-import matplotlib.pyplot as plt
 import numpy as np
 
 from ..config import Key, dump_toml
@@ -31,13 +31,12 @@ from ..errors import ConfigError
 from ..identification import excitation as ex
 from ..identification import likelihood as lk
 from ..inertia import is_physical
-from ..output import Table
 from ..progress import Progress, say
 from ..inertia import from_sharp
-from ..urdf import Inertial, write_inertial
 from . import estimators as es
 from . import identification as ident
 from .common import inertia_matrix
+from .result import StudyResult, series
 
 DESCRIPTION = "optimal excitation: designed trials against the paper's, bound and Monte Carlo"
 
@@ -85,32 +84,72 @@ def _prior(cfg: dict, truth: np.ndarray, where: str) -> tuple[np.ndarray, str]:
     return lk.theta_of(cfg["mass"], cfg["com"], inertia_matrix(cfg["inertia"], f"{where} [design.prior]")), "config"
 
 
-def run(config: dict, out) -> dict:
-    stem = Path(config["_source"]).stem
-    where, d = config["_source"], config["design"]
+@dataclass
+class ExcitationResult(StudyResult):
+    """Designed trials against the reference ones: the bound, the time to a target, and ML on them.
+
+    ``design``: the criterion, data, IPOPT status and iterations, objective, peaks and the
+    limits (kept or not on the simulated motion), torque peaks; ``bound.reference`` / ``.designed``:
+    percent of scale per parameter and data kind; ``worst_bound_percent``; ``bound_after_each_trial``;
+    ``time_to_target``: seconds of motion, repeated, for the worst bound to reach ``target_percent``;
+    ``monte_carlo``: ML on the designed trials; ``methods.<data>``: the seeded estimate, whether it is
+    physical, its errors, and the URDF file written with it. The series feed the figures and
+    ``designed_trials.toml``.
+    """
+
+    robot: str
+    unknown_link: str
+    truth: dict
+    scale: dict
+    noise_sigma: dict
+    prior: str
+    design: dict
+    model_agreement: dict
+    reference_seconds: float
+    designed_seconds: float
+    bound: dict
+    worst_bound_percent: dict
+    bound_after_each_trial: dict
+    time_to_target: dict
+    target_percent: float
+    monte_carlo: dict
+    draws: int
+    methods: dict
+    trials_toml: str = series("")
+    urdf_source: str = series("")
+    link: str = series("")
+    estimates_theta: dict = series()
+    seed: int = series(0)
+    designed_records: list = series()
+    trial_names: list = series()
+    joint_names: list = series()
+    limits: object = series()
+    designed_determined: dict = series()
+
+
+def _check(config: dict):
+    where = config["_source"]
     if not {"ml", "ml_physical"} & set(config["estimators"]["use"]):
         raise ConfigError(f"{where} [estimators] key 'use': the excitation study needs 'ml' or 'ml_physical' "
                           f"(its estimate comes from maximum likelihood), got {config['estimators']['use']}")
-    reference = ident.Experiment(config, label=stem)
-    if not reference.noisy:
-        raise ConfigError(f"{where} [sensors.sigma]: a design needs the sensors' noise")
-    sigma = reference.sensors["sigma"]
-    ref = es.Estimators(reference, list(range(len(reference.trials))), ["ml"], config["estimators"]["nodes"])
-    truth = ref.truth
-    methods = reference.methods
-    ref_bounds = {m: ref.bound(m) for m in methods}
 
-    prior, prior_text = _prior(d["prior"], truth, where)
+
+def _limits(d: dict, n: int, where: str) -> ex.Limits:
     torque = d["limits"]["torque"]
-    if torque is not None and len(torque) not in (1, reference.plant.n):
-        raise ConfigError(f"{where} [design.limits] key 'torque': give one value or {reference.plant.n}, "
-                          f"got {len(torque)}")
-    limits = ex.Limits(d["limits"]["angle"], d["limits"]["rate"], d["limits"]["acceleration"],
-                       None if torque is None else tuple(torque))
+    if torque is not None and len(torque) not in (1, n):
+        raise ConfigError(f"{where} [design.limits] key 'torque': give one value or {n}, got {len(torque)}")
+    return ex.Limits(d["limits"]["angle"], d["limits"]["rate"], d["limits"]["acceleration"],
+                     None if torque is None else tuple(torque))
+
+
+def _design(config: dict, ref, reference, prior, limits, stem: str):
+    """IPOPT's design of the trials, checked on the simulated motion; returns it and its experiment."""
+    where, d = config["_source"], config["design"]
     say(f"[{stem}] designing {d['trials']} trials of {d['duration']:g} s ({d['criterion']}-optimal for the "
         f"{d['data']} data, {d['harmonics']} harmonics, at most {d['max_iter']} IPOPT iterations)")
-    design = ex.design(ref.model, prior, sigma, lk.DATA[d["data"]], d["trials"], d["duration"], d["harmonics"], limits,
-                       reference.sensors["rate_hz"], d["criterion"], d["seed"], max_iter=d["max_iter"])
+    design = ex.design(ref.model, prior, reference.sensors["sigma"], lk.DATA[d["data"]], d["trials"], d["duration"],
+                       d["harmonics"], limits, reference.sensors["rate_hz"], d["criterion"], d["seed"],
+                       max_iter=d["max_iter"])
     if design.status not in ("Solve_Succeeded", "Solved_To_Acceptable_Level", "Maximum_Iterations_Exceeded"):
         raise ConfigError(f"{where} [design]: IPOPT failed ({design.status}); try another seed or fewer harmonics")
     say(f"[{stem}] design: {design.status} after {design.iterations} iterations; peaks {design.peaks}")
@@ -122,79 +161,94 @@ def run(config: dict, out) -> dict:
             raise ConfigError(f"{where} [design]: after {design.iterations} IPOPT iterations the motion still "
                               f"exceeds its {over} limit; raise design.max_iter")
         say(f"[{stem}] warning: the simulated designed motion exceeds its {over} limit (see summary.json)")
-    des = es.Estimators(designed, list(range(len(design.trials))), config["estimators"]["use"],
-                        config["estimators"]["nodes_designed"])
-    des_bounds = {m: des.bound(m) for m in methods}
+    return design, designed, kept
 
-    # the bound against motion time: designed trials cumulatively, the reference repeated
-    time_ref = sum(t.duration for t in reference.trials)
-    growth = {m: [] for m in methods}
-    for m in methods:
-        for j in range(1, len(design.trials) + 1):
-            growth[m].append(_worst(des.bound(m, grids=des.grids[:j])))
-    target = d["target_percent"]
+
+def _growth(des, methods, n_trials: int) -> dict:
+    """The worst bound after each designed trial, cumulatively."""
+    return {m: [_worst(des.bound(m, grids=des.grids[:j])) for j in range(1, n_trials + 1)] for m in methods}
+
+
+def _reach(ref_bounds, growth, time_ref: float, total: float, target: float) -> dict:
+    """Seconds of motion for the worst bound to reach ``target``: the bound falls as 1 / sqrt(time) when a
+    set of trials is repeated."""
     reach = {}
-    for m in methods:
-        worst_ref = _worst(ref_bounds[m])
-        worst_des = growth[m][-1]
-        total = len(design.trials) * d["duration"]
-        reach[m] = {  # the bound falls as 1 / sqrt(time) when a set of trials is repeated
-            "reference_seconds": time_ref * (worst_ref / target) ** 2 if np.isfinite(worst_ref) else None,
-            "designed_seconds": total * (worst_des / target) ** 2 if np.isfinite(worst_des) else None,
-        }
+    for m, worst in growth.items():
+        worst_ref, worst_des = _worst(ref_bounds[m]), worst[-1]
+        reach[m] = {"reference_seconds": time_ref * (worst_ref / target) ** 2 if np.isfinite(worst_ref) else None,
+                    "designed_seconds": total * (worst_des / target) ** 2 if np.isfinite(worst_des) else None}
+    return reach
 
-    # Monte Carlo on the designed trials
-    mc = config["monte_carlo"]
-    draws, first = mc["draws"], mc["first_seed"]
+
+def _seeded_estimates(des, methods, truth, seed: int) -> tuple[dict, dict]:
+    """The seeded draw's physically consistent estimate per data kind (θ), and its summary."""
+    thetas, estimates = {}, {}
+    for m in methods:
+        theta = des.run(m, seed)["ml_physical" if "ml_physical" in des.names else "ml"]
+        thetas[m] = theta
+        estimates[m] = {"estimate": {"mass": float(theta[0]), "com": theta[1:4].tolist(),
+                                     "inertia": from_sharp(theta[4:]).tolist()},
+                        "physically_consistent": bool(is_physical(theta)),
+                        "error_percent": dict(zip(lk.THETA, (100 * (theta - truth) / lk.scales(truth)).tolist()))}
+        if is_physical(theta):
+            estimates[m]["urdf"] = f"identified_{m}.urdf"
+    return thetas, estimates
+
+
+def _monte_carlo(config: dict, des, des_bounds, methods, truth, stem: str) -> dict:
+    draws, first = config["monte_carlo"]["draws"], config["monte_carlo"]["first_seed"]
     results = {}
     if draws > 1:
         progress = Progress(draws * len(methods), f"[{stem}] Monte Carlo on the designed trials")
         for m in methods:
             arrays = es.monte_carlo(des, range(first, first + draws), m, progress)
             results[m] = {n: es.statistics(v, truth, des_bounds[m]) for n, v in arrays.items()}
+    return results
 
-    # the seeded draw: the physically consistent estimate, for controllers and as a URDF
+
+def run(config: dict) -> ExcitationResult:
+    stem = Path(config["_source"]).stem
+    where, d = config["_source"], config["design"]
+    _check(config)
+    reference = ident.Experiment(config, label=stem)
+    if not reference.noisy:
+        raise ConfigError(f"{where} [sensors.sigma]: a design needs the sensors' noise")
+    ref = es.Estimators(reference, list(range(len(reference.trials))), ["ml"], config["estimators"]["nodes"])
+    truth, methods = ref.truth, reference.methods
+    ref_bounds = {m: ref.bound(m) for m in methods}
+    prior, prior_text = _prior(d["prior"], truth, where)
+    limits = _limits(d, reference.plant.n, where)
+    design, designed, kept = _design(config, ref, reference, prior, limits, stem)
+    des = es.Estimators(designed, list(range(len(design.trials))), config["estimators"]["use"],
+                        config["estimators"]["nodes_designed"])
+    des_bounds = {m: des.bound(m) for m in methods}
+    time_ref, total = sum(t.duration for t in reference.trials), len(design.trials) * d["duration"]
+    growth = _growth(des, methods, len(design.trials))
+    results = _monte_carlo(config, des, des_bounds, methods, truth, stem)
     seed = reference.sensors["seed"]
-    estimates = {}
-    for m in methods:
-        theta = des.run(m, seed)["ml_physical" if "ml_physical" in des.names else "ml"]
-        estimate = {"mass": float(theta[0]), "com": theta[1:4].tolist(), "inertia": from_sharp(theta[4:]).tolist()}
-        scale = lk.scales(truth)
-        estimates[m] = {"estimate": estimate, "physically_consistent": bool(is_physical(theta)),
-                        "error_percent": dict(zip(lk.THETA, (100 * (theta - truth) / scale).tolist()))}
-        if is_physical(theta):
-            urdf = write_inertial(config["robot"]["urdf"], config["identify"]["link"],
-                                  Inertial(theta[0], theta[1:4], from_sharp(theta[4:])),
-                                  out.path(f"identified_{m}.urdf"),
-                                  note=f"by maximum likelihood from the {m} data of the designed trials, seed {seed}")
-            estimates[m]["urdf"] = urdf.name
-
-    out.text(_trials_toml(design.trials), "designed_trials.toml")
-    out.table(_bound_table(ref_bounds, des_bounds), "bound")
-    out.table(_reach_table(growth, d["duration"], ref_bounds, time_ref, reach, target), "motion_time")
-    if results:
-        out.table(es._mc_table(results, des_bounds, draws), "monte_carlo")
-    _plot_design(designed, design, limits, out)
-    _plot_bounds(ref_bounds, des_bounds, growth, d["duration"], time_ref, target, out)
-    return {
-        "robot": reference.plant.name, "unknown_link": config["identify"]["link"],
-        "truth": dict(zip(lk.THETA, truth.tolist())), "scale": dict(zip(lk.THETA, lk.scales(truth).tolist())),
-        "noise_sigma": sigma, "prior": prior_text,
-        "design": {"criterion": design.criterion, "data": d["data"], "status": design.status, "limits_kept": kept,
-                   "iterations": design.iterations, "objective": design.objective, "peaks": design.peaks,
-                   "shrunk_by": design.shrunk,
-                   "limits": d["limits"], "trials": len(design.trials), "duration_s": d["duration"],
-                   "torque_peaks": _torque_peaks(designed), "reference_torque_peaks": _torque_peaks(reference)},
-        "model_agreement": {"reference": ref.agreement, "designed": des.agreement},
-        "reference_seconds": time_ref, "designed_seconds": len(design.trials) * d["duration"],
-        "bound": {"reference": {m: dict(zip(lk.THETA, b.percent.tolist())) for m, b in ref_bounds.items()},
-                  "designed": {m: dict(zip(lk.THETA, b.percent.tolist())) for m, b in des_bounds.items()}},
-        "worst_bound_percent": {m: {"reference": _worst(ref_bounds[m]), "designed": _worst(des_bounds[m])}
-                                for m in methods},
-        "bound_after_each_trial": growth, "time_to_target": reach, "target_percent": target,
-        "monte_carlo": results, "draws": draws,
-        "methods": estimates,
-    }
+    thetas, estimates = _seeded_estimates(des, methods, truth, seed)
+    percent = lambda bounds: {m: dict(zip(lk.THETA, b.percent.tolist())) for m, b in bounds.items()}  # noqa: E731
+    return ExcitationResult(
+        robot=reference.plant.name, unknown_link=config["identify"]["link"],
+        truth=dict(zip(lk.THETA, truth.tolist())), scale=dict(zip(lk.THETA, lk.scales(truth).tolist())),
+        noise_sigma=reference.sensors["sigma"], prior=prior_text,
+        design={"criterion": design.criterion, "data": d["data"], "status": design.status, "limits_kept": kept,
+                "iterations": design.iterations, "objective": design.objective, "peaks": design.peaks,
+                "shrunk_by": design.shrunk, "limits": d["limits"], "trials": len(design.trials),
+                "duration_s": d["duration"], "torque_peaks": _torque_peaks(designed),
+                "reference_torque_peaks": _torque_peaks(reference)},
+        model_agreement={"reference": ref.agreement, "designed": des.agreement},
+        reference_seconds=time_ref, designed_seconds=total,
+        bound={"reference": percent(ref_bounds), "designed": percent(des_bounds)},
+        worst_bound_percent={m: {"reference": _worst(ref_bounds[m]), "designed": _worst(des_bounds[m])}
+                             for m in methods},
+        bound_after_each_trial=growth, time_to_target=_reach(ref_bounds, growth, time_ref, total, d["target_percent"]),
+        target_percent=d["target_percent"], monte_carlo=results, draws=config["monte_carlo"]["draws"],
+        methods=estimates, trials_toml=_trials_toml(design.trials), urdf_source=config["robot"]["urdf"],
+        link=config["identify"]["link"], estimates_theta=thetas, seed=seed,
+        designed_records=[traj for traj, _ in designed.records], trial_names=[t.name for t in design.trials],
+        joint_names=list(designed.plant.joint_names), limits=limits,
+        designed_determined={m: b.determined for m, b in des_bounds.items()})
 
 
 def metrics(summary: dict) -> dict[tuple[str, str], float]:
@@ -232,68 +286,3 @@ def _trials_toml(trials) -> str:
     return ("# Trials designed by the `excitation` study: paste into an identification config.\n"
             "# series: joint -> rate coefficients c_l of sum_l c_l sin(l pi t / duration) [rad/s]\n"
             + dump_toml({"trials": items}))
-
-
-def _bound_table(ref_bounds, des_bounds) -> Table:
-    table = Table(["data", "parameter", "reference trials bound %", "designed trials bound %", "ratio"],
-                  title="Cramér-Rao bound (percent of scale): the paper's trials against the designed ones")
-    for m in ref_bounds:
-        for k, p in enumerate(lk.THETA):
-            r, dsg = ref_bounds[m].percent[k], des_bounds[m].percent[k]
-            table.add(m, p, r, dsg, r / dsg if np.isfinite(r) else None)
-    return table
-
-
-def _reach_table(growth, duration, ref_bounds, time_ref, reach, target) -> Table:
-    table = Table(["data", "motion", "motion time s", "worst bound %", f"time to {target:g} % on every parameter s"],
-                  title="How the worst parameter's bound falls with motion time")
-    for m in growth:
-        table.add(m, "the paper's trials", time_ref, _worst(ref_bounds[m]),
-                  reach[m]["reference_seconds"])
-        for j, worst in enumerate(growth[m], start=1):
-            table.add(m, f"designed trials 1-{j}", j * duration, worst,
-                      reach[m]["designed_seconds"] if j == len(growth[m]) else None)
-    return table
-
-
-def _plot_design(designed, design, limits, out) -> None:
-    K = len(design.trials)
-    fig, axes = plt.subplots(2, K, figsize=(4.2 * K, 5.6), squeeze=False, sharex=True)
-    for k, (traj, _) in enumerate(designed.records):
-        axes[0][k].plot(traj.t, traj.q, lw=1)
-        axes[1][k].plot(traj.t, traj.qd, lw=1)
-        for r, lim in ((0, limits.angle), (1, limits.rate)):
-            axes[r][k].axhline(lim, color="k", ls="--", lw=0.7)
-            axes[r][k].axhline(-lim, color="k", ls="--", lw=0.7)
-        axes[0][k].set_title(design.trials[k].name)
-        axes[1][k].set_xlabel("time [s]")
-    axes[0][0].set_ylabel("joint angles [rad]")
-    axes[1][0].set_ylabel("joint rates [rad/s]")
-    axes[0][-1].legend(designed.plant.joint_names, fontsize=7, loc="upper right")
-    fig.tight_layout()
-    out.figure(fig, "designed_trials")
-
-
-def _plot_bounds(ref_bounds, des_bounds, growth, duration, time_ref, target, out) -> None:
-    fig, (ax, bx) = plt.subplots(1, 2, figsize=(12, 4.4))
-    x = np.arange(10)
-    for j, m in enumerate(ref_bounds):
-        ax.semilogy(x + 0.1 * (2 * j - 1), ref_bounds[m].percent, "o", color=f"C{j}", label=f"{m} data, paper's trials")
-        ax.semilogy(x + 0.1 * (2 * j - 1), des_bounds[m].percent, "s", color=f"C{j}", mfc="none",
-                    label=f"{m} data, designed")
-    ax.axhline(target, color="k", ls="--", lw=0.8, label=f"{target:g} %")
-    ax.set_xticks(x, lk.THETA)
-    ax.set(ylabel="Cramér-Rao bound [% of scale]", title="Bound per parameter")
-    ax.legend(fontsize=7)
-    for j, m in enumerate(growth):
-        worst_ref = _worst(ref_bounds[m])
-        t = np.geomspace(time_ref, 100 * time_ref, 50)
-        bx.loglog(t, worst_ref * np.sqrt(time_ref / t), "-", color=f"C{j}", label=f"{m}: paper's trials, repeated")
-        bx.loglog(duration * np.arange(1, len(growth[m]) + 1), growth[m], "s-", color=f"C{j}", mfc="none",
-                  label=f"{m}: designed trials")
-    bx.axhline(target, color="k", ls="--", lw=0.8)
-    bx.set(xlabel="motion time [s]", ylabel="worst parameter's bound [%]", title="Bound against motion time")
-    bx.grid(True, which="both", alpha=0.3)
-    bx.legend(fontsize=7)
-    fig.tight_layout()
-    out.figure(fig, "bound")
