@@ -106,12 +106,11 @@ def _summary(stem: str, kind: str, title: str, body: dict, config: dict, start: 
 
 
 def _run_kind(module, config: dict, out: Output) -> dict:
-    """Run the study kind ``module`` on ``config`` into the open ``out``; returns its summary body."""
-    if config["study"] in report.WRITERS:  # converted kinds: the study computes, the report writes
-        result = module.run(config)
-        report.write(config["study"], result, out)
-        return result.summary()
-    return module.run(config, out)
+    """Run the study kind ``module`` on ``config`` into the open ``out``: the study computes its typed
+    result, the report layer writes its figures and tables; returns the summary body."""
+    result = module.run(config)
+    report.write(config["study"], result, out)
+    return result.summary()
 
 
 def run_config(config: dict, out_dir: str | Path, quiet: bool = False, config_text: str | None = None) -> dict:

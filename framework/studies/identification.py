@@ -18,9 +18,9 @@ parameters in the file are never read.
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 from pathlib import Path
 
-import matplotlib.pyplot as plt
 import numpy as np
 
 from ..config import Key, read_toml
@@ -31,10 +31,10 @@ from ..identification import (PARAMETERS, PLANAR_PARAMETERS, PLANAR_ROWS, Camera
 from ..identification.regressors import MEASUREMENTS
 from ..inertia import PARAMETER_NAMES as PHYSICAL  # the table columns: the mass, not its inverse
 from ..inertia import BodyInertia
-from ..output import Table
 from ..inertia import from_sharp
 from ..progress import Progress, say
 from .common import ROBOT, angles_rad, robot_from_config
+from .result import StudyResult, series
 
 DESCRIPTION = "payload identification by momentum conservation (MC) and equations of motion (EM)"
 
@@ -339,12 +339,40 @@ def _paper(config) -> dict | None:
     return data[cmp["table"]]
 
 
-def run(config: dict, out) -> dict:
-    stem = Path(config["_source"]).stem
-    exp = Experiment(config, label=stem)
-    paper = _paper(config)
-    seed = exp.sensors["seed"] if exp.noisy else None
-    shown = _reported(exp)
+@dataclass
+class IdentificationResult(StudyResult):
+    """The paper's Tables 2-4 and anything like them: cumulative solves, one seeded draw, Monte Carlo.
+
+    ``methods.<MC|EM>``: the seeded draw's ``estimate`` and the ``truth`` (mass, com, inertia), the
+    ``error_percent``, ``rank``, ``condition``, ``determined`` parameters, ``undetermined_combinations``,
+    ``std_error``, ``physically_consistent`` (and ``fit_only_error_percent``: the same estimate from
+    noise-free fitted records); ``sequences``: per cumulative step its rank, singular values and
+    minimum-norm solution; ``monte_carlo`` and ``error_budget``: statistics per parameter over the
+    noise draws (all and one source at a time); ``signal_peaks`` and ``noise_sigma`` compare the noise
+    with the signals; ``paper``: the paper's numbers for this table.
+    """
+
+    robot: str
+    unknown_link: str
+    noise_seed: int | None
+    signal_peaks: dict
+    noise_sigma: dict
+    base_mass_kg: float
+    base_to_unknown_m: float
+    trials: list
+    methods: dict
+    sequences: list
+    monte_carlo: dict | None
+    error_budget: dict | None
+    paper: dict | None
+    reported: list = series()
+    truth_vector: np.ndarray = series()
+    rank_rtol: float = series(0.0)
+    draws: dict = series()
+    fit_example: dict | None = series()
+
+
+def _sequences(config: dict, exp) -> list[dict]:
     sequences = config["sequences"] or [{"name": "all trials", "trials": exp.names}]
     for seq in sequences:
         missing = [t for t in seq["trials"] if t not in exp.names]
@@ -353,9 +381,12 @@ def run(config: dict, out) -> dict:
         if missing:
             raise ConfigError(f"{config['_source']} [[sequences]] {seq['name']!r}: no trials named {missing} "
                               f"(trials: {exp.names})")
+    return sequences
 
-    # 1. cumulative solves along each sequence
-    seq_rows, seq_summary = [], []
+
+def _cumulative(exp, sequences: list[dict], seed) -> list[dict]:
+    """Solve after each trial of each sequence, with every trial so far (Table 2)."""
+    out = []
     for seq in sequences:
         idx = [exp.names.index(t) for t in seq["trials"]]
         steps = []
@@ -363,23 +394,18 @@ def run(config: dict, out) -> dict:
             for method in exp.methods:
                 e = exp.estimate(idx[:j], method, seed)
                 values = physical_vector(e.phi)
-                seq_rows.append([seq["name"], seq["trials"][j - 1], method, e.rank, e.condition,
-                                 *[values[k] for k in shown],
-                                 ", ".join(n for n, d in e.determined.items() if not d) or "-"])
                 steps.append({"after": seq["trials"][j - 1], "method": method, "rank": e.rank,
                               "condition": e.condition, "determined": e.determined,
                               "undetermined_combinations": e.undetermined,
                               "singular_values": e.singular_values.tolist(),
                               "minimum_norm_solution": dict(zip(PHYSICAL, values.tolist())),
                               "is_estimate": e.full_rank})
-        seq_summary.append({"name": seq["name"], "trials": seq["trials"], "steps": steps})
-    columns = ["sequence", "after trial", "method", "rank", "condition", *[PHYSICAL[k] for k in shown], "undetermined"]
-    table = Table(columns, seq_rows, "Cumulative solves (values are minimum-norm solutions where the rank is short: "
-                                     "not estimates; ≈0: below 1e-9, round-off)", tiny=1e-9)
-    out.table(table, "sequence")
+        out.append({"name": seq["name"], "trials": seq["trials"], "steps": steps})
+    return out
 
-    # 2. the single draw with every trial of the first sequence
-    main = [exp.names.index(t) for t in sequences[0]["trials"]]
+
+def _single_draw(exp, main: list[int], seed, stem: str) -> dict:
+    """The seeded draw with every trial of the first sequence, and what the polynomial fit alone costs."""
     methods = {}
     for m in exp.methods:
         estimate = exp.estimate(main, m, seed)
@@ -389,8 +415,6 @@ def run(config: dict, out) -> dict:
                 ("" if estimate.full_rank else
                  f" (undetermined: {', '.join(n for n, d in estimate.determined.items() if not d)}; reported as "
                  "minimum-norm values, not estimates)"))
-
-    # what the polynomial fit alone costs: the same estimate from noise-free fitted records
     if exp.prep["fit"]:
         for m in exp.methods:
             floor = method_summary(exp, exp.estimate(main, m, None))["error_percent"]
@@ -399,44 +423,75 @@ def run(config: dict, out) -> dict:
             if worst is not None and abs(floor[worst]) > 1.0:
                 say(f"[{stem}] {m}: the polynomial fit alone (degree {exp.prep['degree']}, no noise) errs "
                     f"by {floor[worst]:+.2g} % on {worst}; a higher preprocess.degree lowers this bias")
+    return methods
 
-    # 3. Monte Carlo and error budget
+
+def _statistics(config: dict, exp, main: list[int], stem: str):
+    """The Monte Carlo (and its draws) and the error budget, when the sensors are noisy."""
     mc = config["monte_carlo"]
-    monte_carlo = budget = None
     if mc["draws"] > 0 and not exp.noisy:
         say(f"[{stem}] monte_carlo.draws = {mc['draws']} but the sensors have no noise: no Monte Carlo")
-    if mc["draws"] > 0 and exp.noisy:
-        monte_carlo, draws = _monte_carlo(exp, main, mc["draws"], mc["first_seed"], stem)
-        out.table(_mc_table(exp, monte_carlo), "monte_carlo")
-        if mc["error_budget"] and exp.camera is None:
-            budget = _error_budget(exp, main, mc["draws"], mc["first_seed"], stem)
-            out.table(_budget_table(exp, budget), "error_budget")
-        _plot_monte_carlo(exp, draws, budget, out)
+    if not (mc["draws"] > 0 and exp.noisy):
+        return None, None, None
+    monte_carlo, draws = _monte_carlo(exp, main, mc["draws"], mc["first_seed"], stem)
+    budget = None
+    if mc["error_budget"] and exp.camera is None:
+        budget = _error_budget(exp, main, mc["draws"], mc["first_seed"], stem)
+    return monte_carlo, draws, budget
 
-    out.table(_side_by_side(exp, methods, paper, seq_summary), "comparison")
-    _plot_sequences(exp, seq_summary, out)
-    if exp.noisy:
-        _plot_fit_example(exp, out)
+
+def _geometry(exp, link: str) -> tuple[dict, float, float]:
+    """The exact signals' peaks, the base mass and the base-to-unknown-body lever arm (first trial's pose)."""
     peaks = {name: float(max(np.abs(rec.signals[name]).max() for _, rec in exp.records)) for name in MEASUREMENTS}
-    x0 = exp.plant.rest_state(np.asarray(exp.trials[0].q0))
-    _, origins = exp.plant.link_poses(x0)
-    u = exp.plant.description.body_index(config["identify"]["link"])
-    return {
-        "robot": exp.plant.name,
-        "unknown_link": config["identify"]["link"],
-        "noise_seed": seed,
-        "signal_peaks": peaks,  # largest |signal| over every trial, exact: what the noise compares with
-        "noise_sigma": exp.sensors["sigma"],
-        "base_mass_kg": exp.plant.description.bodies[0].inertial.mass,
-        "base_to_unknown_m": float(np.linalg.norm(origins[u] - origins[0])),  # lever arm in the first trial's pose
-        "trials": [{"name": t.name, "q0_deg": np.degrees(t.q0).tolist(), "joints": t.amplitudes,
-                    "duration_s": t.duration} for t in exp.trials],
-        "methods": methods,
-        "sequences": seq_summary,
-        "monte_carlo": monte_carlo,
-        "error_budget": budget,
-        "paper": paper,
-    }
+    _, origins = exp.plant.link_poses(exp.plant.rest_state(np.asarray(exp.trials[0].q0)))
+    u = exp.plant.description.body_index(link)
+    return peaks, exp.plant.description.bodies[0].inertial.mass, float(np.linalg.norm(origins[u] - origins[0]))
+
+
+def run(config: dict) -> IdentificationResult:
+    stem = Path(config["_source"]).stem
+    exp = Experiment(config, label=stem)
+    seed = exp.sensors["seed"] if exp.noisy else None
+    sequences = _sequences(config, exp)
+    seq_summary = _cumulative(exp, sequences, seed)
+    main = [exp.names.index(t) for t in sequences[0]["trials"]]
+    methods = _single_draw(exp, main, seed, stem)
+    monte_carlo, draws, budget = _statistics(config, exp, main, stem)
+    peaks, base_mass, lever = _geometry(exp, config["identify"]["link"])
+    return IdentificationResult(
+        robot=exp.plant.name, unknown_link=config["identify"]["link"], noise_seed=seed, signal_peaks=peaks,
+        noise_sigma=exp.sensors["sigma"], base_mass_kg=base_mass, base_to_unknown_m=lever,
+        trials=[{"name": t.name, "q0_deg": np.degrees(t.q0).tolist(), "joints": t.amplitudes,
+                 "duration_s": t.duration} for t in exp.trials],
+        methods=methods, sequences=seq_summary, monte_carlo=monte_carlo, error_budget=budget, paper=_paper(config),
+        reported=[PHYSICAL[k] for k in _reported(exp)], truth_vector=physical_vector(exp.truth),
+        rank_rtol=exp.rank_rtol, draws=draws, fit_example=fit_example(exp) if exp.noisy else None)
+
+
+def fit_example(exp) -> dict:
+    """One record, noisy, fitted and exact: what the preprocessing does (the trial with the largest base
+    velocity; the inertial suite's base velocity x and angular velocity y, or the camera's yaw and x)."""
+    k = int(np.argmax([np.abs(rec.signals["v_B"]).max() for _, rec in exp.records]))
+    traj, rec = exp.records[k]
+    rng = np.random.default_rng([exp.sensors["seed"], k])
+    if exp.camera is not None:
+        raw = exp.camera.observe(traj, rng)
+        shown = [(raw["yaw"], np.unwrap(2 * np.arctan2(traj.quat_B[:, 2], traj.quat_B[:, 3])), "base yaw [rad]"),
+                 (raw["xy"][:, 0], traj.r_B[:, 0], "base x [m]")]
+    else:
+        noisy = add_noise(rec, exp.sensors["sigma"], rng, exp.sensors["quantum"])
+        shown = [(noisy.signals["v_B"][:, 0], rec.signals["v_B"][:, 0], "base velocity x (base frame) [m/s]"),
+                 (noisy.signals["w_B"][:, 1], rec.signals["w_B"][:, 1], "base angular velocity y [rad/s]")]
+    t, degree = traj.t, exp.prep["degree"]
+    dense = np.linspace(t[0], t[-1], 300)
+    ts = interior_samples(t[0], t[-1], exp.prep["samples_per_trial"])
+    panels = []
+    for measured, exact, label in shown:
+        fitted = exp.prep["fit"]
+        panels.append({"measured": measured, "exact": exact, "label": label,
+                       "fit": fit_operator(t, degree, dense) @ measured if fitted else None,
+                       "samples": fit_operator(t, degree, ts) @ measured if fitted else None})
+    return {"t": t, "dense": dense, "sample_times": ts, "degree": degree, "trial": exp.names[k], "panels": panels}
 
 
 def metrics(summary: dict) -> dict[tuple[str, str], float]:
@@ -495,16 +550,6 @@ def _monte_carlo(exp, trials, draws, first_seed, label):
     return summary, arrays
 
 
-def _mc_table(exp, mc) -> Table:
-    table = Table(["method", "parameter", "truth", "mean", "std", "rms error", "rms error %", "median |error| %",
-                   "bias %"], title=f"Monte Carlo over {mc['draws']} noise draws (seeds {mc['first_seed']}...)")
-    for m, block in mc["methods"].items():
-        for name, s in block["parameters"].items():
-            table.add(m, name, s["truth"], s["mean"], s["std"], s["rms_error"], s["rms_error_percent"],
-                      s["median_abs_error_percent"], s["bias_percent"])
-    return table
-
-
 def _error_budget(exp, trials, draws, first_seed, label):
     """RMS error % of each parameter with one noise source at a time (same seeds)."""
     sources = [s for s, v in exp.sensors["sigma"].items() if v > 0]
@@ -521,136 +566,3 @@ def _error_budget(exp, trials, draws, first_seed, label):
         result["sources"][source or "none"] = {"sigma": exp.sensors["sigma"][source] if source else 0.0,
                                                 "rms_error_percent": per_method}
     return result
-
-
-def _budget_table(exp, budget) -> Table:
-    names = list(next(iter(next(iter(budget["sources"].values()))["rms_error_percent"].values())))
-    table = Table(["noise source", "sigma", "method", *[f"{n} rms %" for n in names]],
-                  title=f"Error budget: RMS error % with one noise source at a time ({budget['draws']} draws)")
-    for source, block in budget["sources"].items():
-        for m, errs in block["rms_error_percent"].items():
-            table.add(SIGNAL_TEXT.get(source, "none (polynomial fit only)"), block["sigma"], m, *[errs[n] for n in names])
-    return table
-
-
-def _side_by_side(exp, methods, paper, seq_summary) -> Table:
-    """Ours beside the paper's: estimates and errors against the truth."""
-    truth = physical_vector(exp.truth)
-    if paper is not None and "rows" in paper:  # Table 2: one row per cumulative step of the first sequence
-        cols = paper["columns"]
-        table = Table(["after trial", "method", "rank", *[f"{c} ours" for c in cols], *[f"{c} paper" for c in cols]],
-                      title=f"Ours beside the paper: {paper['caption']}")
-        steps = [s for s in seq_summary[0]["steps"] if s["method"] == "MC"] or seq_summary[0]["steps"]
-        for step, row in zip(steps, paper["rows"]):
-            ours = step["minimum_norm_solution"]
-            label = step["after"] + ("" if step["is_estimate"] else " (rank-deficient: min-norm)")
-            table.add(label, step["method"], step["rank"], *[ours[c] for c in cols], *[row[c] for c in cols])
-        return table
-    cols = paper["columns"] if paper else [PHYSICAL[k] for k in _reported(exp)]
-    head = ["method", "parameter", "truth", "ours", "ours error %"]
-    if paper:
-        head += ["paper", "paper error % (recomputed)", "paper error % (printed)"]
-    table = Table(head, title="Ours beside the paper" + (f": {paper['caption']}" if paper else ""))
-    for m, block in methods.items():
-        est = physical_vector(phi_of(block["estimate"]["mass"], block["estimate"]["com"], block["estimate"]["inertia"]))
-        for c in cols:
-            k = PHYSICAL.index(c)
-            row = [m, c, truth[k], est[k], _error_percent(est[k], truth[k])]
-            if paper:
-                theirs = paper.get(m, {}).get(c)
-                printed = paper.get(f"{m}_error_percent", {}).get(c)
-                row += [theirs, None if theirs is None else _error_percent(theirs, truth[k]), printed]
-            table.add(*row)
-    return table
-
-
-# --- figures ------------------------------------------------------------------------------
-
-
-def _plot_sequences(exp, seq_summary, out) -> None:
-    fig, axes = plt.subplots(1, len(seq_summary), figsize=(5.5 * len(seq_summary), 4.2), squeeze=False)
-    for ax, seq in zip(axes[0], seq_summary):
-        for method, marker in (("MC", "o"), ("EM", "s")):
-            steps = [s for s in seq["steps"] if s["method"] == method]
-            if not steps:
-                continue
-            for j, s in enumerate(steps):
-                sv = np.asarray(s["singular_values"]) / s["singular_values"][0]
-                ax.semilogy(np.full(len(sv), j + (0.12 if method == "EM" else -0.12)), np.maximum(sv, 1e-18), marker,
-                            ms=4, alpha=0.7, color="C0" if method == "MC" else "C1",
-                            label=method if j == 0 else None)
-                ax.annotate(str(s["rank"]), (j, 3.0), ha="center", fontsize=8)
-        ax.axhline(exp.rank_rtol, color="grey", lw=0.8, ls="--", label="rank threshold")
-        ax.set_xticks(range(len(seq["trials"])), [f"+ {t}" for t in seq["trials"]], rotation=30, ha="right", fontsize=8)
-        ax.set(ylabel="singular values / largest", title=f"{seq['name']}: spectrum and rank (top) after each trial",
-               ylim=(1e-18, 30))
-        ax.legend(fontsize=8, loc="lower left")
-    fig.tight_layout()
-    out.figure(fig, "rank")
-
-
-def _plot_monte_carlo(exp, draws, budget, out) -> None:
-    truth = physical_vector(exp.truth)
-    names = [PHYSICAL[k] for k in _reported(exp) if truth[k] != 0]
-    idx = [PHYSICAL.index(n) for n in names]
-    fig, ax = plt.subplots(figsize=(7, 4.2))
-    width = 0.8 / len(draws)
-    for j, (m, v) in enumerate(draws.items()):
-        err = 100 * (v[:, idx] - truth[idx]) / truth[idx]
-        ax.boxplot(err, positions=np.arange(len(idx)) + (j - (len(draws) - 1) / 2) * width, widths=width * 0.9,
-                   patch_artist=True, boxprops=dict(facecolor=f"C{j}", alpha=0.5), medianprops=dict(color="k"),
-                   showfliers=False, label=m)
-    ax.axhline(0, color="k", lw=0.6)
-    ax.set_xticks(range(len(idx)), names)
-    ax.set(ylabel="error [%]  (box: quartiles, whiskers: 1.5 IQR)",
-           title=f"Monte Carlo: errors over {len(next(iter(draws.values())))} noise draws")
-    ax.legend()
-    fig.tight_layout()
-    out.figure(fig, "monte_carlo")
-    if not budget:
-        return
-    sources = list(budget["sources"])
-    labels = [SIGNAL_TEXT.get(s, "none (fit only)") for s in sources]
-    fig, axes = plt.subplots(1, len(exp.methods), figsize=(5.2 * len(exp.methods), 0.45 * len(sources) + 1.6),
-                             squeeze=False)
-    for ax, m in zip(axes[0], exp.methods):
-        grid = np.array([[budget["sources"][s]["rms_error_percent"][m][n] for n in names] for s in sources])
-        image = ax.imshow(np.log10(np.maximum(grid, 1e-3)), cmap="magma_r", vmin=-1, vmax=3, aspect="auto")
-        for (r, c), value in np.ndenumerate(grid):
-            ax.text(c, r, f"{value:.2g}", ha="center", va="center", fontsize=8,
-                    color="white" if value > 30 else "black")
-        ax.set_xticks(range(len(names)), names)
-        ax.set_yticks(range(len(sources)), labels if m == exp.methods[0] else [""] * len(sources))
-        ax.set_title(f"{m}: RMS error % with one noise source")
-    fig.colorbar(image, ax=axes[0].tolist(), label="log10 RMS error [%]", shrink=0.8)
-    out.figure(fig, "error_budget")
-
-
-def _plot_fit_example(exp, out) -> None:
-    """One record, noisy, fitted and exact: what the preprocessing does."""
-    k = int(np.argmax([np.abs(rec.signals["v_B"]).max() for _, rec in exp.records]))
-    traj, rec = exp.records[k]
-    rng = np.random.default_rng([exp.sensors["seed"], k])
-    fig, axes = plt.subplots(1, 2, figsize=(11, 3.8))
-    if exp.camera is not None:
-        raw = exp.camera.observe(traj, rng)
-        shown = [("yaw", raw["yaw"], np.unwrap(2 * np.arctan2(traj.quat_B[:, 2], traj.quat_B[:, 3])), "base yaw [rad]"),
-                 ("x", raw["xy"][:, 0], traj.r_B[:, 0], "base x [m]")]
-    else:
-        noisy = add_noise(rec, exp.sensors["sigma"], rng, exp.sensors["quantum"])
-        shown = [("v_B", noisy.signals["v_B"][:, 0], rec.signals["v_B"][:, 0], "base velocity x (base frame) [m/s]"),
-                 ("w_B", noisy.signals["w_B"][:, 1], rec.signals["w_B"][:, 1], "base angular velocity y [rad/s]")]
-    for ax, (_, measured, exact, label) in zip(axes, shown):
-        t = traj.t
-        dense = np.linspace(t[0], t[-1], 300)
-        fit = fit_operator(t, exp.prep["degree"], dense) @ measured if exp.prep["fit"] else None
-        ax.plot(t, measured, ".", ms=1.5, color="0.6", label="measured")
-        ax.plot(t, exact, "k", lw=1.0, label="exact")
-        if fit is not None:
-            ax.plot(dense, fit, "C3", lw=1.6, label=f"fit (degree {exp.prep['degree']})")
-            ts = interior_samples(t[0], t[-1], exp.prep["samples_per_trial"])
-            ax.plot(ts, fit_operator(t, exp.prep["degree"], ts) @ measured, "o", color="C3", label="samples used")
-        ax.set(xlabel="time [s]", ylabel=label, title=f"trial {exp.names[k]!r}")
-        ax.legend(fontsize=8)
-    fig.tight_layout()
-    out.figure(fig, "fit_example")
