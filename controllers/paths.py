@@ -27,7 +27,7 @@ def smooth_step(t: float, duration: float) -> tuple[float, float, float]:
     """``s(t) = t/T - sin(2 pi t/T) / (2 pi)`` on ``[0, T]``, 0 before and 1 after; returns ``(s, s', s'')``.
 
     Rest to rest: rate and acceleration are zero at both ends, the acceleration
-    is continuous (MODEL.md section 3: "its rate and acceleration are continuous").
+    is continuous (the path of paper Fig. 5).
     """
     if t <= 0.0:
         return 0.0, 0.0, 0.0

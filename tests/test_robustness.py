@@ -356,12 +356,12 @@ def test_check_memory_api(monkeypatch):
 
 # --- 7. readable units ------------------------------------------------------------------------------
 
-OURS = ["output.py", "urdf.py", "config.py", "model.py", "compare.py", "simulate.py", "errors.py", "budget.py"]
+OURS = sorted(str(p.relative_to(ROOT)) for folder in ("framework", "controllers") for p in (ROOT / folder).rglob("*.py"))
 
 
 @pytest.mark.parametrize("name", OURS)
 def test_no_function_longer_than_60_lines(name):
-    tree = ast.parse((ROOT / "framework" / name).read_text())
+    tree = ast.parse((ROOT / name).read_text())
     long = [(node.name, node.end_lineno - node.lineno + 1) for node in ast.walk(tree)
             if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)) and node.end_lineno - node.lineno >= 60]
     assert not long, long
@@ -388,7 +388,7 @@ def test_trajectory_parts_are_plain_properties():
 def test_comments_cite_only_files_of_the_repository(name):
     import re
 
-    text = (ROOT / "framework" / name).read_text()
+    text = (ROOT / name).read_text()
     cited = set(re.findall(r"\b((?:[\w-]+/)*[A-Z][\w-]*\.md)\b", text))
     missing = [c for c in cited if not (ROOT / c).exists()]
     assert not missing, missing
