@@ -14,11 +14,12 @@ from __future__ import annotations
 
 import argparse
 import os
+import signal
 import sys
 from pathlib import Path
 
 from .compare import compare
-from .errors import FrameworkError
+from .errors import FrameworkError, Terminated, terminate
 from .runner import default_results_dir, default_studies_dir, list_studies, paper, run_study
 
 
@@ -77,6 +78,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--out", default=None, help="also write compare.md/.csv/.png/.pdf into this folder")
     p.set_defaults(func=_compare)
     args = parser.parse_args(argv)
+    signal.signal(signal.SIGTERM, terminate)
     try:
         return args.func(args)
     except FrameworkError as exc:
@@ -85,6 +87,9 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("ffsr: interrupted; results already in place are unchanged", file=sys.stderr)
         return 130
+    except Terminated:
+        print("ffsr: terminated; results already in place are unchanged", file=sys.stderr)
+        return 143
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -49,3 +49,13 @@ class IdentificationError(FrameworkError):
 
 class ControlError(FrameworkError):
     """A controller that cannot produce a command (e.g. a singular Jacobian without damping)."""
+
+
+class Terminated(BaseException):
+    """SIGTERM, raised where the program is (see :func:`terminate`), so that it unwinds as on Ctrl-C:
+    every temporary folder of the run is removed and the results in place stay as they were."""
+
+
+def terminate(signum, frame) -> None:
+    """A SIGTERM handler: raise :class:`Terminated`."""
+    raise Terminated()

@@ -19,6 +19,7 @@ import json
 import os
 import platform
 import shutil
+import signal
 import subprocess
 import tempfile
 import time
@@ -30,7 +31,7 @@ from pathlib import Path
 
 from . import report
 from .config import check, read_toml
-from .errors import ConfigError, FrameworkError
+from .errors import ConfigError, FrameworkError, terminate
 from .output import Output
 from .progress import Progress, say
 from .report import sweep as sweep_report
@@ -165,7 +166,9 @@ def _run_sweep(path: Path, data: dict, out_dir: Path, workers: int, scheduler: s
             say(f"[{path.stem}] sweep of {len(pairs)} points over {', '.join(a['key'] for a in sweep['axes'])} "
                 f"({'Dask at ' + scheduler if scheduler else f'{workers} local worker(s)'})")
         progress = Progress(len(pairs), f"[{path.stem}] sweep points", quiet=quiet)
-        results = execute(run_point, [(config,) for _, config in pairs], workers, scheduler, progress)
+        with tempfile.TemporaryDirectory(prefix="ffsr-sweep-") as scratch:  # removed even if the points are killed
+            where = None if scheduler else scratch  # Dask workers may run on other machines
+            results = execute(run_point, [(config, where) for _, config in pairs], workers, scheduler, progress)
         body = sweep_report.write(path, sweep, [values for values, _ in pairs], results,
                                   getattr(module, "metrics", None), out)
         summary = _summary(path.stem, data["study"], data.get("title", ""), body, raw, start)
@@ -181,11 +184,12 @@ def _run_sweep(path: Path, data: dict, out_dir: Path, workers: int, scheduler: s
     return summary
 
 
-def run_point(config: dict) -> dict:
-    """Run one point in a private folder; return its summary and files, or the error (never raises)."""
+def run_point(config: dict, scratch: str | None = None) -> dict:
+    """Run one point in a private folder (inside ``scratch``, which the sweep removes however it ends;
+    default the system's temporary folder); return its summary and files, or the error (never raises)."""
     previous = os.environ.get("FFSR_QUIET")
     os.environ["FFSR_QUIET"] = "1"  # a point's own progress lines would interleave with the sweep's
-    folder = Path(tempfile.mkdtemp(prefix="ffsr-point-"))
+    folder = Path(tempfile.mkdtemp(prefix="ffsr-point-", dir=scratch))
     try:
         summary = run_config(config, folder / "out", quiet=True, config_text=config.get("_text"))
         files = {p.name: p.read_bytes() for p in (folder / "out").iterdir() if p.is_file()}
@@ -231,14 +235,34 @@ def execute(task, calls: list[tuple], workers: int = 1, scheduler: str | None = 
         with client:
             collect({client.submit(task, *args, pure=False): k for k, args in enumerate(calls)}, completed)
     elif workers > 1 and len(calls) > 1:
-        with ProcessPoolExecutor(min(workers, len(calls)), mp_context=get_context("spawn")) as pool:
-            collect({pool.submit(task, *args): k for k, args in enumerate(calls)}, as_completed)
+        _local(task, calls, min(workers, len(calls)), collect)
     else:
         for k, args in enumerate(calls):
             results[k] = task(*args)
             if progress is not None:
                 progress.step()
     return results
+
+
+def _ignore_interrupts() -> None:
+    """In a worker: Ctrl-C is the parent's to handle (it stops the workers), not each worker's; the
+    parent's SIGTERM unwinds the worker as in the parent (its temporary folders removed)."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, terminate)
+
+
+def _local(task, calls: list[tuple], workers: int, collect) -> None:
+    """The calls on ``workers`` spawned processes; interrupted (Ctrl-C, SIGTERM), the workers are stopped
+    at once rather than awaited, and the interruption goes on up so that every temporary folder is removed."""
+    pool = ProcessPoolExecutor(workers, mp_context=get_context("spawn"), initializer=_ignore_interrupts)
+    try:
+        collect({pool.submit(task, *args): k for k, args in enumerate(calls)}, as_completed)
+    except BaseException:
+        for process in list(getattr(pool, "_processes", {}).values()):  # running tasks cannot be cancelled
+            process.terminate()
+        pool.shutdown(wait=False, cancel_futures=True)
+        raise
+    pool.shutdown()
 
 
 def _dask(scheduler: str):

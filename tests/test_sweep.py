@@ -173,3 +173,29 @@ def test_a_result_set_aside_by_a_killed_swap_is_restored(tmp_path):
             raise RuntimeError("the study failed")
     assert json.loads((tmp_path / "res" / "summary.json").read_text()) == {"previous": True}
     assert not aside.exists()
+
+
+@pytest.mark.parametrize("how, code", [("SIGTERM", 143), ("SIGINT", 130)])
+def test_a_stopped_sweep_cleans_up_after_itself(small, tmp_path, how, code):
+    """SIGTERM (to the program) or Ctrl-C (SIGINT to its process group) mid-sweep on two workers: the
+    workers stop, no temporary folder is left (neither beside the target nor in the system's temporary
+    folder), the exit code says why, and no worker prints a stray traceback."""
+    small.write_text(edit(small.read_text(), "draws = 3", "draws = 400"))
+    out, scratch = tmp_path / "results" / "small", tmp_path / "tmp"
+    out.parent.mkdir()
+    scratch.mkdir()
+    proc = subprocess.Popen([sys.executable, "-m", "framework", "run", str(small), "--out", str(out), "--workers",
+                             "2"], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True,
+                            env={**os.environ, "TMPDIR": str(scratch)}, text=True)
+    deadline = time.time() + 120
+    while time.time() < deadline and not list(scratch.glob("ffsr-sweep-*/ffsr-point-*")):
+        time.sleep(0.2)  # wait until the points are running
+    assert list(scratch.glob("ffsr-sweep-*/ffsr-point-*")), "the points never started"
+    if how == "SIGTERM":
+        proc.send_signal(signal.SIGTERM)
+    else:
+        os.killpg(proc.pid, signal.SIGINT)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == code, err
+    assert not list(out.parent.iterdir()) and not list(scratch.iterdir())
+    assert "Traceback" not in err and "Exception ignored" not in err, err
