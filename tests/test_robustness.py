@@ -5,6 +5,7 @@ import ast
 import json
 import math
 import os
+import re
 import subprocess
 import sys
 import time
@@ -401,3 +402,35 @@ def test_a_folder_without_the_marker_is_never_replaced_even_with_only_a_summary(
         with Output(tmp_path / "d"):
             pass
     assert (tmp_path / "d" / "summary.json").read_text() == "{}"
+
+
+IDENTIFY = f"""study = "identification"
+[robot]
+urdf = "{PAPER_URDF}"
+[robot.payload]
+link = "link6"
+mass = 105.0
+com = [0.72, 0.0, 0.0]
+inertia = [10.22, 13.22, 13.67]
+[identify]
+link = "link6"
+[[trials]]
+name = "joint 2"
+joint = "joint2"
+duration = 1.0
+"""
+
+
+@pytest.mark.parametrize("extra, message", [
+    ("[sensors]\nrate_hz = 1e7\n", r"\[sensors\] key 'rate_hz': 1e\+07 record samples .* GiB of memory, over the budget"),
+    ("[monte_carlo]\ndraws = 100000000000\n", r"\[monte_carlo\] key 'draws': 1e\+11 noise draws .* over the budget"),
+    ("[sensors]\nseed = -3\n", r"\[sensors\] key 'seed': must be at least 0"),
+    ("[monte_carlo]\nfirst_seed = -1\n", r"\[monte_carlo\] key 'first_seed': must be at least 0"),
+])
+def test_identification_refuses_before_simulating(tmp_path, extra, message):
+    config = tmp_path / "id.toml"
+    config.write_text(IDENTIFY + extra)
+    result = ffsr("run", str(config), "--out", str(tmp_path / "out"), "-q")
+    assert result.returncode == 2 and len(result.stderr.strip().splitlines()) == 1, result.stderr
+    assert re.search(message, result.stderr), result.stderr
+    assert not (tmp_path / "out").exists()

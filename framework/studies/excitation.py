@@ -49,7 +49,7 @@ SCHEMA = {
         "harmonics": Key("int", 12, doc="sine terms per joint and trial", minimum=1),
         "criterion": Key("str", "D", choices=ex.CRITERIA, doc="D: max log det F; A: min mean relative variance"),
         "data": Key("str", "EM", choices=("MC", "EM"), doc="the sensors the design is for"),
-        "seed": Key("int", 0, doc="seed of the random feasible start"),
+        "seed": Key("int", 0, doc="seed of the random feasible start", minimum=0),
         "max_iter": Key("int", 300, doc="IPOPT iterations", minimum=1),
         "target_percent": Key("float", 5.0, unit="%", doc="accuracy asked of every parameter", minimum=0.0),
         "limits": {

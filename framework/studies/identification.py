@@ -28,7 +28,8 @@ from ..errors import ConfigError
 from ..identification import (PARAMETERS, PLANAR_PARAMETERS, PLANAR_ROWS, Camera, IdentificationData, NoiseModel,
                               Regressors, Sampler, Sampling, Trial, TrialData, add_noise, exact_record, fit_operator,
                               interior_samples, least_squares, phi_of, run_trial)
-from ..identification.regressors import MEASUREMENTS
+from ..budget import check_memory
+from ..identification.regressors import MEASUREMENTS, measurement_size
 from ..inertia import PARAMETER_NAMES as PHYSICAL  # the table columns: the mass, not its inverse
 from ..inertia import BodyInertia
 from ..inertia import from_sharp
@@ -78,7 +79,7 @@ SCHEMA = {
         "suite": Key("str", "inertial", choices=("inertial", "camera"),
                      doc="inertial: base accelerometers and gyros plus joint sensors; camera: base pose tracker plus encoders"),
         "rate_hz": Key("float", 1000.0, unit="Hz", doc="sample rate of the records", minimum=1e-3),
-        "seed": Key("int", 1, doc="seed of the single noise draw"),
+        "seed": Key("int", 1, doc="seed of the single noise draw", minimum=0),
         "noise_scale": Key("float", 1.0, doc="multiplies every sigma (and the camera's marker noise): one knob for sweeps",
                            minimum=0.0),
         "sigma": {name: Key("float", 0.0, unit=SIGNAL_UNITS[name], doc=f"noise standard deviation, {SIGNAL_TEXT[name]}",
@@ -99,7 +100,7 @@ SCHEMA = {
     },
     "monte_carlo": {
         "draws": Key("int", 0, doc="noise draws for the Monte Carlo (0: none)", minimum=0),
-        "first_seed": Key("int", 1000, doc="seeds first_seed, first_seed + 1, ..."),
+        "first_seed": Key("int", 1000, doc="seeds first_seed, first_seed + 1, ...", minimum=0),
         "error_budget": Key("bool", False, doc="also run the Monte Carlo with one noise source at a time"),
     },
     "compare": {
@@ -137,6 +138,7 @@ class Experiment:
         self.names = [t.name for t in self.trials]
         if self.planar:
             self._check_planar(config["identify"]["link"], where)
+        self._check_memory(config, where)
         self.records = self._simulate(config["simulation"])
         self.data = IdentificationData(self.regressors.link,
                                        [TrialData(t.name, rec, t.motion(self.plant)) for t, (_, rec) in
@@ -183,6 +185,17 @@ class Experiment:
             self.camera = Camera(self.sensors["rate_hz"], c["marker_sigma"] * scale, c["baseline"], c["encoder_step"])
         if self.prep["fit"] is None:
             self.prep["fit"] = self.noisy  # exact signals need no smoothing, and a fit would only bias them
+
+    def _check_memory(self, config: dict, where: str) -> None:
+        """Refuse, before simulating, records or Monte Carlo arrays beyond the memory budget."""
+        samples = sum(self.sensors["rate_hz"] * t.duration + 2 for t in self.trials)
+        n = self.plant.n
+        per_sample = 8 * (3 * self.plant.nx + n + measurement_size(n))  # states, rates, torques; the record
+        check_memory(2 * samples * per_sample, f"{samples:.3g} record samples of {len(self.trials)} trials",
+                     f"{where} [sensors] key 'rate_hz'")
+        draws = config.get("monte_carlo", {}).get("draws", 0)
+        check_memory(8 * 10 * len(self.methods) * (draws or 0) * 2, f"{draws:.3g} noise draws x 10 parameters",
+                     f"{where} [monte_carlo] key 'draws'")
 
     def _simulate(self, sim: dict) -> list:
         """Every trial on the true robot: ``(trajectory, exact record)`` per trial."""
