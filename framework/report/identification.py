@@ -6,7 +6,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 from ..inertia import PARAMETER_NAMES as PHYSICAL
-from ..inertia import phi_of
+from ..inertia import PHI_NAMES, phi_of
 from ..output import Table
 from ..studies.identification import SIGNAL_TEXT, IdentificationResult, physical_vector
 
@@ -66,15 +66,20 @@ def side_by_side(r: IdentificationResult) -> Table:
     if paper is not None and "rows" in paper:  # Table 2: one row per cumulative step of the first sequence
         return _table2_side_by_side(r, paper)
     cols = paper["columns"] if paper else r.reported
-    head = ["method", "parameter", "truth", "ours", "ours error %"]
+    short = any(not d for block in r.methods.values() for d in block["determined"].values())
+    head = ["method", "parameter", "truth", "ours", "ours error %"] + (["ours determined"] if short else [])
     if paper:
         head += ["paper", "paper error % (recomputed)", "paper error % (printed)"]
-    table = Table(head, title="Ours beside the paper" + (f": {paper['caption']}" if paper else ""))
+    table = Table(head, title="Ours beside the paper" + (f": {paper['caption']}" if paper else "")
+                  + (" (where the data leave a parameter undetermined, 'ours' is a minimum-norm value, not an "
+                     "estimate)" if short else ""))
     for m, block in r.methods.items():
         est = physical_vector(phi_of(block["estimate"]["mass"], block["estimate"]["com"], block["estimate"]["inertia"]))
         for c in cols:
             k = PHYSICAL.index(c)
-            row = [m, c, truth[k], est[k], _error_percent(est[k], truth[k])]
+            determined = block["determined"].get(PHI_NAMES[k], True)
+            row = [m, c, truth[k], est[k], _error_percent(est[k], truth[k]) if determined else None]
+            row += (["yes" if determined else "NO (minimum-norm value)"] if short else [])
             if paper:
                 theirs = paper.get(m, {}).get(c)
                 printed = paper.get(f"{m}_error_percent", {}).get(c)

@@ -34,7 +34,7 @@ from controllers.registry import BUILTIN, build, checked_options, controller_cla
 from ..config import Key
 from ..errors import ConfigError, ControlError, ModelError
 from ..identification.physical import BODY_METRIC, nearest_physical
-from ..inertia import theta_of
+from ..inertia import PHI_NAMES, BodyInertia, from_sharp, phi_of, sharp, theta_of, theta_of_phi
 from ..model import Robot
 from ..progress import say
 from .result import StudyResult, series
@@ -76,6 +76,9 @@ SCHEMA = {
         "mass": Key("float", None, unit="kg", doc="or the estimate itself: payload body mass"),
         "com": Key("floats", None, length=3, unit="m", doc="estimate: mass centre from the link frame origin"),
         "inertia": Key("floats", None, unit="kg m^2", doc="estimate: about the mass centre, 3, 6 or 9 numbers"),
+        "undetermined": Key("str", "refuse", choices=("refuse", "nominal"),
+                            doc="an estimate whose data leave parameters undetermined (rank-deficient): refuse "
+                                "it, or take those parameters from the robot file's link (reported)"),
         "physical": Key("str", "require", choices=("require", "project"),
                         doc="a non-physical inertia estimate: refuse it, or project it onto the nearest physical one "
                             "(reported)"),
@@ -206,9 +209,36 @@ def identified_estimate(cfg: dict, where: str, base: Path) -> dict:
     except (KeyError, TypeError, ValueError):
         raise ConfigError(f"{label}: {path} has no methods.{method}.estimate with mass, com (3) and inertia (3x3) "
                           f"(methods there: {', '.join(methods) or 'none'}; key 'method' picks one)") from None
-    if not (np.isfinite(mass) and np.all(np.isfinite(com)) and np.all(np.isfinite(inertia))):
-        raise ConfigError(f"{label}: {path}: the {method} estimate is not finite (mass {mass}, com {com.tolist()})")
-    return {"mass": mass, "com": com, "inertia": inertia, "source": str(path), "method": method}
+    undetermined = [n for n, d in methods[method].get("determined", {}).items() if not d]
+    return {"mass": mass, "com": com, "inertia": inertia, "source": str(path), "method": method,
+            "undetermined": undetermined}
+
+
+def complete_estimate(estimate: dict, robot: Robot, link: str, how: str, where: str) -> dict:
+    """The estimate with its undetermined parameters (φ coordinates) refused or taken from the robot file's
+    ``link`` (``how`` = "refuse" or "nominal"; then ``estimate`` records ``filled_from_nominal``); a
+    non-finite estimate is refused."""
+    label = f"{where} [identified] ({estimate['source']})"
+    missing = estimate.get("undetermined", [])
+    if missing and how == "refuse":
+        raise ConfigError(f"{label}: the data leave {', '.join(missing)} undetermined (the estimate is a "
+                          "minimum-norm solution there, not an estimate); identify with more motions, or set "
+                          "[identified] undetermined = \"nominal\" to take them from the robot file's link")
+    if missing:
+        mass = estimate["mass"]
+        phi = phi_of(mass, estimate["com"], estimate["inertia"]) if np.isfinite(mass) and mass != 0 else np.r_[
+            0.0, estimate["com"], sharp(estimate["inertia"])]  # an infinite mass: 1/m = 0
+        nominal = BodyInertia.of(robot.inertial(link)).to_phi()
+        for name in missing:
+            phi[PHI_NAMES.index(name)] = nominal[PHI_NAMES.index(name)]
+        theta = theta_of_phi(phi)
+        estimate = {**estimate, "mass": float(theta[0]), "com": theta[1:4], "inertia": from_sharp(theta[4:]),
+                    "filled_from_nominal": missing}
+    values = (estimate["mass"], *estimate["com"], *np.ravel(estimate["inertia"]))
+    if not np.all(np.isfinite(values)):
+        raise ConfigError(f"{label}: the {estimate.get('method', '')} estimate is not finite (mass "
+                          f"{estimate['mass']}, com {np.asarray(estimate['com']).tolist()})")
+    return estimate
 
 
 def physical_inertia(mass: float, com, inertia: np.ndarray) -> np.ndarray:
@@ -262,7 +292,8 @@ def setup(config: dict) -> Setup:
     models = {"true": plant, "nominal": robot}
     identified = None
     if any(s["model"] == "identified" for s in specs):
-        identified = identified_estimate(config["identified"], where, Path(where).parent)
+        identified = complete_estimate(identified_estimate(config["identified"], where, Path(where).parent), robot,
+                                       link, config["identified"]["undetermined"], where)
         models["identified"] = identified_model(robot, link, identified, config["identified"]["physical"], where)
     q0 = angles_rad(config["initial"]["q_deg"], plant, f"{where} [initial] key 'q_deg'")
     x0 = plant.rest_state(q0)  # at rest: zero momentum, system mass centre at Σ_I's origin
