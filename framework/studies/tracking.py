@@ -383,6 +383,8 @@ def summarise(config: dict, s: Setup, runs: dict[str, ClosedLoopRun]) -> dict:
         poles = s.gains.poles(loop_gain(s.plant, run.controller, s.x0)) if rac else None
         controllers[spec["name"]] = {
             "model": spec["model"],
+            "type": spec["type"],
+            "control_rate_hz": None if run.control_period is None else 1.0 / run.control_period,
             "jacobian": spec["jacobian"],
             **run.metrics,
             **run.effort,
