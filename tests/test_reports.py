@@ -120,3 +120,26 @@ def test_all_runs_the_levels_in_parallel_and_reports_a_failure(tmp_path):
     assert not (results / "c").exists()
     report = (results / "README.md").read_text()
     assert "## Other studies" in report and "- [`a`](a/)" in report and "- [`b`](b/)" in report
+
+
+def _controllers_summary(peak_rac: float, peak_null: float) -> dict:
+    def block(kind, rotation, peak):
+        return {"model": "true", "type": kind, "control_rate_hz": None, "control_steps": 10,
+                "max_position_error_m": peak, "final_position_error_m": peak / 10, "max_orientation_error_rad": 0.0,
+                "max_base_rotation_rad": rotation, "peak_torque_Nm": 1.0,
+                "compute_time_per_step_s": {"median": 1e-4, "max": 2e-4}}
+    return {"title": "t", "controllers": {"rac": block("rac", 0.2, peak_rac),
+                                          "reactionless": block("reactionless", 0.01, peak_null)}}
+
+
+def test_the_controllers_section_states_what_its_numbers_show(tmp_path):
+    reference = read_toml(ROOT / "studies" / "reference" / "paper.toml")
+    clean = {"git_revision": "0123456789abcdef", "git_dirty": False}
+    report = write_report(tmp_path, {"reactionless": _controllers_summary(1e-3, 2e-3)}, 1.0, {}, reference,
+                          clean).read_text()
+    assert "cuts the base's peak rotation from 0.2 rad to 0.01 rad (20 times)" in report
+    assert "the hand at 0.002 m peak error against RAC's 0.001 m" in report
+    summary = _controllers_summary(1e-3, 2e-3)
+    del summary["controllers"]["rac"]["max_base_rotation_rad"]
+    with pytest.raises(ReportError, match="section controllers"):
+        write_report(tmp_path, {"reactionless": summary}, 1.0, {}, reference, clean)
