@@ -147,20 +147,20 @@ def check(data: dict, schema: dict, where: str, base: Path) -> dict:
     return out
 
 
-def read_text(path: Path, what: str = "file") -> str:
-    """The UTF-8 text of ``path``; a missing, unreadable or non-UTF-8 file is a :class:`ConfigError`
-    naming it (``what`` says what the file is, for the message)."""
+def read_text(path: Path, what: str = "file", error: type[Exception] = ConfigError) -> str:
+    """The UTF-8 text of ``path``; a missing, unreadable or non-UTF-8 file is an ``error`` naming it
+    (``what`` says what the file is, for the message)."""
     try:
         data = Path(path).read_bytes()
     except FileNotFoundError:
-        raise ConfigError(f"{path}: file not found") from None
+        raise error(f"{path}: cannot read the {what} (file not found)") from None
     except OSError as exc:
-        raise ConfigError(f"{path}: cannot read the {what} ({exc.strerror or exc})") from None
+        raise error(f"{path}: cannot read the {what} ({exc.strerror or exc})") from None
     try:
         return data.decode("utf-8")
     except UnicodeDecodeError as exc:
-        raise ConfigError(f"{path}: the {what} is not UTF-8 text (byte 0x{data[exc.start]:02x} at offset "
-                          f"{exc.start}); save it as UTF-8") from None
+        raise error(f"{path}: the {what} is not UTF-8 text (byte 0x{data[exc.start]:02x} at offset "
+                    f"{exc.start}); save it as UTF-8") from None
 
 
 def read_toml(path: Path) -> dict:

@@ -23,6 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .config import read_text
 from .errors import ModelError
 from .inertia import sharp
 from .spatial import rpy_matrix, skew_np
@@ -337,20 +338,7 @@ def _check_masses(description: Description) -> None:
 def load_description(path: str | Path) -> Description:
     """Read and check a URDF file."""
     path = Path(path)
-    return parse_urdf(_read_text(path), str(path))
-
-
-def _read_text(path: Path) -> str:
-    """The UTF-8 text of a robot file; unreadable or not UTF-8 is a :class:`ModelError` naming it."""
-    try:
-        data = path.read_bytes()
-    except OSError as exc:
-        raise ModelError(f"{path}: cannot read the robot file ({exc.strerror or exc})") from None
-    try:
-        return data.decode("utf-8")
-    except UnicodeDecodeError as exc:
-        raise ModelError(f"{path}: the robot file is not UTF-8 text (byte 0x{data[exc.start]:02x} at offset "
-                         f"{exc.start}); save it as UTF-8") from None
+    return parse_urdf(read_text(path, "robot file", ModelError), str(path))
 
 
 # --- writing --------------------------------------------------------------------------
@@ -379,7 +367,7 @@ def write_inertial(source: str | Path, link: str, inertial: Inertial, out: str |
     where = f"{source}: identified inertial for link '{link}'"
     if out.resolve() == source.resolve() or (out.exists() and source.exists() and os.path.samefile(out, source)):
         raise ModelError(f"{where}: the output {out} is the source file itself; write to another file")
-    text = _read_text(source)
+    text = read_text(source, "robot file", ModelError)
     description = parse_urdf(text, str(source))
     body = description.body_index(link)
     if body == 0:
