@@ -1,0 +1,275 @@
+"""Adaptive RAC: the payload identified online from the loop's own states, injected into the RAC's model.
+
+No dedicated trial motions: at every control step the controller turns the state it is called with into
+an MC measurement (``q``, ``q_dot`` and the base velocities re-expressed in the base frame; the MC
+equations, paper Eqs. 15, 20 and 24, use no acceleration) and adds the six momentum equations
+
+    A_MC(q, q_dot, ^B v_B, ^B w_B) phi = y_MC,     phi = (1/m, a, I#)
+
+of the unknown body to a recursive least-squares estimator (:class:`MomentumLeastSquares`). They are
+linear in ``phi`` given the measured velocities. At the update rate, and only when the data determine
+all ten parameters (rank 10 at a relative threshold, condition number below a bound, both after column
+scaling), the estimate replaces the body in the controller's model (:meth:`Robot.with_payload`); an
+estimate that is not a physical body is replaced by the physical body that fits the data best
+(:func:`nearest_physical` in the metric of the accumulated equations), and counted. The control law is
+RAC with the generalized (or fixed-base) Jacobian on the current model: one
+:class:`ResolvedAccelerationController` held, its ``model`` swapped.
+
+The estimator keeps the square-root information form of exponentially weighted least squares (QR-RLS):
+an upper-triangular ``R`` and ``z`` with ``|R phi - z|^2 = sum_k lambda^(K-k) |A_k phi - y_k|^2``, updated
+by one QR factorization of ``[sqrt(lambda) [R z]; [A y]]`` per step. Unlike covariance-form RLS it needs
+no initial covariance (so no prior bias: on exact data the estimate is the exact least-squares solution
+once the rank is full), and it cannot lose symmetry or definiteness. Householder QR is column-wise
+backward stable, so the columns' very different magnitudes cost nothing in the factorization; the
+rank, condition and solution are taken from ``R`` with its columns scaled to unit norm. Forgetting
+(``lambda < 1``) follows a payload that changes; a constant payload wants ``lambda = 1`` (the default):
+while the arm holds still the new equations are near zero, and with ``lambda < 1`` the old information
+decays until whatever noise arrives dominates. A sliding window would cost its length in memory and
+a downdate per step for the same effect.
+
+Stateful (the estimate accumulates): not ``continuous``, it runs at the control rate with a zero-order
+hold.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from framework.config import Key
+from framework.errors import ConfigError, IdentificationError, ModelError
+from framework.identification.physical import nearest_physical
+from framework.identification.regressors import Regressors
+from framework.inertia import PARAMETER_NAMES, BodyInertia, is_physical, theta_of_phi
+from framework.model import Robot
+from framework.urdf import Inertial, check_inertial
+
+from .gains import Gains
+from .rac import JACOBIANS, ControlSettings, DampedLeastSquares, ResolvedAccelerationController
+
+PARAMETERS = 10
+
+
+def mc_measurement(x, n: int) -> np.ndarray:
+    """The MC measurement (layout of :data:`framework.identification.regressors.MEASUREMENTS`) of a state:
+    ``q``, ``q_dot``, and ``v_B``, ``w_B`` turned from Σ_I into the base frame; the accelerations, which the
+    MC equations do not use, are zero."""
+    x = np.asarray(x, dtype=float)
+    to_base = Rotation.from_quat(x[3:7]).as_matrix().T  # quat_B: base frame -> Σ_I
+    v_B, w_B = x[7 + n : 10 + n], x[10 + n : 13 + n]
+    return np.concatenate([x[7 : 7 + n], x[13 + n : 13 + 2 * n], np.zeros(n), to_base @ v_B, to_base @ w_B,
+                           np.zeros(6)])
+
+
+class Solution(NamedTuple):
+    """The estimator's answer: ``phi`` (10,) (NaN unless the rank is full), ``rank`` and ``condition`` of the
+    column-scaled equations (condition inf when rank-deficient) and their singular values ``s``."""
+
+    phi: np.ndarray
+    rank: int
+    condition: float
+    s: np.ndarray
+
+
+class MomentumLeastSquares:
+    """Exponentially weighted least squares of ``A phi = y`` in square-root information form (module docstring).
+
+    ``forgetting`` is ``lambda`` in (0, 1]: the weight of the past equations per step (1: none forgotten).
+    """
+
+    def __init__(self, forgetting: float = 1.0, size: int = PARAMETERS):
+        if not (math.isfinite(forgetting) and 0.0 < forgetting <= 1.0):
+            raise ValueError(f"forgetting must be in (0, 1], got {forgetting}")
+        self.forgetting, self.size = float(forgetting), size
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget everything: no equations yet."""
+        self.Rz = np.zeros((self.size, self.size + 1))  # [R z]
+        self.equations = 0
+
+    @property
+    def information(self) -> np.ndarray:
+        """``R^T R``: the (weighted) normal matrix of the equations so far, in phi's own units."""
+        R = self.Rz[:, : self.size]
+        return R.T @ R
+
+    def add(self, A, y) -> None:
+        """Add the equations ``A phi = y`` (rows of A, entries of y); the old ones weigh ``forgetting`` less."""
+        A = np.atleast_2d(np.asarray(A, dtype=float))
+        block = np.vstack([math.sqrt(self.forgetting) * self.Rz, np.column_stack([A, np.ravel(y)])])
+        self.Rz = np.linalg.qr(block, mode="r")[: self.size]
+        self.equations += len(A)
+
+    def solve(self, rank_rtol: float = 1e-9) -> Solution:
+        """The least-squares ``phi``, with the rank (singular values above ``rank_rtol`` times the largest)
+        and condition number of ``R`` with unit-norm columns (a zero column counts as rank-deficient)."""
+        R, z = self.Rz[:, : self.size], self.Rz[:, self.size]
+        norms = np.linalg.norm(R, axis=0)
+        scale = np.where(norms > 0, norms, 1.0)
+        U, s, Vt = np.linalg.svd(R / scale)
+        rank = int(np.sum(s > rank_rtol * s[0])) if s[0] > 0 else 0
+        if rank < self.size:
+            return Solution(np.full(self.size, np.nan), rank, math.inf, s)
+        phi = Vt.T @ ((U.T @ z) / s) / scale
+        return Solution(phi, rank, float(s[0] / s[-1]), s)
+
+
+def consistent(theta) -> bool:
+    """Whether ``theta`` is a body the model accepts: physical (:func:`is_physical`) and passing the robot
+    file's own check (:func:`check_inertial`, what :meth:`Robot.with_payload` applies)."""
+    if not is_physical(theta):
+        return False
+    try:
+        check_inertial(Inertial(theta[0], theta[1:4], BodyInertia.from_theta(theta).inertia), "estimate")
+    except ModelError:
+        return False
+    return True
+
+
+def physical_body(solution: Solution, information: np.ndarray) -> tuple[BodyInertia, bool]:
+    """``(body, projected)``: the estimate as a body, or, when it is not physical, the physical body nearest
+    it in the metric of the equations (``information``): the physical body that fits the data best."""
+    theta = theta_of_phi(solution.phi)
+    if consistent(theta):
+        return BodyInertia.from_theta(theta), False
+    return nearest_physical(solution.phi, information, space="phi").body, True
+
+
+def _option_problems(model: Robot, link: str, forgetting: float, update_rate_hz: float, rank_rtol: float,
+                     max_condition: float) -> list[tuple[str, str]]:
+    """``(key, problem)`` of each option out of range (empty: all fine)."""
+    problems = []
+    if link not in model.description.frames:
+        problems.append(("link", f"{model.name} has no link {link!r} (links: {', '.join(model.description.frames)})"))
+    if not (math.isfinite(forgetting) and 0.0 < forgetting <= 1.0):
+        problems.append(("forgetting", f"must be in (0, 1], got {forgetting}"))
+    if not (math.isfinite(update_rate_hz) and update_rate_hz >= 0.0):
+        problems.append(("update_rate_hz", f"must be >= 0 Hz (0: every control step), got {update_rate_hz}"))
+    if not (math.isfinite(rank_rtol) and 0.0 <= rank_rtol < 1.0):
+        problems.append(("rank_rtol", f"must be in [0, 1), got {rank_rtol}"))
+    if not (max_condition >= 1.0):  # inf is allowed: no bound
+        problems.append(("max_condition", f"must be >= 1, got {max_condition}"))
+    return problems
+
+
+class AdaptiveRAC:
+    """RAC whose model's payload body is identified online by the MC regressor (module docstring).
+
+    Parameters
+    ----------
+    model : Robot
+        The controller's model to start from (nominal by default in a study); its other bodies are known.
+    path : callable ``t -> HandTarget``
+        Desired hand pose, twist and acceleration in Σ_I.
+    gains : Gains
+        ``Kp``, ``Kd`` on the hand error.
+    link : str
+        The link whose body is unknown (the grasped object's).
+    forgetting : float
+        ``lambda`` in (0, 1] per control step (1: every equation kept at full weight).
+    update_rate_hz : float
+        How often the model may be replaced (0: at every control step).
+    rank_rtol, max_condition : float
+        The data determine the parameters when the column-scaled equations have rank 10 (singular values
+        above ``rank_rtol`` times the largest) and condition number at most ``max_condition``.
+    jacobian, inverse, torque_limit
+        As :class:`ResolvedAccelerationController`.
+    """
+
+    continuous = False  # the estimate accumulates: sampled at the control rate (zero-order hold)
+    SERIES = ("sigma_min", "damping", "rank", "condition", "updated", "physical_projection", *PARAMETER_NAMES)
+    OPTIONS = {
+        "link": Key("str", doc="the link whose body (the grasped object with its link) is identified online"),
+        "forgetting": Key("float", 1.0, doc="lambda in (0, 1]: weight of past equations per control step "
+                          "(1: none forgotten, for a constant payload)"),
+        "update_rate_hz": Key("float", 10.0, unit="Hz", minimum=0.0,
+                              doc="how often the model may be replaced by the estimate (0: every control step)"),
+        "rank_rtol": Key("float", 1e-9, minimum=0.0, doc="rank of the column-scaled MC equations: singular values "
+                         "above rank_rtol times the largest (in [0, 1))"),
+        "max_condition": Key("float", 1e6, minimum=1.0, doc="no update while the column-scaled MC equations' "
+                             "condition number exceeds this"),
+        "jacobian": Key("str", "generalized", choices=JACOBIANS,
+                        doc="generalized (J*, free-floating) or fixed_base (base motion ignored)"),
+    }
+
+    @classmethod
+    def from_config(cls, model: Robot, path, options: dict, settings: ControlSettings):
+        """The built-in ``adaptive`` of a control study: its checked ``options`` and the study's shared
+        settings; an option out of range is a :class:`ConfigError` naming the key."""
+        values = {k: options[k] for k in ("link", "forgetting", "update_rate_hz", "rank_rtol", "max_condition")}
+        for key, problem in _option_problems(model, **values):
+            raise ConfigError(f"adaptive [controllers.options] key '{key}': {problem}")
+        try:
+            return cls(model, path, settings.gains, **values, jacobian=options["jacobian"], inverse=settings.inverse,
+                       torque_limit=settings.torque_limit)
+        except IdentificationError as exc:  # a link the regressors cannot take (the base, a fixed link)
+            raise ConfigError(f"adaptive [controllers.options] key 'link': {exc}") from None
+
+    def __init__(self, model: Robot, path, gains: Gains, link: str, forgetting: float = 1.0,
+                 update_rate_hz: float = 10.0, rank_rtol: float = 1e-9, max_condition: float = 1e6,
+                 jacobian: str = "generalized", inverse: DampedLeastSquares = DampedLeastSquares(),
+                 torque_limit=None):
+        for key, problem in _option_problems(model, link, forgetting, update_rate_hz, rank_rtol, max_condition):
+            raise ValueError(f"{key}: {problem}")
+        self.rac = ResolvedAccelerationController(model, path, gains, jacobian, inverse, torque_limit)
+        self.prior, self.link = model, link
+        self.regressors = Regressors(model, link)  # the known bodies' parameters come from the given model
+        self.estimator = MomentumLeastSquares(forgetting)
+        self.update_period = 1.0 / update_rate_hz if update_rate_hz > 0 else 0.0
+        self.rank_rtol, self.max_condition = float(rank_rtol), float(max_condition)
+        self.reset(0.0, None)
+
+    @property
+    def model(self) -> Robot:
+        """The model in force: the given one until the first update, then the latest injected estimate."""
+        return self.rac.model
+
+    @property
+    def path(self):
+        return self.rac.path
+
+    @property
+    def jacobian(self) -> str:
+        return self.rac.jacobian
+
+    def reset(self, t0: float, x0) -> None:
+        """Start again from the given model with no equations: the next step may already update."""
+        self.rac.model = self.prior
+        self.estimator.reset()
+        self.body = BodyInertia.of(self.prior.inertial(self.link))
+        self.next_update = float(t0)
+        self.updates = self.projections = 0
+
+    def determined(self, solution: Solution) -> bool:
+        """Whether the data determine all ten parameters: full rank and condition within the bound."""
+        return solution.rank == PARAMETERS and solution.condition <= self.max_condition
+
+    def update(self, solution: Solution) -> bool:
+        """Inject the estimate (made physical if it is not) into the model; True if it had to be projected."""
+        body, projected = physical_body(solution, self.estimator.information)
+        self.rac.model = self.prior.with_payload(self.link, body.mass, body.com, body.inertia)
+        self.body = body
+        self.updates += 1
+        self.projections += int(projected)
+        return projected
+
+    def __call__(self, t: float, x) -> tuple[np.ndarray, dict]:
+        """One control step: add the state's MC equations, update the model when due and determined, and the
+        RAC command of the current model. Diagnostics: the RAC's, ``rank``, ``condition``, ``updated`` and
+        ``physical_projection`` (1/0), and the current model's payload parameters (:data:`PARAMETER_NAMES`)."""
+        A, y = self.regressors.sample(mc_measurement(x, self.prior.n))[:2]
+        self.estimator.add(A, y)
+        solution = self.estimator.solve(self.rank_rtol)
+        updated = projected = False
+        if t >= self.next_update - 1e-9 and self.determined(solution):
+            projected, updated = self.update(solution), True
+            self.next_update = t + self.update_period
+        tau, diagnostics = self.rac(t, x)
+        diagnostics.update(rank=float(solution.rank), condition=solution.condition, updated=float(updated),
+                           physical_projection=float(projected))
+        diagnostics.update(zip(PARAMETER_NAMES, self.body.to_theta().tolist()))
+        return tau, diagnostics
