@@ -237,12 +237,17 @@ class AdaptiveRAC:
         return self.rac.jacobian
 
     def reset(self, t0: float, x0) -> None:
-        """Start again from the given model with no equations: the next step may already update."""
+        """Start again from the given model with no equations: the next step may already update. With a
+        start state, the compiled functions are loaded here (evaluated once, results dropped), so that the
+        first control step's compute time is a step's, not the loading's."""
         self.rac.model = self.prior
         self.estimator.reset()
         self.body = BodyInertia.of(self.prior.inertial(self.link))
         self.next_update = float(t0)
         self.updates = self.projections = 0
+        if x0 is not None:
+            self.regressors.sample(mc_measurement(x0, self.prior.n))
+            self.prior.control_terms(x0)
 
     def determined(self, solution: Solution) -> bool:
         """Whether the data determine all ten parameters: full rank and condition within the bound."""
