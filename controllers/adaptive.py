@@ -65,8 +65,8 @@ def mc_measurement(x, n: int) -> np.ndarray:
 
 
 class Solution(NamedTuple):
-    """The estimator's answer: ``phi`` (10,) (NaN unless the rank is full), ``rank`` and ``condition`` of the
-    column-scaled equations (condition inf when rank-deficient) and their singular values ``s``."""
+    """The estimator's answer: ``phi`` (10,) (NaN unless the rank is full), ``rank`` and ``condition`` (largest
+    over smallest singular value; inf for a zero one) of the column-scaled equations, their singular values ``s``."""
 
     phi: np.ndarray
     rank: int
@@ -112,10 +112,10 @@ class MomentumLeastSquares:
         scale = np.where(norms > 0, norms, 1.0)
         U, s, Vt = np.linalg.svd(R / scale)
         rank = int(np.sum(s > rank_rtol * s[0])) if s[0] > 0 else 0
+        condition = float(s[0] / s[-1]) if s[-1] > 0 else math.inf
         if rank < self.size:
-            return Solution(np.full(self.size, np.nan), rank, math.inf, s)
-        phi = Vt.T @ ((U.T @ z) / s) / scale
-        return Solution(phi, rank, float(s[0] / s[-1]), s)
+            return Solution(np.full(self.size, np.nan), rank, condition, s)
+        return Solution(Vt.T @ ((U.T @ z) / s) / scale, rank, condition, s)
 
 
 def consistent(theta) -> bool:
@@ -201,7 +201,9 @@ class AdaptiveRAC:
         """The built-in ``adaptive`` of a control study: its checked ``options`` and the study's shared
         settings; an option out of range is a :class:`ConfigError` naming the key."""
         values = {k: options[k] for k in ("link", "forgetting", "update_rate_hz", "rank_rtol", "max_condition")}
-        for key, problem in _option_problems(model, **values):
+        problems = _option_problems(model, **values)
+        if problems:
+            key, problem = problems[0]
             raise ConfigError(f"adaptive [controllers.options] key '{key}': {problem}")
         try:
             return cls(model, path, settings.gains, **values, jacobian=options["jacobian"], inverse=settings.inverse,
@@ -213,8 +215,9 @@ class AdaptiveRAC:
                  update_rate_hz: float = 10.0, rank_rtol: float = 1e-9, max_condition: float = 1e6,
                  jacobian: str = "generalized", inverse: DampedLeastSquares = DampedLeastSquares(),
                  torque_limit=None):
-        for key, problem in _option_problems(model, link, forgetting, update_rate_hz, rank_rtol, max_condition):
-            raise ValueError(f"{key}: {problem}")
+        problems = _option_problems(model, link, forgetting, update_rate_hz, rank_rtol, max_condition)
+        if problems:
+            raise ValueError("; ".join(f"{key}: {problem}" for key, problem in problems))
         self.rac = ResolvedAccelerationController(model, path, gains, jacobian, inverse, torque_limit)
         self.prior, self.link = model, link
         self.regressors = Regressors(model, link)  # the known bodies' parameters come from the given model

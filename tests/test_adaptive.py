@@ -91,7 +91,7 @@ def test_the_estimator_recovers_the_payload_from_exact_data(paper_loaded, regres
     sample = states(paper_loaded, 20, 1)
     estimator.add(*regressors.sample(mc_measurement(sample[0], 6))[:2])
     first = estimator.solve()
-    assert first.rank < 10 and np.all(np.isnan(first.phi)) and first.condition == np.inf  # 6 equations, 10 unknowns
+    assert first.rank == 6 and np.all(np.isnan(first.phi)) and first.condition > 1e12  # 6 equations, 10 unknowns
     for x in sample[1:]:
         estimator.add(*regressors.sample(mc_measurement(x, 6))[:2])
     solution = estimator.solve()
