@@ -168,7 +168,8 @@ def stage_jacobian(A, B, N: int, nx: int, n: int):
 
 
 def transcribe(fn: ModelFunctions, params: np.ndarray, N: int, nx: int, n: int, weights: Weights) -> Transcription:
-    """Direct multiple shooting of the tracking problem (module docstring) over ``N`` intervals."""
+    """Direct multiple shooting of the tracking problem (module docstring) over ``N`` intervals; the model's
+    parameters ``params`` are constants of it (the controller's model fixes them)."""
     nz = nx + n
     w, p = ca.MX.sym("w", N * nz), ca.MX.sym("p", nx + 18 * N)
     U = [w[k * nz : k * nz + n] for k in range(N)]
@@ -202,7 +203,8 @@ def solver_options(solver: str, tr: Transcription, N: int, nx: int, n: int, max_
                          "hess_lag": ca.Function("nmpc_hessian_triu", [w, p, lam_f, lam_g],
                                                  [ca.triu(tr.hessian(w, p, lam_f, lam_g))]),
                          "ipopt": {"print_level": 0, "sb": "yes", "max_iter": max_iter, "tol": tolerance,
-                                   "hessian_constant": "no", "warm_start_init_point": "yes", "mu_init": 1e-4}}
+                                   "hessian_constant": "no", "warm_start_init_point": "yes", "mu_init": 1e-4,
+                                   "constr_viol_tol": tolerance}}
     f, grad_f = tr.objective(w, p)
     g, jac_g = tr.constraints(w, p)
     # full Gauss-Newton steps (no line search: at a converged point it fails on round-off and stalls the
@@ -330,15 +332,14 @@ class NonlinearMPC:
         return self.pack(np.array(X[1:]), U), np.zeros(self.N * (self.nx + self.n)), np.zeros(self.N * self.nx)
 
     def _shifted(self, w, lam_w, lam_g, shift: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """``w`` and multipliers moved ``shift`` intervals on: the tail holds the last torque over the model's
-        RK4 step (so its gaps are closed); the multipliers repeat the last stage."""
-        stages = w.reshape(self.N, self.n + self.nx)[shift:]
-        tail = []
+        """``w`` and multipliers moved ``shift`` intervals on: each new tail interval holds the last torque over
+        the model's RK4 step (so its gap is closed); the multipliers repeat the last stage's."""
+        stages = list(w.reshape(self.N, self.n + self.nx)[shift:])
         for _ in range(shift):
-            u, x = (tail[-1] if tail else stages[-1])[: self.n], (tail[-1] if tail else stages[-1])[self.n :]
-            tail.append(np.concatenate([u, self.functions.step_numeric(x, TORQUE_SCALE * u)]))
+            u, x = stages[-1][: self.n], stages[-1][self.n :]
+            stages.append(np.concatenate([u, self.functions.step_numeric(x, TORQUE_SCALE * u)]))
         edge = lambda a, m: np.pad(a.reshape(self.N, m)[shift:], ((0, shift), (0, 0)), "edge").ravel()  # noqa: E731
-        return np.vstack([stages, *tail]).ravel(), edge(lam_w, self.n + self.nx), edge(lam_g, self.nx)
+        return np.concatenate(stages), edge(lam_w, self.n + self.nx), edge(lam_g, self.nx)
 
     def __call__(self, t: float, x) -> tuple[np.ndarray, dict]:
         """Joint torques for measured state ``x`` at time ``t`` (the first of the plan; within the limits), and
