@@ -13,10 +13,11 @@ with the torque held. Direct multiple shooting: the torques and the states of no
 ``tau_0`` is sent and held (zero-order hold), so ``h`` should be the control period; the next step starts
 from this solution shifted by the time elapsed (warm start).
 
-The Hessian is Gauss-Newton (``2 J^T J`` of the cost's residuals: positive semi-definite, no second
-derivatives of the dynamics). Solvers: SQP (CasADi ``sqpmethod``, full steps, QPs by qrqp) or IPOPT. The
-derivatives of ``F`` are chained through the RK4 stages from the compiled Jacobian of the model's forward
-dynamics (compiled once per robot structure and cached on disk, like the model's own functions).
+The Hessian is Gauss-Newton (``2 J^T J`` of the cost's residuals, slightly damped: positive definite, no
+second derivatives of the dynamics). Solvers: SQP (CasADi ``sqpmethod``, full steps) with its QPs solved by
+HPIPM (a Riccati recursion over the stages: the fastest, measured) or qrqp; or IPOPT. The derivatives of
+``F`` are chained through the RK4 stages from the compiled Jacobian of the model's forward dynamics (compiled
+once per robot structure and cached on disk, like the model's own functions).
 
 The quaternion is not renormalised within the horizon: the kinematics normalise it where they use it
 (:func:`framework.spatial.quat_to_matrix`), so the RK4 drift of its norm never enters the dynamics or cost.
@@ -38,10 +39,15 @@ from framework.errors import ConfigError
 from framework.model import Robot
 
 TORQUE_SCALE = 100.0  # N m per unit of the problem's torque variables
-SOLVERS = ("sqp_qrqp", "ipopt")
+SOLVERS = ("sqp_hpipm", "sqp_qrqp", "ipopt")
 GAP_TOLERANCE = 1e-6  # largest shooting gap (m, rad, m/s, rad/s) of a solution that is used
 # sqpmethod's stop on a vanishing step: with the exact gradient and a Gauss-Newton Hessian, a stationary point
 CONVERGED = ("Search_Direction_Becomes_Too_Small",)
+# Added to the state blocks of the Gauss-Newton Hessian (cost units per (m, rad, m/s)^2; the position weight is
+# 1e4): they are singular (12 residuals, 25 states) and, by round-off, slightly indefinite, which broke HPIPM's
+# Riccati recursion near converged points (measured on the fig5 path: 45 failed steps without, none with 1e-6 or
+# 1e-3). It changes the steps, not the solution (the gradient is exact).
+STATE_DAMPING = 1e-3
 RESIDUALS = 12  # per node: position (3), orientation (3), hand twist (6)
 
 
@@ -185,7 +191,8 @@ def transcribe(fn: ModelFunctions, params: np.ndarray, N: int, nx: int, n: int, 
     grad_f = ca.densify(ca.vertcat(*[ca.vertcat(2 * w_u * U[k], grad[:, k]) for k in range(N)]))
     lam_f, lam_g = ca.MX.sym("lam_f"), ca.MX.sym("lam_g", N * nx)
     effort_hessian = ca.MX(2 * w_u * ca.DM.eye(n))
-    blocks = [b for k in range(N) for b in (effort_hessian, H[:, k * nx : (k + 1) * nx])]
+    damping = ca.MX(STATE_DAMPING * ca.DM.eye(nx))
+    blocks = [b for k in range(N) for b in (effort_hessian, H[:, k * nx : (k + 1) * nx] + damping)]
     return Transcription(
         {"x": w, "p": p, "f": f, "g": g},
         ca.Function("nmpc_objective", [w, p], [ca.sumsqr(r) + effort, grad_f]),
@@ -209,8 +216,12 @@ def solver_options(solver: str, tr: Transcription, N: int, nx: int, n: int, max_
     g, jac_g = tr.constraints(w, p)
     # full Gauss-Newton steps (no line search: at a converged point it fails on round-off and stalls the
     # multipliers, measured); a step that leaves the shooting gaps open is refused by the controller
-    qp_options = {"print_iter": False, "print_header": False, "error_on_fail": False}
-    return "sqpmethod", {**common, "qpsol": "qrqp", "qpsol_options": qp_options, "max_iter": max_iter,
+    qpsol, qp_options = {
+        "sqp_hpipm": ("hpipm", {"N": N, "nx": [0] + [nx] * N, "nu": [n] * N + [0], "ng": [0] * (N + 1)}),
+        "sqp_qrqp": ("qrqp", {"print_iter": False, "print_header": False}),
+    }[solver]
+    qp_options["error_on_fail"] = False  # a failed QP ends the SQP with its status (the controller judges it)
+    return "sqpmethod", {**common, "qpsol": qpsol, "qpsol_options": qp_options, "max_iter": max_iter,
                          "tol_du": tolerance, "tol_pr": tolerance, "min_step_size": tolerance,
                          "max_iter_ls": 0, "print_header": False, "print_iteration": False,
                          "print_status": False, "hess_lag": tr.hessian,
@@ -255,8 +266,8 @@ class NonlinearMPC:
                                minimum=0.0),
         "torque_weight": Key("float", 1e-8, unit="1/(N m)^2", doc="joint torque effort (> 0: strictly convex "
                              "QPs)", minimum=1e-15),
-        "solver": Key("str", "sqp_qrqp", choices=SOLVERS, doc="SQP (Gauss-Newton Hessian, full steps, qrqp QPs) "
-                      "or IPOPT (same Hessian)"),
+        "solver": Key("str", "sqp_hpipm", choices=SOLVERS, doc="SQP (Gauss-Newton Hessian, full steps) with "
+                      "HPIPM (Riccati) or qrqp QPs, or IPOPT (same Hessian)"),
         "max_iter": Key("int", 10, doc="solver iterations per control step", minimum=1),
         "tolerance": Key("float", 1e-6, doc="the solver's stopping tolerance (SQP: primal and dual "
                          "infeasibility, or the step)", minimum=1e-14),
@@ -278,7 +289,7 @@ class NonlinearMPC:
                    options["substeps"])
 
     def __init__(self, model: Robot, path, horizon: int = 10, step: float = 0.05, weights: Weights = Weights(),
-                 solver: str = "sqp_qrqp", max_iter: int = 10, tolerance: float = 1e-6, torque_limit=None,
+                 solver: str = "sqp_hpipm", max_iter: int = 10, tolerance: float = 1e-6, torque_limit=None,
                  substeps: int = 1):
         if solver not in SOLVERS:
             raise ValueError(f"solver must be one of {', '.join(SOLVERS)}, got {solver!r}")

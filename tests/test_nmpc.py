@@ -95,6 +95,18 @@ def test_the_shifted_guess_closes_the_gaps_of_the_tail(true_run):
     assert np.allclose(X[:-1], controller.prediction.x[2:]) and np.allclose(U[-1], U[-2])
 
 
+@pytest.mark.parametrize("solver", ["sqp_qrqp", "ipopt"])
+def test_the_other_solvers_find_the_same_plan(true_run, paper_loaded, setup, solver):
+    logged, _ = true_run
+    _, path = setup
+    t, x, reference, plan = logged.steps[12]
+    other = NonlinearMPC(paper_loaded, path, solver=solver)
+    tau, diagnostics = other(t, x)
+    assert diagnostics["status_ok"] == 1 and np.isclose(diagnostics["cost"], reference["cost"], rtol=1e-6)
+    assert np.abs(tau - plan.tau[0]).max() < 1e-6 * np.abs(plan.tau[0]).max()  # measured 9e-10 (IPOPT)
+    assert np.abs(other.prediction.x - plan.x).max() < 1e-6  # measured 2e-8
+
+
 def test_torque_limits_are_constraints_and_bind(true_run, paper_loaded, setup):
     _, free = true_run
     x0, path = setup
