@@ -151,9 +151,9 @@ def model_functions(model: Robot, h: float, substeps: int) -> ModelFunctions:
 class Transcription(NamedTuple):
     """The multiple-shooting NLP in ``w = [u_0, x_1, u_1, x_2, ..., u_{N-1}, x_N]`` (``u = tau / TORQUE_SCALE``)
     with parameters ``p = [x̂, targets]``: the measured state and the targets of nodes 1..N (``p_d``, ``R_d`` by
-    columns, ``V_d``: 18 each). ``nlp`` is the symbolic problem (the solvers' line searches evaluate it); the
-    functions give its derivatives from the compiled ones: objective and gradient, constraints and Jacobian,
-    and the Gauss-Newton Hessian."""
+    columns, ``V_d``: 18 each). ``nlp`` is the symbolic problem (what ``nlpsol`` is built on; IPOPT's line
+    search evaluates it); the functions give its derivatives from the compiled ones: objective and gradient,
+    constraints and Jacobian, and the Gauss-Newton Hessian."""
 
     nlp: dict
     objective: ca.Function  # (w, p) -> (f, grad f)

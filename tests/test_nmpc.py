@@ -5,7 +5,7 @@ import pytest
 
 from controllers.closed_loop import simulate_closed_loop
 from controllers.gains import pole_placement
-from controllers.nmpc import TORQUE_SCALE, NonlinearMPC
+from controllers.nmpc import TORQUE_SCALE, NonlinearMPC, model_functions
 from controllers.paths import StraightLinePath
 from controllers.rac import ControlSettings
 from controllers.registry import build, checked_options, controller_class
@@ -93,6 +93,22 @@ def test_the_shifted_guess_closes_the_gaps_of_the_tail(true_run):
     assert np.abs(np.asarray(g)).max() < 1e-9  # every gap, the extended tail's included
     X, U = controller.unpack(w)
     assert np.allclose(X[:-1], controller.prediction.x[2:]) and np.allclose(U[-1], U[-2])
+
+
+def test_the_rk4_sensitivities_are_the_derivatives_of_the_step(paper_loaded):
+    nx, n = paper_loaded.nx, paper_loaded.n
+    fn = model_functions(paper_loaded, 0.05, 2)  # two RK4 steps per interval: the chain through both
+    rng = np.random.default_rng(3)
+    x = paper_loaded.zero_momentum_state(Q0 + 0.1 * rng.normal(size=n), rng.normal(size=n))
+    tau = 100 * rng.normal(size=n)
+    x_next, A, B = (np.array(v) for v in fn.step_jac(x, tau, paper_loaded.params))
+    assert np.allclose(x_next.ravel(), fn.step_numeric(x, tau), rtol=0, atol=1e-12)
+    exact, eps = np.hstack([A, B]), 1e-6
+    for j, e in enumerate(np.eye(nx + n)):  # central differences of the compiled step, column by column
+        plus, minus = fn.step_numeric(x + eps * e[:nx], tau + eps * e[nx:]), fn.step_numeric(x - eps * e[:nx],
+                                                                                                tau - eps * e[nx:])
+        assert np.abs((plus - minus) / (2 * eps) - exact[:, j]).max() < 1e-7 * max(1.0, np.abs(exact[:, j]).max()), j
+    assert np.abs(B).max() > 1e-4 and np.abs(A - np.eye(nx)).max() > 1e-2  # not a trivial map
 
 
 @pytest.mark.parametrize("solver", ["sqp_qrqp", "ipopt"])
