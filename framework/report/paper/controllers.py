@@ -35,15 +35,17 @@ def _verdicts(s: dict) -> str:
                          f"at {c['final_position_error_m']:.2g} m: {ratio:.0f} times below the nominal RAC's peak")
         if identified:
             better = c["max_position_error_m"] < identified[0][1]["max_position_error_m"]
-            parts.append(f"{'below' if better else 'above'} identify-then-control with our Table 3 estimate "
-                         f"({identified[0][1]['max_position_error_m']:.2g} m)")
+            parts.append(f"{'below' if better else 'above'} identify-then-control (RAC with the identified model: "
+                         f"{identified[0][1]['max_position_error_m']:.2g} m)")
     for name, c in _by_type(s, "nmpc"):
-        same = [r for r in identified if r[1]["model"] == c["model"]]
+        same = [(n, r) for n, r in s["controllers"].items() if r["type"] == "rac" and r["model"] == c["model"]]
+        same.sort(key=lambda pair: pair[1]["control_rate_hz"] != c["control_rate_hz"])  # the same rate first
         if same:
-            ok = c["max_position_error_m"] <= same[0][1]["max_position_error_m"]
-            parts.append(f"{name} peaks at {c['max_position_error_m']:.2g} m, {'no more' if ok else 'more'} than the "
-                         f"RAC with the same model, at a median {c['compute_time_per_step_s']['median'] * 1e3:.1f} ms "
-                         "per step")
+            other, rac = same[0]
+            ok = c["max_position_error_m"] <= rac["max_position_error_m"]
+            parts.append(f"{name} peaks at {c['max_position_error_m']:.2g} m, {'no more' if ok else 'more'} than "
+                         f"{other} ({rac['max_position_error_m']:.2g} m), at a median "
+                         f"{c['compute_time_per_step_s']['median'] * 1e3:.1f} ms per step")
     return ("; ".join(parts) + ".") if parts else ""
 
 
