@@ -49,3 +49,7 @@ class IdentificationError(FrameworkError):
 
 class ControlError(FrameworkError):
     """A controller that cannot produce a command (e.g. a singular Jacobian without damping)."""
+
+
+class LogError(IdentificationError):
+    """A recorded log (CSV) that cannot be used: the message names the file, the row and the column."""

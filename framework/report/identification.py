@@ -5,6 +5,7 @@ from __future__ import annotations
 import matplotlib.pyplot as plt
 import numpy as np
 
+from ..identification.logs import log_text
 from ..inertia import PARAMETER_NAMES as PHYSICAL
 from ..inertia import phi_of
 from ..output import Table
@@ -162,7 +163,23 @@ def fit_figure(example: dict):
     return fig
 
 
+def log_name(trial: str) -> str:
+    """The file name of a trial's log: ``logs/<trial>.csv``, characters other than letters, digits, ``-``
+    and ``.`` replaced by ``_``."""
+    return "logs/" + "".join(c if c.isalnum() or c in "-." else "_" for c in trial) + ".csv"
+
+
+def write_records(records: dict, joint_names, out) -> None:
+    """Each record as a log (the format of :mod:`framework.identification.logs`)."""
+    for name, record in records.items():
+        path = out.path(log_name(name))
+        path.parent.mkdir(exist_ok=True)
+        path.write_text(log_text(record, joint_names))
+
+
 def write(r: IdentificationResult, out) -> None:
+    if r.records:
+        write_records(r.records, r.joint_names, out)
     out.table(sequence_table(r), "sequence")
     if r.monte_carlo:
         out.table(mc_table(r.monte_carlo), "monte_carlo")

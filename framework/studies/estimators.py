@@ -63,7 +63,7 @@ def identification_schema(drop: dict) -> dict:
 
 # the likelihood's weights assume Gaussian noise only; the Monte Carlo's seeds replace the single draw
 SCHEMA = {
-    **identification_schema({"compare": None, "sequences": None, "monte_carlo": ("error_budget",),
+    **identification_schema({"compare": None, "sequences": None, "output": None, "monte_carlo": ("error_budget",),
                              "sensors": ("quantum", "seed")}),
     "estimators": {
         "use": Key("strs", list(ESTIMATORS), doc="estimators to compare: " + ", ".join(ESTIMATORS)),

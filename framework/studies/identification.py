@@ -106,6 +106,10 @@ SCHEMA = {
         "reference": Key("path", None, doc="file of the paper's numbers (studies/reference/paper.toml)"),
         "table": Key("str", None, doc="which table of it to show side by side"),
     },
+    "output": {
+        "records": Key("bool", False, doc="also write the seeded draw's records (what the estimates used) as logs, "
+                       "logs/<trial>.csv in the log format of the README (inertial suite only)"),
+    },
     "simulation": {
         "rtol": Key("float", 1e-11, doc="solver relative tolerance of the trials", minimum=1e-14),
         "atol": Key("float", 1e-13, doc="solver absolute tolerance", minimum=0.0),
@@ -370,6 +374,8 @@ class IdentificationResult(StudyResult):
     rank_rtol: float = series(0.0)
     draws: dict = series()
     fit_example: dict | None = series()
+    records: dict | None = series()  # trial name -> the seeded draw's Record, when [output] records = true
+    joint_names: list = series()
 
 
 def _sequences(config: dict, exp) -> list[dict]:
@@ -465,7 +471,18 @@ def run(config: dict) -> IdentificationResult:
                  "duration_s": t.duration} for t in exp.trials],
         methods=methods, sequences=seq_summary, monte_carlo=monte_carlo, error_budget=budget, paper=_paper(config),
         reported=[PHYSICAL[k] for k in _reported(exp)], truth_vector=physical_vector(exp.truth),
-        rank_rtol=exp.rank_rtol, draws=draws, fit_example=fit_example(exp) if exp.noisy else None)
+        rank_rtol=exp.rank_rtol, draws=draws, fit_example=fit_example(exp) if exp.noisy else None,
+        records=_records(config, exp, seed), joint_names=list(exp.plant.joint_names))
+
+
+def _records(config: dict, exp, seed) -> dict | None:
+    """The seeded draw's records by trial name, when ``[output] records`` asks for them."""
+    if not config.get("output", {}).get("records"):
+        return None
+    if exp.camera is not None:
+        raise ConfigError(f"{config['_source']} [output] key 'records': the camera suite's records are fitted "
+                          "samples, not logs; use the inertial suite")
+    return dict(zip(exp.names, exp.draw(seed).records))
 
 
 def fit_example(exp) -> dict:

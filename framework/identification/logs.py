@@ -1,0 +1,228 @@
+"""Recorded logs: one CSV file per trial, read into a :class:`~.sensors.Record` and written from one.
+
+The format (documented in the README, section "Identifying from logs"): a header row, then one row per
+sample, SI units, every value a number:
+
+* ``t`` (s), strictly increasing;
+* per joint, named as in the URDF: ``q_<joint>`` (rad), ``qd_<joint>`` (rad/s), ``qdd_<joint>`` (rad/s²);
+* the base, in the base link frame: ``v_B_x..z`` (velocity of the base link frame origin, m/s), ``w_B_x..z``
+  (angular velocity, rad/s), ``a_B_x..z`` (inertial acceleration of that origin, no gravity, m/s²),
+  ``alpha_B_x..z`` (angular acceleration, rad/s²).
+
+``t``, every ``q_<joint>``, ``v_B_*`` and ``w_B_*`` are required. Rates and accelerations may be absent; they
+are then *derived* from the least-squares Legendre polynomial of degree ``degree`` fitted to the whole trial
+(:func:`~.sensors.fit_operator`) of the signal they derive from, evaluated at every record instant:
+``qd`` is the fit's first derivative of ``q``; ``qdd`` the first derivative of the fit of ``qd`` when ``qd``
+is measured, else the second derivative of the fit of ``q``; ``alpha_B`` the derivative of the fit of ``w_B``;
+``a_B = d/dt fit(v_B) + w_B x v_B`` (the base-frame derivative of a base-frame vector plus the frame's
+rotation). Base pose columns (``r_B_*``, ``quat_B_*``: a camera-style log) are not supported: they are refused.
+
+Every trial is assumed to start at rest with zero total momentum (the regressors and the likelihood rest on
+it). A log whose base moves at ``t = 0`` while its joints do not visibly violates it: it is read, and flagged
+``"base_moving_at_rest"``.
+
+A file that cannot be used raises :class:`~framework.errors.LogError`, one line naming the file, the row
+(the header is row 1) and the column.
+"""
+
+from __future__ import annotations
+
+import csv
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import LogError
+from .regressors import MEASUREMENTS
+from .sensors import Record, fit_operator
+
+BASE_SIGNALS = ("v_B", "w_B", "a_B", "alpha_B")
+JOINT_SIGNALS = ("q", "qd", "qdd")
+REQUIRED = ("q", "v_B", "w_B")  # the signals a log must give; the others may be derived
+POSE_PREFIXES = ("r_B_", "quat_B_")
+AXES = ("x", "y", "z")
+DEGREE = 15  # default degree of the fit rates and accelerations are derived from
+REST_TOLERANCE = 1e-2  # "at rest": below this fraction of the signal's peak over the trial
+
+
+def columns(joint_names) -> dict[str, tuple[str, int]]:
+    """Every column of the format for these joints: name -> (signal, component), in the written order."""
+    out = {"t": ("t", 0)}
+    for signal in JOINT_SIGNALS:
+        out.update({f"{signal}_{j}": (signal, k) for k, j in enumerate(joint_names)})
+    for signal in BASE_SIGNALS:
+        out.update({f"{signal}_{a}": (signal, k) for k, a in enumerate(AXES)})
+    return out
+
+
+@dataclass(frozen=True)
+class Log:
+    """One read log: its ``record`` (every signal of :data:`~.regressors.MEASUREMENTS`), the signals the file
+    gave (``measured``) and those derived by the fit (``derived``), and ``flags`` (e.g.
+    ``"base_moving_at_rest"``)."""
+
+    path: str
+    record: Record
+    measured: tuple
+    derived: tuple
+    flags: tuple
+    degree: int
+
+
+def _fail(path, row, column, what: str):
+    raise LogError(f"{path}: row {row}, column {column!r}: {what}")
+
+
+def _header(path, header: list[str], joint_names) -> dict[str, int]:
+    """Column name -> index in the file, checked: no duplicates, unknown joints, pose or unknown columns."""
+    known = columns(joint_names)
+    index = {}
+    for k, name in enumerate(header):
+        name = name.strip()
+        if name in index:
+            _fail(path, 1, name, "duplicated column")
+        if name not in known:
+            if name.startswith(POSE_PREFIXES):
+                _fail(path, 1, name, "base pose columns are not supported; give v_B_* and w_B_* (base frame)")
+            prefix = next((p for p in ("qdd_", "qd_", "q_") if name.startswith(p)), None)
+            if prefix is not None:
+                _fail(path, 1, name, f"unknown joint {name[len(prefix):]!r} (joints: {', '.join(joint_names)})")
+            _fail(path, 1, name, "unknown column (see the log format in the README)")
+        index[name] = k
+    for name, (signal, _) in known.items():
+        if name not in index and (name == "t" or signal in REQUIRED):
+            _fail(path, 1, name, "missing column")
+    for signal in ("qd", "qdd", "a_B", "alpha_B"):
+        given = [n for n, (s, _) in known.items() if s == signal and n in index]
+        if given and len(given) != len([n for n, (s, _) in known.items() if s == signal]):
+            absent = next(n for n, (s, _) in known.items() if s == signal and n not in index)
+            _fail(path, 1, absent, f"missing column (some {signal} columns are given: give all or none)")
+    return index
+
+
+def _rows(path, reader, width: int, names: list[str]) -> np.ndarray:
+    """The data rows as floats, refusing ragged rows, non-numbers and NaN or inf."""
+    values = []
+    for row, cells in enumerate(reader, start=2):
+        if not cells or all(not c.strip() for c in cells):
+            continue
+        if len(cells) != width:
+            _fail(path, row, names[len(cells)] if len(cells) < width else f"#{width + 1} (no header)",
+                  f"{len(cells)} values for {width} columns")
+        try:
+            numbers = [float(c) for c in cells]
+        except ValueError:
+            k = next(k for k, c in enumerate(cells) if not _is_float(c))
+            _fail(path, row, names[k], f"not a number: {cells[k]!r}")
+        bad = [k for k, v in enumerate(numbers) if not np.isfinite(v)]
+        if bad:
+            _fail(path, row, names[bad[0]], f"not finite: {cells[bad[0]].strip()!r}")
+        values.append(numbers)
+    return np.array(values, dtype=float).reshape(-1, width)
+
+
+def _is_float(text: str) -> bool:
+    try:
+        float(text)
+    except ValueError:
+        return False
+    return True
+
+
+def _times(path, t: np.ndarray, degree: int) -> None:
+    steps = np.diff(t)
+    if np.any(steps <= 0):
+        k = int(np.argmax(steps <= 0))
+        _fail(path, k + 3, "t", "duplicated time" if steps[k] == 0 else "time goes backwards")
+    if len(t) <= degree:
+        _fail(path, len(t) + 1, "t", f"{len(t)} samples are too few for the degree-{degree} fit (more than "
+              f"{degree} needed)")
+
+
+def read_log(path, joint_names, degree: int = DEGREE) -> Log:
+    """Read one log of a robot with ``joint_names``; absent rates and accelerations derived by the degree-
+    ``degree`` fit (see the module's docstring). Refusals: :class:`~framework.errors.LogError`."""
+    path = Path(path)
+    try:
+        with path.open(newline="") as handle:
+            reader = csv.reader(handle)
+            header = next(reader, None)
+            if header is None:
+                _fail(path, 1, "t", "empty file: no header")
+            index = _header(path, header, joint_names)
+            data = _rows(path, reader, len(header), [h.strip() for h in header])
+    except OSError as exc:
+        raise LogError(f"{path}: row 0, column '': cannot read: {exc.strerror or exc}") from None
+    if len(data) == 0:
+        _fail(path, 2, "t", "no samples")
+    t = data[:, index["t"]]
+    _times(path, t, degree)
+    signals, measured = {}, []
+    for signal in MEASUREMENTS:
+        names = [n for n, (s, _) in columns(joint_names).items() if s == signal]
+        if names[0] in index:
+            signals[signal] = data[:, [index[n] for n in names]]
+            measured.append(signal)
+    derived = _derive(t, signals, degree)
+    record = Record(t, {s: signals[s] for s in MEASUREMENTS})
+    return Log(str(path), record, tuple(measured), derived, _flags(record), degree)
+
+
+def _derive(t: np.ndarray, signals: dict, degree: int) -> tuple:
+    """Fill the absent rates and accelerations in ``signals`` from the fit; the names of those derived."""
+    derived = []
+    if "qd" not in signals:
+        signals["qd"] = fit_operator(t, degree, t, 1) @ signals["q"]
+        derived.append("qd")
+    if "qdd" not in signals:
+        signals["qdd"] = fit_operator(t, degree, t, 2) @ signals["q"] if "qd" in derived else \
+            fit_operator(t, degree, t, 1) @ signals["qd"]
+        derived.append("qdd")
+    if "alpha_B" not in signals:
+        signals["alpha_B"] = fit_operator(t, degree, t, 1) @ signals["w_B"]
+        derived.append("alpha_B")
+    if "a_B" not in signals:
+        signals["a_B"] = fit_operator(t, degree, t, 1) @ signals["v_B"] + np.cross(signals["w_B"], signals["v_B"])
+        derived.append("a_B")
+    return tuple(derived)
+
+
+def _flags(record: Record) -> tuple:
+    """``"base_moving_at_rest"`` when the base moves at the first instant and the joints do not (relative to
+    each signal's peak over the trial, :data:`REST_TOLERANCE`)."""
+
+    def still(name):
+        v = record.signals[name]
+        peak = float(np.abs(v).max())
+        return peak == 0 or float(np.abs(v[0]).max()) <= REST_TOLERANCE * peak
+
+    joints_still = still("qd")
+    base_moving = any(np.abs(record.signals[s][0]).max() > 0 and not still(s) for s in ("v_B", "w_B"))
+    return ("base_moving_at_rest",) if joints_still and base_moving else ()
+
+
+def read_logs(paths, joint_names, degree: int = DEGREE) -> list[Log]:
+    """Every log of ``paths`` (in that order)."""
+    return [read_log(p, joint_names, degree) for p in paths]
+
+
+def log_text(record: Record, joint_names, signals=MEASUREMENTS) -> str:
+    """The CSV text of ``record`` (its ``signals``, every one by default): 17 significant digits, so that
+    reading it back gives the same floats."""
+    names = [n for n, (s, _) in columns(joint_names).items() if s == "t" or s in signals]
+    blocks = [record.t[:, None]] + [np.asarray(record.signals[s], dtype=float).reshape(len(record.t), -1)
+                                    for s in MEASUREMENTS if s in signals]
+    data = np.hstack(blocks)
+    if data.shape[1] != len(names):
+        raise LogError(f"<record>: row 1, column 't': {data.shape[1]} values per row for {len(names)} columns "
+                       f"(joints: {', '.join(joint_names)})")
+    lines = [",".join(names)] + [",".join(f"{v:.17g}" for v in row) for row in data]
+    return "\n".join(lines) + "\n"
+
+
+def write_log(path, record: Record, joint_names, signals=MEASUREMENTS) -> Path:
+    """Write ``record`` as a log (:func:`log_text`) to ``path``."""
+    path = Path(path)
+    path.write_text(log_text(record, joint_names, signals))
+    return path
