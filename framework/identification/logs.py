@@ -207,9 +207,9 @@ def read_logs(paths, joint_names, degree: int = DEGREE) -> list[Log]:
     return [read_log(p, joint_names, degree) for p in paths]
 
 
-def log_text(record: Record, joint_names, signals=MEASUREMENTS) -> str:
-    """The CSV text of ``record`` (its ``signals``, every one by default): 17 significant digits, so that
-    reading it back gives the same floats."""
+def log_text(record: Record, joint_names, signals=MEASUREMENTS, digits: int = 17) -> str:
+    """The CSV text of ``record`` (its ``signals``, every one by default) with ``digits`` significant digits
+    (17, the default, reads back as the same floats)."""
     names = [n for n, (s, _) in columns(joint_names).items() if s == "t" or s in signals]
     blocks = [record.t[:, None]] + [np.asarray(record.signals[s], dtype=float).reshape(len(record.t), -1)
                                     for s in MEASUREMENTS if s in signals]
@@ -217,12 +217,64 @@ def log_text(record: Record, joint_names, signals=MEASUREMENTS) -> str:
     if data.shape[1] != len(names):
         raise LogError(f"<record>: row 1, column 't': {data.shape[1]} values per row for {len(names)} columns "
                        f"(joints: {', '.join(joint_names)})")
-    lines = [",".join(names)] + [",".join(f"{v:.17g}" for v in row) for row in data]
+    lines = [",".join(names)] + [",".join(f"{v:.{digits}g}" for v in row) for row in data]
     return "\n".join(lines) + "\n"
 
 
-def write_log(path, record: Record, joint_names, signals=MEASUREMENTS) -> Path:
+def write_log(path, record: Record, joint_names, signals=MEASUREMENTS, digits: int = 17) -> Path:
     """Write ``record`` as a log (:func:`log_text`) to ``path``."""
     path = Path(path)
-    path.write_text(log_text(record, joint_names, signals))
+    path.write_text(log_text(record, joint_names, signals, digits))
     return path
+
+
+# --- noise levels from the data ---------------------------------------------------------------------------
+
+NOISE_ESTIMATORS = ("differences", "fit")
+
+
+def _difference_variance(values: np.ndarray, order: int = 4) -> tuple[float, int]:
+    """Sum of squares and count of the ``order``-th differences, scaled to the noise variance: white noise
+    of variance s² has ``E[(Δ^k e)²] = C(2k, k) s²``, a smooth signal sampled fast contributes ~nothing."""
+    d = np.diff(values, n=order, axis=0)
+    scale = float(np.prod(np.arange(order + 1, 2 * order + 1)) / np.prod(np.arange(1, order + 1)))
+    return float(np.sum(d * d)) / scale, d.size
+
+
+def _fit_variance(t: np.ndarray, values: np.ndarray, degree: int) -> tuple[float, int]:
+    """Sum of squares of the degree-``degree`` fit's residuals and their degrees of freedom."""
+    r = values - fit_operator(t, degree, t) @ values
+    return float(np.sum(r * r)), r.size - (degree + 1) * values.shape[1]
+
+
+def noise_levels(logs, how: str = "differences", degree: int = 7) -> dict[str, float]:
+    """Each measured signal's noise standard deviation estimated from the logs, pooled over trials and
+    components: ``"differences"`` from the 4th differences of consecutive samples (the residual of the local
+    cubic: the signal's own variation at a fast rate is negligible), ``"fit"`` from the residuals of each
+    trial's degree-``degree`` polynomial fit (includes what the polynomial misses of the signal)."""
+    if how not in NOISE_ESTIMATORS:
+        raise LogError(f"<noise>: row 0, column '': unknown noise estimator {how!r} ({', '.join(NOISE_ESTIMATORS)})")
+    sums: dict[str, list] = {}
+    for log in logs:
+        for name in log.measured:
+            values = log.record.signals[name]
+            ss, dof = _difference_variance(values) if how == "differences" else \
+                _fit_variance(log.record.t, values, degree)
+            sums.setdefault(name, []).append((ss, dof))
+    return {name: float(np.sqrt(sum(s for s, _ in v) / max(sum(d for _, d in v), 1))) for name, v in sums.items()}
+
+
+def derived_levels(logs, sigma: dict) -> dict[str, float]:
+    """The noise of the derived signals, propagated from their sources' sigmas through the derivation's fit
+    (the RMS over instants of each fitted value's standard deviation; ``a_B``'s ``w x v`` term is neglected)."""
+    source = {"qd": ("q", 1), "qdd": ("q", 2), "alpha_B": ("w_B", 1), "a_B": ("v_B", 1)}
+    out: dict[str, list] = {}
+    for log in logs:
+        t = log.record.t
+        for name in log.derived:
+            src, order = source[name]
+            if name == "qdd" and "qd" in log.measured:
+                src, order = "qd", 1
+            W = fit_operator(t, log.degree, t, order)
+            out.setdefault(name, []).append(sigma.get(src, 0.0) ** 2 * float(np.mean(np.sum(W * W, axis=1))))
+    return {name: float(np.sqrt(np.mean(v))) for name, v in out.items()}

@@ -13,7 +13,7 @@ from pathlib import Path
 
 from ..config import Key, check, read_toml
 from ..errors import ConfigError
-from . import controllers, estimators, excitation, fig4, fig5, identification, joint_drive
+from . import controllers, estimators, excitation, fig4, fig5, identification, joint_drive, records
 
 KINDS = {
     "joint_drive": joint_drive,
@@ -23,6 +23,7 @@ KINDS = {
     "estimators": estimators,
     "excitation": excitation,
     "controllers": controllers,
+    "records": records,
 }
 
 COMMON = {
