@@ -2,6 +2,7 @@
 
 from pathlib import Path
 
+import framework  # noqa: F401  first: it limits the BLAS threads before NumPy loads (NOTES.md)
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation

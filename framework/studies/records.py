@@ -76,6 +76,8 @@ SCHEMA = {
                             f"{SIGNAL_TEXT[name]} (given: not estimated)", minimum=0.0) for name in SIGNAL_UNITS},
     },
     "preprocess": {
+        "fit": Key("bool", True, doc="the paper's procedure samples the polynomial fit of each record (false: the "
+                   "record's own samples, for exact logs)"),
         "degree": Key("int", 7, doc="polynomial degree of the fit the least-squares estimators sample", minimum=1),
         "samples_per_trial": Key("int", 5, doc="samples per trial of the paper's procedure", minimum=1),
     },
@@ -206,7 +208,7 @@ class Identification:
                                                     names=names, truth=None)
         prep = config["preprocess"]
         self.degree = prep["degree"]
-        self.sampler = Sampler([log.record.t for log in self.logs], Sampling(True, prep["degree"],
+        self.sampler = Sampler([log.record.t for log in self.logs], Sampling(prep["fit"], prep["degree"],
                                                                              prep["samples_per_trial"]))
         self.setup = regression.prepare(self.regressors, self.data, prep["degree"], cfg["instants"]) \
             if set(REGRESSION) & set(self.names) else None
@@ -247,7 +249,7 @@ class Identification:
                          self.rank_rtol)
             out[name] = {"theta": fit.theta, "std_error": b.std, "rank": b.rank,
                          "condition": _condition(b.fisher, fit.theta), "determined": b.determined,
-                         "undetermined": b.undetermined, "residual_rms": float(np.sqrt(fit.cost / values)),
+                         "undetermined": b.undetermined, "residual_rms": float(np.sqrt(max(fit.cost, 0.0) / values)),
                          "status": fit.status, "bound": b}
         return out
 
