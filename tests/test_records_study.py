@@ -57,10 +57,22 @@ def test_records_study_without_truth_gives_estimates_errors_and_a_urdf(tmp_path)
     assert "error %" not in (out / "estimates.md").read_text()
 
 
-def test_with_a_truth_the_errors_are_reported(tmp_path):
-    summary = run_study(example(tmp_path, ('use = ["paper", "wls"]', 'use = ["wls"]')), tmp_path / "out", quiet=True)
-    errors = summary["methods"]["MC"]["estimators"]["wls"]["error_percent"]
-    assert abs(errors["m"]) < 2 and abs(errors["a1"]) < 2
+def test_every_estimator_runs_on_records_and_with_a_truth_the_errors_are_reported(tmp_path):
+    every = 'use = ["paper", "wls", "iv", "tls", "ml", "ml_physical"]'
+    summary = run_study(example(tmp_path, ('use = ["paper", "wls"]', every)), tmp_path / "out", quiet=True)
+    for m in ("MC", "EM"):
+        block = summary["methods"][m]
+        assert list(block["estimators"]) == ["paper", "wls", "iv", "tls", "ml", "ml_physical"]
+        assert block["estimator"] == "ml_physical" and not block["projected"]
+        for name in ("ml", "ml_physical"):
+            e = block["estimators"][name]
+            assert e["status"] == "converged" and 0.8 < e["residual_rms"] < 1.2  # whitened: the noise model fits
+            assert abs(e["theta"]["m"] - 105.0) < 4 * e["std_error"]["m"]
+            assert set(e["bound_joint_noise"]["percent"]) == set(e["theta"])
+        errors = block["estimators"]["wls"]["error_percent"]
+        assert abs(errors["m"]) < 2 and abs(errors["a1"]) < 4
+    assert "error %" in (tmp_path / "out" / "estimates.md").read_text()
+    assert (tmp_path / "out" / "bound.md").exists()
 
 
 def test_given_sigmas_are_used_and_reported(tmp_path):

@@ -263,8 +263,8 @@ class Identification:
 
 
 def _condition(fisher: np.ndarray, theta: np.ndarray) -> float:
-    """The square root of the information's condition number in the parameters' scales (comparable with the
-    least squares' singular-value ratio)."""
+    """The square root of the information's condition number, the parameters in their scales (the least
+    squares report the singular-value ratio of unit-norm columns instead: the two are not comparable)."""
     d = lk.scales(theta)
     values = np.linalg.eigvalsh(fisher * np.outer(d, d))
     return float(np.sqrt(values[-1] / values[0])) if values[0] > 0 else float("inf")
