@@ -51,6 +51,10 @@ class ControlError(FrameworkError):
     """A controller that cannot produce a command (e.g. a singular Jacobian without damping)."""
 
 
+class LogError(IdentificationError):
+    """A recorded log (CSV) that cannot be used: the message names the file, the row and the column."""
+
+
 class Terminated(BaseException):
     """SIGTERM, raised where the program is (see :func:`terminate`), so that it unwinds as on Ctrl-C:
     every temporary folder of the run is removed and the results in place stay as they were."""
