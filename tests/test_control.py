@@ -15,7 +15,7 @@ from framework.errors import ConfigError, ControlError
 from framework.runner import run_config, run_study
 from framework.studies import load_config
 from framework.studies.tracking import physical_inertia
-from framework.urdf import Inertial, check_inertial
+from framework.urdf import Inertial, check_inertial, write_inertial
 
 from conftest import PAPER_URDF
 from helpers import edit, study_text
@@ -350,3 +350,13 @@ def test_the_real_pipeline_table3_estimate_into_fig5(tmp_path):
     summary = run_study(tmp_path / "fig5.toml", tmp_path / "results" / "fig5", quiet=True)
     c = summary["controllers"]
     assert c["nominal"]["max_position_error_m"] > 20 * c["identified"]["max_position_error_m"]
+
+
+def test_the_identified_model_can_come_from_a_robot_file(tmp_path):
+    estimate = Inertial(103.4, np.array([0.72, 0.01, 0.0]), np.diag([11.02, 11.29, 14.31]))
+    urdf = write_inertial(PAPER_URDF, "link6", estimate, tmp_path / "identified.urdf", note="test")
+    config = study_config(tmp_path, "fig5", f'source = "{urdf}"')
+    summary = run_config(load_config(config), tmp_path / "out", quiet=True)
+    assert summary["identified"]["source"] == str(urdf)
+    assert summary["controllers"]["identified"]["payload"]["mass"] == pytest.approx(103.4, rel=1e-12)
+    assert summary["controllers"]["identified"]["payload"]["com"][1] == pytest.approx(0.01, rel=1e-12)

@@ -35,7 +35,7 @@ from ..config import Key
 from ..errors import ConfigError, ControlError, ModelError
 from ..identification.physical import BODY_METRIC, nearest_physical
 from ..inertia import PHI_NAMES, BodyInertia, from_sharp, phi_of, sharp, theta_of, theta_of_phi
-from ..model import Robot
+from ..model import Robot, load_robot
 from ..progress import say
 from .result import StudyResult, series
 from .common import ROBOT, SOLVER, angles_rad, inertia_matrix, robot_from_config
@@ -71,7 +71,8 @@ def controllers_key(names: list[str]) -> Key:
 SCHEMA = {
     "robot": ROBOT,
     "identified": {
-        "source": Key("str", None, doc="summary.json of an identification study, relative to the config file"),
+        "source": Key("str", None, doc="summary.json of an identification study, or a robot file (URDF) whose "
+                      "payload link holds the estimate (e.g. identified_MC.urdf), relative to the config file"),
         "method": Key("str", "MC", doc="which estimate of that summary (its methods.<method>.estimate)"),
         "mass": Key("float", None, unit="kg", doc="or the estimate itself: payload body mass"),
         "com": Key("floats", None, length=3, unit="m", doc="estimate: mass centre from the link frame origin"),
@@ -177,8 +178,9 @@ def gains_from_config(cfg: dict, where: str) -> Gains:
         raise ConfigError(f"{where} [gains]: {exc}") from None
 
 
-def identified_estimate(cfg: dict, where: str, base: Path) -> dict:
-    """The payload estimate of ``[identified]``: ``mass``, ``com``, ``inertia`` (3x3) and where it came from."""
+def identified_estimate(cfg: dict, where: str, base: Path, link: str) -> dict:
+    """The payload estimate of ``[identified]``: ``mass``, ``com``, ``inertia`` (3x3) and where it came from
+    (the config, an identification ``summary.json``, or a robot file whose ``link`` carries the estimate)."""
     direct = [k for k in ("mass", "com", "inertia") if cfg[k] is not None]
     if cfg["source"] is not None and direct:
         raise ConfigError(f"{where} [identified]: give either 'source' or the estimate ({', '.join(direct)}), not both")
@@ -197,6 +199,10 @@ def identified_estimate(cfg: dict, where: str, base: Path) -> dict:
     if not path.is_file():
         raise ConfigError(f"{label}: {path} not found; run the identification study first "
                           f"(ffsr run studies/{path.parent.name}.toml), or give the estimate as mass, com, inertia")
+    if path.suffix == ".urdf":
+        body = load_robot(path).inertial(link)
+        return {"mass": float(body.mass), "com": np.array(body.com), "inertia": np.array(body.inertia),
+                "source": str(path), "undetermined": []}
     try:
         methods = json.loads(path.read_text()).get("methods", {})
     except (OSError, json.JSONDecodeError, AttributeError) as exc:
@@ -292,7 +298,7 @@ def setup(config: dict) -> Setup:
     models = {"true": plant, "nominal": robot}
     identified = None
     if any(s["model"] == "identified" for s in specs):
-        identified = complete_estimate(identified_estimate(config["identified"], where, Path(where).parent), robot,
+        identified = complete_estimate(identified_estimate(config["identified"], where, Path(where).parent, link), robot,
                                        link, config["identified"]["undetermined"], where)
         models["identified"] = identified_model(robot, link, identified, config["identified"]["physical"], where)
     q0 = angles_rad(config["initial"]["q_deg"], plant, f"{where} [initial] key 'q_deg'")
