@@ -52,7 +52,7 @@ def test_records_study_without_truth_gives_estimates_errors_and_a_urdf(tmp_path)
         assert body.mass == pytest.approx(block["estimate"]["mass"], rel=1e-9)
         assert abs(body.mass - 105.0) < 5 * wls["std_error"]["m"] + 1.0
         cfg = {"source": str(out / "summary.json"), "method": m, "mass": None, "com": None, "inertia": None}
-        got = identified_estimate(cfg, "fig5.toml", tmp_path)
+        got = identified_estimate(cfg, "fig5.toml", tmp_path, "link6")
         assert got["mass"] == block["estimate"]["mass"] and np.allclose(got["inertia"], block["estimate"]["inertia"])
     assert "error %" not in (out / "estimates.md").read_text()
 
