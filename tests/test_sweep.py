@@ -188,9 +188,9 @@ def test_a_stopped_sweep_cleans_up_after_itself(small, tmp_path, how, code):
                              "2"], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True,
                             env={**os.environ, "TMPDIR": str(scratch)}, text=True)
     deadline = time.time() + 120
-    while time.time() < deadline and not list(scratch.glob("ffsr-sweep-*/ffsr-point-*")):
-        time.sleep(0.2)  # wait until the points are running
-    assert list(scratch.glob("ffsr-sweep-*/ffsr-point-*")), "the points never started"
+    while time.time() < deadline and len(list(scratch.glob("ffsr-sweep-*/ffsr-point-*"))) < 2:
+        time.sleep(0.2)  # wait until both workers run a point (a worker still starting has no handler yet)
+    assert len(list(scratch.glob("ffsr-sweep-*/ffsr-point-*"))) == 2, "the points never started"
     if how == "SIGTERM":
         proc.send_signal(signal.SIGTERM)
     else:
