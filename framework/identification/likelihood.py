@@ -78,13 +78,10 @@ def base_motion(desc, joints, p):
     return twist, dyn.base_coordinates_rate(x, n, A0), tau_bias + B.T @ A0
 
 
-def build_signals(desc, unknown: int) -> ca.Function:
-    """``(joints (3n), theta (10), params) -> (y (12), dy/dtheta (12 x 10))`` for one sample.
-
-    ``joints`` is ``[q, q̇, q̈]``; ``params`` the robot's parameter vector (the
-    unknown body's slice is replaced by ``theta``). The base is put at Σ_I's
-    origin, aligned with it, so Σ_I is the base frame at that instant.
-    """
+def signal_expressions(desc, unknown: int) -> tuple[ca.SX, ca.SX, ca.SX, ca.SX]:
+    """The symbols ``joints`` (3n: ``[q, q̇, q̈]``), ``theta`` (10) and ``params`` (the robot's parameter
+    vector; the unknown body's slice is replaced by ``theta``), and the base signals ``y`` (12) they give.
+    The base is put at Σ_I's origin, aligned with it, so Σ_I is the base frame at that instant."""
     nb, n = len(desc.bodies), len(desc.bodies) - 1
     joints = ca.SX.sym("joints", 3 * n)
     theta = ca.SX.sym("theta", dyn.PARAMS_PER_BODY)
@@ -92,7 +89,13 @@ def build_signals(desc, unknown: int) -> ca.Function:
     u = dyn.PARAMS_PER_BODY * unknown
     p = ca.vertcat(params[:u], theta, params[u + dyn.PARAMS_PER_BODY :])
     twist, rate, _ = base_motion(desc, joints, p)
-    y = ca.vertcat(twist, rate)
+    return joints, theta, params, ca.vertcat(twist, rate)
+
+
+def build_signals(desc, unknown: int) -> ca.Function:
+    """``(joints (3n), theta (10), params) -> (y (12), dy/dtheta (12 x 10))`` for one sample
+    (:func:`signal_expressions`)."""
+    joints, theta, params, y = signal_expressions(desc, unknown)
     return ca.Function("base_signals", [joints, theta, params], [y, ca.jacobian(y, theta)],
                        ["joints", "theta", "params"], ["y", "dy_dtheta"], {"cse": True})
 

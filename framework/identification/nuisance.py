@@ -28,7 +28,6 @@ import numpy as np
 from numpy.polynomial import chebyshev as cheb
 from scipy.linalg import cho_factor, cho_solve
 
-from .. import dynamics as dyn
 from ..compiled import compile_function
 from ..errors import IdentificationError
 from ..inertia import is_physical
@@ -43,14 +42,7 @@ _CACHE: dict[tuple, ca.Function] = {}
 
 def build_joint_signals(desc, unknown: int) -> ca.Function:
     """``(joints (3n), theta (10), params) -> (y (12), dy/dtheta (12 x 10), dy/djoints (12 x 3n))``."""
-    nb, n = len(desc.bodies), len(desc.bodies) - 1
-    joints = ca.SX.sym("joints", 3 * n)
-    theta = ca.SX.sym("theta", dyn.PARAMS_PER_BODY)
-    params = ca.SX.sym("params", dyn.PARAMS_PER_BODY * nb)
-    u = dyn.PARAMS_PER_BODY * unknown
-    p = ca.vertcat(params[:u], theta, params[u + dyn.PARAMS_PER_BODY:])
-    twist, rate, _ = lk.base_motion(desc, joints, p)
-    y = ca.vertcat(twist, rate)
+    joints, theta, params, y = lk.signal_expressions(desc, unknown)
     return ca.Function("base_signals_joints", [joints, theta, params],
                        [y, ca.jacobian(y, theta), ca.jacobian(y, joints)],
                        ["joints", "theta", "params"], ["y", "dy_dtheta", "dy_djoints"], {"cse": True})
