@@ -93,6 +93,12 @@ def position_rate(x, n):
     return ca.vertcat(v_B, quat_rate(quat, w_B), qd)
 
 
+def _geometry(value):
+    """A body's joint axis, origin or rotation as a CasADi value: constants become DM, symbols stay symbols
+    (so one function can take the geometry as an input, e.g. to compare many readings of a robot)."""
+    return value if isinstance(value, (ca.SX, ca.MX)) else ca.DM(value)
+
+
 def build_tree(desc: Description, x, params) -> Tree:
     """Kinematics, twists and spatial inertias of every body (paper Eqs. 1-6)."""
     n = len(desc.bodies) - 1
@@ -102,10 +108,10 @@ def build_tree(desc: Description, x, params) -> Tree:
     V = [ca.vertcat(v_B + ca.cross(r_B, w_B), w_B)]
     for i, body in enumerate(desc.bodies[1:], start=1):
         Rp, pp = R[body.parent], p[body.parent]
-        R_zero = Rp @ ca.DM(body.origin_R)
-        R.append(R_zero @ axis_rotation(ca.DM(body.axis), q[i - 1]))
-        p.append(pp + Rp @ ca.DM(body.origin_xyz))
-        k = R_zero @ ca.DM(body.axis)
+        R_zero = Rp @ _geometry(body.origin_R)
+        R.append(R_zero @ axis_rotation(_geometry(body.axis), q[i - 1]))
+        p.append(pp + Rp @ _geometry(body.origin_xyz))
+        k = R_zero @ _geometry(body.axis)
         S.append(ca.vertcat(ca.cross(p[i], k), k))
         V.append(V[body.parent] + S[i] * qd[i - 1])
     masses, coms, inertias, M = [], [], [], []

@@ -62,6 +62,15 @@ def build_regressors(desc, unknown: int) -> ca.Function:
     nb, n = len(desc.bodies), len(desc.bodies) - 1
     meas = ca.SX.sym("measurement", measurement_size(n))
     params = ca.SX.sym("params", dyn.PARAMS_PER_BODY * nb)
+    outputs = regressor_expressions(desc, unknown, meas, params)
+    return ca.Function("regressors", [meas, params], outputs, ["measurement", "params"],
+                       ["A_MC", "y_MC", "A_EM", "y_EM"], {"cse": True})
+
+
+def regressor_expressions(desc, unknown: int, meas, params) -> list:
+    """``[A_MC, y_MC, A_EM, y_EM]`` as expressions of the symbols ``meas`` and ``params`` (and of the
+    description's geometry, which may itself be symbolic)."""
+    nb, n = len(desc.bodies), len(desc.bodies) - 1
     q, qd, qdd = meas[0:n], meas[n : 2 * n], meas[2 * n : 3 * n]
     v_B, w_B, a_B, alpha_B = (meas[3 * n + 3 * k : 3 * n + 3 * k + 3] for k in range(4))
     x = ca.vertcat(ca.SX.zeros(3), ca.DM([0, 0, 0, 1]), q, v_B, w_B, qd)
@@ -102,9 +111,7 @@ def build_regressors(desc, unknown: int) -> ca.Function:
         ca.horzcat(Z31, skew(f_K), hash_matrix(dw_U) + W @ hash_matrix(w_U)),
     )
     y_em = ca.vertcat(-a_U, n_K)
-    outputs = [ca.densify(e) for e in (A_mc, y_mc, A_em, y_em)]
-    return ca.Function("regressors", [meas, params], outputs, ["measurement", "params"],
-                       ["A_MC", "y_MC", "A_EM", "y_EM"], {"cse": True})
+    return [ca.densify(e) for e in (A_mc, y_mc, A_em, y_em)]
 
 
 class Regressors:

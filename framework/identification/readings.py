@@ -1,0 +1,249 @@
+"""Readings of a serial robot printed as a table of links (the paper's Table 1): many geometries, one model.
+
+The paper gives each link's mass, the distances ``a_i`` (joint i to the mass centre) and ``b_i`` (mass
+centre to joint i+1) and three principal moments in a link frame fixed by a convention (third axis on
+the joint axis, first axis toward the next joint "if possible"), but not the joint axes. A *reading*
+fixes what the table leaves open (:class:`Reading`): each joint's axis in the straight pose, the first
+axis of a frame whose joint axis lies along the arm (a roll joint), whether such a link's mass centre
+and next joint lie on the arm line or sideways along that first axis, the unknown body's frame, and the
+direction of its mass centre.
+
+Every reading has the same topology, so one CasADi function serves them all: the joint axes and
+joint origins are an input (:data:`GEOMETRY_SIZE` values) beside the inertial parameters, and the
+body frames are aligned with the base in the straight pose (the paper's link frames enter only through
+the parameters, rotated into them). :class:`ReadingModel` compiles, once, the zero-momentum base
+signals and the MC / EM regressors of such a chain; :func:`paper_frame_map` expresses the unknown
+body's parameters in its paper frame (the frame of the printed Table 2 / 3 columns).
+"""
+
+from __future__ import annotations
+
+import itertools
+from dataclasses import dataclass
+from types import SimpleNamespace
+
+import casadi as ca
+import numpy as np
+
+from .. import dynamics as dyn
+from ..compiled import compile_function
+from ..errors import IdentificationError
+from ..inertia import from_sharp, phi_of, sharp
+from .likelihood import base_motion
+from .regressors import regressor_expressions
+
+AXES = {"x": np.array([1.0, 0.0, 0.0]), "y": np.array([0.0, 1.0, 0.0]), "z": np.array([0.0, 0.0, 1.0])}
+ARM = AXES["x"]  # the straight arm extends along the base's x axis
+CHUNK = 64  # samples per call of the mapped, compiled functions
+
+
+@dataclass(frozen=True)
+class Reading:
+    """One reading of the printed table.
+
+    ``axes``: each joint's axis in the straight pose (one letter per joint, ``x`` along the arm).
+    ``roll_first``: the first axis of a roll joint's frame (its joint axis along the arm), ``y`` or ``z``.
+    ``roll_com``: a roll link's mass centre and next joint ``arm`` (on the arm line) or ``sideways``
+    (along its frame's first axis, as the convention's zeros in a_i(2), a_i(3) say).
+    ``u_frame``: the unknown body's frame ``paper`` (the convention, from the last joint's axis) or
+    ``aligned`` (every axis that of the base, first along the arm).
+    ``object_com``: the unknown body's a(1) along its frame's ``first`` axis or along the ``arm``.
+    """
+
+    axes: str
+    roll_first: str = "y"
+    roll_com: str = "arm"
+    u_frame: str = "paper"
+    object_com: str = "first"
+
+    @property
+    def name(self) -> str:
+        return f"{self.axes}-{self.roll_first}-{self.roll_com}-{self.u_frame}-{self.object_com}"
+
+    def frame(self, joint: int) -> np.ndarray:
+        """The paper's frame of link ``joint`` (1-based): columns its first, second, third axes."""
+        return _FRAMES[self.axes[joint - 1], self.roll_first]
+
+    def along(self, joint: int) -> np.ndarray:
+        """The direction of link ``joint``'s a_i and b_i."""
+        if self.axes[joint - 1] == "x" and self.roll_com == "arm":
+            return ARM
+        return self.frame(joint)[:, 0]
+
+    def u_rotation(self) -> np.ndarray:
+        """The unknown body's frame (columns in the aligned frame)."""
+        return self.frame(len(self.axes)) if self.u_frame == "paper" else np.eye(3)
+
+
+def _frame(axis: str, roll_first: str) -> np.ndarray:
+    third = AXES[axis]
+    first = ARM if axis != "x" else AXES[roll_first]
+    frame = np.column_stack([first, np.cross(third, first), third])
+    frame.flags.writeable = False
+    return frame
+
+
+_FRAMES = {(axis, first): _frame(axis, first) for axis in AXES for first in "yz"}
+
+
+def enumerate_readings(joints: int) -> list[Reading]:
+    """Every distinct reading of a ``joints``-joint arm (choices that change nothing are dropped)."""
+    seen, out = set(), []
+    for axes in itertools.product("xyz", repeat=joints):
+        axes = "".join(axes)
+        rolls = "x" in axes
+        for first, com, uf, oc in itertools.product("yz" if rolls else "y", ("arm", "sideways") if rolls else ("arm",),
+                                                    ("paper", "aligned"), ("first", "arm")):
+            r = Reading(axes, first, com, uf, oc)
+            if np.allclose(r.u_rotation()[:, 0], ARM):
+                r = Reading(axes, first, com, uf, "first")  # a(1) along the first axis is along the arm
+            if r not in seen:
+                seen.add(r)
+                out.append(r)
+    return out
+
+
+@dataclass(frozen=True)
+class LinkTable:
+    """The printed table: per body (base first) mass, a, b and the three moments in its paper frame;
+    the unknown body (the last link with its object) as mass, a(1) and moments."""
+
+    mass: tuple
+    a: tuple
+    b: tuple
+    moments: tuple  # per body: (I11, I22, I33)
+    unknown: tuple  # (mass, a1, (I11, I22, I33))
+
+    @property
+    def joints(self) -> int:
+        return len(self.mass) - 1
+
+
+def geometry(reading: Reading, table: LinkTable) -> np.ndarray:
+    """The model's geometry input: per joint its axis (3) and its origin in the parent's frame (3)."""
+    out = []
+    for j in range(1, table.joints + 1):
+        if j == 1:
+            offset = table.b[0] * ARM  # the base's b: its mass centre (frame origin) to joint 1
+        else:
+            offset = (table.a[j - 1] + table.b[j - 1]) * reading.along(j - 1)
+        out += [*AXES[reading.axes[j - 1]], *offset]
+    return np.array(out)
+
+
+def unknown_theta(reading: Reading, table: LinkTable) -> tuple[float, np.ndarray, np.ndarray]:
+    """The unknown body's mass, mass centre and inertia about it, in the aligned frame."""
+    m, a1, moments = table.unknown
+    R = reading.u_rotation()
+    com = a1 * (R[:, 0] if reading.object_com == "first" else ARM)
+    return m, com, R @ np.diag(moments) @ R.T
+
+
+def parameters(reading: Reading, table: LinkTable, unknown: bool = True) -> np.ndarray:
+    """The parameter vector of every body (10 each: mass, mass centre, inertia#), aligned frames; the
+    last body carries the object (``unknown``) or is the bare link."""
+    out = [table.mass[0], 0.0, 0.0, 0.0, *sharp(np.diag(table.moments[0]))]
+    for j in range(1, table.joints + 1):
+        if j == table.joints and unknown:
+            m, com, inertia = unknown_theta(reading, table)
+        else:
+            R = reading.frame(j)
+            m, com, inertia = table.mass[j], table.a[j] * reading.along(j), R @ np.diag(table.moments[j]) @ R.T
+        out += [m, *com, *sharp(inertia)]
+    return np.array(out, dtype=float)
+
+
+def paper_frame_map(reading: Reading) -> np.ndarray:
+    """``T`` with ``phi_aligned = T phi_paper`` (φ = (1/m, a, I#)): regressor columns in the unknown body's
+    paper frame are ``A_aligned @ T``."""
+    R = reading.u_rotation()
+    T = np.zeros((10, 10))
+    T[0, 0] = 1.0
+    T[1:4, 1:4] = R
+    for k in range(6):
+        e = np.zeros(6)
+        e[k] = 1.0
+        T[4:10, 4 + k] = sharp(R @ from_sharp(e) @ R.T)
+    return T
+
+
+def truth_paper(table: LinkTable) -> np.ndarray:
+    """φ of the unknown body in its paper frame (a(1) along the first axis, the moments on the diagonal)."""
+    m, a1, moments = table.unknown
+    return phi_of(m, [a1, 0.0, 0.0], np.diag(moments))
+
+
+def _symbolic_chain(joints: int):
+    g = ca.SX.sym("geometry", 6 * joints)
+    bodies = [SimpleNamespace(parent=-1, axis=None, origin_xyz=np.zeros(3), origin_R=np.eye(3))]
+    for j in range(joints):
+        bodies.append(SimpleNamespace(parent=j, axis=g[6 * j : 6 * j + 3], origin_xyz=g[6 * j + 3 : 6 * j + 6],
+                                      origin_R=np.eye(3)))
+    return g, SimpleNamespace(bodies=bodies)
+
+
+def build_functions(joints: int) -> tuple[ca.Function, ca.Function]:
+    """``signals(joints (3n), geometry, params) -> base signals (12)`` and
+    ``regressors(measurement (3n+12), geometry, params) -> [vec A_MC, y_MC, vec A_EM, y_EM] (132)``."""
+    g, desc = _symbolic_chain(joints)
+    params = ca.SX.sym("params", dyn.PARAMS_PER_BODY * (joints + 1))
+    motion = ca.SX.sym("joints", 3 * joints)
+    twist, rate, _ = base_motion(desc, motion, params)
+    signals = ca.Function("reading_signals", [motion, g, params], [ca.vertcat(twist, rate)], {"cse": True})
+    meas = ca.SX.sym("measurement", 3 * joints + 12)
+    A_mc, y_mc, A_em, y_em = regressor_expressions(desc, joints, meas, params)
+    rows = ca.vertcat(ca.vec(A_mc), y_mc, ca.vec(A_em), y_em)
+    return signals, ca.Function("reading_regressors", [meas, g, params], [rows], {"cse": True})
+
+
+_COMPILED: dict[int, tuple] = {}
+
+
+class ReadingModel:
+    """The compiled functions of :func:`build_functions` for a chain of ``joints`` joints (made once per
+    process, cached on disk like every compiled model), evaluated in chunks of samples."""
+
+    def __init__(self, joints: int):
+        if joints not in _COMPILED:
+            signals, regressors = build_functions(joints)
+            _COMPILED[joints] = (compile_function(signals.map(CHUNK), "readings"),
+                                 compile_function(regressors.map(CHUNK), "readings"))
+        self.joints = joints
+        self._signals, self._regressors = _COMPILED[joints]
+
+    @staticmethod
+    def _mapped(f, rows: np.ndarray, g: np.ndarray, p: np.ndarray) -> np.ndarray:
+        """``f`` at every row; ``g`` and ``p`` one vector for all rows or one row per row (many readings
+        in one batch)."""
+        N = len(rows)
+        blocks = -(-N // CHUNK)
+
+        def padded(a):
+            out = np.zeros((blocks * CHUNK, a.shape[1]))
+            out[:N] = a
+            out[N:] = a[-1]  # a valid model (not zeros) in the padding rows
+            return out
+
+        rows = padded(rows)
+        g, p = (padded(a) if a.ndim == 2 else a for a in (np.asarray(g, float), np.asarray(p, float)))
+        out = []
+        for b in range(blocks):
+            part = slice(b * CHUNK, (b + 1) * CHUNK)
+            gb, pb = (a[part].T if a.ndim == 2 else a for a in (g, p))
+            out.append(f(rows[part].T, gb, pb).full().T)
+        return np.concatenate(out)[:N]
+
+    def signals(self, joint_rows: np.ndarray, g: np.ndarray, p: np.ndarray) -> np.ndarray:
+        """Base signals ``(N, 12)`` (v_B, w_B, a_B, alpha_B in the base frame) at joint rows ``(N, 3n)``."""
+        y = self._mapped(self._signals, np.atleast_2d(joint_rows), g, p)
+        if not np.all(np.isfinite(y)):
+            raise IdentificationError("a reading's base signals are not finite")
+        return y
+
+    def regressors(self, measurements: np.ndarray, g: np.ndarray, p: np.ndarray) -> dict:
+        """``{"MC": (A, y), "EM": (A, y)}`` stacked over measurement rows ``(N, 3n+12)``."""
+        out = self._mapped(self._regressors, np.atleast_2d(measurements), g, p)
+        N = len(out)
+        A_mc = out[:, :60].reshape(N, 10, 6).transpose(0, 2, 1).reshape(6 * N, 10)
+        A_em = out[:, 66:126].reshape(N, 10, 6).transpose(0, 2, 1).reshape(6 * N, 10)
+        return {"MC": (A_mc, out[:, 60:66].ravel()), "EM": (A_em, out[:, 126:132].ravel())}

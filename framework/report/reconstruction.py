@@ -1,0 +1,1 @@
+"""Files of the ``reconstruction`` study (written below)."""
