@@ -19,11 +19,13 @@ body's parameters in its paper frame (the frame of the printed Table 2 / 3 colum
 from __future__ import annotations
 
 import itertools
+import warnings
 from dataclasses import dataclass
 from types import SimpleNamespace
 
 import casadi as ca
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 from .. import dynamics as dyn
 from ..compiled import compile_function
@@ -247,3 +249,42 @@ class ReadingModel:
         A_mc = out[:, :60].reshape(N, 10, 6).transpose(0, 2, 1).reshape(6 * N, 10)
         A_em = out[:, 66:126].reshape(N, 10, 6).transpose(0, 2, 1).reshape(6 * N, 10)
         return {"MC": (A_mc, out[:, 60:66].ravel()), "EM": (A_em, out[:, 126:132].ravel())}
+
+
+def urdf_text(reading: Reading, table: LinkTable, name: str, comment: str) -> str:
+    """A robot file of the reading without the object: every link frame at its joint, aligned with the
+    base in the straight pose, except the last link's, which is its paper frame (so the unknown body's
+    parameters, a payload on that link, are in the frame of the printed tables); the hand at the end of
+    the last link."""
+    from_matrix = Rotation.from_matrix
+    n, g = table.joints, geometry(reading, table).reshape(-1, 6)
+    R_u = reading.u_rotation()
+
+    def inertial(mass, com, inertia):
+        i = inertia
+        return (f'    <inertial><origin xyz="{_xyz(com)}"/><mass value="{mass:g}"/>\n'
+                f'      <inertia ixx="{i[0, 0]:g}" ixy="{i[0, 1]:g}" ixz="{i[0, 2]:g}" iyy="{i[1, 1]:g}" '
+                f'iyz="{i[1, 2]:g}" izz="{i[2, 2]:g}"/></inertial>\n')
+
+    p = parameters(reading, table, unknown=False).reshape(-1, 10)
+    lines = ['<?xml version="1.0"?>', f"<!-- {comment} -->", f'<robot name="{name}">',
+             '  <link name="base">', inertial(p[0, 0], p[0, 1:4], from_sharp(p[0, 4:])).rstrip("\n"), "  </link>"]
+    for j in range(1, n + 1):
+        R = R_u if j == n else np.eye(3)
+        with warnings.catch_warnings():  # a gimbal lock (pitch ±90 deg) still gives a valid rpy
+            warnings.simplefilter("ignore", UserWarning)
+            rpy = from_matrix(R).as_euler("xyz")
+        parent = "base" if j == 1 else f"link{j - 1}"
+        lines += [f'  <joint name="joint{j}" type="continuous">',
+                  f'    <parent link="{parent}"/><child link="link{j}"/>',
+                  f'    <origin xyz="{_xyz(g[j - 1, 3:])}" rpy="{_xyz(rpy)}"/><axis xyz="{_xyz(R.T @ g[j - 1, :3])}"/>',
+                  "  </joint>", f'  <link name="link{j}">',
+                  inertial(p[j, 0], R.T @ p[j, 1:4], R.T @ from_sharp(p[j, 4:]) @ R).rstrip("\n"), "  </link>"]
+    hand = R_u.T @ ((table.a[n] + table.b[n]) * reading.along(n))
+    lines += ['  <joint name="hand_joint" type="fixed">', f'    <parent link="link{n}"/><child link="hand"/>',
+              f'    <origin xyz="{_xyz(hand)}"/>', "  </joint>", '  <link name="hand"/>', "</robot>", ""]
+    return "\n".join(lines)
+
+
+def _xyz(v) -> str:
+    return " ".join(f"{0.0 if abs(x) < 1e-15 else x:.17g}" for x in v)

@@ -38,7 +38,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..config import Key, read_toml
+from ..config import REQUIRED, Key, read_toml
 from ..errors import ConfigError
 from ..identification.readings import (
     ARM,
@@ -63,23 +63,29 @@ PRINTED = ("m", "a1", "I11", "I22", "I33")  # the columns of Tables 2 and 3
 PRINTED_COLUMNS = (0, 1, 4, 7, 9)  # their coordinates in φ = (1/m, a, I#)
 SOURCES = ("q", "qd", "qdd", "v_B", "w_B", "a_B", "alpha_B")  # measurement layout (3 per base signal)
 
+def _reading_keys(what: str, required: bool) -> dict:
+    default = (lambda d: REQUIRED) if required else (lambda d: None)
+    return {
+        "axes": Key("str", default(""), doc=f"{what}: joint axes in the straight pose (one of x, y, z per joint)"),
+        "roll_first": Key("str", default("y"), doc="first axis of a roll joint's frame", choices=("y", "z")),
+        "roll_com": Key("str", default("arm"), doc="roll links' mass centres on the arm line or sideways",
+                        choices=("arm", "sideways")),
+        "u_frame": Key("str", default("paper"), doc="the unknown body's frame: the convention's or aligned with the "
+                       "base", choices=("paper", "aligned")),
+        "object_com": Key("str", default("first"), doc="a(1) along the unknown body's first axis or along the arm",
+                          choices=("first", "arm")),
+        "amplitude": Key("float", default(1.0), unit="rad", doc=f"{what}: trial amplitude", minimum=1e-6),
+        "duration": Key("float", default(1.0), unit="s", doc=f"{what}: trial duration", minimum=1e-6),
+        "noise": Key("str", default("all"), doc="joint noise on the driven joint or on every joint",
+                     choices=("driven", "all")),
+        "degree": Key("int", default(7), doc=f"{what}: fit degree", minimum=1),
+    }
+
+
 SCHEMA = {
     "reference": Key("path", doc="the paper's numbers: Tables 1-3 (studies/reference/paper.toml)"),
-    "current": {
-        "axes": Key("str", "xyyyzx", doc="today's joint axes in the straight pose (one of x, y, z per joint)"),
-        "roll_first": Key("str", "y", doc="first axis of a roll joint's frame", choices=("y", "z")),
-        "roll_com": Key("str", "arm", doc="roll links' mass centres on the arm line or sideways",
-                        choices=("arm", "sideways")),
-        "u_frame": Key("str", "aligned", doc="the unknown body's frame: the convention's or aligned with the base",
-                       choices=("paper", "aligned")),
-        "object_com": Key("str", "first", doc="a(1) along the unknown body's first axis or along the arm",
-                          choices=("first", "arm")),
-        "amplitude": Key("float", 1.0, unit="rad", doc="today's trial amplitude", minimum=1e-6),
-        "duration": Key("float", math.pi / 2, unit="s", doc="today's trial duration", minimum=1e-6),
-        "noise": Key("str", "all", doc="today's joint noise: on the driven joint or on every joint",
-                     choices=("driven", "all")),
-        "degree": Key("int", 7, doc="today's fit degree", minimum=1),
-    },
+    "current": _reading_keys("the default robot file's and trial configs' reading", True),
+    "previous": _reading_keys("a reading used before (optional; scored and reported beside)", False),
     "trials": {
         "amplitudes": Key("floats", [0.5, 1.0, 1.5, 2.0], unit="rad", doc="trial amplitudes enumerated",
                           minimum=1e-6),
@@ -508,10 +514,12 @@ def error_budget(sampled: Sampled, sigma: dict, draws: int, seed: int, truth) ->
 READING_KEYS = ("axes", "roll_first", "roll_com", "u_frame", "object_com")
 
 
-def _current(config: dict, n: int, where: str) -> tuple[Reading, Setting]:
-    cur = config["current"]
+def _reading(config: dict, block: str, n: int, where: str) -> tuple[Reading, Setting] | None:
+    cur = config[block]
+    if cur["axes"] is None:
+        return None
     if len(cur["axes"]) != n or set(cur["axes"]) - set(AXES):
-        raise ConfigError(f"{where} [current] key 'axes': expected {n} letters among x, y, z, got {cur['axes']!r}")
+        raise ConfigError(f"{where} [{block}] key 'axes': expected {n} letters among x, y, z, got {cur['axes']!r}")
     return Reading(**{k: cur[k] for k in READING_KEYS}), Setting(cur["amplitude"], cur["duration"], cur["noise"],
                                                                  cur["degree"])
 
@@ -560,17 +568,39 @@ def null_space_rows(screened: list[dict], rows=(1, 2, 3)) -> dict:
             "m_or_a1_undetermined_in_rows_2_4": mass}
 
 
-def _top(screened: list[dict], current: Reading, count: int) -> list[dict]:
-    ranked = sorted(screened, key=lambda s: -_score(s["checks"]))  # stable: ties keep the enumeration's order
+def distinct(readings: list[Reading], table: LinkTable, keep: list[Reading]) -> list[Reading]:
+    """The readings that differ physically (geometry, parameters or the unknown body's frame), the first
+    of each kind kept (those of ``keep`` always: each stands for its kind)."""
+    seen, out = set(), []
+    for r in [*keep, *readings]:
+        key = np.concatenate([geometry(r, table), parameters(r, table), paper_frame_map(r).ravel()]).round(12)
+        key = key.tobytes()
+        if key not in seen:
+            seen.add(key)
+            out.append(r)
+    return out
+
+
+def _changes(candidate: dict, reading: Reading, setting: Setting) -> int:
+    """How many choices of a candidate differ from today's (ties go to the fewest changes)."""
+    now = {**asdict(reading), **asdict(setting)}
+    return sum(candidate["reading"].get(k, candidate["trials"].get(k)) != v for k, v in now.items()
+               if k in candidate["reading"] or k in candidate["trials"])
+
+
+def _top(screened: list[dict], named: dict, count: int) -> list[dict]:
+    """The ``count`` best geometries (ties keep the enumeration's order) and the named readings' own."""
+    ranked = sorted(screened, key=lambda s: -_score(s["checks"]))
     top = ranked[:count]
-    if all(s["reading"] != current for s in top):
-        top.append(next(s for s in screened if s["reading"] == current))
+    for reading, _ in named.values():
+        if all(s["reading"] != reading for s in top):
+            top.append(next(s for s in screened if s["reading"] == reading))
     return top
 
 
-def _candidates(model, table, config, top, current, sigma, reference, truth) -> list[dict]:
-    """Every top geometry with its best trial setting and with today's, each noise scope and fit degree:
-    the trial checks added to its geometry checks."""
+def _candidates(model, table, config, top, named: dict, sigma, reference, truth) -> list[dict]:
+    """Every top geometry with its best trial setting (and a named reading also with its own), each noise
+    scope and fit degree: the trial checks added to its geometry checks."""
     cfg, checks_cfg, mc = config["trials"], config["checks"], config["monte_carlo"]
     paper = paper_errors(reference, truth)
     target = float(reference["table3"]["noise_to_peak_percent"])
@@ -580,20 +610,19 @@ def _candidates(model, table, config, top, current, sigma, reference, truth) -> 
         r = s["reading"]
         A, T, _ = best_setting(model, table, r, cfg["amplitudes"], cfg["durations"], sigma,
                                checks_cfg["noise_band_percent"], target)
-        for amplitude, duration in dict.fromkeys([(A, T), (current.amplitude, current.duration)]):
+        own = [(st.amplitude, st.duration, st.noise, st.degree) for rd, st in named.values() if rd == r]
+        settings = [(A, T, noise, int(d)) for noise in mc["noise"] for d in mc["degrees"]] + own
+        for amplitude, duration, noise, degree in dict.fromkeys(settings):
+            setting = Setting(amplitude, duration, noise, degree)
             ratios = noise_ratios(model, table, r, amplitude, duration, sigma)
-            for noise in mc["noise"]:
-                for degree in dict.fromkeys(int(d) for d in mc["degrees"]):
-                    setting = Setting(amplitude, duration, noise, degree)
-                    sampled = Sampled(model, table, r, setting, cfg["rate_hz"], cfg["samples_per_trial"])
-                    checks, stats = monte_carlo_checks(sampled, sigma, mc["draws"], mc["first_seed"], truth, paper,
-                                                       checks_cfg["typical_band_percent"])
-                    all_checks = {**s["checks"], "noise_ratios": ratio_check(ratios, checks_cfg["noise_band_percent"]),
-                                  **checks}
-                    out.append({**_describe(r, setting), "checks": all_checks, "score": _score(all_checks),
-                                "noise_to_peak_percent": ratios, "details": s["details"], **stats})
+            sampled = Sampled(model, table, r, setting, cfg["rate_hz"], cfg["samples_per_trial"])
+            checks, stats = monte_carlo_checks(sampled, sigma, mc["draws"], mc["first_seed"], truth, paper,
+                                               checks_cfg["typical_band_percent"])
+            all_checks = {**s["checks"], "noise_ratios": ratio_check(ratios, checks_cfg["noise_band_percent"]), **checks}
+            out.append({**_describe(r, setting), "checks": all_checks, "score": _score(all_checks),
+                        "noise_to_peak_percent": ratios, "details": s["details"], **stats})
         progress.step()
-    return sorted(out, key=lambda c: -c["score"])
+    return out
 
 
 def mc_vs_em(model, table, config, readings: dict, sigma, truth, degree: int) -> dict:
@@ -630,14 +659,17 @@ class ReconstructionResult(StudyResult):
     the paper's fact holds, fractions for per-row or per-signal facts), ``score`` (their sum),
     ``noise_to_peak_percent``, ``statistics`` (RMS, median and 90th percentile |error| per method and
     printed parameter), ``paper_draw_percentile`` and the noise-free ``details`` (ranks, undetermined
-    printed parameters per Table 2 row, the emulated solve's classes). ``current``: today's reading and
-    trials, scored the same way; ``adopted``: the best candidate, with ``better_than_current``.
+    printed parameters per Table 2 row, the emulated solve's classes). ``current``: the reading of the
+    default robot file and trial configs, scored the same way; ``previous``: the reading used before
+    (config ``[previous]``), or null; ``adopted``: the best candidate, with ``is_current``,
+    ``better_than_current``, ``current_score`` (and the same for ``previous``).
     ``readings_enumerated``, ``meeting_fully`` (check: readings meeting it) and ``best_value`` (check: the
     best value any enumerated reading or candidate reaches); ``unmet``: checks no reading meets fully;
     ``conflicts``: pairs of geometry checks each met by some reading but never together;
     ``table2_null_space``: the undetermined printed parameters after joints 2-4 among readings first full
     after joint 5; ``paper_classes``: the paper's Table 2 per row and parameter (right, huge, other);
-    ``mc_vs_em``: the sweep; ``error_budget``: per noise source for the adopted and current candidates.
+    ``mc_vs_em``: the sweep (per reading: adopted, current, previous); ``error_budget``: per noise source for
+    the adopted, current and previous candidates.
     """
 
     readings_enumerated: int
@@ -649,6 +681,7 @@ class ReconstructionResult(StudyResult):
     paper_classes: list
     candidates: list
     current: dict
+    previous: dict | None
     adopted: dict
     mc_vs_em: dict
     error_budget: dict
@@ -665,11 +698,19 @@ def _best_values(screened: list[dict], candidates: list[dict]) -> tuple[dict, di
     return full, best
 
 
-def _adopted(candidates: list[dict], current: Reading, setting: Setting) -> tuple[dict, dict]:
-    today = next(c for c in candidates if c["reading"] == asdict(current) and c["trials"] == asdict(setting))
+def _find(candidates: list[dict], reading: Reading, setting: Setting) -> dict:
+    return next(c for c in candidates if c["reading"] == asdict(reading) and c["trials"] == asdict(setting))
+
+
+def _adopted(candidates: list[dict], named: dict) -> dict:
     best = candidates[0]
-    return today, {**best, "better_than_current": best["score"] > today["score"], "current_score": today["score"],
-                   "score_gain": best["score"] - today["score"]}
+    out = {**best}
+    for label, (reading, setting) in named.items():
+        other = _find(candidates, reading, setting)
+        out[f"is_{label}"] = other is best
+        out[f"better_than_{label}"] = best["score"] > other["score"]
+        out[f"{label}_score"] = other["score"]
+    return out
 
 
 def run(config: dict) -> ReconstructionResult:
@@ -677,42 +718,44 @@ def run(config: dict) -> ReconstructionResult:
     reference = read_toml(config["reference"])
     table = link_table(reference, where)
     sigma = {k: float(v) for k, v in reference["table3"]["noise"].items()}
-    current, setting = _current(config, table.joints, where)
+    named = {label: r for label in ("current", "previous") if (r := _reading(config, label, table.joints, where))}
     model = ReadingModel(table.joints)
-    readings = enumerate_readings(table.joints)
-    if current not in readings:
-        readings.append(current)
+    readings = distinct(enumerate_readings(table.joints), table, [r for r, _ in named.values()])
     truth = truth_paper(table)
     classes = paper_classes(reference, truth)
+    setting = named["current"][1]
     trials = table2_trials(table.joints, setting.amplitude, setting.duration, config["trials"]["short_turn_deg"])
     progress = Progress(len(readings), f"[{Path(where).stem}] noise-free checks of every reading")
     screened = screen(model, table, readings, trials, config["trials"]["samples_per_trial"],
                       config["checks"]["rank_rtol"], classes, truth, progress)
-    top = _top(screened, current, config["monte_carlo"]["readings"])
-    candidates = _candidates(model, table, config, top, setting, sigma, reference, truth)
-    today, adopted = _adopted(candidates, current, setting)
+    candidates = _candidates(model, table, config, _top(screened, named, config["monte_carlo"]["readings"]), named,
+                             sigma, reference, truth)
+    candidates.sort(key=lambda c: (-round(c["score"], 9), _changes(c, *named["current"])))
+    adopted = _adopted(candidates, named)
     full, best = _best_values(screened, candidates)
-    adopted_reading = Reading(**adopted["reading"])
-    sweep = mc_vs_em(model, table, config, {"adopted": adopted_reading, "current": current}, sigma, truth,
-                     setting.degree)
-    budget = {label: error_budget(Sampled(model, table, Reading(**c["reading"]), Setting(**c["trials"]),
-                                          config["trials"]["rate_hz"], config["trials"]["samples_per_trial"]),
+    compared = {"adopted": (Reading(**adopted["reading"]), Setting(**adopted["trials"]))}
+    compared.update({k: v for k, v in named.items() if v[0] != compared["adopted"][0]})  # the same reading once
+    sweep = mc_vs_em(model, table, config, {k: r for k, (r, _) in compared.items()}, sigma, truth, setting.degree)
+    budget = {label: error_budget(Sampled(model, table, r, st, config["trials"]["rate_hz"],
+                                          config["trials"]["samples_per_trial"]),
                                   sigma, config["mc_vs_em"]["draws"], config["monte_carlo"]["first_seed"], truth)
-              for label, c in (("adopted", adopted), ("current", today))}
+              for label, (r, st) in compared.items()}
+    named_candidates = {label: _find(candidates, r, st) for label, (r, st) in named.items()}
     shown = candidates[: config["monte_carlo"]["shown"]]
-    if today not in shown:
-        shown.append(today)
+    shown += [c for c in named_candidates.values() if c not in shown]
     return ReconstructionResult(
         readings_enumerated=len(readings), meeting_fully=full, best_value=best,
         unmet=[c for c in (*GEOMETRY_CHECKS, *TRIAL_CHECKS) if best[c] < 1.0], conflicts=conflicts(screened),
-        table2_null_space=null_space_rows(screened), paper_classes=classes, candidates=shown, current=today,
-        adopted=adopted, mc_vs_em=sweep, error_budget=budget, checks=[*GEOMETRY_CHECKS, *TRIAL_CHECKS],
-        title=config.get("title", ""))
+        table2_null_space=null_space_rows(screened), paper_classes=classes, candidates=shown,
+        current=named_candidates["current"], previous=named_candidates.get("previous"), adopted=adopted,
+        mc_vs_em=sweep, error_budget=budget, checks=[*GEOMETRY_CHECKS, *TRIAL_CHECKS], title=config.get("title", ""))
 
 
 def metrics(summary: dict) -> dict[tuple[str, str], float]:
     """Headline numbers: the adopted and current scores, and the adopted candidate's checks."""
     out = {("score", "adopted"): summary["adopted"]["score"], ("score", "current"): summary["current"]["score"]}
+    if summary["previous"] is not None:
+        out[("score", "previous")] = summary["previous"]["score"]
     for name, value in summary["adopted"]["checks"].items():
         out[(name, "adopted")] = value
     return out
