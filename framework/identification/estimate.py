@@ -134,9 +134,13 @@ def _restricted(A, y, method, parameters, rows):
     return cols, A, y
 
 
+ZERO_COLUMN = 1e-12  # a column below this times the largest is round-off (exact data that do not excite it)
+
+
 @dataclass
 class _ScaledSolution:
-    """The SVD of ``A`` with unit-norm columns (``scale``: the norms, 1 for a zero column) and the
+    """The SVD of ``A`` with unit-norm columns (``scale``: the norms, 1 for a zero column, one below
+    :data:`ZERO_COLUMN` times the largest included) and the
     minimum-norm solution mapped back (``solution``); ``keep`` marks the determined singular values."""
 
     scale: np.ndarray
@@ -153,7 +157,7 @@ class _ScaledSolution:
     @classmethod
     def of(cls, A, y, method, rank_rtol) -> "_ScaledSolution":
         norms = np.linalg.norm(A, axis=0)
-        zero = norms == 0
+        zero = norms <= ZERO_COLUMN * norms.max()  # round-off, not data: unit-norm scaling would make it a column
         scale = np.where(zero, 1.0, norms)
         U, s, Vt = np.linalg.svd(A / scale, full_matrices=False)
         s_max = s[0] if len(s) else 0.0

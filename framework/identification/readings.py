@@ -31,6 +31,7 @@ from .. import dynamics as dyn
 from ..compiled import compile_function
 from ..errors import IdentificationError
 from ..inertia import from_sharp, phi_of, sharp
+from ..spatial import rigid_inertia_inverse
 from .likelihood import base_motion
 from .regressors import regressor_expressions
 
@@ -155,6 +156,12 @@ def parameters(reading: Reading, table: LinkTable, unknown: bool = True) -> np.n
     return np.array(out, dtype=float)
 
 
+def hand_offset(reading: Reading, table: LinkTable) -> np.ndarray:
+    """The hand (end of the last link) from the last joint, in the aligned frame."""
+    n = table.joints
+    return (table.a[n] + table.b[n]) * reading.along(n)
+
+
 def paper_frame_map(reading: Reading) -> np.ndarray:
     """``T`` with ``phi_aligned = T phi_paper`` (φ = (1/m, a, I#)): regressor columns in the unknown body's
     paper frame are ``A_aligned @ T``."""
@@ -198,6 +205,22 @@ def build_functions(joints: int) -> tuple[ca.Function, ca.Function]:
     return signals, ca.Function("reading_regressors", [meas, g, params], [rows], {"cse": True})
 
 
+def build_jacobian(joints: int) -> ca.Function:
+    """``jacobian(q (n), geometry, params, hand (3)) -> vec J* (36)``: the generalized Jacobian (zero momentum)
+    of the hand at ``hand`` (in the last body's frame), base at the origin and aligned."""
+    g, desc = _symbolic_chain(joints)
+    params = ca.SX.sym("params", dyn.PARAMS_PER_BODY * (joints + 1))
+    q, hand = ca.SX.sym("q", joints), ca.SX.sym("hand", 3)
+    x = ca.vertcat(ca.SX.zeros(3), ca.DM([0, 0, 0, 1]), q, ca.SX.zeros(6 + joints))
+    tree = dyn.build_tree(desc, x, params)
+    m, com, inertia = dyn.system_inertia(tree)
+    _, B, _ = dyn.crba(tree)
+    p_hand = tree.p[joints] + tree.R[joints] @ hand
+    T_hand = dyn.point_twist_map(p_hand)
+    J_star = T_hand @ dyn.joint_columns(tree, joints) - T_hand @ rigid_inertia_inverse(m, com, inertia) @ B
+    return ca.Function("reading_jacobian", [q, g, params, hand], [ca.vec(J_star)], {"cse": True})
+
+
 _COMPILED: dict[int, tuple] = {}
 
 
@@ -209,9 +232,10 @@ class ReadingModel:
         if joints not in _COMPILED:
             signals, regressors = build_functions(joints)
             _COMPILED[joints] = (compile_function(signals.map(CHUNK), "readings"),
-                                 compile_function(regressors.map(CHUNK), "readings"))
+                                 compile_function(regressors.map(CHUNK), "readings"),
+                                 compile_function(build_jacobian(joints).map(CHUNK), "readings"))
         self.joints = joints
-        self._signals, self._regressors = _COMPILED[joints]
+        self._signals, self._regressors, self._jacobian = _COMPILED[joints]
 
     @staticmethod
     def _mapped(f, rows: np.ndarray, g: np.ndarray, p: np.ndarray) -> np.ndarray:
@@ -241,6 +265,18 @@ class ReadingModel:
         if not np.all(np.isfinite(y)):
             raise IdentificationError("a reading's base signals are not finite")
         return y
+
+    def smallest_singular_values(self, q_rows: np.ndarray, g: np.ndarray, p: np.ndarray, hand) -> np.ndarray:
+        """σ_min of the generalized Jacobian at each row of joint angles ``(N, n)`` (the true parameters)."""
+        gp = np.concatenate([np.asarray(g, float), np.asarray(hand, float)])
+        n = len(g)
+        f = self._jacobian
+
+        def call(rows, gh, pp):
+            return f(rows, gh[:n], pp, gh[n:])
+
+        J = self._mapped(call, np.atleast_2d(q_rows), gp, p).reshape(-1, 6, 6).transpose(0, 2, 1)
+        return np.linalg.svd(J, compute_uv=False)[:, -1]
 
     def regressors(self, measurements: np.ndarray, g: np.ndarray, p: np.ndarray) -> dict:
         """``{"MC": (A, y), "EM": (A, y)}`` stacked over measurement rows ``(N, 3n+12)``."""
@@ -280,7 +316,7 @@ def urdf_text(reading: Reading, table: LinkTable, name: str, comment: str) -> st
                   f'    <origin xyz="{_xyz(g[j - 1, 3:])}" rpy="{_xyz(rpy)}"/><axis xyz="{_xyz(R.T @ g[j - 1, :3])}"/>',
                   "  </joint>", f'  <link name="link{j}">',
                   inertial(p[j, 0], R.T @ p[j, 1:4], R.T @ from_sharp(p[j, 4:]) @ R).rstrip("\n"), "  </link>"]
-    hand = R_u.T @ ((table.a[n] + table.b[n]) * reading.along(n))
+    hand = R_u.T @ hand_offset(reading, table)
     lines += ['  <joint name="hand_joint" type="fixed">', f'    <parent link="link{n}"/><child link="hand"/>',
               f'    <origin xyz="{_xyz(hand)}"/>', "  </joint>", '  <link name="hand"/>', "</robot>", ""]
     return "\n".join(lines)

@@ -13,7 +13,13 @@ joint, fit degree), and scores each against explicit checks, each a number in [0
   MC regressor, prints each of the five in the paper's class (right, huge, other; fraction of rows);
 * ``table2_row1_printed``: that solve prints row 1's "m = ∞" and zeros (to the printed digit);
 * ``both_methods_after_5``: MC and EM both determine everything first after joint 5 (the paper's text);
-* ``three_axes``: joints 1-5 turn the object about three orthogonal axes and move it in three directions;
+* ``three_axes``: joints 1-5 turn the object about three orthogonal axes and move it in both directions
+  across the arm;
+* ``convention``: the frame convention's statements the reading keeps (fraction of three);
+* ``slender``: links whose smallest printed moment lies along the direction they extend in (fraction);
+* ``fig5_regular``: the Fig. 5 task (a hand path in position and orientation, tracked "without error"
+  with the true parameters) needs a generalized Jacobian that the controller need not damp: some bent
+  start pose with σ_min(J*) at least the configured threshold;
 * ``short_sequence``: joint 2; joint 5; joint 5 at 90 deg, then joint 2 determine all ten first after
   the third motion;
 * ``noise_ratios``: fraction of Table 3's seven sigmas within the configured band of their signal's peak;
@@ -22,7 +28,7 @@ joint, fit degree), and scores each against explicit checks, each a number in [0
 * ``paper_draw_typical``: fraction of the paper's ten Table 3 errors (MC and EM) whose percentile in our
   Monte Carlo distribution of |error| lies within the configured central band.
 
-The geometry checks (the first six) need only the regressors on noise-free samples and run for every
+The geometry checks (the first eight) need only the regressors on noise-free samples and run for every
 reading in one batch; the trial settings' noise ratios for the best geometries; the Monte Carlo only for
 the top few and for the current reading. Noise draws use the distribution of the fitted samples directly
 (the fit is linear: a sample's noise is Gaussian with covariance σ² W Wᵀ for the fit operator W), which
@@ -32,6 +38,7 @@ the current reading, with an error budget per noise source.
 
 from __future__ import annotations
 
+import itertools
 import math
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -48,6 +55,7 @@ from ..identification.readings import (
     ReadingModel,
     enumerate_readings,
     geometry,
+    hand_offset,
     paper_frame_map,
     parameters,
     truth_paper,
@@ -100,11 +108,16 @@ SCHEMA = {
                          minimum=0.0),
         "noise_band_percent": Key("floats", [5.0, 20.0], unit="%", length=2,
                                   doc="a sigma 'about 10 %' of its signal's peak lies in this band"),
+        "control_sigma_min": Key("float", 0.1, doc="the Fig. 5 task needs σ_min(J*) at least this at some start "
+                                 "pose (the fig5 controller's damping threshold)", minimum=1e-9),
         "typical_band_percent": Key("floats", [5.0, 95.0], unit="%", length=2,
                                     doc="a paper error is typical when its percentile is in this band"),
     },
     "monte_carlo": {
-        "readings": Key("int", 4, doc="best geometries (by the geometry checks) taken to the Monte Carlo", minimum=1),
+        "control_pool": Key("int", 40, doc="best geometries (by the geometry checks) given the Fig. 5 check",
+                            minimum=1),
+        "readings": Key("int", 4, doc="best geometries (geometry and Fig. 5 checks) taken to the Monte Carlo",
+                        minimum=1),
         "draws": Key("int", 100, doc="noise draws per candidate", minimum=2),
         "first_seed": Key("int", 1, doc="seed of the first draw", minimum=0),
         "noise": Key("strs", ["driven", "all"], doc="joint noise scopes enumerated"),
@@ -351,6 +364,26 @@ def slender(reading: Reading, table: LinkTable) -> float:
     return float(ok / table.joints)
 
 
+def start_poses(n: int, angles_deg=(-75, -45, -15, 15, 45, 75)) -> np.ndarray:
+    """Bent start poses (deg) for the Fig. 5 task: joint 1 at 0 or 90, joints 2-4 from ``angles_deg``,
+    joint 5 at 0, 45 or 90, the rest at 0."""
+    rows = []
+    for q1, q2, q3, q4, q5 in itertools.product((0, 90), angles_deg, angles_deg, angles_deg, (0, 45, 90)):
+        rows.append([q1, q2, q3, q4, q5] + [0] * (n - 5))
+    return np.array(rows, dtype=float)
+
+
+def control_check(model: ReadingModel, table: LinkTable, reading: Reading, poses_deg: np.ndarray,
+                  threshold: float) -> tuple[float, dict]:
+    """The Fig. 5 task: with the true parameters the controller tracks "without error" only where it need
+    not damp, so some start pose must give σ_min(J*) at least ``threshold`` (pass 1, else 0); the best
+    pose and its σ_min."""
+    sigma = model.smallest_singular_values(np.radians(poses_deg), geometry(reading, table), parameters(reading, table),
+                                           hand_offset(reading, table))
+    k = int(np.argmax(sigma))
+    return float(sigma[k] >= threshold), {"start_deg": poses_deg[k].tolist(), "sigma_min": float(sigma[k])}
+
+
 # --- trial settings: noise against the signals' peaks ---------------------------------------------
 
 
@@ -537,7 +570,7 @@ def _describe(reading: Reading, setting: Setting | None = None) -> dict:
 
 GEOMETRY_CHECKS = ("table2_determined", "table2_solve", "table2_row1_printed", "both_methods_after_5",
                    "short_sequence", "three_axes", "convention", "slender")
-TRIAL_CHECKS = ("noise_ratios", "mc_better_than_em", "paper_draw_typical")
+TRIAL_CHECKS = ("fig5_regular", "noise_ratios", "mc_better_than_em", "paper_draw_typical")
 
 
 def conflicts(screened: list[dict]) -> list[dict]:
@@ -588,14 +621,22 @@ def _changes(candidate: dict, reading: Reading, setting: Setting) -> int:
                if k in candidate["reading"] or k in candidate["trials"])
 
 
-def _top(screened: list[dict], named: dict, count: int) -> list[dict]:
-    """The ``count`` best geometries (ties keep the enumeration's order) and the named readings' own."""
+def _top(model, table, screened: list[dict], named: dict, config: dict) -> list[dict]:
+    """The best geometries for the Monte Carlo: the ``control_pool`` best by the geometry checks (ties keep
+    the enumeration's order) get the Fig. 5 check, the ``readings`` best of them by both go on, and the
+    named readings always."""
+    mc, checks = config["monte_carlo"], config["checks"]
     ranked = sorted(screened, key=lambda s: -_score(s["checks"]))
-    top = ranked[:count]
-    for reading, _ in named.values():
-        if all(s["reading"] != reading for s in top):
-            top.append(next(s for s in screened if s["reading"] == reading))
-    return top
+    pool = ranked[: mc["control_pool"]]
+    pool += [s for r, _ in named.values() for s in screened if s["reading"] == r and s not in pool]
+    poses = start_poses(table.joints)
+    out = []
+    for s in pool:
+        value, pose = control_check(model, table, s["reading"], poses, checks["control_sigma_min"])
+        out.append({**s, "checks": {**s["checks"], "fig5_regular": value}, "details": {**s["details"], "fig5": pose}})
+    out.sort(key=lambda s: -_score(s["checks"]))
+    top = out[: mc["readings"]]
+    return top + [s for r, _ in named.values() for s in out if s["reading"] == r and s not in top]
 
 
 def _candidates(model, table, config, top, named: dict, sigma, reference, truth) -> list[dict]:
@@ -728,8 +769,8 @@ def run(config: dict) -> ReconstructionResult:
     progress = Progress(len(readings), f"[{Path(where).stem}] noise-free checks of every reading")
     screened = screen(model, table, readings, trials, config["trials"]["samples_per_trial"],
                       config["checks"]["rank_rtol"], classes, truth, progress)
-    candidates = _candidates(model, table, config, _top(screened, named, config["monte_carlo"]["readings"]), named,
-                             sigma, reference, truth)
+    candidates = _candidates(model, table, config, _top(model, table, screened, named, config), named, sigma,
+                             reference, truth)
     candidates.sort(key=lambda c: (-round(c["score"], 9), _changes(c, *named["current"])))
     adopted = _adopted(candidates, named)
     full, best = _best_values(screened, candidates)

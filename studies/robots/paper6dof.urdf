@@ -2,8 +2,7 @@
 <!-- The six-joint free-flying space robot of the paper's numerical simulations
      (its Table 1), without the grasped object: link 6 is the bare hand link. Our reconstruction,
      adopted by the reconstruction study (results/reconstruction/summary.json, key adopted): joint axes
-     in the straight pose x, z, z, z, y, y (roll, then three joints about the base's z axis, then
-     about y twice); the arm extends along the base +x axis; every link frame sits at its joint,
+     in the straight pose x, y, y, y, z, y (R-P-P-P-Y-P: roll, three pitches, yaw, pitch); the arm extends along the base +x axis; every link frame sits at its joint,
      aligned with the base in the straight pose, except link 6's, which is the paper's frame (third
      axis on joint 6's axis, first axis along the arm toward the hand): rpy -90 deg about x, so the
      object's printed parameters (mass 105 kg, a(1) = 0.72 m along the first axis, moments 10.22,
@@ -26,7 +25,7 @@
   </link>
   <joint name="joint2" type="continuous">
     <parent link="link1"/><child link="link2"/>
-    <origin xyz="0.26000000000000001 0 0" rpy="0 0 0"/><axis xyz="0 0 1"/>
+    <origin xyz="0.26000000000000001 0 0" rpy="0 0 0"/><axis xyz="0 1 0"/>
   </joint>
   <link name="link2">
     <inertial><origin xyz="1.25 0 0"/><mass value="50"/>
@@ -34,7 +33,7 @@
   </link>
   <joint name="joint3" type="continuous">
     <parent link="link2"/><child link="link3"/>
-    <origin xyz="2.5 0 0" rpy="0 0 0"/><axis xyz="0 0 1"/>
+    <origin xyz="2.5 0 0" rpy="0 0 0"/><axis xyz="0 1 0"/>
   </joint>
   <link name="link3">
     <inertial><origin xyz="1.25 0 0"/><mass value="50"/>
@@ -42,7 +41,7 @@
   </link>
   <joint name="joint4" type="continuous">
     <parent link="link3"/><child link="link4"/>
-    <origin xyz="2.5 0 0" rpy="0 0 0"/><axis xyz="0 0 1"/>
+    <origin xyz="2.5 0 0" rpy="0 0 0"/><axis xyz="0 1 0"/>
   </joint>
   <link name="link4">
     <inertial><origin xyz="0.25 0 0"/><mass value="10"/>
@@ -50,7 +49,7 @@
   </link>
   <joint name="joint5" type="continuous">
     <parent link="link4"/><child link="link5"/>
-    <origin xyz="0.5 0 0" rpy="0 0 0"/><axis xyz="0 1 0"/>
+    <origin xyz="0.5 0 0" rpy="0 0 0"/><axis xyz="0 0 1"/>
   </joint>
   <link name="link5">
     <inertial><origin xyz="0.13 0 0"/><mass value="5"/>
