@@ -130,6 +130,7 @@ SCHEMA = {
         "durations": Key("floats", [math.pi / 4, math.pi / 2, math.pi], unit="s", doc="durations swept",
                          minimum=1e-6),
         "draws": Key("int", 60, doc="noise draws per point", minimum=2),
+        "degree": Key("int", None, doc="fit degree of the sweep (default: the current reading's)", minimum=1),
     },
 }
 
@@ -596,7 +597,7 @@ def null_space_rows(screened: list[dict], rows=(1, 2, 3)) -> dict:
         key = " / ".join(", ".join(u) or "none" for u in sets)
         counts[key] = counts.get(key, 0) + 1
         if all("m" in u or "a1" in u for u in sets):
-            mass.append(s["reading"].name)
+            mass.append({"name": s["reading"].name, **{k: s["checks"][k] for k in ("short_sequence", "three_axes")}})
     return {"readings": sum(counts.values()), "undetermined_after_joints_2_3_4": counts,
             "m_or_a1_undetermined_in_rows_2_4": mass}
 
@@ -680,9 +681,12 @@ def mc_vs_em(model, table, config, readings: dict, sigma, truth, degree: int) ->
             sampled = Sampled(model, table, reading, setting, cfg["rate_hz"], cfg["samples_per_trial"])
             est = sampled.estimates(sigma, sweep["draws"], config["monte_carlo"]["first_seed"])
             stats = {m: error_statistics(printed_errors(est[m], truth)) for m in est}
+            fit = sampled.estimates({k: 0.0 for k in sigma}, 1, 0)  # no noise: what the fit alone costs
             better = [p for p in PRINTED if stats["MC"][p]["rms_percent"] < stats["EM"][p]["rms_percent"]]
             rows.append({"amplitude": A, "duration": T, "noise": noise, "mc_better_on": better,
                          "rms_percent": {m: {p: v["rms_percent"] for p, v in stats[m].items()} for m in stats},
+                         "fit_only_percent": {m: dict(zip(PRINTED, np.abs(printed_errors(fit[m], truth))[0].tolist()))
+                                              for m in fit},
                          "noise_to_peak_percent": noise_ratios(model, table, reading, A, T, sigma)})
             progress.step()
         wins = [r for r in rows if len(r["mc_better_on"]) > len(PRINTED) / 2]
@@ -776,7 +780,8 @@ def run(config: dict) -> ReconstructionResult:
     full, best = _best_values(screened, candidates)
     compared = {"adopted": (Reading(**adopted["reading"]), Setting(**adopted["trials"]))}
     compared.update({k: v for k, v in named.items() if v[0] != compared["adopted"][0]})  # the same reading once
-    sweep = mc_vs_em(model, table, config, {k: r for k, (r, _) in compared.items()}, sigma, truth, setting.degree)
+    sweep = mc_vs_em(model, table, config, {k: r for k, (r, _) in compared.items()}, sigma, truth,
+                     config["mc_vs_em"]["degree"] or setting.degree)
     budget = {label: error_budget(Sampled(model, table, r, st, config["trials"]["rate_hz"],
                                           config["trials"]["samples_per_trial"]),
                                   sigma, config["mc_vs_em"]["draws"], config["monte_carlo"]["first_seed"], truth)

@@ -12,7 +12,7 @@ from datetime import datetime, timezone
 from pathlib import Path
 
 from ...errors import FrameworkError
-from . import beyond, controllers, fig4, fig5, table2, table3, table4
+from . import beyond, controllers, fig4, fig5, reconstruction, table2, table3, table4
 
 PAPER_STUDIES = ("table2", "table3", "table4", "fig5", "fig4")
 SECTIONS = {"table2": table2.section, "table3": table3.section, "table4": table4.section, "fig5": fig5.section,
@@ -53,6 +53,9 @@ def write_report(results: Path, summaries: dict[str, dict], elapsed: float, fail
             lines += [f"## {stem}: FAILED", "", f"    {failed[stem]}", ""]
         elif stem in summaries:
             lines.append(_section(stem, SECTIONS[stem], summaries[stem], summaries, reference))
+    extra = _section("reconstruction", reconstruction.section, summaries)
+    if extra:
+        lines.append(extra)
     extra = _section("beyond the paper", beyond.section, summaries, failed, reference)
     if extra:
         lines.append(extra)
