@@ -16,7 +16,7 @@ from .estimators import mc_table
 
 def bound_table(r: ExcitationResult) -> Table:
     table = Table(["data", "parameter", "reference trials bound %", "designed trials bound %", "ratio"],
-                  title="Cramér-Rao bound (percent of scale): the paper's trials against the designed ones")
+                  title="Cramér-Rao bound (percent of scale): our reconstruction of the paper's trials against the designed ones")
     for m, ref in r.bound["reference"].items():
         for p in THETA:
             a, b = ref[p], r.bound["designed"][m][p]
@@ -31,7 +31,7 @@ def reach_table(r: ExcitationResult) -> Table:
     duration = r.design["duration_s"]
     for m, growth in r.bound_after_each_trial.items():
         reach = r.time_to_target[m]
-        table.add(m, "the paper's trials", r.reference_seconds, r.worst_bound_percent[m]["reference"],
+        table.add(m, "our reconstruction of the paper's trials", r.reference_seconds, r.worst_bound_percent[m]["reference"],
                   reach["reference_seconds"])
         for j, worst in enumerate(growth, start=1):
             table.add(m, f"designed trials 1-{j}", j * duration, worst,
@@ -63,7 +63,7 @@ def bound_figure(r: ExcitationResult):
     target, duration, time_ref = r.target_percent, r.design["duration_s"], r.reference_seconds
     for j, m in enumerate(r.bound["reference"]):
         ax.semilogy(x + 0.1 * (2 * j - 1), [r.bound["reference"][m][p] for p in THETA], "o", color=f"C{j}",
-                    label=f"{m} data, paper's trials")
+                    label=f"{m} data, reconstructed paper trials")
         ax.semilogy(x + 0.1 * (2 * j - 1), [r.bound["designed"][m][p] for p in THETA], "s", color=f"C{j}",
                     mfc="none", label=f"{m} data, designed")
     ax.axhline(target, color="k", ls="--", lw=0.8, label=f"{target:g} %")
@@ -73,7 +73,7 @@ def bound_figure(r: ExcitationResult):
     for j, (m, growth) in enumerate(r.bound_after_each_trial.items()):
         worst_ref = r.worst_bound_percent[m]["reference"]
         t = np.geomspace(time_ref, 100 * time_ref, 50)
-        bx.loglog(t, worst_ref * np.sqrt(time_ref / t), "-", color=f"C{j}", label=f"{m}: paper's trials, repeated")
+        bx.loglog(t, worst_ref * np.sqrt(time_ref / t), "-", color=f"C{j}", label=f"{m}: reconstructed paper trials, repeated")
         bx.loglog(duration * np.arange(1, len(growth) + 1), growth, "s-", color=f"C{j}", mfc="none",
                   label=f"{m}: designed trials")
     bx.axhline(target, color="k", ls="--", lw=0.8)

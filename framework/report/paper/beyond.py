@@ -125,11 +125,12 @@ def _excitation(exc: dict) -> str:
         + (f", {lim['torque']} N m" if lim.get("torque") else "")
         + f"; on the simulated motion the limits are {held} (peaks {d['peaks']['angle']:.3f}, "
         f"{d['peaks']['rate']:.3f}, {d['peaks']['acceleration']:.3f}; torques up to "
-        f"{max(d['torque_peaks']):.0f} N m against {max(d['reference_torque_peaks']):.0f} N m). "
+        f"{max(d['torque_peaks']):.0f} N m against {max(d['reference_torque_peaks']):.0f} N m in our reconstruction of "
+        "the paper's trials). "
         + "; ".join(verdicts) + ". The time columns say how long each kind of motion must run, repeated, for the "
         f"worst parameter's bound to reach {target:g} % (the bound falls as one over the square root of time).", "",
-        md_table(["data", "worst bound %, paper's trials", "worst bound %, designed", "ratio",
-                   f"paper's trials: s to {target:g} %", f"designed: s to {target:g} %"], rows), ""]
+        md_table(["data", "worst bound %, our reconstruction of the paper's trials", "worst bound %, designed", "ratio",
+                   f"reconstructed trials: s to {target:g} %", f"designed: s to {target:g} %"], rows), ""]
     if mc_rows:
         reached = max(ratios) <= 1.2
         text += [f"Maximum likelihood on the designed trials ({exc['draws']} draws): worst RMS / bound "
@@ -150,7 +151,7 @@ def _fig5(f5: dict, fig5: dict | None, exc: dict) -> str:
             f"{c['nominal']['max_position_error_m']:.2g} m for the nominal model and "
             f"{c['true']['max_position_error_m']:.1e} m for the true one")
     if fig5 and "identified" in fig5.get("controllers", {}):
-        line += (f"; with our Table 3 estimate from the paper's trials it was "
+        line += (f"; with our Table 3 estimate from our reconstruction of the paper's trials it was "
                  f"{fig5['controllers']['identified']['max_position_error_m']:.2g} m")
     return "\n".join(["### Fig. 5 with the estimate from the designed trials", "",
                       line + ".", "", "![hand errors](fig5_excited/fig5.png)", ""])
