@@ -39,7 +39,39 @@ def error_figure(runs, labels: dict, t_move: float, title: str):
         row[1].set_title(f"{name}: orientation error (roll-pitch-yaw of R R_d^T)", fontsize=10)
     for ax in axes[-1]:
         ax.set_xlabel("time [s]  (dotted: end of the path motion)")
-    fig.suptitle(title)
+    fig.suptitle(f"{title}\nrows: " + "; ".join(f"{name} ({labels[name]})" for name in runs), fontsize=10)
+    fig.tight_layout()
+    return fig
+
+
+def paper_figure(runs, labels: dict, t_move: float, before: str = "nominal", after: str = "identified"):
+    """Fig. 5 as the paper draws it: before and after identification on shared axes, the components
+    overlaid (before solid, after dashed) and the error norms on a log scale; None without both runs."""
+    if before not in runs or after not in runs:
+        return None
+    fig, axes = plt.subplots(2, 2, figsize=(11, 6.6), sharex=True)
+    floor = 1e-15
+    for col, (cols, unit, names, attr) in enumerate(((slice(0, 3), "m", ("e1", "e2", "e3"), "position_error"),
+                                                     (slice(3, 6), "rad", ("e4", "e5", "e6"), "orientation_error"))):
+        ax = axes[0, col]
+        for name, style in ((before, "-"), (after, "--")):
+            for k in range(3):
+                ax.plot(runs[name].t, runs[name].error[:, cols][:, k], style, color=f"C{k}",
+                        label=f"{names[k]}, {name}")
+        ax.set(ylabel=f"[{unit}]", title=f"{'position' if col == 0 else 'orientation'} error components "
+               f"({before}: solid, {after}: dashed)")
+        ax.legend(fontsize=6, ncol=2)
+        ax = axes[1, col]
+        for name, style in ((before, "-"), (after, "--")):
+            ax.semilogy(runs[name].t, np.maximum(getattr(runs[name], attr), floor), style, color="k",
+                        label=f"{name} ({labels[name]})")
+        ax.set(xlabel="time [s]", ylabel=f"norm [{unit}] (log)", title=f"{attr.replace('_', ' ')} norm")
+        ax.legend(fontsize=7)
+        for a in axes[:, col]:
+            a.axvline(t_move, color="0.6", lw=0.8, ls=":")
+            a.grid(alpha=0.3, which="both")
+    fig.suptitle(f"Fig. 5 as the paper draws it: hand error before ({before}) and after ({after}) identification",
+                 fontsize=10)
     fig.tight_layout()
     return fig
 
@@ -89,6 +121,9 @@ def comparison_figure(runs, threshold: float):
 
 def write(r: TrackingResult, out) -> None:
     out.figure(error_figure(r.runs, r.labels, r.move_duration_s, r.title), "fig5")
+    paper = paper_figure(r.runs, r.labels, r.move_duration_s)
+    if paper is not None:
+        out.figure(paper, "fig5_paper")
     out.figure(comparison_figure(r.runs, r.singularity["threshold"]), "fig5_comparison")
     write_tables(out, r)
 

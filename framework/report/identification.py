@@ -31,11 +31,14 @@ def sequence_table(r: IdentificationResult) -> Table:
 
 def mc_table(mc: dict) -> Table:
     table = Table(["method", "parameter", "truth", "mean", "std", "rms error", "rms error %", "median |error| %",
-                   "bias %"], title=f"Monte Carlo over {mc['draws']} noise draws (seeds {mc['first_seed']}...)")
+                   "90th percentile |error| %", "median error %", "mean error (bias) %"],
+                  title=f"Monte Carlo over {mc['draws']} noise draws (seeds {mc['first_seed']}...); heavy tails: "
+                        "read the median and percentile, not the mean")
     for m, block in mc["methods"].items():
         for name, s in block["parameters"].items():
             table.add(m, name, s["truth"], s["mean"], s["std"], s["rms_error"], s["rms_error_percent"],
-                      s["median_abs_error_percent"], s["bias_percent"])
+                      s["median_abs_error_percent"], s.get("p90_abs_error_percent"), s.get("median_error_percent"),
+                      s["bias_percent"])
     return table
 
 

@@ -53,7 +53,7 @@ SCHEMA = {
         "max_iter": Key("int", 300, doc="IPOPT iterations", minimum=1),
         "target_percent": Key("float", 5.0, unit="%", doc="accuracy asked of every parameter", minimum=0.0),
         "limits": {
-            "angle": Key("float", 1.0, unit="rad", doc="|joint angle| limit (our reconstructed trials reach 2 rad)",
+            "angle": Key("float", 1.0, unit="rad", doc="|joint angle| limit (studies/excitation.toml: our reconstructed trials' peak)",
                          minimum=0.0),
             "rate": Key("float", 1.0, unit="rad/s", doc="|joint rate| limit (the paper's peak)", minimum=0.0),
             "acceleration": Key("float", 2.0, unit="rad/s^2", doc="|joint acceleration| limit (the paper's peak)",

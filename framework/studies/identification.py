@@ -574,6 +574,8 @@ def _monte_carlo(exp, trials, draws, first_seed, label):
                 "rms_error": float(np.sqrt(np.mean(err**2))),
                 "rms_error_percent": _rms_percent(err, truth[k]) if truth[k] else None,
                 "median_abs_error_percent": float(100 * np.median(np.abs(err)) / abs(truth[k])) if truth[k] else None,
+                "median_error_percent": float(100 * np.median(err) / abs(truth[k])) if truth[k] else None,
+                "p90_abs_error_percent": float(100 * np.percentile(np.abs(err), 90) / abs(truth[k])) if truth[k] else None,
                 "bias_percent": float(100 * np.mean(err) / abs(truth[k])) if truth[k] else None,
             }
         summary["methods"][m] = {"parameters": stats, "physically_inconsistent_draws": inconsistent[m]}

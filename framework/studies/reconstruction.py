@@ -94,6 +94,9 @@ SCHEMA = {
     "reference": Key("path", doc="the paper's numbers: Tables 1-3 (studies/reference/paper.toml)"),
     "current": _reading_keys("the default robot file's and trial configs' reading", True),
     "previous": _reading_keys("a reading used before (optional; scored and reported beside)", False),
+    "readings": {
+        "only_axes": Key("strs", [], doc="enumerate only the readings with these joint axes (empty: every one)"),
+    },
     "trials": {
         "amplitudes": Key("floats", [0.5, 1.0, 1.5, 2.0], unit="rad", doc="trial amplitudes enumerated",
                           minimum=1e-6),
@@ -749,7 +752,10 @@ def _find(candidates: list[dict], reading: Reading, setting: Setting) -> dict:
 
 def _adopted(candidates: list[dict], named: dict) -> dict:
     best = candidates[0]
-    out = {**best}
+    same = {k: v for k, v in best["trials"].items() if k != "degree"}
+    out = {**best, "other_degrees": {str(c["trials"]["degree"]): c["checks"] for c in candidates
+                                     if c["reading"] == best["reading"] and c is not best
+                                     and {k: v for k, v in c["trials"].items() if k != "degree"} == same}}
     for label, (reading, setting) in named.items():
         other = _find(candidates, reading, setting)
         out[f"is_{label}"] = other is best
@@ -765,7 +771,9 @@ def run(config: dict) -> ReconstructionResult:
     sigma = {k: float(v) for k, v in reference["table3"]["noise"].items()}
     named = {label: r for label in ("current", "previous") if (r := _reading(config, label, table.joints, where))}
     model = ReadingModel(table.joints)
-    readings = distinct(enumerate_readings(table.joints), table, [r for r, _ in named.values()])
+    only = set(config["readings"]["only_axes"])
+    readings = distinct([r for r in enumerate_readings(table.joints) if not only or r.axes in only], table,
+                        [r for r, _ in named.values()])
     truth = truth_paper(table)
     classes = paper_classes(reference, truth)
     setting = named["current"][1]

@@ -66,4 +66,6 @@ def section(s: dict, summaries: dict, reference: dict) -> str:
                  "reconstruction (the straight pose is singular for this path), and our identified model comes from "
                  "our own Table 3 draw.")
     text += [" ".join(p for p in parts if p), "", "![hand errors e1-e6](fig5/fig5.png)", ""]
+    if {"nominal", "identified"} <= set(s["controllers"]):
+        text += ["![Fig. 5 as the paper draws it: before and after on shared axes](fig5/fig5_paper.png)", ""]
     return "\n".join(text)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from ...studies.reconstruction import PRINTED
 from .common import md_table
 
 SHOWN = 5  # candidates in the table (and the current and previous readings)
@@ -111,6 +112,10 @@ def _verdict(s: dict) -> str:
     if s["previous"] is not None:
         head += (f"; it scores {a['score']:.2f} against {a['previous_score']:.2f} for the reading used before"
                  + ("" if a["better_than_previous"] else " (no better)"))
+    for degree, checks in a.get("other_degrees", {}).items():
+        head += (f"; with a degree-{degree} fit instead (its own error smaller) MC is better than EM on "
+                 f"{checks['mc_better_than_em'] * len(PRINTED):.0f} of the {len(PRINTED)} printed parameters, against "
+                 f"{a['checks']['mc_better_than_em'] * len(PRINTED):.0f} at degree {a['trials']['degree']}")
     return head + ". "
 
 

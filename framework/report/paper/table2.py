@@ -24,7 +24,7 @@ def _row_comparison(after: str, ours: list[str], theirs: list[str], columns) -> 
             f"ours {_listed(ours)}")
 
 
-def _verdicts(s: dict, reference: dict) -> str:
+def _verdicts(s: dict, reference: dict, summaries: dict) -> str:
     cols = reference["columns"]
     true = truth(s["methods"]["MC"])
     steps = [st for st in s["sequences"][0]["steps"] if st["method"] == "MC"]
@@ -43,10 +43,22 @@ def _verdicts(s: dict, reference: dict) -> str:
         determined_but_wrong = sorted({c for _, o, t in differ for c in o if c not in t})
         if determined_but_wrong:
             text += (f"Our data determine {', '.join(determined_but_wrong)} where the paper prints values far from "
-                     "the truth; a solve of a singular system leaves the determined parameters accurate, so the "
-                     "paper's pattern is not explained by our null space: its robot or trials differ from our "
-                     "reconstruction. ")
-    return text
+                     "the truth; a solve of a singular system leaves the determined parameters accurate, so a "
+                     "pseudo-inverse of our singular normal matrix does not explain the paper's pattern, and we do "
+                     "not claim it does. ")
+    return text + _reconstruction(summaries)
+
+
+def _reconstruction(summaries: dict) -> str:
+    """What the reconstruction study found about rows 2-4 over every reading it enumerates."""
+    r = summaries.get("reconstruction")
+    if not r:
+        return ""
+    best = r["best_value"]
+    return (f"Over the {r['readings_enumerated']} readings of the robot the reconstruction study enumerates, the best "
+            f"matches the paper's determined parameters in {best['table2_determined'] * len(r['paper_classes']):.0f} of {len(r['paper_classes'])} rows and an "
+            f"emulated normal-equation solve prints the paper's classes of values in {best['table2_solve'] * len(r['paper_classes']):.0f} "
+            f"of {len(r['paper_classes'])} (section: Our reconstruction). ")
 
 
 def _short_sequence(s: dict, reference: dict) -> str:
@@ -75,7 +87,7 @@ def section(s: dict, summaries: dict, reference: dict) -> str:
             "Rank of the stacked regressor (MC / EM) and the solution after each trial, ours beside the paper's. "
             "Where the rank is short, our numbers are the minimum-norm solution, marked, not an estimate.", "",
             md_table(["after", "rank MC / EM", *[f"{c} ours" for c in cols], *[f"{c} paper" for c in cols]], rows,
-                     tiny=1e-9), _verdicts(s, ref)]
+                     tiny=1e-9), _verdicts(s, ref, summaries)]
     short = _short_sequence(s, ref)
     if short:
         text += ["", short]

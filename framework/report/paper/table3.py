@@ -23,10 +23,11 @@ def noise_table(s: dict, heading: str, reference: dict) -> str:
                          "" if not theirs else pct(reference[f"{method}_error_percent"][c]),
                          "" if not stats else f"{stats['rms_error_percent']:.1f} %",
                          "" if not stats else f"{stats['median_abs_error_percent']:.1f} %",
-                         "" if not stats else f"{stats['bias_percent']:+.1f} %"])
+                         "" if not stats else f"{stats['p90_abs_error_percent']:.1f} %",
+                         "" if not stats else f"{stats['median_error_percent']:+.1f} %"])
     header = ["method", "parameter", "true", "ours (seed %d)" % s["noise_seed"], "ours error", "paper", "paper error",
               "paper error (printed)", f"our RMS error ({mc['draws']} draws)" if mc else "RMS", "our median |error|",
-              "our bias"]
+              "our 90th percentile |error|", "our median error"]
     return "\n".join([f"## {heading}", "", md_table(header, rows)])
 
 
@@ -61,20 +62,32 @@ def _ranking(s: dict, stats: dict, reference: dict) -> str:
 def _size(s: dict, stats: dict, reference: dict, summaries: dict) -> str:
     larger = {m: [c for c in PARAMS5 if stats[m][c]["rms_error_percent"] > abs(paper_errors(s, reference, m)[c])]
               for m in stats}
-    biased = {m: [c for c in PARAMS5 if abs(stats[m][c]["bias_percent"]) > 0.5 * stats[m][c]["rms_error_percent"]]
-              for m in stats}
+    biased = {m: [c for c in PARAMS5 if abs(stats[m][c]["median_error_percent"])
+                  > 0.5 * stats[m][c]["median_abs_error_percent"]] for m in stats}
     text = (f"Our RMS error exceeds the paper's single-draw error on {len(larger['MC'])} of 5 parameters (MC) and "
-            f"{len(larger['EM'])} of 5 (EM); for {len(biased['MC'])} (MC) and {len(biased['EM'])} (EM) the mean "
-            "error (bias) is more than half the RMS error: least squares on a regressor built from noisy "
-            "measurements (errors in variables) is biased, not only scattered. ")
+            f"{len(larger['EM'])} of 5 (EM); for {len(biased['MC'])} (MC) and {len(biased['EM'])} (EM) the median "
+            "error is more than half the median |error| (the errors are heavy-tailed, so medians, not means): least "
+            "squares on a regressor built from noisy measurements (errors in variables) is biased, not only "
+            "scattered. ")
     bound = (summaries.get("estimators") or {}).get("bound", {}).get("MC")
     if bound:
         below = [c for c in PARAMS5 if bound["percent"][c] is not None
                  and abs(paper_errors(s, reference, "MC")[c]) < bound["percent"][c]]
         text += (f"The paper's MC draw is below one standard deviation of the Cramér-Rao bound of the MC data "
                  f"(base velocities only) of our reconstruction of its trials on {len(below)} of 5 parameters"
-                 + (f" ({', '.join(below)})" if below else "") + " (study estimators). ")
+                 + (f" ({', '.join(below)})" if below else "") + " (study estimators). " + _designed(summaries))
     return text
+
+
+def _designed(summaries: dict) -> str:
+    """The bound is a property of the trials: how much designed motions within the same peaks lower it."""
+    exc = (summaries.get("excitation") or {}).get("worst_bound_percent")
+    if not exc:
+        return ""
+    factors = [w["reference"] / w["designed"] for w in exc.values()]
+    return ("That bound is a property of our reconstructed trials, not of the sensors alone: designed motions "
+            f"within the same peaks lower the worst bound {min(factors):.0f}-{max(factors):.0f} times (study "
+            "excitation). ")
 
 
 def _methods(s: dict, stats: dict) -> str:
