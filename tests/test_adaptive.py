@@ -53,8 +53,8 @@ def regressors(paper):
 
 @pytest.fixture(scope="module")
 def task(paper_loaded):
-    """The Fig. 5 task: start (0, 75, -60, 60, 0, 0) deg at rest, the hand 2 m toward the base and 1 m left in 4 s."""
-    x0 = paper_loaded.rest_state(np.radians([0, 75, -60, 60, 0, 0]))
+    """The Fig. 5 task: start (0, 75, -60, 60, 90, 90) deg at rest, the hand 2 m toward the base and 1 m left in 4 s."""
+    x0 = paper_loaded.rest_state(np.radians([0, 75, -60, 60, 90, 90]))
     p0, R0 = paper_loaded.hand_pose(x0)
     return x0, StraightLinePath(p0, R0, np.array([-2.0, 1.0, 0.0]), np.zeros(3), 4.0)
 

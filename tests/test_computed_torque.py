@@ -12,7 +12,7 @@ from controllers.rac import ControlSettings, DampedLeastSquares, ResolvedAcceler
 from controllers.registry import build, checked_options, controller_class
 from framework.errors import ConfigError, ControlError
 
-START_DEG = [0, 75, -60, 60, 0, 0]  # studies/fig5.toml
+START_DEG = [0, 75, -60, 60, 90, 90]  # studies/fig5.toml
 TIGHT = dict(rtol=1e-10, atol=1e-12)
 SETTINGS = ControlSettings(pole_placement(4.0, 1.0), DampedLeastSquares(0.1, 0.05))
 

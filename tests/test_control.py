@@ -20,7 +20,7 @@ from framework.urdf import Inertial, check_inertial, write_inertial
 from conftest import PAPER_URDF
 from helpers import edit, study_text
 
-START_DEG = [0, 75, -60, 60, 0, 0]  # MODEL.md section 3: sigma_min(J*) about 0.6 along the path
+START_DEG = [0, 75, -60, 60, 90, 90]  # studies/fig5.toml: sigma_min(J*) about 0.6 along the path
 PAPER_MC = dict(mass=103.4, com=[0.72, 0.0, 0.0], inertia=np.diag([11.02, 11.29, 14.31]))  # paper Table 3, MC
 TIGHT = dict(rtol=1e-10, atol=1e-12)
 GAINS = pole_placement(4.0, 1.0)

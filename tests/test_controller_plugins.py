@@ -87,7 +87,7 @@ def test_a_stateful_controller_sees_each_control_step_once(tmp_path, paper, pape
 
     (tmp_path / "counter.py").write_text(COUNTER)
     cls = controller_class("counter:Counter", "test", tmp_path)
-    x0 = paper_loaded.rest_state(np.radians([0, 75, -60, 60, 0, 0]))
+    x0 = paper_loaded.rest_state(np.radians([0, 75, -60, 60, 90, 90]))
     p0, R0 = paper_loaded.hand_pose(x0)
     controller = build(cls, paper, StraightLinePath(p0, R0), {}, "test")
     run = simulate_closed_loop(paper_loaded, controller, x0, 1.0, 20.0, dt=0.01, rtol=1e-8, atol=1e-10)

@@ -11,7 +11,7 @@ from controllers.rac import ControlSettings
 from controllers.registry import build, checked_options, controller_class
 from framework.errors import ConfigError, ControlError
 
-Q0 = np.radians([0, 75, -60, 60, 0, 0])  # the Fig. 5 start pose
+Q0 = np.radians([0, 75, -60, 60, 90, 90])  # the Fig. 5 start pose
 RATE = 20.0  # Hz: the control period is the NMPC's default step (0.05 s)
 SOLVER = dict(rtol=1e-10, atol=1e-12, dt=0.01)
 
