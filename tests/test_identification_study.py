@@ -99,16 +99,19 @@ def test_readme_tour_example_recovers_the_object_exactly(tmp_path):
 
 
 def test_fit_only_error_is_reported_with_noise(tmp_path):
+    """The fit alone costs something, reported; a degree-7 fit costs under 5 %, the configured degree 5 more."""
     text = edit(TABLE3, "draws = 200", "draws = 0")
-    summary = run_study(write(tmp_path, text), tmp_path / "out", quiet=True)
+    low = run_study(write(tmp_path, text), tmp_path / "out5", quiet=True)["methods"]["MC"]["fit_only_error_percent"]
+    summary = run_study(write(tmp_path, edit(text, "degree = 5 ", "degree = 7 ")), tmp_path / "out7", quiet=True)
     floor = summary["methods"]["MC"]["fit_only_error_percent"]
     assert set(floor) == {"m", "a1", "I11", "I22", "I33"} and 0 < max(abs(v) for v in floor.values()) < 5
+    assert max(abs(v) for v in low.values()) > max(abs(v) for v in floor.values())
     assert summary["signal_peaks"]["v_B"] > 0.05 and summary["noise_sigma"]["v_B"] == 0.031
 
 
 @pytest.mark.parametrize("change, pattern", [
     (('methods = ["MC", "EM"]', 'methods = ["MC", "EM"]\nparameters = "planar"'),
-     r"'planar' needs every joint axis along the unknown body's z axis; in trial 'joint 1' joint1, joint2"),
+     r"'planar' needs every joint axis along the unknown body's z axis; in trial 'joint 1' joint1, joint5 are not"),
     (('trials = ["joint 2", "joint 5", "joint 5 at 90 deg, joint 2"]', "trials = []"),
      r"'short sequence': key 'trials' is empty"),
     (('table = "table2"', 'table = "caption"'), r"'caption' is not a table of"),

@@ -58,8 +58,9 @@ def test_report_puts_the_paper_beside_ours(tmp_path):
     assert "after joint 5, joint 6" in report.split("**What matches.**")[1].split("**")[0]
     assert "## table3: FAILED" in report and "it broke" in report
     assert "uncommitted" not in report and "`0123456789ab`" in report
-    # the verdicts follow the numbers: a paper that printed the truth after joint 2 agrees with us there
-    reference["table2"]["rows"][1].update(m=105.0, a1=0.72, I11=10.22, I22=13.22)
+    # the verdicts follow the numbers: a paper that printed our solution after joint 2 agrees with us there
+    ours = [st for st in summary["sequences"][0]["steps"] if st["method"] == "MC"][1]["minimum_norm_solution"]
+    reference["table2"]["rows"][1].update({c: ours[c] for c in reference["table2"]["columns"]})
     report = write_report(tmp_path, {"table2": summary}, 1.0, {}, reference, clean).read_text()
     assert "joint 2" in report.split("**What matches.**")[1].split("**")[0]
     # a summary without a key the report reads is an error, not a sentence in the report
