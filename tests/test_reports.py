@@ -2,6 +2,8 @@
 
 import json
 
+import numpy as np
+
 import pytest
 
 from conftest import ROOT
@@ -144,3 +146,31 @@ def test_the_controllers_section_states_what_its_numbers_show(tmp_path):
     del summary["controllers"]["rac"]["max_base_rotation_rad"]
     with pytest.raises(ReportError, match="section controllers"):
         write_report(tmp_path, {"reactionless": summary}, 1.0, {}, reference, clean)
+
+
+def test_fig5_figures_name_every_row_and_draw_before_and_after_together():
+    from types import SimpleNamespace
+
+    import matplotlib.pyplot as plt
+
+    from framework.report.fig5 import error_figure, paper_figure
+
+    t = np.linspace(0, 6, 61)
+
+    def run(scale):
+        e = scale * np.column_stack([np.sin(t + k) for k in range(6)])
+        return SimpleNamespace(t=t, error=e, position_error=np.linalg.norm(e[:, :3], axis=1),
+                               orientation_error=np.linalg.norm(e[:, 3:], axis=1))
+
+    runs = {"true": run(1e-12), "nominal": run(0.5), "identified": run(1e-2), "fixed_base": run(0.1)}
+    labels = {k: f"{k} model" for k in runs}
+    fig = error_figure(runs, labels, 4.0, "Fig. 5")
+    title = fig._suptitle.get_text()
+    assert all(f"{k} ({k} model)" in title for k in runs)
+    plt.close(fig)
+    fig = paper_figure(runs, labels, 4.0)
+    shared = fig.axes[0]
+    assert len(shared.lines) >= 6  # the components of both runs on one axis
+    assert fig.axes[2].get_yscale() == "log"
+    plt.close(fig)
+    assert paper_figure({"true": runs["true"]}, labels, 4.0) is None
