@@ -46,14 +46,15 @@ def _bound(est: dict, earlier: dict) -> str:
         ok = all(_agrees(x, y) for x, y in zip((pc["m"], pc["a1"], lo, hi), e))
         lines.append(f"{m} data: {pc['m']:.1f} % on m, {pc['a1']:.1f} % on a1, {lo:.0f}-{hi:.0f} % on the inertia "
                      f"entries, against the earlier {e[0]:g} %, {e[1]:g} % and {e[2]:g}-{e[3]:g} % "
-                     f"({'confirmed' if ok else 'corrected'})")
+                     f"({'confirmed' if ok else 'different'})")
     return "\n".join([
         "### The Cramér-Rao bound of our reconstruction of the paper's six trials", "",
         f"One standard deviation, in percent of each parameter's scale (its true value; for a zero one, the "
         f"distance to the mass centre or the largest principal moment), for the config's noise on every one of "
         f"the {est['samples']} record instants, with the joint motion known (it is commanded). The MC data are "
         "the base velocities, the EM data add the accelerometers. Against the estimate made before this project "
-        "with an independent implementation: " + "; ".join(lines) + ".", "",
+        f"with an independent implementation, for {earlier.get('trials', 'the same trials')}: " + "; ".join(lines)
+        + ".", "",
         md_table(["data", "m", "a1", "a2", "a3", *INERTIAS], rows), ""])
 
 
