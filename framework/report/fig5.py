@@ -65,6 +65,8 @@ def paper_figure(runs, labels: dict, t_move: float, before: str = "nominal", aft
         for name, style in ((before, "-"), (after, "--")):
             ax.semilogy(runs[name].t, np.maximum(getattr(runs[name], attr), floor), style, color="k",
                         label=f"{name} ({labels[name]})")
+        peak = max(float(np.max(getattr(runs[name], attr))) for name in (before, after))
+        ax.set_ylim(bottom=max(floor, 1e-6 * peak))  # the start (zero error) would stretch the axis to round-off
         ax.set(xlabel="time [s]", ylabel=f"norm [{unit}] (log)", title=f"{attr.replace('_', ' ')} norm")
         ax.legend(fontsize=7)
         for a in axes[:, col]:
