@@ -11,6 +11,7 @@ import framework as fw
 
 ROOT = Path(__file__).resolve().parents[1]
 PAPER_URDF = ROOT / "studies" / "robots" / "paper6dof.urdf"
+PREVIOUS_URDF = ROOT / "studies" / "robots" / "paper6dof_rpppyr.urdf"  # the reading used before issue 15
 PLANAR_URDF = ROOT / "studies" / "robots" / "planar2link.urdf"
 SKEWED_URDF = ROOT / "tests" / "data" / "skewed.urdf"
 
@@ -26,6 +27,17 @@ def paper():
 @pytest.fixture(scope="session")
 def paper_loaded(paper):
     return paper.with_payload(**OBJECT)
+
+
+@pytest.fixture(scope="session")
+def previous():
+    """The robot of the reading used before issue 15 (R-P-P-P-Y-R), for tests of its physics."""
+    return fw.load_robot(PREVIOUS_URDF)
+
+
+@pytest.fixture(scope="session")
+def previous_loaded(previous):
+    return previous.with_payload(**OBJECT)
 
 
 @pytest.fixture(scope="session")

@@ -7,10 +7,12 @@ import json
 import numpy as np
 import pytest
 
+from conftest import ROOT
 from helpers import edit, edits, study_text
 from test_cli import ffsr
 
 import framework as fw
+from framework.config import read_toml
 from framework.errors import ConfigError
 from framework.identification import likelihood as lk
 from framework.identification.physical import is_physical
@@ -20,8 +22,10 @@ from framework.studies import load_config
 from framework.studies.identification import Experiment
 
 
-# the paper's six trials at 200 Hz (cheap), 4 draws
+# our reconstruction of the paper's six trials, at 1 rad in pi/2 s and 200 Hz (cheap: a degree-15 fit is exact
+# to 1e-8 there), 4 draws
 SMALL = edits(study_text("estimators"), ("rate_hz = 1000.0", "rate_hz = 200.0"), ("draws = 200", "draws = 4"),
+              ("amplitude = 2.0", "amplitude = 1.0"), ("duration = 3.141592653589793", "duration = 1.5707963267948966"),
               ("level_draws = 40", "level_draws = 2"),
               ("noise_levels = [0.125, 0.25, 0.5, 1.0, 2.0]", "noise_levels = [0.5, 1.0]"))
 
@@ -41,7 +45,7 @@ def before_trials(name: str) -> str:
 def small_experiment(tmp_path_factory):
     """Noisy sensors (the likelihood's weights; noise-free draws use seed None) and a degree-15 fit,
     whose own error on these smooth records is below 1e-8."""
-    path = write(tmp_path_factory.mktemp("est"), edit(SMALL, "degree = 7 ", "degree = 15 "))
+    path = write(tmp_path_factory.mktemp("est"), edit(SMALL, "degree = 5 ", "degree = 15 "))
     config = load_config(path)
     return Experiment(config, label="small")
 
@@ -110,7 +114,8 @@ def test_excitation_study_feeds_a_controller_and_a_urdf(tmp_path):
     worst = summary["worst_bound_percent"]["EM"]
     assert worst["designed"] < worst["reference"]
     peaks = summary["design"]["peaks"]  # of the returned motion at 1 kHz, off the optimiser's check grid
-    assert peaks["angle"] <= 1.0 and peaks["rate"] <= 1.0 and peaks["acceleration"] <= 2.0
+    lim = read_toml(ROOT / "studies" / "excitation.toml")["design"]["limits"]
+    assert peaks["angle"] <= lim["angle"] and peaks["rate"] <= lim["rate"] and peaks["acceleration"] <= lim["acceleration"]
     assert all(summary["design"]["limits_kept"].values())  # the simulated motion too
     # the designed trials as [[trials]] of an identification config
     ident = before_trials("table2") + (out / "designed_trials.toml").read_text()

@@ -121,21 +121,28 @@ def test_unknown_body_parameters_in_the_model_are_never_read(paper, paper_loaded
     assert np.array_equal(a[0], b[0]) and np.array_equal(a[1], b[1])
 
 
-def test_ranks_follow_the_physics_table2(paper, paper_records):
-    """From the straight pose:
+@pytest.fixture(scope="module")
+def previous_records(previous_loaded):
+    """The six Table 2 trials of the reading used before issue 15, as exact records at 1 kHz."""
+    trials = [Trial(f"joint {j}", STRAIGHT, {f"joint{j}": 1.0}, T) for j in range(1, 7)]
+    return [exact_record(run_trial(previous_loaded, tr, 1000.0)) for tr in trials]
+
+
+def test_ranks_follow_the_physics_table2(previous, previous_records):
+    """The reading used before issue 15 (R-P-P-P-Y-R, Σ_U aligned with the base), from the straight pose:
     * joint 1 rolls the whole arm about its own axis, through every mass centre: no point moves, only
       omega_x is excited, so the data fix a2, a3 (linear rows) and I11, I12, I13 (angular rows): rank 5;
     * joints 2-4 pitch the arm in the x-z plane: omega_z stays zero, so I33 alone is never excited: rank 9;
     * joint 5 (yaw) excites omega_z: rank 10, and joint 6 adds nothing new to the rank."""
-    reg = Regressors(paper, "link6")
+    reg = Regressors(previous, "link6")
     expected_undetermined = [{"1/m", "a1", "I22", "I23", "I33"}, {"I33"}, {"I33"}, {"I33"}, set(), set()]
     for method in ("MC", "EM"):
         for k, undetermined in enumerate(expected_undetermined, start=1):
-            e = solve(*stacked(reg, paper_records[:k], method), method)
+            e = solve(*stacked(reg, previous_records[:k], method), method)
             assert e.rank == 10 - len(undetermined), (method, k)
             assert {n for n, d in e.determined.items() if not d} == undetermined, (method, k)
     # the minimum-norm solution leaves an undetermined parameter at zero and gets the others right
-    e = solve(*stacked(reg, paper_records[:4], "MC"), "MC")
+    e = solve(*stacked(reg, previous_records[:4], "MC"), "MC")
     assert e.phi[PARAMETERS.index("I33")] == pytest.approx(0.0, abs=1e-9)
     assert e.mass == pytest.approx(105.0, rel=1e-7)
     assert e.undetermined == ["+1 I33"]

@@ -1,6 +1,8 @@
 """Recorded logs: the CSV format's reader (every refusal names file, row and column), its writer, rates and
 accelerations derived when absent, and the round trip simulate -> write logs -> read -> identify."""
 
+import tomllib
+
 import numpy as np
 import pytest
 
@@ -143,7 +145,8 @@ def test_round_trip_simulate_write_read_identify_equals_identifying_the_simulati
     logs = [read_log(p, paper.joint_names) for p in paths]
     assert all(log.derived == () for log in logs)
     data = IdentificationData.from_records("link6", [log.record for log in logs], {})
-    sampler = Sampler([log.record.t for log in logs], Sampling(True, 7, 5))
+    prep = tomllib.loads(TABLE3)["preprocess"]  # the study's own fit
+    sampler = Sampler([log.record.t for log in logs], Sampling(True, prep["degree"], prep["samples_per_trial"]))
     for method in ("MC", "EM"):
         e = least_squares(Regressors(paper, "link6"), data, method, sampler)
         ours = summary["methods"][method]["estimate"]  # equal to round-off (BLAS paths may differ by layout)

@@ -227,13 +227,13 @@ def test_least_squares_with_i33_undetermined_says_the_prior_chose_it():
         assert not fit.active and close(fit.phi, prior, 1e-8) and fit.undetermined == ["+1 I33"]
 
 
-def test_least_squares_on_the_paper_robot_table2_joints_1_to_4(paper, paper_loaded):
-    """Table 2: after joints 1-4 (from straight) only I33 is undetermined; the minimum-norm I33 = 0 is not a
+def test_least_squares_on_the_paper_robot_table2_joints_1_to_4(previous, previous_loaded):
+    """Table 2 of the reading used before issue 15: after joints 1-4 (from straight) only I33 is undetermined; the minimum-norm I33 = 0 is not a
     physical body, the physical estimate keeps the nine determined parameters and makes I33 physical."""
-    reg = Regressors(paper, "link6")
+    reg = Regressors(previous, "link6")
     rows = []
     for j in range(1, 5):
-        record = exact_record(run_trial(paper_loaded, Trial(f"joint {j}", (0.0,) * 6, {f"joint{j}": 1.0}, np.pi / 2),
+        record = exact_record(run_trial(previous_loaded, Trial(f"joint {j}", (0.0,) * 6, {f"joint{j}": 1.0}, np.pi / 2),
                                         1000.0))
         rows.append(record.at(np.searchsorted(record.t, interior_samples(record.t[0], record.t[-1], 5))).measurements())
     A, y = reg.stack(np.vstack(rows), "MC")

@@ -111,9 +111,11 @@ def test_checks_of_the_previous_and_a_rolling_reading(model):
     rolls = Reading("xxxxyx", "y", "arm", "paper", "first")
     trials = rc.table2_trials(TABLE.joints, 1.0, math.pi / 2, 90.0)
     truth = rc.truth_paper(TABLE)
-    out = rc.screen(model, TABLE, [PREVIOUS, rolls], trials, 5, 1e-9, rc.paper_classes(REFERENCE, truth), truth,
-                    rc.Progress(2, "test", quiet=True))
-    prev, roll = out
+    out = rc.screen(model, TABLE, [PREVIOUS, rolls, CURRENT], trials, 5, 1e-9, rc.paper_classes(REFERENCE, truth),
+                    truth, rc.Progress(3, "test", quiet=True))
+    prev, roll, cur = out
+    # the adopted reading: joints 2-4 turn U about its third axis (joint 6's, y): the moment about z (I22) is left
+    assert cur["details"]["ranks_MC"] == [5, 9, 9, 9, 10, 10] and cur["details"]["undetermined_printed"][1:4] == [["I22"]] * 3
     assert prev["details"]["ranks_MC"] == [5, 9, 9, 9, 10, 10]
     assert prev["details"]["undetermined_printed"][1:4] == [["I33"]] * 3
     assert prev["checks"]["short_sequence"] == 1 and prev["checks"]["three_axes"] == 1

@@ -18,9 +18,10 @@ ESTIMATORS = {"wls": rg.weighted_all_samples, "iv": rg.instrumental_variables, "
 
 @pytest.fixture(scope="module")
 def exp250():
-    """Table 3 (paper6dof, the six one-joint trials, Table 3 noise, degree 7) recorded at 250 Hz: the
-    fitted noise is twice the 1 kHz one, so the errors-in-variables bias is large and cheap to see."""
-    config = load_config(ROOT / "studies" / "table3.toml")
+    """Table 3 of the reading used before issue 15 (paper6dof_rpppyr: the six one-joint trials of 1 rad in
+    pi/2 s, Table 3 noise, degree 7) recorded at 250 Hz: the fitted noise is twice the 1 kHz one, so the
+    errors-in-variables bias is large and cheap to see."""
+    config = load_config(ROOT / "studies" / "alternatives" / "table3_rpppyr.toml")
     config["sensors"]["rate_hz"] = 250.0
     return Experiment(config, label="test_regression")
 

@@ -442,18 +442,18 @@ def test_a_rank_deficient_estimate_is_marked_and_refused_downstream_unless_compl
     result = ffsr("run", str(ident), "--out", str(tmp_path / "one"), "-q")
     assert result.returncode == 0, result.stderr
     table = (tmp_path / "one" / "comparison.csv").read_text()
-    assert "ours determined" in table and table.count("NO (minimum-norm value)") == 6  # I11, I13, I33; MC and EM
+    assert "ours determined" in table and table.count("NO (minimum-norm value)") == 6  # I11, I12, I22; MC and EM
     fig5 = (ROOT / "studies" / "fig5.toml").read_text().replace('"robots/', f'"{ROOT}/studies/robots/')
     fig5 = fig5.replace('source = "../results/table3/summary.json"', f'source = "{tmp_path}/one/summary.json"')
     fig5 = fig5.replace('method = "MC"', 'method = "EM"').replace("t_end = 6.0", "t_end = 0.5")
     assert f"{tmp_path}/one/summary.json" in fig5 and "t_end = 0.5" in fig5
     (tmp_path / "fig5.toml").write_text(fig5)
     refused = ffsr("run", str(tmp_path / "fig5.toml"), "--out", str(tmp_path / "f5"), "-q")
-    assert refused.returncode == 2 and "leave I11, I13, I33 undetermined" in refused.stderr, refused.stderr
+    assert refused.returncode == 2 and "leave I11, I12, I22 undetermined" in refused.stderr, refused.stderr
     (tmp_path / "fig5.toml").write_text(fig5.replace('physical = "project"', 'physical = "project"\nundetermined = "nominal"'))
     done = ffsr("run", str(tmp_path / "fig5.toml"), "--out", str(tmp_path / "f5"), "-q")
     assert done.returncode == 0, done.stderr
     summary = json.loads((tmp_path / "f5" / "summary.json").read_text())
-    assert summary["identified"]["filled_from_nominal"] == ["I11", "I13", "I33"]
+    assert summary["identified"]["filled_from_nominal"] == ["I11", "I12", "I22"]
     nominal_link = fw.load_robot(PAPER_URDF).inertial("link6")
-    assert summary["identified"]["inertia"][2][2] == pytest.approx(nominal_link.inertia[2, 2])
+    assert summary["identified"]["inertia"][1][1] == pytest.approx(nominal_link.inertia[1, 1])  # I22 from the file

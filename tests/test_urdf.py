@@ -16,7 +16,9 @@ def test_paper6dof_structure(paper):
     x = paper.state()
     p, R = paper.hand_pose(x)
     # straight pose: base mass centre to joint 1 1.50 m, then sum of a_i + b_i
-    assert np.allclose(p, [1.5 + 0.26 + 2.5 + 2.5 + 0.5 + 0.26 + 0.26, 0, 0]) and np.allclose(R, np.eye(3))
+    # the hand frame is link 6's, the paper's frame: first axis along the arm, third on joint 6's axis (+y)
+    assert np.allclose(p, [1.5 + 0.26 + 2.5 + 2.5 + 0.5 + 0.26 + 0.26, 0, 0])
+    assert np.allclose(R, [[1, 0, 0], [0, 0, 1], [0, -1, 0]])
     assert paper.inertial("link6").mass == 5.0
 
 
