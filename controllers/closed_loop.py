@@ -6,7 +6,9 @@ the controller sees only the plant's state.
 
 from __future__ import annotations
 
+import math
 import time
+from collections import deque
 from dataclasses import dataclass
 from functools import cached_property
 
@@ -16,9 +18,13 @@ from scipy.spatial.transform import Rotation
 
 from framework.errors import ControlError
 from framework.model import Robot
-from framework.simulate import Trajectory, simulate
+from framework.simulate import Trajectory, advance_held, simulate, simulate_rhs
 
+from .compiled_rac import SUBSTEPS, CompiledRAC, hand_errors, needs_damping, supports
+from .feedback import Feedback
 from .rac import ResolvedAccelerationController
+
+LOOPS = ("reference", "compiled")
 
 
 @dataclass
@@ -175,6 +181,7 @@ def _at_samples(log: StepLog, t: np.ndarray, period: float) -> dict[str, np.ndar
 
 
 def simulate_closed_loop(plant: Robot, controller, x0, t_end: float, control_rate_hz: float | None = None,
+                         feedback: Feedback | None = None, loop: str = "reference", draw: int | None = None,
                          **solver) -> ClosedLoopRun:
     """Simulate ``plant`` under ``controller`` (the contract of :mod:`controllers.registry`) from ``x0``.
 
@@ -183,19 +190,40 @@ def simulate_closed_loop(plant: Robot, controller, x0, t_end: float, control_rat
     one (None or 0) it is evaluated at every right-hand-side call, which only a
     controller declaring ``continuous = True`` (a pure function of the state)
     allows; its diagnostics at the output samples are then its values there.
+    ``feedback`` (:mod:`controllers.feedback`, default ideal) is what the controller sees, with the noise of
+    ``draw``; anything but ideal feedback needs a control rate. ``loop``: ``"reference"`` (the controller's
+    Python call, SciPy's integrator) or ``"compiled"`` (the built-in RAC as one compiled function with the
+    plant, :mod:`controllers.compiled_rac`, and at a control rate the plant's compiled RK4 step for any
+    controller; where damped least squares would engage it falls back to the reference loop).
     ``solver``: keywords of :func:`framework.simulate` (``method``, ``rtol``, ``atol``, ``dt``, ...).
     """
     continuous = not control_rate_hz
     if continuous and not getattr(controller, "continuous", False):
         raise ControlError(f"controller {type(controller).__name__} is not a pure function of the state "
                            "(it has no 'continuous = True'): give it a control rate ([control] rate_hz)")
+    if loop not in LOOPS:
+        raise ControlError(f"loop must be one of {', '.join(LOOPS)}, got {loop!r}")
+    feedback = feedback or Feedback()
+    if continuous and not feedback.ideal:
+        raise ControlError("feedback through sensors or with a delay needs a control rate ([control] rate_hz)")
     period = None if continuous else 1.0 / control_rate_hz
     if hasattr(controller, "reset"):
         controller.reset(0.0, np.array(x0, dtype=float))
+    if loop == "compiled" and continuous and supports(controller):
+        run = _compiled_continuous(plant, controller, x0, t_end, solver)
+        if run is not None:
+            return run
+    if not continuous and (loop == "compiled" or not feedback.ideal):
+        return sampled_loop(plant, controller, x0, t_end, period, feedback, loop, draw, solver)
+    return _reference_loop(plant, controller, x0, t_end, period, solver)
+
+
+def _reference_loop(plant, controller, x0, t_end, period, solver) -> ClosedLoopRun:
+    """The ideal loop as the paper's: the controller's Python call on the plant's state, SciPy's integrator."""
     recorder = Recorder(controller, plant.n)
     traj = simulate(plant, x0, t_end, torque=recorder, control_period=period, **solver)
     steps = recorder.log()
-    if continuous:
+    if period is None:
         probe = Recorder(controller, plant.n)
         for t, x in zip(traj.t, traj.x):
             probe(t, x)
@@ -205,6 +233,129 @@ def simulate_closed_loop(plant: Robot, controller, x0, t_end: float, control_rat
     error, angle = tracking_errors(traj, controller.path)
     return ClosedLoopRun(controller, traj, error, np.linalg.norm(error[:, :3], axis=1), angle, steps, diagnostics,
                          period)
+
+
+class CompiledCommand:
+    """The compiled RAC law called as a controller at the control instants, logged like a :class:`Recorder`."""
+
+    def __init__(self, compiled: CompiledRAC):
+        self.law, self.controller = compiled.law, compiled.controller
+        self.t, self.tau, self.compute, self.jacobians, self.errors = [], [], [], [], []
+
+    def __call__(self, t: float, x: np.ndarray) -> np.ndarray:
+        start = time.perf_counter()
+        tau, error, J = self.law(t, x)
+        self.compute.append(time.perf_counter() - start)
+        self.t.append(t)
+        self.tau.append(tau)
+        self.jacobians.append(J)
+        self.errors.append(error)
+        return tau
+
+    def log(self) -> tuple[StepLog, bool]:
+        """The steps' log (``sigma_min``, ``damping`` 0, ``saturated``) and whether damping would have engaged."""
+        tau = np.array(self.tau).reshape(-1, len(self.tau[0]))
+        sigma, damp = needs_damping(self.controller, np.array(self.jacobians))
+        limit = self.controller.torque_limit
+        saturated = np.zeros(len(tau)) if limit is None else np.any(np.abs(tau) >= limit, axis=1).astype(float)
+        diagnostics = {"sigma_min": sigma, "damping": np.zeros(len(tau)), "saturated": saturated}
+        return StepLog(np.array(self.t), tau, np.array(self.compute), diagnostics), damp
+
+
+def euler_errors(errors: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``e1..e6`` and the orientation error angle from ``[p - p_d; phi]`` rows (``phi`` the rotation vector)."""
+    rotation = Rotation.from_rotvec(errors[:, 3:])
+    return np.column_stack([errors[:, :3], rotation.as_euler("xyz")]), np.linalg.norm(errors[:, 3:], axis=1)
+
+
+def _compiled_continuous(plant, controller, x0, t_end, solver) -> ClosedLoopRun | None:
+    """The continuous loop as one compiled right-hand side; None where damped least squares would engage.
+    The law is logged at the output samples (its error there is the plant's: the hand pose is kinematics)."""
+    compiled = CompiledRAC(plant, controller)
+    probe = CompiledCommand(compiled)
+    traj = simulate_rhs(plant, x0, t_end, compiled.rhs, probe, **solver)
+    steps, damp = probe.log()
+    if damp:
+        return None
+    error, angle = euler_errors(np.array(probe.errors))
+    return ClosedLoopRun(controller, traj, error, np.linalg.norm(error[:, :3], axis=1), angle, steps,
+                         steps.diagnostics, None)
+
+
+def sampled_loop(plant: Robot, controller, x0, t_end: float, period: float, feedback: Feedback, loop: str,
+                 draw: int | None, solver: dict) -> ClosedLoopRun:
+    """The loop at a control rate with a zero-order hold, through ``feedback``: at each control instant the
+    observer turns the plant's state into what the controller sees, the command reaches the plant
+    ``feedback.delay_s`` later. The plant is integrated by SciPy (``loop = "reference"``) or by the compiled RK4
+    step; the built-in RAC is the compiled law when ``loop = "compiled"``. States are recorded at the control
+    instants and the output times must be among them (``dt`` a multiple of the period)."""
+    x0 = np.array(x0, dtype=float)
+    use_law = loop == "compiled" and supports(controller)
+    compiled = CompiledRAC(plant, controller) if loop == "compiled" else None
+    command = CompiledCommand(compiled) if use_law else Recorder(controller, plant.n)
+    if loop == "compiled":
+        advance = lambda x, u, t0, t1: (compiled.step(x, u, t1 - t0), 4 * SUBSTEPS)  # noqa: E731
+    else:
+        options = {k: solver[k] for k in ("method", "rtol", "atol", "max_step") if k in solver}
+        advance = lambda x, u, t0, t1: advance_held(plant, x, u, t0, t1, **options)  # noqa: E731
+    observer = feedback.observer(plant.n, period, draw)
+    observer.reset(x0)
+    t, x, tau, nfev = _run_periods(plant, command, observer, advance, x0, t_end, period, feedback.delay_s)
+    if use_law:
+        steps, damp = command.log()
+        if damp:  # damped least squares would engage: the Python law
+            return sampled_loop(plant, controller, x0, t_end, period, feedback, "reference", draw, solver)
+    else:
+        steps = command.log()
+    keep = _output_indices(t, solver.get("dt"), period)
+    forward = plant.evaluator("forward_dynamics")
+    traj = Trajectory(plant, t[keep], x[keep], tau[keep], np.array([forward(a, b) for a, b in zip(x[keep], tau[keep])]),
+                      dict(method=loop, nfev=nfev, control_period=period))
+    error, angle = euler_errors(hand_errors(plant, controller.path, traj.t, traj.x))
+    return ClosedLoopRun(controller, traj, error, np.linalg.norm(error[:, :3], axis=1), angle, steps,
+                         _at_samples(steps, traj.t, period), period)
+
+
+def _run_periods(plant, command, observer, advance, x0, t_end, period, delay):
+    """Step the loop: states at every control instant (and ``t_end``), the torque applied just after each."""
+    n = plant.n
+    forward = plant.evaluator("forward_dynamics")
+    steps = int(math.ceil(t_end / period - 1e-9))
+    x, current, pending, nfev = x0, np.zeros(n), deque(), 0
+    ts, xs, us = [], [], []
+    for k in range(steps):
+        t0, t1 = k * period, min((k + 1) * period, t_end)
+        seen = observer.observe(t0, x, forward(x, current))
+        pending.append((t0 + delay, command(t0, seen)))
+        ts.append(t0)
+        xs.append(x)
+        start, applied = t0, None
+        while pending and pending[0][0] < t1 - 1e-12 * period:
+            at, u = pending.popleft()
+            if at > start + 1e-12 * period:  # the held torque until this command arrives
+                applied = current if applied is None else applied
+                x, f = advance(x, current, start, at)
+                start, nfev = at, nfev + f
+            current = u
+        us.append(current if applied is None else applied)
+        x, f = advance(x, current, start, t1)
+        nfev += f
+    ts.append(t_end)
+    xs.append(x)
+    us.append(current)
+    return np.array(ts), np.array(xs), np.array(us), nfev
+
+
+def _output_indices(t: np.ndarray, dt: float | None, period: float) -> np.ndarray:
+    """The recorded instants that are output times (every ``dt``, which must be a multiple of the period)."""
+    if not dt:
+        return np.arange(len(t))
+    every = dt / period
+    if abs(every - round(every)) > 1e-9 * max(1.0, every) or round(every) < 1:
+        raise ControlError(f"with feedback at a control rate the output interval dt = {dt:g} s must be a multiple "
+                           f"of the control period {period:g} s")
+    keep = np.arange(0, len(t) - 1, int(round(every)))
+    return np.unique(np.append(keep, len(t) - 1))
 
 
 def loop_gain(plant: Robot, controller: ResolvedAccelerationController, x) -> np.ndarray:

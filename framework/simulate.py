@@ -189,6 +189,32 @@ def simulate(
     return Trajectory(robot, t, x, np.array(tau), np.array(xdot), info)
 
 
+def simulate_rhs(robot: Robot, x0, t_end: float, rhs: Callable, torque: Callable, *, method: str = "DOP853",
+                 rtol: float = 1e-9, atol: float = 1e-12, max_step: float = np.inf, dt: float | None = 0.01,
+                 t_eval=None) -> Trajectory:
+    """Integrate a closed loop given as one right-hand side ``rhs(t, x) -> x_dot`` (e.g. a controller compiled
+    with the plant); ``torque(t, x)`` gives the torque at the output times. Arguments as :func:`simulate`."""
+    x0 = _initial_state(robot, x0)
+    t_end = _positive(t_end, "t_end", robot)
+    t_eval = _output_grid(robot, t_end, dt, t_eval, None)
+    options = dict(method=method, rtol=rtol, atol=atol, max_step=max_step)
+    t, x, nfev = _integrate(rhs, 0.0, t_end, x0, t_eval, options, robot.name)
+    forward = robot.evaluator("forward_dynamics")
+    tau = [np.asarray(torque(tk, xk), dtype=float) for tk, xk in zip(t, x)]
+    info = dict(method=method, rtol=rtol, atol=atol, nfev=nfev, control_period=None)
+    return Trajectory(robot, t, x, np.array(tau), np.array([forward(xk, uk) for xk, uk in zip(x, tau)]), info)
+
+
+def advance_held(robot: Robot, x, tau, t0: float, t1: float, *, method: str = "DOP853", rtol: float = 1e-9,
+                 atol: float = 1e-12, max_step: float = np.inf) -> tuple[np.ndarray, int]:
+    """The state at ``t1`` from ``x`` at ``t0`` with the torque ``tau`` held, and the right-hand-side count."""
+    forward = robot.evaluator("forward_dynamics")
+    u = np.asarray(tau, dtype=float)
+    _, xs, nfev = _integrate(lambda t, y: forward(y, u), t0, t1, np.asarray(x, dtype=float), [t1],
+                             dict(method=method, rtol=rtol, atol=atol, max_step=max_step), robot.name)
+    return xs[-1], nfev
+
+
 def _refuse(robot: Robot, message: str) -> SimulationInputError:
     return SimulationInputError(f"{robot.name}: {message}")
 

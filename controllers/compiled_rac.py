@@ -1,0 +1,179 @@
+"""The built-in RAC law compiled together with the plant: one C call per right-hand side.
+
+:class:`controllers.rac.ResolvedAccelerationController` spends most of a right-hand-side call in Python around
+its compiled terms (the path, the rotation vector, the SVD). Here the same law is one CasADi expression of
+``(t, x)``, with the controller's model, the plant, the path, the gains and the torque limits as inputs, so a
+different payload estimate, path or gain compiles nothing:
+
+    law(t, x)   -> tau, e = [p - p_d; phi], J          the command (the controller's model)
+    rhs(t, x)   -> x_dot                               the plant under that command (continuous loop)
+    step(x, tau, h) -> x(t + h)                        the plant over ``h`` with ``tau`` held (RK4 substeps)
+
+The path is :class:`controllers.paths.StraightLinePath` (its rotation by Rodrigues' formula) and the rotation
+vector is the matrix logarithm's ``atan2`` form, as in the Python law. The Jacobian is inverted exactly
+(``J^T (J J^T)^-1``, the minimum-norm inverse the SVD gives undamped): the compiled loop is valid only while
+damped least squares stays off, so :func:`needs_damping` checks the smallest singular value at the output
+samples and the caller falls back to the Python loop when it is below the threshold.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import cached_property
+
+import casadi as ca
+import numpy as np
+
+from framework.compiled import CompiledFunctions, Evaluator
+from framework.model import Robot
+from framework.spatial import skew
+
+from .paths import StraightLinePath
+from .rac import ResolvedAccelerationController
+
+SUBSTEPS = 4  # RK4 substeps of one control period in ``step`` (error ~1e-13 of the state at 100 Hz here)
+_CACHE: dict[tuple, CompiledFunctions] = {}
+
+
+def _path_expressions(t, path_in):
+    """Desired hand position, rotation, twist and acceleration of a straight-line path, as SX of ``t``."""
+    p0, R0, d = path_in[0:3], ca.reshape(path_in[3:12], 3, 3), path_in[12:15]
+    axis, angle, T = path_in[15:18], path_in[18], path_in[19]
+    w = 2 * ca.pi / T
+    inside = ca.logic_and(t > 0, t < T)
+    s = ca.if_else(t <= 0, 0, ca.if_else(t >= T, 1, t / T - ca.sin(w * t) / (2 * ca.pi)))
+    sd = ca.if_else(inside, (1 - ca.cos(w * t)) / T, 0)
+    sdd = ca.if_else(inside, w * ca.sin(w * t) / T, 0)
+    K = skew(axis)
+    R = (ca.SX.eye(3) + ca.sin(s * angle) * K + (1 - ca.cos(s * angle)) * (K @ K)) @ R0
+    phi = axis * angle
+    return p0 + s * d, R, ca.vertcat(sd * d, sd * phi), ca.vertcat(sdd * d, sdd * phi)
+
+
+def _rotation_vector(R):
+    """The rotation vector of ``R`` (the Python law's formula; the branch beyond 90 deg is not needed here)."""
+    c = 0.5 * (R[0, 0] + R[1, 1] + R[2, 2] - 1.0)
+    w = 0.5 * ca.vertcat(R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1])
+    s = ca.sqrt(ca.dot(w, w))
+    return ca.if_else(s < 1e-12, w, ca.atan2(s, c) / ca.fmax(s, 1e-300) * w)
+
+
+def build(robot: Robot, jacobian: str) -> list[ca.Function]:
+    """``law``, ``rhs`` and ``step`` of ``robot``'s structure for the ``generalized`` or ``fixed_base`` Jacobian."""
+    n, nx = robot.n, robot.nx
+    terms, forward = robot.symbolic("control_terms"), robot.symbolic("forward_dynamics")
+    t, x, h = ca.SX.sym("t"), ca.SX.sym("x", nx), ca.SX.sym("h")
+    P_model, P_plant = ca.SX.sym("model", terms.nnz_in(1)), ca.SX.sym("plant", terms.nnz_in(1))
+    path_in, Kp, Kd = ca.SX.sym("path", 20), ca.SX.sym("Kp", 6, 6), ca.SX.sym("Kd", 6, 6)
+    limit, tau_in = ca.SX.sym("limit", n), ca.SX.sym("tau", n)
+    p, R, twist, J_star, J_star_dot, H_star, c_star, J_fixed, J_fixed_dot = terms(x, P_model)
+    J, drift = (J_star, J_star_dot) if jacobian == "generalized" else (J_fixed, J_fixed_dot)
+    p_d, R_d, twist_d, accel_d = _path_expressions(t, path_in)
+    error = ca.vertcat(p - p_d, _rotation_vector(R @ R_d.T))
+    a_ref = accel_d - Kd @ (twist - twist_d) - Kp @ error
+    qdd = ca.solve(J, a_ref - drift) if n == 6 else J.T @ ca.solve(J @ J.T, a_ref - drift)
+    tau = ca.fmin(ca.fmax(H_star @ qdd + c_star, -limit), limit)
+    common = [path_in, Kp, Kd, limit]
+    opts = {"cse": True}
+    law = ca.Function("rac_law", [t, x, P_model, *common], [tau, error, ca.densify(J)], opts)
+    rhs = ca.Function("rac_rhs", [t, x, P_plant, P_model, *common], [forward(x, tau, P_plant)], opts)
+    return [law, rhs, _rk4_step(forward, nx, n, terms.nnz_in(1))]
+
+
+def _rk4_step(forward: ca.Function, nx: int, n: int, params: int) -> ca.Function:
+    """``plant_step(x, tau, h, params)``: :data:`SUBSTEPS` RK4 steps of the forward dynamics with ``tau`` held
+    (MX calls of the one forward function, so its code is generated once)."""
+    x, tau, h, P = ca.MX.sym("x", nx), ca.MX.sym("tau", n), ca.MX.sym("h"), ca.MX.sym("plant", params)
+    f = lambda y: forward(y, tau, P)  # noqa: E731
+    y, dt = x, h / SUBSTEPS
+    for _ in range(SUBSTEPS):
+        k1 = f(y)
+        k2 = f(y + dt / 2 * k1)
+        k3 = f(y + dt / 2 * k2)
+        k4 = f(y + dt * k3)
+        y = y + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+    return ca.Function("plant_step", [x, tau, h, P], [y])
+
+
+def functions(robot: Robot, jacobian: str) -> CompiledFunctions:
+    """The compiled functions of ``robot``'s structure (built once per structure and Jacobian, compiled lazily)."""
+    key = (id(robot._functions), jacobian)
+    if key not in _CACHE:
+        _CACHE[key] = CompiledFunctions(build(robot, jacobian), f"rac-{jacobian}")
+    return _CACHE[key]
+
+
+def path_vector(path: StraightLinePath) -> np.ndarray:
+    """The 20 numbers of a straight-line path the compiled law takes."""
+    rotation = np.asarray(path.rotation, float)
+    angle = float(np.linalg.norm(rotation))
+    axis = rotation / angle if angle > 0 else np.zeros(3)
+    duration = path.duration if path.duration > 0 else 1.0  # duration 0: a set point (s stays 0 for t <= 0)
+    p0 = np.asarray(path.p0, float)
+    if path.duration <= 0:
+        return np.r_[p0, np.ravel(path.R0, order="F"), np.zeros(3), np.zeros(3), 0.0, 1e300]
+    return np.r_[p0, np.ravel(path.R0, order="F"), np.asarray(path.displacement, float), axis, angle, duration]
+
+
+def supports(controller) -> bool:
+    """Whether the compiled loop can stand in for ``controller``: exactly the built-in RAC on a straight-line path."""
+    return type(controller) is ResolvedAccelerationController and isinstance(controller.path, StraightLinePath)
+
+
+@dataclass
+class CompiledRAC:
+    """The compiled law, right-hand side and plant step for one plant and one built-in RAC controller."""
+
+    plant: Robot
+    controller: ResolvedAccelerationController
+
+    @cached_property
+    def _functions(self) -> CompiledFunctions:
+        return functions(self.plant, self.controller.jacobian)
+
+    @cached_property
+    def _common(self) -> list[np.ndarray]:
+        c = self.controller
+        limit = np.full(self.plant.n, np.inf) if c.torque_limit is None else np.asarray(c.torque_limit, float)
+        return [path_vector(c.path), np.ravel(c.gains.Kp, order="F"), np.ravel(c.gains.Kd, order="F"), limit]
+
+    def _bound(self, name: str, first: int, params: list[np.ndarray]):
+        f = self._functions[name]
+        return Evaluator(f, {first + k: v for k, v in enumerate(params)}).call
+
+    @cached_property
+    def law(self):
+        """``law(t, x) -> (tau, error, J)`` with the controller's model."""
+        return self._bound("rac_law", 2, [self.controller.model.params, *self._common])
+
+    @cached_property
+    def rhs(self):
+        """``rhs(t, x) -> x_dot`` of the plant under the law."""
+        return self._bound("rac_rhs", 2, [self.plant.params, self.controller.model.params, *self._common])
+
+    @cached_property
+    def step(self):
+        """``step(x, tau, h) -> x(t + h)``: the plant with ``tau`` held (RK4, :data:`SUBSTEPS` substeps)."""
+        f = self._functions["plant_step"]
+        call = Evaluator(f, {3: self.plant.params}).call
+        return lambda x, tau, h: call(x, tau, h)
+
+    def with_model(self, controller: ResolvedAccelerationController) -> "CompiledRAC":
+        """The same compiled functions for another controller (another model or gains) on the same plant."""
+        return CompiledRAC(self.plant, controller)
+
+
+def hand_errors(plant: Robot, path: StraightLinePath, t: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """``[p - p_d; phi]`` (K, 6) of the plant's hand against ``path`` at times ``t`` and states ``x`` (K, nx),
+    by the compiled law's own error (kinematics only: no inertial parameter enters it)."""
+    f = functions(plant, "generalized")["rac_law"]
+    zero = np.zeros(36)
+    call = Evaluator(f, {2: plant.params, 3: path_vector(path), 4: zero, 5: zero, 6: np.full(plant.n, np.inf)}).call
+    return np.array([call(tk, xk)[1] for tk, xk in zip(t, x)])
+
+
+def needs_damping(controller: ResolvedAccelerationController, jacobians: np.ndarray) -> tuple[np.ndarray, bool]:
+    """The smallest singular value of each Jacobian (K, 6, n), and whether any is where the Python law would damp."""
+    sigma = np.linalg.svd(jacobians, compute_uv=False)[:, -1]
+    threshold = controller.inverse.threshold
+    return sigma, bool(np.any(sigma < threshold)) or (threshold == 0 and bool(np.any(sigma <= 1e-10)))
