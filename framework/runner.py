@@ -106,15 +106,20 @@ def _summary(stem: str, kind: str, title: str, body: dict, config: dict, start: 
 # --- one study -----------------------------------------------------------------------------
 
 
-def _run_kind(module, config: dict, out: Output) -> dict:
+def _run_kind(module, config: dict, out: Output, workers: int = 1, scheduler: str | None = None) -> dict:
     """Run the study kind ``module`` on ``config`` into the open ``out``: the study computes its typed
-    result, the report layer writes its figures and tables; returns the summary body."""
-    result = module.run(config)
+    result, the report layer writes its figures and tables; returns the summary body. A kind declaring
+    ``PARALLEL`` gets the executor (``workers`` local processes or Dask) for its own tasks."""
+    if getattr(module, "PARALLEL", False) and (workers > 1 or scheduler):
+        result = module.run(config, executor=lambda task, calls: execute(task, calls, workers, scheduler))
+    else:
+        result = module.run(config)
     report.write(config["study"], result, out)
     return result.summary()
 
 
-def run_config(config: dict, out_dir: str | Path, quiet: bool = False, config_text: str | None = None) -> dict:
+def run_config(config: dict, out_dir: str | Path, quiet: bool = False, config_text: str | None = None,
+               workers: int = 1, scheduler: str | None = None) -> dict:
     """Run a checked config, writing ``out_dir`` atomically; returns the summary.
 
     ``config_text`` is the TOML written as ``config.toml`` (default: the config file's own text).
@@ -125,7 +130,7 @@ def run_config(config: dict, out_dir: str | Path, quiet: bool = False, config_te
     if not quiet:
         say(f"[{source.stem}] {config['study']}: {config['title'] or module.DESCRIPTION}")
     with Output(out_dir) as out:
-        body = _run_kind(module, config, out)
+        body = _run_kind(module, config, out, workers, scheduler)
         ran = {k: v for k, v in config.items() if not k.startswith("_")}
         summary = _summary(source.stem, config["study"], config["title"], body, ran, start)
         out.json(summary)
@@ -147,7 +152,7 @@ def run_study(path: str | Path, out_dir: str | Path | None = None, quiet: bool =
     out_dir = Path(out_dir) if out_dir is not None else default_results_dir() / path.stem
     data = read_toml(path)
     if "sweep" not in data:
-        return run_config(load_config(path), out_dir, quiet)
+        return run_config(load_config(path), out_dir, quiet, workers=workers, scheduler=scheduler)
     return _run_sweep(path, data, out_dir, workers, scheduler, quiet)
 
 

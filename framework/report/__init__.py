@@ -7,11 +7,11 @@ One module per study kind writes that study's figures (PNG, PDF) and tables
 
 from __future__ import annotations
 
-from . import controllers, estimators, excitation, fig4, fig5, identification, joint_drive, records
+from . import before_after, controllers, estimators, excitation, fig4, fig5, identification, joint_drive, records
 
 WRITERS = {"joint_drive": joint_drive.write, "fig5": fig5.write, "fig4": fig4.write, "controllers": controllers.write,
            "estimators": estimators.write, "excitation": excitation.write,
-           "identification": identification.write, "records": records.write}
+           "identification": identification.write, "records": records.write, "before_after": before_after.write}
 
 
 def write(kind: str, result, out) -> None:

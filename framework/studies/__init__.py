@@ -13,7 +13,7 @@ from pathlib import Path
 
 from ..config import Key, check, read_toml
 from ..errors import ConfigError
-from . import controllers, estimators, excitation, fig4, fig5, identification, joint_drive, records
+from . import before_after, controllers, estimators, excitation, fig4, fig5, identification, joint_drive, records
 
 KINDS = {
     "joint_drive": joint_drive,
@@ -24,6 +24,7 @@ KINDS = {
     "excitation": excitation,
     "controllers": controllers,
     "records": records,
+    "before_after": before_after,
 }
 
 COMMON = {

@@ -25,7 +25,8 @@ from pathlib import Path
 
 import numpy as np
 
-from controllers.closed_loop import ClosedLoopRun, loop_gain, simulate_closed_loop
+from controllers import feedback as fb
+from controllers.closed_loop import LOOPS, ClosedLoopRun, loop_gain, simulate_closed_loop
 from controllers.gains import Gains, from_matrices, lqr, pole_placement
 from controllers.paths import StraightLinePath
 from controllers.rac import JACOBIANS, ControlSettings, DampedLeastSquares, ResolvedAccelerationController
@@ -39,6 +40,7 @@ from ..model import Robot, load_robot
 from ..progress import say
 from .result import StudyResult, series
 from .common import ROBOT, SOLVER, angles_rad, inertia_matrix, robot_from_config
+from .identification import SCHEMA as IDENTIFICATION
 
 MODELS = ("true", "nominal", "identified")
 
@@ -67,6 +69,35 @@ def controllers_key(names: list[str]) -> Key:
     default = [{"type": "rac", "jacobian": None, "options": {}, "rate_hz": None, **STANDARD[n]} for n in names]
     return Key("tables", default, item=CONTROLLER, doc="controllers to compare (name, model, type, options)")
 
+
+_SENSORS = IDENTIFICATION["sensors"]
+
+FEEDBACK = {
+    "suite": Key("str", "ideal", choices=fb.SUITES, doc="what the controller measures: ideal (the plant's exact "
+                 "state, the paper's loop), inertial (base velocities and accelerations in the base frame, joint "
+                 "angles, rates, accelerations; base pose dead-reckoned) or camera (tracked base pose, quantized "
+                 "encoders)"),
+    "estimator": Key("str", "none", choices=fb.ESTIMATORS, doc="none (the measurements as they come) or kalman (a "
+                     "kinematic Kalman filter per channel, accelerations as its inputs; README)"),
+    "rate_hz": Key("float", None, unit="Hz", minimum=0.0, doc="the control rate the controller is sampled at "
+                   "(zero-order hold) for every controller without its own rate_hz; default [control] rate_hz"),
+    "delay_s": Key("float", 0.0, unit="s", minimum=0.0, doc="computation delay: a command reaches the plant this "
+                   "long after the measurement it was computed from"),
+    "seed": Key("int", 1, minimum=0, doc="seed of the feedback noise (a draw d of a Monte Carlo uses [seed, d])"),
+    "noise_scale": Key("float", 1.0, minimum=0.0, doc="multiplies every sigma and the marker noise"),
+    "sigma": _SENSORS["sigma"],
+    "quantum": _SENSORS["quantum"],
+    "camera": {"rate_hz": Key("float", 60.0, unit="Hz", minimum=1e-3, doc="tracker frame rate"), **_SENSORS["camera"]},
+    "kalman": {
+        "floor": Key("float", 1e-3, minimum=0.0, doc="inertial suite: the accelerations' variation within a control "
+                     "step, added to their noise as process noise (unit/s^2)"),
+        "joint": Key("float", 1.0, minimum=0.0, doc="camera suite: white-jerk density of the joints ((rad/s^3)^2/Hz)"),
+        "linear": Key("float", 0.01, minimum=0.0, doc="camera suite: white-jerk density of the base position "
+                      "((m/s^3)^2/Hz)"),
+        "angular": Key("float", 0.01, minimum=0.0, doc="camera suite: white-jerk density of the base attitude "
+                       "((rad/s^3)^2/Hz)"),
+    },
+}
 
 SCHEMA = {
     "robot": ROBOT,
@@ -114,7 +145,12 @@ SCHEMA = {
         "torque_limit": Key("floats", None, unit="N m", doc="symmetric joint torque limits, 1 or n numbers "
                             "(clipped and reported); none: unlimited", minimum=1e-12),
     },
-    "simulation": {"t_end": Key("float", 6.0, unit="s", doc="simulated time", minimum=1e-6), **SOLVER},
+    "simulation": {"t_end": Key("float", 6.0, unit="s", doc="simulated time", minimum=1e-6), **SOLVER,
+                   "loop": Key("str", "reference", choices=LOOPS, doc="reference: each controller's Python call and "
+                               "SciPy's integrator; compiled: the built-in RAC compiled with the plant into one "
+                               "function and, at a control rate, the plant's compiled RK4 step (same trajectory to "
+                               "the integrator's tolerance, about 10x faster)")},
+    "feedback": FEEDBACK,
 }
 
 _GAIN_KEYS = {"poles": ("bandwidth", "damping"), "lqr": ("Q", "R"), "matrices": ("Kp", "Kd")}
@@ -134,6 +170,7 @@ class Setup:
     torque_limit: np.ndarray | None
     identified: dict | None
     specs: list[dict]
+    feedback: fb.Feedback = fb.Feedback()
 
     def controller(self, spec: dict):
         """The controller of a ``[[controllers]]`` entry (checked by :func:`controller_options` first)."""
@@ -290,11 +327,15 @@ def setup(config: dict) -> Setup:
     if not names or len(set(names)) != len(names):
         raise ConfigError(f"{where} key 'controllers': need at least one, with distinct names (got {names})")
     specs = [controller_options(spec, where, Path(where).parent) for spec in config["controllers"]]
+    feedback = feedback_of(config, where)
     for spec in specs:
-        rate = config["control"]["rate_hz"] if spec["rate_hz"] is None else spec["rate_hz"]
+        rate = control_rate(config, spec)
         if not rate and not getattr(spec["class"], "continuous", False):
             raise ConfigError(f"{spec['where']}: controller type {spec['type']!r} keeps state between steps, so it "
                               "needs a control rate: give 'rate_hz' (here or in [control])")
+        if not rate and not feedback.ideal:
+            raise ConfigError(f"{spec['where']}: [feedback] through sensors or with a delay needs a control rate "
+                              "(give [feedback] rate_hz, [control] rate_hz or the controller's rate_hz)")
     models = {"true": plant, "nominal": robot}
     identified = None
     if any(s["model"] == "identified" for s in specs):
@@ -315,7 +356,29 @@ def setup(config: dict) -> Setup:
     if limit is not None and len(limit) not in (1, plant.n):
         raise ConfigError(f"{where} [control] key 'torque_limit': 1 or {plant.n} numbers, got {len(limit)}")
     return Setup(plant, models, link, x0, path, gains_from_config(config["gains"], where), inverse,
-                 None if limit is None else np.array(limit), identified, specs)
+                 None if limit is None else np.array(limit), identified, specs, feedback)
+
+
+def control_rate(config: dict, spec: dict) -> float:
+    """A controller's control rate: its own ``rate_hz``, else ``[feedback] rate_hz``, else ``[control] rate_hz``."""
+    for rate in (spec["rate_hz"], config["feedback"]["rate_hz"]):
+        if rate is not None:
+            return rate
+    return config["control"]["rate_hz"]
+
+
+def feedback_of(config: dict, where: str) -> fb.Feedback:
+    """The checked ``[feedback]``; with sensors at a rate, the output interval must be a multiple of each period."""
+    feedback = fb.from_config(config["feedback"], where)
+    dt = config["simulation"]["dt"]
+    if not feedback.ideal or config["simulation"]["loop"] == "compiled":
+        for spec in config["controllers"]:
+            rate = control_rate(config, spec)
+            if rate and abs(dt * rate - round(dt * rate)) > 1e-9 * max(1.0, dt * rate) or rate and dt * rate < 1 - 1e-9:
+                raise ConfigError(f"{where} [simulation] key 'dt': {dt:g} s is not a multiple of the control period "
+                                  f"{1 / rate:g} s of controller {spec['name']!r} (needed with [feedback] or the "
+                                  "compiled loop at a control rate)")
+    return feedback
 
 
 def run_controllers(config: dict, s: Setup) -> dict[str, ClosedLoopRun]:
@@ -323,10 +386,10 @@ def run_controllers(config: dict, s: Setup) -> dict[str, ClosedLoopRun]:
     sim = config["simulation"]
     runs = {}
     for spec in s.specs:
-        rate = config["control"]["rate_hz"] if spec["rate_hz"] is None else spec["rate_hz"]
+        rate = control_rate(config, spec)
         try:
             runs[spec["name"]] = run = simulate_closed_loop(
-                s.plant, s.controller(spec), s.x0, sim["t_end"], rate or None,
+                s.plant, s.controller(spec), s.x0, sim["t_end"], rate or None, feedback=s.feedback, loop=sim["loop"],
                 method=sim["method"], rtol=sim["rtol"], atol=sim["atol"], dt=sim["dt"])
         except ControlError as exc:
             raise ControlError(f"{spec['where']}: {exc}") from None

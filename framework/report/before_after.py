@@ -1,0 +1,47 @@
+"""Figure and table of the ``before_after`` study: the hand errors' distributions per setup."""
+
+from __future__ import annotations
+
+import matplotlib.pyplot as plt
+import numpy as np
+
+from ..output import Table
+from ..studies.before_after import BeforeAfterResult
+
+
+def table(r: BeforeAfterResult) -> Table:
+    """One row per setup: peak position and orientation errors (median, 5th, 95th percentile), the ratio to the
+    nominal controller's peak position error (median, 5th percentile), the fraction of non-physical estimates."""
+    out = Table(["setup", "kind", "trials", "data", "estimator", "draws", "peak position error, median [m]",
+                 "p05 [m]", "p95 [m]", "peak orientation error, median [rad]", "p05 [rad]", "p95 [rad]",
+                 "ratio to nominal, median", "ratio to nominal, p05", "non-physical estimates"], title=r.title)
+    for name, v in r.setups.items():
+        p, o, ratio = v["max_position_error_m"], v["max_orientation_error_rad"], v["ratio_to_nominal"]
+        out.add(name, v["kind"], v["trials"] or "", v["data"] or "", v["estimator"] or "", v["draws"], p["median"],
+                p["p05"], p["p95"], o["median"], o["p05"], o["p95"], ratio["median"], ratio["p05"],
+                f"{100 * v['non_physical_fraction']:.0f} %")
+    return out
+
+
+def figure(r: BeforeAfterResult):
+    """Box plots (log scale) of the peak position and orientation errors over the draws, one box per setup."""
+    names = list(r.setups)
+    fig, axes = plt.subplots(1, 2, figsize=(13, 4.8))
+    for ax, key, label in ((axes[0], "max_position_error_m", "peak hand position error [m]"),
+                           (axes[1], "max_orientation_error_rad", "peak hand orientation error [rad]")):
+        data = [np.maximum(np.asarray(r.samples[n][key], dtype=float), 1e-15) for n in names]
+        ax.boxplot(data, whis=(5, 95), showfliers=True)
+        ax.set_xticks(np.arange(1, len(names) + 1), names, rotation=30, ha="right")
+        ax.set_yscale("log")
+        ax.set(ylabel=label)
+        ax.grid(alpha=0.3, which="both", axis="y")
+    feedback = r.feedback
+    fig.suptitle(f"{r.title}\n{r.draws} draws; whiskers 5th-95th percentile; feedback {feedback['suite']}"
+                 f" ({feedback['estimator']})", fontsize=10)
+    fig.tight_layout()
+    return fig
+
+
+def write(r: BeforeAfterResult, out) -> None:
+    out.table(table(r), "before_after")
+    out.figure(figure(r), "before_after")

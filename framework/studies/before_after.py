@@ -1,0 +1,306 @@
+"""Study ``before_after``: the hand error before and after identification, as a distribution over noise draws.
+
+Each *setup* is an identification followed by the Fig. 5 task with its estimate injected into the RAC:
+the trials (the paper's, from an identification config, or those the ``excitation`` study designed), the data
+(MC or EM) and an estimator of the ``estimators`` study (``paper`` least squares, ``ml``, ...). A setup of kind
+``adaptive`` identifies online instead (:class:`controllers.adaptive.AdaptiveRAC`, no trials). The nominal and
+true models are the references, under the same feedback (``[feedback]``, :mod:`controllers.feedback`).
+
+For each draw ``d`` (seeds ``first_seed``, ``first_seed + 1``, ...): the identification's sensor noise of seed
+``d`` (the estimators study's draw), the estimate (a non-physical one projected onto its nearest physical
+neighbour, or replaced by the nominal model, as ``[identification] physical`` says; counted either way), the
+closed loop with the feedback noise of ``[feedback] seed`` and ``d``, and its peak and RMS hand errors. With ideal
+feedback the references and the adaptive setup do not depend on the draw and run once.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from controllers.closed_loop import simulate_closed_loop
+from controllers.rac import ResolvedAccelerationController
+
+from ..config import Key, check, read_toml
+from ..errors import ConfigError, FrameworkError
+from ..inertia import from_sharp, is_physical
+from ..progress import Progress, say
+from . import estimators as estimators_study
+from . import identification as ident
+from . import tracking
+from .result import StudyResult, series
+
+PARALLEL = True  # run(config, executor): chunks of draws on the runner's executor
+
+DESCRIPTION = "hand error before and after identification over many noise draws (identify, inject, control)"
+
+MEASURES = ("max_position_error_m", "rms_position_error_m", "max_orientation_error_rad", "rms_orientation_error_rad")
+
+SETUP = {
+    "name": Key("str", doc="label in the figure, tables and summary.json"),
+    "kind": Key("str", "identified", choices=("identified", "adaptive"),
+                doc="identified: identify from trials, then control; adaptive: identified online in the loop"),
+    "trials": Key("str", "paper", choices=("paper", "designed"),
+                  doc="the identification config's trials, or those of [identification] designed"),
+    "data": Key("str", "MC", choices=("MC", "EM"), doc="MC (base velocities) or EM (with the accelerometers)"),
+    "estimator": Key("str", "paper", choices=tuple(estimators_study.ESTIMATORS),
+                     doc="an estimator of the estimators study"),
+    "rate_hz": Key("float", None, unit="Hz", minimum=0.0, doc="adaptive: its control rate (default: the loop's, "
+                   "else 100 Hz)"),
+    "options": Key("table", {}, doc="adaptive: the controller's options (link defaults to [robot.payload] link)"),
+}
+
+_SIMULATION = dict(tracking.SCHEMA["simulation"])
+_SIMULATION["loop"] = dataclasses.replace(_SIMULATION["loop"], default="compiled")
+
+SCHEMA = {
+    **{k: v for k, v in tracking.SCHEMA.items() if k != "identified"},
+    "simulation": _SIMULATION,
+    "identification": {
+        "config": Key("path", doc="an identification config (robot, identify.link, trials, sensors, preprocess): "
+                      "the paper's trials and their noise, e.g. estimators.toml"),
+        "designed": Key("str", None, doc="the designed trials (the excitation study's designed_trials.toml), "
+                        "relative to this config; needed by setups with trials = 'designed'"),
+        "nodes": Key("int", 40, minimum=8, doc="Chebyshev nodes per trial of the likelihood (paper trials)"),
+        "nodes_designed": Key("int", 160, minimum=8, doc="the same for the designed trials"),
+        "physical": Key("str", "project", choices=("project", "nominal"),
+                        doc="a non-physical estimate: its nearest physical neighbour (a non-positive mass: the "
+                            "nominal model), or the nominal model; counted either way"),
+    },
+    "draws": {
+        "count": Key("int", 100, minimum=1, doc="noise draws (identification and feedback) per setup"),
+        "first_seed": Key("int", 1000, minimum=0, doc="seeds first_seed, first_seed + 1, ..."),
+        "chunks": Key("int", 2, minimum=1, doc="with --workers or --scheduler: the draws split into this many tasks "
+                      "(each simulates its own trials)"),
+    },
+    "setups": Key("tables", doc="the identify-then-control (or adaptive) setups", item=SETUP),
+}
+
+
+class Identifications:
+    """The experiments of the setups' trials (simulated once) and their estimators, one draw at a time."""
+
+    def __init__(self, config: dict, where: str):
+        cfg = config["identification"]
+        path = Path(cfg["config"])
+        data = read_toml(path)
+        if data.get("study") != "estimators":
+            raise ConfigError(f"{where} [identification] key 'config': {path} is a {data.get('study')!r} study; "
+                              "give an estimators study's config (its trials, sensors and preprocessing)")
+        data = {k: v for k, v in data.items() if k not in ("study", "title", "needs")}
+        base = check(data, estimators_study.SCHEMA, str(path), path.parent)
+        base["_source"] = str(path)
+        self.setups = [s for s in config["setups"] if s["kind"] == "identified"]
+        self.kinds = {}
+        for trials in dict.fromkeys(s["trials"] for s in self.setups):
+            names = list(dict.fromkeys(s["estimator"] for s in self.setups if s["trials"] == trials))
+            methods = list(dict.fromkeys(s["data"] for s in self.setups if s["trials"] == trials))
+            sub = {**base, "identify": {**base["identify"], "methods": methods}}
+            if trials == "designed":
+                sub["trials"] = _designed(cfg["designed"], where, Path(where).parent)
+            exp = ident.Experiment(sub, label=f"{Path(where).stem} {trials} trials")
+            nodes = cfg["nodes_designed" if trials == "designed" else "nodes"]
+            self.kinds[trials] = estimators_study.Estimators(exp, list(range(len(exp.trials))), names, nodes)
+        self.link = base["identify"]["link"]
+
+    def draw(self, seed: int) -> dict[str, np.ndarray]:
+        """θ of every identified setup for the noise draw ``seed``."""
+        out, cache = {}, {}
+        for s in self.setups:
+            key = (s["trials"], s["data"])
+            if key not in cache:
+                cache[key] = self.kinds[s["trials"]].run(s["data"], seed)
+            out[s["name"]] = cache[key][s["estimator"]]
+        return out
+
+
+def _designed(name: str | None, where: str, base: Path) -> list[dict]:
+    """The ``[[trials]]`` of the designed-trials file, checked as an identification config's trials."""
+    if name is None:
+        raise ConfigError(f"{where} [identification] key 'designed': a setup uses trials = 'designed'; give the "
+                          "excitation study's designed_trials.toml")
+    path = (base / name).resolve()
+    if not path.is_file():
+        raise ConfigError(f"{where} [identification] key 'designed': {path} not found; run the excitation study "
+                          "first (ffsr run studies/excitation.toml)")
+    data = read_toml(path)
+    return check({"trials": data.get("trials")}, {"trials": ident.SCHEMA["trials"]}, str(path), path.parent)["trials"]
+
+
+def inject(s: tracking.Setup, theta: np.ndarray, link: str, how: str) -> tuple[object, bool]:
+    """The controller model of an estimate θ, and whether the estimate was not physical (then projected, or
+    the nominal model, as ``how`` says)."""
+    nominal = s.models["nominal"]
+    mass, com, inertia = float(theta[0]), theta[1:4], from_sharp(theta[4:])
+    if is_physical(theta):
+        return nominal.with_payload(link, mass, com, inertia), False
+    if how == "project" and mass > 0 and np.all(np.isfinite(theta)):
+        try:
+            return nominal.with_payload(link, mass, com, tracking.physical_inertia(mass, com, inertia)), True
+        except (ValueError, ConfigError):
+            pass
+    return nominal, True
+
+
+def _specs(config: dict) -> list[dict]:
+    """The controllers ``tracking.setup`` checks: the two references and the adaptive setups."""
+    refs = [{"name": n, "model": n, "type": "rac", "jacobian": None, "options": {}, "rate_hz": None}
+            for n in ("nominal", "true")]
+    link = config["robot"]["payload"]["link"]
+    rate = config["feedback"]["rate_hz"] or config["control"]["rate_hz"] or 100.0
+    adaptive = [{"name": s["name"], "model": "nominal", "type": "adaptive", "jacobian": None,
+                 "options": {"link": link, **s["options"]}, "rate_hz": s["rate_hz"] or rate}
+                for s in config["setups"] if s["kind"] == "adaptive"]
+    return refs + adaptive
+
+
+class Runner:
+    """One closed-loop run per controller and draw, through the study's feedback."""
+
+    def __init__(self, config: dict, s: tracking.Setup):
+        self.config, self.s = config, s
+        sim = config["simulation"]
+        self.solver = dict(method=sim["method"], rtol=sim["rtol"], atol=sim["atol"], dt=sim["dt"])
+        self.specs = {spec["name"]: spec for spec in s.specs}
+
+    def run(self, controller, rate: float, draw: int) -> dict:
+        sim = self.config["simulation"]
+        run = simulate_closed_loop(self.s.plant, controller, self.s.x0, sim["t_end"], rate or None,
+                                   feedback=self.s.feedback, loop=sim["loop"], draw=draw, **self.solver)
+        return {k: run.metrics[k] for k in MEASURES}
+
+    def named(self, name: str, draw: int) -> dict:
+        spec = self.specs[name]
+        return self.run(self.s.controller(spec), tracking.control_rate(self.config, spec), draw)
+
+    def identified(self, model, draw: int) -> dict:
+        s = self.s
+        controller = ResolvedAccelerationController(model, s.path, s.gains, "generalized", s.inverse, s.torque_limit)
+        return self.run(controller, self.config["feedback"]["rate_hz"] or self.config["control"]["rate_hz"], draw)
+
+
+def _percentiles(values) -> dict:
+    v = np.asarray(values, dtype=float)
+    return {"median": float(np.median(v)), "p05": float(np.percentile(v, 5)), "p95": float(np.percentile(v, 95))}
+
+
+def _statistics(rows: list[dict], nominal: list[dict], non_physical: int) -> dict:
+    out = {m: _percentiles([r[m] for r in rows]) for m in MEASURES}
+    ratio = [n["max_position_error_m"] / max(r["max_position_error_m"], 1e-300) for r, n in zip(rows, nominal)]
+    out["ratio_to_nominal"] = {k: v for k, v in _percentiles(ratio).items() if k in ("median", "p05")}
+    out["non_physical_fraction"] = non_physical / len(rows)
+    out["draws"] = len(rows)
+    return out
+
+
+@dataclass
+class BeforeAfterResult(StudyResult):
+    """Per setup (``setups.<name>``): ``max_position_error_m``, ``rms_position_error_m``,
+    ``max_orientation_error_rad``, ``rms_orientation_error_rad`` (each ``median``, ``p05``, ``p95`` over the
+    draws), ``ratio_to_nominal`` (the nominal controller's peak position error over the setup's, per draw:
+    ``median``, ``p05``), ``non_physical_fraction`` (of the draws' estimates), ``draws``; and the setup's
+    ``kind``, ``trials``, ``data``, ``estimator``. The references ``nominal`` and ``true`` are setups too.
+    ``feedback`` says what the controllers saw; ``run_time_s`` the study's own time."""
+
+    title: str
+    draws: int
+    first_seed: int
+    feedback: dict
+    loop: str
+    setups: dict
+    run_time_s: float
+    samples: dict = series()
+
+
+def _describe(spec: dict | None, name: str) -> dict:
+    if spec is None:
+        return {"kind": "reference", "trials": None, "data": None, "estimator": None, "model": name}
+    return {"kind": spec["kind"], "trials": spec["trials"] if spec["kind"] == "identified" else None,
+            "data": spec["data"] if spec["kind"] == "identified" else None,
+            "estimator": spec["estimator"] if spec["kind"] == "identified" else None}
+
+
+def _draws(config, s, runner, ids, seeds, stem) -> tuple[dict, dict]:
+    """Every setup's error measures per draw, and its non-physical count."""
+    fixed = s.feedback.ideal  # the references and the adaptive setups do not depend on the draw
+    adaptive = [x["name"] for x in config["setups"] if x["kind"] == "adaptive"]
+    once = {n: runner.named(n, seeds[0]) for n in ("nominal", "true", *adaptive)} if fixed else {}
+    rows = {n: [] for n in ("nominal", "true", *[x["name"] for x in config["setups"]])}
+    bad = {n: 0 for n in rows}
+    progress = Progress(len(seeds), f"[{stem}] identify, inject, control")
+    for seed in seeds:
+        for n in ("nominal", "true", *adaptive):
+            rows[n].append(once[n] if fixed else runner.named(n, seed))
+        for name, theta in (ids.draw(seed).items() if ids else ()):
+            model, non_physical = inject(s, theta, ids.link, config["identification"]["physical"])
+            bad[name] += non_physical
+            rows[name].append(runner.identified(model, seed))
+        progress.step()
+    return rows, bad
+
+
+def draw_chunk(config: dict, seeds: list[int]) -> tuple[dict, dict]:
+    """The rows and non-physical counts of the draws ``seeds`` (a task of the runner's executor: it builds its
+    own plant, trials and estimators)."""
+    s = tracking.setup({**config, "controllers": _specs(config), "identified": {}})
+    ids = Identifications(config, config["_source"]) if any(x["kind"] == "identified" for x in config["setups"]) \
+        else None
+    return _draws(config, s, Runner(config, s), ids, seeds, Path(config["_source"]).stem)
+
+
+def _merge(chunks: list) -> tuple[dict, dict]:
+    failed = [c["error"] for c in chunks if isinstance(c, dict)]
+    if failed:
+        raise FrameworkError(f"before_after: a task of draws failed: {failed[0]}")
+    rows = {n: [r for chunk, _ in chunks for r in chunk[n]] for n in chunks[0][0]}
+    return rows, {n: sum(bad[n] for _, bad in chunks) for n in chunks[0][1]}
+
+
+def run(config: dict, executor=None) -> BeforeAfterResult:
+    """The study; ``executor(task, calls)`` (the runner's, on local processes or Dask) runs chunks of draws in
+    parallel, each reproducible from its seeds; without one, every draw here in turn."""
+    start = time.perf_counter()
+    where = config["_source"]
+    stem = Path(where).stem
+    names = [x["name"] for x in config["setups"]]
+    if not names or len(set(names)) != len(names) or {"nominal", "true"} & set(names):
+        raise ConfigError(f"{where} key 'setups': need at least one, with distinct names other than 'nominal' and "
+                          f"'true' (got {names})")
+    first, count = config["draws"]["first_seed"], config["draws"]["count"]
+    seeds = list(range(first, first + count))
+    if executor is None:
+        rows, bad = draw_chunk(config, seeds)
+    else:
+        rows, bad = _merge(executor(draw_chunk, [(config, chunk) for chunk in _chunks(seeds, config["draws"])]))
+    specs = {x["name"]: x for x in config["setups"]}
+    setups = {n: {**_describe(specs.get(n), n), **_statistics(r, rows["nominal"], bad[n])} for n, r in rows.items()}
+    for n, v in setups.items():
+        say(f"[{stem}] {n:>24}: peak position error median {v['max_position_error_m']['median']:.3g} m, "
+            f"p95 {v['max_position_error_m']['p95']:.3g} m; ratio to nominal {v['ratio_to_nominal']['median']:.3g}")
+    fb = config["feedback"]
+    return BeforeAfterResult(
+        title=config["title"] or DESCRIPTION, draws=len(seeds), first_seed=seeds[0],
+        feedback={"suite": fb["suite"], "estimator": fb["estimator"], "delay_s": fb["delay_s"],
+                  "rate_hz": fb["rate_hz"] or config["control"]["rate_hz"], "noise_scale": fb["noise_scale"]},
+        loop=config["simulation"]["loop"], setups=setups, run_time_s=time.perf_counter() - start,
+        samples={n: {m: [row[m] for row in r] for m in MEASURES} for n, r in rows.items()})
+
+
+def _chunks(seeds: list[int], cfg: dict) -> list[list[int]]:
+    size = max(1, -(-len(seeds) // max(1, cfg["chunks"])))
+    return [seeds[k : k + size] for k in range(0, len(seeds), size)]
+
+
+def metrics(summary: dict) -> dict[tuple[str, str], float]:
+    """Per measure (panel) and setup (line): the median over the draws, and the median ratio to nominal."""
+    out = {}
+    for name, v in summary["setups"].items():
+        out[("median peak position error [m]", name)] = v["max_position_error_m"]["median"]
+        out[("p95 peak position error [m]", name)] = v["max_position_error_m"]["p95"]
+        out[("median peak orientation error [rad]", name)] = v["max_orientation_error_rad"]["median"]
+        out[("median ratio to nominal", name)] = v["ratio_to_nominal"]["median"]
+    return out
