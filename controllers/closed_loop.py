@@ -16,7 +16,7 @@ import numpy as np
 from scipy.integrate import trapezoid
 from scipy.spatial.transform import Rotation
 
-from framework.errors import ControlError
+from framework.errors import ControlError, SimulationError
 from framework.model import Robot
 from framework.simulate import Trajectory, advance_held, simulate, simulate_rhs
 
@@ -325,7 +325,10 @@ def _run_periods(plant, command, observer, advance, x0, t_end, period, delay):
     ts, xs, us = [], [], []
     for k in range(steps):
         t0, t1 = k * period, min((k + 1) * period, t_end)
-        seen = observer.observe(t0, x, forward(x, current))
+        xdot = forward(x, current)
+        if not math.isfinite(xdot.dot(xdot)):
+            raise SimulationError(f"{plant.name}: the closed loop became non-finite at t = {t0:.6g} s")
+        seen = observer.observe(t0, x, xdot)
         pending.append((t0 + delay, command(t0, seen)))
         ts.append(t0)
         xs.append(x)
@@ -340,6 +343,9 @@ def _run_periods(plant, command, observer, advance, x0, t_end, period, delay):
         us.append(current if applied is None else applied)
         x, f = advance(x, current, start, t1)
         nfev += f
+        if not math.isfinite(x.dot(x)):
+            raise SimulationError(f"{plant.name}: the closed loop became non-finite between t = {t0:.6g} s and "
+                                  f"{t1:.6g} s")
     ts.append(t_end)
     xs.append(x)
     us.append(current)

@@ -141,17 +141,45 @@ class Channels:
         self.H = np.eye(order)[measured]
         self.R = np.diag(np.maximum(variance, 1e-20))
         self.state, self.P = np.zeros((order, k)), np.zeros((order, order))
+        # the gains do not depend on the data: one sequence per filter design, shared by every run
+        key = b"".join(np.ascontiguousarray(a).tobytes() for a in (self.F, self.Q, self.H, self.R))
+        self.design, self.steps = _GAINS.setdefault(key, {"K": [], "P": np.zeros((order, order))}), 0
 
     def predict(self, u: np.ndarray | None = None) -> None:
         self.state = self.F @ self.state + (0.0 if self.G is None else np.outer(self.G, u))
-        self.P = self.F @ self.P @ self.F.T + self.Q
 
     def update(self, z: np.ndarray) -> None:
-        """``z``: (measured, k)."""
-        S = self.H @ self.P @ self.H.T + self.R
-        K = np.linalg.solve(S, self.H @ self.P).T
+        """``z``: (measured, k). The gain of this step: the covariance recursion from zero (the start is known)."""
+        design = self.design
+        if self.steps == len(design["K"]):
+            P = self.F @ design["P"] @ self.F.T + self.Q
+            K = np.linalg.solve(self.H @ P @ self.H.T + self.R, self.H @ P).T
+            design["P"] = (np.eye(len(P)) - K @ self.H) @ P
+            design["K"].append(K)
+        K = design["K"][self.steps]
+        self.steps += 1
         self.state = self.state + K @ (z - self.H @ self.state)
-        self.P = (np.eye(len(self.P)) - K @ self.H) @ self.P
+
+
+_GAINS: dict[bytes, dict] = {}
+
+
+def quat_matrix(q: np.ndarray) -> np.ndarray:
+    """Rotation matrix of a quaternion ``(x, y, z, w)`` (normalised here)."""
+    x, y, z, w = q / np.sqrt(q @ q)
+    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+                     [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+                     [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
+
+
+def turn(v: np.ndarray, q: np.ndarray) -> np.ndarray:
+    """The quaternion of ``exp(v) R(q)``: ``q`` turned by the rotation vector ``v`` (Σ_I)."""
+    angle = math.sqrt(v @ v)
+    half = 0.5 if angle < 1e-8 else math.sin(0.5 * angle) / angle
+    a, aw = half * v, math.cos(0.5 * angle)
+    b, bw = q[:3], q[3]
+    out = np.concatenate([aw * b + bw * a + np.cross(a, b), [aw * bw - a @ b]])
+    return out / np.sqrt(out @ out)
 
 
 def _variance(sigma: float, step: float) -> float:
@@ -173,7 +201,7 @@ class InertialObserver(Observer):
 
     def reset(self, x0: np.ndarray) -> None:
         self.x, n = np.array(x0, dtype=float), self.n
-        self.rotation = Rotation.from_quat(self.x[3:7])
+        self.quat = self.x[3:7] / np.sqrt(self.x[3:7] @ self.x[3:7])
         self.steps, self.turned = 0, np.zeros(3)
         if self.fb.estimator == "kalman":
             self.joints.state[0], self.joints.state[1] = self.x[7 : 7 + n], self.x[13 + n :]
@@ -183,10 +211,10 @@ class InertialObserver(Observer):
     def measure(self, x: np.ndarray, xdot: np.ndarray) -> dict[str, np.ndarray]:
         """One noisy sample of every inertial signal (base ones in the base frame)."""
         n = self.n
-        to_base = Rotation.from_quat(x[3:7]).inv()
+        Rt = quat_matrix(x[3:7]).T  # Σ_I -> base frame
         exact = {"q": x[7 : 7 + n], "qd": x[13 + n :], "qdd": xdot[13 + n :],
-                 "v_B": to_base.apply(x[7 + n : 10 + n]), "w_B": to_base.apply(x[10 + n : 13 + n]),
-                 "a_B": to_base.apply(xdot[7 + n : 10 + n]), "alpha_B": to_base.apply(xdot[10 + n : 13 + n])}
+                 "v_B": Rt @ x[7 + n : 10 + n], "w_B": Rt @ x[10 + n : 13 + n],
+                 "a_B": Rt @ xdot[7 + n : 10 + n], "alpha_B": Rt @ xdot[10 + n : 13 + n]}
         record = Record(np.zeros(1), {k: v[None, :] for k, v in exact.items()})
         return {k: v[0] for k, v in add_noise(record, self.fb.sigma, self.rng, self.fb.quantum).signals.items()}
 
@@ -199,21 +227,21 @@ class InertialObserver(Observer):
         # the other base signals turned into Σ_I by the new attitude; the accelerations measured now (just
         # before the new command) are those of the torque held over the step, the filters' inputs
         if self.fb.estimator == "kalman":
-            R = self.rotation
-            self.angular.predict(R.apply(m["alpha_B"]))
-            self.angular.update(R.apply(m["w_B"])[None, :])
+            R = quat_matrix(self.quat)
+            self.angular.predict(R @ m["alpha_B"])
+            self.angular.update((R @ m["w_B"])[None, :])
             turned, w = self.angular.state[0].copy(), self.angular.state[1]
-            self.rotation = Rotation.from_rotvec(turned - self.turned) * R
-            self.turned, R = turned, self.rotation
+            self.quat = turn(turned - self.turned, self.quat)
+            self.turned, R = turned, quat_matrix(self.quat)
             self.joints.predict(m["qdd"])
             self.joints.update(np.array([m["q"], m["qd"]]))
-            self.linear.predict(R.apply(m["a_B"]))
-            self.linear.update(R.apply(m["v_B"])[None, :])
+            self.linear.predict(R @ m["a_B"])
+            self.linear.update((R @ m["v_B"])[None, :])
             q, qd, r, v = self.joints.state[0], self.joints.state[1], self.linear.state[0], self.linear.state[1]
         else:
-            w = self.rotation.apply(m["w_B"])
-            self.rotation = Rotation.from_rotvec(0.5 * h * (self.x[10 + n : 13 + n] + w)) * self.rotation
-            q, qd, v, r = m["q"], m["qd"], self.rotation.apply(m["v_B"]), None
+            w = quat_matrix(self.quat) @ m["w_B"]
+            self.quat = turn(0.5 * h * (self.x[10 + n : 13 + n] + w), self.quat)
+            q, qd, v, r = m["q"], m["qd"], quat_matrix(self.quat) @ m["v_B"], None
         return self._state(q, qd, v, w, r, h)
 
     def _state(self, q, qd, v, w, r, h) -> np.ndarray:
@@ -222,7 +250,7 @@ class InertialObserver(Observer):
         n, x = self.n, self.x
         x[0:3] = x[0:3] + 0.5 * h * (x[7 + n : 10 + n] + v) if r is None else r
         x[3:7], x[7 : 7 + n], x[7 + n : 10 + n], x[10 + n : 13 + n], x[13 + n :] = \
-            self.rotation.as_quat(), q, v, w, qd
+            self.quat, q, v, w, qd
         return x.copy()
 
 

@@ -14,12 +14,13 @@ def table(r: BeforeAfterResult) -> Table:
     nominal controller's peak position error (median, 5th percentile), the fraction of non-physical estimates."""
     out = Table(["setup", "kind", "trials", "data", "estimator", "draws", "peak position error, median [m]",
                  "p05 [m]", "p95 [m]", "peak orientation error, median [rad]", "p05 [rad]", "p95 [rad]",
-                 "ratio to nominal, median", "ratio to nominal, p05", "non-physical estimates"], title=r.title)
+                 "ratio to nominal, median", "ratio to nominal, p05", "non-physical estimates", "diverged runs"],
+                title=r.title)
     for name, v in r.setups.items():
         p, o, ratio = v["max_position_error_m"], v["max_orientation_error_rad"], v["ratio_to_nominal"]
         out.add(name, v["kind"], v["trials"] or "", v["data"] or "", v["estimator"] or "", v["draws"], p["median"],
                 p["p05"], p["p95"], o["median"], o["p05"], o["p95"], ratio["median"], ratio["p05"],
-                f"{100 * v['non_physical_fraction']:.0f} %")
+                f"{100 * v['non_physical_fraction']:.0f} %", f"{100 * v['diverged_fraction']:.0f} %")
     return out
 
 
@@ -30,6 +31,7 @@ def figure(r: BeforeAfterResult):
     for ax, key, label in ((axes[0], "max_position_error_m", "peak hand position error [m]"),
                            (axes[1], "max_orientation_error_rad", "peak hand orientation error [rad]")):
         data = [np.maximum(np.asarray(r.samples[n][key], dtype=float), 1e-15) for n in names]
+        data = [d[np.isfinite(d)] if np.isfinite(d).any() else np.array([np.nan]) for d in data]  # diverged: left out
         ax.boxplot(data, whis=(5, 95), showfliers=True)
         ax.set_xticks(np.arange(1, len(names) + 1), names, rotation=30, ha="right")
         ax.set_yscale("log")

@@ -16,6 +16,7 @@ feedback the references and the adaptive setup do not depend on the draw and run
 from __future__ import annotations
 
 import dataclasses
+import math
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -26,7 +27,7 @@ from controllers.closed_loop import simulate_closed_loop
 from controllers.rac import ResolvedAccelerationController
 
 from ..config import Key, check, read_toml
-from ..errors import ConfigError, FrameworkError
+from ..errors import ConfigError, ControlError, FrameworkError, SimulationError
 from ..inertia import from_sharp, is_physical
 from ..progress import Progress, say
 from . import estimators as estimators_study
@@ -168,10 +169,14 @@ class Runner:
         self.specs = {spec["name"]: spec for spec in s.specs}
 
     def run(self, controller, rate: float, draw: int) -> dict:
+        """The run's error measures; a loop that diverges (its state or torque not finite) has infinite errors."""
         sim = self.config["simulation"]
-        run = simulate_closed_loop(self.s.plant, controller, self.s.x0, sim["t_end"], rate or None,
-                                   feedback=self.s.feedback, loop=sim["loop"], draw=draw, **self.solver)
-        return {k: run.metrics[k] for k in MEASURES}
+        try:
+            run = simulate_closed_loop(self.s.plant, controller, self.s.x0, sim["t_end"], rate or None,
+                                       feedback=self.s.feedback, loop=sim["loop"], draw=draw, **self.solver)
+        except (SimulationError, ControlError, ValueError, np.linalg.LinAlgError):
+            return {**{k: math.inf for k in MEASURES}, "diverged": 1.0}
+        return {**{k: run.metrics[k] for k in MEASURES}, "diverged": 0.0}
 
     def named(self, name: str, draw: int) -> dict:
         spec = self.specs[name]
@@ -193,6 +198,7 @@ def _statistics(rows: list[dict], nominal: list[dict], non_physical: int) -> dic
     ratio = [n["max_position_error_m"] / max(r["max_position_error_m"], 1e-300) for r, n in zip(rows, nominal)]
     out["ratio_to_nominal"] = {k: v for k, v in _percentiles(ratio).items() if k in ("median", "p05")}
     out["non_physical_fraction"] = non_physical / len(rows)
+    out["diverged_fraction"] = float(np.mean([r["diverged"] for r in rows]))
     out["draws"] = len(rows)
     return out
 
@@ -202,7 +208,8 @@ class BeforeAfterResult(StudyResult):
     """Per setup (``setups.<name>``): ``max_position_error_m``, ``rms_position_error_m``,
     ``max_orientation_error_rad``, ``rms_orientation_error_rad`` (each ``median``, ``p05``, ``p95`` over the
     draws), ``ratio_to_nominal`` (the nominal controller's peak position error over the setup's, per draw:
-    ``median``, ``p05``), ``non_physical_fraction`` (of the draws' estimates), ``draws``; and the setup's
+    ``median``, ``p05``), ``non_physical_fraction`` (of the draws' estimates), ``diverged_fraction`` (runs whose
+    loop became non-finite: their errors are infinite), ``draws``; and the setup's
     ``kind``, ``trials``, ``data``, ``estimator``. The references ``nominal`` and ``true`` are setups too.
     ``feedback`` says what the controllers saw; ``run_time_s`` the study's own time."""
 
