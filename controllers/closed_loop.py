@@ -18,7 +18,7 @@ from scipy.spatial.transform import Rotation
 
 from framework.errors import ControlError, SimulationError
 from framework.model import Robot
-from framework.simulate import Trajectory, advance_held, simulate, simulate_rhs
+from framework.simulate import Trajectory, advance_held, output_times, simulate, simulate_rhs
 
 from .compiled_rac import SUBSTEPS, CompiledRAC, hand_errors, needs_damping, supports
 from .feedback import Feedback
@@ -273,7 +273,10 @@ def _compiled_continuous(plant, controller, x0, t_end, solver) -> ClosedLoopRun 
     The law is logged at the output samples (its error there is the plant's: the hand pose is kinematics)."""
     compiled = CompiledRAC(plant, controller)
     probe = CompiledCommand(compiled)
-    traj = simulate_rhs(plant, x0, t_end, compiled.rhs, probe, **solver)
+    try:
+        traj = simulate_rhs(plant, x0, t_end, compiled.rhs, probe, **solver)
+    except SimulationError:  # undamped through a singularity, say: the Python law decides
+        return None
     steps, damp = probe.log()
     if damp:
         return None
@@ -287,8 +290,8 @@ def sampled_loop(plant: Robot, controller, x0, t_end: float, period: float, feed
     """The loop at a control rate with a zero-order hold, through ``feedback``: at each control instant the
     observer turns the plant's state into what the controller sees, the command reaches the plant
     ``feedback.delay_s`` later. The plant is integrated by SciPy (``loop = "reference"``) or by the compiled RK4
-    step; the built-in RAC is the compiled law when ``loop = "compiled"``. States are recorded at the control
-    instants and the output times must be among them (``dt`` a multiple of the period)."""
+    step; the built-in RAC is the compiled law when ``loop = "compiled"``. States are recorded at the output
+    times (``solver["dt"]``; none: the control instants)."""
     x0 = np.array(x0, dtype=float)
     use_law = loop == "compiled" and supports(controller)
     compiled = CompiledRAC(plant, controller) if loop == "compiled" else None
@@ -300,68 +303,60 @@ def sampled_loop(plant: Robot, controller, x0, t_end: float, period: float, feed
         advance = lambda x, u, t0, t1: advance_held(plant, x, u, t0, t1, **options)  # noqa: E731
     observer = feedback.observer(plant.n, period, draw)
     observer.reset(x0)
-    t, x, tau, nfev = _run_periods(plant, command, observer, advance, x0, t_end, period, feedback.delay_s)
+    dt = solver.get("dt")
+    t_out = output_times(t_end, dt) if dt else np.linspace(0.0, t_end, int(math.ceil(t_end / period - 1e-9)) + 1)
+    try:
+        t, x, tau, nfev = _run_periods(plant, command, observer, advance, x0, t_end, period, feedback.delay_s, t_out)
+    except SimulationError:
+        if not use_law:
+            raise
+        t = None  # undamped through a singularity, say: the Python law decides
     if use_law:
-        steps, damp = command.log()
+        steps, damp = command.log() if t is not None else (None, True)
         if damp:  # damped least squares would engage: the Python law
             return sampled_loop(plant, controller, x0, t_end, period, feedback, "reference", draw, solver)
     else:
         steps = command.log()
-    keep = _output_indices(t, solver.get("dt"), period)
     forward = plant.evaluator("forward_dynamics")
-    traj = Trajectory(plant, t[keep], x[keep], tau[keep], np.array([forward(a, b) for a, b in zip(x[keep], tau[keep])]),
+    traj = Trajectory(plant, t, x, tau, np.array([forward(a, b) for a, b in zip(x, tau)]),
                       dict(method=loop, nfev=nfev, control_period=period))
     error, angle = euler_errors(hand_errors(plant, controller.path, traj.t, traj.x))
     return ClosedLoopRun(controller, traj, error, np.linalg.norm(error[:, :3], axis=1), angle, steps,
                          _at_samples(steps, traj.t, period), period)
 
 
-def _run_periods(plant, command, observer, advance, x0, t_end, period, delay):
-    """Step the loop: states at every control instant (and ``t_end``), the torque applied just after each."""
-    n = plant.n
+def _run_periods(plant, command, observer, advance, x0, t_end, period, delay, t_out):
+    """Step the loop; the states at the output times ``t_out`` and the torque applied just after each."""
+    n, eps = plant.n, 1e-12 * period
     forward = plant.evaluator("forward_dynamics")
     steps = int(math.ceil(t_end / period - 1e-9))
-    x, current, pending, nfev = x0, np.zeros(n), deque(), 0
-    ts, xs, us = [], [], []
-    for k in range(steps):
-        t0, t1 = k * period, min((k + 1) * period, t_end)
-        xdot = forward(x, current)
-        if not math.isfinite(xdot.dot(xdot)):
-            raise SimulationError(f"{plant.name}: the closed loop became non-finite at t = {t0:.6g} s")
-        seen = observer.observe(t0, x, xdot)
-        pending.append((t0 + delay, command(t0, seen)))
-        ts.append(t0)
-        xs.append(x)
-        start, applied = t0, None
-        while pending and pending[0][0] < t1 - 1e-12 * period:
-            at, u = pending.popleft()
-            if at > start + 1e-12 * period:  # the held torque until this command arrives
-                applied = current if applied is None else applied
-                x, f = advance(x, current, start, at)
-                start, nfev = at, nfev + f
-            current = u
-        us.append(current if applied is None else applied)
-        x, f = advance(x, current, start, t1)
-        nfev += f
-        if not math.isfinite(x.dot(x)):
-            raise SimulationError(f"{plant.name}: the closed loop became non-finite between t = {t0:.6g} s and "
-                                  f"{t1:.6g} s")
-    ts.append(t_end)
-    xs.append(x)
-    us.append(current)
-    return np.array(ts), np.array(xs), np.array(us), nfev
-
-
-def _output_indices(t: np.ndarray, dt: float | None, period: float) -> np.ndarray:
-    """The recorded instants that are output times (every ``dt``, which must be a multiple of the period)."""
-    if not dt:
-        return np.arange(len(t))
-    every = dt / period
-    if abs(every - round(every)) > 1e-9 * max(1.0, every) or round(every) < 1:
-        raise ControlError(f"with feedback at a control rate the output interval dt = {dt:g} s must be a multiple "
-                           f"of the control period {period:g} s")
-    keep = np.arange(0, len(t) - 1, int(round(every)))
-    return np.unique(np.append(keep, len(t) - 1))
+    x, current, pending, nfev, j = x0, np.zeros(n), deque(), 0, 0
+    out = []
+    for k in range(steps + 1):
+        t0 = min(k * period, t_end)
+        if k < steps:
+            xdot = forward(x, current)
+            if not math.isfinite(xdot.dot(xdot)):
+                raise SimulationError(f"{plant.name}: the closed loop became non-finite at t = {t0:.6g} s")
+            pending.append((t0 + delay, command(t0, observer.observe(t0, x, xdot))))
+        t1, start = min((k + 1) * period, t_end), t0
+        while True:  # commands arriving and output times within the period, in order
+            while pending and pending[0][0] <= start + eps:
+                current = pending.popleft()[1]
+            while j < len(t_out) and t_out[j] <= start + eps:
+                out.append((t_out[j], x, current))
+                j += 1
+            if k == steps:
+                break
+            following = min(t1, pending[0][0] if pending else math.inf, t_out[j] if j < len(t_out) else math.inf)
+            x, f = advance(x, current, start, following)
+            start, nfev = following, nfev + f
+            if not math.isfinite(x.dot(x)):
+                raise SimulationError(f"{plant.name}: the closed loop became non-finite at t = {start:.6g} s")
+            if following >= t1 - eps:
+                break
+    t, xs, us = zip(*out)
+    return np.array(t), np.array(xs), np.array(us), nfev
 
 
 def loop_gain(plant: Robot, controller: ResolvedAccelerationController, x) -> np.ndarray:

@@ -188,9 +188,16 @@ class Runner:
         return self.run(controller, self.config["feedback"]["rate_hz"] or self.config["control"]["rate_hz"], draw)
 
 
+def _percentile(v: np.ndarray, q: float) -> float:
+    """The ``q``-th percentile (linear interpolation), infinite where it falls among diverged (infinite) runs."""
+    finite = np.where(np.isfinite(v), v, np.finfo(float).max)
+    value = float(np.percentile(finite, q))
+    return math.inf if value > 0.5 * np.finfo(float).max else value
+
+
 def _percentiles(values) -> dict:
     v = np.asarray(values, dtype=float)
-    return {"median": float(np.median(v)), "p05": float(np.percentile(v, 5)), "p95": float(np.percentile(v, 95))}
+    return {"median": _percentile(v, 50), "p05": _percentile(v, 5), "p95": _percentile(v, 95)}
 
 
 def _statistics(rows: list[dict], nominal: list[dict], non_physical: int) -> dict:

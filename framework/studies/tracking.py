@@ -368,17 +368,8 @@ def control_rate(config: dict, spec: dict) -> float:
 
 
 def feedback_of(config: dict, where: str) -> fb.Feedback:
-    """The checked ``[feedback]``; with sensors at a rate, the output interval must be a multiple of each period."""
-    feedback = fb.from_config(config["feedback"], where)
-    dt = config["simulation"]["dt"]
-    if not feedback.ideal or config["simulation"]["loop"] == "compiled":
-        for spec in config["controllers"]:
-            rate = control_rate(config, spec)
-            if rate and abs(dt * rate - round(dt * rate)) > 1e-9 * max(1.0, dt * rate) or rate and dt * rate < 1 - 1e-9:
-                raise ConfigError(f"{where} [simulation] key 'dt': {dt:g} s is not a multiple of the control period "
-                                  f"{1 / rate:g} s of controller {spec['name']!r} (needed with [feedback] or the "
-                                  "compiled loop at a control rate)")
-    return feedback
+    """The checked ``[feedback]`` (:mod:`controllers.feedback`)."""
+    return fb.from_config(config["feedback"], where)
 
 
 def run_controllers(config: dict, s: Setup) -> dict[str, ClosedLoopRun]:

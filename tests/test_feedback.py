@@ -1,0 +1,233 @@
+"""The feedback layer (sensors, estimator, delay), the compiled RAC loop, and the before_after study."""
+
+import json
+
+import numpy as np
+import pytest
+
+from controllers.closed_loop import simulate_closed_loop
+from controllers.feedback import Feedback
+from controllers.gains import pole_placement
+from controllers.paths import StraightLinePath
+from controllers.rac import DampedLeastSquares, ResolvedAccelerationController
+from framework.errors import ConfigError
+from framework.identification.sensors import TABLE3_NOISE
+from framework.runner import run_config
+from framework.studies import load_config
+
+from conftest import ROOT
+from helpers import edit, edits, study_text
+
+START_DEG = [0, 75, -60, 60, 0, 0]
+PAPER_MC = dict(mass=103.4, com=[0.72, 0.0, 0.0], inertia=np.diag([11.02, 11.29, 14.31]))
+SOLVER = dict(rtol=1e-10, atol=1e-12, dt=0.01)
+GAINS = pole_placement(4.0, 1.0)
+CAMERA = dict(rate_hz=100.0, marker_sigma=0.0, baseline=0.3, encoder_step=0.0)
+
+
+@pytest.fixture(scope="module")
+def task(paper, paper_loaded):
+    """The Fig. 5 task: plant, start, path, and the nominal and paper-estimate models."""
+    x0 = paper_loaded.rest_state(np.radians(START_DEG))
+    p0, R0 = paper_loaded.hand_pose(x0)
+    path = StraightLinePath(p0, R0, np.array([-2.0, 1.0, 0.0]), np.radians([0.0, 0.0, 20.0]), 4.0)
+    return paper_loaded, x0, path, {"nominal": paper, "paper": paper.with_payload("link6", **PAPER_MC)}
+
+
+def rac(model, path, **kw):
+    return ResolvedAccelerationController(model, path, GAINS, **kw)
+
+
+@pytest.mark.parametrize("model", ["nominal", "paper"])
+def test_compiled_continuous_loop_is_the_reference_loop(task, model):
+    plant, x0, path, models = task
+    ref = simulate_closed_loop(plant, rac(models[model], path), x0, 6.0, **SOLVER)
+    fast = simulate_closed_loop(plant, rac(models[model], path), x0, 6.0, loop="compiled", **SOLVER)
+    assert fast.trajectory.solver["nfev"] != ref.trajectory.solver["nfev"]  # it is another right-hand side
+    scale = np.abs(ref.trajectory.x).max()
+    assert np.abs(fast.trajectory.x - ref.trajectory.x).max() < 1e-8 * scale
+    assert np.abs(fast.error - ref.error).max() < 1e-8
+    assert np.allclose(fast.trajectory.tau, ref.trajectory.tau, rtol=1e-6, atol=1e-6 * np.abs(ref.trajectory.tau).max())
+    assert np.allclose(fast.sigma_min, ref.sigma_min, rtol=1e-8)
+
+
+@pytest.mark.parametrize("delay", [0.0, 0.004, 0.013])
+def test_compiled_sampled_loop_is_the_reference_loop(task, delay):
+    plant, x0, path, models = task
+    fb = Feedback(delay_s=delay)
+    ref = simulate_closed_loop(plant, rac(models["nominal"], path), x0, 6.0, 100.0, feedback=fb, **SOLVER)
+    fast = simulate_closed_loop(plant, rac(models["nominal"], path), x0, 6.0, 100.0, feedback=fb, loop="compiled",
+                                **SOLVER)
+    assert np.abs(fast.trajectory.x - ref.trajectory.x).max() < 1e-9 * np.abs(ref.trajectory.x).max()
+    assert np.abs(fast.error - ref.error).max() < 1e-9
+    assert np.array_equal(fast.steps.t, ref.steps.t) and len(fast.steps.t) == 600
+
+
+def test_a_delay_holds_the_last_command_until_the_new_one_arrives(task):
+    plant, x0, path, models = task
+    runs = {d: simulate_closed_loop(plant, rac(models["paper"], path), x0, 6.0, 100.0, feedback=Feedback(delay_s=d),
+                                    loop="compiled", **SOLVER) for d in (0.0, 0.01)}
+    # the torque applied over a period is the command of that instant, or with a delay of one period the one before
+    now, late = runs[0.0], runs[0.01]
+    assert np.array_equal(now.trajectory.tau[:600], now.steps.tau)
+    assert np.array_equal(late.trajectory.tau[1:600], late.steps.tau[:599]) and np.all(late.trajectory.tau[0] == 0)
+    assert runs[0.01].metrics["max_position_error_m"] > runs[0.0].metrics["max_position_error_m"]
+
+
+def test_the_compiled_loop_falls_back_where_damping_engages(task):
+    plant, x0, path, models = task
+    far = StraightLinePath(path.p0, path.R0, np.array([-2.0, 1.0, 0.0]) * 3.0, np.zeros(3), 4.0)  # beyond reach
+    inverse = DampedLeastSquares(0.1, 0.05)
+    ref = simulate_closed_loop(plant, rac(plant, far, inverse=inverse), x0, 3.0, **SOLVER)
+    fast = simulate_closed_loop(plant, rac(plant, far, inverse=inverse), x0, 3.0, loop="compiled", **SOLVER)
+    assert ref.metrics["damped_fraction"] > 0
+    assert np.array_equal(fast.trajectory.x, ref.trajectory.x)
+
+
+@pytest.mark.parametrize("suite, estimator", [("inertial", "none"), ("inertial", "kalman"), ("camera", "none"),
+                                              ("camera", "kalman")])
+def test_an_estimator_on_noise_free_data_returns_the_state(task, suite, estimator):
+    plant, x0, path, models = task
+    run = simulate_closed_loop(plant, rac(plant, path), x0, 6.0, 100.0, loop="compiled", **SOLVER)
+    X, U = run.trajectory.x, run.trajectory.tau
+    forward = plant.evaluator("forward_dynamics")
+    observer = Feedback(suite, camera=CAMERA, estimator=estimator).observer(plant.n, 0.01, 0)
+    observer.reset(X[0])
+    n = plant.n
+    gap = []
+    for k in range(len(X) - 1):  # the accelerations of the torque held over the step that ends at t_k
+        seen = observer.observe(0.01 * k, X[k], forward(X[k], U[k - 1] if k else np.zeros(n)))
+        gap.append(np.abs(seen - X[k]))
+    gap = np.array(gap)
+    pose, rates = np.r_[0:7 + n], np.r_[7 + n:13 + 2 * n]
+    if suite == "inertial":  # the base pose is integrated from the velocities: 1e-6 of the path's 2 m after 6 s
+        assert gap[:, pose].max() < 5e-6 and gap[:, rates].max() < 1e-6
+    else:  # the pose is measured; rates by differences or by the filter: first-order in the period
+        assert gap[:, pose].max() < 1e-9 and gap[:, rates].max() < 0.05 * np.abs(X[:, rates]).max()
+
+
+def test_feedback_noise_is_reproducible_from_its_seed_and_draw(task):
+    plant, x0, path, models = task
+    fb = Feedback("inertial", {k: 0.01 * v for k, v in TABLE3_NOISE.items()}, estimator="kalman", seed=3)
+
+    def peak(draw):
+        return simulate_closed_loop(plant, rac(plant, path), x0, 6.0, 100.0, feedback=fb, loop="compiled", draw=draw,
+                                    **SOLVER).metrics["max_position_error_m"]
+
+    assert peak(5) == peak(5) != peak(6)
+    assert peak(5) > 3 * simulate_closed_loop(plant, rac(plant, path), x0, 6.0, 100.0, loop="compiled",
+                                               **SOLVER).metrics["max_position_error_m"]
+
+
+def test_the_kalman_filter_reduces_the_noise_it_sees(task):
+    plant, x0, path, models = task
+    errors = {}
+    for estimator in ("none", "kalman"):
+        fb = Feedback("inertial", {"q": 0.01, "qd": 0.01, "qdd": 0.01}, estimator=estimator)
+        run = simulate_closed_loop(plant, rac(plant, path), x0, 6.0, 100.0, feedback=fb, loop="compiled", draw=1,
+                                   **SOLVER)
+        errors[estimator] = run.trajectory.tau.std(axis=0).max()
+    assert errors["kalman"] < 0.5 * errors["none"]  # the raw rates' noise goes through Kd into the torque
+
+
+def test_fig5_default_feedback_leaves_the_committed_results_unchanged(tmp_path):
+    """Today's ideal loop: the committed results/fig5 tables, byte for byte."""
+    text = edits(study_text("fig5"), ('"../results/table3/summary.json"', f'"{ROOT}/results/table3/summary.json"'))
+    (tmp_path / "fig5.toml").write_text(text)
+    run_config(load_config(tmp_path / "fig5.toml"), tmp_path / "out", quiet=True)
+    for name in ("errors.md", "models.md", "poles.md", "errors_nominal.csv", "errors_identified.csv"):
+        assert (tmp_path / "out" / name).read_bytes() == (ROOT / "results" / "fig5" / name).read_bytes(), name
+
+
+BAD_FEEDBACK = {
+    "estimator without sensors": ('[feedback]\nestimator = "kalman"\n', r"\[feedback\] key 'estimator'"),
+    "unknown suite": ('[feedback]\nsuite = "radar"\n', r"suite"),
+    "negative delay": ('[feedback]\ndelay_s = -0.1\n', r"delay_s"),
+    "noise without a rate": ('[feedback]\nsuite = "inertial"\n', r"needs a control rate"),
+    "camera without a tracker rate": ('[feedback]\nsuite = "camera"\nrate_hz = 50.0\n[feedback.camera]\nrate_hz = 0.0\n',
+                                      r"rate_hz"),
+    "unknown key": ('[feedback]\nsmoothing = 3\n', r"unknown key 'smoothing'"),
+}
+
+
+@pytest.mark.parametrize("case", list(BAD_FEEDBACK))
+def test_bad_feedback_config_is_one_clear_line(tmp_path, case):
+    section, pattern = BAD_FEEDBACK[case]
+    text = edit(study_text("controllers"), "[initial]", section + "\n[initial]")
+    path = tmp_path / "bad.toml"
+    path.write_text(text)
+    with pytest.raises(ConfigError, match=pattern) as info:
+        load_config(path) if case in ("unknown suite", "negative delay", "unknown key") else \
+            __import__("framework.studies.tracking", fromlist=["setup"]).setup(load_config(path))
+    assert "\n" not in str(info.value)
+
+
+# --- the before_after study ---------------------------------------------------------------
+
+
+SETUP_BLOCKS = {
+    "ML (MC)": '[[setups]]\nname = "ML (MC)"\ntrials = "paper"\ndata = "MC"\nestimator = "ml"\n',
+    "ML (EM)": '[[setups]]\nname = "ML (EM)"\ntrials = "paper"\ndata = "EM"\nestimator = "ml"\n',
+    "designed ML (EM)": '[[setups]]\nname = "designed ML (EM)"\ntrials = "designed"\ndata = "EM"\nestimator = "ml"\n',
+}
+
+
+def before_after_config(tmp_path, draws: int, feedback: str = "", sigma_scale: float = 0.0,
+                        drop=("ML (MC)", "designed ML (EM)")) -> dict:
+    """A small before_after config: the paper's trials with Table 3 noise times ``sigma_scale`` (none: raw exact
+    samples), the setups of studies/before_after.toml but those in ``drop``; ``feedback``: a [feedback] section."""
+    estimators = study_text("estimators")
+    for name, value in TABLE3_NOISE.items():
+        estimators = edit(estimators, f"\n{name} = {value}", f"\n{name} = {value * sigma_scale}", count=1)
+    if sigma_scale == 0:
+        estimators = edit(estimators, "fit = true", "fit = false")
+    (tmp_path / "estimators.toml").write_text(estimators)
+    text = edits(study_text("before_after"), ("count = 100", f"count = {draws}"),
+                 ('designed = "../results/excitation/designed_trials.toml"', ""))
+    for name in drop:
+        text = edit(text, SETUP_BLOCKS[name], "")
+    if feedback:
+        text = edit(text, '[feedback]               # the paper\'s loop: the controller sees the plant\'s exact '
+                    'state, continuously\nsuite = "ideal"', feedback)
+    path = tmp_path / "before_after.toml"
+    path.write_text(text)
+    return load_config(path)
+
+
+def test_zero_noise_collapses_the_distribution_to_the_fig5_numbers(tmp_path, task):
+    plant, x0, path, models = task
+    config = before_after_config(tmp_path, 2, drop=("ML (MC)", "ML (EM)", "designed ML (EM)"))
+    summary = run_config(config, tmp_path / "out", quiet=True)
+    setups = summary["setups"]
+    fig5 = json.loads((ROOT / "results" / "fig5" / "summary.json").read_text())["controllers"]
+    assert setups["nominal"]["max_position_error_m"]["median"] == pytest.approx(
+        fig5["nominal"]["max_position_error_m"], rel=1e-8)
+    for name, v in setups.items():
+        p = v["max_position_error_m"]
+        assert p["p05"] == p["median"] == p["p95"], name  # every draw the same
+        assert v["non_physical_fraction"] == 0 and v["diverged_fraction"] == 0
+    for name in ("true", "paper LS (MC)"):  # exact data: the true model
+        assert setups[name]["max_position_error_m"]["median"] < 1e-9, name
+    assert setups["paper LS (MC)"]["ratio_to_nominal"]["median"] > 1e8
+    assert setups["adaptive"]["max_position_error_m"]["median"] < 1e-3
+    files = {p.name for p in (tmp_path / "out").iterdir()}
+    assert {"before_after.png", "before_after.pdf", "before_after.csv", "before_after.md"} <= files
+
+
+def test_each_draw_is_reproducible_from_its_seed(tmp_path):
+    feedback = ('[feedback]\nsuite = "inertial"\nestimator = "kalman"\nrate_hz = 100.0\n'
+                '[feedback.sigma]\nq = 0.001\nqd = 0.001\nw_B = 0.001\nv_B = 0.0003')
+    two = before_after_config(tmp_path, 2, feedback, sigma_scale=0.3)
+    from framework.studies import before_after
+
+    first = before_after.run(two)
+    assert set(first.setups["paper LS (MC)"]) >= {"max_position_error_m", "ratio_to_nominal", "non_physical_fraction"}
+    assert set(first.setups["paper LS (MC)"]["max_position_error_m"]) == {"median", "p05", "p95"}
+    assert set(first.setups["paper LS (MC)"]["ratio_to_nominal"]) == {"median", "p05"}
+    second = before_after.run({**two, "draws": {**two["draws"], "first_seed": two["draws"]["first_seed"] + 1,
+                                               "count": 1}})
+    for name in first.samples:
+        for key, values in first.samples[name].items():
+            assert values[1] == second.samples[name][key][0], (name, key)
+    assert first.samples["paper LS (MC)"]["max_position_error_m"][0] != \
+        first.samples["paper LS (MC)"]["max_position_error_m"][1]
