@@ -192,7 +192,7 @@ def _percentile(v: np.ndarray, q: float) -> float:
     """The ``q``-th percentile (linear interpolation), infinite where it falls among diverged (infinite) runs."""
     finite = np.where(np.isfinite(v), v, np.finfo(float).max)
     value = float(np.percentile(finite, q))
-    return math.inf if value > 0.5 * np.finfo(float).max else value
+    return math.inf if value > 1e300 else value
 
 
 def _percentiles(values) -> dict:
