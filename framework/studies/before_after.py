@@ -176,7 +176,10 @@ class Runner:
                                        feedback=self.s.feedback, loop=sim["loop"], draw=draw, **self.solver)
         except (SimulationError, ControlError, ValueError, np.linalg.LinAlgError):
             return {**{k: math.inf for k in MEASURES}, "diverged": 1.0}
-        return {**{k: run.metrics[k] for k in MEASURES}, "diverged": 0.0}
+        p, o = run.position_error, run.orientation_error  # as ClosedLoopRun.metrics, without its bookkeeping
+        return {"max_position_error_m": float(p.max()), "rms_position_error_m": float(np.sqrt(np.mean(p**2))),
+                "max_orientation_error_rad": float(o.max()), "rms_orientation_error_rad": float(np.sqrt(np.mean(o**2))),
+                "diverged": 0.0}
 
     def named(self, name: str, draw: int) -> dict:
         spec = self.specs[name]
