@@ -7,8 +7,9 @@ called with. Ideal feedback (the default) passes the plant's state through, as t
 Sensors (the suites of the identification, :mod:`framework.identification.sensors`):
 
 * ``inertial``: base velocities and accelerations in the base frame (``v_B``, ``w_B``, ``a_B``, ``alpha_B``)
-  and joint angles, rates and accelerations, each with zero-mean Gaussian noise (``sigma``) and quantization
-  (``quantum``), drawn by :func:`framework.identification.sensors.add_noise`. No sensor measures the base pose:
+  and joint angles, rates and accelerations, each with zero-mean Gaussian noise (``sigma``, drawn by
+  :func:`framework.identification.sensors.add_noise` in blocks of :data:`BLOCK` steps) and quantization
+  (``quantum``). No sensor measures the base pose:
   it is dead-reckoned from the (estimated) base velocities, from the known start pose.
 * ``camera``: a tracker gives the base position and attitude at its frame rate (two markers ``baseline`` apart,
   ``marker_sigma`` per axis: position noise ``marker_sigma / sqrt 2``, attitude noise ``sqrt 2 marker_sigma /
@@ -45,6 +46,7 @@ from framework.identification.regressors import MEASUREMENTS
 from framework.identification.sensors import Record, add_noise
 
 SUITES = ("ideal", "inertial", "camera")
+BLOCK = 1000  # control steps of noise drawn at once
 ESTIMATORS = ("none", "kalman")
 
 
@@ -202,6 +204,7 @@ class InertialObserver(Observer):
     def reset(self, x0: np.ndarray) -> None:
         self.x, n = np.array(x0, dtype=float), self.n
         self.quat = self.x[3:7] / np.sqrt(self.x[3:7] @ self.x[3:7])
+        self.noise, self.drawn = {"q": ()}, 0
         self.steps, self.turned = 0, np.zeros(3)
         if self.fb.estimator == "kalman":
             self.joints.state[0], self.joints.state[1] = self.x[7 : 7 + n], self.x[13 + n :]
@@ -215,8 +218,15 @@ class InertialObserver(Observer):
         exact = {"q": x[7 : 7 + n], "qd": x[13 + n :], "qdd": xdot[13 + n :],
                  "v_B": Rt @ x[7 + n : 10 + n], "w_B": Rt @ x[10 + n : 13 + n],
                  "a_B": Rt @ xdot[7 + n : 10 + n], "alpha_B": Rt @ xdot[10 + n : 13 + n]}
-        record = Record(np.zeros(1), {k: v[None, :] for k, v in exact.items()})
-        return {k: v[0] for k, v in add_noise(record, self.fb.sigma, self.rng, self.fb.quantum).signals.items()}
+        if self.drawn >= len(self.noise["q"]):  # the next block of noise (the identification's draw, on zeros)
+            zeros = Record(np.zeros(BLOCK), {k: np.zeros((BLOCK, len(v))) for k, v in exact.items()})
+            self.noise, self.drawn = add_noise(zeros, self.fb.sigma, self.rng).signals, 0
+        k, self.drawn = self.drawn, self.drawn + 1
+        out = {}
+        for name, value in exact.items():
+            noisy, step = value + self.noise[name][k], self.fb.quantum.get(name, 0.0)
+            out[name] = np.round(noisy / step) * step if step > 0 else noisy
+        return out
 
     def observe(self, t: float, x: np.ndarray, xdot: np.ndarray) -> np.ndarray:
         m, n, h = self.measure(x, xdot), self.n, self.period

@@ -231,3 +231,17 @@ def test_each_draw_is_reproducible_from_its_seed(tmp_path):
             assert values[1] == second.samples[name][key][0], (name, key)
     assert first.samples["paper LS (MC)"]["max_position_error_m"][0] != \
         first.samples["paper LS (MC)"]["max_position_error_m"][1]
+
+
+def test_a_bad_feedback_value_exits_2_in_one_line(tmp_path):
+    import subprocess
+    import sys
+
+    path = tmp_path / "bad.toml"
+    path.write_text(edit(study_text("fig5"), "[initial]", '[feedback]\nsuite = "inertial"\nestimator = "kalman"\n'
+                         "rate_hz = 100.0\ndelay_s = -1.0\n\n[initial]"))
+    result = subprocess.run([sys.executable, "-m", "framework", "run", str(path), "--out", str(tmp_path / "out")],
+                            capture_output=True, text=True, cwd=ROOT, env={"PYTHONPATH": str(ROOT), "PATH": ""})
+    assert result.returncode == 2 and "Traceback" not in result.stderr
+    lines = [line for line in result.stderr.splitlines() if "delay_s" in line]
+    assert len(lines) == 1 and str(path) in lines[0]
