@@ -11,6 +11,7 @@ from controllers.gains import pole_placement
 from controllers.paths import StraightLinePath
 from controllers.rac import DampedLeastSquares, ResolvedAccelerationController
 from framework.errors import ConfigError
+from framework.report.paper.before_after import section as report_section
 from framework.identification.sensors import TABLE3_NOISE
 from framework.runner import run_config
 from framework.studies import load_config
@@ -212,6 +213,11 @@ def test_zero_noise_collapses_the_distribution_to_the_fig5_numbers(tmp_path, tas
     assert setups["adaptive"]["max_position_error_m"]["median"] < 1e-3
     files = {p.name for p in (tmp_path / "out").iterdir()}
     assert {"before_after.png", "before_after.pdf", "before_after.csv", "before_after.md"} <= files
+    fig5_summary = json.loads((ROOT / "results" / "fig5" / "summary.json").read_text())
+    text = report_section({"before_after": summary, "fig5": fig5_summary})
+    assert "The medians order as nominal > the paper's least squares." in text
+    assert "Fig. 5's draw is outside that range" in text  # our seeded draw's 11 mm against exact data's 0
+    assert "below the paper's least squares" not in text  # adaptive at 100 Hz is not below an exact model
 
 
 def test_each_draw_is_reproducible_from_its_seed(tmp_path):

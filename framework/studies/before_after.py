@@ -219,9 +219,8 @@ class BeforeAfterResult(StudyResult):
     ``max_orientation_error_rad``, ``rms_orientation_error_rad`` (each ``median``, ``p05``, ``p95`` over the
     draws), ``ratio_to_nominal`` (the nominal controller's peak position error over the setup's, per draw:
     ``median``, ``p05``), ``non_physical_fraction`` (of the draws' estimates), ``diverged_fraction`` (runs whose
-    loop became non-finite: their errors are infinite), ``draws``; and the setup's
-    ``kind``, ``trials``, ``data``, ``estimator``. The references ``nominal`` and ``true`` are setups too.
-    ``feedback`` says what the controllers saw; ``run_time_s`` the study's own time."""
+    loop became non-finite: their errors are infinite), ``draws``; and the setup's ``kind``, ``trials``, ``data``,
+    ``estimator``, ``control_rate_hz``. The references ``nominal`` and ``true`` are setups too. ``feedback`` says what the controllers saw; ``run_time_s`` the study's own time."""
 
     title: str
     draws: int
@@ -233,12 +232,18 @@ class BeforeAfterResult(StudyResult):
     samples: dict = series()
 
 
-def _describe(spec: dict | None, name: str) -> dict:
+def _describe(config: dict, spec: dict | None, name: str) -> dict:
+    """What a setup is, and its control rate (None: continuous)."""
+    rate = config["feedback"]["rate_hz"] or config["control"]["rate_hz"] or None
     if spec is None:
-        return {"kind": "reference", "trials": None, "data": None, "estimator": None, "model": name}
-    return {"kind": spec["kind"], "trials": spec["trials"] if spec["kind"] == "identified" else None,
-            "data": spec["data"] if spec["kind"] == "identified" else None,
-            "estimator": spec["estimator"] if spec["kind"] == "identified" else None}
+        return {"kind": "reference", "trials": None, "data": None, "estimator": None, "model": name,
+                "control_rate_hz": rate}
+    if spec["kind"] == "adaptive":
+        rate = next(c["rate_hz"] for c in _specs(config) if c["name"] == name)
+    identified = spec["kind"] == "identified"
+    return {"kind": spec["kind"], "trials": spec["trials"] if identified else None,
+            "data": spec["data"] if identified else None, "estimator": spec["estimator"] if identified else None,
+            "control_rate_hz": rate}
 
 
 def _draws(config, s, runner, ids, seeds, stem) -> tuple[dict, dict]:
@@ -294,7 +299,8 @@ def run(config: dict, executor=None) -> BeforeAfterResult:
     else:
         rows, bad = _merge(executor(draw_chunk, [(config, chunk) for chunk in _chunks(seeds, config["draws"])]))
     specs = {x["name"]: x for x in config["setups"]}
-    setups = {n: {**_describe(specs.get(n), n), **_statistics(r, rows["nominal"], bad[n])} for n, r in rows.items()}
+    setups = {n: {**_describe(config, specs.get(n), n), **_statistics(r, rows["nominal"], bad[n])}
+              for n, r in rows.items()}
     for n, v in setups.items():
         say(f"[{stem}] {n:>24}: peak position error median {v['max_position_error_m']['median']:.3g} m, "
             f"p95 {v['max_position_error_m']['p95']:.3g} m; ratio to nominal {v['ratio_to_nominal']['median']:.3g}")

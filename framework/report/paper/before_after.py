@@ -61,15 +61,16 @@ def _adaptive(s: dict) -> str:
         if v["kind"] != "adaptive":
             continue
         p = v["max_position_error_m"]
-        text = (f"{name} (online identification, no trials) has a median peak error of {p['median']:.2g} m "
-                f"(95th percentile {p['p95']:.2g} m)")
+        text = (f"{name} (online identification, no trials, at {v['control_rate_hz']:g} Hz) has a median peak error "
+                f"of {p['median']:.2g} m (95th percentile {p['p95']:.2g} m)")
         if v["diverged_fraction"] > 0:
             text += f"; {100 * v['diverged_fraction']:.0f} % of its runs diverged"
         for label, test in (("the paper's least squares", "paper"), ("maximum likelihood", "ml")):
-            others = [o for o in setups.values() if o["kind"] == "identified" and o["estimator"] == test]
+            others = [o for o in setups.values() if o["kind"] == "identified" and o["estimator"] == test
+                      and o["trials"] == "paper"]
             if others:
                 best = min(o["max_position_error_m"]["median"] for o in others)
-                text += f", {'below' if p['median'] < best else 'not below'} {label}'s {best:.2g} m"
+                text += f", {'below' if p['median'] < best else 'not below'} {label} on the paper's trials ({best:.2g} m)"
         parts.append(text + ".")
     return " ".join(parts)
 
