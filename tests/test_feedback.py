@@ -217,7 +217,7 @@ def test_zero_noise_collapses_the_distribution_to_the_fig5_numbers(tmp_path, tas
     text = report_section({"before_after": summary, "fig5": fig5_summary})
     assert "The medians order as nominal > the paper's least squares." in text
     assert "Fig. 5's draw is outside that range" in text  # our seeded draw's 11 mm against exact data's 0
-    assert "below the paper's least squares" not in text  # adaptive at 100 Hz is not below an exact model
+    assert "not below the paper's least squares" in text  # adaptive at 100 Hz is not below an exact model
 
 
 def test_each_draw_is_reproducible_from_its_seed(tmp_path):
