@@ -5,6 +5,7 @@ from __future__ import annotations
 from .common import md_table
 
 STUDIES = ("before_after", "before_after_noisy")
+FLOOR = 0.05  # an identified model within this of the true model's median error is at the feedback's floor
 
 
 def _table(s: dict) -> str:
@@ -22,8 +23,9 @@ def _one_draw(s: dict, fig5: dict | None) -> str:
     """Fig. 5's single seeded draw set beside the distribution of the same procedure (the paper's LS, MC data)."""
     paper = next((v for v in s["setups"].values() if v["kind"] == "identified" and v["estimator"] == "paper"
                   and v["trials"] == "paper" and v["data"] == "MC"), None)
-    if fig5 is None or paper is None or "identified" not in fig5["controllers"]:
-        return ""
+    ideal = s["feedback"]["suite"] == "ideal" and not s["feedback"]["delay_s"]
+    if fig5 is None or paper is None or "identified" not in fig5["controllers"] or not ideal:
+        return ""  # Fig. 5's loop is the ideal one
     one, nominal = fig5["controllers"]["identified"], fig5["controllers"]["nominal"]
     ratio = nominal["max_position_error_m"] / max(one["max_position_error_m"], 1e-300)
     p = paper["max_position_error_m"]
@@ -50,8 +52,14 @@ def _ordering(s: dict) -> str:
     broken = [f"{a} ({x:.2g} m) is not above {b} ({y:.2g} m)" for (a, x), (b, y) in zip(medians, medians[1:])
               if not x > y]
     order = " > ".join(label for label, _ in medians)
-    return (f"The medians order as {order}." if not broken else
+    text = (f"The medians order as {order}." if not broken else
             f"The ordering {order} does not hold: " + "; ".join(broken) + ".")
+    floor = setups["true"]["max_position_error_m"]["median"]
+    close = [label for label, m in medians[1:] if abs(m - floor) <= FLOOR * floor]
+    if len(close) == len(medians) - 1 and close:
+        text += (f" But every identified model's median is within {100 * FLOOR:.0f} % of the true model's own "
+                 f"({floor:.2g} m): the feedback, not the estimate, sets the error.")
+    return text
 
 
 def _adaptive(s: dict) -> str:
@@ -61,10 +69,10 @@ def _adaptive(s: dict) -> str:
         if v["kind"] != "adaptive":
             continue
         p = v["max_position_error_m"]
-        text = (f"{name} (online identification, no trials, at {v['control_rate_hz']:g} Hz) has a median peak error "
-                f"of {p['median']:.2g} m (95th percentile {p['p95']:.2g} m)")
-        if v["diverged_fraction"] > 0:
-            text += f"; {100 * v['diverged_fraction']:.0f} % of its runs diverged"
+        spread = f"{p['median']:.2g} m (95th percentile {p['p95']:.2g} m)"
+        text = f"{name} (online identification, no trials, at {v['control_rate_hz']:g} Hz) " + (
+            f"diverged in {100 * v['diverged_fraction']:.0f} % of its runs; its median peak error is {spread}"
+            if v["diverged_fraction"] > 0 else f"has a median peak error of {spread}")
         for label, test in (("the paper's least squares", "paper"), ("maximum likelihood", "ml")):
             others = [o for o in setups.values() if o["kind"] == "identified" and o["estimator"] == test
                       and o["trials"] == "paper"]
