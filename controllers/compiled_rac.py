@@ -62,10 +62,10 @@ def build(robot: Robot, jacobian: str) -> list[ca.Function]:
     """``law``, ``rhs`` and ``step`` of ``robot``'s structure for the ``generalized`` or ``fixed_base`` Jacobian."""
     n, nx = robot.n, robot.nx
     terms, forward = robot.symbolic("control_terms"), robot.symbolic("forward_dynamics")
-    t, x, h = ca.SX.sym("t"), ca.SX.sym("x", nx), ca.SX.sym("h")
+    t, x = ca.SX.sym("t"), ca.SX.sym("x", nx)
     P_model, P_plant = ca.SX.sym("model", terms.nnz_in(1)), ca.SX.sym("plant", terms.nnz_in(1))
     path_in, Kp, Kd = ca.SX.sym("path", 20), ca.SX.sym("Kp", 6, 6), ca.SX.sym("Kd", 6, 6)
-    limit, tau_in = ca.SX.sym("limit", n), ca.SX.sym("tau", n)
+    limit = ca.SX.sym("limit", n)
     p, R, twist, J_star, J_star_dot, H_star, c_star, J_fixed, J_fixed_dot = terms(x, P_model)
     J, drift = (J_star, J_star_dot) if jacobian == "generalized" else (J_fixed, J_fixed_dot)
     p_d, R_d, twist_d, accel_d = _path_expressions(t, path_in)

@@ -290,8 +290,8 @@ class CameraObserver(Observer):
 
     def _frame(self, t: float, x: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
         """The tracker's reading if a frame fell in the last control period: position, rotation vector from the start."""
-        count = int(math.floor(t / self.frame_period + 1e-9))
-        if count < self.frames and t > 0:
+        count = int(math.floor(t / self.frame_period + 1e-9))  # the latest frame at or before t
+        if count < self.frames:  # seen already
             return None
         self.frames = count + 1
         r = x[0:3] + self.rng.normal(0.0, self.position_sigma, 3)
