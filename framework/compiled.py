@@ -148,6 +148,59 @@ class Evaluator:
         return self.call(*args)
 
 
+class Columns:
+    """Calls a function of one point on many points at once, through its map over ``chunk`` points.
+
+    ``function`` takes column inputs (one value per point) and returns column outputs; ``shared`` inputs
+    (index -> array) are the same for every point (e.g. the inertial parameters). A call takes each
+    point-wise input as a C-ordered ``(N, rows)`` array (or one row for all points) and returns each output
+    as ``(N, rows, cols)`` (``(N, rows)`` for a column output), point by point as the function itself would,
+    ``chunk`` points per compiled call through bound buffers (no CasADi matrices are built).
+    """
+
+    def __init__(self, function: ca.Function, chunk: int, shared: dict[int, np.ndarray] | None = None,
+                 label: str = "columns"):
+        shared = shared or {}
+        if any(function.nnz_out(i) != function.numel_out(i) for i in range(function.n_out())):
+            symbols = function.sx_in()  # the buffers hold dense blocks
+            function = ca.Function(function.name(), symbols, [ca.densify(e) for e in function.call(symbols)],
+                                   function.name_in(), function.name_out(), {"cse": True})
+        mapped = function.map(f"map{chunk}_{function.name()}", "serial", chunk, sorted(shared), [], {})
+        self.function, self.chunk = compile_function(mapped, label), chunk
+        self._buffer, self._trigger = self.function.buffer()
+        self._in, self._keep = [], []
+        for i in range(function.n_in()):
+            if i in shared:
+                array = np.ascontiguousarray(shared[i], dtype=float).ravel()
+                if array.size != function.nnz_in(i):
+                    raise ValueError(f"{function.name()}: input {i} needs {function.nnz_in(i)} values, got {array.size}")
+                self._keep.append(array)
+            else:
+                array = np.zeros((chunk, function.nnz_in(i)))
+                self._in.append(array)
+            self._buffer.set_arg(i, memoryview(array.reshape(-1)))
+        self._out, self.shapes = [], []
+        for i in range(function.n_out()):
+            rows, cols = function.size_out(i)
+            array = np.zeros((chunk, cols, rows))  # column-major (rows x cols) blocks, one per point
+            self._buffer.set_res(i, memoryview(array.reshape(-1)))
+            self._out.append(array)
+            self.shapes.append((rows, cols))
+
+    def __call__(self, *inputs: np.ndarray) -> list[np.ndarray]:
+        arrays = [np.asarray(a, dtype=float) for a in inputs]
+        N = max([len(a) for a in arrays if a.ndim == 2], default=1)
+        outputs = [np.empty((N, cols, rows)) for rows, cols in self.shapes]
+        for start in range(0, N, self.chunk):
+            stop = min(start + self.chunk, N)
+            for buffer, a in zip(self._in, arrays, strict=True):
+                buffer[: stop - start] = a[start:stop] if a.ndim == 2 else a
+            self._trigger()
+            for out, buffer in zip(outputs, self._out):
+                out[start:stop] = buffer[: stop - start]
+        return [o[:, 0, :] if cols == 1 else o.transpose(0, 2, 1) for o, (_, cols) in zip(outputs, self.shapes)]
+
+
 def _caller(trigger, inputs, outputs, shapes):
     """The fastest plain-Python closure for this arity (see :class:`Evaluator`)."""
     if len(outputs) == 1 and len(shapes[0]) == 1:

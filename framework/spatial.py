@@ -87,6 +87,18 @@ def force_cross(V, F):
     return ca.vertcat(ca.cross(w, F[0:3]), ca.cross(v, F[0:3]) + ca.cross(w, F[3:6]))
 
 
+def motion_cross_matrix(V):
+    """The matrix of ``W -> V x W`` (:func:`motion_cross`)."""
+    v, w = V[0:3], V[3:6]
+    return ca.vertcat(ca.horzcat(skew(w), skew(v)), ca.horzcat(ca.SX.zeros(3, 3), skew(w)))
+
+
+def force_cross_matrix(V):
+    """The matrix of ``F -> V x* F`` (:func:`force_cross`)."""
+    v, w = V[0:3], V[3:6]
+    return ca.vertcat(ca.horzcat(skew(w), ca.SX.zeros(3, 3)), ca.horzcat(skew(v), skew(w)))
+
+
 def rigid_inertia_inverse(mass, com, inertia_com):
     """Inverse of :func:`spatial_inertia` in closed form (one 3x3 inverse).
 

@@ -31,28 +31,32 @@ from dataclasses import dataclass, field
 
 import casadi as ca
 import numpy as np
+import scipy.linalg
 from scipy.linalg import solve_triangular
 
 from .. import dynamics as dyn
-from ..compiled import compile_function
+from ..compiled import Columns
 from ..errors import IdentificationError
 from ..inertia import PARAMETER_NAMES as THETA  # θ: mass, mass centre, inertia (sharp)
 from ..inertia import from_sharp, is_physical, phi_of_theta, theta_of, theta_of_phi
 from ..model import Robot, _structure_key
-from ..spatial import rigid_inertia_inverse
+from ..spatial import (force_cross, force_cross_matrix, motion_cross, motion_cross_matrix, rigid_inertia_inverse,
+                       skew, spatial_inertia)
 from .data import IdentificationData, check_link
 from .physical import PhysicalFit, combinations, nearest_physical
 
 __all__ = ["THETA", "CHANNELS", "DATA", "SignalModel", "TrialGrid", "Bound", "Fit", "build_signals", "base_motion",
            "predict", "scales", "weights", "fisher_information", "bound_of", "cramer_rao", "cost", "grids_of",
            "measured_signals", "maximum_likelihood", "physical_maximum_likelihood", "theta_of", "phi_of_theta",
-           "theta_of_phi", "chebyshev_nodes", "interpolation_matrix"]
+           "theta_of_phi", "chebyshev_nodes", "interpolation_matrix", "record_nodes", "barycentric_weights",
+           "Projected", "project_data", "costs", "maximum_likelihood_many", "physical_maximum_likelihood_many",
+           "build_node_terms", "build_node_signals", "NODE_TERMS"]
 
 CHANNELS = ("v_B", "w_B", "a_B", "alpha_B")  # the model's outputs, three components each, base frame
 DATA = {"MC": ("v_B", "w_B"), "EM": ("v_B", "w_B", "a_B", "alpha_B")}  # what each method's sensors give
 CHUNK = 256  # samples per call of the compiled, mapped model
 
-_CACHE: dict[tuple, ca.Function] = {}
+_CACHE: dict[tuple, tuple] = {}  # per structure, unknown body and known parameters: the compiled callers
 
 
 def base_motion(desc, joints, p):
@@ -97,9 +101,87 @@ def build_signals(desc, unknown: int) -> ca.Function:
                        ["joints", "theta", "params"], ["y", "dy_dtheta"], {"cse": True})
 
 
+# --- the model at a node, in two stages -------------------------------------------------------------------
+# What depends on the joint motion alone is computed once per node (build_node_terms): the known bodies' total
+# mass, first and second moments about O, their momentum and the velocity-product terms of their momentum rate
+# under the joint motion with the base still, and the unknown body's pose, twist and bias acceleration. Then
+# the base signals and their θ-Jacobian at any θ are a few 6x6 products (build_node_signals): with zero
+# momentum the base twist solves (M_K + M_U) V_B = -(h_K + M_U U_U), and the momentum rate's zero gives the base
+# acceleration; differentiating both (implicit functions of θ) gives the Jacobian. The same model as
+# build_signals (tested to round-off), at a fifth of its cost per evaluation.
+
+NODE_TERMS = 85  # numbers per node: see build_node_terms
+
+
+def build_node_terms(desc, unknown: int) -> ca.Function:
+    """``(joints (3n), params) -> terms (NODE_TERMS)``: what the base signals need of one node's joint motion
+    (base at Σ_I's origin, aligned with it, at rest; the unknown body's parameters are not read)."""
+    nb, n = len(desc.bodies), len(desc.bodies) - 1
+    joints = ca.SX.sym("joints", 3 * n)
+    params = ca.SX.sym("params", dyn.PARAMS_PER_BODY * nb)
+    qd, qdd = joints[n : 2 * n], joints[2 * n :]
+    tree = dyn.build_tree(desc, ca.vertcat(ca.SX.zeros(3), ca.DM([0, 0, 0, 1]), joints[:n], ca.SX.zeros(6), qd),
+                          params)
+    A = dyn.accelerations(tree, qd, ca.SX.zeros(6), qdd)  # U_i: tree.V (base still); c_i: A
+    m, mc, I_O = 0, ca.SX.zeros(3), ca.SX.zeros(3, 3)
+    h, R, e = ca.SX.zeros(6), ca.SX.zeros(6, 6), ca.SX.zeros(6)
+    for i in (k for k in range(nb) if k != unknown):
+        M, U = tree.M[i], tree.V[i]
+        cx = skew(tree.com[i])
+        m, mc, I_O = m + tree.mass[i], mc + tree.mass[i] * tree.com[i], I_O + tree.inertia[i] - tree.mass[i] * (cx @ cx)
+        h += M @ U
+        R += force_cross_matrix(U) @ M - M @ motion_cross_matrix(U)
+        e += M @ A[i] + force_cross(U, M @ U)
+    u = unknown
+    terms = ca.vertcat(m, mc, ca.vec(I_O), h, ca.vec(R), e, ca.vec(tree.R[u]), tree.p[u], tree.V[u], A[u])
+    return ca.Function("node_terms", [joints, params], [terms], ["joints", "params"], ["terms"], {"cse": True})
+
+
+def build_node_signals(jacobian: bool = True) -> ca.Function:
+    """``(terms (NODE_TERMS), theta (10)) -> (y (12)[, dy/dtheta (12 x 10)])``: the base signals of one node.
+
+    With ``V_i = V_B + U_i`` and ``A_i = A_B + V_B x U_i + c_i`` (twists and accelerations at O), zero momentum
+    gives ``V_B = -M^-1 (h_K + M_U U_U)`` (``M`` the whole system's spatial inertia) and the momentum rate
+    ``Σ M_i A_i + V_i x* M_i V_i = 0`` gives ``A_B = -M^-1 (R V_B + e)`` with ``R``, ``e`` from the terms and
+    the unknown body's ``M_U`` (the ``V_B x* h`` part vanishes with the momentum ``h``)."""
+    d, theta = ca.SX.sym("terms", NODE_TERMS), ca.SX.sym("theta", dyn.PARAMS_PER_BODY)
+    m_K, mc_K, I_K = d[0], d[1:4], ca.reshape(d[4:13], 3, 3)
+    h_K, R_K, e_K = d[13:19], ca.reshape(d[19:55], 6, 6), d[55:61]
+    R_U, p_U, U_U, c_U = ca.reshape(d[61:70], 3, 3), d[70:73], d[73:79], d[79:85]
+    m, c, I = dyn.unpack_inertial(theta, 0)
+    com, inertia = p_U + R_U @ c, R_U @ I @ R_U.T
+    M_U = spatial_inertia(m, com, inertia)
+    m_tot = m_K + m
+    com_tot = (mc_K + m * com) / m_tot
+    cx, tx = skew(com), skew(com_tot)
+    M_inv = rigid_inertia_inverse(m_tot, com_tot, I_K + inertia - m * (cx @ cx) + m_tot * (tx @ tx))
+    V_B = -M_inv @ (h_K + M_U @ U_U)
+    R = R_K + force_cross_matrix(U_U) @ M_U - M_U @ motion_cross_matrix(U_U)
+    A_B = -M_inv @ (R @ V_B + e_K + M_U @ c_U + force_cross(U_U, M_U @ U_U))
+    v, w = V_B[0:3], V_B[3:6]
+    y = ca.vertcat(V_B, A_B[0:3] - ca.cross(v, w), A_B[3:6])
+    if not jacobian:
+        return ca.Function("node_signals", [d, theta], [y], ["terms", "theta"], ["y"], {"cse": True})
+    # d(M_U X)/dθ at fixed X, for X the unknown body's twist and its acceleration
+    X = ca.SX.sym("X", 6)
+    moment = ca.Function("moment", [theta, X, d], [ca.jacobian(M_U @ X, theta)])
+    Y_h = moment(theta, V_B + U_U, d)
+    Y_a = moment(theta, A_B + motion_cross(V_B, U_U) + c_U, d)
+    dV = -M_inv @ Y_h
+    dA = -M_inv @ (Y_a + force_cross_matrix(U_U) @ Y_h + R @ dV)
+    dv, dw = dV[0:3, :], dV[3:6, :]
+    J = ca.vertcat(dV, dA[0:3, :] + skew(w) @ dv - skew(v) @ dw, dA[3:6, :])  # d(v x w) = -[w] dv + [v] dw
+    return ca.Function("node_signals_jacobian", [d, theta], [y, J], ["terms", "theta"], ["y", "dy_dtheta"],
+                       {"cse": True})
+
+
 class SignalModel:
     """The base signals of ``robot`` as functions of the joint motion and the parameters θ of
-    the body carrying ``link`` (the other bodies' parameters are those of ``robot``)."""
+    the body carrying ``link`` (the other bodies' parameters are those of ``robot``).
+
+    Evaluated in two stages (:func:`build_node_terms`, :func:`build_node_signals`): :meth:`terms` of the joint
+    rows once, then :meth:`signals` at any parameters (one θ per row, so that many noise draws' estimates are
+    evaluated in one call); :meth:`__call__` does both."""
 
     def __init__(self, robot: Robot, link: str):
         desc = robot.description
@@ -108,31 +190,39 @@ class SignalModel:
         self.robot, self.link, self.body = robot, link, desc.frames[link].body
         if self.body == 0:
             raise IdentificationError(f"{robot.name}: the unknown body cannot be the base ({link!r})")
-        key = (_structure_key(desc, robot.hand), self.body)
-        if key not in _CACHE:
-            _CACHE[key] = compile_function(build_signals(desc, self.body).map(CHUNK), "likelihood")
-        self._mapped = _CACHE[key]
+        self.key = (_structure_key(desc, robot.hand), self.body, robot.params.tobytes())
+        if self.key not in _CACHE:
+            _CACHE[self.key] = (Columns(build_node_terms(desc, self.body), CHUNK, {1: robot.params}, "likelihood"),
+                                Columns(build_node_signals(False), CHUNK, label="likelihood"),
+                                Columns(build_node_signals(True), CHUNK, label="likelihood"))
+        self._terms, self._signals, self._jacobian = _CACHE[self.key]
         self.n = robot.n
+
+    def terms(self, joints: np.ndarray) -> np.ndarray:
+        """``(N, NODE_TERMS)``: the θ-independent part of the model at joint rows ``(N, 3n)`` ([q, q̇, q̈])."""
+        joints = np.atleast_2d(np.asarray(joints, dtype=float))
+        if joints.shape[1] != 3 * self.n:
+            raise IdentificationError(f"the signal model needs joint rows of {3 * self.n} values")
+        return self._terms(joints)[0]
+
+    def signals(self, terms: np.ndarray, theta, jacobian: bool = True):
+        """``y (N, 12)`` and, with ``jacobian``, ``J (N, 12, 10)`` at the rows' :meth:`terms` and parameters θ:
+        one ``(10,)`` for every row or one row of ``(N, 10)`` each."""
+        theta = np.asarray(theta, dtype=float)
+        if theta.shape[-1:] != (10,) or theta.ndim > 2:
+            raise IdentificationError("the signal model needs 10 parameters (per row)")
+        out = (self._jacobian if jacobian else self._signals)(terms, theta)
+        if not all(np.all(np.isfinite(o)) for o in out):
+            raise IdentificationError(f"the base-signal model is not finite at theta = "
+                                      f"{np.round(theta, 4).tolist()}")
+        return tuple(out) if jacobian else out[0]
 
     def __call__(self, joints: np.ndarray, theta) -> tuple[np.ndarray, np.ndarray]:
         """``(y (N, 12), J (N, 12, 10))`` at joint rows ``(N, 3n)`` ([q, q̇, q̈]) and parameters θ."""
-        joints = np.atleast_2d(np.asarray(joints, dtype=float))
         theta = np.asarray(theta, dtype=float)
-        if joints.shape[1] != 3 * self.n or theta.shape != (10,):
+        if theta.shape != (10,):
             raise IdentificationError(f"the signal model needs joint rows of {3 * self.n} values and 10 parameters")
-        N = len(joints)
-        blocks = -(-N // CHUNK)
-        pad = np.zeros((blocks * CHUNK, 3 * self.n))
-        pad[:N] = joints
-        ys, Js = [], []
-        for b in range(blocks):
-            y, J = self._mapped(pad[b * CHUNK : (b + 1) * CHUNK].T, theta, self.robot.params)
-            ys.append(y.full().T)
-            Js.append(J.full().reshape(12, CHUNK, 10).transpose(1, 0, 2))
-        y, J = np.concatenate(ys)[:N], np.concatenate(Js)[:N]
-        if not (np.all(np.isfinite(y)) and np.all(np.isfinite(J))):
-            raise IdentificationError(f"the base-signal model is not finite at theta = {np.round(theta, 4).tolist()}")
-        return y, J
+        return self.signals(self.terms(joints), theta)
 
 
 def chebyshev_nodes(t0: float, t1: float, count: int) -> np.ndarray:
@@ -141,75 +231,151 @@ def chebyshev_nodes(t0: float, t1: float, count: int) -> np.ndarray:
     return t0 + 0.5 * (t1 - t0) * (1 - np.cos((2 * k + 1) * np.pi / (2 * count)))
 
 
-def interpolation_matrix(nodes: np.ndarray, t: np.ndarray) -> np.ndarray:
-    """E (len(t), len(nodes)) with ``E @ f(nodes)`` the polynomial interpolant of f at ``t``
-    (barycentric formula for Chebyshev points of the first kind)."""
+def record_nodes(t: np.ndarray, count: int) -> np.ndarray | None:
+    """The ``count`` nodes of the Gauss rule of a record's instants, or None if they are not evenly spaced.
+
+    The nodes ``τ_k`` (increasing) and weights ``ω_k`` of the rule that sums any polynomial of degree below
+    ``2 count`` over the instants exactly, ``Σ_i p(t_i) = Σ_k ω_k p(τ_k)``: the zeros of the discrete
+    Chebyshev (Gram) polynomial of degree ``count`` (Golub-Welsch on its three-term recurrence, ``β_k =
+    k²(N² - k²) / (4(4k² - 1))`` in units of the sample spacing; Gautschi, *Orthogonal Polynomials*,
+    2004, Table 1.2). Interpolating from them, the sums over the instants of products of interpolants are
+    diagonal in the node values (``E^T E = diag(ω)``): see :class:`TrialGrid`."""
+    t = np.asarray(t, dtype=float)
+    N = len(t)
+    if N < 2 or not 0 < count < N:
+        return None
+    step = (t[-1] - t[0]) / (N - 1)
+    if not (step > 0 and np.allclose(np.diff(t), step, rtol=1e-9, atol=0.0)):
+        return None
+    k = np.arange(1.0, count)
+    beta = k * k * (N * N - k * k) / (4.0 * (4.0 * k * k - 1.0))
+    index = scipy.linalg.eigh_tridiagonal(np.full(count, 0.5 * (N - 1)), np.sqrt(beta), eigvals_only=True)
+    return t[0] + step * np.sort(index)
+
+
+def barycentric_weights(nodes: np.ndarray) -> np.ndarray:
+    """The barycentric weights ``1 / Π_(j≠k) (τ_k - τ_j)`` of distinct increasing nodes, scaled to largest 1."""
+    nodes = np.asarray(nodes, dtype=float)
+    d = np.abs(nodes[:, None] - nodes[None, :])
+    np.fill_diagonal(d, 1.0)
+    log = -np.sum(np.log(d), axis=1)
+    return (-1.0) ** (len(nodes) - 1 - np.arange(len(nodes))) * np.exp(log - log.max())
+
+
+def interpolation_matrix(nodes: np.ndarray, t: np.ndarray, weights: np.ndarray | None = None) -> np.ndarray:
+    """E (len(t), len(nodes)) with ``E @ f(nodes)`` the polynomial interpolant of f at ``t`` (barycentric
+    formula; ``weights`` from :func:`barycentric_weights`, by default those of Chebyshev points of the
+    first kind, :func:`chebyshev_nodes`)."""
     M = len(nodes)
     if np.any(np.diff(nodes) <= 0):
-        raise ValueError("interpolation_matrix needs the Chebyshev nodes in increasing order (chebyshev_nodes)")
-    k = np.arange(M)
-    w = (-1.0) ** k * np.sin((2 * k + 1) * np.pi / (2 * M))  # barycentric weights (their common sign cancels)
+        raise ValueError("interpolation_matrix needs the nodes in increasing order")
+    if weights is None:
+        k = np.arange(M)
+        weights = (-1.0) ** k * np.sin((2 * k + 1) * np.pi / (2 * M))  # Chebyshev (their common sign cancels)
     diff = np.asarray(t, dtype=float)[:, None] - nodes[None, :]
     exact = diff == 0
     diff[exact] = 1.0
-    E = w / diff
+    E = weights / diff
     E /= E.sum(axis=1, keepdims=True)
     rows = exact.any(axis=1)
     E[rows] = exact[rows].astype(float)
     return E
 
 
-@dataclass
+@dataclass(eq=False)
 class TrialGrid:
-    """One trial as the likelihood sees it: the record instants, and the commanded joint motion at
-    Chebyshev nodes from which the model's signals are interpolated to every record instant.
+    """One trial as the likelihood sees it: the record instants, and the commanded joint motion at nodes
+    from which the model's signals are interpolated to every record instant.
 
     The base signals are analytic in time over a smooth joint motion, so a few dozen nodes
     reproduce them at every one of a thousand samples to round-off (tested); the Fisher
-    information and the likelihood are nevertheless sums over every record instant.
+    information and the likelihood are nevertheless sums over every record instant. They reduce to the
+    nodes through ``G = E^T E = L L^T``; on evenly spaced instants the nodes are those of the instants'
+    Gauss rule (:func:`record_nodes`), where ``G`` is diagonal (``diagonal``: ``L``'s diagonal, checked
+    on the interpolation matrix itself), so an evaluation costs as many operations as there are nodes;
+    elsewhere Chebyshev nodes and a dense ``L``.
     """
 
     t: np.ndarray  # (N,) record instants
     nodes: np.ndarray  # (M,)
     joints: np.ndarray  # (M, 3n): [q, q̇, q̈] at the nodes
     E: np.ndarray  # (N, M)
+    terms: dict = field(default_factory=dict, repr=False)  # the model's node terms, per SignalModel key
 
     def __post_init__(self):
-        # sums over the record instants reduce to the nodes: Σ_i (E u)_i (E v)_i = u^T G v with
-        # G = E^T E = L L^T, so a residual at every instant is measured by L^T (node values)
         if 2 * len(self.nodes) > len(self.t):
             raise IdentificationError(f"{len(self.nodes)} interpolation nodes for a record of {len(self.t)} samples: "
                                       "the record is too short or the motion too rich for its sample rate")
+        self.diagonal = _diagonal_root(self.E)
+        if self.diagonal is not None:
+            self.L = np.diag(self.diagonal)
+            return
         try:
             self.L = np.linalg.cholesky(self.E.T @ self.E)
         except np.linalg.LinAlgError:
             raise IdentificationError(f"the interpolation from {len(self.nodes)} nodes to the {len(self.t)} record "
                                       "instants is singular") from None
 
-    def project(self, y: np.ndarray) -> tuple[np.ndarray, float]:
-        """Weighted data at every instant ``y (N, 12)`` -> ``(c (M, 12), rest)`` with
-        ``Σ_i |y_i - (E u)_i|² = |c - L^T u|² + rest`` for any node values ``u``."""
-        c = solve_triangular(self.L, self.E.T @ y, lower=True)
-        return c, float(np.sum(y * y) - np.sum(c * c))
+    def project(self, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Data at every instant ``y (N, k)`` -> ``(c (M, k), rest (k,))`` with ``Σ_i |y_i - (E u)_i|² =
+        |c - L^T u|² + Σ rest`` for any node values ``u`` (``rest`` per column)."""
+        Ey = self.E.T @ y
+        c = Ey / self.diagonal[:, None] if self.diagonal is not None else solve_triangular(self.L, Ey, lower=True)
+        return c, np.sum(y * y, axis=0) - np.sum(c * c, axis=0)
+
+    def model_terms(self, model) -> np.ndarray:
+        """The model's θ-independent node terms (:meth:`SignalModel.terms`), computed once per model."""
+        if model.key not in self.terms:
+            self.terms[model.key] = model.terms(self.joints)
+        return self.terms[model.key]
 
     @classmethod
     def of(cls, motion, t: np.ndarray, nodes: int = 40) -> "TrialGrid":
-        """From a joint motion ``motion(t) -> (q, q̇, q̈)`` and the record instants."""
+        """From a joint motion ``motion(t) -> (q, q̇, q̈)`` and the record instants (at the instants' Gauss
+        nodes if they are evenly spaced, else at Chebyshev nodes)."""
         t = np.asarray(t, dtype=float)
-        tau = chebyshev_nodes(t[0], t[-1], nodes)
+        tau = record_nodes(t, nodes)
+        E = None
+        if tau is not None and np.all(np.diff(tau) > 0):
+            E = interpolation_matrix(tau, t, barycentric_weights(tau))
+        else:
+            tau = chebyshev_nodes(t[0], t[-1], nodes)
+            E = interpolation_matrix(tau, t)
         joints = np.array([np.concatenate(motion(s)) for s in tau])
-        return cls(t, tau, joints, interpolation_matrix(tau, t))
+        return cls(t, tau, joints, E)
 
     @property
     def samples(self) -> int:
         return len(self.t)
 
 
-def predict(model: SignalModel, grids, theta) -> list[tuple[np.ndarray, np.ndarray]]:
-    """The model's signals at each grid's nodes, ``(y (M, 12), J (M, 12, 10))`` per grid (one call)."""
-    y, J = model(np.vstack([g.joints for g in grids]), theta)
+def _diagonal_root(E: np.ndarray, rtol: float = 1e-11) -> np.ndarray | None:
+    """``sqrt(diag(E^T E))`` when ``E^T E`` is diagonal to ``rtol`` (checked on two fixed probe vectors), else None."""
+    diag = np.einsum("ik,ik->k", E, E)
+    if not np.all(diag > 0):
+        return None
+    probes = np.random.default_rng(0).normal(size=(E.shape[1], 2))
+    gap = E.T @ (E @ probes) - diag[:, None] * probes
+    return np.sqrt(diag) if np.abs(gap).max() <= rtol * np.abs(diag[:, None] * probes).max() else None
+
+
+def predict(model: SignalModel, grids, theta, jacobian: bool = True) -> list:
+    """The model's signals at each grid's nodes, ``(y (M, 12), J (M, 12, 10))`` per grid (one call; only ``y``
+    without ``jacobian``). ``theta``: (10,), or (D, 10) for D parameter vectors at once: then ``(D, M, 12)``
+    and ``(D, M, 12, 10)``."""
+    theta = np.asarray(theta, dtype=float)
+    terms = np.vstack([g.model_terms(model) for g in grids])
+    P = len(terms)
+    if theta.ndim == 2:
+        terms, theta = np.tile(terms, (len(theta), 1)), np.repeat(theta, P, axis=0)
+    out = model.signals(terms, theta, jacobian)
+    out = out if jacobian else (out,)
+    if theta.ndim == 2:
+        out = tuple(o.reshape(-1, P, *o.shape[1:]) for o in out)
     cuts = np.cumsum([len(g.nodes) for g in grids])[:-1]
-    return list(zip(np.split(y, cuts), np.split(J, cuts)))
+    axis = 1 if theta.ndim == 2 else 0
+    parts = [np.split(o, cuts, axis=axis) for o in out]
+    return list(zip(*parts)) if jacobian else parts[0]
 
 
 def scales(theta_true) -> np.ndarray:
@@ -260,21 +426,19 @@ class Bound:
         return {name: (None if np.isnan(v) else float(v)) for name, v in zip(THETA, self.percent)}
 
 
-def _weighted(J: np.ndarray, w: np.ndarray) -> np.ndarray:
-    return J * w[None, :, None]
-
-
-def _at_instants(grid: TrialGrid, values: np.ndarray) -> np.ndarray:
-    """Node values ``(M, ...)`` -> ``L^T values``: what sums over every record instant see of them."""
-    return (grid.L.T @ values.reshape(len(values), -1)).reshape(values.shape)
+def _at_instants(grid: TrialGrid, values: np.ndarray, axis: int = 0) -> np.ndarray:
+    """Node values (nodes on ``axis``) -> ``L^T values``: what sums over every record instant see of them."""
+    if grid.diagonal is not None:
+        return values * grid.diagonal.reshape((-1,) + (1,) * (values.ndim - axis - 1))
+    return np.moveaxis(np.tensordot(grid.L.T, values, axes=([1], [axis])), 0, axis)
 
 
 def fisher_information(model: SignalModel, grids, theta, w: np.ndarray) -> np.ndarray:
     """``Σ_i J_i^T W J_i`` over every record instant of every trial, ``w`` the 12 inverse sigmas."""
     F = np.zeros((10, 10))
     for grid, (_, J) in zip(grids, predict(model, grids, theta)):
-        LJ = _at_instants(grid, _weighted(J, w))
-        F += np.einsum("jak,jal->kl", LJ, LJ)
+        LJ = _at_instants(grid, J * w[None, :, None]).reshape(-1, 10)
+        F += LJ.T @ LJ
     return F
 
 
@@ -348,31 +512,65 @@ def grids_of(data: IdentificationData, nodes: int = 40) -> list[TrialGrid]:
     return [TrialGrid.of(t.motion, t.record.t, nodes) for t in data.trials]
 
 
-def _projected(model, grids, data: IdentificationData, w) -> list[tuple[np.ndarray, float]]:
-    """The data's weighted signals projected onto each grid's nodes (:meth:`TrialGrid.project`)."""
+@dataclass
+class Projected:
+    """A dataset seen through its trials' grids: per trial, its base signals at every record instant reduced to
+    the nodes (:meth:`TrialGrid.project`: ``c (M, 12)`` and the rest per channel), unweighted, and which
+    channels are finite throughout. Computed once per dataset (:func:`project_data`), it serves any
+    channels and any number of likelihood evaluations."""
+
+    link: str
+    sigma: dict
+    parts: list  # per trial: (c (M, 12), rest (12,))
+    finite: list  # per trial: (12,) bool
+
+    def weighted(self, w: np.ndarray) -> list[tuple[np.ndarray, float]]:
+        """Per trial ``(c, rest)`` of the data weighted by ``w`` (the 12 inverse sigmas; channels with weight 0
+        are not used and may be missing)."""
+        used = w > 0
+        for ok in self.finite:
+            if not np.all(ok[used]):
+                raise IdentificationError("measured base signals must be finite in every channel used")
+        return [(np.where(used, c, 0.0) * w, float(np.sum(np.where(used, rest, 0.0) * w * w)))
+                for c, rest in self.parts]
+
+
+def project_data(model, grids, data: IdentificationData) -> Projected:
+    """The dataset's base signals reduced to the grids' nodes (:class:`Projected`)."""
+    if isinstance(data, Projected):
+        return data
     check_link(model, data)
     if len(grids) != len(data.trials):
         raise IdentificationError(f"{len(grids)} grids for {len(data.trials)} trials of data")
-    used = w > 0
-    out = []
+    parts, finite = [], []
     for grid, y in zip(grids, measured_signals(data), strict=True):
-        if y.shape != (grid.samples, 12) or not np.all(np.isfinite(y[:, used])):
-            raise IdentificationError(f"measured base signals must be finite and shaped ({grid.samples}, 12), "
-                                      f"got {y.shape}")
-        out.append(grid.project(np.where(used, y, 0.0) * w))
-    return out
+        if y.shape != (grid.samples, 12):
+            raise IdentificationError(f"measured base signals must be shaped ({grid.samples}, 12), got {y.shape}")
+        ok = np.all(np.isfinite(y), axis=0)
+        parts.append(grid.project(np.where(ok, y, 0.0)))
+        finite.append(ok)
+    return Projected(data.link, dict(data.noise.sigma), parts, finite)
 
 
-def _evaluate(model, grids, projected, w, theta):
-    """Cost, Fisher information and gradient ``J^T W r`` at θ (sums over every record instant)."""
-    cost, F, g = 0.0, np.zeros((10, 10)), np.zeros(10)
-    for grid, (c, rest), (yn, Jn) in zip(grids, projected, predict(model, grids, theta)):
-        r = c - _at_instants(grid, yn * w)
-        LJ = _at_instants(grid, _weighted(Jn, w))
-        F += np.einsum("jak,jal->kl", LJ, LJ)
-        g += np.einsum("jak,ja->k", LJ, r)
-        cost += float(np.sum(r * r)) + rest
-    return cost, F, g
+def _evaluate_batch(model, grids, thetas, data, jacobian: bool = True):
+    """Cost (and, with ``jacobian``, Fisher information and gradient ``J^T W r``) at D parameter vectors
+    ``thetas (D, 10)``, each against its own data: ``data`` holds D ``(weighted, w)``, ``weighted`` from
+    :meth:`Projected.weighted` (sums over every record instant). Returns ``cost (D,)`` [, ``F (D, 10, 10)``,
+    ``g (D, 10)``]."""
+    thetas = np.asarray(thetas, dtype=float)
+    W = np.array([w for _, w in data])
+    cost = np.array([sum(rest for _, rest in weighted) for weighted, _ in data], dtype=float)
+    F, g = np.zeros((len(thetas), 10, 10)), np.zeros((len(thetas), 10))
+    for k, (grid, out) in enumerate(zip(grids, predict(model, grids, thetas, jacobian))):
+        y = out[0] if jacobian else out
+        c = np.stack([weighted[k][0] for weighted, _ in data])
+        r = c - _at_instants(grid, y * W[:, None, :], axis=1)
+        cost += np.einsum("dma,dma->d", r, r)
+        if jacobian:
+            LJ = _at_instants(grid, out[1] * W[:, None, :, None], axis=1).reshape(len(thetas), -1, 10)
+            F += np.matmul(LJ.transpose(0, 2, 1), LJ)
+            g += np.matmul(LJ.transpose(0, 2, 1), r.reshape(len(thetas), -1, 1))[:, :, 0]
+    return (cost, F, g) if jacobian else cost
 
 
 def _units(theta) -> np.ndarray:
@@ -399,11 +597,20 @@ def _truncated_step(F: np.ndarray, g: np.ndarray, rtol: float) -> np.ndarray:
     return vectors[:, keep] @ ((vectors[:, keep].T @ g) / values[keep])
 
 
+def costs(model: SignalModel, grids, data, channels, thetas) -> np.ndarray:
+    """:func:`cost` at several parameter vectors ``thetas (D, 10)`` (one model call)."""
+    projected = project_data(model, grids, data)
+    w = weights(projected.sigma, channels)
+    weighted = projected.weighted(w)
+    return _evaluate_batch(model, grids, np.atleast_2d(thetas), [(weighted, w)] * len(np.atleast_2d(thetas)),
+                           jacobian=False)
+
+
 def cost(model: SignalModel, grids, data: IdentificationData, channels, theta) -> float:
     """The weighted sum of squared residuals ``Σ_i |Σ^-1/2 (y_i - h_i(θ))|²`` of ``data`` (its records and
-    noise sigmas) over every record instant (minus twice the log-likelihood, up to a constant)."""
-    w = weights(data.noise.sigma, channels)
-    return _evaluate(model, grids, _projected(model, grids, data, w), w, theta)[0]
+    noise sigmas, or their :func:`project_data`) over every record instant (minus twice the log-likelihood,
+    up to a constant)."""
+    return float(costs(model, grids, data, channels, np.asarray(theta, dtype=float)[None])[0])
 
 
 def _target(theta, F, g, rank_rtol, step):
@@ -414,39 +621,13 @@ def _target(theta, F, g, rank_rtol, step):
     return target if step is None else step(theta, F, target)
 
 
-def _damped(evaluate, theta, cost, F, g, candidate, rank_rtol, step):
-    """Levenberg-Marquardt: ``(candidate, its evaluation)``, damped until the cost falls; ``(None, _)`` when
-    no damping up to 1e8 lowers it (or the constrained step fails)."""
-    damping = 1e-6
-    while (new := evaluate(candidate))[0] >= cost:
-        damping *= 10
-        candidate = _target(theta, F + damping * np.diag(np.diag(F)), g, rank_rtol, step) if damping <= 1e8 else None
-        if candidate is None:
-            break
-    return candidate, new
-
-
-def maximum_likelihood(model: SignalModel, grids, data: IdentificationData, channels, theta0,
-                       max_iterations: int = 40, tol: float = 1e-8, rank_rtol: float = 1e-12, step=None) -> Fit:
-    """The θ that makes the modelled base signals match ``data``'s records best, weighted by its noise.
-
-    ``grids``: one per trial of ``data`` (:func:`grids_of`); ``channels``: the signals used (:data:`DATA`).
-    Gauss-Newton from ``theta0`` with a Levenberg-Marquardt safeguard (:func:`_damped`). Directions whose
-    information (in the estimate's own units) is below ``rank_rtol`` of the largest are not stepped along:
-    the data do not determine them, and the model's curvature would otherwise let the estimate drift along
-    them fitting the noise. ``step(theta, F, target) -> theta_new`` replaces the plain step to ``target``
-    (e.g. by the nearest physical body; ``None`` when it fails). Converged when the undamped step's squared
-    length in the Fisher metric (the Newton decrement) is below ``tol``. The data enter once, projected
-    onto the nodes: each iteration costs a model evaluation at the nodes, whatever the record length.
-    """
-    w = weights(data.noise.sigma, channels)
-    projected = _projected(model, grids, data, w)
-
-    def evaluate(theta):
-        return _evaluate(model, grids, projected, w, theta)
-
+def _gauss_newton(theta0, max_iterations: int, tol: float, rank_rtol: float, step):
+    """The iteration of :func:`maximum_likelihood` as a generator: it yields ``("full", θ)`` for the cost,
+    Fisher information and gradient at θ (sent back as a tuple) and ``("cost", θ)`` for the cost alone (sent
+    back as a float), and returns the :class:`Fit`. Written so, many noise draws iterate in lockstep, their
+    evaluations batched (:func:`_drive`); each draw's iterates are those it would have alone."""
     theta = np.asarray(theta0, dtype=float).copy()
-    cost, F, g = evaluate(theta)
+    cost, F, g = yield "full", theta
     status, decrement, it = "max_iterations", np.inf, 0
     for it in range(1, max_iterations + 1):
         candidate = _target(theta, F, g, rank_rtol, step)
@@ -457,13 +638,87 @@ def maximum_likelihood(model: SignalModel, grids, data: IdentificationData, chan
         if decrement < tol:  # the undamped (projected) step is negligible: a (constrained) optimum
             status = "converged"
             break
-        candidate, new = _damped(evaluate, theta, cost, F, g, candidate, rank_rtol, step)
+        # Levenberg-Marquardt: damped until the cost falls; stalled when no damping up to 1e8 lowers it
+        damping = 1e-6
+        while (yield "cost", candidate) >= cost:
+            damping *= 10
+            candidate = _target(theta, F + damping * np.diag(np.diag(F)), g, rank_rtol, step) if damping <= 1e8 \
+                else None
+            if candidate is None:
+                break
         if candidate is None:
             status = "stalled"
             break
-        theta, (cost, F, g) = candidate, new
+        theta = candidate
+        cost, F, g = yield "full", theta
     cov, rank, _ = _inverse(F, _units(theta), rank_rtol)
     return Fit(theta, cov, cost, it, status == "converged", rank, status, decrement)
+
+
+def _drive(model, grids, problems) -> list:
+    """Run generators like :func:`_gauss_newton` side by side: ``problems`` holds ``(generator, weighted, w)``;
+    each round evaluates every pending request in one batched model call per kind. Returns their results."""
+    results, pending = [None] * len(problems), {}
+    for k, (gen, _, _) in enumerate(problems):
+        pending[k] = next(gen)
+    while pending:
+        answers = {}
+        for kind in ("full", "cost"):
+            keys = [k for k, (what, _) in pending.items() if what == kind]
+            if keys:
+                thetas = np.array([pending[k][1] for k in keys])
+                out = _evaluate_batch(model, grids, thetas, [problems[k][1:] for k in keys], kind == "full")
+                for j, k in enumerate(keys):
+                    answers[k] = (float(out[0][j]), out[1][j], out[2][j]) if kind == "full" else float(out[j])
+        for k, answer in answers.items():
+            try:
+                pending[k] = problems[k][0].send(answer)
+            except StopIteration as stop:
+                results[k] = stop.value
+                del pending[k]
+    return results
+
+
+def maximum_likelihood(model: SignalModel, grids, data: IdentificationData, channels, theta0,
+                       max_iterations: int = 40, tol: float = 1e-8, rank_rtol: float = 1e-12, step=None) -> Fit:
+    """The θ that makes the modelled base signals match ``data``'s records best, weighted by its noise.
+
+    ``grids``: one per trial of ``data`` (:func:`grids_of`); ``data`` may be given as its :func:`project_data`;
+    ``channels``: the signals used (:data:`DATA`). Gauss-Newton from ``theta0`` with a Levenberg-Marquardt
+    safeguard (damped until the cost falls). Directions whose information (in the estimate's own units) is
+    below ``rank_rtol`` of the largest are not stepped along: the data do not determine them, and the model's
+    curvature would otherwise let the estimate drift along them fitting the noise. ``step(theta, F, target)
+    -> theta_new`` replaces the plain step to ``target`` (e.g. by the nearest physical body; ``None`` when it
+    fails). Converged when the undamped step's squared length in the Fisher metric (the Newton decrement) is
+    below ``tol``. The data enter once, projected onto the nodes: each iteration costs a model evaluation at
+    the nodes, whatever the record length. :func:`maximum_likelihood_many` does many datasets at once.
+    """
+    return maximum_likelihood_many(model, grids, [data], channels, [theta0], max_iterations, tol, rank_rtol,
+                                   [step])[0]
+
+
+def maximum_likelihood_many(model: SignalModel, grids, datasets, channels, starts, max_iterations: int = 40,
+                            tol: float = 1e-8, rank_rtol: float = 1e-12, steps=None) -> list[Fit]:
+    """:func:`maximum_likelihood` on each of ``datasets`` (same trials, e.g. noise draws) from its start (and
+    with its ``steps``), the Gauss-Newton iterations side by side so that the model is evaluated for all of
+    them in one call per round; each fit is the one :func:`maximum_likelihood` gives alone."""
+    problems = []
+    for data, start, step in zip(datasets, starts, steps or [None] * len(datasets), strict=True):
+        projected = project_data(model, grids, data)
+        w = weights(projected.sigma, channels)
+        problems.append((_gauss_newton(start, max_iterations, tol, rank_rtol, step), projected.weighted(w), w))
+    return _drive(model, grids, problems)
+
+
+def _physical_step(last: dict):
+    """The constrained step of :func:`physical_maximum_likelihood`; the last projection goes into ``last``."""
+    def step(theta, F, target):
+        fit = nearest_physical(target, F, space="theta", prior=theta if is_physical(theta) else None)
+        last["fit"] = fit
+        if not fit.solved and np.allclose(fit.theta, theta, rtol=1e-12, atol=0):
+            return None  # IPOPT failed and handed back the start: no step, not an optimum
+        return fit.theta
+    return step
 
 
 def physical_maximum_likelihood(model: SignalModel, grids, data: IdentificationData, channels, start) -> Fit:
@@ -472,17 +727,16 @@ def physical_maximum_likelihood(model: SignalModel, grids, data: IdentificationD
     fixed point the constrained optimality conditions of the likelihood hold). The estimate is always
     physical; ``fit.projection`` (the last step's) says which directions came from the prior (the previous
     iterate) rather than the data."""
-    last = {}
+    return physical_maximum_likelihood_many(model, grids, [data], channels, [start])[0]
 
-    def step(theta, F, target):
-        fit = nearest_physical(target, F, space="theta", prior=theta if is_physical(theta) else None)
-        last["fit"] = fit
-        if not fit.solved and np.allclose(fit.theta, theta, rtol=1e-12, atol=0):
-            return None  # IPOPT failed and handed back the start: no step, not an optimum
-        return fit.theta
 
-    if not is_physical(start):
-        start = nearest_physical(start, np.diag(1 / scales(np.abs(start) + 1e-12) ** 2), space="theta").theta
-    fit = maximum_likelihood(model, grids, data, channels, start, step=step)
-    fit.projection = last.get("fit")
-    return fit
+def physical_maximum_likelihood_many(model: SignalModel, grids, datasets, channels, starts) -> list[Fit]:
+    """:func:`physical_maximum_likelihood` on each of ``datasets`` from its start, side by side
+    (:func:`maximum_likelihood_many`)."""
+    lasts = [{} for _ in datasets]
+    starts = [s if is_physical(s) else
+              nearest_physical(s, np.diag(1 / scales(np.abs(s) + 1e-12) ** 2), space="theta").theta for s in starts]
+    fits = maximum_likelihood_many(model, grids, datasets, channels, starts, steps=[_physical_step(l) for l in lasts])
+    for fit, last in zip(fits, lasts):
+        fit.projection = last.get("fit")
+    return fits
