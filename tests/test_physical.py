@@ -284,10 +284,36 @@ def test_a_mass_of_the_wrong_sign_is_held_at_a_bound_and_said(space, word):
     assert "mass_at_bound" in fit.flags  # the mass went to zero or infinity, held at the box's bound
 
 
+def test_the_barrier_method_agrees_with_ipopt():
+    """The compiled barrier method (what solves first) and IPOPT (the fallback) find the same body, in both
+    spaces: the barrier's objective is never worse, and the two differ only as IPOPT's objective is above the
+    barrier's (the objective is a quadratic over a convex set: f(v) - f(v*) >= |v - v*|^2 in the metric for
+    every physical v). A rank-deficient metric goes to IPOPT (its proximal steps)."""
+    rng = np.random.default_rng(13)
+    for k in range(12):
+        space = ("theta", "phi")[k % 2]
+        theta_t = nonphysical(rng, ("negative", "triangle")[k % 3 % 2])
+        target = theta_t if space == "theta" else phi_of_theta(theta_t)
+        metric = random_metric(rng, rank=10 if k < 8 else 8)
+        pb = physical._problem(target, metric, space, None, 1e-6, 1e-12, 1e-9)
+        starts = [pb.neighbour]
+        barrier, ipopt = physical._search(pb, starts), physical._ipopt_search(pb, starts)
+        assert (barrier[2] == physical.BARRIER) == (k < 8), barrier[2]
+
+        def objective(v):
+            return (v - pb.t) @ pb.M @ (v - pb.t)
+        f_barrier, f_ipopt = objective(barrier[0]), objective(ipopt[0])
+        assert f_barrier <= f_ipopt * (1 + 1e-7) + 1e-14
+        if k < 8:  # a unique optimum
+            d = barrier[0] - ipopt[0]
+            assert d @ pb.M @ d <= max(f_ipopt - f_barrier, 0.0) + 1e-7 * f_ipopt
+
+
 def test_a_failed_solve_falls_back_to_the_physical_start(monkeypatch):
     rng = np.random.default_rng(10)
     target = nonphysical(rng, "negative")
     real = physical._solver
+    monkeypatch.setattr(physical, "_barrier", lambda *args: None)  # the barrier's checks fail: IPOPT solves
 
     def broken(*args):
         solver, f = real(*args)

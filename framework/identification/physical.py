@@ -17,11 +17,13 @@ import casadi as ca
 import numpy as np
 import scipy.linalg
 
+from ..compiled import Evaluator, compile_function
 from ..errors import ModelError
 from ..inertia import (LOG_CHOLESKY_NAMES, PARAMETER_NAMES, PHI_NAMES, BodyInertia, cholesky_factor, coordinates,
                        from_sharp, is_physical, log_cholesky, phi_of_theta, pseudo_inertia, second_moment, sharp,
                        theta_of, theta_of_factor, theta_of_log_cholesky, theta_of_phi, theta_of_pseudo)
 from ..urdf import Inertial, check_inertial
+from ..spatial import ldl_solve
 from .estimate import combination
 
 __all__ = ["LOG_CHOLESKY", "FLAGS", "PhysicalFit", "combinations", "is_physical", "log_cholesky",
@@ -47,7 +49,8 @@ FLAGS = {
     "not_certified": "the solver's point is not physical to working precision; the estimate is the start point",
 }
 NOT_NEEDED = "not needed"  # the status when the unconstrained minimiser is physical
-_SOLVED = ("Solve_Succeeded", "Solved_To_Acceptable", NOT_NEEDED)
+BARRIER = "Solved_By_Barrier"  # the status when the compiled barrier method's solution passed its checks
+_SOLVED = ("Solve_Succeeded", "Solved_To_Acceptable", NOT_NEEDED, BARRIER)
 
 # the box IPOPT searches in, in the problem's own units (see _units): mass within a factor 1e6 of m0; the
 # diagonal of the second moment's Cholesky factor between e^-30 and e^10 times the radius of gyration
@@ -97,7 +100,8 @@ class PhysicalFit:
     * ``undetermined``: the parameter combinations the metric leaves free (names of the problem's space,
       coefficients in its scaled units, ``scales``); ``prior_distance``: how far the estimate moved
       along them from the prior, in those units;
-    * ``status``: IPOPT's return status (of its last accepted solve), or :data:`NOT_NEEDED`;
+    * ``status``: :data:`BARRIER` (the compiled barrier method solved it), IPOPT's return status (of its last
+      accepted solve, where the barrier's solution failed its checks), or :data:`NOT_NEEDED`;
       ``flags``: keys of :data:`FLAGS`;
     * ``space``, ``start`` (the body IPOPT started from, θ; None without a solve), ``iterations``,
       ``scales`` (the units: mass ``m0``, mass-centre length, radius of gyration);
@@ -411,7 +415,7 @@ def _best_start(pb: _Problem, starts, weight):
     return min(candidates, key=lambda c: c[0])
 
 
-def _search(pb: _Problem, starts):
+def _ipopt_search(pb: _Problem, starts):
     """IPOPT on the scaled problem from the best of ``starts`` (physical, scaled, the space's layout).
 
     Without undetermined directions: one solve. With them a weak penalty alone leaves IPOPT creeping along
@@ -446,6 +450,204 @@ def _search(pb: _Problem, starts):
     if not accepted:
         return start, start, trouble, iterations, {"solver_failed"}
     return anchor, start, status, iterations, {"not_converged"} if trouble else set()
+
+
+# --- the barrier method ---------------------------------------------------------------------------------------
+# The physical set is convex in the problem's space (θ or φ, scaled): the first coordinate in the mass box,
+# the mass centre free, and the inertia with P = Sigma - kappa tr(Sigma) 1 positive semi-definite (Sigma the
+# second moment about the mass centre, kappa = margin / (1 + 3 margin): the margin of the solver
+# coordinates). A quadratic objective over it is a small convex problem: a log-barrier method (damped Newton on
+# f / (s mu) - log det P - log(v0 - lo) - log(hi - v0), self-concordant, so every step stays inside; mu from 1
+# to 1e-10 on a fixed schedule) solves it, compiled as one CasADi function of the start, the target and the
+# metric: about 0.1 ms where IPOPT takes 10; a few Newton steps on the optimality conditions themselves
+# (_polish) then take its point to round-off. Its solution is accepted when it is inside and meets the
+# optimality conditions to 1e-6 (checked in NumPy); else, and when the metric leaves directions undetermined
+# (the proximal steps of _ipopt_search), IPOPT solves.
+
+_BOX = (math.exp(-2 * _ALPHA_BOUND), math.exp(2 * _ALPHA_BOUND))  # the first coordinate's box (scaled)
+_PAIRS = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))  # I# = (I11, I12, I13, I22, I23, I33)
+_SCHEDULE = tuple(zip(np.geomspace(1.0, 1e-10, 11), (16, 12, 10, 8, 8, 8, 8, 8, 8, 8, 8)))  # (mu, Newton steps)
+_KKT_TOL = 1e-6
+_BARRIERS: list = []  # the compiled barrier's caller, made on first use
+
+
+def _moment(I, kappa):
+    """``P = (1 - kappa)/2 tr(I) 1 - I`` of ``I#`` (NumPy or CasADi): Sigma - kappa tr(Sigma) 1."""
+    if isinstance(I, (ca.SX, ca.MX)):
+        M = ca.vertcat(ca.horzcat(I[0], I[1], I[2]), ca.horzcat(I[1], I[3], I[4]), ca.horzcat(I[2], I[4], I[5]))
+        return 0.5 * (1 - kappa) * (I[0] + I[3] + I[5]) * ca.SX.eye(3) - M
+    return 0.5 * (1 - kappa) * (I[0] + I[3] + I[5]) * np.eye(3) - from_sharp(I)
+
+
+def _moment_basis(kappa):
+    """``B_k = dP / dI#_k`` (6 matrices, NumPy or CasADi as ``kappa``)."""
+    eye = ca.SX.eye(3) if isinstance(kappa, ca.SX) else np.eye(3)
+    out = []
+    for i, j in _PAIRS:
+        E = np.zeros((3, 3))
+        E[i, j] = E[j, i] = 1.0
+        out.append(0.5 * (1 - kappa) * (1.0 if i == j else 0.0) * eye - E)
+    return out
+
+
+def _barrier_step() -> ca.Function:
+    """One damped Newton step ``(v, target, Hs, margin, mu) -> (v_next, decrement)`` of the barrier problem
+    ``(v - target)^T Hs (v - target) / (2 mu) - log det P(v) - log(v0 - lo) - log(hi - v0)``."""
+    v, t = ca.SX.sym("v", 10), ca.SX.sym("target", 10)
+    Hs, margin, mu = ca.SX.sym("H", 10, 10), ca.SX.sym("margin"), ca.SX.sym("mu")
+    kappa = margin / (1 + 3 * margin)
+    Pinv = ca.inv(_moment(v[4:10], kappa))
+    C = [Pinv @ B for B in _moment_basis(kappa)]
+    Hb = ca.SX.zeros(6, 6)
+    for k in range(6):
+        for j in range(k, 6):
+            Hb[k, j] = Hb[j, k] = ca.trace(C[k] @ C[j])
+    lo, hi = v[0] - _BOX[0], _BOX[1] - v[0]
+    grad = Hs @ (v - t) / mu - ca.vertcat(1 / lo - 1 / hi, ca.SX.zeros(3), *[ca.trace(c) for c in C])
+    hess = Hs / mu
+    hess[4:10, 4:10] += Hb
+    hess[0, 0] += 1 / lo**2 + 1 / hi**2
+    dv = -ldl_solve(hess, grad)
+    decrement = ca.sqrt(ca.fmax(-ca.dot(grad, dv), 0))
+    step = ca.if_else(decrement < 0.25, 1, 1 / (1 + decrement))  # damped: stays inside (self-concordance)
+    return ca.Function("barrier_step", [v, t, Hs, margin, mu], [v + step * dv, decrement], {"cse": True})
+
+
+def _barrier_caller():
+    """The compiled barrier (every step of the schedule in one call): ``(start, target, Hs, margin) -> v``."""
+    if not _BARRIERS:
+        mus = np.concatenate([[mu] * n for mu, n in _SCHEDULE])
+        steps = _barrier_step().mapaccum("nearest_physical_barrier", len(mus), [0], [0], {})
+        evaluator = Evaluator(compile_function(steps, "physical"), {4: mus})
+        N = len(mus)
+
+        def call(start, target, Hs, margin):
+            V, _ = evaluator.call(start, np.tile(target, N), np.tile(Hs.ravel(order="F"), N), np.full(N, margin))
+            return np.asarray(V).reshape(10, N, order="F")[:, -1]
+        call.steps = N
+        _BARRIERS.append(call)
+    return _BARRIERS[0]
+
+
+def _interior(v, margin) -> np.ndarray:
+    """A point well inside the physical set near ``v`` (scaled): P a multiple of the identity of P's trace,
+    the first coordinate within [1e-3, 1e3]."""
+    v = np.array(v, dtype=float)
+    kappa = margin / (1 + 3 * margin)
+    tau = max(float(np.trace(_moment(v[4:10], kappa))) / 3, 1e-3)
+    c = tau / (1.5 * (1 - kappa) - 1)  # I = c 1 gives P = tau 1
+    v[4:10] = [c, 0.0, 0.0, c, 0.0, c]
+    v[0] = min(max(v[0], 1e-3), 1e3)
+    return v
+
+
+_UNITS = np.array([np.eye(3)[:, [i]] @ np.eye(3)[[j]] + (np.eye(3)[:, [j]] @ np.eye(3)[[i]] if i != j else 0)
+                   for i, j in _PAIRS])  # z -> Z = sum z_k U_k (symmetric)
+_ROWS, _COLS = np.array(_PAIRS).T
+_CONDITIONS: dict = {}
+
+
+def _conditions(kappa):
+    """``(B, A)``: the basis ``B_k = dP/dI#_k`` (6, 3, 3) and ``A`` with ``A z = (<Z, B_k>)_k``."""
+    if kappa not in _CONDITIONS:
+        B = np.array(_moment_basis(kappa))
+        _CONDITIONS[kappa] = (B, np.einsum("lij,kij->kl", _UNITS, B))
+    return _CONDITIONS[kappa]
+
+
+def _optimal(v, target, H, margin) -> bool:
+    """Whether ``v`` minimises ``(v - target)^T H (v - target)`` over the physical set to :data:`_KKT_TOL`:
+    inside (P's eigenvalues above -1e-8 of the largest: the margin keeps the body physical), off the mass
+    box's bounds, stationary in the free coordinates (the first and the mass centre) and with the multiplier
+    of P (from the stationarity in the inertia) positive semi-definite and complementary to P."""
+    kappa = margin / (1 + 3 * margin)
+    if not (np.all(np.isfinite(v)) and _BOX[0] * 1.01 < v[0] < _BOX[1] / 1.01):
+        return False
+    P = _moment(v[4:10], kappa)
+    values = np.linalg.eigvalsh(P)
+    if values.min() < -1e-8 * values.max():  # at an optimum on the boundary P is singular: round-off either way
+        return False
+    grad = 2 * H @ (v - target)
+    scale = np.linalg.norm(grad)
+    if scale == 0:
+        return True
+    _, A = _conditions(kappa)
+    Z = np.tensordot(np.linalg.solve(A, grad[4:10]), _UNITS, axes=1)
+    size = np.linalg.norm(Z)
+    return bool(np.linalg.norm(grad[:4]) <= _KKT_TOL * scale and (size == 0 or (
+        np.linalg.eigvalsh(Z).min() >= -_KKT_TOL * size
+        and abs(np.sum(Z * P)) <= _KKT_TOL * size * np.linalg.norm(P))))
+
+
+def _polish(v, target, H, kappa, iterations: int = 3):
+    """Newton on the optimality conditions themselves (stationarity and ``P Z + Z P = 0``, the multiplier
+    ``Z`` from the stationarity in the inertia), from the barrier's point: the barrier ends at mu = 1e-10 of
+    the start's objective, a few Newton steps from the optimum to round-off. Returns the better point (by the
+    conditions' residual); the mass box is taken as inactive (a point near it fails :func:`_optimal`)."""
+    B, A = _conditions(kappa)
+    z = np.linalg.solve(A, 2 * H[4:10] @ (v - target))
+
+    def residual(v, z):
+        P, Z = _moment(v[4:10], kappa), np.tensordot(z, _UNITS, axes=1)
+        S = P @ Z + Z @ P
+        return np.concatenate([2 * H @ (v - target) - np.concatenate([np.zeros(4), A @ z]), S[_ROWS, _COLS]]), P, Z
+
+    r, P, Z = residual(v, z)
+    best = (np.linalg.norm(r), v)
+    J = np.zeros((16, 16))
+    J[:10, :10] = 2 * H
+    J[4:10, 10:] = -A
+    for _ in range(iterations):
+        dS_v = np.matmul(B, Z) + np.matmul(Z, B)  # (6, 3, 3): d(PZ + ZP)/dI#_k
+        dS_z = np.matmul(P, _UNITS) + np.matmul(_UNITS, P)
+        J[10:, 4:10], J[10:, 10:] = dS_v[:, _ROWS, _COLS].T, dS_z[:, _ROWS, _COLS].T
+        try:
+            step = np.linalg.solve(J, -r)
+        except np.linalg.LinAlgError:
+            break
+        v, z = v + step[:10], z + step[10:]
+        r, P, Z = residual(v, z)
+        norm = np.linalg.norm(r)
+        if norm >= best[0]:
+            break
+        best = (norm, v)
+        if norm <= 1e-14 * (np.linalg.norm(2 * H @ target) + 1e-300):
+            break
+    return best[1]
+
+
+def _barrier(pb: _Problem, H, target, start):
+    """The barrier method's solution of ``min (v - target)^T H (v - target)`` (scaled, physical), or None when
+    it fails its checks."""
+    v0 = _interior(start, pb.margin)
+    r = v0 - target
+    s = float(r @ H @ r)
+    if not (np.isfinite(s) and s > 0):
+        return None
+    v = _barrier_caller()(v0, target, 2 * H / s, pb.margin)
+    if not np.all(np.isfinite(v)):
+        return None
+    kappa = pb.margin / (1 + 3 * pb.margin)
+    v = _polish(v, target, H, kappa)
+    # on the boundary the last steps may leave P's smallest eigenvalues a round-off below zero: shift them up
+    values = np.linalg.eigvalsh(_moment(v[4:10], kappa))
+    if -1e-6 * values.max() <= values.min() < 0:
+        c = -values.min() / (1.5 * (1 - kappa) - 1)  # I + c 1 adds -values.min() to every eigenvalue of P
+        v[[4, 7, 9]] += c
+    return v if _optimal(v, target, H, pb.margin) else None
+
+
+def _search(pb: _Problem, starts):
+    """The barrier method on the scaled problem (from the last of ``starts``) when the metric determines every
+    direction; IPOPT (:func:`_ipopt_search`, with its proximal steps for undetermined directions) otherwise,
+    or where the barrier's solution fails its checks. Returns ``(best, start, status, iterations, flags)``."""
+    if pb.undetermined:
+        return _ipopt_search(pb, starts)
+    start = starts[-1]  # the prior if there is one, else the neighbour (the barrier starts inside, from either)
+    v = _barrier(pb, pb.M, pb.t, start)
+    if v is None:
+        return _ipopt_search(pb, starts)
+    return v, start, BARRIER, _barrier_caller().steps, set()
 
 
 # --- least squares --------------------------------------------------------------------------------------------
