@@ -148,6 +148,37 @@ class _Stack:
     variance: np.ndarray  # (N, 3n+12): of each fitted measurement
     A: np.ndarray  # (6N, 10)
     y: np.ndarray  # (6N,)
+    G: np.ndarray  # (N, 11, 6, 3n+12): G[i, k, j, c] = d a_ij[k] / d meas_ic, a = [A, -y] (6 x 11 per instant)
+
+
+class _Draw:
+    """One dataset and method, and what the estimators share of it, each made once: the stacks of the
+    fitted parts (with the regressor's Jacobian) and the first weighted estimate (:func:`_first_estimate`).
+    Every estimator takes one (``shared``) so that :func:`estimate_all` computes them once for all."""
+
+    def __init__(self, setup: Setup, data: IdentificationData, method: str):
+        self.setup, self.data, self.method = setup, data, method
+        self._stacks, self._first = {}, {}
+
+    def stack(self, part: str) -> _Stack:
+        if part not in self._stacks:
+            self._stacks[part] = _stack(self.setup, self.data, part, self.method)
+        return self._stacks[part]
+
+    def first(self, whiten, parameters, rows, rank_rtol) -> np.ndarray:
+        key = (whiten, tuple(parameters), None if rows is None else tuple(rows), rank_rtol)
+        if key not in self._first:
+            self._first[key] = _first_estimate(self.setup, self.stack("all"), self.method, whiten, parameters,
+                                               rows, rank_rtol)
+        return self._first[key]
+
+
+def _draw(shared, setup, data, method) -> _Draw:
+    if shared is None:
+        return _Draw(setup, data, method)
+    if shared.setup is not setup or shared.data is not data or shared.method != method:
+        raise IdentificationError("the shared computations are of another setup, dataset or method")
+    return shared
 
 
 def _stack(setup: Setup, data: IdentificationData, part: str, method: str) -> _Stack:
@@ -160,15 +191,25 @@ def _stack(setup: Setup, data: IdentificationData, part: str, method: str) -> _S
         raise IdentificationError("the data's records do not have the times the setup was prepared for")
     meas = np.vstack([plan.fit(rec.measurements(), part) for plan, rec in zip(setup.plans, data.records)])
     lev = np.concatenate([plan.leverage[part] for plan in setup.plans])
-    A, y = setup.regressors.stack(meas, method)
-    return _Stack(meas, lev[:, None] * _variance(data.noise, setup.regressors.n)[None, :], A, y)
+    if not np.all(np.isfinite(meas)):
+        raise IdentificationError("measurements contain NaN or inf")
+    A, y, J = setup.regressors.regressor_jacobians(meas, method)
+    N, m = meas.shape
+    return _Stack(meas, lev[:, None] * _variance(data.noise, setup.regressors.n)[None, :], A.reshape(6 * N, -1),
+                  y.reshape(6 * N), J.reshape(N, 11, 6, m))
 
 
 def _residual_jacobians(setup: Setup, stack: _Stack, phi: np.ndarray, method: str) -> np.ndarray:
-    """``dr/dmeas`` of every instant at ``phi`` ((N, 6, 3n+12)), from the compiled regressors."""
+    """``dr/dmeas`` of every instant at ``phi`` ((N, 6, 3n+12)): the regressor's Jacobian contracted with
+    ``[phi; 1]`` (``r = A phi - y = [A, -y] [phi; 1]``)."""
     phi = np.nan_to_num(phi)  # parameters not estimated are taken as zero, as solve's regressor does
-    jac = setup.regressors.residual_jacobian
-    return np.stack([jac(row, phi, method)[1] for row in stack.meas])
+    return _contract(np.append(phi, 1.0), stack.G)
+
+
+def _contract(theta: np.ndarray, G: np.ndarray) -> np.ndarray:
+    """``sum_k theta_k G[:, k]`` ((N, 6, m)): the residual's Jacobian at ``theta = [phi; 1]``."""
+    N, _, rows, m = G.shape
+    return np.matmul(theta, G.reshape(N, 11, rows * m)).reshape(N, rows, m)
 
 
 def _whiteners(dr: np.ndarray, variance: np.ndarray, whiten: str, rows) -> np.ndarray:
@@ -181,7 +222,8 @@ def _whiteners(dr: np.ndarray, variance: np.ndarray, whiten: str, rows) -> np.nd
     """
     N = len(dr)
     keep = np.arange(6) if rows is None else np.asarray(sorted(rows))
-    S = np.einsum("ijc,ic,ikc->ijk", dr[:, keep], variance, dr[:, keep])
+    D = dr[:, keep]
+    S = np.matmul(D * variance[:, None, :], D.transpose(0, 2, 1))
     W = np.zeros((N, 6, 6))
     if whiten == "rows":
         std = np.sqrt(np.einsum("ijj->ij", S))
@@ -202,7 +244,8 @@ def _whiteners(dr: np.ndarray, variance: np.ndarray, whiten: str, rows) -> np.nd
 def _apply(W: np.ndarray, A: np.ndarray) -> np.ndarray:
     """Rows of ``A`` (6 per instant) whitened instant by instant."""
     N = len(W)
-    return np.einsum("ijk,ik...->ij...", W, A.reshape(N, 6, *A.shape[1:])).reshape(A.shape)
+    blocks = A.reshape(N, 6, -1)
+    return np.matmul(W, blocks).reshape(A.shape)
 
 
 def _rows_mask(n_rows: int, rows) -> np.ndarray:
@@ -272,7 +315,7 @@ def _report(method, A, y, phi_cols, cols, parameters, rows, rank_rtol, cov=None)
 
 def weighted_all_samples(setup: Setup, data: IdentificationData, method: str, iterations: int = 2,
                          whiten: str = "block", parameters=PARAMETERS, rows=None,
-                         rank_rtol: float = 1e-9) -> Estimate:
+                         rank_rtol: float = 1e-9, shared: _Draw | None = None) -> Estimate:
     """Weighted least squares on the fitted curves at every instant of ``setup`` (all trials of ``data``).
 
     A first estimate is the unweighted solve of the stacked rows; then ``iterations`` times the rows of
@@ -282,13 +325,17 @@ def weighted_all_samples(setup: Setup, data: IdentificationData, method: str, it
     last through :func:`solve` (same identifiability reporting). ``whiten``: ``"rows"`` divides each row by
     its propagated standard deviation; ``"block"`` (default) also undoes the correlation of the six
     equations of an instant (they share its measurement errors). The errors-in-variables bias is reduced
-    but stays: see :func:`instrumental_variables` and :func:`total_least_squares`.
+    but stays: see :func:`instrumental_variables` and :func:`total_least_squares`. ``shared``: a
+    :class:`_Draw` of the same setup, data and method (:func:`estimate_all`).
     """
-    stack = _stack(setup, data, "all", method)
+    draw = _draw(shared, setup, data, method)
+    stack = draw.stack("all")
     if not data.noise.noisy or iterations < 1:
         return solve(stack.A, stack.y, method, parameters, rows, rank_rtol)
     phi = _quick_solve(stack.A, stack.y, parameters, rows, rank_rtol)
-    for j in range(iterations):
+    if iterations > 1:  # the first reweighted solve is the first estimate IV and TLS start from
+        phi = draw.first(whiten, parameters, rows, rank_rtol)
+    for j in range(1 if iterations > 1 else 0, iterations):
         W = _whiteners(_residual_jacobians(setup, stack, phi, method), stack.variance, whiten, rows)
         A_w, y_w = _apply(W, stack.A), _apply(W, stack.y)
         if j < iterations - 1:
@@ -300,7 +347,8 @@ def weighted_all_samples(setup: Setup, data: IdentificationData, method: str, it
 
 
 def instrumental_variables(setup: Setup, data: IdentificationData, method: str, whiten: str | None = "block",
-                           parameters=PARAMETERS, rows=None, rank_rtol: float = 1e-9) -> Estimate:
+                           parameters=PARAMETERS, rows=None, rank_rtol: float = 1e-9,
+                           shared: _Draw | None = None) -> Estimate:
     """Instrumental variables with split-sample instruments.
 
     Each record is fitted twice, on its even and on its odd samples; with white noise the two fits'
@@ -316,10 +364,11 @@ def instrumental_variables(setup: Setup, data: IdentificationData, method: str, 
     ``s^2 (Z^T X)^-1 Z^T Z (X^T Z)^-1``, rows taken as independent (optimistic).
     """
     cols = [PARAMETERS.index(p) for p in parameters]
-    even, odd = _stack(setup, data, "even", method), _stack(setup, data, "odd", method)
+    draw = _draw(shared, setup, data, method)
+    even, odd = draw.stack("even"), draw.stack("odd")
     N = len(even.meas)
     if whiten is not None and data.noise.noisy:
-        first = _first_estimate(setup, _stack(setup, data, "all", method), method, whiten, parameters, rows, rank_rtol)
+        first = draw.first(whiten, parameters, rows, rank_rtol)
         W_e = _whiteners(_residual_jacobians(setup, even, first, method), even.variance, whiten, rows)
         W_o = _whiteners(_residual_jacobians(setup, odd, first, method), odd.variance, whiten, rows)
     else:
@@ -355,7 +404,7 @@ def _iv_solution(X, Y, Z, cols, rank_rtol):
 
 def total_least_squares(setup: Setup, data: IdentificationData, method: str, iterations: int = 1,
                         whiten: str = "block", parameters=PARAMETERS, rows=None,
-                        rank_rtol: float = 1e-9) -> Estimate:
+                        rank_rtol: float = 1e-9, shared: _Draw | None = None) -> Estimate:
     """Generalized total least squares with the propagated noise covariance.
 
     With ``theta = [phi; 1]`` and the augmented rows ``a_i = [A_i, -y_i]`` (residual ``a_i theta``)
@@ -372,15 +421,13 @@ def total_least_squares(setup: Setup, data: IdentificationData, method: str, ite
     noise-compensated moment ``M_pp - lam C_pp``, rows taken as independent (optimistic).
     """
     cols = [PARAMETERS.index(p) for p in parameters]
-    stack = _stack(setup, data, "all", method)
+    draw = _draw(shared, setup, data, method)
+    stack = draw.stack("all")
     if not data.noise.noisy:
         return solve(stack.A, stack.y, method, parameters, rows, rank_rtol)
-    jac = setup.regressors.regressor_jacobian
-    N, m = stack.meas.shape
-    # G[i, k, j, c] = d a_ij[k] / d meas_ic (the compiled Jacobian's rows are k*6 + j)
-    G = np.stack([jac(row, method)[2] for row in stack.meas]).reshape(N, 11, 6, m)
+    G = stack.G
     aug = np.hstack([stack.A, -stack.y[:, None]])  # (6N, 11)
-    phi = np.nan_to_num(_first_estimate(setup, stack, method, whiten, parameters, rows, rank_rtol))
+    phi = np.nan_to_num(draw.first(whiten, parameters, rows, rank_rtol))
     for _ in range(max(iterations, 1)):
         aug_w, M, C = _moments(G, aug, np.sqrt(stack.variance), stack.variance, phi, whiten, rows)
         A_w, y_w = aug_w[:, :10], -aug_w[:, 10]
@@ -403,15 +450,14 @@ def _moments(G, aug, sqrt_var, variance, phi, whiten, rows):
     N = len(G)
     chunks = [slice(i, min(i + _CHUNK, N)) for i in range(0, N, _CHUNK)]
     theta = np.append(phi, 1.0)
-    dr = np.concatenate([np.einsum("k,ikjc->ijc", theta, G[c]) for c in chunks])
+    dr = np.concatenate([_contract(theta, G[c]) for c in chunks])
     W = _whiteners(dr, variance, whiten, rows)
     aug_w = _apply(W, aug)
     M = aug_w.T @ aug_w
     C = np.zeros((11, 11))
     for c in chunks:
-        X = np.einsum("ipj,ikjc->ipck", W[c], G[c]) * sqrt_var[c][:, None, :, None]  # (n, 6, m, 11)
-        X = X.reshape(-1, 11)
-        C += X.T @ X
+        X = (np.matmul(W[c][:, None], G[c]) * sqrt_var[c][:, None, None, :]).transpose(1, 0, 2, 3).reshape(11, -1)
+        C += X @ X.T  # X[k, (i, p, c)] = sum_j W_ipj G_ikjc sqrt(var_ic)
     return aug_w, M, C
 
 
@@ -432,3 +478,14 @@ def _tls_eigenvector(A_w, y_w, M, C, cols, rows, rank_rtol, method):
     if u[-1] == 0:
         raise IdentificationError(f"{method}: total least squares found no solution (theta's last entry is zero)")
     return T @ (u / u[-1]), lam, V.shape[1] == len(cols)
+
+
+ESTIMATORS = {"wls": weighted_all_samples, "iv": instrumental_variables, "tls": total_least_squares}
+
+
+def estimate_all(setup: Setup, data: IdentificationData, method: str, names=tuple(ESTIMATORS), **options) -> dict:
+    """``{name: Estimate}`` of the estimators ``names`` (keys of :data:`ESTIMATORS`) on one dataset, each as
+    it would be alone; what they share (the fitted stacks, the regressor's Jacobian, the first weighted
+    estimate) is computed once. ``options`` (``parameters``, ``rows``, ``rank_rtol``) go to each."""
+    draw = _Draw(setup, data, method)
+    return {name: ESTIMATORS[name](setup, data, method, shared=draw, **options) for name in names}

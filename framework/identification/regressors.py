@@ -33,7 +33,7 @@ import casadi as ca
 import numpy as np
 
 from .. import dynamics as dyn
-from ..compiled import CompiledFunctions, Evaluator
+from ..compiled import Columns, CompiledFunctions, Evaluator
 from ..errors import IdentificationError
 from ..inertia import PHI_NAMES as PARAMETERS  # φ's coordinates: the regressors' columns, in this order
 from ..model import Robot, _structure_key
@@ -149,8 +149,30 @@ class Regressors:
         if not np.all(np.isfinite(measurements)):
             raise IdentificationError("measurements contain NaN or inf")
         offset = {"MC": 0, "EM": 2}[method]
-        rows = [self._call(m)[offset : offset + 2] for m in measurements]
-        return np.vstack([r[0] for r in rows]), np.concatenate([r[1] for r in rows])
+        A, y = self._columns("regressors", method)(measurements)[offset : offset + 2]
+        return A.reshape(-1, A.shape[-1]), y.reshape(-1)
+
+    def regressor_jacobians(self, measurements, method: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """:meth:`regressor_jacobian` at every row of ``measurements`` (N, 3n+12): ``A (N, 6, 10)``,
+        ``y (N, 6)`` and ``J (N, 66, 3n+12)`` (C-contiguous), in one compiled call per 256 rows."""
+        A, y, Jt = self._columns("regressor_jacobian", method)(np.atleast_2d(np.asarray(measurements, dtype=float)))
+        return A, y, Jt.transpose(0, 2, 1)  # the function gives J^T: its blocks are then J row by row
+
+    def _columns(self, kind: str, method: str):
+        """The compiled caller of the ``kind`` function (of ``method``) on many measurement rows at once."""
+        calls = self.__dict__.setdefault("_column_calls", {})
+        if method not in METHODS:
+            raise IdentificationError(f"unknown method {method!r} (MC or EM)")
+        name = kind if kind == "regressors" else f"{kind}_{method}"
+        if name not in calls:
+            desc = self.robot.description
+            key = (_structure_key(desc, self.robot.hand), self.body, name, self.robot.params.tobytes())
+            if key not in _COLUMNS_CACHE:
+                f = build_regressors(desc, self.body) if kind == "regressors" else \
+                    _transposed_jacobian(build_regressor_jacobian(desc, self.body, method))
+                _COLUMNS_CACHE[key] = Columns(f, 256, {1: self.robot.params}, "regressors")
+            calls[name] = _COLUMNS_CACHE[key]
+        return calls[name]
 
     # noise propagation (used by :mod:`.regression`): compiled on first use, once per structure and method
 
@@ -181,8 +203,16 @@ class Regressors:
 
 # --- noise propagation through the regressors (used by :mod:`.regression`) ---------------------
 
+def _transposed_jacobian(f: ca.Function) -> ca.Function:
+    """``f`` with its last output (a Jacobian) transposed."""
+    symbols = f.sx_in()
+    out = f.call(symbols)
+    return ca.Function(f.name(), symbols, [*out[:-1], out[-1].T], f.name_in(), f.name_out(), {"cse": True})
+
+
 METHODS = ("MC", "EM")
 _NOISE_CACHE: dict[tuple, CompiledFunctions] = {}
+_COLUMNS_CACHE: dict[tuple, Columns] = {}
 
 
 def _method_expressions(desc, unknown: int, method: str):

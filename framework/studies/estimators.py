@@ -150,11 +150,10 @@ class Estimators:
         paper = lk.theta_of_phi(exp.estimate(self.trials, method, seed, sigma).phi)
         if "paper" in self.names:
             out["paper"] = paper
-        for name, estimator in REGRESSION.items():
-            if name in self.names:
-                e = estimator(self.setup, data, method, parameters=exp.parameters, rows=exp.rows,
-                              rank_rtol=exp.rank_rtol)
-                out[name] = lk.theta_of_phi(e.phi)
+        names = [n for n in REGRESSION if n in self.names]
+        for name, e in regression.estimate_all(self.setup, data, method, names, parameters=exp.parameters,
+                                               rows=exp.rows, rank_rtol=exp.rank_rtol).items():
+            out[name] = lk.theta_of_phi(e.phi)
         if "ml" in self.names or "ml_physical" in self.names:
             channels = lk.DATA[method]
             start = self.start(paper, data, channels)
