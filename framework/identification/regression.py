@@ -156,13 +156,14 @@ class _Draw:
     fitted parts (with the regressor's Jacobian) and the first weighted estimate (:func:`_first_estimate`).
     Every estimator takes one (``shared``) so that :func:`estimate_all` computes them once for all."""
 
-    def __init__(self, setup: Setup, data: IdentificationData, method: str):
+    def __init__(self, setup: Setup, data: IdentificationData, method: str, cache: dict | None = None):
         self.setup, self.data, self.method = setup, data, method
         self._stacks, self._first = {}, {}
+        self.cache = cache  # shared by the draws of both methods on the same data (see estimate_all)
 
     def stack(self, part: str) -> _Stack:
         if part not in self._stacks:
-            self._stacks[part] = _stack(self.setup, self.data, part, self.method)
+            self._stacks[part] = _stack(self.setup, self.data, part, self.method, self.cache)
         return self._stacks[part]
 
     def first(self, whiten, parameters, rows, rank_rtol) -> np.ndarray:
@@ -181,7 +182,9 @@ def _draw(shared, setup, data, method) -> _Draw:
     return shared
 
 
-def _stack(setup: Setup, data: IdentificationData, part: str, method: str) -> _Stack:
+def _stack(setup: Setup, data: IdentificationData, part: str, method: str, cache: dict | None = None) -> _Stack:
+    """The stack of one part; with a ``cache`` (one per dataset) the fitted measurements are made once for both
+    methods."""
     check_link(setup.regressors, data)
     if len(data.trials) != len(setup.plans):
         raise IdentificationError(f"{len(data.trials)} trials of data for a setup of {len(setup.plans)}")
@@ -189,10 +192,15 @@ def _stack(setup: Setup, data: IdentificationData, part: str, method: str) -> _S
         raise IdentificationError(f"the setup was prepared without the {part!r} fit (prepare(..., parts=...))")
     if any(len(rec.t) != plan.samples for plan, rec in zip(setup.plans, data.records)):
         raise IdentificationError("the data's records do not have the times the setup was prepared for")
-    meas = np.vstack([plan.fit(rec.measurements(), part) for plan, rec in zip(setup.plans, data.records)])
+    if cache is not None and ("meas", part) in cache:
+        meas = cache[("meas", part)]
+    else:
+        meas = np.vstack([plan.fit(rec.measurements(), part) for plan, rec in zip(setup.plans, data.records)])
+        if not np.all(np.isfinite(meas)):
+            raise IdentificationError("measurements contain NaN or inf")
     lev = np.concatenate([plan.leverage[part] for plan in setup.plans])
-    if not np.all(np.isfinite(meas)):
-        raise IdentificationError("measurements contain NaN or inf")
+    if cache is not None:
+        cache[("meas", part)] = meas
     A, y, J = setup.regressors.regressor_jacobians(meas, method)
     N, m = meas.shape
     return _Stack(meas, lev[:, None] * _variance(data.noise, setup.regressors.n)[None, :], A.reshape(6 * N, -1),
@@ -483,9 +491,12 @@ def _tls_eigenvector(A_w, y_w, M, C, cols, rows, rank_rtol, method):
 ESTIMATORS = {"wls": weighted_all_samples, "iv": instrumental_variables, "tls": total_least_squares}
 
 
-def estimate_all(setup: Setup, data: IdentificationData, method: str, names=tuple(ESTIMATORS), **options) -> dict:
+def estimate_all(setup: Setup, data: IdentificationData, method: str, names=tuple(ESTIMATORS), cache: dict | None = None,
+                 **options) -> dict:
     """``{name: Estimate}`` of the estimators ``names`` (keys of :data:`ESTIMATORS`) on one dataset, each as
     it would be alone; what they share (the fitted stacks, the regressor's Jacobian, the first weighted
-    estimate) is computed once. ``options`` (``parameters``, ``rows``, ``rank_rtol``) go to each."""
-    draw = _Draw(setup, data, method)
+    estimate) is computed once. ``cache``: a dict kept by the caller for this dataset, to share the fitted
+    measurements between the calls of both methods.
+    ``options`` (``parameters``, ``rows``, ``rank_rtol``) go to each."""
+    draw = _Draw(setup, data, method, cache)
     return {name: ESTIMATORS[name](setup, data, method, shared=draw, **options) for name in names}

@@ -130,47 +130,82 @@ class Estimators:
         return lk.cramer_rao(self.model, self.grids if grids is None else grids, self.truth,
                              sigma or self.exp.sensors["sigma"], lk.DATA[method], self.exp.rank_rtol)
 
-    def start(self, least_squares, data, channels) -> np.ndarray:
-        """Where maximum likelihood starts: the least-squares estimate, unless the robot file's own
-        (nominal) parameters of the link fit the data better. (On rich motions the paper's five
-        fitted samples per trial can give a negative mass, and Gauss-Newton started there finds
-        the mirror minimum of negative mass.)"""
+    def starts(self, least_squares: list, datasets: list, channels) -> list[np.ndarray]:
+        """Where maximum likelihood starts on each dataset: its least-squares estimate, unless the robot file's
+        own (nominal) parameters of the link fit the data better. (On rich motions the paper's five fitted
+        samples per trial can give a negative mass, and Gauss-Newton started there finds the mirror minimum
+        of negative mass.) Every candidate's cost in one model call."""
         body = self.exp.regressors.robot.inertial(self.exp.regressors.link)
-        candidates = [lk.theta_of(body.mass, body.com, body.inertia)]
-        if np.all(np.isfinite(least_squares)) and least_squares[0] > 0:
-            candidates.insert(0, least_squares)
-        costs = [lk.cost(self.model, self.grids, data, channels, c) for c in candidates]
-        return candidates[int(np.argmin(costs))]
+        nominal = lk.theta_of(body.mass, body.com, body.inertia)
+        candidates = [([ls] if np.all(np.isfinite(ls)) and ls[0] > 0 else []) + [nominal] for ls in least_squares]
+        problems = []
+        for data, cands in zip(datasets, candidates):
+            projected = lk.project_data(self.model, self.grids, data)
+            w = lk.weights(projected.sigma, channels)
+            problems += [(projected.weighted(w), w)] * len(cands)
+        costs = lk._evaluate_batch(self.model, self.grids, np.vstack([c for cands in candidates for c in cands]),
+                                   problems, jacobian=False)
+        out, k = [], 0
+        for cands in candidates:
+            out.append(cands[int(np.argmin(costs[k : k + len(cands)]))])
+            k += len(cands)
+        return out
+
+    def start(self, least_squares, data, channels) -> np.ndarray:
+        """:meth:`starts` of one dataset."""
+        return self.starts([least_squares], [data], channels)[0]
 
     def run(self, method: str, seed: int | None, sigma: dict | None = None) -> dict[str, np.ndarray]:
         """θ of every estimator for one draw."""
+        return {name: v[0] for name, v in self.run_many([method], [seed], sigma)[method].items()}
+
+    def run_many(self, methods, seeds, sigma: dict | None = None) -> dict[str, dict[str, np.ndarray]]:
+        """``{method: {estimator: θ of every draw (draws, 10)}}`` for the noise draws ``seeds``: each draw's
+        records made once for every method, its projection onto the likelihood's nodes once, and the maximum
+        likelihood of every draw iterated side by side (:func:`~framework.identification.likelihood.
+        maximum_likelihood_many`); each estimate is the one :meth:`run` gives alone."""
         exp = self.exp
-        data = exp.draw(seed, sigma).subset(self.trials)
+        datasets = [exp.draw(seed, sigma).subset(self.trials) for seed in seeds]
+        projected = [lk.project_data(self.model, self.grids, d) for d in datasets] if self._likelihood else None
+        caches = [{} if len(methods) > 1 else None for _ in datasets]  # both methods' regressors at once
         out = {}
-        paper = lk.theta_of_phi(exp.estimate(self.trials, method, seed, sigma).phi)
-        if "paper" in self.names:
-            out["paper"] = paper
-        names = [n for n in REGRESSION if n in self.names]
-        for name, e in regression.estimate_all(self.setup, data, method, names, parameters=exp.parameters,
-                                               rows=exp.rows, rank_rtol=exp.rank_rtol).items():
-            out[name] = lk.theta_of_phi(e.phi)
-        if "ml" in self.names or "ml_physical" in self.names:
-            channels = lk.DATA[method]
-            start = self.start(paper, data, channels)
-            if "ml" in self.names:
-                out["ml"] = lk.maximum_likelihood(self.model, self.grids, data, channels, start).theta
-            if "ml_physical" in self.names:
-                out["ml_physical"] = lk.physical_maximum_likelihood(self.model, self.grids, data, channels, start).theta
+        for method in methods:
+            values: dict[str, list] = {n: [] for n in self.names}
+            papers = [lk.theta_of_phi(exp.least_squares(d, self.trials, method).phi) for d in datasets]
+            if "paper" in self.names:
+                values["paper"] = papers
+            names = [n for n in REGRESSION if n in self.names]
+            for data, cache in zip(datasets, caches) if names else ():
+                estimates = regression.estimate_all(self.setup, data, method, names, cache, parameters=exp.parameters,
+                                                    rows=exp.rows, rank_rtol=exp.rank_rtol)
+                for name, e in estimates.items():
+                    values[name].append(lk.theta_of_phi(e.phi))
+            if self._likelihood:
+                channels = lk.DATA[method]
+                starts = self.starts(papers, projected, channels)
+                if "ml" in self.names:
+                    values["ml"] = [f.theta for f in lk.maximum_likelihood_many(self.model, self.grids, projected,
+                                                                                channels, starts)]
+                if "ml_physical" in self.names:
+                    values["ml_physical"] = [f.theta for f in lk.physical_maximum_likelihood_many(
+                        self.model, self.grids, projected, channels, starts)]
+            out[method] = {n: np.array(v) for n, v in values.items()}
         return out
 
+    @property
+    def _likelihood(self) -> bool:
+        return "ml" in self.names or "ml_physical" in self.names
 
-def monte_carlo(est: Estimators, seeds, method: str, progress, sigma=None) -> dict[str, np.ndarray]:
-    values: dict[str, list] = {n: [] for n in est.names}
-    for seed in seeds:
-        for name, theta in est.run(method, seed, sigma).items():
-            values[name].append(theta)
-        progress.step()
-    return {n: np.array(v) for n, v in values.items()}
+
+def monte_carlo(est: Estimators, seeds, methods, progress, sigma=None, batch: int = 20) -> dict:
+    """``{method: {estimator: θ (draws, 10)}}`` over the noise draws ``seeds``, ``batch`` draws at a time."""
+    seeds = list(seeds)
+    parts = []
+    for k in range(0, len(seeds), batch):
+        chunk = seeds[k : k + batch]
+        parts.append(est.run_many(methods, chunk, sigma))
+        progress.step(len(chunk) * len(methods))
+    return {m: {n: np.concatenate([p[m][n] for p in parts]) for n in est.names} for m in methods}
 
 
 def statistics(draws: np.ndarray, truth: np.ndarray, bound: lk.Bound) -> dict:
@@ -222,11 +257,11 @@ def _noise_levels(cfg: dict, exp, est, truth, first: int, stem: str) -> dict:
     for level in cfg["noise_levels"]:
         sigma = {k: v * level for k, v in exp.sensors["sigma"].items()}
         levels[level] = {}
+        draws = monte_carlo(est, range(first, first + cfg["level_draws"]), exp.methods, progress, sigma)
         for m in exp.methods:
             b = est.bound(m, sigma)
-            arrays = monte_carlo(est, range(first, first + cfg["level_draws"]), m, progress, sigma)
             levels[level][m] = {"bound_percent": dict(zip(lk.THETA, b.percent.tolist())),
-                                **{n: statistics(v, truth, b)["rms_error_percent"] for n, v in arrays.items()}}
+                                **{n: statistics(v, truth, b)["rms_error_percent"] for n, v in draws[m].items()}}
     return levels
 
 
@@ -248,10 +283,8 @@ def run(config: dict) -> EstimatorsResult:
     truth, scale = est.truth, lk.scales(est.truth)
     bounds = {m: est.bound(m) for m in exp.methods}
     progress = Progress(draws * len(exp.methods), f"[{stem}] Monte Carlo of {len(est.names)} estimators")
-    results = {}
-    for m in exp.methods:
-        arrays = monte_carlo(est, range(first, first + draws), m, progress)
-        results[m] = {name: statistics(v, truth, bounds[m]) for name, v in arrays.items()}
+    arrays = monte_carlo(est, range(first, first + draws), exp.methods, progress)
+    results = {m: {name: statistics(v, truth, bounds[m]) for name, v in arrays[m].items()} for m in exp.methods}
     levels = _noise_levels(cfg, exp, est, truth, first, stem)
     efficient = {m: _best(results[m], bounds[m]) for m in exp.methods}
     for m, best in efficient.items():

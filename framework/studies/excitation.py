@@ -200,9 +200,9 @@ def _monte_carlo(config: dict, des, des_bounds, methods, truth, stem: str) -> di
     results = {}
     if draws > 1:
         progress = Progress(draws * len(methods), f"[{stem}] Monte Carlo on the designed trials")
+        arrays = es.monte_carlo(des, range(first, first + draws), methods, progress)
         for m in methods:
-            arrays = es.monte_carlo(des, range(first, first + draws), m, progress)
-            results[m] = {n: es.statistics(v, truth, des_bounds[m]) for n, v in arrays.items()}
+            results[m] = {n: es.statistics(v, truth, des_bounds[m]) for n, v in arrays[m].items()}
     return results
 
 

@@ -282,7 +282,10 @@ class Experiment:
 
     def estimate(self, trials: list[int], method: str, seed: int | None, sigma: dict | None = None):
         """The paper's least squares on ``trials`` (indices) of the draw ``seed``."""
-        data = self.draw(seed, sigma).subset(trials)
+        return self.least_squares(self.draw(seed, sigma).subset(trials), trials, method)
+
+    def least_squares(self, data: IdentificationData, trials: list[int], method: str):
+        """The paper's least squares on ``data``: a draw's subset of ``trials`` (indices)."""
         return least_squares(self.regressors, data, method, self.sampler.subset(trials), self.parameters, self.rows,
                              self.rank_rtol)
 
