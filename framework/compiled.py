@@ -67,13 +67,17 @@ class CompiledFunctions:
         return iter(self.symbolic)
 
 
-def compile_function(function: ca.Function, label: str) -> ca.Function:
-    """The function compiled to C where a compiler works, else the function itself (interpreted)."""
+def compile_function(function: ca.Function, label: str, reverse: bool = False, flags=None) -> ca.Function:
+    """The function compiled to C where a compiler works, else the function itself (interpreted).
+
+    ``reverse``: its reverse derivative (``adj1_<name>``) goes into the same library, where CasADi finds it
+    when differentiating the compiled function (e.g. inside an NLP). ``flags``: the optimisation flags
+    (default :data:`CFLAGS`' ``-O1``; ``["-O0"]`` compiles a large function in a tenth of the time)."""
     global _warned
     cc = _compiler()
     if cc is not None:
         try:
-            return ca.external(function.name(), str(_build_library(function, label, cc)))
+            return ca.external(function.name(), str(_build_library(function, label, cc, reverse, flags)))
         except (OSError, RuntimeError, subprocess.CalledProcessError) as exc:
             reason = getattr(exc, "stderr", None) or str(exc)
             if not _warned:
@@ -85,14 +89,17 @@ def compile_function(function: ca.Function, label: str) -> ca.Function:
     return function
 
 
-def _build_library(function: ca.Function, label: str, cc: str) -> Path:
+def _build_library(function: ca.Function, label: str, cc: str, reverse: bool = False, flags=None) -> Path:
+    cflags = CFLAGS if flags is None else [*flags, *CFLAGS[1:]]
     with tempfile.TemporaryDirectory() as tmp:
         name = f"{function.name()}.c"
         generator = ca.CodeGenerator(name, {"with_header": False})
         generator.add(function)
+        if reverse:
+            generator.add(function.reverse(1))
         generator.generate(tmp + os.sep)
         source = Path(tmp, name).read_text()
-    digest = hashlib.sha256((source + " ".join(CFLAGS) + cc + ca.__version__ + sys.platform).encode()).hexdigest()[:20]
+    digest = hashlib.sha256((source + " ".join(cflags) + cc + ca.__version__ + sys.platform).encode()).hexdigest()[:20]
     folder = cache_dir()
     library = folder / f"{label}-{function.name()}-{digest}.so"
     if library.exists():
@@ -102,7 +109,7 @@ def _build_library(function: ca.Function, label: str, cc: str) -> Path:
         c_file = Path(tmp, name)
         c_file.write_text(source)
         out = Path(tmp, library.name)
-        subprocess.run([cc, *CFLAGS, str(c_file), "-o", str(out), "-lm"], check=True, capture_output=True, text=True)
+        subprocess.run([cc, *cflags, str(c_file), "-o", str(out), "-lm"], check=True, capture_output=True, text=True)
         os.replace(out, library)  # atomic: concurrent builders never see half a library
     return library
 

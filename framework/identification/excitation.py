@@ -25,7 +25,8 @@ import numpy as np
 
 from ..errors import IdentificationError
 from ..motion import sine_basis
-from .likelihood import SignalModel, base_motion, build_signals, scales, weights
+from ..compiled import compile_function
+from .likelihood import SignalModel, base_motion, build_node_signals, build_node_terms, scales, weights
 from .trials import Trial
 
 CRITERIA = ("D", "A")
@@ -58,13 +59,17 @@ class Design:
     shrunk: list  # per trial, the factor its motion was divided by to keep the rate and acceleration limits
 
 
-def _information(model: SignalModel, theta, w) -> ca.Function:
-    """``joints (3n) -> J^T W J (10 x 10)`` at θ, for one sample, in the scaled parameters."""
-    f = build_signals(model.robot.description, model.body)
+def _information(model: SignalModel, theta, w, compiled: bool = True) -> ca.Function:
+    """``joints (3n) -> J^T W J (10 x 10)`` at θ, for one sample, in the scaled parameters: the likelihood's
+    two-stage model (:func:`~.likelihood.build_node_terms`, :func:`~.likelihood.build_node_signals`), a third of
+    :func:`~.likelihood.build_signals`' operations, compiled with its reverse derivative (what IPOPT's
+    gradient needs; -O0: the optimiser takes seconds to compile it at -O1 for a few percent)."""
     joints = ca.SX.sym("joints", 3 * model.n)
-    _, J = f(joints, ca.DM(theta), ca.DM(model.robot.params))
+    terms = build_node_terms(model.robot.description, model.body)(joints, ca.DM(model.robot.params))
+    _, J = build_node_signals(True)(terms, ca.DM(theta))
     Jw = ca.diag(ca.DM(w)) @ J @ ca.diag(ca.DM(scales(theta)))
-    return ca.Function("information", [joints], [Jw.T @ Jw], {"cse": True})
+    info = ca.Function("information", [joints], [Jw.T @ Jw], {"cse": True})
+    return compile_function(info, "excitation", reverse=True, flags=["-O0"]) if compiled else info
 
 
 def _torques(model: SignalModel, theta) -> ca.Function:
