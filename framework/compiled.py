@@ -14,6 +14,7 @@ Environment: ``FFSR_CACHE`` (cache folder, default ``~/.cache/ffsr``),
 
 from __future__ import annotations
 
+import fcntl
 import hashlib
 import os
 import shutil
@@ -105,12 +106,19 @@ def _build_library(function: ca.Function, label: str, cc: str, reverse: bool = F
     if library.exists():
         return library
     folder.mkdir(parents=True, exist_ok=True)
-    with tempfile.TemporaryDirectory(dir=folder) as tmp:
-        c_file = Path(tmp, name)
-        c_file.write_text(source)
-        out = Path(tmp, library.name)
-        subprocess.run([cc, *cflags, str(c_file), "-o", str(out), "-lm"], check=True, capture_output=True, text=True)
-        os.replace(out, library)  # atomic: concurrent builders never see half a library
+    # one builder per library: a second process (ffsr all runs studies side by side) waits for the first's
+    # compile instead of repeating it on the same cores
+    with open(folder / f".{library.name}.lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        if library.exists():
+            return library
+        with tempfile.TemporaryDirectory(dir=folder) as tmp:
+            c_file = Path(tmp, name)
+            c_file.write_text(source)
+            out = Path(tmp, library.name)
+            subprocess.run([cc, *cflags, str(c_file), "-o", str(out), "-lm"], check=True, capture_output=True,
+                           text=True)
+            os.replace(out, library)  # atomic: concurrent builders never see half a library
     return library
 
 

@@ -284,18 +284,64 @@ def _run_one(path: str, out_dir: str, workers: int) -> dict:
         return {"ok": False, "error": str(exc)}
 
 
-def run_many(paths: list[Path], results: Path, workers: int) -> dict[str, dict]:
-    """Run every study into ``results/<stem>/``: levels in order, the studies of a level in parallel.
+def _previous_seconds(folder: Path) -> float:
+    """How long the study writing ``folder`` took last time (its summary's run time), or infinity."""
+    try:
+        return float(json.loads((folder / "summary.json").read_text())["run_time_s"])
+    except (OSError, ValueError, KeyError, TypeError):
+        return float("inf")
 
-    Returns ``{stem: {"ok": True, "summary": ...} or {"ok": False, "error": ...}}``.
-    A level of one study gives it every worker (for the points of its sweep).
+
+def critical_paths(paths: list[Path], seconds: dict[str, float]) -> dict[str, float]:
+    """Per study, its expected seconds plus the longest chain of studies that need it, transitively: the
+    priority of a list scheduler (the longest remaining chain first)."""
+    needs = {p.stem: set(read_toml(p).get("needs", [])) for p in paths}
+    out: dict[str, float] = {}
+
+    def chain(stem: str) -> float:
+        if stem not in out:
+            after = [chain(s) for s, wanted in needs.items() if stem in wanted]
+            out[stem] = seconds.get(stem, 0.0) + max(after, default=0.0)
+        return out[stem]
+
+    for stem in needs:
+        chain(stem)
+    return out
+
+
+def run_many(paths: list[Path], results: Path, workers: int) -> dict[str, dict]:
+    """Run every study into ``results/<stem>/``, each once the studies it needs have finished.
+
+    Returns ``{stem: {"ok": True, "summary": ...} or {"ok": False, "error": ...}}``. On one worker the
+    studies run here, level by level (a study gets the worker for its sweep's points). On several, ``workers``
+    spawned processes take the studies as they become ready, the longest remaining chain first (by the run
+    times of the summaries already in ``results``, unknown ones first), so that the long studies start at
+    once and the short ones fill the gaps; each study then runs its sweep's points itself.
     """
-    outcome = {}
-    for level in study_levels(paths):
-        inner = 1 if len(level) > 1 else workers
-        calls = [(str(p), str(results / p.stem), inner) for p in level]
-        for p, result in zip(level, execute(_run_one, calls, workers)):
-            outcome[p.stem] = result
+    levels = study_levels(paths)  # refuses missing needs and cycles
+    if workers <= 1 or len(paths) == 1:
+        outcome = {}
+        for level in levels:
+            for p in level:
+                outcome[p.stem] = _run_one(str(p), str(results / p.stem), workers)
+        return outcome
+    by_stem = {p.stem: p for p in paths}
+    needs = {p.stem: set(read_toml(p).get("needs", [])) for p in paths}
+    priority = critical_paths(paths, {s: _previous_seconds(results / s) for s in by_stem})
+    outcome: dict[str, dict] = {}
+    with ProcessPoolExecutor(min(workers, len(paths)), mp_context=get_context("spawn")) as pool:
+        running: dict = {}
+        while len(outcome) < len(paths):
+            ready = sorted((s for s in by_stem if s not in outcome and s not in running.values()
+                            and needs[s] <= set(outcome)), key=lambda s: (-priority[s], s))
+            for stem in ready[: workers - len(running)]:
+                running[pool.submit(_run_one, str(by_stem[stem]), str(results / stem), 1)] = stem
+            done = next(as_completed(running))
+            stem = running.pop(done)
+            try:
+                outcome[stem] = done.result()
+            except Exception as exc:  # the worker process died (killed, crashed)
+                outcome[stem] = {"ok": False, "error": f"worker failed: {type(exc).__name__}: {exc}"}
     return outcome
 
 
