@@ -96,11 +96,31 @@ class JointMotion:
         for j in self.profiles:
             if not 0 <= j < len(self.q0):
                 raise IndexError(f"joint index {j} out of range for {len(self.q0)} joints")
+        # sine series of one duration and length, evaluated together (one basis for all of them; a designed
+        # trial moves every joint, and a simulation asks for the motion at every solver step)
+        series = [j for j, p in self.profiles.items() if type(p) is SineSeries]
+        groups = {}
+        for j in series:
+            p = self.profiles[j]
+            groups.setdefault((p.duration, len(p.rates)), []).append(j)
+        object.__setattr__(self, "_groups", [(duration, terms, np.array(joints),
+                                               np.array([self.profiles[j].start for j in joints]),
+                                               np.array([self.profiles[j].rates for j in joints]).T)
+                                              for (duration, terms), joints in groups.items()])
+        object.__setattr__(self, "_others", [(j, p) for j, p in self.profiles.items() if j not in series])
 
     def __call__(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         n = len(self.q0)
         q, qd, qdd = np.array(self.q0), np.zeros(n), np.zeros(n)
-        for j, profile in self.profiles.items():
+        for duration, terms, joints, start, C in self._groups:
+            if t < 0.0:
+                q[joints] = start
+                continue
+            angle, rate, acc = sine_basis(duration, terms, (min(t, duration),))
+            q[joints] = start + angle[0] @ C
+            if t <= duration:  # held (at rest) after the end
+                qd[joints], qdd[joints] = rate[0] @ C, acc[0] @ C
+        for j, profile in self._others:
             q[j], qd[j], qdd[j] = profile(t)
         return q, qd, qdd
 

@@ -52,8 +52,8 @@ from .regressors import MEASUREMENTS, PARAMETERS, Regressors
 from .sensors import fit_operator
 
 PARTS = ("all", "even", "odd")
-_CHUNK = 1000  # instants per block of the total least squares' noise moments (bounds the memory)
-_QR_BLOCK = 512  # rows per block of the tall QR factorizations
+_CHUNK = 100  # instants per block of the total least squares' noise moments (in cache: a third faster than 1000)
+_QR_BLOCK = 4096  # rows per block of the tall QR factorizations
 
 
 # --- preparation (the records' times only) ------------------------------------------------------
@@ -145,10 +145,10 @@ class _Stack:
     """The fitted measurements of one part and their regressor, stacked over every trial."""
 
     meas: np.ndarray  # (N, 3n+12)
-    variance: np.ndarray  # (N, 3n+12): of each fitted measurement
+    variance: np.ndarray  # (N, k): of each fitted measurement the regressor reads (Regressors.jacobian_columns)
     A: np.ndarray  # (6N, 10)
     y: np.ndarray  # (6N,)
-    G: np.ndarray  # (N, 11, 6, 3n+12): G[i, k, j, c] = d a_ij[k] / d meas_ic, a = [A, -y] (6 x 11 per instant)
+    G: np.ndarray  # (N, 11, 6, k): G[i, k, j, c] = d a_ij[k] / d meas_ic, a = [A, -y] (6 x 11 per instant)
 
 
 class _Draw:
@@ -201,10 +201,11 @@ def _stack(setup: Setup, data: IdentificationData, part: str, method: str, cache
     lev = np.concatenate([plan.leverage[part] for plan in setup.plans])
     if cache is not None:
         cache[("meas", part)] = meas
-    A, y, J = setup.regressors.regressor_jacobians(meas, method)
-    N, m = meas.shape
-    return _Stack(meas, lev[:, None] * _variance(data.noise, setup.regressors.n)[None, :], A.reshape(6 * N, -1),
-                  y.reshape(6 * N), J.reshape(N, 11, 6, m))
+    A, y, J = setup.regressors.regressor_jacobians(meas, method)  # J's columns: those the regressor reads
+    columns = setup.regressors.jacobian_columns(method)
+    N = len(meas)
+    return _Stack(meas, lev[:, None] * _variance(data.noise, setup.regressors.n)[None, columns],
+                  A.reshape(6 * N, -1), y.reshape(6 * N), J.reshape(N, 11, 6, len(columns)))
 
 
 def _residual_jacobians(setup: Setup, stack: _Stack, phi: np.ndarray, method: str) -> np.ndarray:
@@ -243,6 +244,8 @@ def _whiteners(dr: np.ndarray, variance: np.ndarray, whiten: str, rows) -> np.nd
         scale = np.maximum(scale, floor)
         R = S / scale[:, :, None] / scale[:, None, :] + 1e-12 * np.eye(len(keep))  # correlation, regularised
         L = np.linalg.cholesky(R)
+        if len(keep) == 6:
+            return np.linalg.inv(L) / scale[:, None, :]
         W[np.ix_(np.arange(N), keep, keep)] = np.linalg.inv(L) / scale[:, None, :]
     else:
         raise IdentificationError(f"whiten must be 'rows' or 'block', got {whiten!r}")
@@ -265,7 +268,9 @@ def _rows_mask(n_rows: int, rows) -> np.ndarray:
 def _r_factor(A: np.ndarray) -> np.ndarray:
     """The triangular factor R of ``A = Q R`` (same column norms, singular values and right singular
     vectors as ``A``), by blocks of rows: small LAPACK calls stay fast where a multi-threaded
-    BLAS on a busy machine makes one tall call slow (measured: 30-80 ms instead of 0.4 ms)."""
+    BLAS on a busy machine makes one tall call slow (measured: 30-80 ms instead of 0.4 ms); blocks of 4096
+    rows (512 before: 15 calls of Python overhead for the estimators' 7200 rows; framework/__init__ keeps
+    BLAS to one thread)."""
     R = np.zeros((0, A.shape[1]))
     for start in range(0, len(A), _QR_BLOCK):
         R = np.linalg.qr(np.vstack([R, A[start : start + _QR_BLOCK]]), mode="r")
@@ -456,16 +461,16 @@ def _moments(G, aug, sqrt_var, variance, phi, whiten, rows):
     ``M = sum (W a)_i^T (W a)_i`` and ``C = sum_i sum_c var_ic (W g)_ic^T (W g)_ic`` (``g_ic = d a_i / d
     meas_c`` from the compiled regressor Jacobian ``G``, ``var_ic`` the fitted-measurement variance)."""
     N = len(G)
-    chunks = [slice(i, min(i + _CHUNK, N)) for i in range(0, N, _CHUNK)]
     theta = np.append(phi, 1.0)
-    dr = np.concatenate([_contract(theta, G[c]) for c in chunks])
-    W = _whiteners(dr, variance, whiten, rows)
+    W = _whiteners(_contract(theta, G), variance, whiten, rows)
     aug_w = _apply(W, aug)
     M = aug_w.T @ aug_w
     C = np.zeros((11, 11))
-    for c in chunks:
-        X = (np.matmul(W[c][:, None], G[c]) * sqrt_var[c][:, None, None, :]).transpose(1, 0, 2, 3).reshape(11, -1)
-        C += X @ X.T  # X[k, (i, p, c)] = sum_j W_ipj G_ikjc sqrt(var_ic)
+    for start in range(0, N, _CHUNK):  # chunks that stay in cache
+        c = slice(start, min(start + _CHUNK, N))
+        X = np.matmul(W[c][:, None], G[c] * sqrt_var[c][:, None, None, :])  # X[i, k, p, c] = sum_j W_ipj G_ikjc s_ic
+        X = X.reshape(len(X), 11, -1)
+        C += np.matmul(X, X.transpose(0, 2, 1)).sum(axis=0)
     return aug_w, M, C
 
 

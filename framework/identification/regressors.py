@@ -153,10 +153,24 @@ class Regressors:
         return A.reshape(-1, A.shape[-1]), y.reshape(-1)
 
     def regressor_jacobians(self, measurements, method: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """:meth:`regressor_jacobian` at every row of ``measurements`` (N, 3n+12): ``A (N, 6, 10)``,
-        ``y (N, 6)`` and ``J (N, 66, 3n+12)`` (C-contiguous), in one compiled call per 256 rows."""
+        """:meth:`regressor_jacobian` at every row of ``measurements`` (N, 3n+12), in one compiled call per 256
+        rows: ``A (N, 6, 10)``, ``y (N, 6)`` and ``J (N, 66, k)`` (C-contiguous), the Jacobian's columns
+        restricted to the ``k`` measurements the method's regressor depends on at all
+        (:meth:`jacobian_columns`: MC reads no acceleration; its other columns are zero for every row)."""
         A, y, Jt = self._columns("regressor_jacobian", method)(np.atleast_2d(np.asarray(measurements, dtype=float)))
         return A, y, Jt.transpose(0, 2, 1)  # the function gives J^T: its blocks are then J row by row
+
+    def jacobian_columns(self, method: str) -> np.ndarray:
+        """The measurement columns (layout :data:`MEASUREMENTS`) on which ``method``'s ``[A, -y]`` depends: the
+        structurally nonzero columns of its Jacobian."""
+        if method not in METHODS:
+            raise IdentificationError(f"unknown method {method!r} (MC or EM)")
+        columns = self.__dict__.setdefault("_jacobian_columns", {})
+        if method not in columns:
+            pattern = np.array(build_regressor_jacobian(self.robot.description, self.body, method)
+                               .sparsity_out(2))
+            columns[method] = np.flatnonzero(pattern.any(axis=0))
+        return columns[method]
 
     def _columns(self, kind: str, method: str):
         """The compiled caller of the ``kind`` function (of ``method``) on many measurement rows at once."""
@@ -169,7 +183,8 @@ class Regressors:
             key = (_structure_key(desc, self.robot.hand), self.body, name, self.robot.params.tobytes())
             if key not in _COLUMNS_CACHE:
                 f = build_regressors(desc, self.body) if kind == "regressors" else \
-                    _transposed_jacobian(build_regressor_jacobian(desc, self.body, method))
+                    _transposed_jacobian(build_regressor_jacobian(desc, self.body, method),
+                                         self.jacobian_columns(method))
                 _COLUMNS_CACHE[key] = Columns(f, 256, {1: self.robot.params}, "regressors")
             calls[name] = _COLUMNS_CACHE[key]
         return calls[name]
@@ -203,11 +218,12 @@ class Regressors:
 
 # --- noise propagation through the regressors (used by :mod:`.regression`) ---------------------
 
-def _transposed_jacobian(f: ca.Function) -> ca.Function:
-    """``f`` with its last output (a Jacobian) transposed."""
+def _transposed_jacobian(f: ca.Function, columns) -> ca.Function:
+    """``f`` with its last output (a Jacobian) restricted to ``columns`` and transposed."""
     symbols = f.sx_in()
     out = f.call(symbols)
-    return ca.Function(f.name(), symbols, [*out[:-1], out[-1].T], f.name_in(), f.name_out(), {"cse": True})
+    J = out[-1][:, [int(c) for c in columns]]
+    return ca.Function(f.name(), symbols, [*out[:-1], J.T], f.name_in(), f.name_out(), {"cse": True})
 
 
 METHODS = ("MC", "EM")

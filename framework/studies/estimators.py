@@ -163,7 +163,21 @@ class Estimators:
         """``{method: {estimator: θ of every draw (draws, 10)}}`` for the noise draws ``seeds``: each draw's
         records made once for every method, its projection onto the likelihood's nodes once, and the maximum
         likelihood of every draw iterated side by side (:func:`~framework.identification.likelihood.
-        maximum_likelihood_many`); each estimate is the one :meth:`run` gives alone."""
+        maximum_likelihood_many`); each estimate is the one :meth:`run` gives alone. A draw already run (same
+        seed and noise; e.g. the error-against-noise figure's draws at the config's own noise, which are the
+        main Monte Carlo's first draws) is not run again."""
+        seeds = list(seeds)
+        noise = tuple(sorted((sigma or self.exp.sensors["sigma"]).items()))
+        memo = self.__dict__.setdefault("_memo", {})
+        todo = [s for s in seeds if s is None or any((s, noise, m) not in memo for m in methods)]
+        if todo:
+            fresh = self._run_many(methods, todo, sigma)
+            for k, seed in enumerate(todo):
+                for m in methods:
+                    memo[(seed, noise, m)] = {n: v[k] for n, v in fresh[m].items()}
+        return {m: {n: np.array([memo[(s, noise, m)][n] for s in seeds]) for n in self.names} for m in methods}
+
+    def _run_many(self, methods, seeds, sigma: dict | None = None) -> dict[str, dict[str, np.ndarray]]:
         exp = self.exp
         datasets = [exp.draw(seed, sigma).subset(self.trials) for seed in seeds]
         projected = [lk.project_data(self.model, self.grids, d) for d in datasets] if self._likelihood else None
