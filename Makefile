@@ -23,11 +23,12 @@ reproduce: $(VENV)/.installed
 
 test: $(VENV)/.installed-test
 	$(BIN)/lint-imports --no-logo    # the layers of ARCHITECTURE.md (contract in pyproject.toml)
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q -n auto    # one test process per core (pytest-xdist)
 
 bench: $(VENV)/.installed-test
 	$(BIN)/python benchmarks/bench_dynamics.py
 	$(BIN)/python benchmarks/bench_identification.py
+	$(BIN)/python benchmarks/bench_studies.py
 
 clean:
 	rm -rf $(VENV) build *.egg-info

@@ -8,8 +8,9 @@ revision) and the run time, with absolute paths inside the project made
 relative (summaries are committed).
 
 One executor, :func:`execute`, runs independent tasks on local processes or on
-a Dask cluster: the points of a sweep, and the studies of one dependency level
-of ``ffsr paper`` / ``ffsr all``.
+a Dask cluster: the points of a sweep. The studies of ``ffsr paper`` / ``ffsr all``
+run on one pool of local processes as a graph (:func:`run_many`): each as soon as
+the studies it needs are done, the longest remaining chain first.
 """
 
 from __future__ import annotations
@@ -315,8 +316,9 @@ def run_many(paths: list[Path], results: Path, workers: int) -> dict[str, dict]:
     Returns ``{stem: {"ok": True, "summary": ...} or {"ok": False, "error": ...}}``. On one worker the
     studies run here, level by level (a study gets the worker for its sweep's points). On several, ``workers``
     spawned processes take the studies as they become ready, the longest remaining chain first (by the run
-    times of the summaries already in ``results``, unknown ones first), so that the long studies start at
-    once and the short ones fill the gaps; each study then runs its sweep's points itself.
+    times of the summaries already in ``results``, or else in the project's ``results/``; unknown ones first),
+    so that the long studies start at once and the short ones fill the gaps; each study then runs its sweep's
+    points itself.
     """
     levels = study_levels(paths)  # refuses missing needs and cycles
     if workers <= 1 or len(paths) == 1:
@@ -327,7 +329,8 @@ def run_many(paths: list[Path], results: Path, workers: int) -> dict[str, dict]:
         return outcome
     by_stem = {p.stem: p for p in paths}
     needs = {p.stem: set(read_toml(p).get("needs", [])) for p in paths}
-    priority = critical_paths(paths, {s: _previous_seconds(results / s) for s in by_stem})
+    seconds = {s: min(_previous_seconds(results / s), _previous_seconds(default_results_dir() / s)) for s in by_stem}
+    priority = critical_paths(paths, seconds)
     outcome: dict[str, dict] = {}
     with ProcessPoolExecutor(min(workers, len(paths)), mp_context=get_context("spawn")) as pool:
         running: dict = {}

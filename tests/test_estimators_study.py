@@ -57,11 +57,12 @@ def test_every_estimator_is_exact_without_noise(small_experiment, method):
 
 def test_physical_ml_is_physical_and_says_what_data_leave_open(small_experiment):
     """One trial (joint 1 about the straight arm's axis) determines five parameters: the physically
-    consistent estimate is still a body, and its rank says the data do not determine it."""
+    consistent estimate is still a body, and its rank says the data do not determine it. (One draw: each
+    step's projection with five undetermined directions is IPOPT's proximal sequence, seconds a step.)"""
     exp = small_experiment
     est = es.Estimators(exp, [0], ["ml_physical"], 40)
     assert est.bound("EM").rank == 5
-    for seed in range(2):
+    for seed in range(1):
         data = exp.draw(seed).subset([0])
         paper = lk.theta_of_phi(exp.estimate([0], "EM", seed).phi)
         fit = lk.physical_maximum_likelihood(est.model, est.grids, data, lk.DATA["EM"],

@@ -69,7 +69,8 @@ SCHEMA = {
         "use": Key("strs", list(ESTIMATORS), doc="estimators to compare: " + ", ".join(ESTIMATORS)),
         "instants": Key("int", 200, doc="instants per trial at which wls, iv and tls evaluate the fitted curves "
                         "(200 gives the same table as every record instant, at an eighth of the cost)", minimum=2),
-        "nodes": Key("int", 40, doc="Chebyshev nodes per trial at which the likelihood's model is evaluated "
+        "nodes": Key("int", 40, doc="interpolation nodes per trial (the Gauss nodes of its record's instants) at "
+                     "which the likelihood's model is evaluated "
                      "and interpolated to every record instant (doubled until it matches the simulated records "
                      "to 1e-8)", minimum=8),
         "noise_levels": Key("floats", [0.25, 0.5, 1.0, 2.0], doc="noise multiples for the error-against-noise figure"),

@@ -69,8 +69,8 @@ SCHEMA = {
     },
     "estimators": {
         "use": Key("strs", ["ml", "ml_physical"], doc="estimators of the Monte Carlo on the designed trials"),
-        "nodes": Key("int", 40, doc="Chebyshev nodes per reference trial", minimum=8),
-        "nodes_designed": Key("int", 160, doc="Chebyshev nodes per designed trial", minimum=8),
+        "nodes": Key("int", 40, doc="interpolation nodes per reference trial", minimum=8),
+        "nodes_designed": Key("int", 160, doc="interpolation nodes per designed trial", minimum=8),
     },
 }
 
