@@ -285,12 +285,12 @@ def _run_one(path: str, out_dir: str, workers: int) -> dict:
         return {"ok": False, "error": str(exc)}
 
 
-def _previous_seconds(folder: Path) -> float:
-    """How long the study writing ``folder`` took last time (its summary's run time), or infinity."""
+def _previous_seconds(folder: Path) -> float | None:
+    """How long the study writing ``folder`` took last time (its summary's run time), or None."""
     try:
         return float(json.loads((folder / "summary.json").read_text())["run_time_s"])
     except (OSError, ValueError, KeyError, TypeError):
-        return float("inf")
+        return None
 
 
 def critical_paths(paths: list[Path], seconds: dict[str, float]) -> dict[str, float]:
@@ -316,7 +316,8 @@ def run_many(paths: list[Path], results: Path, workers: int) -> dict[str, dict]:
     Returns ``{stem: {"ok": True, "summary": ...} or {"ok": False, "error": ...}}``. On one worker the
     studies run here, level by level (a study gets the worker for its sweep's points). On several, ``workers``
     spawned processes take the studies as they become ready, the longest remaining chain first (by the run
-    times of the summaries already in ``results``, or else in the project's ``results/``; unknown ones first),
+    times of the summaries already in ``results``, or else in the project's ``results/``; unknown ones as
+    instant),
     so that the long studies start at once and the short ones fill the gaps; each study then runs its sweep's
     points itself.
     """
@@ -329,7 +330,11 @@ def run_many(paths: list[Path], results: Path, workers: int) -> dict[str, dict]:
         return outcome
     by_stem = {p.stem: p for p in paths}
     needs = {p.stem: set(read_toml(p).get("needs", [])) for p in paths}
-    seconds = {s: min(_previous_seconds(results / s), _previous_seconds(default_results_dir() / s)) for s in by_stem}
+    seconds = {}
+    for stem in by_stem:  # this results folder's last run, else the project's (a fresh clone's committed results)
+        known = [t for t in (_previous_seconds(results / stem), _previous_seconds(default_results_dir() / stem))
+                 if t is not None]
+        seconds[stem] = known[0] if known else 0.0
     priority = critical_paths(paths, seconds)
     outcome: dict[str, dict] = {}
     with ProcessPoolExecutor(min(workers, len(paths)), mp_context=get_context("spawn")) as pool:
