@@ -49,7 +49,7 @@ __all__ = ["THETA", "CHANNELS", "DATA", "SignalModel", "TrialGrid", "Bound", "Fi
            "predict", "scales", "weights", "fisher_information", "bound_of", "cramer_rao", "cost", "grids_of",
            "measured_signals", "maximum_likelihood", "physical_maximum_likelihood", "theta_of", "phi_of_theta",
            "theta_of_phi", "chebyshev_nodes", "interpolation_matrix", "record_nodes", "barycentric_weights",
-           "Projected", "project_data", "costs", "maximum_likelihood_many", "physical_maximum_likelihood_many",
+           "Projected", "project_data", "project_datasets", "costs", "maximum_likelihood_many", "physical_maximum_likelihood_many",
            "build_node_terms", "build_node_signals", "NODE_TERMS"]
 
 CHANNELS = ("v_B", "w_B", "a_B", "alpha_B")  # the model's outputs, three components each, base frame
@@ -537,19 +537,30 @@ class Projected:
 
 def project_data(model, grids, data: IdentificationData) -> Projected:
     """The dataset's base signals reduced to the grids' nodes (:class:`Projected`)."""
-    if isinstance(data, Projected):
-        return data
-    check_link(model, data)
-    if len(grids) != len(data.trials):
-        raise IdentificationError(f"{len(grids)} grids for {len(data.trials)} trials of data")
-    parts, finite = [], []
-    for grid, y in zip(grids, measured_signals(data), strict=True):
-        if y.shape != (grid.samples, 12):
-            raise IdentificationError(f"measured base signals must be shaped ({grid.samples}, 12), got {y.shape}")
-        ok = np.all(np.isfinite(y), axis=0)
-        parts.append(grid.project(np.where(ok, y, 0.0)))
-        finite.append(ok)
-    return Projected(data.link, dict(data.noise.sigma), parts, finite)
+    return data if isinstance(data, Projected) else project_datasets(model, grids, [data])[0]
+
+
+def project_datasets(model, grids, datasets) -> list[Projected]:
+    """:func:`project_data` of several datasets of the same trials, each grid's projection of all of them in
+    one product (the interpolation matrix read once, not once per dataset)."""
+    signals = []
+    for data in datasets:
+        check_link(model, data)
+        if len(grids) != len(data.trials):
+            raise IdentificationError(f"{len(grids)} grids for {len(data.trials)} trials of data")
+        signals.append(measured_signals(data))
+    parts, finite = [[] for _ in datasets], [[] for _ in datasets]
+    for k, grid in enumerate(grids):
+        ys = [s[k] for s in signals]
+        for y in ys:
+            if y.shape != (grid.samples, 12):
+                raise IdentificationError(f"measured base signals must be shaped ({grid.samples}, 12), got {y.shape}")
+        oks = [np.all(np.isfinite(y), axis=0) for y in ys]
+        c, rest = grid.project(np.hstack([np.where(ok, y, 0.0) for ok, y in zip(oks, ys)]))
+        for d, ok in enumerate(oks):
+            parts[d].append((c[:, 12 * d : 12 * (d + 1)], rest[12 * d : 12 * (d + 1)]))
+            finite[d].append(ok)
+    return [Projected(data.link, dict(data.noise.sigma), p, f) for data, p, f in zip(datasets, parts, finite)]
 
 
 def _evaluate_batch(model, grids, thetas, data, jacobian: bool = True):

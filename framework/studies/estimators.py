@@ -181,7 +181,7 @@ class Estimators:
     def _run_many(self, methods, seeds, sigma: dict | None = None) -> dict[str, dict[str, np.ndarray]]:
         exp = self.exp
         datasets = [exp.draw(seed, sigma).subset(self.trials) for seed in seeds]
-        projected = [lk.project_data(self.model, self.grids, d) for d in datasets] if self._likelihood else None
+        projected = lk.project_datasets(self.model, self.grids, datasets) if self._likelihood else None
         caches = [{} if len(methods) > 1 else None for _ in datasets]  # both methods' regressors at once
         out = {}
         for method in methods:
