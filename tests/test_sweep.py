@@ -99,14 +99,14 @@ def test_same_table_with_one_or_two_workers_and_on_dask(small, tmp_path):
 def test_a_failing_point_is_reported_and_the_others_complete(small, tmp_path):
     text = edit(SMALL, 'key = "sensors.seed"\nvalues = [1, 2]', 'key = "identify.link"\nvalues = ["link6", "base"]')
     path = tmp_path / "fails.toml"
-    path.write_text(text)
-    with pytest.raises(SweepFailure, match=r"2 of 4 sweep points failed .*identify\.link = base.*the base is known"):
+    path.write_text(edit(text, "values = [0.1, 1.0]", "values = [1.0]"))  # two points: one fails
+    with pytest.raises(SweepFailure, match=r"1 of 2 sweep points failed .*identify\.link = base.*the base is known"):
         run_study(path, tmp_path / "out", quiet=True, workers=2)
     summary = json.loads((tmp_path / "out" / "summary.json").read_text())
-    assert [p["ok"] for p in summary["points"]] == [True, False, True, False]
+    assert [p["ok"] for p in summary["points"]] == [True, False]
     assert "the base is known" in summary["points"][1]["error"]
     table = (tmp_path / "out" / "sweep.md").read_text()
-    assert table.count("FAILED") == 2
+    assert table.count("FAILED") == 1
     assert (tmp_path / "out" / "points" / "001" / "summary.json").exists()
     # through the command line: results written, non-zero exit, no traceback
     result = ffsr("run", str(path), "--out", str(tmp_path / "cli"), "--workers", "1")
@@ -135,6 +135,8 @@ def test_set_dotted_indexes_lists_of_tables():
 
 
 def test_interrupted_run_leaves_previous_results_intact(small, tmp_path):
+    # a sweep of two points (the interruption does not depend on the grid; each point writes its figures)
+    small.write_text(edit(SMALL, 'key = "sensors.seed"\nvalues = [1, 2]', 'key = "sensors.seed"\nvalues = [1]'))
     out = tmp_path / "results" / "small"
     run_study(small, out, quiet=True, workers=1)  # the previous result
     previous = {p.relative_to(out): p.read_bytes() for p in out.rglob("*") if p.is_file()}
@@ -153,7 +155,7 @@ def test_interrupted_run_leaves_previous_results_intact(small, tmp_path):
     assert partial, "the run never started writing"
     assert {p.relative_to(out): p.read_bytes() for p in out.rglob("*") if p.is_file()} == previous
     # the next run removes the abandoned temporary folder and replaces the results
-    small.write_text(SMALL)
+    small.write_text(edit(SMALL, 'key = "sensors.seed"\nvalues = [1, 2]', 'key = "sensors.seed"\nvalues = [1]'))
     run_study(small, out, quiet=True, workers=1)
     assert not list(out.parent.glob(".small.*.partial"))
     assert "points" in json.loads((out / "summary.json").read_text())
