@@ -8,8 +8,9 @@ revision) and the run time, with absolute paths inside the project made
 relative (summaries are committed).
 
 One executor, :func:`execute`, runs independent tasks on local processes or on
-a Dask cluster: the points of a sweep, and the studies of one dependency level
-of ``ffsr paper`` / ``ffsr all``.
+a Dask cluster: the points of a sweep. The studies of ``ffsr paper`` / ``ffsr all``
+run on one pool of local processes as a graph (:func:`run_many`): each as soon as
+the studies it needs are done, the longest remaining chain first.
 """
 
 from __future__ import annotations
@@ -308,18 +309,71 @@ def _run_one(path: str, out_dir: str, workers: int) -> dict:
         return {"ok": False, "error": str(exc)}
 
 
-def run_many(paths: list[Path], results: Path, workers: int) -> dict[str, dict]:
-    """Run every study into ``results/<stem>/``: levels in order, the studies of a level in parallel.
+def _previous_seconds(folder: Path) -> float | None:
+    """How long the study writing ``folder`` took last time (its summary's run time), or None."""
+    try:
+        return float(json.loads((folder / "summary.json").read_text())["run_time_s"])
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
 
-    Returns ``{stem: {"ok": True, "summary": ...} or {"ok": False, "error": ...}}``.
-    A level of one study gives it every worker (for the points of its sweep).
+
+def critical_paths(paths: list[Path], seconds: dict[str, float]) -> dict[str, float]:
+    """Per study, its expected seconds plus the longest chain of studies that need it, transitively: the
+    priority of a list scheduler (the longest remaining chain first)."""
+    needs = {p.stem: set(read_toml(p).get("needs", [])) for p in paths}
+    out: dict[str, float] = {}
+
+    def chain(stem: str) -> float:
+        if stem not in out:
+            after = [chain(s) for s, wanted in needs.items() if stem in wanted]
+            out[stem] = seconds.get(stem, 0.0) + max(after, default=0.0)
+        return out[stem]
+
+    for stem in needs:
+        chain(stem)
+    return out
+
+
+def run_many(paths: list[Path], results: Path, workers: int) -> dict[str, dict]:
+    """Run every study into ``results/<stem>/``, each once the studies it needs have finished.
+
+    Returns ``{stem: {"ok": True, "summary": ...} or {"ok": False, "error": ...}}``. On one worker the
+    studies run here, level by level (a study gets the worker for its sweep's points). On several, ``workers``
+    spawned processes take the studies as they become ready, the longest remaining chain first (by the run
+    times of the summaries already in ``results``, or else in the project's ``results/``; unknown ones as
+    instant),
+    so that the long studies start at once and the short ones fill the gaps; each study then runs its sweep's
+    points itself.
     """
-    outcome = {}
-    for level in study_levels(paths):
-        inner = 1 if len(level) > 1 else workers
-        calls = [(str(p), str(results / p.stem), inner) for p in level]
-        for p, result in zip(level, execute(_run_one, calls, workers)):
-            outcome[p.stem] = result
+    levels = study_levels(paths)  # refuses missing needs and cycles
+    if workers <= 1 or len(paths) == 1:
+        outcome = {}
+        for level in levels:
+            for p in level:
+                outcome[p.stem] = _run_one(str(p), str(results / p.stem), workers)
+        return outcome
+    by_stem = {p.stem: p for p in paths}
+    needs = {p.stem: set(read_toml(p).get("needs", [])) for p in paths}
+    seconds = {}
+    for stem in by_stem:  # this results folder's last run, else the project's (a fresh clone's committed results)
+        known = [t for t in (_previous_seconds(results / stem), _previous_seconds(default_results_dir() / stem))
+                 if t is not None]
+        seconds[stem] = known[0] if known else 0.0
+    priority = critical_paths(paths, seconds)
+    outcome: dict[str, dict] = {}
+    with ProcessPoolExecutor(min(workers, len(paths)), mp_context=get_context("spawn")) as pool:
+        running: dict = {}
+        while len(outcome) < len(paths):
+            ready = sorted((s for s in by_stem if s not in outcome and s not in running.values()
+                            and needs[s] <= set(outcome)), key=lambda s: (-priority[s], s))
+            for stem in ready[: workers - len(running)]:
+                running[pool.submit(_run_one, str(by_stem[stem]), str(results / stem), 1)] = stem
+            done = next(as_completed(running))
+            stem = running.pop(done)
+            try:
+                outcome[stem] = done.result()
+            except Exception as exc:  # the worker process died (killed, crashed)
+                outcome[stem] = {"ok": False, "error": f"worker failed: {type(exc).__name__}: {exc}"}
     return outcome
 
 

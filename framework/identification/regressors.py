@@ -33,7 +33,7 @@ import casadi as ca
 import numpy as np
 
 from .. import dynamics as dyn
-from ..compiled import CompiledFunctions, Evaluator
+from ..compiled import Columns, CompiledFunctions, Evaluator
 from ..errors import IdentificationError
 from ..inertia import PHI_NAMES as PARAMETERS  # φ's coordinates: the regressors' columns, in this order
 from ..model import Robot, _structure_key
@@ -149,8 +149,45 @@ class Regressors:
         if not np.all(np.isfinite(measurements)):
             raise IdentificationError("measurements contain NaN or inf")
         offset = {"MC": 0, "EM": 2}[method]
-        rows = [self._call(m)[offset : offset + 2] for m in measurements]
-        return np.vstack([r[0] for r in rows]), np.concatenate([r[1] for r in rows])
+        A, y = self._columns("regressors", method)(measurements)[offset : offset + 2]
+        return A.reshape(-1, A.shape[-1]), y.reshape(-1)
+
+    def regressor_jacobians(self, measurements, method: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """:meth:`regressor_jacobian` at every row of ``measurements`` (N, 3n+12), in one compiled call per 256
+        rows: ``A (N, 6, 10)``, ``y (N, 6)`` and ``J (N, 66, k)`` (C-contiguous), the Jacobian's columns
+        restricted to the ``k`` measurements the method's regressor depends on at all
+        (:meth:`jacobian_columns`: MC reads no acceleration; its other columns are zero for every row)."""
+        A, y, Jt = self._columns("regressor_jacobian", method)(np.atleast_2d(np.asarray(measurements, dtype=float)))
+        return A, y, Jt.transpose(0, 2, 1)  # the function gives J^T: its blocks are then J row by row
+
+    def jacobian_columns(self, method: str) -> np.ndarray:
+        """The measurement columns (layout :data:`MEASUREMENTS`) on which ``method``'s ``[A, -y]`` depends: the
+        structurally nonzero columns of its Jacobian."""
+        if method not in METHODS:
+            raise IdentificationError(f"unknown method {method!r} (MC or EM)")
+        columns = self.__dict__.setdefault("_jacobian_columns", {})
+        if method not in columns:
+            pattern = np.array(build_regressor_jacobian(self.robot.description, self.body, method)
+                               .sparsity_out(2))
+            columns[method] = np.flatnonzero(pattern.any(axis=0))
+        return columns[method]
+
+    def _columns(self, kind: str, method: str):
+        """The compiled caller of the ``kind`` function (of ``method``) on many measurement rows at once."""
+        calls = self.__dict__.setdefault("_column_calls", {})
+        if method not in METHODS:
+            raise IdentificationError(f"unknown method {method!r} (MC or EM)")
+        name = kind if kind == "regressors" else f"{kind}_{method}"
+        if name not in calls:
+            desc = self.robot.description
+            key = (_structure_key(desc, self.robot.hand), self.body, name, self.robot.params.tobytes())
+            if key not in _COLUMNS_CACHE:
+                f = build_regressors(desc, self.body) if kind == "regressors" else \
+                    _transposed_jacobian(build_regressor_jacobian(desc, self.body, method),
+                                         self.jacobian_columns(method))
+                _COLUMNS_CACHE[key] = Columns(f, 256, {1: self.robot.params}, "regressors")
+            calls[name] = _COLUMNS_CACHE[key]
+        return calls[name]
 
     # noise propagation (used by :mod:`.regression`): compiled on first use, once per structure and method
 
@@ -181,8 +218,17 @@ class Regressors:
 
 # --- noise propagation through the regressors (used by :mod:`.regression`) ---------------------
 
+def _transposed_jacobian(f: ca.Function, columns) -> ca.Function:
+    """``f`` with its last output (a Jacobian) restricted to ``columns`` and transposed."""
+    symbols = f.sx_in()
+    out = f.call(symbols)
+    J = out[-1][:, [int(c) for c in columns]]
+    return ca.Function(f.name(), symbols, [*out[:-1], J.T], f.name_in(), f.name_out(), {"cse": True})
+
+
 METHODS = ("MC", "EM")
 _NOISE_CACHE: dict[tuple, CompiledFunctions] = {}
+_COLUMNS_CACHE: dict[tuple, Columns] = {}
 
 
 def _method_expressions(desc, unknown: int, method: str):

@@ -69,8 +69,8 @@ SCHEMA = {
     },
     "estimators": {
         "use": Key("strs", ["ml", "ml_physical"], doc="estimators of the Monte Carlo on the designed trials"),
-        "nodes": Key("int", 40, doc="Chebyshev nodes per reference trial", minimum=8),
-        "nodes_designed": Key("int", 160, doc="Chebyshev nodes per designed trial", minimum=8),
+        "nodes": Key("int", 40, doc="interpolation nodes per reference trial", minimum=8),
+        "nodes_designed": Key("int", 160, doc="interpolation nodes per designed trial", minimum=8),
     },
 }
 
@@ -200,9 +200,9 @@ def _monte_carlo(config: dict, des, des_bounds, methods, truth, stem: str) -> di
     results = {}
     if draws > 1:
         progress = Progress(draws * len(methods), f"[{stem}] Monte Carlo on the designed trials")
+        arrays = es.monte_carlo(des, range(first, first + draws), methods, progress)
         for m in methods:
-            arrays = es.monte_carlo(des, range(first, first + draws), m, progress)
-            results[m] = {n: es.statistics(v, truth, des_bounds[m]) for n, v in arrays.items()}
+            results[m] = {n: es.statistics(v, truth, des_bounds[m]) for n, v in arrays[m].items()}
     return results
 
 
