@@ -134,9 +134,10 @@ def trials_of(data: IdentificationData, n: int, base_channels, joint_channels, n
         if not (np.all(np.isfinite(y[:, used_b])) and np.all(np.isfinite(joints[:, used_j]))):
             raise IdentificationError("the measured signals used by the likelihood must be finite")
         grid = lk.TrialGrid(t, tau, np.zeros((nodes, 3 * n)), lk.interpolation_matrix(tau, t))
+        base, joint = (grid.project(np.where(used, s, 0.0) * w) for used, s, w in
+                       ((used_b, y, wb), (used_j, joints, wj)))
         out.append(NuisanceTrial(grid, differentiation(tau, 1), differentiation(tau, 2),
-                                 grid.project(np.where(used_b, y, 0.0) * wb),
-                                 grid.project(np.where(used_j, joints, 0.0) * wj)))
+                                 (base[0], float(base[1].sum())), (joint[0], float(joint[1].sum()))))
     return out
 
 
