@@ -104,3 +104,26 @@ def test_non_finite_numbers_are_refused(tmp_path):
     path.write_text(edit(GOOD, "amplitude = 120.0", "amplitude = nan"))
     result = ffsr("run", str(path), "--out", str(tmp_path / "out"))
     assert result.returncode == 2 and "expected a finite number (N m), got nan" in result.stderr
+
+
+def test_provenance_counts_changes_to_the_code_as_dirty_but_not_those_to_results(tmp_path, monkeypatch):
+    """A run writes results/: a clean checkout must report a clean tree even after (or while) it writes."""
+    import subprocess
+
+    from framework import runner
+
+    def git(*args):
+        subprocess.run(["git", "-C", str(tmp_path), *args], check=True, capture_output=True)
+
+    (tmp_path / "results").mkdir()
+    (tmp_path / "code.py").write_text("x = 1\n")
+    (tmp_path / "results" / "table.md").write_text("| a |\n")
+    git("init", "-q")
+    git("add", ".")
+    git("-c", "user.name=t", "-c", "user.email=t@t", "commit", "-qm", "init")
+    monkeypatch.setattr(runner, "project_root", lambda: tmp_path)
+    assert runner.provenance()["git_dirty"] is False
+    (tmp_path / "results" / "table.md").write_text("| b |\n")
+    assert runner.provenance()["git_dirty"] is False
+    (tmp_path / "code.py").write_text("x = 2\n")
+    assert runner.provenance()["git_dirty"] is True
