@@ -165,8 +165,9 @@ class Output:
     the two renames leaves it there and the next run puts it back.
     """
 
-    def __init__(self, target: str | Path):
+    def __init__(self, target: str | Path, figures: bool = True):
         self.target = Path(target).resolve()
+        self.figures = figures  # False: figures are closed unwritten (a sweep's points)
         self.files: list[str] = []
         self._lock: _Lock | None = None
 
@@ -231,9 +232,13 @@ class Output:
         return self.dir / name
 
     def figure(self, fig, name: str) -> None:
-        """Save a matplotlib figure as ``name.png`` and ``name.pdf``."""
-        fig.savefig(self.path(f"{name}.png"), dpi=130, bbox_inches="tight")
-        fig.savefig(self.path(f"{name}.pdf"), bbox_inches="tight", metadata={"CreationDate": None})  # reproducible
+        """Save a matplotlib figure as ``name.png`` and ``name.pdf`` (close it unwritten if ``figures`` is off)."""
+        if not self.figures:
+            plt.close(fig)
+            return
+        box = tight_box(fig)  # one layout pass for both files (savefig's "tight" draws the figure twice each)
+        fig.savefig(self.path(f"{name}.png"), dpi=130, bbox_inches=box)
+        fig.savefig(self.path(f"{name}.pdf"), bbox_inches=box, metadata={"CreationDate": None})  # reproducible
         plt.close(fig)
 
     def table(self, table: Table, name: str) -> None:
@@ -247,6 +252,12 @@ class Output:
 
     def text(self, text: str, name: str) -> None:
         self.path(name).write_text(text)
+
+
+def tight_box(fig, pad: float = 0.1):
+    """The figure's tight bounding box in inches, padded as ``savefig(bbox_inches="tight")`` pads it."""
+    box = fig.get_tightbbox(fig.canvas.get_renderer())
+    return box.padded(pad)
 
 
 # --- the target folder ------------------------------------------------------------------

@@ -117,17 +117,19 @@ def _run_kind(module, config: dict, out: Output) -> dict:
     return result.summary()
 
 
-def run_config(config: dict, out_dir: str | Path, quiet: bool = False, config_text: str | None = None) -> dict:
+def run_config(config: dict, out_dir: str | Path, quiet: bool = False, config_text: str | None = None,
+               figures: bool = True) -> dict:
     """Run a checked config, writing ``out_dir`` atomically; returns the summary.
 
-    ``config_text`` is the TOML written as ``config.toml`` (default: the config file's own text).
+    ``config_text`` is the TOML written as ``config.toml`` (default: the config file's own text);
+    ``figures`` off: no figure is written (a sweep's points, unless asked).
     """
     module = kind_module(config["study"])
     source = Path(config["_source"])
     start = time.perf_counter()
     if not quiet:
         say(f"[{source.stem}] {config['study']}: {config['title'] or module.DESCRIPTION}")
-    with Output(out_dir) as out:
+    with Output(out_dir, figures) as out:
         body = _run_kind(module, config, out)
         ran = {k: v for k, v in config.items() if not k.startswith("_")}
         summary = _summary(source.stem, config["study"], config["title"], body, ran, start)
@@ -171,7 +173,8 @@ def _run_sweep(path: Path, data: dict, out_dir: Path, workers: int, scheduler: s
         progress = Progress(len(pairs), f"[{path.stem}] sweep points", quiet=quiet)
         with tempfile.TemporaryDirectory(prefix="ffsr-sweep-") as scratch:  # removed even if the points are killed
             where = None if scheduler else scratch  # Dask workers may run on other machines
-            results = execute(run_point, [(config, where) for _, config in pairs], workers, scheduler, progress)
+            calls = [(config, where, sweep["point_figures"]) for _, config in pairs]
+            results = execute(run_point, calls, workers, scheduler, progress)
         body = sweep_report.write(path, sweep, [values for values, _ in pairs], results,
                                   getattr(module, "metrics", None), out)
         summary = _summary(path.stem, data["study"], data.get("title", ""), body, raw, start)
@@ -187,14 +190,15 @@ def _run_sweep(path: Path, data: dict, out_dir: Path, workers: int, scheduler: s
     return summary
 
 
-def run_point(config: dict, scratch: str | None = None) -> dict:
+def run_point(config: dict, scratch: str | None = None, figures: bool = False) -> dict:
     """Run one point in a private folder (inside ``scratch``, which the sweep removes however it ends;
-    default the system's temporary folder); return its summary and files, or the error (never raises)."""
+    default the system's temporary folder), with its figures if asked; return its summary and files, or the
+    error (never raises)."""
     previous = os.environ.get("FFSR_QUIET")
     os.environ["FFSR_QUIET"] = "1"  # a point's own progress lines would interleave with the sweep's
     folder = Path(tempfile.mkdtemp(prefix="ffsr-point-", dir=scratch))
     try:
-        summary = run_config(config, folder / "out", quiet=True, config_text=config.get("_text"))
+        summary = run_config(config, folder / "out", quiet=True, config_text=config.get("_text"), figures=figures)
         files = {p.name: p.read_bytes() for p in (folder / "out").iterdir() if p.is_file()}
         return {"ok": True, "summary": summary, "files": files}
     except FrameworkError as exc:

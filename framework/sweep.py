@@ -26,6 +26,7 @@ SCHEMA = {
                       "label": Key("str", "", doc="axis label for plots (default: the key)")}),
     "mode": Key("str", "grid", choices=("grid", "zip"), doc="all combinations of the axes, or the axes side by side"),
     "metrics": Key("strs", None, doc="headline metrics to tabulate, as 'panel / line' (default: all)"),
+    "point_figures": Key("bool", False, doc="also write each point's figures (its tables and summary always)"),
 }
 
 

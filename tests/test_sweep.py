@@ -135,7 +135,7 @@ def test_set_dotted_indexes_lists_of_tables():
 
 
 def test_interrupted_run_leaves_previous_results_intact(small, tmp_path):
-    # a sweep of two points (the interruption does not depend on the grid; each point writes its figures)
+    # a sweep of one point (the interruption does not depend on the grid)
     small.write_text(edit(SMALL, 'key = "sensors.seed"\nvalues = [1, 2]', 'key = "sensors.seed"\nvalues = [1]'))
     out = tmp_path / "results" / "small"
     run_study(small, out, quiet=True, workers=1)  # the previous result
@@ -201,3 +201,15 @@ def test_a_stopped_sweep_cleans_up_after_itself(small, tmp_path, how, code):
     assert proc.returncode == code, err
     assert not list(out.parent.iterdir()) and not list(scratch.iterdir())
     assert "Traceback" not in err and "Exception ignored" not in err, err
+
+
+def test_points_write_their_figures_only_when_asked(small, tmp_path):
+    small.write_text(edit(SMALL, 'key = "sensors.seed"\nvalues = [1, 2]', 'key = "sensors.seed"\nvalues = [1]'))
+    run_study(small, tmp_path / "plain", quiet=True, workers=1)
+    point = tmp_path / "plain" / "points" / "001"
+    assert (point / "summary.json").is_file() and list(point.glob("*.md"))
+    assert not list(point.glob("*.png")) and not list(point.glob("*.pdf"))
+    small.write_text(edit(small.read_text(), "[sweep]\n", "[sweep]\npoint_figures = true\n"))
+    run_study(small, tmp_path / "figures", quiet=True, workers=1)
+    point = tmp_path / "figures" / "points" / "001"
+    assert list(point.glob("*.png")) and len(list(point.glob("*.png"))) == len(list(point.glob("*.pdf")))
