@@ -99,7 +99,7 @@ def design(model: SignalModel, theta, sigma: dict, channels, trials: int = 4, du
     objective = -ca.log(ca.det(F)) / 10 if criterion == "D" else ca.trace(ca.solve(F, ca.DM.eye(10))) / 10
     solver = ca.nlpsol("excitation", "ipopt", {"x": motion.x, "f": objective, "g": g}, {
         "ipopt.print_level": 0, "print_time": False, "ipopt.max_iter": max_iter, "ipopt.tol": 1e-6,
-        "ipopt.hessian_approximation": "limited-memory", "ipopt.sb": "yes"})
+        "ipopt.hessian_approximation": "limited-memory", "ipopt.limited_memory_max_history": 30, "ipopt.sb": "yes"})
     result = solver(x0=_start(n, L, K, duration, limits, seed), lbg=lower, ubg=upper)
     stats = solver.stats()
     designed, peaks, shrunk = _designed(np.array(result["x"]).ravel(), model.robot.joint_names, L, K, duration,

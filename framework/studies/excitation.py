@@ -50,7 +50,7 @@ SCHEMA = {
         "criterion": Key("str", "D", choices=ex.CRITERIA, doc="D: max log det F; A: min mean relative variance"),
         "data": Key("str", "EM", choices=("MC", "EM"), doc="the sensors the design is for"),
         "seed": Key("int", 0, doc="seed of the random feasible start", minimum=0),
-        "max_iter": Key("int", 300, doc="IPOPT iterations", minimum=1),
+        "max_iter": Key("int", 120, doc="IPOPT iterations", minimum=1),
         "target_percent": Key("float", 5.0, unit="%", doc="accuracy asked of every parameter", minimum=0.0),
         "limits": {
             "angle": Key("float", 1.0, unit="rad", doc="|joint angle| limit (the paper's trials reach 1 rad)",
