@@ -67,8 +67,9 @@ SCHEMA = {
                              "sensors": ("quantum", "seed")}),
     "estimators": {
         "use": Key("strs", list(ESTIMATORS), doc="estimators to compare: " + ", ".join(ESTIMATORS)),
-        "instants": Key("int", 200, doc="instants per trial at which wls, iv and tls evaluate the fitted curves "
-                        "(200 gives the same table as every record instant, at an eighth of the cost)", minimum=2),
+        "instants": Key("int", 60, doc="instants per trial at which wls, iv and tls evaluate the fitted curves "
+                        "(a fit of degree d has d + 1 coefficients per signal: 60 gives the RMS errors of 200 to "
+                        "three digits, at a third of the cost)", minimum=2),
         "nodes": Key("int", 40, doc="interpolation nodes per trial (the Gauss nodes of its record's instants) at "
                      "which the likelihood's model is evaluated "
                      "and interpolated to every record instant (doubled until it matches the simulated records "
@@ -86,7 +87,7 @@ REGRESSION = {"wls": regression.weighted_all_samples, "iv": regression.instrumen
 class Estimators:
     """Every estimator on one experiment; a draw's dataset is shared by all of them."""
 
-    def __init__(self, exp: ident.Experiment, trials: list[int], names: list[str], nodes: int, instants: int = 200):
+    def __init__(self, exp: ident.Experiment, trials: list[int], names: list[str], nodes: int, instants: int = 60):
         bad = [n for n in names if n not in ESTIMATORS]
         if bad:
             raise ConfigError(f"[estimators] key 'use': unknown estimators {bad} (known: {', '.join(ESTIMATORS)})")
