@@ -89,6 +89,8 @@ def test_same_table_with_one_or_two_workers_and_on_dask(small, tmp_path):
     assert point["sensors"]["noise_scale"] == 1.0 and point["sensors"]["seed"] == 1 and "sweep" not in point
     for name in ("sweep.png", "sweep.pdf", "sweep.md", "summary.json"):
         assert (tmp_path / "one" / name).exists()
+    assert list((tmp_path / "one" / "points" / "003").glob("*.md"))  # a point's tables, not its figures (default)
+    assert not list((tmp_path / "one" / "points").rglob("*.png")) and not list((tmp_path / "one" / "points").rglob("*.pdf"))
 
     distributed = require("dask.distributed", "sweeps on a Dask cluster")
     with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cluster:
@@ -99,6 +101,7 @@ def test_same_table_with_one_or_two_workers_and_on_dask(small, tmp_path):
 def test_a_failing_point_is_reported_and_the_others_complete(small, tmp_path):
     text = edit(SMALL, 'key = "sensors.seed"\nvalues = [1, 2]', 'key = "identify.link"\nvalues = ["link6", "base"]')
     path = tmp_path / "fails.toml"
+    text = edit(text, "[sweep]\n", "[sweep]\npoint_figures = true\n")  # the points' figures too
     path.write_text(edit(text, "values = [0.1, 1.0]", "values = [1.0]"))  # two points: one fails
     with pytest.raises(SweepFailure, match=r"1 of 2 sweep points failed .*identify\.link = base.*the base is known"):
         run_study(path, tmp_path / "out", quiet=True, workers=2)
@@ -108,6 +111,8 @@ def test_a_failing_point_is_reported_and_the_others_complete(small, tmp_path):
     table = (tmp_path / "out" / "sweep.md").read_text()
     assert table.count("FAILED") == 1
     assert (tmp_path / "out" / "points" / "001" / "summary.json").exists()
+    pngs, pdfs = (sorted(p.stem for p in (tmp_path / "out" / "points" / "001").glob(f"*.{e}")) for e in ("png", "pdf"))
+    assert pngs and pngs == pdfs
     # through the command line: results written, non-zero exit, no traceback
     result = ffsr("run", str(path), "--out", str(tmp_path / "cli"), "--workers", "1")
     assert result.returncode == 1 and "Traceback" not in result.stderr and "sweep points failed" in result.stderr
@@ -202,14 +207,3 @@ def test_a_stopped_sweep_cleans_up_after_itself(small, tmp_path, how, code):
     assert not list(out.parent.iterdir()) and not list(scratch.iterdir())
     assert "Traceback" not in err and "Exception ignored" not in err, err
 
-
-def test_points_write_their_figures_only_when_asked(small, tmp_path):
-    small.write_text(edit(SMALL, 'key = "sensors.seed"\nvalues = [1, 2]', 'key = "sensors.seed"\nvalues = [1]'))
-    run_study(small, tmp_path / "plain", quiet=True, workers=1)
-    point = tmp_path / "plain" / "points" / "001"
-    assert (point / "summary.json").is_file() and list(point.glob("*.md"))
-    assert not list(point.glob("*.png")) and not list(point.glob("*.pdf"))
-    small.write_text(edit(small.read_text(), "[sweep]\n", "[sweep]\npoint_figures = true\n"))
-    run_study(small, tmp_path / "figures", quiet=True, workers=1)
-    point = tmp_path / "figures" / "points" / "001"
-    assert list(point.glob("*.png")) and len(list(point.glob("*.png"))) == len(list(point.glob("*.pdf")))
