@@ -132,12 +132,17 @@ def test_the_kalman_filter_reduces_the_noise_it_sees(task):
 
 
 def test_fig5_default_feedback_leaves_the_committed_results_unchanged(tmp_path):
-    """Today's ideal loop: the committed results/fig5 tables, byte for byte."""
+    """Today's ideal loop: the committed results/fig5 tables byte for byte, the error series to round-off (the
+    identified model's nearest physical inertia comes from an iterative projection)."""
     text = edits(study_text("fig5"), ('"../results/table3/summary.json"', f'"{ROOT}/results/table3/summary.json"'))
     (tmp_path / "fig5.toml").write_text(text)
     run_config(load_config(tmp_path / "fig5.toml"), tmp_path / "out", quiet=True)
-    for name in ("errors.md", "models.md", "poles.md", "errors_nominal.csv", "errors_identified.csv"):
+    for name in ("errors.md", "models.md", "poles.md"):
         assert (tmp_path / "out" / name).read_bytes() == (ROOT / "results" / "fig5" / name).read_bytes(), name
+    for name in ("errors_nominal.csv", "errors_true.csv", "errors_identified.csv", "errors_fixed_base.csv"):
+        ours, committed = (np.loadtxt(folder / name, delimiter=",", skiprows=1)
+                           for folder in (tmp_path / "out", ROOT / "results" / "fig5"))
+        assert ours.shape == committed.shape and np.abs(ours - committed).max() <= 1e-9 * np.abs(committed).max(), name
 
 
 BAD_FEEDBACK = {
