@@ -237,9 +237,9 @@ def test_each_draw_is_reproducible_from_its_seed(tmp_path):
     assert set(first.setups["paper LS (MC)"]["ratio_to_nominal"]) == {"median", "p05"}
     second = before_after.run({**two, "draws": {**two["draws"], "first_seed": two["draws"]["first_seed"] + 1,
                                                "count": 1}})
-    for name in first.samples:
+    for name in first.samples:  # to round-off: the draws' maximum likelihoods are iterated side by side in batches
         for key, values in first.samples[name].items():
-            assert values[1] == second.samples[name][key][0], (name, key)
+            assert values[1] == pytest.approx(second.samples[name][key][0], rel=1e-9), (name, key)
     assert first.samples["paper LS (MC)"]["max_position_error_m"][0] != \
         first.samples["paper LS (MC)"]["max_position_error_m"][1]
 

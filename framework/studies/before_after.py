@@ -39,6 +39,7 @@ PARALLEL = True  # run(config, executor): chunks of draws on the runner's execut
 
 DESCRIPTION = "hand error before and after identification over many noise draws (identify, inject, control)"
 
+BATCH = 10  # draws identified together (the designed trials' records: about 14 MB a draw)
 MEASURES = ("max_position_error_m", "rms_position_error_m", "max_orientation_error_rad", "rms_orientation_error_rad")
 
 SETUP = {
@@ -108,15 +109,17 @@ class Identifications:
             self.kinds[trials] = estimators_study.Estimators(exp, list(range(len(exp.trials))), names, nodes)
         self.link = base["identify"]["link"]
 
-    def draw(self, seed: int) -> dict[str, np.ndarray]:
-        """θ of every identified setup for the noise draw ``seed``."""
-        out, cache = {}, {}
-        for s in self.setups:
-            key = (s["trials"], s["data"])
-            if key not in cache:
-                cache[key] = self.kinds[s["trials"]].run(s["data"], seed)
-            out[s["name"]] = cache[key][s["estimator"]]
-        return out
+    def draws(self, seeds: list[int]) -> list[dict[str, np.ndarray]]:
+        """θ of every identified setup for each noise draw of ``seeds``: the estimators study's batch (each
+        draw's records made once for every method, the maximum likelihoods of the draws iterated together;
+        each estimate the one a draw alone gives)."""
+        batches = {}
+        for trials, est in self.kinds.items():
+            methods = list(dict.fromkeys(s["data"] for s in self.setups if s["trials"] == trials))
+            batches[trials] = est.run_many(methods, seeds)
+            est.__dict__.pop("_memo", None)  # (the batch's memo of draws: not needed again)
+        return [{s["name"]: batches[s["trials"]][s["data"]][s["estimator"]][k] for s in self.setups}
+                for k in range(len(seeds))]
 
 
 def _designed(name: str | None, where: str, base: Path) -> list[dict]:
@@ -254,14 +257,17 @@ def _draws(config, s, runner, ids, seeds, stem) -> tuple[dict, dict]:
     rows = {n: [] for n in ("nominal", "true", *[x["name"] for x in config["setups"]])}
     bad = {n: 0 for n in rows}
     progress = Progress(len(seeds), f"[{stem}] identify, inject, control")
-    for seed in seeds:
-        for n in ("nominal", "true", *adaptive):
-            rows[n].append(once[n] if fixed else runner.named(n, seed))
-        for name, theta in (ids.draw(seed).items() if ids else ()):
-            model, non_physical = inject(s, theta, ids.link, config["identification"]["physical"])
-            bad[name] += non_physical
-            rows[name].append(runner.identified(model, seed))
-        progress.step()
+    for first in range(0, len(seeds), BATCH):
+        block = seeds[first : first + BATCH]
+        thetas = ids.draws(block) if ids else [{} for _ in block]
+        for seed, estimates in zip(block, thetas):
+            for n in ("nominal", "true", *adaptive):
+                rows[n].append(once[n] if fixed else runner.named(n, seed))
+            for name, theta in estimates.items():
+                model, non_physical = inject(s, theta, ids.link, config["identification"]["physical"])
+                bad[name] += non_physical
+                rows[name].append(runner.identified(model, seed))
+            progress.step()
     return rows, bad
 
 
