@@ -172,14 +172,16 @@ def test_bad_feedback_config_is_one_clear_line(tmp_path, case):
 
 
 SETUP_BLOCKS = {
-    "ML (MC)": '[[setups]]               # maximum likelihood on the same records (EM data: add a setup with '
-               'data = "EM")\nname = "ML (MC)"\ntrials = "paper"\ndata = "MC"\nestimator = "ml"\n',
+    "ML (MC)": '[[setups]]               # maximum likelihood on the same records\nname = "ML (MC)"\n'
+               'trials = "paper"\ndata = "MC"\nestimator = "ml"\n',
+    "ML (EM)": '[[setups]]               # the same with the accelerometers (EM data)\nname = "ML (EM)"\n'
+               'trials = "paper"\ndata = "EM"\nestimator = "ml"\n',
     "designed ML (EM)": '[[setups]]\nname = "designed ML (EM)"\ntrials = "designed"\ndata = "EM"\nestimator = "ml"\n',
 }
 
 
 def before_after_config(tmp_path, draws: int, feedback: str = "", sigma_scale: float = 0.0,
-                        drop=("designed ML (EM)",)) -> dict:
+                        drop=("ML (EM)", "designed ML (EM)")) -> dict:
     """A small before_after config: the paper's trials with Table 3 noise times ``sigma_scale`` (none: raw exact
     samples), the setups of studies/before_after.toml but those in ``drop``; ``feedback``: a [feedback] section."""
     estimators = study_text("estimators")
@@ -202,7 +204,7 @@ def before_after_config(tmp_path, draws: int, feedback: str = "", sigma_scale: f
 
 def test_zero_noise_collapses_the_distribution_to_the_fig5_numbers(tmp_path, task):
     plant, x0, path, models = task
-    config = before_after_config(tmp_path, 2, drop=("ML (MC)", "designed ML (EM)"))
+    config = before_after_config(tmp_path, 2, drop=("ML (MC)", "ML (EM)", "designed ML (EM)"))
     summary = run_config(config, tmp_path / "out", quiet=True)
     setups = summary["setups"]
     fig5 = json.loads((ROOT / "results" / "fig5" / "summary.json").read_text())["controllers"]
