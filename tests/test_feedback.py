@@ -131,18 +131,32 @@ def test_the_kalman_filter_reduces_the_noise_it_sees(task):
     assert errors["kalman"] < 0.5 * errors["none"]  # the raw rates' noise goes through Kd into the torque
 
 
-def test_fig5_default_feedback_leaves_the_committed_results_unchanged(tmp_path):
-    """Today's ideal loop: the committed results/fig5 tables byte for byte, the error series to round-off (the
-    identified model's nearest physical inertia comes from an iterative projection)."""
-    text = edits(study_text("fig5"), ('"../results/table3/summary.json"', f'"{ROOT}/results/table3/summary.json"'))
-    (tmp_path / "fig5.toml").write_text(text)
-    run_config(load_config(tmp_path / "fig5.toml"), tmp_path / "out", quiet=True)
-    for name in ("errors.md", "models.md", "poles.md"):
-        assert (tmp_path / "out" / name).read_bytes() == (ROOT / "results" / "fig5" / name).read_bytes(), name
-    for name in ("errors_nominal.csv", "errors_true.csv", "errors_identified.csv", "errors_fixed_base.csv"):
-        ours, committed = (np.loadtxt(folder / name, delimiter=",", skiprows=1)
-                           for folder in (tmp_path / "out", ROOT / "results" / "fig5"))
-        assert ours.shape == committed.shape and np.abs(ours - committed).max() <= 1e-9 * np.abs(committed).max(), name
+def fig5_config(tmp_path, name: str, extra: str = "") -> dict:
+    """studies/fig5.toml with the paper's own estimate as the identified model (no other study's results
+    needed) and ``extra`` appended."""
+    text = edits(study_text("fig5"),
+                 ('source = "../results/table3/summary.json"', "mass = 103.4\ncom = [0.72, 0.0, 0.0]"),
+                 ('method = "MC"', "inertia = [11.02, 11.29, 14.31]"))
+    path = tmp_path / f"{name}.toml"
+    path.write_text(text + extra)
+    return load_config(path)
+
+
+def test_fig5_default_feedback_is_the_ideal_loop_and_the_compiled_loop_agrees(tmp_path):
+    """No [feedback] is the paper's ideal loop, byte for byte; the compiled loop gives the same errors."""
+    plain = run_config(fig5_config(tmp_path, "plain"), tmp_path / "plain", quiet=True)
+    ideal = run_config(fig5_config(tmp_path, "ideal", '\n[feedback]\nsuite = "ideal"\n'), tmp_path / "ideal", quiet=True)
+    for name in ("errors.md", "models.md", "poles.md", "errors_nominal.csv", "errors_identified.csv"):
+        assert (tmp_path / "plain" / name).read_bytes() == (tmp_path / "ideal" / name).read_bytes(), name
+    fast_config = fig5_config(tmp_path, "fast")
+    fast_config["simulation"]["loop"] = "compiled"
+    fast = run_config(fast_config, tmp_path / "fast", quiet=True)
+    assert fast["controllers"].keys() == plain["controllers"].keys()
+    for name, metrics in plain["controllers"].items():
+        peak = metrics["max_position_error_m"]
+        assert fast["controllers"][name]["max_position_error_m"] == pytest.approx(peak, rel=1e-6, abs=1e-9), name
+    assert all(ideal["controllers"][n]["max_position_error_m"] == m["max_position_error_m"]
+               for n, m in plain["controllers"].items())
 
 
 BAD_FEEDBACK = {
@@ -207,7 +221,8 @@ def test_zero_noise_collapses_the_distribution_to_the_fig5_numbers(tmp_path, tas
     config = before_after_config(tmp_path, 2, drop=("ML (MC)", "ML (EM)", "designed ML (EM)"))
     summary = run_config(config, tmp_path / "out", quiet=True)
     setups = summary["setups"]
-    fig5 = json.loads((ROOT / "results" / "fig5" / "summary.json").read_text())["controllers"]
+    fig5_summary = run_config(fig5_config(tmp_path, "fig5"), tmp_path / "fig5", quiet=True)
+    fig5 = fig5_summary["controllers"]
     assert setups["nominal"]["max_position_error_m"]["median"] == pytest.approx(
         fig5["nominal"]["max_position_error_m"], rel=1e-6)  # the study's tolerance is 1e-8
     for name, v in setups.items():
@@ -220,10 +235,9 @@ def test_zero_noise_collapses_the_distribution_to_the_fig5_numbers(tmp_path, tas
     assert setups["adaptive"]["max_position_error_m"]["median"] < 1e-3
     files = {p.name for p in (tmp_path / "out").iterdir()}
     assert {"before_after.png", "before_after.pdf", "before_after.csv", "before_after.md"} <= files
-    fig5_summary = json.loads((ROOT / "results" / "fig5" / "summary.json").read_text())
     text = report_section({"before_after": summary, "fig5": fig5_summary})
     assert "The medians order as nominal > the paper's least squares." in text
-    assert "Fig. 5's draw is outside that range" in text  # our seeded draw's 11 mm against exact data's 0
+    assert "Fig. 5's draw is outside that range" in text  # the paper's estimate's error against exact data's 0
     assert "not below the paper's least squares" in text  # adaptive at 100 Hz is not below an exact model
 
 

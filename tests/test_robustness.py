@@ -295,10 +295,13 @@ def test_compare_reads_the_non_finite_numbers_the_program_writes(tmp_path):
     assert (tmp_path / "cmp" / "compare.png").stat().st_size > 0
 
 
-def test_summaries_written_before_the_tokens_still_read():
-    summary = read_json(ROOT / "results" / "table2" / "summary.json")
-    assert any(isinstance(s.get("condition"), float) and math.isinf(s["condition"])
-               for seq in summary["sequences"] for s in seq["steps"])
+def test_summaries_written_before_the_tokens_still_read(tmp_path):
+    """Before issue 11 non-finite numbers were written as the strings "inf" / "nan" (e.g. Table 2's conditions)."""
+    (tmp_path / "summary.json").write_text('{"sequences": [{"steps": [{"condition": "inf"}, {"condition": 2.5}, '
+                                           '{"condition": "-inf"}, {"rank": "nan"}]}]}')
+    steps = read_json(tmp_path / "summary.json")["sequences"][0]["steps"]
+    assert steps[0]["condition"] == math.inf and steps[1]["condition"] == 2.5 and steps[2]["condition"] == -math.inf
+    assert math.isnan(steps[3]["rank"])
 
 
 def test_compare_refuses_unreadable_summaries_in_one_line(tmp_path):
