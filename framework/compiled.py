@@ -14,6 +14,7 @@ Environment: ``FFSR_CACHE`` (cache folder, default ``~/.cache/ffsr``),
 
 from __future__ import annotations
 
+import fcntl
 import hashlib
 import os
 import shutil
@@ -67,13 +68,17 @@ class CompiledFunctions:
         return iter(self.symbolic)
 
 
-def compile_function(function: ca.Function, label: str) -> ca.Function:
-    """The function compiled to C where a compiler works, else the function itself (interpreted)."""
+def compile_function(function: ca.Function, label: str, reverse: bool = False, flags=None) -> ca.Function:
+    """The function compiled to C where a compiler works, else the function itself (interpreted).
+
+    ``reverse``: its reverse derivative (``adj1_<name>``) goes into the same library, where CasADi finds it
+    when differentiating the compiled function (e.g. inside an NLP). ``flags``: the optimisation flags
+    (default :data:`CFLAGS`' ``-O1``; ``["-O0"]`` compiles a large function in a tenth of the time)."""
     global _warned
     cc = _compiler()
     if cc is not None:
         try:
-            return ca.external(function.name(), str(_build_library(function, label, cc)))
+            return ca.external(function.name(), str(_build_library(function, label, cc, reverse, flags)))
         except (OSError, RuntimeError, subprocess.CalledProcessError) as exc:
             reason = getattr(exc, "stderr", None) or str(exc)
             if not _warned:
@@ -85,25 +90,35 @@ def compile_function(function: ca.Function, label: str) -> ca.Function:
     return function
 
 
-def _build_library(function: ca.Function, label: str, cc: str) -> Path:
+def _build_library(function: ca.Function, label: str, cc: str, reverse: bool = False, flags=None) -> Path:
+    cflags = CFLAGS if flags is None else [*flags, *CFLAGS[1:]]
     with tempfile.TemporaryDirectory() as tmp:
         name = f"{function.name()}.c"
         generator = ca.CodeGenerator(name, {"with_header": False})
         generator.add(function)
+        if reverse:
+            generator.add(function.reverse(1))
         generator.generate(tmp + os.sep)
         source = Path(tmp, name).read_text()
-    digest = hashlib.sha256((source + " ".join(CFLAGS) + cc + ca.__version__ + sys.platform).encode()).hexdigest()[:20]
+    digest = hashlib.sha256((source + " ".join(cflags) + cc + ca.__version__ + sys.platform).encode()).hexdigest()[:20]
     folder = cache_dir()
     library = folder / f"{label}-{function.name()}-{digest}.so"
     if library.exists():
         return library
     folder.mkdir(parents=True, exist_ok=True)
-    with tempfile.TemporaryDirectory(dir=folder) as tmp:
-        c_file = Path(tmp, name)
-        c_file.write_text(source)
-        out = Path(tmp, library.name)
-        subprocess.run([cc, *CFLAGS, str(c_file), "-o", str(out), "-lm"], check=True, capture_output=True, text=True)
-        os.replace(out, library)  # atomic: concurrent builders never see half a library
+    # one builder per library: a second process (ffsr all runs studies side by side) waits for the first's
+    # compile instead of repeating it on the same cores
+    with open(folder / f".{library.name}.lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        if library.exists():
+            return library
+        with tempfile.TemporaryDirectory(dir=folder) as tmp:
+            c_file = Path(tmp, name)
+            c_file.write_text(source)
+            out = Path(tmp, library.name)
+            subprocess.run([cc, *cflags, str(c_file), "-o", str(out), "-lm"], check=True, capture_output=True,
+                           text=True)
+            os.replace(out, library)  # atomic: concurrent builders never see half a library
     return library
 
 
@@ -146,6 +161,59 @@ class Evaluator:
 
     def __call__(self, *args):
         return self.call(*args)
+
+
+class Columns:
+    """Calls a function of one point on many points at once, through its map over ``chunk`` points.
+
+    ``function`` takes column inputs (one value per point) and returns column outputs; ``shared`` inputs
+    (index -> array) are the same for every point (e.g. the inertial parameters). A call takes each
+    point-wise input as a C-ordered ``(N, rows)`` array (or one row for all points) and returns each output
+    as ``(N, rows, cols)`` (``(N, rows)`` for a column output), point by point as the function itself would,
+    ``chunk`` points per compiled call through bound buffers (no CasADi matrices are built).
+    """
+
+    def __init__(self, function: ca.Function, chunk: int, shared: dict[int, np.ndarray] | None = None,
+                 label: str = "columns"):
+        shared = shared or {}
+        if any(function.nnz_out(i) != function.numel_out(i) for i in range(function.n_out())):
+            symbols = function.sx_in()  # the buffers hold dense blocks
+            function = ca.Function(function.name(), symbols, [ca.densify(e) for e in function.call(symbols)],
+                                   function.name_in(), function.name_out(), {"cse": True})
+        mapped = function.map(f"map{chunk}_{function.name()}", "serial", chunk, sorted(shared), [], {})
+        self.function, self.chunk = compile_function(mapped, label), chunk
+        self._buffer, self._trigger = self.function.buffer()
+        self._in, self._keep = [], []
+        for i in range(function.n_in()):
+            if i in shared:
+                array = np.ascontiguousarray(shared[i], dtype=float).ravel()
+                if array.size != function.nnz_in(i):
+                    raise ValueError(f"{function.name()}: input {i} needs {function.nnz_in(i)} values, got {array.size}")
+                self._keep.append(array)
+            else:
+                array = np.zeros((chunk, function.nnz_in(i)))
+                self._in.append(array)
+            self._buffer.set_arg(i, memoryview(array.reshape(-1)))
+        self._out, self.shapes = [], []
+        for i in range(function.n_out()):
+            rows, cols = function.size_out(i)
+            array = np.zeros((chunk, cols, rows))  # column-major (rows x cols) blocks, one per point
+            self._buffer.set_res(i, memoryview(array.reshape(-1)))
+            self._out.append(array)
+            self.shapes.append((rows, cols))
+
+    def __call__(self, *inputs: np.ndarray) -> list[np.ndarray]:
+        arrays = [np.asarray(a, dtype=float) for a in inputs]
+        N = max([len(a) for a in arrays if a.ndim == 2], default=1)
+        outputs = [np.empty((N, cols, rows)) for rows, cols in self.shapes]
+        for start in range(0, N, self.chunk):
+            stop = min(start + self.chunk, N)
+            for buffer, a in zip(self._in, arrays, strict=True):
+                buffer[: stop - start] = a[start:stop] if a.ndim == 2 else a
+            self._trigger()
+            for out, buffer in zip(outputs, self._out):
+                out[start:stop] = buffer[: stop - start]
+        return [o[:, 0, :] if cols == 1 else o.transpose(0, 2, 1) for o, (_, cols) in zip(outputs, self.shapes)]
 
 
 def _caller(trigger, inputs, outputs, shapes):

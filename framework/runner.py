@@ -8,8 +8,9 @@ revision) and the run time, with absolute paths inside the project made
 relative (summaries are committed).
 
 One executor, :func:`execute`, runs independent tasks on local processes or on
-a Dask cluster: the points of a sweep, and the studies of one dependency level
-of ``ffsr paper`` / ``ffsr all``.
+a Dask cluster: the points of a sweep. The studies of ``ffsr paper`` / ``ffsr all``
+run on one pool of local processes as a graph (:func:`run_many`): each as soon as
+the studies it needs are done, the longest remaining chain first.
 """
 
 from __future__ import annotations
@@ -90,7 +91,9 @@ def provenance() -> dict:
         root = project_root()
         revision = subprocess.run(["git", "-C", str(root), "rev-parse", "HEAD"], capture_output=True, text=True,
                                   timeout=5).stdout.strip() or None
-        dirty = bool(subprocess.run(["git", "-C", str(root), "status", "--porcelain", "--untracked-files=no"],
+        # results/ is what a run writes: its changes are the run's own, not the code's
+        dirty = bool(subprocess.run(["git", "-C", str(root), "status", "--porcelain", "--untracked-files=no",
+                                     "--", ".", ":(exclude)results"],
                                     capture_output=True, text=True, timeout=5).stdout.strip())
     except (OSError, subprocess.SubprocessError):
         revision, dirty = None, None
@@ -106,26 +109,32 @@ def _summary(stem: str, kind: str, title: str, body: dict, config: dict, start: 
 # --- one study -----------------------------------------------------------------------------
 
 
-def _run_kind(module, config: dict, out: Output) -> dict:
+def _run_kind(module, config: dict, out: Output, workers: int = 1, scheduler: str | None = None) -> dict:
     """Run the study kind ``module`` on ``config`` into the open ``out``: the study computes its typed
-    result, the report layer writes its figures and tables; returns the summary body."""
-    result = module.run(config)
+    result, the report layer writes its figures and tables; returns the summary body. A kind declaring
+    ``PARALLEL`` gets the executor (``workers`` local processes or Dask) for its own tasks."""
+    if getattr(module, "PARALLEL", False) and (workers > 1 or scheduler):
+        result = module.run(config, executor=lambda task, calls: execute(task, calls, workers, scheduler))
+    else:
+        result = module.run(config)
     report.write(config["study"], result, out)
     return result.summary()
 
 
-def run_config(config: dict, out_dir: str | Path, quiet: bool = False, config_text: str | None = None) -> dict:
+def run_config(config: dict, out_dir: str | Path, quiet: bool = False, config_text: str | None = None,
+               figures: bool = True, workers: int = 1, scheduler: str | None = None) -> dict:
     """Run a checked config, writing ``out_dir`` atomically; returns the summary.
 
-    ``config_text`` is the TOML written as ``config.toml`` (default: the config file's own text).
+    ``config_text`` is the TOML written as ``config.toml`` (default: the config file's own text);
+    ``figures`` off: no figure is written (a sweep's points, unless asked).
     """
     module = kind_module(config["study"])
     source = Path(config["_source"])
     start = time.perf_counter()
     if not quiet:
         say(f"[{source.stem}] {config['study']}: {config['title'] or module.DESCRIPTION}")
-    with Output(out_dir) as out:
-        body = _run_kind(module, config, out)
+    with Output(out_dir, figures) as out:
+        body = _run_kind(module, config, out, workers, scheduler)
         ran = {k: v for k, v in config.items() if not k.startswith("_")}
         summary = _summary(source.stem, config["study"], config["title"], body, ran, start)
         out.json(summary)
@@ -147,7 +156,7 @@ def run_study(path: str | Path, out_dir: str | Path | None = None, quiet: bool =
     out_dir = Path(out_dir) if out_dir is not None else default_results_dir() / path.stem
     data = read_toml(path)
     if "sweep" not in data:
-        return run_config(load_config(path), out_dir, quiet)
+        return run_config(load_config(path), out_dir, quiet, workers=workers, scheduler=scheduler)
     return _run_sweep(path, data, out_dir, workers, scheduler, quiet)
 
 
@@ -168,7 +177,8 @@ def _run_sweep(path: Path, data: dict, out_dir: Path, workers: int, scheduler: s
         progress = Progress(len(pairs), f"[{path.stem}] sweep points", quiet=quiet)
         with tempfile.TemporaryDirectory(prefix="ffsr-sweep-") as scratch:  # removed even if the points are killed
             where = None if scheduler else scratch  # Dask workers may run on other machines
-            results = execute(run_point, [(config, where) for _, config in pairs], workers, scheduler, progress)
+            calls = [(config, where, sweep["point_figures"]) for _, config in pairs]
+            results = execute(run_point, calls, workers, scheduler, progress)
         body = sweep_report.write(path, sweep, [values for values, _ in pairs], results,
                                   getattr(module, "metrics", None), out)
         summary = _summary(path.stem, data["study"], data.get("title", ""), body, raw, start)
@@ -184,14 +194,15 @@ def _run_sweep(path: Path, data: dict, out_dir: Path, workers: int, scheduler: s
     return summary
 
 
-def run_point(config: dict, scratch: str | None = None) -> dict:
+def run_point(config: dict, scratch: str | None = None, figures: bool = False) -> dict:
     """Run one point in a private folder (inside ``scratch``, which the sweep removes however it ends;
-    default the system's temporary folder); return its summary and files, or the error (never raises)."""
+    default the system's temporary folder), with its figures if asked; return its summary and files, or the
+    error (never raises)."""
     previous = os.environ.get("FFSR_QUIET")
     os.environ["FFSR_QUIET"] = "1"  # a point's own progress lines would interleave with the sweep's
     folder = Path(tempfile.mkdtemp(prefix="ffsr-point-", dir=scratch))
     try:
-        summary = run_config(config, folder / "out", quiet=True, config_text=config.get("_text"))
+        summary = run_config(config, folder / "out", quiet=True, config_text=config.get("_text"), figures=figures)
         files = {p.name: p.read_bytes() for p in (folder / "out").iterdir() if p.is_file()}
         return {"ok": True, "summary": summary, "files": files}
     except FrameworkError as exc:
@@ -308,18 +319,71 @@ def _run_one(path: str, out_dir: str, workers: int) -> dict:
         return {"ok": False, "error": str(exc)}
 
 
-def run_many(paths: list[Path], results: Path, workers: int) -> dict[str, dict]:
-    """Run every study into ``results/<stem>/``: levels in order, the studies of a level in parallel.
+def _previous_seconds(folder: Path) -> float | None:
+    """How long the study writing ``folder`` took last time (its summary's run time), or None."""
+    try:
+        return float(json.loads((folder / "summary.json").read_text())["run_time_s"])
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
 
-    Returns ``{stem: {"ok": True, "summary": ...} or {"ok": False, "error": ...}}``.
-    A level of one study gives it every worker (for the points of its sweep).
+
+def critical_paths(paths: list[Path], seconds: dict[str, float]) -> dict[str, float]:
+    """Per study, its expected seconds plus the longest chain of studies that need it, transitively: the
+    priority of a list scheduler (the longest remaining chain first)."""
+    needs = {p.stem: set(read_toml(p).get("needs", [])) for p in paths}
+    out: dict[str, float] = {}
+
+    def chain(stem: str) -> float:
+        if stem not in out:
+            after = [chain(s) for s, wanted in needs.items() if stem in wanted]
+            out[stem] = seconds.get(stem, 0.0) + max(after, default=0.0)
+        return out[stem]
+
+    for stem in needs:
+        chain(stem)
+    return out
+
+
+def run_many(paths: list[Path], results: Path, workers: int) -> dict[str, dict]:
+    """Run every study into ``results/<stem>/``, each once the studies it needs have finished.
+
+    Returns ``{stem: {"ok": True, "summary": ...} or {"ok": False, "error": ...}}``. On one worker the
+    studies run here, level by level (a study gets the worker for its sweep's points). On several, ``workers``
+    spawned processes take the studies as they become ready, the longest remaining chain first (by the run
+    times of the summaries already in ``results``, or else in the project's ``results/``; unknown ones as
+    instant),
+    so that the long studies start at once and the short ones fill the gaps; each study then runs its sweep's
+    points itself.
     """
-    outcome = {}
-    for level in study_levels(paths):
-        inner = 1 if len(level) > 1 else workers
-        calls = [(str(p), str(results / p.stem), inner) for p in level]
-        for p, result in zip(level, execute(_run_one, calls, workers)):
-            outcome[p.stem] = result
+    levels = study_levels(paths)  # refuses missing needs and cycles
+    if workers <= 1 or len(paths) == 1:
+        outcome = {}
+        for level in levels:
+            for p in level:
+                outcome[p.stem] = _run_one(str(p), str(results / p.stem), workers)
+        return outcome
+    by_stem = {p.stem: p for p in paths}
+    needs = {p.stem: set(read_toml(p).get("needs", [])) for p in paths}
+    seconds = {}
+    for stem in by_stem:  # this results folder's last run, else the project's (a fresh clone's committed results)
+        known = [t for t in (_previous_seconds(results / stem), _previous_seconds(default_results_dir() / stem))
+                 if t is not None]
+        seconds[stem] = known[0] if known else 0.0
+    priority = critical_paths(paths, seconds)
+    outcome: dict[str, dict] = {}
+    with ProcessPoolExecutor(min(workers, len(paths)), mp_context=get_context("spawn")) as pool:
+        running: dict = {}
+        while len(outcome) < len(paths):
+            ready = sorted((s for s in by_stem if s not in outcome and s not in running.values()
+                            and needs[s] <= set(outcome)), key=lambda s: (-priority[s], s))
+            for stem in ready[: workers - len(running)]:
+                running[pool.submit(_run_one, str(by_stem[stem]), str(results / stem), 1)] = stem
+            done = next(as_completed(running))
+            stem = running.pop(done)
+            try:
+                outcome[stem] = done.result()
+            except Exception as exc:  # the worker process died (killed, crashed)
+                outcome[stem] = {"ok": False, "error": f"worker failed: {type(exc).__name__}: {exc}"}
     return outcome
 
 

@@ -89,6 +89,8 @@ def test_same_table_with_one_or_two_workers_and_on_dask(small, tmp_path):
     assert point["sensors"]["noise_scale"] == 1.0 and point["sensors"]["seed"] == 1 and "sweep" not in point
     for name in ("sweep.png", "sweep.pdf", "sweep.md", "summary.json"):
         assert (tmp_path / "one" / name).exists()
+    assert list((tmp_path / "one" / "points" / "003").glob("*.md"))  # a point's tables, not its figures (default)
+    assert not list((tmp_path / "one" / "points").rglob("*.png")) and not list((tmp_path / "one" / "points").rglob("*.pdf"))
 
     distributed = require("dask.distributed", "sweeps on a Dask cluster")
     with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cluster:
@@ -99,15 +101,18 @@ def test_same_table_with_one_or_two_workers_and_on_dask(small, tmp_path):
 def test_a_failing_point_is_reported_and_the_others_complete(small, tmp_path):
     text = edit(SMALL, 'key = "sensors.seed"\nvalues = [1, 2]', 'key = "identify.link"\nvalues = ["link6", "base"]')
     path = tmp_path / "fails.toml"
-    path.write_text(text)
-    with pytest.raises(SweepFailure, match=r"2 of 4 sweep points failed .*identify\.link = base.*the base is known"):
+    text = edit(text, "[sweep]\n", "[sweep]\npoint_figures = true\n")  # the points' figures too
+    path.write_text(edit(text, "values = [0.1, 1.0]", "values = [1.0]"))  # two points: one fails
+    with pytest.raises(SweepFailure, match=r"1 of 2 sweep points failed .*identify\.link = base.*the base is known"):
         run_study(path, tmp_path / "out", quiet=True, workers=2)
     summary = json.loads((tmp_path / "out" / "summary.json").read_text())
-    assert [p["ok"] for p in summary["points"]] == [True, False, True, False]
+    assert [p["ok"] for p in summary["points"]] == [True, False]
     assert "the base is known" in summary["points"][1]["error"]
     table = (tmp_path / "out" / "sweep.md").read_text()
-    assert table.count("FAILED") == 2
+    assert table.count("FAILED") == 1
     assert (tmp_path / "out" / "points" / "001" / "summary.json").exists()
+    pngs, pdfs = (sorted(p.stem for p in (tmp_path / "out" / "points" / "001").glob(f"*.{e}")) for e in ("png", "pdf"))
+    assert pngs and pngs == pdfs
     # through the command line: results written, non-zero exit, no traceback
     result = ffsr("run", str(path), "--out", str(tmp_path / "cli"), "--workers", "1")
     assert result.returncode == 1 and "Traceback" not in result.stderr and "sweep points failed" in result.stderr
@@ -135,6 +140,8 @@ def test_set_dotted_indexes_lists_of_tables():
 
 
 def test_interrupted_run_leaves_previous_results_intact(small, tmp_path):
+    # a sweep of one point (the interruption does not depend on the grid)
+    small.write_text(edit(SMALL, 'key = "sensors.seed"\nvalues = [1, 2]', 'key = "sensors.seed"\nvalues = [1]'))
     out = tmp_path / "results" / "small"
     run_study(small, out, quiet=True, workers=1)  # the previous result
     previous = {p.relative_to(out): p.read_bytes() for p in out.rglob("*") if p.is_file()}
@@ -153,7 +160,7 @@ def test_interrupted_run_leaves_previous_results_intact(small, tmp_path):
     assert partial, "the run never started writing"
     assert {p.relative_to(out): p.read_bytes() for p in out.rglob("*") if p.is_file()} == previous
     # the next run removes the abandoned temporary folder and replaces the results
-    small.write_text(SMALL)
+    small.write_text(edit(SMALL, 'key = "sensors.seed"\nvalues = [1, 2]', 'key = "sensors.seed"\nvalues = [1]'))
     run_study(small, out, quiet=True, workers=1)
     assert not list(out.parent.glob(".small.*.partial"))
     assert "points" in json.loads((out / "summary.json").read_text())
@@ -199,3 +206,4 @@ def test_a_stopped_sweep_cleans_up_after_itself(small, tmp_path, how, code):
     assert proc.returncode == code, err
     assert not list(out.parent.iterdir()) and not list(scratch.iterdir())
     assert "Traceback" not in err and "Exception ignored" not in err, err
+

@@ -50,7 +50,7 @@ SCHEMA = {
         "criterion": Key("str", "D", choices=ex.CRITERIA, doc="D: max log det F; A: min mean relative variance"),
         "data": Key("str", "EM", choices=("MC", "EM"), doc="the sensors the design is for"),
         "seed": Key("int", 0, doc="seed of the random feasible start", minimum=0),
-        "max_iter": Key("int", 300, doc="IPOPT iterations", minimum=1),
+        "max_iter": Key("int", 120, doc="IPOPT iterations", minimum=1),
         "target_percent": Key("float", 5.0, unit="%", doc="accuracy asked of every parameter", minimum=0.0),
         "limits": {
             "angle": Key("float", 1.0, unit="rad", doc="|joint angle| limit (studies/excitation.toml: our reconstructed trials' peak)",
@@ -69,8 +69,8 @@ SCHEMA = {
     },
     "estimators": {
         "use": Key("strs", ["ml", "ml_physical"], doc="estimators of the Monte Carlo on the designed trials"),
-        "nodes": Key("int", 40, doc="Chebyshev nodes per reference trial", minimum=8),
-        "nodes_designed": Key("int", 160, doc="Chebyshev nodes per designed trial", minimum=8),
+        "nodes": Key("int", 40, doc="interpolation nodes per reference trial", minimum=8),
+        "nodes_designed": Key("int", 160, doc="interpolation nodes per designed trial", minimum=8),
     },
 }
 
@@ -200,9 +200,9 @@ def _monte_carlo(config: dict, des, des_bounds, methods, truth, stem: str) -> di
     results = {}
     if draws > 1:
         progress = Progress(draws * len(methods), f"[{stem}] Monte Carlo on the designed trials")
+        arrays = es.monte_carlo(des, range(first, first + draws), methods, progress)
         for m in methods:
-            arrays = es.monte_carlo(des, range(first, first + draws), m, progress)
-            results[m] = {n: es.statistics(v, truth, des_bounds[m]) for n, v in arrays.items()}
+            results[m] = {n: es.statistics(v, truth, des_bounds[m]) for n, v in arrays[m].items()}
     return results
 
 
