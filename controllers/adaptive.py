@@ -41,6 +41,7 @@ from scipy.spatial.transform import Rotation
 
 from framework.config import Key
 from framework.errors import ConfigError, IdentificationError, ModelError
+from framework.identification.likelihood import scales
 from framework.identification.physical import nearest_physical
 from framework.identification.regressors import Regressors
 from framework.inertia import PARAMETER_NAMES, BodyInertia, is_physical, theta_of_phi
@@ -66,12 +67,15 @@ def mc_measurement(x, n: int) -> np.ndarray:
 
 class Solution(NamedTuple):
     """The estimator's answer: ``phi`` (10,) (NaN unless the rank is full), ``rank`` and ``condition`` (largest
-    over smallest singular value; inf for a zero one) of the column-scaled equations, their singular values ``s``."""
+    over smallest singular value; inf for a zero one) of the column-scaled equations, their singular values ``s``,
+    and ``std`` (10,): phi's standard errors from the residual (``s^2 (R^T R)^-1``; NaN unless the rank is full
+    and there are more equations than parameters)."""
 
     phi: np.ndarray
     rank: int
     condition: float
     s: np.ndarray
+    std: np.ndarray
 
 
 class MomentumLeastSquares:
@@ -88,34 +92,54 @@ class MomentumLeastSquares:
 
     def reset(self) -> None:
         """Forget everything: no equations yet."""
-        self.Rz = np.zeros((self.size, self.size + 1))  # [R z]
-        self.equations = 0
+        self.Rz = np.zeros((self.size + 1, self.size + 1))  # [R z; 0 e]: e the residual norm
+        self.equations = 0.0  # the weighted count of equations
 
     @property
     def information(self) -> np.ndarray:
         """``R^T R``: the (weighted) normal matrix of the equations so far, in phi's own units."""
-        R = self.Rz[:, : self.size]
+        R = self.Rz[: self.size, : self.size]
         return R.T @ R
 
     def add(self, A, y) -> None:
         """Add the equations ``A phi = y`` (rows of A, entries of y); the old ones weigh ``forgetting`` less."""
         A = np.atleast_2d(np.asarray(A, dtype=float))
         block = np.vstack([math.sqrt(self.forgetting) * self.Rz, np.column_stack([A, np.ravel(y)])])
-        self.Rz = np.linalg.qr(block, mode="r")[: self.size]
-        self.equations += len(A)
+        self.Rz = np.linalg.qr(block, mode="r")  # (size + 1) square: the block has the old size + 1 rows and A's
+        self.equations = self.forgetting * self.equations + len(A)
 
     def solve(self, rank_rtol: float = 1e-9) -> Solution:
         """The least-squares ``phi``, with the rank (singular values above ``rank_rtol`` times the largest)
         and condition number of ``R`` with unit-norm columns (a zero column counts as rank-deficient)."""
-        R, z = self.Rz[:, : self.size], self.Rz[:, self.size]
+        R, z = self.Rz[: self.size, : self.size], self.Rz[: self.size, self.size]
         norms = np.linalg.norm(R, axis=0)
         scale = np.where(norms > 0, norms, 1.0)
         U, s, Vt = np.linalg.svd(R / scale)
         rank = int(np.sum(s > rank_rtol * s[0])) if s[0] > 0 else 0
         condition = float(s[0] / s[-1]) if s[-1] > 0 else math.inf
+        nan = np.full(self.size, np.nan)
         if rank < self.size:
-            return Solution(np.full(self.size, np.nan), rank, condition, s)
-        return Solution(Vt.T @ ((U.T @ z) / s) / scale, rank, condition, s)
+            return Solution(nan, rank, condition, s, nan)
+        dof = self.equations - self.size
+        variance = self.Rz[self.size, self.size] ** 2 / dof if dof > 0 else math.nan
+        std = np.sqrt(variance * np.sum((Vt.T / s) ** 2, axis=1)) / scale  # diag of s^2 (R^T R)^-1
+        return Solution(Vt.T @ ((U.T @ z) / s) / scale, rank, condition, s, std)
+
+
+def relative_std(solution: Solution) -> float:
+    """The largest standard error of the estimate in percent of its parameter's scale / 100 (as the
+    estimators study reports errors: :func:`~framework.identification.likelihood.scales` of the estimate
+    itself); inf when it cannot be told (rank-deficient, too few equations, no mass or size)."""
+    theta = theta_of_phi(solution.phi)
+    if not (np.all(np.isfinite(solution.std)) and np.all(np.isfinite(theta))):
+        return math.inf
+    try:
+        scale = scales(theta)
+    except IdentificationError:
+        return math.inf
+    std = solution.std.copy()
+    std[0] *= theta[0] ** 2  # d m / d(1/m) = -m^2
+    return float(np.max(std / scale))
 
 
 def consistent(theta) -> bool:
@@ -140,7 +164,7 @@ def physical_body(solution: Solution, information: np.ndarray) -> tuple[BodyIner
 
 
 def _option_problems(model: Robot, link: str, forgetting: float, update_rate_hz: float, rank_rtol: float,
-                     max_condition: float) -> list[tuple[str, str]]:
+                     max_condition: float, max_relative_std: float = math.inf) -> list[tuple[str, str]]:
     """``(key, problem)`` of each option out of range (empty: all fine)."""
     problems = []
     if link not in model.description.frames:
@@ -153,6 +177,8 @@ def _option_problems(model: Robot, link: str, forgetting: float, update_rate_hz:
         problems.append(("rank_rtol", f"must be in [0, 1), got {rank_rtol}"))
     if not (max_condition >= 1.0):  # inf is allowed: no bound
         problems.append(("max_condition", f"must be >= 1, got {max_condition}"))
+    if not (max_relative_std > 0.0):  # inf is allowed: no bound
+        problems.append(("max_relative_std", f"must be > 0, got {max_relative_std}"))
     return problems
 
 
@@ -176,6 +202,10 @@ class AdaptiveRAC:
     rank_rtol, max_condition : float
         The data determine the parameters when the column-scaled equations have rank 10 (singular values
         above ``rank_rtol`` times the largest) and condition number at most ``max_condition``.
+    max_relative_std : float
+        ... and every parameter's standard error (from the equations' residual) at most this fraction of its
+        scale (:func:`relative_std`): on noisy states an estimate passes the rank and condition gates at once
+        and may be far off (a 10^7 kg mass from the first two steps of Table 3 feedback noise).
     jacobian, inverse, torque_limit
         As :class:`ResolvedAccelerationController`.
     """
@@ -192,6 +222,8 @@ class AdaptiveRAC:
                          "above rank_rtol times the largest (in [0, 1))"),
         "max_condition": Key("float", 1e6, minimum=1.0, doc="no update while the column-scaled MC equations' "
                              "condition number exceeds this"),
+        "max_relative_std": Key("float", 0.1, minimum=0.0, doc="no update while a parameter's standard error "
+                                "(from the residual of the MC equations) exceeds this fraction of its scale"),
         "jacobian": Key("str", "generalized", choices=JACOBIANS,
                         doc="generalized (J*, free-floating) or fixed_base (base motion ignored)"),
     }
@@ -200,7 +232,8 @@ class AdaptiveRAC:
     def from_config(cls, model: Robot, path, options: dict, settings: ControlSettings):
         """The built-in ``adaptive`` of a control study: its checked ``options`` and the study's shared
         settings; an option out of range is a :class:`ConfigError` naming the key."""
-        values = {k: options[k] for k in ("link", "forgetting", "update_rate_hz", "rank_rtol", "max_condition")}
+        values = {k: options[k] for k in ("link", "forgetting", "update_rate_hz", "rank_rtol", "max_condition",
+                                          "max_relative_std")}
         problems = _option_problems(model, **values)
         if problems:
             key, problem = problems[0]
@@ -213,9 +246,10 @@ class AdaptiveRAC:
 
     def __init__(self, model: Robot, path, gains: Gains, link: str, forgetting: float = 1.0,
                  update_rate_hz: float = 10.0, rank_rtol: float = 1e-9, max_condition: float = 1e6,
+                 max_relative_std: float = 0.1,
                  jacobian: str = "generalized", inverse: DampedLeastSquares = DampedLeastSquares(),
                  torque_limit=None):
-        problems = _option_problems(model, link, forgetting, update_rate_hz, rank_rtol, max_condition)
+        problems = _option_problems(model, link, forgetting, update_rate_hz, rank_rtol, max_condition, max_relative_std)
         if problems:
             raise ValueError("; ".join(f"{key}: {problem}" for key, problem in problems))
         self.rac = ResolvedAccelerationController(model, path, gains, jacobian, inverse, torque_limit)
@@ -224,6 +258,7 @@ class AdaptiveRAC:
         self.estimator = MomentumLeastSquares(forgetting)
         self.update_period = 1.0 / update_rate_hz if update_rate_hz > 0 else 0.0
         self.rank_rtol, self.max_condition = float(rank_rtol), float(max_condition)
+        self.max_relative_std = float(max_relative_std)
         self.reset(0.0, None)
 
     @property
@@ -253,8 +288,9 @@ class AdaptiveRAC:
             self.prior.control_terms(x0)
 
     def determined(self, solution: Solution) -> bool:
-        """Whether the data determine all ten parameters: full rank and condition within the bound."""
-        return solution.rank == PARAMETERS and solution.condition <= self.max_condition
+        """Whether the data determine all ten parameters: full rank, condition and standard errors within bounds."""
+        return (solution.rank == PARAMETERS and solution.condition <= self.max_condition
+                and relative_std(solution) <= self.max_relative_std)
 
     def update(self, solution: Solution) -> bool:
         """Inject the estimate (made physical if it is not) into the model; True if it had to be projected."""

@@ -148,7 +148,7 @@ class Channels:
         self.design, self.steps = _GAINS.setdefault(key, {"K": [], "P": np.zeros((order, order))}), 0
 
     def predict(self, u: np.ndarray | None = None) -> None:
-        self.state = self.F @ self.state + (0.0 if self.G is None else np.outer(self.G, u))
+        self.state = self.F @ self.state + (0.0 if self.G is None else self.G[:, None] * u[None, :])
 
     def update(self, z: np.ndarray) -> None:
         """``z``: (measured, k). The gain of this step: the covariance recursion from zero (the start is known)."""
@@ -180,7 +180,8 @@ def turn(v: np.ndarray, q: np.ndarray) -> np.ndarray:
     half = 0.5 if angle < 1e-8 else math.sin(0.5 * angle) / angle
     a, aw = half * v, math.cos(0.5 * angle)
     b, bw = q[:3], q[3]
-    out = np.concatenate([aw * b + bw * a + np.cross(a, b), [aw * bw - a @ b]])
+    cross = (a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0])  # np.cross: 50 µs
+    out = np.array([*(aw * b + bw * a + cross), aw * bw - a @ b])
     return out / np.sqrt(out @ out)
 
 

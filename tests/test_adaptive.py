@@ -2,11 +2,13 @@
 the nominal model, it never updates its model before the data determine the parameters, every injected model is
 physical, and bad options are refused naming the key."""
 
+import math
+
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from controllers.adaptive import AdaptiveRAC, MomentumLeastSquares, consistent, mc_measurement
+from controllers.adaptive import AdaptiveRAC, MomentumLeastSquares, consistent, mc_measurement, relative_std
 from controllers.closed_loop import simulate_closed_loop
 from controllers.gains import pole_placement
 from controllers.paths import StraightLinePath
@@ -97,7 +99,30 @@ def test_the_estimator_recovers_the_payload_from_exact_data(paper_loaded, regres
     solution = estimator.solve()
     assert solution.rank == 10 and solution.condition < 100  # 2.4 measured
     assert relative_errors(theta_of_phi(solution.phi), TRUTH).max() < 1e-9  # 1.2e-13 measured
-    assert estimator.equations == 6 * 20
+    assert estimator.equations == pytest.approx(6 * sum(forgetting**k for k in range(20)))
+    assert relative_std(solution) < 1e-9  # exact data: no residual, no uncertainty
+
+
+def test_noisy_states_pass_rank_and_condition_at_once_but_not_the_standard_error_gate(paper, paper_loaded,
+                                                                                      regressors):
+    """Table 3's 0.1 rad on the joint angles and rates: three steps give rank 10 and a garbage estimate; its
+    standard errors say so, and the controller does not inject it."""
+    rng = np.random.default_rng(3)
+    estimator = MomentumLeastSquares()
+    noisy = []
+    for x in states(paper_loaded, 3, 1):
+        m = mc_measurement(x, 6)
+        m[:12] += 0.1 * rng.normal(size=12)  # q and q_dot
+        noisy.append(m)
+        estimator.add(*regressors.sample(m)[:2])
+    solution = estimator.solve()
+    assert solution.rank == 10 and solution.condition < 1e6  # the rank and condition gates would pass
+    assert relative_errors(theta_of_phi(solution.phi), TRUTH).max() > 1.0  # the estimate is far off
+    assert relative_std(solution) > 0.1  # its standard errors are above the default gate (they miss the bias)
+    controller = AdaptiveRAC(paper, lambda t: None, pole_placement(4.0, 1.0), "link6")
+    assert not controller.determined(solution)
+    assert AdaptiveRAC(paper, lambda t: None, pole_placement(4.0, 1.0), "link6",
+                       max_relative_std=math.inf).determined(solution)
 
 
 def test_forgetting_follows_a_changed_payload(paper, paper_loaded, regressors):

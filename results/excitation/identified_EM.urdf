@@ -1,14 +1,15 @@
 <?xml version="1.0"?>
 <!-- The six-joint free-flying space robot of the paper's numerical simulations
-     (its Table 1), without the grasped object: link 6 is the bare hand link.
-     Straight pose (all joints at 0): every link frame is aligned with the base
-     frame and the arm extends along the base +x axis. A link frame sits at its
-     joint; its mass centre lies a_i along x, the next joint a_i + b_i along x.
-     Joint axes R-P-P-P-Y-R: x, y, y, y, z, x (a reconstruction: the paper's
-     Fig. 3 is lost; see docs in README, "Reconstruction choices").
-     The object grasped in the studies (link 6 with object: 105 kg, mass centre
-     0.72 m along x from joint 6, inertia diag(10.22, 13.22, 13.67) kg m^2) is
-     added with Robot.with_payload. SI units. -->
+     (its Table 1), without the grasped object: link 6 is the bare hand link. Our reconstruction,
+     adopted by the reconstruction study (results/reconstruction/summary.json, key adopted): joint axes
+     in the straight pose x, y, y, y, z, y (R-P-P-P-Y-P: roll, three pitches, yaw, pitch); the arm extends along the base +x axis; every link frame sits at its joint,
+     aligned with the base in the straight pose, except link 6's, which is the paper's frame (third
+     axis on joint 6's axis, first axis along the arm toward the hand): rpy -90 deg about x, so the
+     object's printed parameters (mass 105 kg, a(1) = 0.72 m along the first axis, moments 10.22,
+     13.22, 13.67 kg m^2) are given in link 6's frame as printed. Table 1's moments are placed in the
+     paper's link frames (third axis = joint axis, first toward the next joint). Written by
+     framework.identification.readings.urdf_text (a test checks this file against it). SI units.
+     The reading this project used before (x, y, y, y, z, x) is paper6dof_rpppyr.urdf. -->
 <robot name="paper6dof">
   <link name="base">
     <inertial><origin xyz="0 0 0"/><mass value="2000"/>
@@ -24,7 +25,7 @@
   </link>
   <joint name="joint2" type="continuous">
     <parent link="link1"/><child link="link2"/>
-    <origin xyz="0.26 0 0" rpy="0 0 0"/><axis xyz="0 1 0"/>
+    <origin xyz="0.26000000000000001 0 0" rpy="0 0 0"/><axis xyz="0 1 0"/>
   </joint>
   <link name="link2">
     <inertial><origin xyz="1.25 0 0"/><mass value="50"/>
@@ -56,16 +57,16 @@
   </link>
   <joint name="joint6" type="continuous">
     <parent link="link5"/><child link="link6"/>
-    <origin xyz="0.26 0 0" rpy="0 0 0"/><axis xyz="1 0 0"/>
+    <origin xyz="0.26000000000000001 0 0" rpy="-1.5707963267948966 0 0"/><axis xyz="0 0 1"/>
   </joint>
   <link name="link6">
     <!-- identified inertial of the whole body (link 'link6' and the links fixed to it) by maximum likelihood from the EM data of the designed trials, seed 1 -->
-    <inertial><origin xyz="0.7188950791667049 0.0007211770888138976 -0.00014358632177121825" rpy="0 0 0"/><mass value="105.07398210706918"/>
-      <inertia ixx="10.418630315200629" ixy="0.47703438146365207" ixz="-0.26029726193002845" iyy="13.471815755362496" iyz="-0.02060253425142274" izz="13.977927998429362"/></inertial>
+    <inertial><origin xyz="0.7207668095078884 0.00012251243600506367 -0.0011644825500248177" rpy="0 0 0"/><mass value="104.97420531804102"/>
+      <inertia ixx="10.076717130651126" ixy="-0.15238263248695966" ixz="0.030171518065283395" iyy="12.948082348181028" iyz="-0.0749158433306593" izz="13.563180852644424"/></inertial>
   </link>
   <joint name="hand_joint" type="fixed">
     <parent link="link6"/><child link="hand"/>
-    <origin xyz="0.26 0 0"/>
+    <origin xyz="0.26000000000000001 0 0"/>
   </joint>
   <link name="hand"/>
 </robot>

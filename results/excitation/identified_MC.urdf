@@ -1,14 +1,15 @@
 <?xml version="1.0"?>
 <!-- The six-joint free-flying space robot of the paper's numerical simulations
-     (its Table 1), without the grasped object: link 6 is the bare hand link.
-     Straight pose (all joints at 0): every link frame is aligned with the base
-     frame and the arm extends along the base +x axis. A link frame sits at its
-     joint; its mass centre lies a_i along x, the next joint a_i + b_i along x.
-     Joint axes R-P-P-P-Y-R: x, y, y, y, z, x (a reconstruction: the paper's
-     Fig. 3 is lost; see docs in README, "Reconstruction choices").
-     The object grasped in the studies (link 6 with object: 105 kg, mass centre
-     0.72 m along x from joint 6, inertia diag(10.22, 13.22, 13.67) kg m^2) is
-     added with Robot.with_payload. SI units. -->
+     (its Table 1), without the grasped object: link 6 is the bare hand link. Our reconstruction,
+     adopted by the reconstruction study (results/reconstruction/summary.json, key adopted): joint axes
+     in the straight pose x, y, y, y, z, y (R-P-P-P-Y-P: roll, three pitches, yaw, pitch); the arm extends along the base +x axis; every link frame sits at its joint,
+     aligned with the base in the straight pose, except link 6's, which is the paper's frame (third
+     axis on joint 6's axis, first axis along the arm toward the hand): rpy -90 deg about x, so the
+     object's printed parameters (mass 105 kg, a(1) = 0.72 m along the first axis, moments 10.22,
+     13.22, 13.67 kg m^2) are given in link 6's frame as printed. Table 1's moments are placed in the
+     paper's link frames (third axis = joint axis, first toward the next joint). Written by
+     framework.identification.readings.urdf_text (a test checks this file against it). SI units.
+     The reading this project used before (x, y, y, y, z, x) is paper6dof_rpppyr.urdf. -->
 <robot name="paper6dof">
   <link name="base">
     <inertial><origin xyz="0 0 0"/><mass value="2000"/>
@@ -24,7 +25,7 @@
   </link>
   <joint name="joint2" type="continuous">
     <parent link="link1"/><child link="link2"/>
-    <origin xyz="0.26 0 0" rpy="0 0 0"/><axis xyz="0 1 0"/>
+    <origin xyz="0.26000000000000001 0 0" rpy="0 0 0"/><axis xyz="0 1 0"/>
   </joint>
   <link name="link2">
     <inertial><origin xyz="1.25 0 0"/><mass value="50"/>
@@ -56,16 +57,16 @@
   </link>
   <joint name="joint6" type="continuous">
     <parent link="link5"/><child link="link6"/>
-    <origin xyz="0.26 0 0" rpy="0 0 0"/><axis xyz="1 0 0"/>
+    <origin xyz="0.26000000000000001 0 0" rpy="-1.5707963267948966 0 0"/><axis xyz="0 0 1"/>
   </joint>
   <link name="link6">
     <!-- identified inertial of the whole body (link 'link6' and the links fixed to it) by maximum likelihood from the MC data of the designed trials, seed 1 -->
-    <inertial><origin xyz="0.717247413028755 0.0002872085946244513 -0.00042923096486154473" rpy="0 0 0"/><mass value="104.99361962107082"/>
-      <inertia ixx="10.399637845402994" ixy="1.0457544361634665" ixz="-1.0779682046985382" iyy="12.789660904619891" iyz="0.18970614865867005" izz="13.781587994167372"/></inertial>
+    <inertial><origin xyz="0.7201954889578155 0.0008306269157665112 0.0009342046816495312" rpy="0 0 0"/><mass value="105.04829417660872"/>
+      <inertia ixx="9.441230324377875" ixy="0.4265488740367499" ixz="0.3105146890081015" iyy="13.36272250437078" iyz="-0.23473939151457118" izz="13.660057146768601"/></inertial>
   </link>
   <joint name="hand_joint" type="fixed">
     <parent link="link6"/><child link="hand"/>
-    <origin xyz="0.26 0 0"/>
+    <origin xyz="0.26000000000000001 0 0"/>
   </joint>
   <link name="hand"/>
 </robot>

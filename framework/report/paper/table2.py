@@ -54,11 +54,13 @@ def _reconstruction(summaries: dict) -> str:
     r = summaries.get("reconstruction")
     if not r:
         return ""
-    best = r["best_value"]
-    return (f"Over the {r['readings_enumerated']} readings of the robot the reconstruction study enumerates, the best "
-            f"matches the paper's determined parameters in {best['table2_determined'] * len(r['paper_classes']):.0f} of {len(r['paper_classes'])} rows and an "
-            f"emulated normal-equation solve prints the paper's classes of values in {best['table2_solve'] * len(r['paper_classes']):.0f} "
-            f"of {len(r['paper_classes'])} (section: Our reconstruction). ")
+    best, rows = r["best_value"], len(r["paper_classes"])
+    return (f"Over the {r['readings_enumerated']} readings of the robot the reconstruction study enumerates, the "
+            f"best reading on that check matches the paper's determined parameters in "
+            f"{best['table2_determined'] * rows:.0f} of {rows} rows, and the best on the next prints the paper's "
+            f"classes of values (right, huge, other) by an emulated normal-equation solve in "
+            f"{best['table2_solve'] * rows:.0f} of {rows}; what else those readings fail is in the section Our "
+            "reconstruction. ")
 
 
 def _short_sequence(s: dict, reference: dict) -> str:
