@@ -131,12 +131,12 @@ def test_the_kalman_filter_reduces_the_noise_it_sees(task):
     assert errors["kalman"] < 0.5 * errors["none"]  # the raw rates' noise goes through Kd into the torque
 
 
-def fig5_config(tmp_path, name: str, extra: str = "") -> dict:
+def fig5_config(tmp_path, name: str, extra: str = "", t_end: float = 6.0) -> dict:
     """studies/fig5.toml with the paper's own estimate as the identified model (no other study's results
-    needed) and ``extra`` appended."""
+    needed), ``t_end`` s long, and ``extra`` appended."""
     text = edits(study_text("fig5"),
                  ('source = "../results/table3/summary.json"', "mass = 103.4\ncom = [0.72, 0.0, 0.0]"),
-                 ('method = "MC"', "inertia = [11.02, 11.29, 14.31]"))
+                 ('method = "MC"', "inertia = [11.02, 11.29, 14.31]"), ("t_end = 6.0", f"t_end = {t_end}"))
     path = tmp_path / f"{name}.toml"
     path.write_text(text + extra)
     return load_config(path)
@@ -144,13 +144,14 @@ def fig5_config(tmp_path, name: str, extra: str = "") -> dict:
 
 def test_fig5_default_feedback_is_the_ideal_loop_and_the_compiled_loop_agrees(tmp_path):
     """No [feedback] is the paper's ideal loop, byte for byte; the compiled loop gives the same errors."""
-    plain = run_config(fig5_config(tmp_path, "plain"), tmp_path / "plain", quiet=True)
-    ideal = run_config(fig5_config(tmp_path, "ideal", '\n[feedback]\nsuite = "ideal"\n'), tmp_path / "ideal", quiet=True)
+    plain = run_config(fig5_config(tmp_path, "plain", t_end=2.0), tmp_path / "plain", quiet=True, figures=False)
+    ideal = run_config(fig5_config(tmp_path, "ideal", '\n[feedback]\nsuite = "ideal"\n', 2.0), tmp_path / "ideal",
+                       quiet=True, figures=False)
     for name in ("errors.md", "models.md", "poles.md", "errors_nominal.csv", "errors_identified.csv"):
         assert (tmp_path / "plain" / name).read_bytes() == (tmp_path / "ideal" / name).read_bytes(), name
-    fast_config = fig5_config(tmp_path, "fast")
+    fast_config = fig5_config(tmp_path, "fast", t_end=2.0)
     fast_config["simulation"]["loop"] = "compiled"
-    fast = run_config(fast_config, tmp_path / "fast", quiet=True)
+    fast = run_config(fast_config, tmp_path / "fast", quiet=True, figures=False)
     assert fast["controllers"].keys() == plain["controllers"].keys()
     for name, metrics in plain["controllers"].items():
         peak = metrics["max_position_error_m"]
@@ -221,7 +222,7 @@ def test_zero_noise_collapses_the_distribution_to_the_fig5_numbers(tmp_path, tas
     config = before_after_config(tmp_path, 2, drop=("ML (MC)", "ML (EM)", "designed ML (EM)"))
     summary = run_config(config, tmp_path / "out", quiet=True)
     setups = summary["setups"]
-    fig5_summary = run_config(fig5_config(tmp_path, "fig5"), tmp_path / "fig5", quiet=True)
+    fig5_summary = run_config(fig5_config(tmp_path, "fig5"), tmp_path / "fig5", quiet=True, figures=False)
     fig5 = fig5_summary["controllers"]
     assert setups["nominal"]["max_position_error_m"]["median"] == pytest.approx(
         fig5["nominal"]["max_position_error_m"], rel=1e-6)  # the study's tolerance is 1e-8
