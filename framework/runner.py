@@ -390,7 +390,7 @@ def run_many(paths: list[Path], results: Path, workers: int) -> dict[str, dict]:
 def paper(studies: Path, results: Path, workers: int, everything: bool = False) -> Path:
     """Run the paper's studies (or every study) and write ``results/README.md``."""
     start = time.perf_counter()
-    prov = provenance()  # before the studies write into results/: a clean tree reports clean
+    prov = {**provenance(), "command": f"ffsr {'all' if everything else 'paper'}"}  # before the studies write
     if everything:
         paths = sorted(studies.glob("*.toml"))
     else:

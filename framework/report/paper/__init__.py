@@ -35,7 +35,7 @@ def _header(provenance: dict, elapsed: float) -> list[str]:
     revision = (provenance["git_revision"] or "unknown")[:12]
     dirty = " (with uncommitted changes)" if provenance["git_dirty"] else ""
     return ["# The paper, regenerated", "",
-            f"Written by `ffsr paper` on {datetime.now(timezone.utc):%Y-%m-%d %H:%M} UTC from git revision "
+            f"Written by `{provenance.get('command', 'ffsr paper')}` on {datetime.now(timezone.utc):%Y-%m-%d %H:%M} UTC from git revision "
             f"`{revision}`{dirty}, in {elapsed:.0f} s. Each study's folder holds its figures (PNG, PDF), tables "
             "(CSV, Markdown), `summary.json` and the config it ran. Errors are (estimate - true) / true.", ""]
 
