@@ -14,7 +14,8 @@ from framework.config import read_toml
 from framework.docs import END, START, config_reference
 from framework.errors import ConfigError, FrameworkError
 from framework.report.paper import ReportError, write_report
-from framework.runner import paper, run_study, study_levels
+from framework.runner import paper, run_config, run_study, study_levels
+from framework.studies import load_config
 
 
 def test_readme_config_reference_is_current():
@@ -77,7 +78,7 @@ def test_compare_two_runs(tmp_path):
              "table4": [("draws = 200", "draws = 3")]}
     for name, changes in cheap.items():
         (tmp_path / f"{name}.toml").write_text(edits(study_text(name), *changes))
-        run_study(tmp_path / f"{name}.toml", tmp_path / name, quiet=True)
+        run_config(load_config(tmp_path / f"{name}.toml"), tmp_path / name, quiet=True, figures=False)
     out = tmp_path / "cmp"
     result = ffsr("compare", str(tmp_path / "table3"), str(tmp_path / "table4"), "--out", str(out))
     assert result.returncode == 0, result.stderr
@@ -92,7 +93,7 @@ def test_compare_puts_the_runs_numbers_side_by_side(tmp_path):
     for name, amplitude in (("soft", "40.0"), ("hard", "160.0")):
         path = tmp_path / f"{name}.toml"
         path.write_text(edit(base, "amplitude = 120.0", f"amplitude = {amplitude}"))
-        run_study(path, tmp_path / name, quiet=True)
+        run_config(load_config(path), tmp_path / name, quiet=True, figures=False)  # compare reads the summaries
     out = tmp_path / "cmp"
     result = ffsr("compare", str(tmp_path / "soft"), str(tmp_path / "hard"), "--out", str(out))
     assert result.returncode == 0, result.stderr

@@ -19,6 +19,8 @@ from conftest import PAPER_URDF, ROOT
 from framework.config import Key, check, read_toml
 from framework.errors import ConfigError, ModelError, SimulationError
 from framework.output import MARKER, Output, read_json
+from framework.runner import run_config
+from framework.studies import load_config
 from framework.urdf import load_description, parse_urdf
 
 
@@ -442,8 +444,7 @@ def test_identification_refuses_before_simulating(tmp_path, extra, message):
 def test_a_rank_deficient_estimate_is_marked_and_refused_downstream_unless_completed(tmp_path):
     ident = tmp_path / "one.toml"
     ident.write_text(IDENTIFY + "[sensors.sigma]\nv_B = 0.031\n")
-    result = ffsr("run", str(ident), "--out", str(tmp_path / "one"), "-q")
-    assert result.returncode == 0, result.stderr
+    run_config(load_config(ident), tmp_path / "one", quiet=True, figures=False)  # its tables and summary
     table = (tmp_path / "one" / "comparison.csv").read_text()
     assert "ours determined" in table and table.count("NO (minimum-norm value)") == 6  # I11, I12, I22; MC and EM
     fig5 = (ROOT / "studies" / "fig5.toml").read_text().replace('"robots/', f'"{ROOT}/studies/robots/')
@@ -454,9 +455,7 @@ def test_a_rank_deficient_estimate_is_marked_and_refused_downstream_unless_compl
     refused = ffsr("run", str(tmp_path / "fig5.toml"), "--out", str(tmp_path / "f5"), "-q")
     assert refused.returncode == 2 and "leave I11, I12, I22 undetermined" in refused.stderr, refused.stderr
     (tmp_path / "fig5.toml").write_text(fig5.replace('physical = "project"', 'physical = "project"\nundetermined = "nominal"'))
-    done = ffsr("run", str(tmp_path / "fig5.toml"), "--out", str(tmp_path / "f5"), "-q")
-    assert done.returncode == 0, done.stderr
-    summary = json.loads((tmp_path / "f5" / "summary.json").read_text())
+    summary = run_config(load_config(tmp_path / "fig5.toml"), tmp_path / "f5", quiet=True, figures=False)
     assert summary["identified"]["filled_from_nominal"] == ["I11", "I12", "I22"]
     nominal_link = fw.load_robot(PAPER_URDF).inertial("link6")
     assert summary["identified"]["inertia"][1][1] == pytest.approx(nominal_link.inertia[1, 1])  # I22 from the file
