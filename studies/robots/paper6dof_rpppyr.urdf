@@ -8,7 +8,7 @@
      Fig. 3 is lost; see docs in README, "Reconstruction choices").
      The object grasped in the studies (link 6 with object: 105 kg, mass centre
      0.72 m along x from joint 6, inertia diag(10.22, 13.22, 13.67) kg m^2) is
-     added with Robot.with_payload. SI units. The reading used before issue 15; the
+     added with Robot.with_payload. SI units. Our earlier reading of the paper; the
      reconstruction study scores it below paper6dof.urdf (studies/reconstruction.toml). -->
 <robot name="paper6dof_rpppyr">
   <link name="base">
