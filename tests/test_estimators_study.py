@@ -16,7 +16,7 @@ from framework.config import read_toml
 from framework.errors import ConfigError
 from framework.identification import likelihood as lk
 from framework.identification.physical import is_physical
-from framework.runner import run_study
+from framework.runner import run_config, run_study
 from framework.studies import estimators as es
 from framework.studies import load_config
 from framework.studies.identification import Experiment
@@ -107,11 +107,16 @@ EXCITATION = edits(study_text("excitation"), ("rate_hz = 1000.0", "rate_hz = 200
                    ("nodes_designed = 160", "nodes_designed = 40"))
 
 
+def quick(path, out) -> dict:
+    """Run a study config without writing its figures (nothing here looks at them)."""
+    return run_config(load_config(path), out, quiet=True, figures=False)
+
+
 def test_excitation_study_feeds_a_controller_and_a_urdf(tmp_path):
     """A small design end to end: the bound falls below the paper trials', the designed trials load
     as config trials, the estimate is written as a URDF that loads, and a fig5 config reads it."""
     out = tmp_path / "results" / "excitation"
-    summary = run_study(write(tmp_path, EXCITATION, "excitation.toml"), out, quiet=True)
+    summary = quick(write(tmp_path, EXCITATION, "excitation.toml"), out)  # what it writes besides figures
     worst = summary["worst_bound_percent"]["EM"]
     assert worst["designed"] < worst["reference"]
     peaks = summary["design"]["peaks"]  # of the returned motion at 1 kHz, off the optimiser's check grid
@@ -120,7 +125,7 @@ def test_excitation_study_feeds_a_controller_and_a_urdf(tmp_path):
     assert all(summary["design"]["limits_kept"].values())  # the simulated motion too
     # the designed trials as [[trials]] of an identification config
     ident = before_trials("table2") + (out / "designed_trials.toml").read_text()
-    sub = run_study(write(tmp_path, ident, "designed.toml"), tmp_path / "designed", quiet=True)
+    sub = quick(write(tmp_path, ident, "designed.toml"), tmp_path / "designed")
     assert sub["methods"]["EM"]["rank"] == 10
     # the estimate written back into the robot file
     urdf = out / summary["methods"]["EM"]["urdf"]
@@ -131,7 +136,7 @@ def test_excitation_study_feeds_a_controller_and_a_urdf(tmp_path):
     # and read by a controller study
     fig5 = edits(study_text("fig5_excited"), ('"../results/excitation/summary.json"', f'"{out}/summary.json"'),
                  ("t_end = 6.0", "t_end = 0.5"))
-    run = run_study(write(tmp_path, fig5, "fig5.toml"), tmp_path / "fig5", quiet=True)
+    run = quick(write(tmp_path, fig5, "fig5.toml"), tmp_path / "fig5")
     assert run["identified"]["mass"] == pytest.approx(est["mass"])
 
 
