@@ -127,9 +127,9 @@ class MomentumLeastSquares:
 
 
 def relative_std(solution: Solution) -> float:
-    """The largest standard error of the estimate in percent of its parameter's scale / 100 (as the
-    estimators study reports errors: :func:`~framework.identification.likelihood.scales` of the estimate
-    itself); inf when it cannot be told (rank-deficient, too few equations, no mass or size)."""
+    """The largest standard error of the estimate as a fraction of its parameter's scale (the scale the
+    estimators study reports errors in: :func:`~framework.identification.likelihood.scales`, here of the
+    estimate itself); inf when it cannot be told (rank-deficient, too few equations, no mass or size)."""
     theta = theta_of_phi(solution.phi)
     if not (np.all(np.isfinite(solution.std)) and np.all(np.isfinite(theta))):
         return math.inf
@@ -164,7 +164,7 @@ def physical_body(solution: Solution, information: np.ndarray) -> tuple[BodyIner
 
 
 def _option_problems(model: Robot, link: str, forgetting: float, update_rate_hz: float, rank_rtol: float,
-                     max_condition: float, max_relative_std: float = math.inf) -> list[tuple[str, str]]:
+                     max_condition: float, max_relative_std: float) -> list[tuple[str, str]]:
     """``(key, problem)`` of each option out of range (empty: all fine)."""
     problems = []
     if link not in model.description.frames:
@@ -205,7 +205,7 @@ class AdaptiveRAC:
     max_relative_std : float
         ... and every parameter's standard error (from the equations' residual) at most this fraction of its
         scale (:func:`relative_std`): on noisy states an estimate passes the rank and condition gates at once
-        and may be far off (a 10^7 kg mass from the first two steps of Table 3 feedback noise).
+        and may be far off (a 10^7 kg mass from the first steps under Table 3 feedback noise).
     jacobian, inverse, torque_limit
         As :class:`ResolvedAccelerationController`.
     """

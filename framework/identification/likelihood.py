@@ -401,14 +401,20 @@ def scales(theta_true) -> np.ndarray:
 
 def weights(sigma: dict, channels) -> np.ndarray:
     """The 12 inverse standard deviations of the model's outputs; channels not used get 0."""
-    w = np.zeros(12)
-    for k, name in enumerate(CHANNELS):
+    return inverse_sigmas(sigma, CHANNELS, channels, 3)
+
+
+def inverse_sigmas(sigma: dict, names, channels, width: int, what: str = "channel") -> np.ndarray:
+    """``1 / sigma`` of each of ``names`` repeated ``width`` times (its components), 0 for those not in
+    ``channels``; a used channel needs a positive sigma."""
+    w = np.zeros(width * len(names))
+    for k, name in enumerate(names):
         if name in channels:
             s = float(sigma.get(name, 0.0))
             if not s > 0:
-                raise IdentificationError(f"channel {name!r} is used but its noise sigma is {s}: "
+                raise IdentificationError(f"{what} {name!r} is used but its noise sigma is {s}: "
                                           "the likelihood needs a positive standard deviation")
-            w[3 * k : 3 * k + 3] = 1.0 / s
+            w[width * k : width * (k + 1)] = 1.0 / s
     return w
 
 

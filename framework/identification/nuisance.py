@@ -110,15 +110,7 @@ def joint_weights(sigma: dict, channels, n: int) -> np.ndarray:
     """The 3n inverse sigmas of ``[q, q̇, q̈]``; channels not in ``channels`` get 0 (q must be used)."""
     if "q" not in channels:
         raise IdentificationError("the joint motion as a nuisance needs the measured joint angles (channel 'q')")
-    w = np.zeros(3 * n)
-    for k, name in enumerate(JOINT_CHANNELS):
-        if name in channels:
-            s = float(sigma.get(name, 0.0))
-            if not s > 0:
-                raise IdentificationError(f"joint channel {name!r} is used but its noise sigma is {s}: the "
-                                          "likelihood needs a positive standard deviation")
-            w[k * n:(k + 1) * n] = 1.0 / s
-    return w
+    return lk.inverse_sigmas(sigma, JOINT_CHANNELS, channels, n, "joint channel")
 
 
 def trials_of(data: IdentificationData, n: int, base_channels, joint_channels, nodes: int = 40) -> list:
