@@ -43,7 +43,7 @@ from scipy.spatial.transform import Rotation
 
 from framework.errors import ConfigError
 from framework.identification.regressors import MEASUREMENTS
-from framework.identification.sensors import Record, add_noise
+from framework.identification.sensors import Record, add_noise, quantize
 
 SUITES = ("ideal", "inertial", "camera")
 BLOCK = 1000  # control steps of noise drawn at once
@@ -223,11 +223,8 @@ class InertialObserver(Observer):
             zeros = Record(np.zeros(BLOCK), {k: np.zeros((BLOCK, len(v))) for k, v in exact.items()})
             self.noise, self.drawn = add_noise(zeros, self.fb.sigma, self.rng).signals, 0
         k, self.drawn = self.drawn, self.drawn + 1
-        out = {}
-        for name, value in exact.items():
-            noisy, step = value + self.noise[name][k], self.fb.quantum.get(name, 0.0)
-            out[name] = np.round(noisy / step) * step if step > 0 else noisy
-        return out
+        return {name: quantize(value + self.noise[name][k], self.fb.quantum.get(name, 0.0))
+                for name, value in exact.items()}
 
     def observe(self, t: float, x: np.ndarray, xdot: np.ndarray) -> np.ndarray:
         m, n, h = self.measure(x, xdot), self.n, self.period
@@ -301,7 +298,7 @@ class CameraObserver(Observer):
 
     def observe(self, t: float, x: np.ndarray, xdot: np.ndarray) -> np.ndarray:
         n, step = self.n, self.fb.camera["encoder_step"]
-        q = np.round(x[7 : 7 + n] / step) * step if step > 0 else x[7 : 7 + n].copy()
+        q = quantize(x[7 : 7 + n], step)
         frame = self._frame(t, x)
         if t == 0:
             self.last = (q, self.x[0:3].copy(), np.zeros(3))

@@ -66,6 +66,11 @@ def exact_record(traj: Trajectory) -> Record:
     })
 
 
+def quantize(values, step: float) -> np.ndarray:
+    """``values`` rounded to multiples of ``step`` (a copy as they are for ``step`` 0: no quantization)."""
+    return np.round(values / step) * step if step > 0 else np.array(values, dtype=float)
+
+
 def add_noise(record: Record, sigma: dict[str, float], rng: np.random.Generator,
               quantum: dict[str, float] | None = None) -> Record:
     """A copy with zero-mean Gaussian noise (standard deviation per signal) and quantization.
@@ -80,8 +85,7 @@ def add_noise(record: Record, sigma: dict[str, float], rng: np.random.Generator,
         values = record.signals[name]
         s = sigma.get(name, 0.0)
         noisy = values + (rng.normal(0.0, s, values.shape) if s > 0 else 0.0)
-        step = (quantum or {}).get(name, 0.0)
-        out[name] = np.round(noisy / step) * step if step > 0 else np.array(noisy, dtype=float)
+        out[name] = quantize(noisy, (quantum or {}).get(name, 0.0))
     return Record(record.t.copy(), out)
 
 
@@ -197,7 +201,7 @@ class Camera:
         if rng is not None and self.marker_sigma > 0:
             markers = [m + rng.normal(0.0, self.marker_sigma, m.shape) for m in markers]
         d = markers[0] - markers[1]
-        q = traj.q if rng is None or self.encoder_step <= 0 else np.round(traj.q / self.encoder_step) * self.encoder_step
+        q = traj.q if rng is None else quantize(traj.q, self.encoder_step)
         return {"xy": 0.5 * (markers[0] + markers[1]), "yaw": np.unwrap(np.arctan2(d[:, 1], d[:, 0])), "q": q}
 
     def record(self, raw: dict[str, np.ndarray], t_samples: np.ndarray, operators) -> Record:
