@@ -291,16 +291,23 @@ def _dask(scheduler: str):
 # --- many studies: ffsr paper, ffsr all ---------------------------------------------------
 
 
-def study_levels(paths: list[Path]) -> list[list[Path]]:
-    """Group studies into levels: each level needs only studies of earlier levels (``needs`` key)."""
-    by_stem = {p.stem: p for p in paths}
-    needs = {}
+def study_needs(paths: list[Path]) -> dict[str, set[str]]:
+    """Per study, the studies it needs (its ``needs`` key), each of them among ``paths``."""
+    stems, needs = {p.stem for p in paths}, {}
     for p in paths:
         wanted = read_toml(p).get("needs", [])
-        missing = [n for n in wanted if n not in by_stem]
+        missing = [n for n in wanted if n not in stems]
         if missing:
-            raise ConfigError(f"{p} key 'needs': {missing} are not among the studies being run ({sorted(by_stem)})")
+            raise ConfigError(f"{p} key 'needs': {missing} are not among the studies being run ({sorted(stems)})")
         needs[p.stem] = set(wanted)
+    return needs
+
+
+def study_levels(paths: list[Path], needs: dict[str, set[str]] | None = None) -> list[list[Path]]:
+    """Group studies into levels: each level needs only studies of earlier levels (``needs``: of
+    :func:`study_needs`, read here if not given)."""
+    by_stem = {p.stem: p for p in paths}
+    needs = study_needs(paths) if needs is None else needs
     levels, done = [], set()
     while len(done) < len(paths):
         level = [by_stem[s] for s in by_stem if s not in done and needs[s] <= done]
@@ -327,10 +334,9 @@ def _previous_seconds(folder: Path) -> float | None:
         return None
 
 
-def critical_paths(paths: list[Path], seconds: dict[str, float]) -> dict[str, float]:
-    """Per study, its expected seconds plus the longest chain of studies that need it, transitively: the
-    priority of a list scheduler (the longest remaining chain first)."""
-    needs = {p.stem: set(read_toml(p).get("needs", [])) for p in paths}
+def critical_paths(needs: dict[str, set[str]], seconds: dict[str, float]) -> dict[str, float]:
+    """Per study (``needs``: of :func:`study_needs`), its expected seconds plus the longest chain of studies
+    that need it, transitively: the priority of a list scheduler (the longest remaining chain first)."""
     out: dict[str, float] = {}
 
     def chain(stem: str) -> float:
@@ -355,7 +361,8 @@ def run_many(paths: list[Path], results: Path, workers: int) -> dict[str, dict]:
     so that the long studies start at once and the short ones fill the gaps; each study then runs its sweep's
     points itself.
     """
-    levels = study_levels(paths)  # refuses missing needs and cycles
+    needs = study_needs(paths)
+    levels = study_levels(paths, needs)  # refuses cycles
     if workers <= 1 or len(paths) == 1:
         outcome = {}
         for level in levels:
@@ -363,13 +370,12 @@ def run_many(paths: list[Path], results: Path, workers: int) -> dict[str, dict]:
                 outcome[p.stem] = _run_one(str(p), str(results / p.stem), workers)
         return outcome
     by_stem = {p.stem: p for p in paths}
-    needs = {p.stem: set(read_toml(p).get("needs", [])) for p in paths}
     seconds = {}
     for stem in by_stem:  # this results folder's last run, else the project's (a fresh clone's committed results)
         known = [t for t in (_previous_seconds(results / stem), _previous_seconds(default_results_dir() / stem))
                  if t is not None]
         seconds[stem] = known[0] if known else 0.0
-    priority = critical_paths(paths, seconds)
+    priority = critical_paths(needs, seconds)
     outcome: dict[str, dict] = {}
     with ProcessPoolExecutor(min(workers, len(paths)), mp_context=get_context("spawn")) as pool:
         running: dict = {}
