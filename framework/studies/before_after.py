@@ -106,7 +106,8 @@ class Identifications:
                 sub["trials"] = _designed(cfg["designed"], where, Path(where).parent)
             exp = ident.Experiment(sub, label=f"{Path(where).stem} {trials} trials")
             nodes = cfg["nodes_designed" if trials == "designed" else "nodes"]
-            self.kinds[trials] = estimators_study.Estimators(exp, list(range(len(exp.trials))), names, nodes)
+            self.kinds[trials] = estimators_study.Estimators(exp, list(range(len(exp.trials))), names, nodes,
+                                                             base["estimators"]["instants"])
         self.link = base["identify"]["link"]
 
     def draws(self, seeds: list[int]) -> list[dict[str, np.ndarray]]:
