@@ -18,7 +18,7 @@ from scipy.spatial.transform import Rotation
 
 from framework.errors import ControlError, SimulationError
 from framework.model import Robot
-from framework.simulate import Trajectory, advance_held, output_times, simulate, simulate_rhs
+from framework.simulate import Trajectory, advance_held, output_times, simulate
 
 from .compiled_rac import SUBSTEPS, CompiledRAC, hand_errors, needs_damping, supports
 from .feedback import Feedback
@@ -274,7 +274,7 @@ def _compiled_continuous(plant, controller, x0, t_end, solver) -> ClosedLoopRun 
     compiled = CompiledRAC(plant, controller)
     probe = CompiledCommand(compiled)
     try:
-        traj = simulate_rhs(plant, x0, t_end, compiled.rhs, probe, **solver)
+        traj = simulate(plant, x0, t_end, probe, rhs=compiled.rhs, **solver)
     except SimulationError:  # undamped through a singularity, say: the Python law decides
         return None
     steps, damp = probe.log()

@@ -144,6 +144,7 @@ def simulate(
     dt: float | None = 0.01,
     t_eval=None,
     control_period: float | None = None,
+    rhs: Callable | None = None,
 ) -> Trajectory:
     """Integrate the robot from ``x0`` over ``[0, t_end]``.
 
@@ -165,6 +166,10 @@ def simulate(
         or exactly ``t_eval`` (increasing, within ``[0, t_end]``); neither: the solver's steps.
     control_period : float, optional
         Sample and hold the torque every ``control_period`` seconds.
+    rhs : callable ``(t, x) -> x_dot``, optional
+        The closed loop as one right-hand side (e.g. a controller compiled with the plant), integrated
+        instead of the forward dynamics under ``torque``; ``torque`` then gives the torque at the output
+        times only. Continuous torque-driven motion only.
 
     Raises
     ------
@@ -181,28 +186,14 @@ def simulate(
     control_period = None if control_period is None else _positive(control_period, "control_period", robot)
     t_eval = _output_grid(robot, t_end, dt, t_eval, control_period)
     options = dict(method=method, rtol=rtol, atol=atol, max_step=max_step)
+    if rhs is not None and (motion is not None or control_period is not None):
+        raise _refuse(robot, "a given right-hand side integrates continuous torque-driven motion only")
     if motion is not None:
         t, x, tau, xdot, nfev = _run_prescribed(robot, motion, x0, t_end, t_eval, options)
     else:
-        t, x, tau, xdot, nfev = _run_torque(robot, torque, x0, t_end, t_eval, control_period, options)
+        t, x, tau, xdot, nfev = _run_torque(robot, torque, x0, t_end, t_eval, control_period, options, rhs)
     info = dict(method=method, rtol=rtol, atol=atol, nfev=nfev, control_period=control_period)
     return Trajectory(robot, t, x, np.array(tau), np.array(xdot), info)
-
-
-def simulate_rhs(robot: Robot, x0, t_end: float, rhs: Callable, torque: Callable, *, method: str = "DOP853",
-                 rtol: float = 1e-9, atol: float = 1e-12, max_step: float = np.inf, dt: float | None = 0.01,
-                 t_eval=None) -> Trajectory:
-    """Integrate a closed loop given as one right-hand side ``rhs(t, x) -> x_dot`` (e.g. a controller compiled
-    with the plant); ``torque(t, x)`` gives the torque at the output times. Arguments as :func:`simulate`."""
-    x0 = _initial_state(robot, x0)
-    t_end = _positive(t_end, "t_end", robot)
-    t_eval = _output_grid(robot, t_end, dt, t_eval, None)
-    options = dict(method=method, rtol=rtol, atol=atol, max_step=max_step)
-    t, x, nfev = _integrate(rhs, 0.0, t_end, x0, t_eval, options, robot.name)
-    forward = robot.evaluator("forward_dynamics")
-    tau = [np.asarray(torque(tk, xk), dtype=float) for tk, xk in zip(t, x)]
-    info = dict(method=method, rtol=rtol, atol=atol, nfev=nfev, control_period=None)
-    return Trajectory(robot, t, x, np.array(tau), np.array([forward(xk, uk) for xk, uk in zip(x, tau)]), info)
 
 
 def advance_held(robot: Robot, x, tau, t0: float, t1: float, *, method: str = "DOP853", rtol: float = 1e-9,
@@ -294,12 +285,14 @@ def _run_prescribed(robot: Robot, motion, x0, t_end, t_eval, options):
     return t, x, [p[1] for p in pairs], [p[0] for p in pairs], nfev
 
 
-def _run_torque(robot: Robot, torque, x0, t_end, t_eval, control_period, options):
-    """Torque-driven motion (continuous or sampled and held): states, torques and state rates."""
+def _run_torque(robot: Robot, torque, x0, t_end, t_eval, control_period, options, rhs=None):
+    """Torque-driven motion (continuous, or sampled and held; ``rhs``: the continuous loop's own right-hand
+    side): states, torques and state rates."""
     torque = _as_torque(robot, torque)
     forward = robot.evaluator("forward_dynamics")
     if control_period is None:
-        t, x, nfev = _integrate(lambda t, x: forward(x, torque(t, x)), 0.0, t_end, x0, t_eval, options, robot.name)
+        rhs = rhs or (lambda t, x: forward(x, torque(t, x)))
+        t, x, nfev = _integrate(rhs, 0.0, t_end, x0, t_eval, options, robot.name)
         tau = [np.asarray(torque(tk, xk), dtype=float) for tk, xk in zip(t, x)]
     else:
         t, x, tau, nfev = _integrate_held(robot, torque, t_end, x0, t_eval, control_period, options)

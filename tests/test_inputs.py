@@ -130,6 +130,9 @@ def test_simulate_refuses_bad_arguments_before_integrating(paper_loaded, x):
     refused(r"t_end must be a number of seconds, got str", sim, x0, "long", kind=SimulationInputError)
     refused(r"motion\(0\)\[2\] must be 6 finite values", sim, x0, 1.0, motion=lambda t: (np.zeros(6), np.zeros(6), 0.0),
             kind=SimulationInputError)
+    rhs = lambda t, y: np.zeros_like(y)  # noqa: E731
+    refused(r"a given right-hand side integrates continuous torque-driven motion only", sim, x0, 1.0, rhs=rhs,
+            control_period=0.1, kind=SimulationInputError)
     assert issubclass(SimulationInputError, SimulationError)
 
 
