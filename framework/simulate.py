@@ -167,15 +167,12 @@ def simulate(
     control_period : float, optional
         Sample and hold the torque every ``control_period`` seconds.
     rhs : callable ``(t, x) -> x_dot``, optional
-        The closed loop as one right-hand side (e.g. a controller compiled with the plant), integrated
-        instead of the forward dynamics under ``torque``; ``torque`` then gives the torque at the output
-        times only. Continuous torque-driven motion only.
+        A continuous closed loop as one function (e.g. compiled with the plant); ``torque`` only reports.
 
     Raises
     ------
     SimulationInputError
-        A wrong argument (shape, non-finite value, times), before integrating (also a
-        :class:`SimulationError` and a ``ValueError``).
+        A wrong argument (shape, non-finite value, times), before integrating (a SimulationError, a ValueError).
     ConfigError
         The output samples would exceed the memory budget (:mod:`framework.budget`).
     SimulationError
@@ -186,8 +183,7 @@ def simulate(
     control_period = None if control_period is None else _positive(control_period, "control_period", robot)
     t_eval = _output_grid(robot, t_end, dt, t_eval, control_period)
     options = dict(method=method, rtol=rtol, atol=atol, max_step=max_step)
-    if rhs is not None and (motion is not None or control_period is not None):
-        raise _refuse(robot, "a given right-hand side integrates continuous torque-driven motion only")
+    _check_rhs(robot, rhs, motion, control_period)
     if motion is not None:
         t, x, tau, xdot, nfev = _run_prescribed(robot, motion, x0, t_end, t_eval, options)
     else:
@@ -204,6 +200,13 @@ def advance_held(robot: Robot, x, tau, t0: float, t1: float, *, method: str = "D
     _, xs, nfev = _integrate(lambda t, y: forward(y, u), t0, t1, np.asarray(x, dtype=float), [t1],
                              dict(method=method, rtol=rtol, atol=atol, max_step=max_step), robot.name)
     return xs[-1], nfev
+
+
+def _check_rhs(robot: Robot, rhs, motion, control_period) -> None:
+    """A given right-hand side (``simulate``'s ``rhs``: integrated instead of the forward dynamics under the
+    torque, which then gives the torque at the output times only) is for continuous torque-driven motion."""
+    if rhs is not None and (motion is not None or control_period is not None):
+        raise _refuse(robot, "a given right-hand side integrates continuous torque-driven motion only")
 
 
 def _refuse(robot: Robot, message: str) -> SimulationInputError:
