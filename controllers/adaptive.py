@@ -48,6 +48,7 @@ from framework.inertia import PARAMETER_NAMES, BodyInertia, is_physical, theta_o
 from framework.model import Robot
 from framework.urdf import Inertial, check_inertial
 
+from .compiled_rac import CompiledRAC, supports
 from .gains import Gains
 from .rac import JACOBIANS, ControlSettings, DampedLeastSquares, ResolvedAccelerationController
 
@@ -279,6 +280,7 @@ class AdaptiveRAC:
         start state, the compiled functions are loaded here (evaluated once, results dropped), so that the
         first control step's compute time is a step's, not the loading's."""
         self.rac.model = self.prior
+        self._law = None
         self.estimator.reset()
         self.body = BodyInertia.of(self.prior.inertial(self.link))
         self.next_update = float(t0)
@@ -301,6 +303,22 @@ class AdaptiveRAC:
         self.projections += int(projected)
         return projected
 
+    def command(self, t: float, x) -> tuple[np.ndarray, dict]:
+        """The RAC command of the current model: the compiled law (:mod:`controllers.compiled_rac`, the same to
+        round-off) while the Jacobian is far from singular, else the Python law with its damped least squares."""
+        if not supports(self.rac):
+            return self.rac(t, x)
+        if self._law is None or self._law[0] is not self.rac.model:
+            self._law = (self.rac.model, CompiledRAC(self.prior, self.rac).law)
+        tau, _, J = self._law[1](t, x)
+        sigma = float(np.linalg.svd(J, compute_uv=False)[-1])
+        threshold = self.rac.inverse.threshold
+        if sigma < threshold or (threshold == 0 and sigma <= 1e-10):
+            return self.rac(t, x)
+        limit = self.rac.torque_limit
+        saturated = limit is not None and bool(np.any(np.abs(tau) >= limit))
+        return tau, {"sigma_min": sigma, "damping": 0.0, "saturated": float(saturated)}
+
     def __call__(self, t: float, x) -> tuple[np.ndarray, dict]:
         """One control step: add the state's MC equations, update the model when due and determined, and the
         RAC command of the current model. Diagnostics: the RAC's, ``rank``, ``condition``, ``updated`` and
@@ -312,7 +330,7 @@ class AdaptiveRAC:
         if t >= self.next_update - 1e-9 and self.determined(solution):
             projected, updated = self.update(solution), True
             self.next_update = t + self.update_period
-        tau, diagnostics = self.rac(t, x)
+        tau, diagnostics = self.command(t, x)
         diagnostics.update(rank=float(solution.rank), condition=solution.condition, updated=float(updated),
                            physical_projection=float(projected))
         diagnostics.update(zip(PARAMETER_NAMES, self.body.to_theta().tolist()))

@@ -20,7 +20,7 @@ from framework.errors import ControlError, SimulationError
 from framework.model import Robot
 from framework.simulate import Trajectory, advance_held, output_times, simulate
 
-from .compiled_rac import SUBSTEPS, CompiledRAC, hand_errors, needs_damping, supports
+from .compiled_rac import SUBSTEPS, CompiledRAC, LawColumns, hand_errors, needs_damping, plant_steps, supports
 from .feedback import Feedback
 from .rac import ResolvedAccelerationController
 
@@ -235,28 +235,29 @@ def _reference_loop(plant, controller, x0, t_end, period, solver) -> ClosedLoopR
                          period)
 
 
-class CompiledCommand:
-    """The compiled RAC law called as a controller at the control instants, logged like a :class:`Recorder`."""
+class CompiledCommands:
+    """The compiled RAC law of K controllers called side by side at the control instants (``command(t, X)`` on
+    their states (K, nx)), logged like a :class:`Recorder` per run (a step's compute time: the call's over K)."""
 
-    def __init__(self, compiled: CompiledRAC):
-        self.law, self.controller = compiled.law, compiled.controller
+    def __init__(self, plant: Robot, controllers: list):
+        self.law, self.controllers = LawColumns(plant, controllers), controllers
         self.t, self.tau, self.compute, self.jacobians, self.errors = [], [], [], [], []
 
-    def __call__(self, t: float, x: np.ndarray) -> np.ndarray:
+    def __call__(self, t: float, X: np.ndarray) -> np.ndarray:
         start = time.perf_counter()
-        tau, error, J = self.law(t, x)
-        self.compute.append(time.perf_counter() - start)
+        tau, error, J = self.law(t, X)
+        self.compute.append((time.perf_counter() - start) / len(X))
         self.t.append(t)
         self.tau.append(tau)
         self.jacobians.append(J)
         self.errors.append(error)
         return tau
 
-    def log(self) -> tuple[StepLog, bool]:
-        """The steps' log (``sigma_min``, ``damping`` 0, ``saturated``) and whether damping would have engaged."""
-        tau = np.array(self.tau).reshape(-1, len(self.tau[0]))
-        sigma, damp = needs_damping(self.controller, np.array(self.jacobians))
-        limit = self.controller.torque_limit
+    def log(self, k: int) -> tuple[StepLog, bool]:
+        """Run ``k``'s log (``sigma_min``, ``damping`` 0, ``saturated``) and whether damping would have engaged."""
+        tau, controller = np.array([u[k] for u in self.tau]), self.controllers[k]
+        sigma, damp = needs_damping(controller, np.array([J[k] for J in self.jacobians]))
+        limit = controller.torque_limit
         saturated = np.zeros(len(tau)) if limit is None else np.any(np.abs(tau) >= limit, axis=1).astype(float)
         diagnostics = {"sigma_min": sigma, "damping": np.zeros(len(tau)), "saturated": saturated}
         return StepLog(np.array(self.t), tau, np.array(self.compute), diagnostics), damp
@@ -272,17 +273,89 @@ def _compiled_continuous(plant, controller, x0, t_end, solver) -> ClosedLoopRun 
     """The continuous loop as one compiled right-hand side; None where damped least squares would engage.
     The law is logged at the output samples (its error there is the plant's: the hand pose is kinematics)."""
     compiled = CompiledRAC(plant, controller)
-    probe = CompiledCommand(compiled)
+    probe = CompiledCommands(plant, [controller])
     try:
-        traj = simulate(plant, x0, t_end, probe, rhs=compiled.rhs, **solver)
+        traj = simulate(plant, x0, t_end, lambda t, x: probe(t, x[None])[0], rhs=compiled.rhs, **solver)
     except SimulationError:  # undamped through a singularity, say: the Python law decides
         return None
-    steps, damp = probe.log()
+    steps, damp = probe.log(0)
     if damp:
         return None
-    error, angle = euler_errors(np.array(probe.errors))
+    error, angle = euler_errors(np.array(probe.errors)[:, 0])
     return ClosedLoopRun(controller, traj, error, np.linalg.norm(error[:, :3], axis=1), angle, steps,
                          steps.diagnostics, None)
+
+
+class Recorders:
+    """Python controllers of runs side by side, each called on its own state and logged by its
+    :class:`Recorder`; a run whose controller fails (or whose state is not finite) gets NaN torques from then on,
+    and its error is kept (``errors``)."""
+
+    def __init__(self, controllers: list, n: int):
+        self.each, self.n = [Recorder(c, n) for c in controllers], n
+        self.errors: list[Exception | None] = [None] * len(controllers)
+
+    def __call__(self, t: float, X: np.ndarray) -> np.ndarray:
+        out = np.full((len(X), self.n), np.nan)
+        for k, (recorder, x) in enumerate(zip(self.each, X)):
+            if self.errors[k] is None and np.all(np.isfinite(x)):
+                try:
+                    out[k] = recorder(t, x)
+                except (ControlError, ValueError, np.linalg.LinAlgError) as exc:
+                    self.errors[k] = exc
+        return out
+
+    def log(self, k: int) -> tuple[StepLog, bool]:
+        return self.each[k].log(), False
+
+
+def sampled_runs(plant: Robot, controllers: list, x0, t_end: float, period: float, feedback: Feedback,
+                 draws: list, solver: dict) -> list:
+    """Runs of controllers on one plant stepping side by side at one control rate, the compiled loop of
+    :func:`sampled_loop` (the same runs to round-off): one compiled plant step for all, and the built-in RAC
+    (:func:`~controllers.compiled_rac.supports`, every controller, one Jacobian kind) one compiled call for all,
+    else each controller's Python call. Run ``k`` sees the feedback noise of ``draws[k]``. Each entry is the run's
+    :class:`ClosedLoopRun`, or the error that ended it (:class:`SimulationError` for a non-finite loop, the
+    controller's :class:`ControlError`, ...). A compiled-law run whose damped least squares would engage (or
+    whose undamped loop became non-finite) is run alone by the reference loop: the Python law decides."""
+    kinds = [c.jacobian if supports(c) else None for c in controllers]
+    if len(set(kinds)) > 1:  # the compiled laws of each Jacobian kind together, the Python controllers together
+        runs = [None] * len(controllers)
+        for kind in dict.fromkeys(kinds):
+            group = [k for k, other in enumerate(kinds) if other == kind]
+            for k, run in zip(group, sampled_runs(plant, [controllers[k] for k in group], x0, t_end, period,
+                                                  feedback, [draws[k] for k in group], solver)):
+                runs[k] = run
+        return runs
+    x0, K, law = np.array(x0, dtype=float), len(controllers), kinds[0] is not None
+    for c in controllers:
+        if hasattr(c, "reset"):
+            c.reset(0.0, x0)
+    commands = CompiledCommands(plant, controllers) if law else Recorders(controllers, plant.n)
+    step = plant_steps(plant, K)
+    forward = plant.columns("forward_dynamics", K)
+    observer, X0 = feedback.observers(plant.n, period, draws), np.tile(x0, (K, 1))
+    observer.reset(X0)
+    t, X, U, nfev, failed = _run_periods(plant.n, lambda X, U: forward(X, U)[0], commands, observer,
+                                         lambda X, U, t0, t1: (step(X, U, t1 - t0), 4 * SUBSTEPS), X0,
+                                         t_end, period, feedback.delay_s, _sample_times(t_end, period, solver))
+    errors = hand_errors(plant, [c.path for c in controllers], t, X)
+    runs = []
+    for k, controller in enumerate(controllers):
+        steps, damp = commands.log(k)
+        if law and (damp or np.isfinite(failed[k])):
+            try:
+                runs.append(sampled_loop(plant, controller, x0, t_end, period, feedback, "reference", draws[k], solver))
+            except (SimulationError, ControlError) as exc:
+                runs.append(exc)
+        elif not law and commands.errors[k] is not None:
+            runs.append(commands.errors[k])
+        elif np.isfinite(failed[k]):
+            runs.append(SimulationError(f"{plant.name}: the closed loop became non-finite at t = {failed[k]:.6g} s"))
+        else:
+            runs.append(_sampled_run(plant, controller, t, X[:, k], U[:, k], errors[:, k], steps, nfev, period,
+                                     "compiled"))
+    return runs
 
 
 def sampled_loop(plant: Robot, controller, x0, t_end: float, period: float, feedback: Feedback, loop: str,
@@ -290,73 +363,87 @@ def sampled_loop(plant: Robot, controller, x0, t_end: float, period: float, feed
     """The loop at a control rate with a zero-order hold, through ``feedback``: at each control instant the
     observer turns the plant's state into what the controller sees, the command reaches the plant
     ``feedback.delay_s`` later. The plant is integrated by SciPy (``loop = "reference"``) or by the compiled RK4
-    step; the built-in RAC is the compiled law when ``loop = "compiled"``. States are recorded at the output
-    times (``solver["dt"]``; none: the control instants)."""
-    x0 = np.array(x0, dtype=float)
-    use_law = loop == "compiled" and supports(controller)
-    compiled = CompiledRAC(plant, controller) if loop == "compiled" else None
-    command = CompiledCommand(compiled) if use_law else Recorder(controller, plant.n)
+    step (``"compiled"``: :func:`sampled_runs` with one run, the built-in RAC there the compiled law). States
+    are recorded at the output times (``solver["dt"]``; none: the control instants)."""
     if loop == "compiled":
-        advance = lambda x, u, t0, t1: (compiled.step(x, u, t1 - t0), 4 * SUBSTEPS)  # noqa: E731
-    else:
-        options = {k: solver[k] for k in ("method", "rtol", "atol", "max_step") if k in solver}
-        advance = lambda x, u, t0, t1: advance_held(plant, x, u, t0, t1, **options)  # noqa: E731
-    observer = feedback.observer(plant.n, period, draw)
-    observer.reset(x0)
+        run = sampled_runs(plant, [controller], x0, t_end, period, feedback, [draw], solver)[0]
+        if isinstance(run, Exception):
+            raise run
+        return run
+    x0 = np.array(x0, dtype=float)
+    recorder = Recorder(controller, plant.n)
+    options = {k: solver[k] for k in ("method", "rtol", "atol", "max_step") if k in solver}
+
+    def advance(X, U, t0, t1):
+        x, nfev = advance_held(plant, X[0], U[0], t0, t1, **options)
+        return x[None, :], nfev
+    observer = feedback.observers(plant.n, period, [draw])
+    observer.reset(x0[None, :])
+    forward = plant.evaluator("forward_dynamics")
+    t, X, U, nfev, failed = _run_periods(plant.n, lambda X, U: forward(X[0], U[0])[None, :],
+                                         lambda t, X: recorder(t, X[0])[None, :], observer, advance, x0[None, :],
+                                         t_end, period, feedback.delay_s, _sample_times(t_end, period, solver))
+    if np.isfinite(failed[0]):
+        raise SimulationError(f"{plant.name}: the closed loop became non-finite at t = {failed[0]:.6g} s")
+    errors = hand_errors(plant, [controller.path], t, X)[:, 0]
+    return _sampled_run(plant, controller, t, X[:, 0], U[:, 0], errors, recorder.log(), nfev, period, loop)
+
+
+def _sample_times(t_end: float, period: float, solver: dict) -> np.ndarray:
     dt = solver.get("dt")
-    t_out = output_times(t_end, dt) if dt else np.linspace(0.0, t_end, int(math.ceil(t_end / period - 1e-9)) + 1)
-    try:
-        t, x, tau, nfev = _run_periods(plant, command, observer, advance, x0, t_end, period, feedback.delay_s, t_out)
-    except SimulationError:
-        if not use_law:
-            raise
-        t = None  # undamped through a singularity, say: the Python law decides
-    if use_law:
-        steps, damp = command.log() if t is not None else (None, True)
-        if damp:  # damped least squares would engage: the Python law
-            return sampled_loop(plant, controller, x0, t_end, period, feedback, "reference", draw, solver)
-    else:
-        steps = command.log()
-    forward = plant.evaluator("forward_dynamics")
-    traj = Trajectory(plant, t, x, tau, np.array([forward(a, b) for a, b in zip(x, tau)]),
-                      dict(method=loop, nfev=nfev, control_period=period))
-    error, angle = euler_errors(hand_errors(plant, controller.path, traj.t, traj.x))
+    return output_times(t_end, dt) if dt else np.linspace(0.0, t_end, int(math.ceil(t_end / period - 1e-9)) + 1)
+
+
+def _sampled_run(plant, controller, t, x, tau, errors, steps, nfev, period, method) -> ClosedLoopRun:
+    """The :class:`ClosedLoopRun` of one sampled run's states (T, nx), torques (T, n) and hand errors (T, 6)."""
+    xdot = plant.columns("forward_dynamics", min(len(t), 1024))(x, tau)[0]
+    traj = Trajectory(plant, t, x, tau, xdot, dict(method=method, nfev=nfev, control_period=period))
+    error, angle = euler_errors(errors)
     return ClosedLoopRun(controller, traj, error, np.linalg.norm(error[:, :3], axis=1), angle, steps,
-                         _at_samples(steps, traj.t, period), period)
+                         _at_samples(steps, t, period), period)
 
 
-def _run_periods(plant, command, observer, advance, x0, t_end, period, delay, t_out):
-    """Step the loop; the states at the output times ``t_out`` and the torque applied just after each."""
-    n, eps = plant.n, 1e-12 * period
-    forward = plant.evaluator("forward_dynamics")
+def _run_periods(n, forward, command, observer, advance, X0, t_end, period, delay, t_out):
+    """Step K loops side by side from ``X0`` (K, nx): the output times reached, the states (T, K, nx) there and
+    the torques (T, K, n) applied just after each, the integrator's evaluations, and each run's first time of a
+    non-finite state (NaN: none). Stops when every run has become non-finite."""
+    eps, K = 1e-12 * period, len(X0)
     steps = int(math.ceil(t_end / period - 1e-9))
-    x, current, pending, nfev, j = x0, np.zeros(n), deque(), 0, 0
-    out = []
-    for k in range(steps + 1):
-        t0 = min(k * period, t_end)
-        if k < steps:
-            xdot = forward(x, current)
-            if not math.isfinite(xdot.dot(xdot)):
-                raise SimulationError(f"{plant.name}: the closed loop became non-finite at t = {t0:.6g} s")
-            pending.append((t0 + delay, command(t0, observer.observe(t0, x, xdot))))
-        t1, start = min((k + 1) * period, t_end), t0
-        while True:  # commands arriving and output times within the period, in order
-            while pending and pending[0][0] <= start + eps:
-                current = pending.popleft()[1]
-            while j < len(t_out) and t_out[j] <= start + eps:
-                out.append((t_out[j], x, current))
-                j += 1
-            if k == steps:
-                break
-            following = min(t1, pending[0][0] if pending else math.inf, t_out[j] if j < len(t_out) else math.inf)
-            x, f = advance(x, current, start, following)
-            start, nfev = following, nfev + f
-            if not math.isfinite(x.dot(x)):
-                raise SimulationError(f"{plant.name}: the closed loop became non-finite at t = {start:.6g} s")
-            if following >= t1 - eps:
+    X, current, pending, nfev, j = X0, np.zeros((K, n)), deque(), 0, 0
+    failed, out = np.full(K, np.nan), []
+    with np.errstate(invalid="ignore", over="ignore"):
+        for k in range(steps + 1):
+            t0 = min(k * period, t_end)
+            if k < steps:
+                Xdot = forward(X, current)
+                if _failing(failed, Xdot, t0):
+                    break
+                pending.append((t0 + delay, command(t0, observer.observe(t0, X, Xdot))))
+            t1, start = min((k + 1) * period, t_end), t0
+            while True:  # commands arriving and output times within the period, in order
+                while pending and pending[0][0] <= start + eps:
+                    current = pending.popleft()[1]
+                while j < len(t_out) and t_out[j] <= start + eps:
+                    out.append((t_out[j], X, current))
+                    j += 1
+                if k == steps:
+                    break
+                following = min(t1, pending[0][0] if pending else math.inf, t_out[j] if j < len(t_out) else math.inf)
+                X, f = advance(X, current, start, following)
+                start, nfev = following, nfev + f
+                if _failing(failed, X, start) or following >= t1 - eps:
+                    break
+            if np.all(np.isfinite(failed)):
                 break
     t, xs, us = zip(*out)
-    return np.array(t), np.array(xs), np.array(us), nfev
+    return np.array(t), np.array(xs), np.array(us), nfev, failed
+
+
+def _failing(failed: np.ndarray, X: np.ndarray, t: float) -> bool:
+    """Mark the runs whose row of ``X`` became non-finite at ``t``; whether every run has failed."""
+    bad = ~np.isfinite(X).all(axis=1) & np.isnan(failed)
+    failed[bad] = t
+    return bool(np.all(np.isfinite(failed)))
 
 
 def loop_gain(plant: Robot, controller: ResolvedAccelerationController, x) -> np.ndarray:

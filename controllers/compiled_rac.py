@@ -24,7 +24,7 @@ from functools import cached_property
 import casadi as ca
 import numpy as np
 
-from framework.compiled import CompiledFunctions, Evaluator
+from framework.compiled import Columns, CompiledFunctions, Evaluator
 from framework.model import Robot
 from framework.spatial import skew
 
@@ -120,6 +120,14 @@ def supports(controller) -> bool:
     return type(controller) is ResolvedAccelerationController and isinstance(controller.path, StraightLinePath)
 
 
+def law_inputs(controller: ResolvedAccelerationController, n: int) -> list[np.ndarray]:
+    """The compiled law's inputs after ``(t, x)``: the controller's model parameters, its path, gains and torque
+    limits (``n`` joints)."""
+    limit = np.full(n, np.inf) if controller.torque_limit is None else np.asarray(controller.torque_limit, float)
+    return [controller.model.params, path_vector(controller.path), np.ravel(controller.gains.Kp, order="F"),
+            np.ravel(controller.gains.Kd, order="F"), limit]
+
+
 @dataclass
 class CompiledRAC:
     """The compiled law, right-hand side and plant step for one plant and one built-in RAC controller."""
@@ -133,9 +141,7 @@ class CompiledRAC:
 
     @cached_property
     def _common(self) -> list[np.ndarray]:
-        c = self.controller
-        limit = np.full(self.plant.n, np.inf) if c.torque_limit is None else np.asarray(c.torque_limit, float)
-        return [path_vector(c.path), np.ravel(c.gains.Kp, order="F"), np.ravel(c.gains.Kd, order="F"), limit]
+        return law_inputs(self.controller, self.plant.n)[1:]
 
     def _bound(self, name: str, first: int, params: list[np.ndarray]):
         f = self._functions[name]
@@ -163,17 +169,48 @@ class CompiledRAC:
         return CompiledRAC(self.plant, controller)
 
 
-def hand_errors(plant: Robot, path: StraightLinePath, t: np.ndarray, x: np.ndarray) -> np.ndarray:
-    """``[p - p_d; phi]`` (K, 6) of the plant's hand against ``path`` at times ``t`` and states ``x`` (K, nx),
-    by the compiled law's own error (kinematics only: no inertial parameter enters it)."""
+class LawColumns:
+    """The compiled law of K built-in RAC controllers (one Jacobian kind) on one plant, called for all at once:
+    ``law(t, X) -> (tau (K, n), e (K, 6), J (K, 6, n))`` for their states ``X`` (K, nx)."""
+
+    def __init__(self, plant: Robot, controllers: list):
+        kinds = {c.jacobian for c in controllers}
+        if len(kinds) != 1:
+            raise ValueError(f"controllers stepping together need one Jacobian kind, got {sorted(kinds)}")
+        self.columns = Columns(functions(plant, kinds.pop())["rac_law"], len(controllers), compile=False)
+        each = [law_inputs(c, plant.n) for c in controllers]
+        self.inputs = [np.array([e[i] for e in each]) for i in range(len(each[0]))]
+
+    def __call__(self, t: float, X: np.ndarray) -> list[np.ndarray]:
+        return self.columns(np.array([t]), X, *self.inputs)
+
+
+def plant_steps(plant: Robot, runs: int):
+    """``step(X, U, h) -> X(t + h)`` of ``runs`` plant states (runs, nx) with their torques (runs, n) held (RK4)."""
+    columns = Columns(functions(plant, "generalized")["plant_step"], runs, {3: plant.params}, compile=False)
+    return lambda X, U, h: columns(X, U, np.array([h]))[0]
+
+
+def hand_errors(plant: Robot, paths: list[StraightLinePath], t: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """``[p - p_d; phi]`` (T, K, 6) of the plant's hand against each of the K ``paths`` at times ``t`` (T,) and
+    states ``x`` (T, K, nx), by the compiled law's own error (kinematics only: no inertial parameter enters)."""
+    T, K = x.shape[:2]
     f = functions(plant, "generalized")["rac_law"]
     zero = np.zeros(36)
-    call = Evaluator(f, {2: plant.params, 3: path_vector(path), 4: zero, 5: zero, 6: np.full(plant.n, np.inf)}).call
-    return np.array([call(tk, xk)[1] for tk, xk in zip(t, x)])
+    shared = {2: plant.params, 4: zero, 5: zero, 6: np.full(plant.n, np.inf)}
+    columns = Columns(f, min(T * K, 4096), shared, compile=False)
+    times = np.repeat(np.asarray(t, float), K)[:, None]
+    routes = np.tile(np.array([path_vector(p) for p in paths]), (T, 1))
+    return columns(times, x.reshape(T * K, -1), routes)[1].reshape(T, K, 6)
 
 
 def needs_damping(controller: ResolvedAccelerationController, jacobians: np.ndarray) -> tuple[np.ndarray, bool]:
-    """The smallest singular value of each Jacobian (K, 6, n), and whether any is where the Python law would damp."""
-    sigma = np.linalg.svd(jacobians, compute_uv=False)[:, -1]
+    """The smallest singular value of each Jacobian (K, 6, n) (NaN for a non-finite one, of a loop that failed),
+    and whether any is where the Python law would damp."""
+    sigma = np.full(len(jacobians), np.nan)
+    finite = np.isfinite(jacobians).all(axis=(1, 2))
+    if finite.any():
+        sigma[finite] = np.linalg.svd(jacobians[finite], compute_uv=False)[:, -1]
+    sigma_ok = sigma[finite]
     threshold = controller.inverse.threshold
-    return sigma, bool(np.any(sigma < threshold)) or (threshold == 0 and bool(np.any(sigma <= 1e-10)))
+    return sigma, bool(np.any(sigma_ok < threshold)) or (threshold == 0 and bool(np.any(sigma_ok <= 1e-10)))

@@ -92,17 +92,28 @@ class Feedback:
         return self.suite == "ideal"
 
     def observer(self, n: int, period: float, draw: int | None = None) -> "Observer":
-        """A fresh observer for one run at control ``period`` with the noise of ``default_rng([seed, draw])``."""
-        rng = np.random.default_rng([self.seed] if draw is None else [self.seed, draw])
+        """A fresh observer for one run at control ``period`` with the noise of ``default_rng([seed, draw])``:
+        ``observe(t, x, xdot)`` on one state (nx,)."""
+        if self.suite == "camera":
+            return CameraObserver(self, n, period, self._rng(draw))
+        return _One(self.observers(n, period, [draw]))
+
+    def observers(self, n: int, period: float, draws: list) -> "Observer":
+        """Fresh observers of runs stepping side by side, one per draw of ``draws`` (each as :meth:`observer`
+        makes it): ``observe(t, X, Xdot)`` on the runs' states (K, nx), each run with its own noise."""
         if self.suite == "ideal":
             return Observer(n, period)
         if self.suite == "inertial":
-            return InertialObserver(self, n, period, rng)
-        return CameraObserver(self, n, period, rng)
+            return InertialObserver(self, n, period, [self._rng(d) for d in draws])
+        return _PerRun([CameraObserver(self, n, period, self._rng(d)) for d in draws])
+
+    def _rng(self, draw: int | None) -> np.random.Generator:
+        return np.random.default_rng([self.seed] if draw is None else [self.seed, draw])
 
 
 class Observer:
-    """Ideal feedback: the controller sees the plant's state. ``observe(t, x, xdot) -> x_seen``."""
+    """Ideal feedback: the controller sees the plant's state. ``observe(t, x, xdot) -> x_seen``, on one
+    state or on the states (K, nx) of runs side by side."""
 
     def __init__(self, n: int, period: float):
         self.n, self.period = n, period
@@ -112,6 +123,33 @@ class Observer:
 
     def observe(self, t: float, x: np.ndarray, xdot: np.ndarray) -> np.ndarray:
         return x
+
+
+class _One(Observer):
+    """One run through an observer of runs side by side."""
+
+    def __init__(self, batch: Observer):
+        self.batch = batch
+
+    def reset(self, x0: np.ndarray) -> None:
+        self.batch.reset(np.asarray(x0, dtype=float)[None, :])
+
+    def observe(self, t: float, x: np.ndarray, xdot: np.ndarray) -> np.ndarray:
+        return self.batch.observe(t, x[None, :], xdot[None, :])[0]
+
+
+class _PerRun(Observer):
+    """Runs side by side through a single-run observer each."""
+
+    def __init__(self, observers: list):
+        self.observers = observers
+
+    def reset(self, x0: np.ndarray) -> None:
+        for observer, x in zip(self.observers, x0, strict=True):
+            observer.reset(x)
+
+    def observe(self, t: float, x: np.ndarray, xdot: np.ndarray) -> np.ndarray:
+        return np.array([o.observe(t, a, b) for o, a, b in zip(self.observers, x, xdot, strict=True)])
 
 
 def kinematic_model(h: float, order: int, density: float) -> tuple[np.ndarray, np.ndarray]:
@@ -167,22 +205,29 @@ _GAINS: dict[bytes, dict] = {}
 
 
 def quat_matrix(q: np.ndarray) -> np.ndarray:
-    """Rotation matrix of a quaternion ``(x, y, z, w)`` (normalised here)."""
-    x, y, z, w = q / np.sqrt(q @ q)
-    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-                     [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-                     [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
+    """Rotation matrices (K, 3, 3) of quaternions (K, 4) ``(x, y, z, w)`` (normalised here)."""
+    x, y, z, w = (q / np.sqrt(np.sum(q * q, axis=1))[:, None]).T
+    return np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w),
+                     2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w),
+                     2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)], axis=1).reshape(-1, 3, 3)
+
+
+def rotate(R: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """``R_k v_k`` for rotations (K, 3, 3) and vectors (K, 3)."""
+    return np.matmul(R, v[:, :, None])[:, :, 0]
 
 
 def turn(v: np.ndarray, q: np.ndarray) -> np.ndarray:
-    """The quaternion of ``exp(v) R(q)``: ``q`` turned by the rotation vector ``v`` (Σ_I)."""
-    angle = math.sqrt(v @ v)
-    half = 0.5 if angle < 1e-8 else math.sin(0.5 * angle) / angle
-    a, aw = half * v, math.cos(0.5 * angle)
-    b, bw = q[:3], q[3]
-    cross = (a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0])  # np.cross: 50 µs
-    out = np.array([*(aw * b + bw * a + cross), aw * bw - a @ b])
-    return out / np.sqrt(out @ out)
+    """The quaternions (K, 4) of ``exp(v) R(q)``: each ``q`` turned by its rotation vector ``v`` (Σ_I)."""
+    angle = np.sqrt(np.sum(v * v, axis=1))
+    small = angle < 1e-8
+    half = np.where(small, 0.5, np.sin(0.5 * angle) / np.where(small, 1.0, angle))
+    a, aw = half[:, None] * v, np.cos(0.5 * angle)
+    b, bw = q[:, :3], q[:, 3]
+    cross = np.column_stack([a[:, 1] * b[:, 2] - a[:, 2] * b[:, 1], a[:, 2] * b[:, 0] - a[:, 0] * b[:, 2],
+                             a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]])
+    out = np.column_stack([aw[:, None] * b + bw[:, None] * a + cross, aw * bw - np.sum(a * b, axis=1)])
+    return out / np.sqrt(np.sum(out * out, axis=1))[:, None]
 
 
 def _variance(sigma: float, step: float) -> float:
@@ -190,44 +235,49 @@ def _variance(sigma: float, step: float) -> float:
 
 
 class InertialObserver(Observer):
-    """The inertial suite with the estimator ``none`` or ``kalman`` (module docstring)."""
+    """The inertial suite with the estimator ``none`` or ``kalman`` (module docstring), for runs side by side:
+    states (K, nx), one noise generator per run (``rngs``); the filters' channels of every run share one gain."""
 
-    def __init__(self, fb: Feedback, n: int, period: float, rng: np.random.Generator):
+    def __init__(self, fb: Feedback, n: int, period: float, rngs: list[np.random.Generator]):
         super().__init__(n, period)
-        self.fb, self.rng = fb, rng
+        self.fb, self.rngs, K = fb, rngs, len(rngs)
         if fb.estimator == "kalman":
             v = {s: _variance(fb.sigma.get(s, 0.0), fb.quantum.get(s, 0.0)) for s in MEASUREMENTS}
             floor = fb.jerk["floor"]
-            self.joints = Channels(period, 2, [0, 1], [v["q"], v["qd"]], n, input_variance=v["qdd"], floor=floor)
-            self.linear = Channels(period, 2, [1], [v["v_B"]], 3, input_variance=v["a_B"], floor=floor)
-            self.angular = Channels(period, 2, [1], [v["w_B"]], 3, input_variance=v["alpha_B"], floor=floor)
+            self.joints = Channels(period, 2, [0, 1], [v["q"], v["qd"]], n * K, input_variance=v["qdd"],
+                                   floor=floor)
+            self.linear = Channels(period, 2, [1], [v["v_B"]], 3 * K, input_variance=v["a_B"], floor=floor)
+            self.angular = Channels(period, 2, [1], [v["w_B"]], 3 * K, input_variance=v["alpha_B"], floor=floor)
 
     def reset(self, x0: np.ndarray) -> None:
         self.x, n = np.array(x0, dtype=float), self.n
-        self.quat = self.x[3:7] / np.sqrt(self.x[3:7] @ self.x[3:7])
-        self.noise, self.drawn = {"q": ()}, 0
-        self.steps, self.turned = 0, np.zeros(3)
+        q = self.x[:, 3:7]
+        self.quat = q / np.sqrt(np.sum(q * q, axis=1))[:, None]
+        self.noise, self.drawn = {}, BLOCK
+        self.steps, self.turned = 0, np.zeros((len(self.x), 3))
         if self.fb.estimator == "kalman":
-            self.joints.state[0], self.joints.state[1] = self.x[7 : 7 + n], self.x[13 + n :]
-            self.linear.state[0], self.linear.state[1] = self.x[0:3], self.x[7 + n : 10 + n]
-            self.angular.state[1] = self.x[10 + n : 13 + n]  # state 0: the rotation vector turned since the start
+            flat = lambda a: a.reshape(-1)  # noqa: E731  (run-major: run k's channels together)
+            self.joints.state[0], self.joints.state[1] = flat(self.x[:, 7 : 7 + n]), flat(self.x[:, 13 + n :])
+            self.linear.state[0], self.linear.state[1] = flat(self.x[:, 0:3]), flat(self.x[:, 7 + n : 10 + n])
+            self.angular.state[1] = flat(self.x[:, 10 + n : 13 + n])  # state 0: the rotation vector turned since the start
 
     def measure(self, x: np.ndarray, xdot: np.ndarray) -> dict[str, np.ndarray]:
-        """One noisy sample of every inertial signal (base ones in the base frame)."""
+        """One noisy sample (K, dim) of every inertial signal (base ones in the base frame)."""
         n = self.n
-        Rt = quat_matrix(x[3:7]).T  # Σ_I -> base frame
-        exact = {"q": x[7 : 7 + n], "qd": x[13 + n :], "qdd": xdot[13 + n :],
-                 "v_B": Rt @ x[7 + n : 10 + n], "w_B": Rt @ x[10 + n : 13 + n],
-                 "a_B": Rt @ xdot[7 + n : 10 + n], "alpha_B": Rt @ xdot[10 + n : 13 + n]}
-        if self.drawn >= len(self.noise["q"]):  # the next block of noise (the identification's draw, on zeros)
-            zeros = Record(np.zeros(BLOCK), {k: np.zeros((BLOCK, len(v))) for k, v in exact.items()})
-            self.noise, self.drawn = add_noise(zeros, self.fb.sigma, self.rng).signals, 0
+        Rt = quat_matrix(x[:, 3:7]).transpose(0, 2, 1)  # Σ_I -> base frame
+        exact = {"q": x[:, 7 : 7 + n], "qd": x[:, 13 + n :], "qdd": xdot[:, 13 + n :],
+                 "v_B": rotate(Rt, x[:, 7 + n : 10 + n]), "w_B": rotate(Rt, x[:, 10 + n : 13 + n]),
+                 "a_B": rotate(Rt, xdot[:, 7 + n : 10 + n]), "alpha_B": rotate(Rt, xdot[:, 10 + n : 13 + n])}
+        if self.drawn >= BLOCK:  # the next block of noise of every run (the identification's draw, on zeros)
+            zeros = Record(np.zeros(BLOCK), {k: np.zeros((BLOCK, v.shape[1])) for k, v in exact.items()})
+            blocks = [add_noise(zeros, self.fb.sigma, rng).signals for rng in self.rngs]
+            self.noise, self.drawn = {k: np.stack([b[k] for b in blocks], axis=1) for k in exact}, 0
         k, self.drawn = self.drawn, self.drawn + 1
         return {name: quantize(value + self.noise[name][k], self.fb.quantum.get(name, 0.0))
                 for name, value in exact.items()}
 
     def observe(self, t: float, x: np.ndarray, xdot: np.ndarray) -> np.ndarray:
-        m, n, h = self.measure(x, xdot), self.n, self.period
+        m, n, h, K = self.measure(x, xdot), self.n, self.period, len(x)
         if self.steps == 0:  # the start state is known: at rest in the start pose
             self.steps = 1
             return self.x.copy()
@@ -236,28 +286,29 @@ class InertialObserver(Observer):
         # before the new command) are those of the torque held over the step, the filters' inputs
         if self.fb.estimator == "kalman":
             R = quat_matrix(self.quat)
-            self.angular.predict(R @ m["alpha_B"])
-            self.angular.update((R @ m["w_B"])[None, :])
-            turned, w = self.angular.state[0].copy(), self.angular.state[1]
+            self.angular.predict(rotate(R, m["alpha_B"]).reshape(-1))
+            self.angular.update(rotate(R, m["w_B"]).reshape(1, -1))
+            turned, w = self.angular.state[0].reshape(K, 3).copy(), self.angular.state[1].reshape(K, 3)
             self.quat = turn(turned - self.turned, self.quat)
             self.turned, R = turned, quat_matrix(self.quat)
-            self.joints.predict(m["qdd"])
-            self.joints.update(np.array([m["q"], m["qd"]]))
-            self.linear.predict(R @ m["a_B"])
-            self.linear.update((R @ m["v_B"])[None, :])
-            q, qd, r, v = self.joints.state[0], self.joints.state[1], self.linear.state[0], self.linear.state[1]
+            self.joints.predict(m["qdd"].reshape(-1))
+            self.joints.update(np.stack([m["q"].reshape(-1), m["qd"].reshape(-1)]))
+            self.linear.predict(rotate(R, m["a_B"]).reshape(-1))
+            self.linear.update(rotate(R, m["v_B"]).reshape(1, -1))
+            j, b = self.joints.state.reshape(2, K, n), self.linear.state.reshape(2, K, 3)
+            q, qd, r, v = j[0], j[1], b[0], b[1]
         else:
-            w = quat_matrix(self.quat) @ m["w_B"]
-            self.quat = turn(0.5 * h * (self.x[10 + n : 13 + n] + w), self.quat)
-            q, qd, v, r = m["q"], m["qd"], quat_matrix(self.quat) @ m["v_B"], None
+            w = rotate(quat_matrix(self.quat), m["w_B"])
+            self.quat = turn(0.5 * h * (self.x[:, 10 + n : 13 + n] + w), self.quat)
+            q, qd, v, r = m["q"], m["qd"], rotate(quat_matrix(self.quat), m["v_B"]), None
         return self._state(q, qd, v, w, r, h)
 
     def _state(self, q, qd, v, w, r, h) -> np.ndarray:
-        """The state seen: the position dead-reckoned over ``h`` with the mean of the last and the new velocities
-        (or the filter's ``r``), the attitude as turned."""
+        """The states seen: the position dead-reckoned over ``h`` with the mean of the last and the new
+        velocities (or the filter's ``r``), the attitude as turned."""
         n, x = self.n, self.x
-        x[0:3] = x[0:3] + 0.5 * h * (x[7 + n : 10 + n] + v) if r is None else r
-        x[3:7], x[7 : 7 + n], x[7 + n : 10 + n], x[10 + n : 13 + n], x[13 + n :] = \
+        x[:, 0:3] = x[:, 0:3] + 0.5 * h * (x[:, 7 + n : 10 + n] + v) if r is None else r
+        x[:, 3:7], x[:, 7 : 7 + n], x[:, 7 + n : 10 + n], x[:, 10 + n : 13 + n], x[:, 13 + n :] = \
             self.quat, q, v, w, qd
         return x.copy()
 

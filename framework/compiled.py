@@ -170,18 +170,19 @@ class Columns:
     (index -> array) are the same for every point (e.g. the inertial parameters). A call takes each
     point-wise input as a C-ordered ``(N, rows)`` array (or one row for all points) and returns each output
     as ``(N, rows, cols)`` (``(N, rows)`` for a column output), point by point as the function itself would,
-    ``chunk`` points per compiled call through bound buffers (no CasADi matrices are built).
+    ``chunk`` points per compiled call through bound buffers (no CasADi matrices are built). ``compile=False``
+    maps an already compiled function (its map calls the library point by point: nothing new to compile).
     """
 
     def __init__(self, function: ca.Function, chunk: int, shared: dict[int, np.ndarray] | None = None,
-                 label: str = "columns"):
+                 label: str = "columns", compile: bool = True):
         shared = shared or {}
         if any(function.nnz_out(i) != function.numel_out(i) for i in range(function.n_out())):
             symbols = function.sx_in()  # the buffers hold dense blocks
             function = ca.Function(function.name(), symbols, [ca.densify(e) for e in function.call(symbols)],
                                    function.name_in(), function.name_out(), {"cse": True})
         mapped = function.map(f"map{chunk}_{function.name()}", "serial", chunk, sorted(shared), [], {})
-        self.function, self.chunk = compile_function(mapped, label), chunk
+        self.function, self.chunk = compile_function(mapped, label) if compile else mapped, chunk
         self._buffer, self._trigger = self.function.buffer()
         self._in, self._keep = [], []
         for i in range(function.n_in()):

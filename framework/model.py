@@ -27,7 +27,7 @@ import casadi as ca
 import numpy as np
 
 from . import dynamics as dyn
-from .compiled import CompiledFunctions, Evaluator
+from .compiled import Columns, CompiledFunctions, Evaluator
 from .errors import InputError, ModelError
 from .spatial import quat_rate, rigid_inertia_inverse, skew
 from .urdf import Description, Inertial, check_inertial, load_description
@@ -296,6 +296,14 @@ class Robot:
         if name not in self._functions:
             raise InputError(f"{self.name}.evaluator: no function '{name}' (functions: {', '.join(self._functions)})")
         return self._eval[name]
+
+    def columns(self, name: str, chunk: int) -> Columns:
+        """The compiled function ``name`` on many points at once (:class:`~framework.compiled.Columns`, ``chunk``
+        points per call, this robot's parameters bound, nothing new compiled), *unchecked* like :meth:`evaluator`."""
+        if name not in self._functions:
+            raise InputError(f"{self.name}.columns: no function '{name}' (functions: {', '.join(self._functions)})")
+        f = self._functions[name]
+        return Columns(f, chunk, {f.n_in() - 1: self.params}, compile=False)
 
     @cached_property
     def _eval(self) -> "_Evaluators":

@@ -124,6 +124,20 @@ class JointMotion:
             q[j], qd[j], qdd[j] = profile(t)
         return q, qd, qdd
 
+    def samples(self, t) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Angles, rates and accelerations at the times ``t``, each (len(t), n): the call at every time, the
+        sine series of a group evaluated together."""
+        t = np.asarray(t, dtype=float)
+        q, qd, qdd = np.tile(self.q0, (len(t), 1)), np.zeros((len(t), len(self.q0))), np.zeros((len(t), len(self.q0)))
+        for duration, terms, joints, start, C in self._groups:
+            angle, rate, acc = sine_basis(duration, terms, np.clip(t, 0.0, duration))
+            moving = ((t >= 0.0) & (t <= duration))[:, None]  # at rest before the start and held after the end
+            q[:, joints] = np.where((t < 0.0)[:, None], start, start + angle @ C)
+            qd[:, joints], qdd[:, joints] = np.where(moving, rate @ C, 0.0), np.where(moving, acc @ C, 0.0)
+        for j, profile in self._others:
+            q[:, j], qd[:, j], qdd[:, j] = np.array([profile(tk) for tk in t]).T
+        return q, qd, qdd
+
 
 @dataclass(frozen=True)
 class SinePulse:

@@ -284,8 +284,12 @@ def _run_prescribed(robot: Robot, motion, x0, t_end, t_eval, options):
 
     t, x, nfev = _integrate(lambda t, x: prescribed(x, joint_accelerations(t))[0], 0.0, t_end, x0,
                             t_eval, options, robot.name)
-    pairs = [prescribed(xk, joint_accelerations(tk)) for tk, xk in zip(t, x)]
-    return t, x, [p[1] for p in pairs], [p[0] for p in pairs], nfev
+    if hasattr(motion, "samples"):  # the motion at every output time at once
+        qdd = np.asarray(motion.samples(t)[2], dtype=float)
+    else:
+        qdd = np.array([joint_accelerations(tk) for tk in t])
+    xdot, tau = robot.columns("prescribed_dynamics", max(1, min(len(t), 1024)))(x, qdd)
+    return t, x, tau, xdot, nfev
 
 
 def _run_torque(robot: Robot, torque, x0, t_end, t_eval, control_period, options, rhs=None):

@@ -187,7 +187,9 @@ def test_without_determined_data_it_is_rac_on_its_given_model(paper, paper_loade
     d = gated.steps.diagnostics
     assert d["rank"].max() == 10 and d["condition"].min() > 10 and not d["updated"].any()
     assert gated.controller.updates == 0 and gated.controller.model is paper
-    assert np.array_equal(gated.steps.tau, rac.steps.tau)
+    # its RAC command is the compiled law (the Python law's to round-off) away from singularities
+    scale = np.abs(rac.steps.tau).max()
+    np.testing.assert_allclose(gated.steps.tau, rac.steps.tau, rtol=0, atol=1e-9 * scale)
 
 
 def test_every_injected_model_is_physical(run, paper, paper_loaded, task):

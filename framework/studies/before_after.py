@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from controllers.closed_loop import simulate_closed_loop
+from controllers.closed_loop import sampled_runs, simulate_closed_loop
 from controllers.rac import ResolvedAccelerationController
 
 from ..config import Key, check, read_toml
@@ -164,35 +164,52 @@ def _specs(config: dict) -> list[dict]:
 
 
 class Runner:
-    """One closed-loop run per controller and draw, through the study's feedback."""
+    """The closed-loop runs of the controllers and draws, through the study's feedback: at one control rate
+    with the compiled loop, the runs of a batch of draws step side by side (:func:`sampled_runs`)."""
 
     def __init__(self, config: dict, s: tracking.Setup):
         self.config, self.s = config, s
         sim = config["simulation"]
         self.solver = dict(method=sim["method"], rtol=sim["rtol"], atol=sim["atol"], dt=sim["dt"])
         self.specs = {spec["name"]: spec for spec in s.specs}
+        self.rate = config["feedback"]["rate_hz"] or config["control"]["rate_hz"]
 
-    def run(self, controller, rate: float, draw: int) -> dict:
-        """The run's error measures; a loop that diverges (its state or torque not finite) has infinite errors."""
-        sim = self.config["simulation"]
-        try:
-            run = simulate_closed_loop(self.s.plant, controller, self.s.x0, sim["t_end"], rate or None,
-                                       feedback=self.s.feedback, loop=sim["loop"], draw=draw, **self.solver)
-        except (SimulationError, ControlError, ValueError, np.linalg.LinAlgError):
+    def measures(self, run) -> dict:
+        """A run's error measures; a loop that diverged (its state or torque not finite) has infinite errors."""
+        if isinstance(run, Exception):
             return {**{k: math.inf for k in MEASURES}, "diverged": 1.0}
         p, o = run.position_error, run.orientation_error  # as ClosedLoopRun.metrics, without its bookkeeping
         return {"max_position_error_m": float(p.max()), "rms_position_error_m": float(np.sqrt(np.mean(p**2))),
                 "max_orientation_error_rad": float(o.max()), "rms_orientation_error_rad": float(np.sqrt(np.mean(o**2))),
                 "diverged": 0.0}
 
+    def run(self, controller, rate: float, draw: int) -> dict:
+        sim = self.config["simulation"]
+        try:
+            run = simulate_closed_loop(self.s.plant, controller, self.s.x0, sim["t_end"], rate or None,
+                                       feedback=self.s.feedback, loop=sim["loop"], draw=draw, **self.solver)
+        except (SimulationError, ControlError, ValueError, np.linalg.LinAlgError) as exc:
+            run = exc
+        return self.measures(run)
+
     def named(self, name: str, draw: int) -> dict:
         spec = self.specs[name]
         return self.run(self.s.controller(spec), tracking.control_rate(self.config, spec), draw)
 
-    def identified(self, model, draw: int) -> dict:
+    def rac(self, model) -> ResolvedAccelerationController:
+        """The built-in RAC of the study's settings on ``model``."""
         s = self.s
-        controller = ResolvedAccelerationController(model, s.path, s.gains, "generalized", s.inverse, s.torque_limit)
-        return self.run(controller, self.config["feedback"]["rate_hz"] or self.config["control"]["rate_hz"], draw)
+        return ResolvedAccelerationController(model, s.path, s.gains, "generalized", s.inverse, s.torque_limit)
+
+    def many(self, jobs: list[tuple[object, int]], rate: float) -> list[dict]:
+        """The measures of the runs ``(controller, draw)`` at control ``rate``: side by side with the compiled loop
+        at a control rate (:func:`sampled_runs`), else one by one."""
+        sim = self.config["simulation"]
+        if not (rate and sim["loop"] == "compiled" and jobs):
+            return [self.run(c, rate, draw) for c, draw in jobs]
+        runs = sampled_runs(self.s.plant, [c for c, _ in jobs], self.s.x0, sim["t_end"], 1.0 / rate,
+                            self.s.feedback, [d for _, d in jobs], self.solver)
+        return [self.measures(r) for r in runs]
 
 
 def _percentile(v: np.ndarray, q: float) -> float:
@@ -261,14 +278,22 @@ def _draws(config, s, runner, ids, seeds, stem) -> tuple[dict, dict]:
     for first in range(0, len(seeds), BATCH):
         block = seeds[first : first + BATCH]
         thetas = ids.draws(block) if ids else [{} for _ in block]
+        jobs = {}  # per control rate, the runs of the block (setup, controller, draw), stepped side by side
         for seed, estimates in zip(block, thetas):
             for n in ("nominal", "true", *adaptive):
-                rows[n].append(once[n] if fixed else runner.named(n, seed))
+                if fixed:
+                    rows[n].append(once[n])
+                else:
+                    spec = runner.specs[n]
+                    jobs.setdefault(tracking.control_rate(config, spec), []).append((n, s.controller(spec), seed))
             for name, theta in estimates.items():
                 model, non_physical = inject(s, theta, ids.link, config["identification"]["physical"])
                 bad[name] += non_physical
-                rows[name].append(runner.identified(model, seed))
-            progress.step()
+                jobs.setdefault(runner.rate, []).append((name, runner.rac(model), seed))
+        for rate, runs in jobs.items():
+            for (name, _, _), row in zip(runs, runner.many([(c, d) for _, c, d in runs], rate), strict=True):
+                rows[name].append(row)
+        progress.step(len(block))
     return rows, bad
 
 
