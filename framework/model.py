@@ -302,8 +302,11 @@ class Robot:
         points per call, this robot's parameters bound, nothing new compiled), *unchecked* like :meth:`evaluator`."""
         if name not in self._functions:
             raise InputError(f"{self.name}.columns: no function '{name}' (functions: {', '.join(self._functions)})")
-        f = self._functions[name]
-        return Columns(f, chunk, {f.n_in() - 1: self.params}, compile=False)
+        made = self.__dict__.setdefault("_columns", {})  # (mapping a function costs milliseconds: made once)
+        if (name, chunk) not in made:
+            f = self._functions[name]
+            made[name, chunk] = Columns(f, chunk, {f.n_in() - 1: self.params}, compile=False)
+        return made[name, chunk]
 
     @cached_property
     def _eval(self) -> "_Evaluators":

@@ -356,8 +356,9 @@ def _integrate(rhs, t0, t1, x0, t_eval, options, name):
         raise
     except (ValueError, ArithmeticError, np.linalg.LinAlgError) as exc:
         raise SimulationError(f"{name}: the right-hand side failed between t = {t0:.6g} s and {t1:.6g} s: {exc}") from None
-    if sol.status < 0:
-        raise SimulationError(f"{name}: integration failed at t = {sol.t[-1]:.6g} s ({options['method']}): {sol.message}")
+    if sol.status < 0:  # (sol.t holds only the output times reached: none, for one step of a held torque)
+        where = f"at t = {sol.t[-1]:.6g} s" if len(sol.t) else f"between t = {t0:.6g} s and {t1:.6g} s"
+        raise SimulationError(f"{name}: integration failed {where} ({options['method']}): {sol.message}")
     return sol.t, sol.y.T, sol.nfev
 
 
