@@ -37,10 +37,9 @@ import math
 from typing import NamedTuple
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from framework.config import Key
-from framework.errors import ConfigError, IdentificationError, ModelError
+from framework.errors import ConfigError, FrameworkError, IdentificationError, ModelError
 from framework.identification.likelihood import scales
 from framework.identification.physical import nearest_physical
 from framework.identification.regressors import Regressors
@@ -48,22 +47,26 @@ from framework.inertia import PARAMETER_NAMES, BodyInertia, is_physical, theta_o
 from framework.model import Robot
 from framework.urdf import Inertial, check_inertial
 
-from .compiled_rac import CompiledRAC, supports
+from .compiled_rac import LawColumns, supports
+from .feedback import quat_matrix, rotate
 from .gains import Gains
 from .rac import JACOBIANS, ControlSettings, DampedLeastSquares, ResolvedAccelerationController
 
 PARAMETERS = 10
+FAILURES = (FrameworkError, ValueError, ArithmeticError, np.linalg.LinAlgError)  # a step's errors, per controller
 
 
 def mc_measurement(x, n: int) -> np.ndarray:
-    """The MC measurement (layout of :data:`framework.identification.regressors.MEASUREMENTS`) of a state:
-    ``q``, ``q_dot``, and ``v_B``, ``w_B`` turned from Σ_I into the base frame; the accelerations, which the
-    MC equations do not use, are zero."""
+    """The MC measurement (layout of :data:`framework.identification.regressors.MEASUREMENTS`) of a state, or one
+    row per state of ``x`` (K, nx): ``q``, ``q_dot``, and ``v_B``, ``w_B`` turned from Σ_I into the base frame;
+    the accelerations, which the MC equations do not use, are zero."""
     x = np.asarray(x, dtype=float)
-    to_base = Rotation.from_quat(x[3:7]).as_matrix().T  # quat_B: base frame -> Σ_I
-    v_B, w_B = x[7 + n : 10 + n], x[10 + n : 13 + n]
-    return np.concatenate([x[7 : 7 + n], x[13 + n : 13 + 2 * n], np.zeros(n), to_base @ v_B, to_base @ w_B,
-                           np.zeros(6)])
+    X = np.atleast_2d(x)
+    to_base = quat_matrix(X[:, 3:7]).transpose(0, 2, 1)  # quat_B: base frame -> Σ_I
+    zeros = np.zeros((len(X), n))
+    out = np.hstack([X[:, 7 : 7 + n], X[:, 13 + n : 13 + 2 * n], zeros, rotate(to_base, X[:, 7 + n : 10 + n]),
+                     rotate(to_base, X[:, 10 + n : 13 + n]), np.zeros((len(X), 6))])
+    return out if x.ndim == 2 else out[0]
 
 
 class Solution(NamedTuple):
@@ -105,26 +108,43 @@ class MomentumLeastSquares:
     def add(self, A, y) -> None:
         """Add the equations ``A phi = y`` (rows of A, entries of y); the old ones weigh ``forgetting`` less."""
         A = np.atleast_2d(np.asarray(A, dtype=float))
-        block = np.vstack([math.sqrt(self.forgetting) * self.Rz, np.column_stack([A, np.ravel(y)])])
-        self.Rz = np.linalg.qr(block, mode="r")  # (size + 1) square: the block has the old size + 1 rows and A's
+        self.Rz = add_equations(self.Rz[None], self.forgetting, A[None], np.ravel(y)[None])[0]
         self.equations = self.forgetting * self.equations + len(A)
 
     def solve(self, rank_rtol: float = 1e-9) -> Solution:
         """The least-squares ``phi``, with the rank (singular values above ``rank_rtol`` times the largest)
         and condition number of ``R`` with unit-norm columns (a zero column counts as rank-deficient)."""
-        R, z = self.Rz[: self.size, : self.size], self.Rz[: self.size, self.size]
-        norms = np.linalg.norm(R, axis=0)
-        scale = np.where(norms > 0, norms, 1.0)
-        U, s, Vt = np.linalg.svd(R / scale)
-        rank = int(np.sum(s > rank_rtol * s[0])) if s[0] > 0 else 0
-        condition = float(s[0] / s[-1]) if s[-1] > 0 else math.inf
-        nan = np.full(self.size, np.nan)
-        if rank < self.size:
-            return Solution(nan, rank, condition, s, nan)
-        dof = self.equations - self.size
-        variance = self.Rz[self.size, self.size] ** 2 / dof if dof > 0 else math.nan
-        std = np.sqrt(variance * np.sum((Vt.T / s) ** 2, axis=1)) / scale  # diag of s^2 (R^T R)^-1
-        return Solution(Vt.T @ ((U.T @ z) / s) / scale, rank, condition, s, std)
+        return solutions(self.Rz[None], np.array([self.equations]), rank_rtol)[0]
+
+
+def add_equations(Rz: np.ndarray, forgetting, A: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """The QR-RLS update of K estimators at once: their ``[R z; 0 e]`` (K, p + 1, p + 1), forgetting factors
+    (scalar or (K,)), and new equations ``A`` (K, m, p), ``y`` (K, m)."""
+    weight = np.sqrt(np.broadcast_to(np.asarray(forgetting, dtype=float), (len(Rz),)))[:, None, None]
+    block = np.concatenate([weight * Rz, np.concatenate([A, y[:, :, None]], axis=2)], axis=1)
+    return np.linalg.qr(block, mode="r")  # (p + 1) square: the block has the old p + 1 rows and A's
+
+
+def solutions(Rz: np.ndarray, equations: np.ndarray, rank_rtol) -> list[Solution]:
+    """The :class:`Solution` of each of K estimators (their ``[R z; 0 e]``, weighted equation counts and rank
+    tolerances, scalar or (K,)), from one stacked SVD."""
+    K, size = len(Rz), Rz.shape[1] - 1
+    rtol = np.broadcast_to(np.asarray(rank_rtol, dtype=float), (K,))
+    R, z = Rz[:, :size, :size], Rz[:, :size, size]
+    norms = np.linalg.norm(R, axis=1)
+    scale = np.where(norms > 0, norms, 1.0)
+    U, S, Vt = np.linalg.svd(R / scale[:, None, :])
+    ranks = np.where(S[:, 0] > 0, np.sum(S > rtol[:, None] * S[:, :1], axis=1), 0)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        conditions = np.where(S[:, -1] > 0, S[:, 0] / S[:, -1], math.inf)
+        dof = np.asarray(equations, dtype=float) - size
+        variance = np.where(dof > 0, Rz[:, size, size] ** 2 / np.where(dof > 0, dof, 1.0), np.nan)
+        V = Vt.transpose(0, 2, 1)
+        std = np.sqrt(variance[:, None] * np.sum((V / S[:, None, :]) ** 2, axis=2)) / scale  # diag of s^2 (R^T R)^-1
+        phi = np.einsum("kij,kj->ki", V, np.einsum("kji,kj->ki", U, z) / S) / scale
+    nan = np.full(size, np.nan)
+    return [Solution(phi[k], int(ranks[k]), float(conditions[k]), S[k], std[k]) if ranks[k] == size
+            else Solution(nan, int(ranks[k]), float(conditions[k]), S[k], nan) for k in range(K)]
 
 
 def relative_std(solution: Solution) -> float:
@@ -280,7 +300,7 @@ class AdaptiveRAC:
         start state, the compiled functions are loaded here (evaluated once, results dropped), so that the
         first control step's compute time is a step's, not the loading's."""
         self.rac.model = self.prior
-        self._law = None
+        self._memo = {}
         self.estimator.reset()
         self.body = BodyInertia.of(self.prior.inertial(self.link))
         self.next_update = float(t0)
@@ -303,35 +323,94 @@ class AdaptiveRAC:
         self.projections += int(projected)
         return projected
 
-    def command(self, t: float, x) -> tuple[np.ndarray, dict]:
-        """The RAC command of the current model: the compiled law (:mod:`controllers.compiled_rac`, the same to
-        round-off) while the Jacobian is far from singular, else the Python law with its damped least squares."""
-        if not supports(self.rac):
-            return self.rac(t, x)
-        if self._law is None or self._law[0] is not self.rac.model:
-            self._law = (self.rac.model, CompiledRAC(self.prior, self.rac).law)
-        tau, _, J = self._law[1](t, x)
-        sigma = float(np.linalg.svd(J, compute_uv=False)[-1])
-        threshold = self.rac.inverse.threshold
-        if sigma < threshold or (threshold == 0 and sigma <= 1e-10):
-            return self.rac(t, x)
-        limit = self.rac.torque_limit
-        saturated = limit is not None and bool(np.any(np.abs(tau) >= limit))
-        return tau, {"sigma_min": sigma, "damping": 0.0, "saturated": float(saturated)}
-
     def __call__(self, t: float, x) -> tuple[np.ndarray, dict]:
         """One control step: add the state's MC equations, update the model when due and determined, and the
         RAC command of the current model. Diagnostics: the RAC's, ``rank``, ``condition``, ``updated`` and
         ``physical_projection`` (1/0), and the current model's payload parameters (:data:`PARAMETER_NAMES`)."""
-        A, y = self.regressors.sample(mc_measurement(x, self.prior.n))[:2]
-        self.estimator.add(A, y)
-        solution = self.estimator.solve(self.rank_rtol)
-        updated = projected = False
-        if t >= self.next_update - 1e-9 and self.determined(solution):
-            projected, updated = self.update(solution), True
-            self.next_update = t + self.update_period
-        tau, diagnostics = self.command(t, x)
-        diagnostics.update(rank=float(solution.rank), condition=solution.condition, updated=float(updated),
-                           physical_projection=float(projected))
-        diagnostics.update(zip(PARAMETER_NAMES, self.body.to_theta().tolist()))
-        return tau, diagnostics
+        answer = self.step_many([self], t, np.asarray(x, dtype=float)[None, :], self._memo)[0]
+        if isinstance(answer, Exception):
+            raise answer
+        return answer
+
+    @classmethod
+    def step_many(cls, controllers: list, t: float, X: np.ndarray, memo: dict) -> list[tuple[np.ndarray, dict]]:
+        """One control step of each of K adaptive controllers on its state (the rows of ``X``, finite), as each
+        one's call would be: the equations, estimates and RAC commands of all in stacked calls. ``memo``: a dict
+        the caller keeps for these controllers (the compiled law mapped over them). Each answer is ``(tau,
+        diagnostics)``, or the error that controller's step raised (an update or its command failing)."""
+        groups = {}  # controllers of one model and link share the regressor and the law's structure
+        for k, c in enumerate(controllers):
+            groups.setdefault((id(c.prior), c.link), []).append(k)
+        if len(groups) > 1:
+            out = [None] * len(controllers)
+            for key, group in groups.items():
+                steps = cls.step_many([controllers[k] for k in group], t, X[group], memo.setdefault(key, {}))
+                for k, step in zip(group, steps):
+                    out[k] = step
+            return out
+        regressors, n = controllers[0].regressors, controllers[0].prior.n
+        A, y = regressors.stack(mc_measurement(X, n), "MC")
+        A, y = A.reshape(len(X), -1, PARAMETERS), y.reshape(len(X), -1)
+        Rz = add_equations(np.array([c.estimator.Rz for c in controllers]),
+                           np.array([c.estimator.forgetting for c in controllers]), A, y)
+        for c, R in zip(controllers, Rz):
+            c.estimator.Rz, c.estimator.equations = R, c.estimator.forgetting * c.estimator.equations + A.shape[1]
+        found = solutions(Rz, np.array([c.estimator.equations for c in controllers]),
+                          np.array([c.rank_rtol for c in controllers]))
+        steps = []
+        for c, solution in zip(controllers, found):
+            updated = projected = False
+            try:
+                if t >= c.next_update - 1e-9 and c.determined(solution):
+                    projected, updated = c.update(solution), True
+                    c.next_update = t + c.update_period
+            except FAILURES as exc:
+                steps.append(exc)
+                continue
+            steps.append((solution, updated, projected))
+        out = []
+        for c, answer, step in zip(controllers, _commands(controllers, t, X, memo), steps):
+            if isinstance(step, Exception) or isinstance(answer, Exception):
+                out.append(step if isinstance(step, Exception) else answer)
+                continue
+            (tau, diagnostics), (solution, updated, projected) = answer, step
+            diagnostics.update(rank=float(solution.rank), condition=solution.condition, updated=float(updated),
+                               physical_projection=float(projected))
+            diagnostics.update(zip(PARAMETER_NAMES, c.body.to_theta().tolist()))
+            out.append((tau, diagnostics))
+        return out
+
+
+def _commands(controllers: list, t: float, X: np.ndarray, memo: dict) -> list[tuple[np.ndarray, dict]]:
+    """The RAC commands of the controllers' current models: the compiled law (:mod:`controllers.compiled_rac`,
+    the Python law's to round-off) mapped over them while the Jacobian is far from singular, else the Python
+    law with its damped least squares."""
+    racs = [c.rac for c in controllers]
+    if not all(supports(r) for r in racs) or len({r.jacobian for r in racs}) > 1:
+        return [_python_law(r, t, x) for r, x in zip(racs, X)]
+    if memo.get("racs") != [id(r) for r in racs]:
+        memo.update(racs=[id(r) for r in racs], law=LawColumns(controllers[0].prior, racs), models=[None] * len(racs))
+    law = memo["law"]
+    for k, r in enumerate(racs):
+        if memo["models"][k] is not r.model:  # an update injected a new model: its parameters into the mapped law
+            law.inputs[0][k] = r.model.params
+            memo["models"][k] = r.model
+    tau, _, J = law(t, X)
+    sigma = np.linalg.svd(J, compute_uv=False)[:, -1]
+    out = []
+    for r, x, u, s in zip(racs, X, tau, sigma):
+        threshold = r.inverse.threshold
+        if s < threshold or (threshold == 0 and s <= 1e-10):
+            out.append(_python_law(r, t, x))
+            continue
+        saturated = r.torque_limit is not None and bool(np.any(np.abs(u) >= r.torque_limit))
+        out.append((u, {"sigma_min": float(s), "damping": 0.0, "saturated": float(saturated)}))
+    return out
+
+
+def _python_law(rac: ResolvedAccelerationController, t: float, x: np.ndarray):
+    """The Python RAC's command, or the error it raised (a singular Jacobian with damping off)."""
+    try:
+        return rac(t, x)
+    except FAILURES as exc:
+        return exc

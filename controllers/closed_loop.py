@@ -16,7 +16,7 @@ import numpy as np
 from scipy.integrate import trapezoid
 from scipy.spatial.transform import Rotation
 
-from framework.errors import ControlError, SimulationError
+from framework.errors import ControlError, FrameworkError, SimulationError
 from framework.model import Robot
 from framework.simulate import Trajectory, advance_held, output_times, simulate
 
@@ -53,7 +53,10 @@ class Recorder:
     def __call__(self, t: float, x: np.ndarray) -> np.ndarray:
         start = time.perf_counter()
         out = self.controller(t, x)
-        elapsed = time.perf_counter() - start
+        return self.record(t, out, time.perf_counter() - start)
+
+    def record(self, t: float, out, elapsed: float) -> np.ndarray:
+        """Log the controller's answer ``out`` (torques, or torques and diagnostics) at ``t``, checked."""
         tau, diagnostics = out if isinstance(out, tuple) else (out, {})
         tau = np.asarray(tau, dtype=float)
         if tau.shape != (self.n,) or not np.all(np.isfinite(tau)):
@@ -292,18 +295,40 @@ class Recorders:
     and its error is kept (``errors``)."""
 
     def __init__(self, controllers: list, n: int):
-        self.each, self.n = [Recorder(c, n) for c in controllers], n
+        self.each, self.n, self.memo = [Recorder(c, n) for c in controllers], n, {}
         self.errors: list[Exception | None] = [None] * len(controllers)
 
     def __call__(self, t: float, X: np.ndarray) -> np.ndarray:
         out = np.full((len(X), self.n), np.nan)
-        for k, (recorder, x) in enumerate(zip(self.each, X)):
-            if self.errors[k] is None and np.all(np.isfinite(x)):
-                try:
-                    out[k] = recorder(t, x)
-                except (ControlError, ValueError, np.linalg.LinAlgError) as exc:
-                    self.errors[k] = exc
+        alive = [k for k, x in enumerate(X) if self.errors[k] is None and np.all(np.isfinite(x))]
+        if len(alive) > 1 and self._together(t, X, alive, out):
+            return out
+        for k in alive:
+            try:
+                out[k] = self.each[k](t, X[k])
+            except (ControlError, ValueError, np.linalg.LinAlgError) as exc:
+                self.errors[k] = exc
         return out
+
+    def _together(self, t: float, X: np.ndarray, alive: list[int], out: np.ndarray) -> bool:
+        """Step the controllers of one class that steps many at once in one call: a class method
+        ``step_many(controllers, t, X, memo) -> [(tau, diagnostics) or the error of that controller's step]``
+        (e.g. :class:`~controllers.adaptive.AdaptiveRAC`); False (nothing done) for any other."""
+        controllers = [self.each[k].controller for k in alive]
+        kind = type(controllers[0])
+        if not hasattr(kind, "step_many") or any(type(c) is not kind for c in controllers):
+            return False
+        start = time.perf_counter()
+        answers = kind.step_many(controllers, t, X[alive], self.memo)
+        elapsed = (time.perf_counter() - start) / len(alive)
+        for k, answer in zip(alive, answers):
+            try:
+                if isinstance(answer, Exception):
+                    raise answer
+                out[k] = self.each[k].record(t, answer, elapsed)
+            except (FrameworkError, ValueError, ArithmeticError, np.linalg.LinAlgError) as exc:
+                self.errors[k] = exc
+        return True
 
     def log(self, k: int) -> tuple[StepLog, bool]:
         return self.each[k].log(), False

@@ -57,6 +57,26 @@ def test_runs_side_by_side_are_the_runs_one_by_one(task, feedback):
         assert not np.array_equal(together[0].trajectory.x, together[1].trajectory.x)
 
 
+@pytest.mark.parametrize("feedback", [Feedback(), Feedback("inertial", sigma=dict(TABLE3_NOISE), estimator="kalman")],
+                         ids=["ideal", "inertial-kalman"])
+def test_adaptive_controllers_step_together_as_alone(task, feedback):
+    """Adaptive RACs stepped in one call per control step (AdaptiveRAC.step_many): each run, its updates and
+    its diagnostics are its run alone; with ideal feedback the estimate is injected along the way."""
+    plant, x0, path, nominal, heavy = task
+    make = lambda: [AdaptiveRAC(m, path, GAINS, "link6", update_rate_hz=rate)  # noqa: E731
+                    for m, rate in ((nominal, 10.0), (heavy, 10.0), (nominal, 0.0))]
+    draws = [1, 2, 1]
+    together = sampled_runs(plant, make(), x0, T_END, 0.01, feedback, draws, SOLVER)
+    for run, controller, draw in zip(together, make(), draws):
+        alone = sampled_loop(plant, controller, x0, T_END, 0.01, feedback, "compiled", draw, SOLVER)
+        assert np.abs(run.trajectory.x - alone.trajectory.x).max() < 1e-10 * np.abs(alone.trajectory.x).max()
+        for key in ("updated", "rank", "m"):
+            np.testing.assert_allclose(run.steps.diagnostics[key], alone.steps.diagnostics[key], rtol=1e-9)
+        assert run.controller.updates == alone.controller.updates
+    if feedback.exact_state:
+        assert together[0].controller.updates > 0
+
+
 class Kick:
     """A Python controller: RAC until ``t_fail``, then a torque that overflows the state (or an error)."""
 
