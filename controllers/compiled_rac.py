@@ -31,7 +31,8 @@ from framework.spatial import skew
 from .paths import StraightLinePath
 from .rac import ResolvedAccelerationController
 
-SUBSTEPS = 4  # RK4 substeps of one control period in ``step`` (error ~1e-13 of the state at 100 Hz here)
+SUBSTEPS = 2  # RK4 substeps of one control period in ``step``: at 100 Hz the Fig. 5 task's peak error moves by
+# 3e-12 m from 8 substeps (4: 2e-13 m; measured, ideal and Table 3 feedback), for half the cost of 4
 _CACHE: dict[tuple, CompiledFunctions] = {}
 
 
