@@ -28,7 +28,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from .. import dynamics as dyn
-from ..compiled import compile_function
+from ..compiled import Evaluator, compile_function
 from ..errors import IdentificationError
 from ..inertia import from_sharp, phi_of, sharp
 from ..spatial import rigid_inertia_inverse
@@ -221,6 +221,7 @@ def build_jacobian(joints: int) -> ca.Function:
     return ca.Function("reading_jacobian", [q, g, params, hand], [ca.vec(J_star)], {"cse": True})
 
 
+_EVALUATORS: dict = {}  # per compiled function, its bound-buffer caller
 _COMPILED: dict[int, tuple] = {}
 
 
@@ -238,11 +239,14 @@ class ReadingModel:
         self._signals, self._regressors, self._jacobian = _COMPILED[joints]
 
     @staticmethod
-    def _mapped(f, rows: np.ndarray, g: np.ndarray, p: np.ndarray) -> np.ndarray:
-        """``f`` at every row; ``g`` and ``p`` one vector for all rows or one row per row (many readings
-        in one batch)."""
+    def _mapped(f, rows: np.ndarray, *params: np.ndarray) -> np.ndarray:
+        """``f`` (a map over :data:`CHUNK` samples) at every row; each of ``params`` one vector for all rows or
+        one row per row (many readings in one batch). Through bound buffers: no CasADi matrices are built."""
         N = len(rows)
         blocks = -(-N // CHUNK)
+        call = _EVALUATORS.get(f.name())
+        if call is None:
+            call = _EVALUATORS[f.name()] = Evaluator(f).call
 
         def padded(a):
             out = np.zeros((blocks * CHUNK, a.shape[1]))
@@ -251,12 +255,12 @@ class ReadingModel:
             return out
 
         rows = padded(rows)
-        g, p = (padded(a) if a.ndim == 2 else a for a in (np.asarray(g, float), np.asarray(p, float)))
+        params = [padded(a) if a.ndim == 2 else np.tile(a, CHUNK) for a in (np.asarray(q, float) for q in params)]
         out = []
         for b in range(blocks):
             part = slice(b * CHUNK, (b + 1) * CHUNK)
-            gb, pb = (a[part].T if a.ndim == 2 else a for a in (g, p))
-            out.append(f(rows[part].T, gb, pb).full().T)
+            # column-major (values, CHUNK) blocks: the rows of a part, C-ordered
+            out.append(call(rows[part].ravel(), *(a[part].ravel() if a.ndim == 2 else a for a in params)).T)
         return np.concatenate(out)[:N]
 
     def signals(self, joint_rows: np.ndarray, g: np.ndarray, p: np.ndarray) -> np.ndarray:
@@ -268,14 +272,7 @@ class ReadingModel:
 
     def smallest_singular_values(self, q_rows: np.ndarray, g: np.ndarray, p: np.ndarray, hand) -> np.ndarray:
         """σ_min of the generalized Jacobian at each row of joint angles ``(N, n)`` (the true parameters)."""
-        gp = np.concatenate([np.asarray(g, float), np.asarray(hand, float)])
-        n = len(g)
-        f = self._jacobian
-
-        def call(rows, gh, pp):
-            return f(rows, gh[:n], pp, gh[n:])
-
-        J = self._mapped(call, np.atleast_2d(q_rows), gp, p).reshape(-1, 6, 6).transpose(0, 2, 1)
+        J = self._mapped(self._jacobian, np.atleast_2d(q_rows), g, p, hand).reshape(-1, 6, 6).transpose(0, 2, 1)
         return np.linalg.svd(J, compute_uv=False)[:, -1]
 
     def regressors(self, measurements: np.ndarray, g: np.ndarray, p: np.ndarray) -> dict:
