@@ -145,39 +145,41 @@ def run_config(config: dict, out_dir: str | Path, quiet: bool = False, config_te
 
 
 def run_study(path: str | Path, out_dir: str | Path | None = None, quiet: bool = False, workers: int = 1,
-              scheduler: str | None = None) -> dict:
+              scheduler: str | None = None, figures: bool = True) -> dict:
     """Load, check and run the study at ``path``; results go to ``results/<stem>/`` by default.
 
     A config with a ``[sweep]`` runs every point (on ``workers`` local processes,
     or on the Dask scheduler at ``scheduler``) and tabulates them; if a point
     fails, everything is still written and a :class:`SweepFailure` is raised at the end.
+    ``figures`` off: no figure is written (neither the sweep's nor its points').
     """
     path = Path(path)
     out_dir = Path(out_dir) if out_dir is not None else default_results_dir() / path.stem
     data = read_toml(path)
     if "sweep" not in data:
-        return run_config(load_config(path), out_dir, quiet, workers=workers, scheduler=scheduler)
-    return _run_sweep(path, data, out_dir, workers, scheduler, quiet)
+        return run_config(load_config(path), out_dir, quiet, figures=figures, workers=workers, scheduler=scheduler)
+    return _run_sweep(path, data, out_dir, workers, scheduler, quiet, figures)
 
 
 # --- sweeps --------------------------------------------------------------------------------
 
 
-def _run_sweep(path: Path, data: dict, out_dir: Path, workers: int, scheduler: str | None, quiet: bool) -> dict:
+def _run_sweep(path: Path, data: dict, out_dir: Path, workers: int, scheduler: str | None, quiet: bool,
+               figures: bool = True) -> dict:
     """Check every point of the sweep config ``data``, run them all, write the points and their table."""
     raw = copy.deepcopy(data)  # what the config says, before the sweep is taken out
     start = time.perf_counter()
     sweep = check(data.pop("sweep"), SWEEP_SCHEMA, f"{path} [sweep]", path.parent)
     pairs = check_points(data, schema_of(path, data), path, sweep)
     module = kind_module(data["study"])
-    with Output(out_dir) as out:
+    with Output(out_dir, figures) as out:
         if not quiet:
             say(f"[{path.stem}] sweep of {len(pairs)} points over {', '.join(a['key'] for a in sweep['axes'])} "
                 f"({'Dask at ' + scheduler if scheduler else f'{workers} local worker(s)'})")
         progress = Progress(len(pairs), f"[{path.stem}] sweep points", quiet=quiet)
         with tempfile.TemporaryDirectory(prefix="ffsr-sweep-") as scratch:  # removed even if the points are killed
             where = None if scheduler else scratch  # Dask workers may run on other machines
-            calls = [(config, where, sweep["point_figures"]) for _, config in pairs]
+            calls = [(config, where, figures and sweep["point_figures"]) for _, config in pairs]
             results = execute(run_point, calls, workers, scheduler, progress)
         body = sweep_report.write(path, sweep, [values for values, _ in pairs], results,
                                   getattr(module, "metrics", None), out)
