@@ -4,16 +4,22 @@
 there (a silent ``str.replace`` miss would run the unchanged config, or read
 results the test did not make). ``require`` imports an optional test
 dependency: outside CI its absence skips the test; under CI (``CI=true``) it fails.
+``ffsr_here`` runs the command line in the test's own process (no interpreter start-up).
 """
 
 from __future__ import annotations
 
 import importlib
+import io
 import os
+import signal
+import subprocess
+from contextlib import redirect_stderr, redirect_stdout
 
 import pytest
 
 from conftest import ROOT
+from framework.cli import main
 
 
 def edit(text: str, old: str, new: str, count: int | None = None) -> str:
@@ -49,3 +55,22 @@ def require(module: str, why: str):
     except ImportError as exc:
         pytest.fail(f"{module} is needed under CI ({why}) and cannot be imported: {exc}; "
                     "install the test extras: pip install -e '.[test]'", pytrace=False)
+
+
+def ffsr_here(*args: str) -> subprocess.CompletedProcess:
+    """``ffsr ARGS`` by ``framework.cli.main`` in this process: its exit code and what it printed, as a real
+    ``python -m framework ARGS`` gives them (``__main__`` is ``sys.exit(main())``), without the 1-2 s of an
+    interpreter importing NumPy, SciPy, CasADi and Matplotlib. An exception that main lets through escapes
+    here and fails the test (a real run would print its traceback). Paths must be absolute (the working
+    folder is the test's). The SIGTERM handler main installs is put back."""
+    out, err = io.StringIO(), io.StringIO()
+    handler = signal.getsignal(signal.SIGTERM)
+    try:
+        with redirect_stdout(out), redirect_stderr(err):
+            try:
+                code = main(list(args))
+            except SystemExit as exc:  # argparse: --help, a usage error
+                code = exc.code if isinstance(exc.code, int) else int(exc.code is not None)
+    finally:
+        signal.signal(signal.SIGTERM, handler)
+    return subprocess.CompletedProcess(["ffsr", *args], code, out.getvalue(), err.getvalue())

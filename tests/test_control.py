@@ -341,13 +341,13 @@ def test_the_real_pipeline_table3_estimate_into_fig5(tmp_path):
     better than the nominal one: the paper's Fig. 5 claim, end to end."""
     t3 = edit(study_text("table3"), "draws = 200", "draws = 0")
     (tmp_path / "table3.toml").write_text(t3)
-    run_study(tmp_path / "table3.toml", tmp_path / "results" / "table3", quiet=True)
+    run_study(tmp_path / "table3.toml", tmp_path / "results" / "table3", quiet=True, figures=False)  # numbers only
     f5 = edit(study_text("fig5"), 'source = "../results/table3/summary.json"',
               f'source = "{tmp_path}/results/table3/summary.json"', count=1)
     f5 = f5.split("[[controllers]]")[0] + ('[[controllers]]\nname = "nominal"\nmodel = "nominal"\n'
                                            '[[controllers]]\nname = "identified"\nmodel = "identified"\n')
     (tmp_path / "fig5.toml").write_text(f5)
-    summary = run_study(tmp_path / "fig5.toml", tmp_path / "results" / "fig5", quiet=True)
+    summary = run_study(tmp_path / "fig5.toml", tmp_path / "results" / "fig5", quiet=True, figures=False)
     c = summary["controllers"]
     assert c["nominal"]["max_position_error_m"] > 20 * c["identified"]["max_position_error_m"]
 
@@ -356,7 +356,7 @@ def test_the_identified_model_can_come_from_a_robot_file(tmp_path):
     estimate = Inertial(103.4, np.array([0.72, 0.01, 0.0]), np.diag([11.02, 11.29, 14.31]))
     urdf = write_inertial(PAPER_URDF, "link6", estimate, tmp_path / "identified.urdf", note="test")
     config = study_config(tmp_path, "fig5", f'source = "{urdf}"')
-    summary = run_config(load_config(config), tmp_path / "out", quiet=True)
+    summary = run_config(load_config(config), tmp_path / "out", quiet=True, figures=False)  # its summary only
     assert summary["identified"]["source"] == str(urdf)
     assert summary["controllers"]["identified"]["payload"]["mass"] == pytest.approx(103.4, rel=1e-12)
     assert summary["controllers"]["identified"]["payload"]["com"][1] == pytest.approx(0.01, rel=1e-12)

@@ -1,15 +1,28 @@
-"""The controller plug-in contract: a user's controller by "module:Class", refusals, steps seen once."""
+"""The controller plug-in contract: a user's controller by "module:Class", refusals, steps seen once.
+The command line runs in this process (``ffsr_here``): the same exit codes and messages as the program."""
 
 import json
 import shutil
+import sys
 
 import numpy as np
 import pytest
 
 from conftest import ROOT
-from test_cli import ffsr
+from helpers import ffsr_here
+
+from framework.runner import run_config
+from framework.studies import load_config
 
 EXAMPLE = ROOT / "studies" / "examples"
+
+
+@pytest.fixture(autouse=True)
+def fresh_user_module():
+    """Each test imports its own copy of the example's module (Python keeps an imported module by name)."""
+    sys.modules.pop("my_rac", None)
+    yield
+    sys.modules.pop("my_rac", None)
 
 
 def copy_example(tmp_path, edit=None):
@@ -28,8 +41,7 @@ def copy_example(tmp_path, edit=None):
 
 def test_a_user_rac_reproduces_the_builtin(tmp_path):
     config = copy_example(tmp_path)
-    result = ffsr("run", str(config), "--out", str(tmp_path / "out"), "-q")
-    assert result.returncode == 0, result.stderr
+    run_config(load_config(config), tmp_path / "out", quiet=True, figures=False)  # nothing here looks at figures
     builtin = np.loadtxt(tmp_path / "out" / "errors_rac.csv", delimiter=",", skiprows=1)[:, 1:7]
     mine = np.loadtxt(tmp_path / "out" / "errors_my_rac.csv", delimiter=",", skiprows=1)[:, 1:7]
     scale = np.abs(builtin).max(axis=0)
@@ -49,16 +61,16 @@ def test_a_user_rac_reproduces_the_builtin(tmp_path):
     (('type = "my_rac:MyRAC"', 'type = "my_rac:MyRAC"\njacobian = "fixed_base"'), "takes no Jacobian choice"),
 ])
 def test_bad_controller_configs_are_refused_in_one_line(tmp_path, edit, message):
-    result = ffsr("run", str(copy_example(tmp_path, edit)), "--out", str(tmp_path / "out"), "-q")
+    result = ffsr_here("run", str(copy_example(tmp_path, edit)), "--out", str(tmp_path / "out"), "-q")
     assert result.returncode == 2 and message in result.stderr, result.stderr
-    assert "Traceback" not in result.stderr and len(result.stderr.strip().splitlines()) == 1
+    assert len(result.stderr.strip().splitlines()) == 1
 
 
 def test_a_constructor_that_fails_is_reported(tmp_path):
     config = copy_example(tmp_path)
     (tmp_path / "my_rac.py").write_text((tmp_path / "my_rac.py").read_text().replace(
         "self.model, self.path = model, path", "raise RuntimeError('no licence')"))
-    result = ffsr("run", str(config), "--out", str(tmp_path / "out"), "-q")
+    result = ffsr_here("run", str(config), "--out", str(tmp_path / "out"), "-q")
     assert result.returncode == 2 and "cannot be constructed: RuntimeError: no licence" in result.stderr
 
 
@@ -103,7 +115,7 @@ def test_controllers_study_tabulates_every_controller(tmp_path):
     text = config.read_text()
     config.write_text(text.replace("options = { bandwidth = 4.0, damping = 1.0 }",
                                    "options = { bandwidth = 4.0, damping = 1.0 }\nrate_hz = 50.0"))
-    result = ffsr("run", str(config), "--out", str(tmp_path / "out"), "-q")
+    result = ffsr_here("run", str(config), "--out", str(tmp_path / "out"), "-q")
     assert result.returncode == 0, result.stderr
     summary = json.loads((tmp_path / "out" / "summary.json").read_text())
     mine, rac = summary["controllers"]["my_rac"], summary["controllers"]["rac"]

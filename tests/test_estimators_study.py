@@ -8,8 +8,7 @@ import numpy as np
 import pytest
 
 from conftest import ROOT
-from helpers import edit, edits, study_text
-from test_cli import ffsr
+from helpers import edit, edits, ffsr_here, study_text
 
 import framework as fw
 from framework.config import read_toml
@@ -142,8 +141,8 @@ def test_excitation_study_feeds_a_controller_and_a_urdf(tmp_path):
 
 def test_series_trials_are_checked(tmp_path):
     bad = before_trials("table2") + '[[trials]]\nname = "x"\nseries = { joint9 = [0.1] }\n'
-    result = ffsr("run", str(write(tmp_path, bad)), "--out", str(tmp_path / "o"))
+    result = ffsr_here("run", str(write(tmp_path, bad)), "--out", str(tmp_path / "o"))
     assert result.returncode == 2 and "no joint named 'joint9'" in result.stderr
     bad = edit(bad, "joint9 = [0.1]", 'joint1 = ["x"]')
-    result = ffsr("run", str(write(tmp_path, bad)), "--out", str(tmp_path / "o"))
+    result = ffsr_here("run", str(write(tmp_path, bad)), "--out", str(tmp_path / "o"))
     assert result.returncode == 2 and "series.joint1" in result.stderr and "Traceback" not in result.stderr

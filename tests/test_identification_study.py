@@ -6,8 +6,7 @@ import re
 import pytest
 
 from conftest import ROOT
-from helpers import edit, edits, study_text
-from test_cli import ffsr
+from helpers import edit, edits, ffsr_here, study_text
 
 from framework.errors import ConfigError
 from framework.runner import run_study
@@ -46,10 +45,10 @@ def test_table2_outputs_and_summary(tmp_path):
 def test_table3_monte_carlo_is_reproducible(tmp_path):
     text = edits(TABLE3, ("draws = 200", "draws = 6"), ("error_budget = true", "error_budget = false"))
     a = run_study(write(tmp_path, text), tmp_path / "a", quiet=True)
-    b = run_study(write(tmp_path, text), tmp_path / "b", quiet=True)
+    b = run_study(write(tmp_path, text), tmp_path / "b", quiet=True, figures=False)  # a's figures are looked at
     assert a["monte_carlo"]["methods"] == b["monte_carlo"]["methods"]
     assert a["methods"]["MC"]["estimate"] == b["methods"]["MC"]["estimate"]
-    c = run_study(write(tmp_path, edit(text, "seed = 1\n", "seed = 2\n")), tmp_path / "c", quiet=True)
+    c = run_study(write(tmp_path, edit(text, "seed = 1\n", "seed = 2\n")), tmp_path / "c", quiet=True, figures=False)
     assert c["methods"]["MC"]["estimate"] != a["methods"]["MC"]["estimate"]
     for name in ("monte_carlo.png", "monte_carlo.md", "fit_example.png", "comparison.md"):
         assert (tmp_path / "a" / name).exists()
@@ -59,7 +58,7 @@ def test_table3_monte_carlo_is_reproducible(tmp_path):
 
 def test_one_trial_is_rank_deficient_and_says_so(tmp_path, capsys):
     text = TABLE2.split("[[trials]]")[0] + '[[trials]]\nname = "joint 1"\njoint = "joint1"\n\n[preprocess]\nfit = false\n'
-    summary = run_study(write(tmp_path, text), tmp_path / "one", quiet=False)
+    summary = run_study(write(tmp_path, text), tmp_path / "one", quiet=False, figures=False)
     err = capsys.readouterr().err
     assert re.search(r"MC: rank 5 < 10: not every parameter is determined.*undetermined: 1/m, a1, I22, I23, I33", err)
     block = summary["methods"]["MC"]
@@ -82,7 +81,7 @@ def test_ill_posed_configs_are_refused(tmp_path, change, pattern):
 
 def test_cli_exit_code_for_a_bad_trial(tmp_path):
     path = write(tmp_path, edit(TABLE2, 'joint = "joint3"', 'joint = "joint9"'))
-    result = ffsr("run", str(path), "--out", str(tmp_path / "out"))
+    result = ffsr_here("run", str(path), "--out", str(tmp_path / "out"))
     assert result.returncode == 2 and "Traceback" not in result.stderr and "joint9" in result.stderr
 
 
@@ -91,7 +90,7 @@ def test_readme_tour_example_recovers_the_object_exactly(tmp_path):
     readme = (ROOT / "README.md").read_text()
     text = readme.split("# studies/my_object.toml\n", 1)[1].split("```", 1)[0]
     text = edit(text, '"robots/', f'"{ROOT}/studies/robots/')
-    summary = run_study(write(tmp_path, text, "my_object.toml"), tmp_path / "out", quiet=True)
+    summary = run_study(write(tmp_path, text, "my_object.toml"), tmp_path / "out", quiet=True, figures=False)
     for method in ("MC", "EM"):
         block = summary["methods"][method]
         assert block["rank"] == 10 and block["physically_consistent"]
@@ -101,8 +100,10 @@ def test_readme_tour_example_recovers_the_object_exactly(tmp_path):
 def test_fit_only_error_is_reported_with_noise(tmp_path):
     """The fit alone costs something, reported; a degree-7 fit costs under 5 %, the configured degree 5 more."""
     text = edit(TABLE3, "draws = 200", "draws = 0")
-    low = run_study(write(tmp_path, text), tmp_path / "out5", quiet=True)["methods"]["MC"]["fit_only_error_percent"]
-    summary = run_study(write(tmp_path, edit(text, "degree = 5 ", "degree = 7 ")), tmp_path / "out7", quiet=True)
+    low = run_study(write(tmp_path, text), tmp_path / "out5", quiet=True, figures=False)
+    low = low["methods"]["MC"]["fit_only_error_percent"]
+    summary = run_study(write(tmp_path, edit(text, "degree = 5 ", "degree = 7 ")), tmp_path / "out7", quiet=True,
+                        figures=False)
     floor = summary["methods"]["MC"]["fit_only_error_percent"]
     assert set(floor) == {"m", "a1", "I11", "I22", "I33"} and 0 < max(abs(v) for v in floor.values()) < 5
     assert max(abs(v) for v in low.values()) > max(abs(v) for v in floor.values())

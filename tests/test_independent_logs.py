@@ -75,7 +75,7 @@ def test_noise_free_pinocchio_logs_give_every_parameter_to_1e6_of_its_scale(tmp_
     for k, rec in enumerate(pinocchio_records):
         write_log(tmp_path / "logs" / f"trial_{k + 1}.csv", rec, skewed.joint_names)
     (tmp_path / "records.toml").write_text(RECORDS)
-    summary = run_study(tmp_path / "records.toml", tmp_path / "out", quiet=True)
+    summary = run_study(tmp_path / "records.toml", tmp_path / "out", quiet=True, figures=False)
     for m in ("MC", "EM"):
         for name in ("paper", "ml"):
             e = summary["methods"][m]["estimators"][name]

@@ -139,7 +139,7 @@ def test_round_trip_simulate_write_read_identify_equals_identifying_the_simulati
     config = tmp_path / "table3.toml"
     config.write_text(TABLE3)
     out = tmp_path / "t3"
-    summary = run_study(config, out, quiet=True)
+    summary = run_study(config, out, quiet=True, figures=False)  # its logs and summary
     paths = sorted((out / "logs").glob("*.csv"))
     assert [p.name for p in paths] == [f"joint_{j}.csv" for j in range(1, 7)]
     logs = [read_log(p, paper.joint_names) for p in paths]

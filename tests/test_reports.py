@@ -7,8 +7,7 @@ import numpy as np
 import pytest
 
 from conftest import ROOT
-from helpers import edit, edits, study_text
-from test_cli import ffsr
+from helpers import edit, edits, ffsr_here, study_text
 
 from framework.config import read_toml
 from framework.docs import END, START, config_reference
@@ -51,7 +50,7 @@ def test_paper_configs_declare_what_they_read():
 def test_report_puts_the_paper_beside_ours(tmp_path):
     path = tmp_path / "table2.toml"
     path.write_text(study_text("table2"))
-    summary = run_study(path, tmp_path / "table2", quiet=True)
+    summary = run_study(path, tmp_path / "table2", quiet=True, figures=False)  # the report reads its summary
     reference = read_toml(ROOT / "studies" / "reference" / "paper.toml")
     clean = {"git_revision": "0123456789abcdef", "git_dirty": False}
     report = write_report(tmp_path, {"table2": summary}, 1.0, {"table3": "it broke"}, reference, clean).read_text()
@@ -80,11 +79,11 @@ def test_compare_two_runs(tmp_path):
         (tmp_path / f"{name}.toml").write_text(edits(study_text(name), *changes))
         run_config(load_config(tmp_path / f"{name}.toml"), tmp_path / name, quiet=True, figures=False)
     out = tmp_path / "cmp"
-    result = ffsr("compare", str(tmp_path / "table3"), str(tmp_path / "table4"), "--out", str(out))
+    result = ffsr_here("compare", str(tmp_path / "table3"), str(tmp_path / "table4"), "--out", str(out))
     assert result.returncode == 0, result.stderr
     assert "| m: RMS error % (3 draws) / MC |" in result.stdout
     assert (out / "compare.png").exists() and (out / "compare.csv").exists()
-    bad = ffsr("compare", str(tmp_path / "table3"), str(tmp_path / "nothing"))
+    bad = ffsr_here("compare", str(tmp_path / "table3"), str(tmp_path / "nothing"))
     assert bad.returncode == 2 and "no summary.json" in bad.stderr and "Traceback" not in bad.stderr
 
 
@@ -95,7 +94,7 @@ def test_compare_puts_the_runs_numbers_side_by_side(tmp_path):
         path.write_text(edit(base, "amplitude = 120.0", f"amplitude = {amplitude}"))
         run_config(load_config(path), tmp_path / name, quiet=True, figures=False)  # compare reads the summaries
     out = tmp_path / "cmp"
-    result = ffsr("compare", str(tmp_path / "soft"), str(tmp_path / "hard"), "--out", str(out))
+    result = ffsr_here("compare", str(tmp_path / "soft"), str(tmp_path / "hard"), "--out", str(out))
     assert result.returncode == 0, result.stderr
     rows = {line.split(",")[0]: line.split(",")[1:] for line in (out / "compare.csv").read_text().splitlines()[1:]}
     for k, name in enumerate(("soft", "hard")):

@@ -1,5 +1,8 @@
 """Refusals instead of damage or tracebacks: result folders, concurrent runs, unreadable files,
-summaries with non-finite numbers, long chains, the memory budget, readable units."""
+summaries with non-finite numbers, long chains, the memory budget, readable units.
+
+The command line's refusals are checked through its main in this process (``ffsr_here``: the same exit
+code and lines); one starts the real program (``ffsr``)."""
 
 import ast
 import json
@@ -8,7 +11,6 @@ import os
 import re
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -16,15 +18,18 @@ import pytest
 
 import framework as fw
 from conftest import PAPER_URDF, ROOT
+from helpers import ffsr_here
 from framework.config import Key, check, read_toml
 from framework.errors import ConfigError, ModelError, SimulationError
 from framework.output import MARKER, Output, read_json
+from framework import runner
 from framework.runner import run_config
 from framework.studies import load_config
 from framework.urdf import load_description, parse_urdf
 
 
 def ffsr(*args, cwd=ROOT, **kwargs):
+    """The real program, as a user starts it."""
     return subprocess.run([sys.executable, "-m", "framework", *args], cwd=cwd, capture_output=True, text=True,
                           timeout=600, **kwargs)
 
@@ -57,10 +62,19 @@ def user_folder(tmp_path) -> Path:
     return d
 
 
+def results_to_compare(tmp_path) -> list[str]:
+    """Two result folders with identification summaries, written here (no test reads the committed results/)."""
+    for name, error in (("r1", 1.0), ("r2", 2.0)):
+        with Output(tmp_path / name) as out:
+            out.json(identification_summary(error))
+    return [str(tmp_path / "r1"), str(tmp_path / "r2")]
+
+
 def test_run_and_compare_refuse_a_folder_that_only_looks_like_a_result(tmp_path):
     d = user_folder(tmp_path)
-    one_line_error(ffsr("run", "studies/joint_drive.toml", "--out", str(d)), str(d), "thesis.tex", "refusing")
-    one_line_error(ffsr("compare", "results/joint_drive", "results/fig5", "--out", str(d)), str(d), "refusing")
+    one_line_error(ffsr_here("run", str(ROOT / "studies" / "joint_drive.toml"), "--out", str(d)), str(d), "thesis.tex",
+                   "refusing")
+    one_line_error(ffsr_here("compare", *results_to_compare(tmp_path), "--out", str(d)), str(d), "refusing")
     assert (d / "thesis.tex").read_text() == "x" and (d / "data").is_dir() and (d / "summary.json").exists()
 
 
@@ -182,7 +196,7 @@ def holder(out: Path) -> subprocess.Popen:
 def test_a_command_on_an_out_another_run_is_writing_is_refused_in_one_line(tmp_path):
     out = tmp_path / "jd"
     first = holder(out)
-    one_line_error(ffsr("run", "studies/joint_drive.toml", "--out", str(out)), str(out),
+    one_line_error(ffsr_here("run", str(ROOT / "studies" / "joint_drive.toml"), "--out", str(out)), str(out),
                    f"another ffsr run (pid {first.pid} on")
     first.stdin.close()
     assert first.wait(timeout=60) == 0
@@ -211,7 +225,7 @@ def test_out_below_a_file_is_refused(tmp_path):
     one_line_error(ffsr("run", "studies/joint_drive.toml", "--out", str(tmp_path / "afile" / "sub")), "afile")
 
 
-def test_unwritable_parent_is_refused_before_computing(tmp_path):
+def test_unwritable_parent_is_refused_before_computing(tmp_path, monkeypatch):
     if os.geteuid() == 0:  # root writes anywhere permissions say no; /proc refuses new files even to root
         if not Path("/proc/self").exists():
             pytest.skip("needs /proc or a non-root user")
@@ -223,9 +237,12 @@ def test_unwritable_parent_is_refused_before_computing(tmp_path):
     try:
         with pytest.raises(ConfigError, match=rf"{parent}"):
             Output(parent / "res").__enter__()
-        start = time.perf_counter()
-        one_line_error(ffsr("run", "studies/joint_drive.toml", "--out", str(parent / "res")), str(parent))
-        assert time.perf_counter() - start < 60
+        def computing(*args, **kwargs):
+            raise AssertionError("the study ran before its output folder was checked")
+
+        monkeypatch.setattr(runner, "_run_kind", computing)  # the call that runs a study kind
+        one_line_error(ffsr_here("run", str(ROOT / "studies" / "joint_drive.toml"), "--out", str(parent / "res")),
+                       str(parent))
     finally:
         if parent != Path("/proc"):
             parent.chmod(0o755)
@@ -236,14 +253,14 @@ def test_non_utf8_config_and_robot_files_are_refused_in_one_line(tmp_path):
     config.write_bytes('title = "Größe"\n'.encode("latin-1"))
     with pytest.raises(ConfigError, match=r"latin\.toml: the config is not UTF-8 text \(byte 0xf6"):
         read_toml(config)
-    one_line_error(ffsr("run", str(config)), "latin.toml", "not UTF-8")
+    one_line_error(ffsr_here("run", str(config)), "latin.toml", "not UTF-8")
     robot = tmp_path / "latin.urdf"
     robot.write_bytes(PAPER_URDF.read_text().replace("<robot", "<!-- Größe -->\n<robot", 1).encode("latin-1"))
     with pytest.raises(ModelError, match=r"latin\.urdf: the robot file is not UTF-8 text"):
         load_description(robot)
     study = tmp_path / "jd.toml"
     study.write_text((ROOT / "studies" / "joint_drive.toml").read_text().replace('"robots/paper6dof.urdf"', f'"{robot}"'))
-    one_line_error(ffsr("run", str(study), "--out", str(tmp_path / "out")), "latin.urdf", "not UTF-8")
+    one_line_error(ffsr_here("run", str(study), "--out", str(tmp_path / "out")), "latin.urdf", "not UTF-8")
 
 
 def chain_urdf(n: int) -> str:
@@ -311,9 +328,9 @@ def test_compare_refuses_unreadable_summaries_in_one_line(tmp_path):
     (tmp_path / "latin" / "summary.json").write_bytes('{"title": "Größe"}'.encode("latin-1"))
     (tmp_path / "broken").mkdir()
     (tmp_path / "broken" / "summary.json").write_text('{"kind": "joint_drive",')
-    one_line_error(ffsr("compare", str(tmp_path / "latin"), "results/joint_drive"), "latin/summary.json", "not UTF-8")
-    one_line_error(ffsr("compare", str(tmp_path / "broken"), "results/joint_drive"), "broken/summary.json",
-                   "not valid JSON")
+    good = results_to_compare(tmp_path)[0]
+    one_line_error(ffsr_here("compare", good, str(tmp_path / "latin")), "latin/summary.json", "not UTF-8")
+    one_line_error(ffsr_here("compare", good, str(tmp_path / "broken")), "broken/summary.json", "not valid JSON")
 
 
 # --- 5 and 6. silently wrong inputs, memory budget -------------------------------------------------
@@ -435,7 +452,7 @@ duration = 1.0
 def test_identification_refuses_before_simulating(tmp_path, extra, message):
     config = tmp_path / "id.toml"
     config.write_text(IDENTIFY + extra)
-    result = ffsr("run", str(config), "--out", str(tmp_path / "out"), "-q")
+    result = ffsr_here("run", str(config), "--out", str(tmp_path / "out"), "-q")
     assert result.returncode == 2 and len(result.stderr.strip().splitlines()) == 1, result.stderr
     assert re.search(message, result.stderr), result.stderr
     assert not (tmp_path / "out").exists()
@@ -452,7 +469,7 @@ def test_a_rank_deficient_estimate_is_marked_and_refused_downstream_unless_compl
     fig5 = fig5.replace('method = "MC"', 'method = "EM"').replace("t_end = 6.0", "t_end = 0.5")
     assert f"{tmp_path}/one/summary.json" in fig5 and "t_end = 0.5" in fig5
     (tmp_path / "fig5.toml").write_text(fig5)
-    refused = ffsr("run", str(tmp_path / "fig5.toml"), "--out", str(tmp_path / "f5"), "-q")
+    refused = ffsr_here("run", str(tmp_path / "fig5.toml"), "--out", str(tmp_path / "f5"), "-q")
     assert refused.returncode == 2 and "leave I11, I12, I22 undetermined" in refused.stderr, refused.stderr
     (tmp_path / "fig5.toml").write_text(fig5.replace('physical = "project"', 'physical = "project"\nundetermined = "nominal"'))
     summary = run_config(load_config(tmp_path / "fig5.toml"), tmp_path / "f5", quiet=True, figures=False)
