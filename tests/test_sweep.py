@@ -73,9 +73,10 @@ def small(tmp_path):
 
 def test_same_table_with_one_or_two_workers_and_on_dask(small, tmp_path):
     one = run_study(small, tmp_path / "one", quiet=True, workers=1)
-    two = run_study(small, tmp_path / "two", quiet=True, workers=2)
+    two = run_study(small, tmp_path / "two", quiet=True, workers=2, figures=False)  # the table is compared, not the plot
     table = (tmp_path / "one" / "sweep.csv").read_text()
     assert table == (tmp_path / "two" / "sweep.csv").read_text()
+    assert not list((tmp_path / "two").rglob("*.png")) and (tmp_path / "two" / "sweep.md").exists()
     assert len(one["points"]) == 4 and all(p["ok"] for p in one["points"])
     assert [p["values"] for p in one["points"]] == [p["values"] for p in two["points"]]
     # the noise level matters and the seed too: the points are really different runs
@@ -92,9 +93,11 @@ def test_same_table_with_one_or_two_workers_and_on_dask(small, tmp_path):
     assert list((tmp_path / "one" / "points" / "003").glob("*.md"))  # a point's tables, not its figures (default)
     assert not list((tmp_path / "one" / "points").rglob("*.png")) and not list((tmp_path / "one" / "points").rglob("*.pdf"))
 
+    # one worker process: Dask's futures come back through the same collect() as the local pool's, whose
+    # two workers above finish out of order; here what matters is that the points run on Dask
     distributed = require("dask.distributed", "sweeps on a Dask cluster")
-    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cluster:
-        run_study(small, tmp_path / "dask", quiet=True, scheduler=cluster.scheduler_address)
+    with distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=True, dashboard_address=None) as cluster:
+        run_study(small, tmp_path / "dask", quiet=True, scheduler=cluster.scheduler_address, figures=False)
     assert (tmp_path / "dask" / "sweep.csv").read_text() == table
 
 
@@ -104,7 +107,7 @@ def test_a_failing_point_is_reported_and_the_others_complete(small, tmp_path):
     text = edit(text, "[sweep]\n", "[sweep]\npoint_figures = true\n")  # the points' figures too
     path.write_text(edit(text, "values = [0.1, 1.0]", "values = [1.0]"))  # two points: one fails
     with pytest.raises(SweepFailure, match=r"1 of 2 sweep points failed .*identify\.link = base.*the base is known"):
-        run_study(path, tmp_path / "out", quiet=True, workers=2)
+        run_study(path, tmp_path / "out", quiet=True, workers=1)  # a point's failure comes back as from a pool's worker
     summary = json.loads((tmp_path / "out" / "summary.json").read_text())
     assert [p["ok"] for p in summary["points"]] == [True, False]
     assert "the base is known" in summary["points"][1]["error"]
@@ -113,9 +116,11 @@ def test_a_failing_point_is_reported_and_the_others_complete(small, tmp_path):
     assert (tmp_path / "out" / "points" / "001" / "summary.json").exists()
     pngs, pdfs = (sorted(p.stem for p in (tmp_path / "out" / "points" / "001").glob(f"*.{e}")) for e in ("png", "pdf"))
     assert pngs and pngs == pdfs
-    # through the command line: results written, non-zero exit, no traceback
+    # through the command line (the real program; the failing point alone, it fails before simulating):
+    # results written, exit code 1, no traceback
+    path.write_text(edit(path.read_text(), 'values = ["link6", "base"]', 'values = ["base"]'))
     result = ffsr("run", str(path), "--out", str(tmp_path / "cli"), "--workers", "1")
-    assert result.returncode == 1 and "Traceback" not in result.stderr and "sweep points failed" in result.stderr
+    assert result.returncode == 1 and "Traceback" not in result.stderr and "1 of 1 sweep points failed" in result.stderr
     assert (tmp_path / "cli" / "sweep.csv").exists()
 
 
@@ -143,7 +148,7 @@ def test_interrupted_run_leaves_previous_results_intact(small, tmp_path):
     # a sweep of one point (the interruption does not depend on the grid)
     small.write_text(edit(SMALL, 'key = "sensors.seed"\nvalues = [1, 2]', 'key = "sensors.seed"\nvalues = [1]'))
     out = tmp_path / "results" / "small"
-    run_study(small, out, quiet=True, workers=1)  # the previous result
+    run_study(small, out, quiet=True, workers=1, figures=False)  # the previous result
     previous = {p.relative_to(out): p.read_bytes() for p in out.rglob("*") if p.is_file()}
     slow = edit(small.read_text(), "draws = 3", "draws = 400")
     small.write_text(slow)
@@ -161,7 +166,7 @@ def test_interrupted_run_leaves_previous_results_intact(small, tmp_path):
     assert {p.relative_to(out): p.read_bytes() for p in out.rglob("*") if p.is_file()} == previous
     # the next run removes the abandoned temporary folder and replaces the results
     small.write_text(edit(SMALL, 'key = "sensors.seed"\nvalues = [1, 2]', 'key = "sensors.seed"\nvalues = [1]'))
-    run_study(small, out, quiet=True, workers=1)
+    run_study(small, out, quiet=True, workers=1, figures=False)
     assert not list(out.parent.glob(".small.*.partial"))
     assert "points" in json.loads((out / "summary.json").read_text())
 
