@@ -232,7 +232,14 @@ class Output:
         return self.dir / name
 
     def figure(self, fig, name: str) -> None:
-        """Save a matplotlib figure as ``name.png`` and ``name.pdf`` (close it unwritten if ``figures`` is off)."""
+        """Save a matplotlib figure as ``name.png`` and ``name.pdf`` (close it unwritten if ``figures`` is off).
+
+        ``fig`` may be the function (no arguments) that draws it, called only if figures are written: drawing
+        (its layout) is most of a report's time. A function that returns None draws no figure."""
+        if callable(fig):
+            fig = fig() if self.figures else None
+            if fig is None:
+                return
         if not self.figures:
             plt.close(fig)
             return

@@ -46,4 +46,4 @@ def figure(r: BeforeAfterResult):
 
 def write(r: BeforeAfterResult, out) -> None:
     out.table(table(r), "before_after")
-    out.figure(figure(r), "before_after")
+    out.figure(lambda: figure(r), "before_after")

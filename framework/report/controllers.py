@@ -58,4 +58,4 @@ def figure(r: TrackingResult):
 
 def write(r: TrackingResult, out) -> None:
     out.table(table(r), "controllers")
-    out.figure(figure(r), "controllers")
+    out.figure(lambda: figure(r), "controllers")

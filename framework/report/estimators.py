@@ -74,6 +74,6 @@ def write(r: EstimatorsResult, out) -> None:
     determined = {m: b["determined"] for m, b in r.bound.items()}
     out.table(bound_table(r.truth, r.bound), "bound")
     out.table(mc_table(r.monte_carlo, percent, determined, r.draws, r.estimators), "monte_carlo")
-    out.figure(efficiency_figure(r.monte_carlo, percent, r.estimators), "efficiency")
+    out.figure(lambda: efficiency_figure(r.monte_carlo, percent, r.estimators), "efficiency")
     if r.noise_levels:
-        out.figure(levels_figure(r.noise_levels, r.estimators, list(r.bound)), "error_vs_noise")
+        out.figure(lambda: levels_figure(r.noise_levels, r.estimators, list(r.bound)), "error_vs_noise")

@@ -102,5 +102,5 @@ def write(r: ExcitationResult, out) -> None:
     if r.monte_carlo:
         out.table(mc_table(r.monte_carlo, r.bound["designed"], r.designed_determined, r.draws, ESTIMATORS),
                   "monte_carlo")
-    out.figure(design_figure(r), "designed_trials")
-    out.figure(bound_figure(r), "bound")
+    out.figure(lambda: design_figure(r), "designed_trials")
+    out.figure(lambda: bound_figure(r), "bound")

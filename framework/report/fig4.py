@@ -114,7 +114,7 @@ def animation(r: Fig4Result, path) -> int:
 
 
 def write(r: Fig4Result, out) -> None:
-    out.figure(snapshot_figure(r), "fig4")
+    out.figure(lambda: snapshot_figure(r), "fig4")
     table = Table(["controller", "t_s", "hand_x_m", "hand_y_m", "hand_z_m", "desired_x_m", "desired_y_m",
                    "desired_z_m", "position_error_m", "base_rotation_deg"], r.pose_rows, title="The drawn poses")
     out.table(table, "poses")

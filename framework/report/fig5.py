@@ -122,11 +122,9 @@ def comparison_figure(runs, threshold: float):
 
 
 def write(r: TrackingResult, out) -> None:
-    out.figure(error_figure(r.runs, r.labels, r.move_duration_s, r.title), "fig5")
-    paper = paper_figure(r.runs, r.labels, r.move_duration_s)
-    if paper is not None:
-        out.figure(paper, "fig5_paper")
-    out.figure(comparison_figure(r.runs, r.singularity["threshold"]), "fig5_comparison")
+    out.figure(lambda: error_figure(r.runs, r.labels, r.move_duration_s, r.title), "fig5")
+    out.figure(lambda: paper_figure(r.runs, r.labels, r.move_duration_s), "fig5_paper")  # None: no such figure
+    out.figure(lambda: comparison_figure(r.runs, r.singularity["threshold"]), "fig5_comparison")
     write_tables(out, r)
 
 

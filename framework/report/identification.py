@@ -193,9 +193,9 @@ def write(r: IdentificationResult, out) -> None:
         out.table(mc_table(r.monte_carlo), "monte_carlo")
         if r.error_budget:
             out.table(budget_table(r.error_budget), "error_budget")
-            out.figure(budget_figure(r), "error_budget")
-        out.figure(monte_carlo_figure(r), "monte_carlo")
+            out.figure(lambda: budget_figure(r), "error_budget")
+        out.figure(lambda: monte_carlo_figure(r), "monte_carlo")
     out.table(side_by_side(r), "comparison")
-    out.figure(rank_figure(r), "rank")
+    out.figure(lambda: rank_figure(r), "rank")
     if r.fit_example:
-        out.figure(fit_figure(r.fit_example), "fit_example")
+        out.figure(lambda: fit_figure(r.fit_example), "fit_example")

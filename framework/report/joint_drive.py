@@ -53,7 +53,7 @@ def final_table(r: JointDriveResult) -> Table:
 
 
 def write(r: JointDriveResult, out) -> None:
-    out.figure(figure(r), "joint_drive")
+    out.figure(lambda: figure(r), "joint_drive")
     out.table(final_table(r), "final")
     series = Table(["t_s", *[f"q_{n}_rad" for n in r.joint_names], "r_B_x_m", "r_B_y_m", "r_B_z_m",
                     "roll_deg", "pitch_deg", "yaw_deg", "dP_Ns", "dL_Nms"])

@@ -94,7 +94,7 @@ def write(r: ReconstructionResult, out) -> None:
     out.table(facts_table(r), "facts")
     out.table(mc_vs_em_table(r), "mc_vs_em")
     out.table(budget_table(r), "error_budget")
-    out.figure(scores_figure(r), "scores")
-    out.figure(mc_vs_em_figure(r), "mc_vs_em")
+    out.figure(lambda: scores_figure(r), "scores")
+    out.figure(lambda: mc_vs_em_figure(r), "mc_vs_em")
 
 

@@ -35,7 +35,7 @@ def write(path: Path, sweep: dict, values: list[dict], results: list[dict], metr
         table.add(r["index"], *[r["values"][k] for k in keys], status,
                   *[r["metrics"].get(m, float("nan")) for m in metric_names])
     out.table(table, "sweep")
-    if metric_names:
+    if metric_names and out.figures:  # drawing is most of the time of writing
         _plot(sweep, rows, metric_names, out, path.stem)
     failed = [r for r in rows if not r["ok"]]
     return {"sweep": {"axes": sweep["axes"], "mode": sweep["mode"]},
