@@ -115,7 +115,9 @@ def test_excitation_study_feeds_a_controller_and_a_urdf(tmp_path):
     """A small design end to end: the bound falls below the paper trials', the designed trials load
     as config trials, the estimate is written as a URDF that loads, and a fig5 config reads it."""
     out = tmp_path / "results" / "excitation"
-    summary = quick(write(tmp_path, EXCITATION, "excitation.toml"), out)  # what it writes besides figures
+    summary = run_config(load_config(write(tmp_path, EXCITATION, "excitation.toml")), out, quiet=True)
+    for name in ("designed_trials", "bound"):  # its figures (the one test that draws them)
+        assert (out / f"{name}.png").stat().st_size > 0 and (out / f"{name}.pdf").stat().st_size > 0, name
     worst = summary["worst_bound_percent"]["EM"]
     assert worst["designed"] < worst["reference"]
     peaks = summary["design"]["peaks"]  # of the returned motion at 1 kHz, off the optimiser's check grid
