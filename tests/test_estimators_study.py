@@ -8,8 +8,7 @@ import numpy as np
 import pytest
 
 from conftest import ROOT
-from helpers import edit, edits, study_text
-from test_cli import ffsr
+from helpers import edit, edits, ffsr_here, study_text
 
 import framework as fw
 from framework.config import read_toml
@@ -116,7 +115,9 @@ def test_excitation_study_feeds_a_controller_and_a_urdf(tmp_path):
     """A small design end to end: the bound falls below the paper trials', the designed trials load
     as config trials, the estimate is written as a URDF that loads, and a fig5 config reads it."""
     out = tmp_path / "results" / "excitation"
-    summary = quick(write(tmp_path, EXCITATION, "excitation.toml"), out)  # what it writes besides figures
+    summary = run_config(load_config(write(tmp_path, EXCITATION, "excitation.toml")), out, quiet=True)
+    for name in ("designed_trials", "bound"):  # its figures (the one test that draws them)
+        assert (out / f"{name}.png").stat().st_size > 0 and (out / f"{name}.pdf").stat().st_size > 0, name
     worst = summary["worst_bound_percent"]["EM"]
     assert worst["designed"] < worst["reference"]
     peaks = summary["design"]["peaks"]  # of the returned motion at 1 kHz, off the optimiser's check grid
@@ -142,8 +143,8 @@ def test_excitation_study_feeds_a_controller_and_a_urdf(tmp_path):
 
 def test_series_trials_are_checked(tmp_path):
     bad = before_trials("table2") + '[[trials]]\nname = "x"\nseries = { joint9 = [0.1] }\n'
-    result = ffsr("run", str(write(tmp_path, bad)), "--out", str(tmp_path / "o"))
+    result = ffsr_here("run", str(write(tmp_path, bad)), "--out", str(tmp_path / "o"))
     assert result.returncode == 2 and "no joint named 'joint9'" in result.stderr
     bad = edit(bad, "joint9 = [0.1]", 'joint1 = ["x"]')
-    result = ffsr("run", str(write(tmp_path, bad)), "--out", str(tmp_path / "o"))
+    result = ffsr_here("run", str(write(tmp_path, bad)), "--out", str(tmp_path / "o"))
     assert result.returncode == 2 and "series.joint1" in result.stderr and "Traceback" not in result.stderr
