@@ -311,8 +311,12 @@ class AdaptiveRAC:
 
     def determined(self, solution: Solution) -> bool:
         """Whether the data determine all ten parameters: full rank, condition and standard errors within bounds."""
-        return (solution.rank == PARAMETERS and solution.condition <= self.max_condition
-                and relative_std(solution) <= self.max_relative_std)
+        if not (solution.rank == PARAMETERS and solution.condition <= self.max_condition):
+            return False
+        with np.errstate(divide="ignore", invalid="ignore"):  # the mass's share first: its scale is |m| itself
+            if solution.std[0] / abs(solution.phi[0]) > self.max_relative_std:
+                return False
+        return relative_std(solution) <= self.max_relative_std
 
     def update(self, solution: Solution) -> bool:
         """Inject the estimate (made physical if it is not) into the model; True if it had to be projected."""

@@ -335,23 +335,19 @@ class Recorders:
 
 
 def sampled_runs(plant: Robot, controllers: list, x0, t_end: float, period: float, feedback: Feedback,
-                 draws: list, solver: dict) -> list:
+                 draws: list, solver: dict, python_law: bool = False) -> list:
     """Runs of controllers on one plant stepping side by side at one control rate, the compiled loop of
     :func:`sampled_loop` (the same runs to round-off): one compiled plant step for all, and the built-in RAC
-    (:func:`~controllers.compiled_rac.supports`, every controller, one Jacobian kind) one compiled call for all,
-    else each controller's Python call. Run ``k`` sees the feedback noise of ``draws[k]``. Each entry is the run's
-    :class:`ClosedLoopRun`, or the error that ended it (:class:`SimulationError` for a non-finite loop, the
-    controller's :class:`ControlError`, ...). A compiled-law run whose damped least squares would engage (or
-    whose undamped loop became non-finite) is run alone by the reference loop: the Python law decides."""
-    kinds = [c.jacobian if supports(c) else None for c in controllers]
+    (:func:`~controllers.compiled_rac.supports`, every controller, one Jacobian kind; not with ``python_law``)
+    one compiled call for all, else each controller's Python call. Run ``k`` sees the feedback noise of
+    ``draws[k]``. Each entry is the run's :class:`ClosedLoopRun`, or the error that ended it
+    (:class:`SimulationError` for a non-finite loop, the controller's :class:`ControlError`, ...). Compiled-law
+    runs whose damped least squares would engage (or whose undamped loop became non-finite) are run again with
+    the Python law, which decides (on the same compiled plant step)."""
+    kinds = [c.jacobian if supports(c) and not python_law else None for c in controllers]
     if len(set(kinds)) > 1:  # the compiled laws of each Jacobian kind together, the Python controllers together
-        runs = [None] * len(controllers)
-        for kind in dict.fromkeys(kinds):
-            group = [k for k, other in enumerate(kinds) if other == kind]
-            for k, run in zip(group, sampled_runs(plant, [controllers[k] for k in group], x0, t_end, period,
-                                                  feedback, [draws[k] for k in group], solver)):
-                runs[k] = run
-        return runs
+        return _grouped(kinds, lambda group: sampled_runs(plant, [controllers[k] for k in group], x0, t_end, period,
+                                                          feedback, [draws[k] for k in group], solver))
     x0, K, law = np.array(x0, dtype=float), len(controllers), kinds[0] is not None
     for c in controllers:
         if hasattr(c, "reset"):
@@ -369,10 +365,7 @@ def sampled_runs(plant: Robot, controllers: list, x0, t_end: float, period: floa
     for k, controller in enumerate(controllers):
         steps, damp = commands.log(k)
         if law and (damp or np.isfinite(failed[k])):
-            try:
-                runs.append(sampled_loop(plant, controller, x0, t_end, period, feedback, "reference", draws[k], solver))
-            except (SimulationError, ControlError) as exc:
-                runs.append(exc)
+            runs.append(None)  # the Python law decides, below
         elif not law and commands.errors[k] is not None:
             runs.append(commands.errors[k])
         elif np.isfinite(failed[k]):
@@ -380,6 +373,22 @@ def sampled_runs(plant: Robot, controllers: list, x0, t_end: float, period: floa
         else:
             runs.append(_sampled_run(plant, controller, t, X[:, k], U[:, k], errors[:, k], steps, nfev, period,
                                      "compiled"))
+    again = [k for k, run in enumerate(runs) if run is None]
+    if again:
+        redone = sampled_runs(plant, [controllers[k] for k in again], x0, t_end, period, feedback,
+                              [draws[k] for k in again], solver, python_law=True)
+        for k, run in zip(again, redone):
+            runs[k] = run
+    return runs
+
+
+def _grouped(kinds: list, run) -> list:
+    """``run(group)`` for the indices of each kind, put back in order."""
+    runs = [None] * len(kinds)
+    for kind in dict.fromkeys(kinds):
+        group = [k for k, other in enumerate(kinds) if other == kind]
+        for k, result in zip(group, run(group)):
+            runs[k] = result
     return runs
 
 

@@ -207,9 +207,11 @@ _GAINS: dict[bytes, dict] = {}
 def quat_matrix(q: np.ndarray) -> np.ndarray:
     """Rotation matrices (K, 3, 3) of quaternions (K, 4) ``(x, y, z, w)`` (normalised here)."""
     x, y, z, w = (q / np.sqrt(np.sum(q * q, axis=1))[:, None]).T
-    return np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w),
-                     2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w),
-                     2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)], axis=1).reshape(-1, 3, 3)
+    R = np.empty((len(q), 9))
+    R[:, 0], R[:, 1], R[:, 2] = 1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)
+    R[:, 3], R[:, 4], R[:, 5] = 2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)
+    R[:, 6], R[:, 7], R[:, 8] = 2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)
+    return R.reshape(-1, 3, 3)
 
 
 def rotate(R: np.ndarray, v: np.ndarray) -> np.ndarray:
