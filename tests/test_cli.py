@@ -63,6 +63,7 @@ def test_bad_config_is_refused_clearly(case, tmp_path):
     path.write_text(text)
     result = ffsr_here("run", str(path), "--out", str(tmp_path / "out"))
     assert result.returncode == 2
+    assert "Traceback" not in result.stderr
     assert str(path) in result.stderr
     import re
 

@@ -63,7 +63,7 @@ def test_a_user_rac_reproduces_the_builtin(tmp_path):
 def test_bad_controller_configs_are_refused_in_one_line(tmp_path, edit, message):
     result = ffsr_here("run", str(copy_example(tmp_path, edit)), "--out", str(tmp_path / "out"), "-q")
     assert result.returncode == 2 and message in result.stderr, result.stderr
-    assert len(result.stderr.strip().splitlines()) == 1
+    assert "Traceback" not in result.stderr and len(result.stderr.strip().splitlines()) == 1
 
 
 def test_a_constructor_that_fails_is_reported(tmp_path):

@@ -19,10 +19,10 @@ import pytest
 import framework as fw
 from conftest import PAPER_URDF, ROOT
 from helpers import ffsr_here
+from framework import runner
 from framework.config import Key, check, read_toml
 from framework.errors import ConfigError, ModelError, SimulationError
 from framework.output import MARKER, Output, read_json
-from framework import runner
 from framework.runner import run_config
 from framework.studies import load_config
 from framework.urdf import load_description, parse_urdf
