@@ -23,7 +23,7 @@ reproduce: $(VENV)/.installed
 
 test: $(VENV)/.installed-test
 	$(BIN)/lint-imports --no-logo    # the layers of ARCHITECTURE.md (contract in pyproject.toml)
-	$(BIN)/python -m pytest -q -n auto    # one test process per core (pytest-xdist)
+	$(BIN)/python -m pytest -q -n auto --dist worksteal    # one test process per core (pytest-xdist); an idle one takes queued tests from the others
 
 bench: $(VENV)/.installed-test
 	$(BIN)/python benchmarks/bench_dynamics.py
