@@ -200,8 +200,11 @@ class Estimators:
                 channels = lk.DATA[method]
                 starts = self.starts(papers, projected, channels)
                 if "ml" in self.names:
-                    values["ml"] = [f.theta for f in lk.maximum_likelihood_many(self.model, self.grids, projected,
-                                                                                channels, starts)]
+                    fits = lk.maximum_likelihood_many(self.model, self.grids, projected, channels, starts)
+                    values["ml"] = [f.theta for f in fits]
+                    # a converged physical ML estimate is the physical one's optimum too: started there, the
+                    # physical iteration stops at once (it took 2/3 of the excitation's Monte Carlo from LS)
+                    starts = [f.theta if f.converged and is_physical(f.theta) else s for f, s in zip(fits, starts)]
                 if "ml_physical" in self.names:
                     values["ml_physical"] = [f.theta for f in lk.physical_maximum_likelihood_many(
                         self.model, self.grids, projected, channels, starts)]
