@@ -368,13 +368,12 @@ def predict(model: SignalModel, grids, theta, jacobian: bool = True) -> list:
     and ``(D, M, 12, 10)``."""
     theta = np.asarray(theta, dtype=float)
     terms = np.vstack([g.model_terms(model) for g in grids])
-    P = len(terms)
-    if theta.ndim == 2:
-        terms, theta = np.tile(terms, (len(theta), 1)), np.repeat(theta, P, axis=0)
-    out = model.signals(terms, theta, jacobian)
-    out = out if jacobian else (out,)
-    if theta.ndim == 2:
-        out = tuple(o.reshape(-1, P, *o.shape[1:]) for o in out)
+    if theta.ndim == 2:  # one call per parameter vector, θ broadcast over the nodes (not the nodes' terms tiled)
+        outs = [model.signals(terms, th, jacobian) for th in theta]
+        out = tuple(np.stack(o) for o in zip(*outs)) if jacobian else (np.stack(outs),)
+    else:
+        out = model.signals(terms, theta, jacobian)
+        out = out if jacobian else (out,)
     cuts = np.cumsum([len(g.nodes) for g in grids])[:-1]
     axis = 1 if theta.ndim == 2 else 0
     parts = [np.split(o, cuts, axis=axis) for o in out]
@@ -565,7 +564,10 @@ def project_datasets(model, grids, datasets) -> list[Projected]:
             if y.shape != (grid.samples, 12):
                 raise IdentificationError(f"measured base signals must be shaped ({grid.samples}, 12), got {y.shape}")
         oks = [np.all(np.isfinite(y), axis=0) for y in ys]
-        c, rest = grid.project(np.hstack([np.where(ok, y, 0.0) for ok, y in zip(oks, ys)]))
+        Y = np.empty((grid.samples, 12 * len(ys)))  # every dataset's signals side by side, missing channels 0
+        for d, (ok, y) in enumerate(zip(oks, ys)):
+            Y[:, 12 * d : 12 * (d + 1)] = y if ok.all() else np.where(ok, y, 0.0)
+        c, rest = grid.project(Y)
         for d, ok in enumerate(oks):
             parts[d].append((c[:, 12 * d : 12 * (d + 1)], rest[12 * d : 12 * (d + 1)]))
             finite[d].append(ok)

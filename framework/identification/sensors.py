@@ -84,7 +84,7 @@ def add_noise(record: Record, sigma: dict[str, float], rng: np.random.Generator,
             continue
         values = record.signals[name]
         s = sigma.get(name, 0.0)
-        noisy = values + (rng.normal(0.0, s, values.shape) if s > 0 else 0.0)
+        noisy = values + (s * rng.standard_normal(values.shape) if s > 0 else 0.0)  # rng.normal(0, s)'s numbers
         out[name] = quantize(noisy, (quantum or {}).get(name, 0.0))
     return Record(record.t.copy(), out)
 
