@@ -104,7 +104,7 @@ def test_estimators_study_refusals(tmp_path, change, pattern):
 EXCITATION = edits(study_text("excitation"), ("rate_hz = 1000.0", "rate_hz = 200.0"), ("draws = 100", "draws = 3"),
                    ("trials = 4\n", "trials = 1\n"), ("duration = 15.0\n", "duration = 4.0\n"),
                    ("harmonics = 12", "harmonics = 3"), ("max_iter = 120", "max_iter = 25"),
-                   ("nodes_designed = 160", "nodes_designed = 40"))
+                   ("nodes_designed = 320", "nodes_designed = 40"))
 
 
 def quick(path, out) -> dict:
