@@ -204,6 +204,7 @@ def _shrunk(xs, n, L, K, duration, limits: Limits):
             room = np.where(np.abs(q) > limits.angle, (np.sign(q) * limits.angle - q0) / dq, np.inf).min(axis=0)
         over = np.maximum.reduce([np.abs(Cd @ C.T).max(axis=0) / limits.rate, np.ones(n),
                                   np.abs(Ca @ C.T).max(axis=0) / limits.acceleration, 1 / room])
+        over = np.where(over > 1, over * (1 + 1e-12), 1.0)  # to the limit, not an ulp over it
         xs[k * per + n : (k + 1) * per] = (C / over[:, None]).ravel()
         shrunk.append(float(over.max()))
     return xs, shrunk
