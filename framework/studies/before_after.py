@@ -68,7 +68,8 @@ SCHEMA = {
         "designed": Key("str", None, doc="the designed trials (the excitation study's designed_trials.toml), "
                         "relative to this config; needed by setups with trials = 'designed'"),
         "nodes": Key("int", 40, minimum=8, doc="Chebyshev nodes per trial of the likelihood (paper trials)"),
-        "nodes_designed": Key("int", 160, minimum=8, doc="the same for the designed trials"),
+        "nodes_designed": Key("int", 320, minimum=8, doc="the same for the designed trials (160 match the simulated "
+                              "trials only to ~3e-5: the model check would double them on every run)"),
         "physical": Key("str", "project", choices=("project", "nominal"),
                         doc="a non-physical estimate: its nearest physical neighbour (a non-positive mass: the "
                             "nominal model), or the nominal model; counted either way"),
