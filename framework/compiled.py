@@ -48,17 +48,19 @@ class CompiledFunctions:
 
     Compiling one function at a time keeps the first run of a study short: it
     compiles only what the study calls (about 0.4 s for the forward dynamics
-    of a six-joint robot, 1.5 s for the biggest function).
+    of a six-joint robot, 1.5 s for the biggest function). ``flags``: optimisation flags by function name
+    (:func:`compile_function`'s; the others get :data:`CFLAGS`' ``-O1``).
     """
 
-    def __init__(self, functions: list[ca.Function], label: str):
+    def __init__(self, functions: list[ca.Function], label: str, flags: dict[str, list[str]] | None = None):
         self.symbolic = {f.name(): f for f in functions}
         self.label = label
+        self.flags = dict(flags or {})
         self._ready: dict[str, ca.Function] = {}
 
     def __getitem__(self, name: str) -> ca.Function:
         if name not in self._ready:
-            self._ready[name] = compile_function(self.symbolic[name], self.label)
+            self._ready[name] = compile_function(self.symbolic[name], self.label, flags=self.flags.get(name))
         return self._ready[name]
 
     def __contains__(self, name: str) -> bool:
@@ -73,12 +75,21 @@ def compile_function(function: ca.Function, label: str, reverse: bool = False, f
 
     ``reverse``: its reverse derivative (``adj1_<name>``) goes into the same library, where CasADi finds it
     when differentiating the compiled function (e.g. inside an NLP). ``flags``: the optimisation flags
-    (default :data:`CFLAGS`' ``-O1``; ``["-O0"]`` compiles a large function in a tenth of the time)."""
+    (default :data:`CFLAGS`' ``-O1``; ``["-O0"]`` compiles a large function in a fifth of the time, and runs it
+    about half as fast)."""
+    return compile_library([function], label, flags, reverse)[0]
+
+
+def compile_library(functions: list[ca.Function], label: str, flags=None, reverse: bool = False) -> list[ca.Function]:
+    """Several functions compiled into one library (named after the first), each returned as
+    :func:`compile_function` returns one. The C of a function that several of them call (e.g. a point function
+    and its maps) is generated and compiled once. ``reverse``: the first function's reverse derivative too."""
     global _warned
     cc = _compiler()
     if cc is not None:
         try:
-            return ca.external(function.name(), str(_build_library(function, label, cc, reverse, flags)))
+            library = str(_build_library(functions, label, cc, reverse, flags))
+            return [ca.external(f.name(), library) for f in functions]
         except (OSError, RuntimeError, subprocess.CalledProcessError) as exc:
             reason = getattr(exc, "stderr", None) or str(exc)
             if not _warned:
@@ -87,22 +98,24 @@ def compile_function(function: ca.Function, label: str, reverse: bool = False, f
     elif not _warned and os.environ.get("FFSR_JIT", "1") != "0":
         warnings.warn("ffsr: no C compiler found; model functions run in CasADi's interpreter (slower)")
         _warned = True
-    return function
+    return list(functions)
 
 
-def _build_library(function: ca.Function, label: str, cc: str, reverse: bool = False, flags=None) -> Path:
+def _build_library(functions: list[ca.Function], label: str, cc: str, reverse: bool = False, flags=None) -> Path:
     cflags = CFLAGS if flags is None else [*flags, *CFLAGS[1:]]
+    first = functions[0]
     with tempfile.TemporaryDirectory() as tmp:
-        name = f"{function.name()}.c"
+        name = f"{first.name()}.c"
         generator = ca.CodeGenerator(name, {"with_header": False})
-        generator.add(function)
+        for function in functions:
+            generator.add(function)
         if reverse:
-            generator.add(function.reverse(1))
+            generator.add(first.reverse(1))
         generator.generate(tmp + os.sep)
         source = Path(tmp, name).read_text()
     digest = hashlib.sha256((source + " ".join(cflags) + cc + ca.__version__ + sys.platform).encode()).hexdigest()[:20]
     folder = cache_dir()
-    library = folder / f"{label}-{function.name()}-{digest}.so"
+    library = folder / f"{label}-{first.name()}-{digest}.so"
     if library.exists():
         return library
     folder.mkdir(parents=True, exist_ok=True)
@@ -169,51 +182,78 @@ class Columns:
     ``function`` takes column inputs (one value per point) and returns column outputs; ``shared`` inputs
     (index -> array) are the same for every point (e.g. the inertial parameters). A call takes each
     point-wise input as a C-ordered ``(N, rows)`` array (or one row for all points) and returns each output
-    as ``(N, rows, cols)`` (``(N, rows)`` for a column output), point by point as the function itself would,
-    ``chunk`` points per compiled call through bound buffers (no CasADi matrices are built).
+    as ``(N, rows, cols)`` (``(N, rows)`` for a column output; with ``c_order`` a C-ordered array, else the
+    transposed view of one), point by point as the function itself would, ``chunk`` points per compiled call
+    through bound buffers (no CasADi matrices are built). The last points of a call, when they fill at most half
+    a chunk, go through a map over ``chunk // TAIL`` points instead (a map evaluates all its points: 30 points
+    cost 32 evaluations, not 256). Both maps and ``point``, the function itself (compiled), are in one library,
+    where the function's C is compiled once (with ``flags``: see :func:`compile_function`).
     """
 
+    TAIL = 16
+
     def __init__(self, function: ca.Function, chunk: int, shared: dict[int, np.ndarray] | None = None,
-                 label: str = "columns"):
+                 label: str = "columns", c_order: bool = False, flags=None):
         shared = shared or {}
         if any(function.nnz_out(i) != function.numel_out(i) for i in range(function.n_out())):
             symbols = function.sx_in()  # the buffers hold dense blocks
             function = ca.Function(function.name(), symbols, [ca.densify(e) for e in function.call(symbols)],
                                    function.name_in(), function.name_out(), {"cse": True})
-        mapped = function.map(f"map{chunk}_{function.name()}", "serial", chunk, sorted(shared), [], {})
-        self.function, self.chunk = compile_function(mapped, label), chunk
-        self._buffer, self._trigger = self.function.buffer()
-        self._in, self._keep = [], []
-        for i in range(function.n_in()):
-            if i in shared:
-                array = np.ascontiguousarray(shared[i], dtype=float).ravel()
-                if array.size != function.nnz_in(i):
-                    raise ValueError(f"{function.name()}: input {i} needs {function.nnz_in(i)} values, got {array.size}")
-                self._keep.append(array)
-            else:
-                array = np.zeros((chunk, function.nnz_in(i)))
-                self._in.append(array)
-            self._buffer.set_arg(i, memoryview(array.reshape(-1)))
-        self._out, self.shapes = [], []
-        for i in range(function.n_out()):
-            rows, cols = function.size_out(i)
-            array = np.zeros((chunk, cols, rows))  # column-major (rows x cols) blocks, one per point
-            self._buffer.set_res(i, memoryview(array.reshape(-1)))
-            self._out.append(array)
-            self.shapes.append((rows, cols))
+        self.chunk, self.tail, self.c_order = chunk, max(1, chunk // self.TAIL), c_order
+        sizes = (chunk, self.tail) if self.tail < chunk else (chunk,)
+        maps = [function.map(f"map{n}_{function.name()}", "serial", n, sorted(shared), [], {}) for n in sizes]
+        *compiled, self.point = compile_library([*maps, function], label, flags)
+        self.function = compiled[0]
+        self._keep = {}
+        for i, value in shared.items():
+            array = np.ascontiguousarray(value, dtype=float).ravel()
+            if array.size != function.nnz_in(i):
+                raise ValueError(f"{function.name()}: input {i} needs {function.nnz_in(i)} values, got {array.size}")
+            self._keep[i] = array
+        self._maps = [_MapBuffers(f, function, n, self._keep, c_order) for f, n in zip(compiled, sizes)]
+        self.shapes = [function.size_out(i) for i in range(function.n_out())]
 
     def __call__(self, *inputs: np.ndarray) -> list[np.ndarray]:
         arrays = [np.asarray(a, dtype=float) for a in inputs]
         N = max([len(a) for a in arrays if a.ndim == 2], default=1)
-        outputs = [np.empty((N, cols, rows)) for rows, cols in self.shapes]
-        for start in range(0, N, self.chunk):
-            stop = min(start + self.chunk, N)
-            for buffer, a in zip(self._in, arrays, strict=True):
-                buffer[: stop - start] = a[start:stop] if a.ndim == 2 else a
-            self._trigger()
-            for out, buffer in zip(outputs, self._out):
-                out[start:stop] = buffer[: stop - start]
-        return [o[:, 0, :] if cols == 1 else o.transpose(0, 2, 1) for o, (_, cols) in zip(outputs, self.shapes)]
+        outputs = [np.empty((N, rows)) if cols == 1 else np.empty((N, rows, cols) if self.c_order else (N, cols, rows))
+                   for rows, cols in self.shapes]
+        rest = N % self.chunk if len(self._maps) > 1 and N % self.chunk <= self.chunk // 2 else 0
+        for start in range(0, N - rest, self.chunk):
+            self._maps[0].run(arrays, start, min(start + self.chunk, N - rest), outputs)
+        for start in range(N - rest, N, self.tail):
+            self._maps[1].run(arrays, start, min(start + self.tail, N), outputs)
+        return [o if cols == 1 or self.c_order else o.transpose(0, 2, 1) for o, (_, cols) in zip(outputs, self.shapes)]
+
+
+class _MapBuffers:
+    """The bound buffers of one map (over ``points`` points) of ``function``; ``shared``: its bound inputs;
+    ``c_order``: :class:`Columns`' layout of the outputs."""
+
+    def __init__(self, mapped: ca.Function, function: ca.Function, points: int, shared: dict[int, np.ndarray],
+                 c_order: bool):
+        self.function = mapped  # the buffers write into memory this function's library owns
+        self._buffer, self._trigger = mapped.buffer()
+        self._in, self._out = [], []
+        for i in range(function.n_in()):
+            array = shared[i] if i in shared else np.zeros((points, function.nnz_in(i)))
+            if i not in shared:
+                self._in.append(array)
+            self._buffer.set_arg(i, memoryview(array.reshape(-1)))
+        for i in range(function.n_out()):
+            rows, cols = function.size_out(i)
+            array = np.zeros((points, cols, rows))  # column-major (rows x cols) blocks, one per point
+            self._buffer.set_res(i, memoryview(array.reshape(-1)))
+            self._out.append(array[:, 0, :] if cols == 1 else array.transpose(0, 2, 1) if c_order else array)
+
+    def run(self, arrays: list[np.ndarray], start: int, stop: int, outputs: list[np.ndarray]) -> None:
+        """Points ``start:stop`` of the inputs ``arrays`` (a 1-D array: the same for every point) into
+        ``outputs``."""
+        for buffer, a in zip(self._in, arrays, strict=True):
+            buffer[: stop - start] = a[start:stop] if a.ndim == 2 else a
+        self._trigger()
+        for out, buffer in zip(outputs, self._out):
+            out[start:stop] = buffer[: stop - start]
 
 
 def _caller(trigger, inputs, outputs, shapes):
