@@ -94,6 +94,14 @@ def test_residual_jacobian_matches_central_differences(exp250, method):
     assert np.array_equal(A, A0) and np.array_equal(y, y0)
     contracted = np.einsum("k,kjc->jc", np.append(phi, 1.0), G.reshape(11, 6, -1))
     assert np.allclose(contracted, J, rtol=0, atol=1e-9 * np.abs(J).max())
+    # the stacks' Jacobians (both methods from one compiled function, many rows at once) are the same numbers
+    rows = np.vstack([meas, exp250.records[2][1].measurements()[::50]])
+    both = reg.regressor_jacobians_by_method(rows)
+    A_all, y_all, G_all = both[method]
+    columns = reg.jacobian_columns(method)
+    assert G_all.shape == (len(rows), 66, len(columns)) and G_all.flags.c_contiguous
+    assert np.array_equal(A_all[0], A) and np.array_equal(y_all[0], y) and np.array_equal(G_all[0], G[:, columns])
+    assert all(np.array_equal(a, b) for a, b in zip(reg.regressor_jacobians(rows, method), both[method]))
 
 
 @pytest.fixture(scope="module")

@@ -184,7 +184,8 @@ def _draw(shared, setup, data, method) -> _Draw:
 
 def _stack(setup: Setup, data: IdentificationData, part: str, method: str, cache: dict | None = None) -> _Stack:
     """The stack of one part; with a ``cache`` (one per dataset) the fitted measurements are made once for both
-    methods."""
+    methods, and so are the regressors with their Jacobians (one compiled call gives both methods'; the other
+    method's waits in the cache until its stack takes it)."""
     check_link(setup.regressors, data)
     if len(data.trials) != len(setup.plans):
         raise IdentificationError(f"{len(data.trials)} trials of data for a setup of {len(setup.plans)}")
@@ -201,7 +202,13 @@ def _stack(setup: Setup, data: IdentificationData, part: str, method: str, cache
     lev = np.concatenate([plan.leverage[part] for plan in setup.plans])
     if cache is not None:
         cache[("meas", part)] = meas
-    A, y, J = setup.regressors.regressor_jacobians(meas, method)  # J's columns: those the regressor reads
+    jacobians = cache.pop(("jacobians", part, method), None) if cache is not None else None
+    if jacobians is None:
+        both = setup.regressors.regressor_jacobians_by_method(meas)
+        if cache is not None:
+            cache.update({("jacobians", part, m): v for m, v in both.items() if m != method})
+        jacobians = both[method]
+    A, y, J = jacobians  # J's columns: those of jacobian_columns
     columns = setup.regressors.jacobian_columns(method)
     N = len(meas)
     return _Stack(meas, lev[:, None] * _variance(data.noise, setup.regressors.n)[None, columns],
@@ -501,7 +508,8 @@ def estimate_all(setup: Setup, data: IdentificationData, method: str, names=tupl
     """``{name: Estimate}`` of the estimators ``names`` (keys of :data:`ESTIMATORS`) on one dataset, each as
     it would be alone; what they share (the fitted stacks, the regressor's Jacobian, the first weighted
     estimate) is computed once. ``cache``: a dict kept by the caller for this dataset, to share the fitted
-    measurements between the calls of both methods.
+    measurements and the regressors' Jacobians (both methods' from one compiled call) between the calls of both
+    methods.
     ``options`` (``parameters``, ``rows``, ``rank_rtol``) go to each."""
     draw = _Draw(setup, data, method, cache)
     return {name: ESTIMATORS[name](setup, data, method, shared=draw, **options) for name in names}

@@ -40,7 +40,6 @@ from ..model import Robot, _structure_key
 from ..spatial import skew
 MEASUREMENTS = ("q", "qd", "qdd", "v_B", "w_B", "a_B", "alpha_B")  # layout of one sample, in this order
 
-_CACHE: dict[tuple, CompiledFunctions] = {}
 
 
 def hash_matrix(v):
@@ -133,11 +132,8 @@ class Regressors:
             raise IdentificationError(f"{robot.name}: link {link!r} is fixed to body {desc.bodies[body].name!r}; "
                                       f"identify that body instead")
         self.robot, self.link, self.body = robot, link, body
-        key = (_structure_key(desc, robot.hand), body)
-        if key not in _CACHE:
-            _CACHE[key] = CompiledFunctions([build_regressors(desc, body)], "regressors")
-        f = _CACHE[key]["regressors"]
-        self._call = Evaluator(f, {1: robot.params}).call
+        # the point function from the library of its map (stack's): one compile for both
+        self._call = Evaluator(self._columns("regressors").point, {1: robot.params}).call
 
     @property
     def n(self) -> int:
@@ -155,44 +151,46 @@ class Regressors:
                 f"measurements need {measurement_size(self.n)} columns ({', '.join(MEASUREMENTS)}), got {measurements.shape[1]}")
         if not np.all(np.isfinite(measurements)):
             raise IdentificationError("measurements contain NaN or inf")
+        if method not in METHODS:
+            raise IdentificationError(f"unknown method {method!r} (MC or EM)")
         offset = {"MC": 0, "EM": 2}[method]
-        A, y = self._columns("regressors", method)(measurements)[offset : offset + 2]
+        A, y = self._columns("regressors")(measurements)[offset : offset + 2]
         return A.reshape(-1, A.shape[-1]), y.reshape(-1)
 
     def regressor_jacobians(self, measurements, method: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """:meth:`regressor_jacobian` at every row of ``measurements`` (N, 3n+12), in one compiled call per 256
         rows: ``A (N, 6, 10)``, ``y (N, 6)`` and ``J (N, 66, k)`` (C-contiguous), the Jacobian's columns
-        restricted to the ``k`` measurements the method's regressor depends on at all
-        (:meth:`jacobian_columns`: MC reads no acceleration; its other columns are zero for every row)."""
-        A, y, Jt = self._columns("regressor_jacobian", method)(np.atleast_2d(np.asarray(measurements, dtype=float)))
-        return A, y, Jt.transpose(0, 2, 1)  # the function gives J^T: its blocks are then J row by row
+        restricted to the ``k`` measurements of :meth:`jacobian_columns`. Both methods are evaluated (one
+        function: :func:`build_regressor_jacobians`); :meth:`regressor_jacobians_by_method` gives both."""
+        if method not in METHODS:
+            raise IdentificationError(f"unknown method {method!r} (MC or EM)")
+        return self.regressor_jacobians_by_method(measurements)[method]
+
+    def regressor_jacobians_by_method(self, measurements) -> dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]]:
+        """``{method: (A, y, J)}`` of :meth:`regressor_jacobians`, MC and EM from one compiled call per 256 rows."""
+        out = self._columns("regressor_jacobians")(np.atleast_2d(np.asarray(measurements, dtype=float)))
+        return {m: tuple(out[3 * k : 3 * k + 3]) for k, m in enumerate(METHODS)}
 
     def jacobian_columns(self, method: str) -> np.ndarray:
-        """The measurement columns (layout :data:`MEASUREMENTS`) on which ``method``'s ``[A, -y]`` depends: the
-        structurally nonzero columns of its Jacobian."""
+        """The measurement columns (layout :data:`MEASUREMENTS`) of ``method``'s Jacobian in
+        :meth:`regressor_jacobians`: those of the (dense) output of :func:`build_regressor_jacobian`."""
         if method not in METHODS:
             raise IdentificationError(f"unknown method {method!r} (MC or EM)")
-        columns = self.__dict__.setdefault("_jacobian_columns", {})
-        if method not in columns:
-            pattern = np.array(build_regressor_jacobian(self.robot.description, self.body, method)
-                               .sparsity_out(2))
-            columns[method] = np.flatnonzero(pattern.any(axis=0))
-        return columns[method]
+        return _regressor_jacobians(self.robot.description, self.robot.hand, self.body)[1][method]
 
-    def _columns(self, kind: str, method: str):
-        """The compiled caller of the ``kind`` function (of ``method``) on many measurement rows at once."""
+    def _columns(self, name: str) -> Columns:
+        """The compiled caller of the ``name`` function ("regressors" or "regressor_jacobians") on many
+        measurement rows at once."""
         calls = self.__dict__.setdefault("_column_calls", {})
-        if method not in METHODS:
-            raise IdentificationError(f"unknown method {method!r} (MC or EM)")
-        name = kind if kind == "regressors" else f"{kind}_{method}"
         if name not in calls:
             desc = self.robot.description
             key = (_structure_key(desc, self.robot.hand), self.body, name, self.robot.params.tobytes())
             if key not in _COLUMNS_CACHE:
-                f = build_regressors(desc, self.body) if kind == "regressors" else \
-                    _transposed_jacobian(build_regressor_jacobian(desc, self.body, method),
-                                         self.jacobian_columns(method))
-                _COLUMNS_CACHE[key] = Columns(f, 256, {1: self.robot.params}, "regressors")
+                f = build_regressors(desc, self.body) if name == "regressors" else \
+                    _regressor_jacobians(desc, self.robot.hand, self.body)[0]
+                # the Jacobians C-ordered, (N, 66, k): the stacks' layout
+                _COLUMNS_CACHE[key] = Columns(f, 256, {1: self.robot.params}, "regressors",
+                                              c_order=name == "regressor_jacobians")
             calls[name] = _COLUMNS_CACHE[key]
         return calls[name]
 
@@ -225,17 +223,10 @@ class Regressors:
 
 # --- noise propagation through the regressors (used by :mod:`.regression`) ---------------------
 
-def _transposed_jacobian(f: ca.Function, columns) -> ca.Function:
-    """``f`` with its last output (a Jacobian) restricted to ``columns`` and transposed."""
-    symbols = f.sx_in()
-    out = f.call(symbols)
-    J = out[-1][:, [int(c) for c in columns]]
-    return ca.Function(f.name(), symbols, [*out[:-1], J.T], f.name_in(), f.name_out(), {"cse": True})
-
-
 METHODS = ("MC", "EM")
 _NOISE_CACHE: dict[tuple, CompiledFunctions] = {}
 _COLUMNS_CACHE: dict[tuple, Columns] = {}
+_JACOBIANS_CACHE: dict[tuple, tuple] = {}
 
 
 def _method_expressions(desc, unknown: int, method: str):
@@ -273,3 +264,34 @@ def build_regressor_jacobian(desc, unknown: int, method: str) -> ca.Function:
     J = ca.jacobian(ca.vec(ca.horzcat(A, -y)), meas)
     return ca.Function(f"regressor_jacobian_{method}", [meas, params], [ca.densify(A), ca.densify(y), ca.densify(J)],
                        ["measurement", "params"], ["A", "y", "J"], {"cse": True})
+
+
+def build_regressor_jacobians(desc, unknown: int) -> tuple[ca.Function, dict[str, np.ndarray]]:
+    """CasADi function ``(measurement, params) -> (A_MC, y_MC, J_MC, A_EM, y_EM, J_EM)`` of both methods
+    (outputs of :func:`build_regressor_jacobian`, ``J`` restricted to the method's columns), and those columns
+    by method: the measurement columns of ``J``'s (dense) output.
+
+    One function for both: they share the kinematics and most of its derivatives (19k operations against 8.8k
+    and 15.6k apart, for the paper's robot); each output is the same expression as in the method's own function.
+    ``J`` is not transposed: its entries in column-major order take the derivatives one measurement at a time,
+    and CasADi orders the generated code by its outputs, so few values are live at once (with ``J^T`` the
+    function compiles in twice the time: 4.4 s against 2.3 s at -O1, measured)."""
+    outputs, names, columns = [], [], {}
+    for method in METHODS:
+        f = build_regressor_jacobian(desc, unknown, method)
+        if not outputs:
+            symbols = f.sx_in()
+        A, y, J = f.call(symbols)
+        columns[method] = np.flatnonzero(np.array(f.sparsity_out(2)).any(axis=0))
+        outputs += [A, y, J[:, [int(c) for c in columns[method]]]]
+        names += [f"A_{method}", f"y_{method}", f"J_{method}"]
+    return ca.Function("regressor_jacobians", symbols, outputs, ["measurement", "params"], names,
+                       {"cse": True}), columns
+
+
+def _regressor_jacobians(desc, hand: str, unknown: int) -> tuple[ca.Function, dict[str, np.ndarray]]:
+    """:func:`build_regressor_jacobians`, built once per structure and unknown body."""
+    key = (_structure_key(desc, hand), unknown)
+    if key not in _JACOBIANS_CACHE:
+        _JACOBIANS_CACHE[key] = build_regressor_jacobians(desc, unknown)
+    return _JACOBIANS_CACHE[key]

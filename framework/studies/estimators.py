@@ -183,19 +183,14 @@ class Estimators:
         exp = self.exp
         datasets = [exp.draw(seed, sigma).subset(self.trials) for seed in seeds]
         projected = lk.project_datasets(self.model, self.grids, datasets) if self._likelihood else None
-        caches = [{} if len(methods) > 1 else None for _ in datasets]  # both methods' regressors at once
+        regressions = self._regressions(methods, datasets)
         out = {}
         for method in methods:
             values: dict[str, list] = {n: [] for n in self.names}
             papers = [lk.theta_of_phi(exp.least_squares(d, self.trials, method).phi) for d in datasets]
             if "paper" in self.names:
                 values["paper"] = papers
-            names = [n for n in REGRESSION if n in self.names]
-            for data, cache in zip(datasets, caches) if names else ():
-                estimates = regression.estimate_all(self.setup, data, method, names, cache, parameters=exp.parameters,
-                                                    rows=exp.rows, rank_rtol=exp.rank_rtol)
-                for name, e in estimates.items():
-                    values[name].append(lk.theta_of_phi(e.phi))
+            values.update(regressions[method])
             if self._likelihood:
                 channels = lk.DATA[method]
                 starts = self.starts(papers, projected, channels)
@@ -207,6 +202,21 @@ class Estimators:
                         self.model, self.grids, projected, channels, starts)]
             out[method] = {n: np.array(v) for n, v in values.items()}
         return out
+
+    def _regressions(self, methods, datasets) -> dict[str, dict[str, list]]:
+        """``{method: {estimator: [θ of each dataset]}}`` of the regression estimators, dataset by dataset: each
+        dataset's cache shares its fitted measurements and its regressors with their Jacobians (one compiled
+        call gives both methods') between the methods, and is dropped after them."""
+        exp, names = self.exp, [n for n in REGRESSION if n in self.names]
+        values = {m: {n: [] for n in names} for m in methods}
+        for data in datasets if names else ():
+            cache = {} if len(methods) > 1 else None
+            for method in methods:
+                estimates = regression.estimate_all(self.setup, data, method, names, cache, parameters=exp.parameters,
+                                                    rows=exp.rows, rank_rtol=exp.rank_rtol)
+                for name, e in estimates.items():
+                    values[method][name].append(lk.theta_of_phi(e.phi))
+        return values
 
     @property
     def _likelihood(self) -> bool:
