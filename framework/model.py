@@ -33,6 +33,11 @@ from .spatial import quat_rate, rigid_inertia_inverse, skew
 from .urdf import Description, Inertial, check_inertial, load_description
 
 _FUNCTION_CACHE: dict[tuple, CompiledFunctions] = {}
+# Compiled at -O0 (a third to a quarter of the compile time, half the speed): functions called a few thousand
+# times per study, once per control step at most. Measured over ffsr all: 15 000 to 25 000 calls each, 0.09 s of
+# run time more against 1.6 s less of compiling (the -O1 remainder: forward and prescribed dynamics, control terms
+# and momentum are called 50 000 to 1.3 million times).
+RARELY_CALLED = ("generalized_inertia", "generalized_jacobian_drift", "inertia_blocks")
 CONTROL_TERMS = ("p", "R", "twist", "J_star", "J_star_dot_qd", "H_star", "c_star", "J", "J_dot_qd")
 
 
@@ -277,7 +282,8 @@ class Robot:
     def _functions(self) -> CompiledFunctions:
         key = _structure_key(self.description, self.hand)
         if key not in _FUNCTION_CACHE:
-            _FUNCTION_CACHE[key] = CompiledFunctions(build_functions(self.description, self.hand), "robot")
+            _FUNCTION_CACHE[key] = CompiledFunctions(build_functions(self.description, self.hand), "robot",
+                                                     {name: ["-O0"] for name in RARELY_CALLED})
         return _FUNCTION_CACHE[key]
 
     def symbolic(self, name: str) -> ca.Function:

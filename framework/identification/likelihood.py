@@ -195,7 +195,10 @@ class SignalModel:
             raise IdentificationError(f"{robot.name}: the unknown body cannot be the base ({link!r})")
         self.key = (_structure_key(desc, robot.hand), self.body, robot.params.tobytes())
         if self.key not in _CACHE:
-            _CACHE[self.key] = (Columns(build_node_terms(desc, self.body), CHUNK, {1: robot.params}, "likelihood"),
+            # the terms at -O0: computed once per grid (60 calls in ffsr all: 13 ms more than at -O1, 0.23 s less
+            # of compiling)
+            _CACHE[self.key] = (Columns(build_node_terms(desc, self.body), CHUNK, {1: robot.params}, "likelihood",
+                                        flags=["-O0"]),
                                 Columns(build_node_signals(False), CHUNK, label="likelihood"),
                                 Columns(build_node_signals(True), CHUNK, label="likelihood"))
         self._terms, self._signals, self._jacobian = _CACHE[self.key]

@@ -233,7 +233,9 @@ class ReadingModel:
             signals, regressors = build_functions(joints)
             _COMPILED[joints] = (compile_function(signals.map(CHUNK), "readings"),
                                  compile_function(regressors.map(CHUNK), "readings"),
-                                 compile_function(build_jacobian(joints).map(CHUNK), "readings"))
+                                 # -O0: called once per reading (861 calls in ffsr all: 60 ms more than at
+                                 # -O1, 0.25 s less of compiling)
+                                 compile_function(build_jacobian(joints).map(CHUNK), "readings", flags=["-O0"]))
         self.joints = joints
         self._signals, self._regressors, self._jacobian = _COMPILED[joints]
 
