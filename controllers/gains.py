@@ -19,8 +19,15 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import control
 import numpy as np
+
+
+def _control():
+    """python-control, imported when first used: the import (SciPy's signal and stats with it) is about 0.9 s of
+    a process start, which a run that designs no gains (a refused config, ffsr list) need not pay."""
+    import control
+
+    return control
 
 AXES = 6
 
@@ -63,7 +70,7 @@ class Gains:
     def K(self) -> np.ndarray:
         return np.hstack([self.Kp, self.Kd])
 
-    def error_dynamics(self, M=None) -> control.StateSpace:
+    def error_dynamics(self, M=None) -> "control.StateSpace":
         """Closed-loop error dynamics ``e'' = -M (Kp e + Kd e_dot)``; state ``[e; e_dot]``, output ``e``.
 
         ``M`` (6 x 6) is the loop gain of the robot and controller, the hand
@@ -72,11 +79,11 @@ class Gains:
         """
         A, B = error_plant()
         M = np.eye(AXES) if M is None else np.asarray(M, dtype=float)
-        return control.ss(A - B @ M @ self.K, B, np.hstack([np.eye(AXES), np.zeros((AXES, AXES))]), 0)
+        return _control().ss(A - B @ M @ self.K, B, np.hstack([np.eye(AXES), np.zeros((AXES, AXES))]), 0)
 
     def poles(self, M=None) -> np.ndarray:
         """Poles of :meth:`error_dynamics`, slowest (largest real part) first."""
-        p = np.asarray(control.poles(self.error_dynamics(M)))
+        p = np.asarray(_control().poles(self.error_dynamics(M)))
         return p[np.lexsort((p.imag, -p.real))]
 
 
@@ -87,14 +94,14 @@ def pole_placement(bandwidth: float, damping: float) -> Gains:
     root = np.sqrt(complex(damping**2 - 1))
     poles = bandwidth * np.array([-damping + root, -damping - root])
     A, B = error_plant(1)
-    k = np.atleast_2d(control.acker(A, B, poles)).ravel()  # Ackermann: repeated poles (damping 1) allowed
+    k = np.atleast_2d(_control().acker(A, B, poles)).ravel()  # Ackermann: repeated poles (damping 1) allowed
     return Gains(k[0] * np.eye(AXES), k[1] * np.eye(AXES), f"poles: bandwidth {bandwidth:g} rad/s, damping {damping:g}")
 
 
 def lqr(Q, R) -> Gains:
     """LQR on the 12-state error system; ``Q`` 12 x 12 on ``[e; e_dot]``, ``R`` 6 x 6 on the acceleration."""
     A, B = error_plant()
-    K, _, _ = control.lqr(A, B, as_matrix(Q, 2 * AXES, "Q"), as_matrix(R, AXES, "R"))
+    K, _, _ = _control().lqr(A, B, as_matrix(Q, 2 * AXES, "Q"), as_matrix(R, AXES, "R"))
     K = np.asarray(K)
     return Gains(K[:, :AXES], K[:, AXES:], "lqr")
 
