@@ -61,8 +61,8 @@
   </joint>
   <link name="link6">
     <!-- identified inertial of the whole body (link 'link6' and the links fixed to it) by maximum likelihood from the EM data of the designed trials, seed 1 -->
-    <inertial><origin xyz="0.7207668095078884 0.00012251243600506367 -0.0011644825500248177" rpy="0 0 0"/><mass value="104.97420531804102"/>
-      <inertia ixx="10.076717130651126" ixy="-0.15238263248695966" ixz="0.030171518065283395" iyy="12.948082348181028" iyz="-0.0749158433306593" izz="13.563180852644424"/></inertial>
+    <inertial><origin xyz="0.7195095947236788 -0.00016074275959715125 0.00022331409439097047" rpy="0 0 0"/><mass value="105.05672036209619"/>
+      <inertia ixx="9.69312842662122" ixy="0.22005622619117274" ixz="0.1660890955168835" iyy="12.962256004003988" iyz="0.05571543783564725" izz="13.708299142342756"/></inertial>
   </link>
   <joint name="hand_joint" type="fixed">
     <parent link="link6"/><child link="hand"/>

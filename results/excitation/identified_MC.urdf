@@ -61,8 +61,8 @@
   </joint>
   <link name="link6">
     <!-- identified inertial of the whole body (link 'link6' and the links fixed to it) by maximum likelihood from the MC data of the designed trials, seed 1 -->
-    <inertial><origin xyz="0.7201954889578155 0.0008306269157665112 0.0009342046816495312" rpy="0 0 0"/><mass value="105.04829417660872"/>
-      <inertia ixx="9.441230324377875" ixy="0.4265488740367499" ixz="0.3105146890081015" iyy="13.36272250437078" iyz="-0.23473939151457118" izz="13.660057146768601"/></inertial>
+    <inertial><origin xyz="0.7205781165730853 0.0004809283767625528 -0.001312282045476321" rpy="0 0 0"/><mass value="104.92396710796709"/>
+      <inertia ixx="9.893258904598058" ixy="-0.28864224050787385" ixz="-0.704896051850915" iyy="12.733980192439594" iyz="0.2654243428960754" izz="13.974315955900908"/></inertial>
   </link>
   <joint name="hand_joint" type="fixed">
     <parent link="link6"/><child link="hand"/>
