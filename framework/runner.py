@@ -177,7 +177,8 @@ def _run_sweep(path: Path, data: dict, out_dir: Path, workers: int, scheduler: s
             say(f"[{path.stem}] sweep of {len(pairs)} points over {', '.join(a['key'] for a in sweep['axes'])} "
                 f"({'Dask at ' + scheduler if scheduler else f'{workers} local worker(s)'})")
         progress = Progress(len(pairs), f"[{path.stem}] sweep points", quiet=quiet)
-        with tempfile.TemporaryDirectory(prefix="ffsr-sweep-") as scratch:  # removed even if the points are killed
+        # removed even if the points are killed (a point's folder half removed by its own worker: removed here)
+        with tempfile.TemporaryDirectory(prefix="ffsr-sweep-", ignore_cleanup_errors=True) as scratch:
             where = None if scheduler else scratch  # Dask workers may run on other machines
             calls = [(config, where, figures and sweep["point_figures"]) for _, config in pairs]
             results = execute(run_point, calls, workers, scheduler, progress)
@@ -271,8 +272,11 @@ def _local(task, calls: list[tuple], workers: int, collect) -> None:
     try:
         collect({pool.submit(task, *args): k for k, args in enumerate(calls)}, as_completed)
     except BaseException:
-        for process in list(getattr(pool, "_processes", {}).values()):  # running tasks cannot be cancelled
+        processes = list(getattr(pool, "_processes", {}).values())
+        for process in processes:  # running tasks cannot be cancelled
             process.terminate()
+        for process in processes:  # gone before the sweep removes the folder they write into
+            process.join(timeout=10)
         pool.shutdown(wait=False, cancel_futures=True)
         raise
     pool.shutdown()
