@@ -142,9 +142,12 @@ def model_functions(model: Robot, h: float, substeps: int) -> ModelFunctions:
     J = ca.jacobian(r, x)
     inputs = [x, target, scale, params]
     residual = ca.Function("nmpc_residual", inputs, [r])
+    # -O0 for these two (about 5 000 and 130 calls in ffsr all): 3 s less of compiling, 0.02 s more of running,
+    # bit-identical results (measured); the dynamics' Jacobian (12 000 calls) stays at -O1
     residual_gn = compile_function(ca.Function("nmpc_residual_gn", inputs,
-                                               [r, ca.densify(2 * J.T @ J), ca.densify(2 * J.T @ r)]), "nmpc")
-    numeric = Evaluator(compile_function(step, "nmpc"), {2: model.params}).call
+                                               [r, ca.densify(2 * J.T @ J), ca.densify(2 * J.T @ r)]), "nmpc",
+                                   flags=["-O0"])
+    numeric = Evaluator(compile_function(step, "nmpc", flags=["-O0"]), {2: model.params}).call
     return ModelFunctions(step, step_jac, residual, residual_gn, numeric)
 
 
