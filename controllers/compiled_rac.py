@@ -131,7 +131,8 @@ def law_inputs(controller: ResolvedAccelerationController, n: int) -> list[np.nd
 
 @dataclass
 class CompiledRAC:
-    """The compiled law, right-hand side and plant step for one plant and one built-in RAC controller."""
+    """The compiled right-hand side of one plant under one built-in RAC controller (the continuous loop; at a
+    control rate: :class:`LawColumns` and :func:`plant_steps`)."""
 
     plant: Robot
     controller: ResolvedAccelerationController
@@ -141,33 +142,11 @@ class CompiledRAC:
         return functions(self.plant, self.controller.jacobian)
 
     @cached_property
-    def _common(self) -> list[np.ndarray]:
-        return law_inputs(self.controller, self.plant.n)[1:]
-
-    def _bound(self, name: str, first: int, params: list[np.ndarray]):
-        f = self._functions[name]
-        return Evaluator(f, {first + k: v for k, v in enumerate(params)}).call
-
-    @cached_property
-    def law(self):
-        """``law(t, x) -> (tau, error, J)`` with the controller's model."""
-        return self._bound("rac_law", 2, [self.controller.model.params, *self._common])
-
-    @cached_property
     def rhs(self):
         """``rhs(t, x) -> x_dot`` of the plant under the law."""
-        return self._bound("rac_rhs", 2, [self.plant.params, self.controller.model.params, *self._common])
-
-    @cached_property
-    def step(self):
-        """``step(x, tau, h) -> x(t + h)``: the plant with ``tau`` held (RK4, :data:`SUBSTEPS` substeps)."""
-        f = self._functions["plant_step"]
-        call = Evaluator(f, {3: self.plant.params}).call
-        return lambda x, tau, h: call(x, tau, h)
-
-    def with_model(self, controller: ResolvedAccelerationController) -> "CompiledRAC":
-        """The same compiled functions for another controller (another model or gains) on the same plant."""
-        return CompiledRAC(self.plant, controller)
+        f = self._functions["rac_rhs"]
+        params = [self.plant.params, *law_inputs(self.controller, self.plant.n)]
+        return Evaluator(f, {2 + k: v for k, v in enumerate(params)}).call
 
 
 class LawColumns:
