@@ -39,7 +39,7 @@ from typing import NamedTuple
 import numpy as np
 
 from framework.config import Key
-from framework.errors import ConfigError, FrameworkError, IdentificationError, ModelError
+from framework.errors import ConfigError, IdentificationError, ModelError
 from framework.identification.likelihood import scales
 from framework.identification.physical import nearest_physical
 from framework.identification.regressors import Regressors
@@ -47,13 +47,13 @@ from framework.inertia import PARAMETER_NAMES, BodyInertia, is_physical, theta_o
 from framework.model import Robot
 from framework.urdf import Inertial, check_inertial
 
-from .compiled_rac import LawColumns, supports
+from .closed_loop import STEP_FAILURES
+from .compiled_rac import LawColumns, functions, supports
 from .feedback import quat_matrix, rotate
 from .gains import Gains
 from .rac import JACOBIANS, ControlSettings, DampedLeastSquares, ResolvedAccelerationController
 
 PARAMETERS = 10
-FAILURES = (FrameworkError, ValueError, ArithmeticError, np.linalg.LinAlgError)  # a step's errors, per controller
 
 
 def mc_measurement(x, n: int) -> np.ndarray:
@@ -108,13 +108,24 @@ class MomentumLeastSquares:
     def add(self, A, y) -> None:
         """Add the equations ``A phi = y`` (rows of A, entries of y); the old ones weigh ``forgetting`` less."""
         A = np.atleast_2d(np.asarray(A, dtype=float))
-        self.Rz = add_equations(self.Rz[None], self.forgetting, A[None], np.ravel(y)[None])[0]
-        self.equations = self.forgetting * self.equations + len(A)
+        self.add_many([self], A[None], np.ravel(y)[None])
 
     def solve(self, rank_rtol: float = 1e-9) -> Solution:
         """The least-squares ``phi``, with the rank (singular values above ``rank_rtol`` times the largest)
         and condition number of ``R`` with unit-norm columns (a zero column counts as rank-deficient)."""
-        return solutions(self.Rz[None], np.array([self.equations]), rank_rtol)[0]
+        return self.solve_many([self], rank_rtol)[0]
+
+    @staticmethod
+    def add_many(estimators: list, A: np.ndarray, y: np.ndarray) -> None:
+        """:meth:`add` on each of K estimators, its equations ``A[k]`` (m, size), ``y[k]`` (m,), in stacked calls."""
+        Rz = add_equations(np.array([e.Rz for e in estimators]), np.array([e.forgetting for e in estimators]), A, y)
+        for e, R in zip(estimators, Rz):
+            e.Rz, e.equations = R, e.forgetting * e.equations + A.shape[1]
+
+    @staticmethod
+    def solve_many(estimators: list, rank_rtol) -> list[Solution]:
+        """:meth:`solve` of each of K estimators (``rank_rtol`` scalar or one per estimator), from one stacked SVD."""
+        return solutions(np.array([e.Rz for e in estimators]), np.array([e.equations for e in estimators]), rank_rtol)
 
 
 def add_equations(Rz: np.ndarray, forgetting, A: np.ndarray, y: np.ndarray) -> np.ndarray:
@@ -306,8 +317,10 @@ class AdaptiveRAC:
         self.next_update = float(t0)
         self.updates = self.projections = 0
         if x0 is not None:
-            self.regressors.sample(mc_measurement(x0, self.prior.n))
-            self.prior.control_terms(x0)
+            self.regressors.stack(mc_measurement(np.asarray(x0, dtype=float)[None, :], self.prior.n), "MC")
+            self.prior.control_terms(x0)  # the Python law's (near singularities)
+            if supports(self.rac):
+                functions(self.prior, self.rac.jacobian)["rac_law"]  # the compiled law's library
 
     def determined(self, solution: Solution) -> bool:
         """Whether the data determine all ten parameters: full rank, condition and standard errors within bounds."""
@@ -355,12 +368,9 @@ class AdaptiveRAC:
         regressors, n = controllers[0].regressors, controllers[0].prior.n
         A, y = regressors.stack(mc_measurement(X, n), "MC")
         A, y = A.reshape(len(X), -1, PARAMETERS), y.reshape(len(X), -1)
-        Rz = add_equations(np.array([c.estimator.Rz for c in controllers]),
-                           np.array([c.estimator.forgetting for c in controllers]), A, y)
-        for c, R in zip(controllers, Rz):
-            c.estimator.Rz, c.estimator.equations = R, c.estimator.forgetting * c.estimator.equations + A.shape[1]
-        found = solutions(Rz, np.array([c.estimator.equations for c in controllers]),
-                          np.array([c.rank_rtol for c in controllers]))
+        estimators = [c.estimator for c in controllers]
+        MomentumLeastSquares.add_many(estimators, A, y)
+        found = MomentumLeastSquares.solve_many(estimators, np.array([c.rank_rtol for c in controllers]))
         steps = []
         for c, solution in zip(controllers, found):
             updated = projected = False
@@ -368,7 +378,7 @@ class AdaptiveRAC:
                 if t >= c.next_update - 1e-9 and c.determined(solution):
                     projected, updated = c.update(solution), True
                     c.next_update = t + c.update_period
-            except FAILURES as exc:
+            except STEP_FAILURES as exc:
                 steps.append(exc)
                 continue
             steps.append((solution, updated, projected))
@@ -416,5 +426,5 @@ def _python_law(rac: ResolvedAccelerationController, t: float, x: np.ndarray):
     """The Python RAC's command, or the error it raised (a singular Jacobian with damping off)."""
     try:
         return rac(t, x)
-    except FAILURES as exc:
+    except STEP_FAILURES as exc:
         return exc

@@ -25,6 +25,9 @@ from .feedback import Feedback
 from .rac import ResolvedAccelerationController
 
 LOOPS = ("reference", "compiled")
+# what a controller's step may raise that ends its own run, not the runs stepping beside it (a batch keeps it
+# as that run's error; a run alone raises it)
+STEP_FAILURES = (FrameworkError, ValueError, ArithmeticError, np.linalg.LinAlgError)
 
 
 @dataclass
@@ -197,7 +200,8 @@ def simulate_closed_loop(plant: Robot, controller, x0, t_end: float, control_rat
     ``draw``; anything but ideal feedback needs a control rate. ``loop``: ``"reference"`` (the controller's
     Python call, SciPy's integrator) or ``"compiled"`` (the built-in RAC as one compiled function with the
     plant, :mod:`controllers.compiled_rac`, and at a control rate the plant's compiled RK4 step for any
-    controller; where damped least squares would engage it falls back to the reference loop).
+    controller; where damped least squares would engage the Python law takes over: continuous, in the reference
+    loop; at a control rate, on the same compiled plant step).
     ``solver``: keywords of :func:`framework.simulate` (``method``, ``rtol``, ``atol``, ``dt``, ...).
     """
     continuous = not control_rate_hz
@@ -306,7 +310,7 @@ class Recorders:
         for k in alive:
             try:
                 out[k] = self.each[k](t, X[k])
-            except (ControlError, ValueError, np.linalg.LinAlgError) as exc:
+            except STEP_FAILURES as exc:
                 self.errors[k] = exc
         return out
 
@@ -326,7 +330,7 @@ class Recorders:
                 if isinstance(answer, Exception):
                     raise answer
                 out[k] = self.each[k].record(t, answer, elapsed)
-            except (FrameworkError, ValueError, ArithmeticError, np.linalg.LinAlgError) as exc:
+            except STEP_FAILURES as exc:
                 self.errors[k] = exc
         return True
 
@@ -369,7 +373,7 @@ def sampled_runs(plant: Robot, controllers: list, x0, t_end: float, period: floa
         elif not law and commands.errors[k] is not None:
             runs.append(commands.errors[k])
         elif np.isfinite(failed[k]):
-            runs.append(SimulationError(f"{plant.name}: the closed loop became non-finite at t = {failed[k]:.6g} s"))
+            runs.append(_non_finite(plant, failed[k]))
         else:
             runs.append(_sampled_run(plant, controller, t, X[:, k], U[:, k], errors[:, k], steps, nfev, period,
                                      "compiled"))
@@ -418,7 +422,7 @@ def sampled_loop(plant: Robot, controller, x0, t_end: float, period: float, feed
                                          lambda t, X: recorder(t, X[0])[None, :], observer, advance, x0[None, :],
                                          t_end, period, feedback.delay_s, _sample_times(t_end, period, solver))
     if np.isfinite(failed[0]):
-        raise SimulationError(f"{plant.name}: the closed loop became non-finite at t = {failed[0]:.6g} s")
+        raise _non_finite(plant, failed[0])
     errors = hand_errors(plant, [controller.path], t, X)[:, 0]
     return _sampled_run(plant, controller, t, X[:, 0], U[:, 0], errors, recorder.log(), nfev, period, loop)
 
@@ -471,6 +475,10 @@ def _run_periods(n, forward, command, observer, advance, X0, t_end, period, dela
                 break
     t, xs, us = zip(*out)
     return np.array(t), np.array(xs), np.array(us), nfev, failed
+
+
+def _non_finite(plant: Robot, t: float) -> SimulationError:
+    return SimulationError(f"{plant.name}: the closed loop became non-finite at t = {t:.6g} s")
 
 
 def _failing(failed: np.ndarray, X: np.ndarray, t: float) -> bool:
