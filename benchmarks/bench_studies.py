@@ -73,6 +73,16 @@ PHASES = {
         ("figures and tables", "report/__init__.py", "write"),
         ("compiling (cold cache)", "framework/compiled.py", "_build_library"),
     ],
+    "before_after": [
+        ("simulating the trials (paper and designed)", "studies/identification.py", "_simulate"),
+        ("identification of the draws", "studies/before_after.py", "draws"),
+        ("closed loops side by side (control rate)", "controllers/closed_loop.py", "sampled_runs"),
+        ("  the feedback's observer", "controllers/feedback.py", "observe"),
+        ("  the adaptive controllers' steps", "controllers/adaptive.py", "step_many"),
+        ("continuous loops, one by one", "controllers/closed_loop.py", "_compiled_continuous"),
+        ("figures and tables", "report/__init__.py", "write"),
+        ("compiling (cold cache)", "framework/compiled.py", "_build_library"),
+    ],
     "fig5": [
         ("closed-loop simulations", "studies/tracking.py", "run_controllers"),
         ("figures and tables", "report/__init__.py", "write"),
