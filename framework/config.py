@@ -6,12 +6,18 @@ file, and refuses an unknown key, a wrong type, a value out of its choices or
 a missing file with a :class:`~framework.errors.ConfigError` that names the
 file, the key and what was expected. The same schemas generate the config
 reference in the docs (docs/config.md, :func:`reference`).
+
+A checked table becomes a *spec* (:func:`spec_of`): a frozen dataclass whose fields are the table's keys (made
+from the schema itself, :func:`spec_class`, so it cannot drift from it), parsed once at load, so that the
+library objects below the study layer take specs, never config dicts.
 """
 
 from __future__ import annotations
 
 import math
 import tomllib
+import dataclasses
+import types
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -237,3 +243,55 @@ def dump_toml(data: dict) -> str:
 
     emit(data, "")
     return "\n".join(lines).lstrip("\n") + "\n"
+
+
+
+_SPEC_CLASSES: dict[tuple, type] = {}
+_SPEC_TYPES = {"float": float, "int": int, "str": str, "bool": bool, "path": str, "floats": tuple[float, ...],
+               "strs": tuple[str, ...], "table": types.MappingProxyType, "list": tuple, "part": types.MappingProxyType}
+
+
+def spec_class(schema: dict, name: str = "Spec") -> type:
+    """The frozen dataclass of a schema's table: one field per key (a sub-table: the dataclass of its schema; a
+    list of tables: a tuple of its item's dataclass) and, at the top, ``source`` (the config file). Made from
+    the schema itself, once per schema, so that a spec cannot drift from its config keys."""
+    key = (name, tuple(schema))
+    if key not in _SPEC_CLASSES:
+        fields = []
+        for key, value in schema.items():
+            if isinstance(value, dict):
+                kind = spec_class(value, f"{name}_{key}")
+            elif value.kind == "tables":
+                kind = tuple[spec_class(value.item, f"{name}_{key}"), ...]
+            else:
+                kind = _SPEC_TYPES[value.kind] if value.default is not None else _SPEC_TYPES[value.kind] | None
+            fields.append((key, kind))
+        fields.append(("source", str, dataclasses.field(default="", repr=False)))
+        made = dataclasses.make_dataclass(name, fields, frozen=True)
+        made.__module__ = __name__
+        _SPEC_CLASSES[key] = made
+    return _SPEC_CLASSES[key]
+
+
+def spec_of(schema: dict, table: dict, name: str = "Spec"):
+    """A checked ``table`` of ``schema`` as its frozen dataclass (:func:`spec_class`): sub-tables as their
+    dataclasses, lists of tables as tuples of theirs, lists as tuples, free-form tables read-only (a
+    ``MappingProxyType``)."""
+    values = {}
+    for key, value in schema.items():
+        item = table.get(key)
+        if isinstance(value, dict):
+            values[key] = spec_of(value, item or {}, f"{name}_{key}")
+        elif value.kind == "tables" and item is not None:
+            values[key] = tuple(spec_of(value.item, v, f"{name}_{key}") for v in item)
+        else:
+            values[key] = _frozen(item)
+    return spec_class(schema, name)(**values, source=table.get("_source", ""))
+
+
+def _frozen(value):
+    if isinstance(value, dict):
+        return types.MappingProxyType({k: _frozen(v) for k, v in value.items()})
+    if isinstance(value, list):
+        return tuple(_frozen(v) for v in value)
+    return value

@@ -15,6 +15,7 @@ from typing import Protocol, runtime_checkable
 from ..config import Key, check, read_toml
 from ..errors import ConfigError
 from ..registry import Registry
+from .common import SHARED
 from . import (before_after, controllers, estimators, excitation, fig4, fig5, identification, joint_drive,
                reconstruction, records)
 
@@ -26,7 +27,9 @@ class StudyKind(Protocol):
     1. ``SCHEMA``: its config keys (a dict of :class:`framework.config.Key` and tables of them); a config is
        checked against it (with :data:`COMMON`) on load, every key documented (the config reference).
     2. ``DESCRIPTION``: one line, for ``ffsr list`` and a figure's title.
-    3. ``run(config) -> StudyResult``: computes, from the checked config, a dataclass of
+    3. ``run(config) -> StudyResult``: translates the checked config into its spec
+       (:func:`framework.studies.common.study_spec`: a frozen dataclass of the config, parsed once; the library
+       objects it builds take specs, never the dict) and computes a dataclass of
        :class:`~framework.studies.result.StudyResult` (its non-``series`` fields are ``summary.json``); it
        writes no file and formats no sentence. ``PARALLEL = True``: ``run(config, executor)`` also takes the
        runner's executor for its own tasks.
@@ -57,11 +60,7 @@ KINDS = Registry("study kind", {
     "reconstruction": reconstruction,
 }, StudyKind)
 
-COMMON = {
-    "study": Key("str", doc="the study kind", choices=tuple(KINDS)),
-    "title": Key("str", "", doc="one line shown by `ffsr list` and on the figures"),
-    "needs": Key("strs", [], doc="studies whose results this one reads (run first by `ffsr paper` / `ffsr all`)"),
-}
+COMMON = {"study": Key("str", doc="the study kind", choices=tuple(KINDS)), **SHARED}
 
 
 def kind_module(kind: str):

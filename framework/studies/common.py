@@ -4,10 +4,15 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..config import Key
+from ..config import Key, spec_of
 from ..errors import ConfigError
 from ..model import Robot, load_robot
 from ..inertia import from_sharp
+
+SHARED = {  # the keys every study has but its kind (framework.studies.COMMON adds the kind)
+    "title": Key("str", "", doc="one line shown by `ffsr list` and on the figures"),
+    "needs": Key("strs", [], doc="studies whose results this one reads (run first by `ffsr paper` / `ffsr all`)"),
+}
 
 PAYLOAD = {
     "link": Key("str", None, doc="link whose inertial parameters are replaced (none: the file's own)"),
@@ -32,6 +37,13 @@ SOLVER = {
 }
 
 
+def study_spec(schema: dict, config: dict, name: str):
+    """A study's checked config as its spec: the frozen dataclass of its keys (``schema`` the kind's; the shared
+    ``title`` and ``needs``; ``source`` the config file), parsed once (:func:`framework.config.spec_of`): what a
+    kind translates into the library objects, which take specs, never the dict."""
+    return spec_of({**SHARED, **schema}, config, name)
+
+
 def inertia_matrix(values, where: str) -> np.ndarray:
     """3 values: diagonal; 6: Ixx Ixy Ixz Iyy Iyz Izz; 9: row-major 3x3."""
     v = np.asarray(values, dtype=float)
@@ -44,14 +56,15 @@ def inertia_matrix(values, where: str) -> np.ndarray:
     raise ConfigError(f"{where}: inertia needs 3, 6 or 9 numbers, got {v.size}")
 
 
-def robot_from_config(robot_cfg: dict, where: str) -> tuple[Robot, Robot | None]:
-    """The robot of the config, and (if a payload is given) the robot carrying it."""
-    robot = load_robot(robot_cfg["urdf"], hand=robot_cfg["hand"])
-    payload = robot_cfg["payload"]
-    if payload["link"] is None:
-        return robot, None
-    inertia = inertia_matrix(payload["inertia"], f"{where} [robot.payload]")
-    return robot, robot.with_payload(payload["link"], payload["mass"], payload["com"], inertia)
+def robot_from_config(robot, where: str) -> tuple[Robot, Robot | None]:
+    """The robot of a ``[robot]`` spec (or its checked table), and (if a payload is given) the robot carrying it."""
+    robot = spec_of(ROBOT, robot, "Robot") if isinstance(robot, dict) else robot
+    model = load_robot(robot.urdf, hand=robot.hand)
+    payload = robot.payload
+    if payload.link is None:
+        return model, None
+    inertia = inertia_matrix(payload.inertia, f"{where} [robot.payload]")
+    return model, model.with_payload(payload.link, payload.mass, payload.com, inertia)
 
 
 def joint_index(robot: Robot, name: str, where: str) -> int:

@@ -17,7 +17,7 @@ from ..config import Key
 from ..motion import SinePulse
 from ..simulate import simulate
 from .result import StudyResult, series
-from .common import ROBOT, SOLVER, angles_rad, joint_index, robot_from_config
+from .common import ROBOT, SOLVER, angles_rad, joint_index, robot_from_config, study_spec
 
 DESCRIPTION = "one joint driven by a sine torque pulse; base reaction and momentum conservation"
 
@@ -70,27 +70,26 @@ class JointDriveResult(StudyResult):
 
 
 def run(config: dict) -> JointDriveResult:
-    where = config["_source"]
-    robot, loaded = robot_from_config(config["robot"], where)
+    s = study_spec(SCHEMA, config, "JointDrive")
+    robot, loaded = robot_from_config(s.robot, s.source)
     plant = loaded or robot
-    tq = config["torque"]
-    joint = joint_index(plant, tq["joint"], f"{where} [torque] key 'joint'")
-    pulse = SinePulse(plant.n, joint, tq["amplitude"], tq["period"], 0.0, tq["duration"])
-    x0 = plant.rest_state(angles_rad(config["initial"]["q_deg"], plant, f"{where} [initial] key 'q_deg'"))
-    sim = config["simulation"]
-    traj = simulate(plant, x0, sim["t_end"], torque=pulse, method=sim["method"], rtol=sim["rtol"],
-                    atol=sim["atol"], dt=sim["dt"])
+    tq = s.torque
+    joint = joint_index(plant, tq.joint, f"{s.source} [torque] key 'joint'")
+    pulse = SinePulse(plant.n, joint, tq.amplitude, tq.period, 0.0, tq.duration)
+    x0 = plant.rest_state(angles_rad(s.initial.q_deg, plant, f"{s.source} [initial] key 'q_deg'"))
+    sim = s.simulation
+    traj = simulate(plant, x0, sim.t_end, torque=pulse, method=sim.method, rtol=sim.rtol, atol=sim.atol, dt=sim.dt)
     t = traj.t
     rpy = np.degrees(Rotation.from_quat(traj.quat_B).as_euler("xyz"))
     P, L = traj.momentum
     work = cumulative_simpson(np.sum(traj.tau * traj.qd, axis=1), x=t, initial=0.0)
     energy_error = np.abs(traj.energy - traj.energy[0] - work)
     return JointDriveResult(
-        robot=plant.name, driven_joint=tq["joint"], momentum_drift=traj.momentum_drift(),
+        robot=plant.name, driven_joint=tq.joint, momentum_drift=traj.momentum_drift(),
         energy_balance_error_J=float(energy_error.max()), peak_kinetic_energy_J=float(traj.energy.max()),
         final_base_displacement_m=(traj.r_B[-1] - traj.r_B[0]).tolist(), final_base_rpy_deg=rpy[-1].tolist(),
-        solver=traj.solver, title=config["title"] or f"{plant.name}: {tq['joint']} driven by a torque pulse",
-        joint_names=list(plant.joint_names), driven_index=joint, rtol=sim["rtol"], t=t, q=traj.q, r_B=traj.r_B,
+        solver=traj.solver, title=s.title or f"{plant.name}: {tq.joint} driven by a torque pulse",
+        joint_names=list(plant.joint_names), driven_index=joint, rtol=sim.rtol, t=t, q=traj.q, r_B=traj.r_B,
         rpy_deg=rpy, dP=np.linalg.norm(P - P[0], axis=1), dL=np.linalg.norm(L - L[0], axis=1),
         energy_error=energy_error)
 
