@@ -1,7 +1,8 @@
 """The ``ffsr`` command line (also ``python -m framework``).
 
     ffsr list [DIR]                 the studies in DIR (default: studies/), one line each
-    ffsr run STUDY.toml [--out DIR] run one study (or sweep), writing results/<study>/ (or DIR)
+    ffsr run STUDY.toml [--out DIR] run one study (or sweep), writing results/<study>/ (or DIR): beside the
+                                    studies/ folder the config is in, else beside the config
     ffsr paper                      the paper's studies, then results/README.md (paper beside ours)
     ffsr all                        every study in studies/, then results/README.md
     ffsr compare DIR DIR ...        summaries side by side (Markdown table and a plot)
@@ -52,6 +53,17 @@ def _compare(args) -> int:
     return 0
 
 
+def _workers(text: str) -> int:
+    """``--workers``: a positive number of processes."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a positive whole number of processes, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected at least 1 process, got {value}")
+    return value
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="ffsr", description="Free-flying space robot studies")
     sub = parser.add_subparsers(dest="command", required=True)
@@ -60,9 +72,10 @@ def main(argv: list[str] | None = None) -> int:
     p.set_defaults(func=_list)
     p = sub.add_parser("run", help="run one study config")
     p.add_argument("config", help="a study config (TOML)")
-    p.add_argument("--out", default=None, help="result folder (default: results/<study>/)")
-    p.add_argument("-q", "--quiet", action="store_true", help="no progress output")
-    p.add_argument("--workers", type=int, default=os.cpu_count() or 1,
+    p.add_argument("--out", default=None, help="result folder (default: results/<study>/ beside the studies/ folder "
+                   "the config is in, else results/<study>/ beside the config)")
+    p.add_argument("-q", "--quiet", action="store_true", help="no progress or status lines (errors only)")
+    p.add_argument("--workers", type=_workers, default=os.cpu_count() or 1,
                    help="local processes for the points of a sweep (default: one per core)")
     p.add_argument("--scheduler", default=None, metavar="ADDRESS",
                    help="run the points of a sweep on this Dask distributed scheduler (e.g. tcp://host:8786)")
@@ -70,7 +83,7 @@ def main(argv: list[str] | None = None) -> int:
     for name, everything, text in (("paper", False, "run the paper's studies (Tables 2-4, Figs. 4-5) and write results/README.md"),
                                    ("all", True, "run every study in studies/ and write results/README.md")):
         p = sub.add_parser(name, help=text)
-        p.add_argument("--workers", type=int, default=os.cpu_count() or 1, help="studies run in parallel")
+        p.add_argument("--workers", type=_workers, default=os.cpu_count() or 1, help="studies run in parallel")
         p.add_argument("--results", default=None, help="results folder (default: results/)")
         p.set_defaults(func=lambda a, e=everything: _paper(a, e))
     p = sub.add_parser("compare", help="put the summaries of several result folders side by side")

@@ -10,7 +10,10 @@ reference in the README (:func:`reference`).
 
 from __future__ import annotations
 
+import datetime
+import json
 import math
+import re
 import tomllib
 from dataclasses import dataclass
 from pathlib import Path
@@ -75,7 +78,7 @@ def _check_value(value, key: Key, where: str, base: Path):
     expected = _KIND_TEXT[kind] + (f" ({key.unit})" if key.unit else "")
     if kind == "float":
         ok = _is_number(value)
-        value = float(value) if ok else value
+        value = _float(value, where) if ok else value
         if ok and not math.isfinite(value):
             raise ConfigError(f"{where}: expected a finite number{f' ({key.unit})' if key.unit else ''}, got {value}")
     elif kind == "int":
@@ -88,15 +91,19 @@ def _check_value(value, key: Key, where: str, base: Path):
         ok = isinstance(value, list) and all(_is_number(v) for v in value)
         if ok and key.length is not None and len(value) != key.length:
             raise ConfigError(f"{where}: expected {key.length} numbers, got {len(value)}")
-        value = [float(v) for v in value] if ok else value
+        value = [_float(v, where) for v in value] if ok else value
         if ok and not all(math.isfinite(v) for v in value):
             raise ConfigError(f"{where}: expected finite numbers, got {value}")
     elif kind == "strs":
         ok = isinstance(value, list) and all(isinstance(v, str) for v in value)
     elif kind == "table":
         ok = isinstance(value, dict)
+        if ok:
+            _plain(value, where)
     elif kind == "list":
         ok = isinstance(value, list) and len(value) > 0
+        if ok:
+            _plain(value, where)
     elif kind == "tables":
         ok = isinstance(value, list) and all(isinstance(v, dict) for v in value)
         if ok:
@@ -117,6 +124,34 @@ def _check_value(value, key: Key, where: str, base: Path):
             raise ConfigError(f"{where}: file not found: {value} (looked for {path})")
         value = str(path)
     return value
+
+
+def _float(value, where: str) -> float:
+    """A TOML number as a float; an integer beyond the floats' range (``1`` and 400 zeros) is refused."""
+    try:
+        return float(value)
+    except OverflowError:
+        raise ConfigError(f"{where}: the number {str(value)[:12]}... ({len(str(value))} digits) is beyond the "
+                          "range of floating-point numbers") from None
+
+
+_DATES = (datetime.datetime, datetime.date, datetime.time)
+
+
+def _plain(value, where: str) -> None:
+    """Refuse what a free-form table or list may not hold: a TOML date or time (summaries are JSON), an
+    integer beyond the floats' range."""
+    if isinstance(value, dict):
+        for v in value.values():
+            _plain(v, where)
+    elif isinstance(value, list):
+        for v in value:
+            _plain(v, where)
+    elif isinstance(value, _DATES):
+        raise ConfigError(f"{where}: a TOML date or time ({value.isoformat()}) is not a value a study takes: give a "
+                          "number or a string")
+    elif isinstance(value, int) and not isinstance(value, bool):
+        _float(value, where)
 
 
 def check(data: dict, schema: dict, where: str, base: Path) -> dict:
@@ -188,6 +223,16 @@ def reference(schema: dict, prefix: str = "") -> list[tuple[str, str, str, str, 
     return rows
 
 
+def toml_string(text: str) -> str:
+    """``text`` as a TOML basic string: quotes, backslashes and control characters escaped."""
+    return json.dumps(text, ensure_ascii=False).replace("\x7f", "\\u007f")  # JSON's escapes are TOML's
+
+
+def toml_key(key: str) -> str:
+    """``key`` bare when TOML allows it (letters, digits, ``_`` and ``-``), else quoted."""
+    return key if re.fullmatch(r"[A-Za-z0-9_-]+", str(key)) else toml_string(str(key))
+
+
 def dump_toml(data: dict) -> str:
     """TOML text of a config dict (tables, arrays of tables, numbers, strings, booleans, lists)."""
     lines: list[str] = []
@@ -200,11 +245,11 @@ def dump_toml(data: dict) -> str:
         if isinstance(v, (int, np.integer)):
             return str(int(v))
         if isinstance(v, str):
-            return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
+            return toml_string(v)
         if isinstance(v, list):
             return "[" + ", ".join(scalar(x) for x in v) + "]"
         if isinstance(v, dict):
-            return "{ " + ", ".join(f"{k} = {scalar(x)}" for k, x in v.items()) + " }"
+            return "{ " + ", ".join(f"{toml_key(k)} = {scalar(x)}" for k, x in v.items()) + " }"
         raise TypeError(f"cannot write {type(v).__name__} to TOML")
 
     def is_tables(v) -> bool:
@@ -213,9 +258,9 @@ def dump_toml(data: dict) -> str:
     def emit(table: dict, prefix: str) -> None:
         for k, v in table.items():
             if not isinstance(v, dict) and not is_tables(v):
-                lines.append(f"{k} = {scalar(v)}")
+                lines.append(f"{toml_key(k)} = {scalar(v)}")
         for k, v in table.items():
-            name = f"{prefix}{k}"
+            name = f"{prefix}{toml_key(k)}"
             if isinstance(v, dict):
                 lines.extend(["", f"[{name}]"])
                 emit(v, f"{name}.")

@@ -23,7 +23,7 @@ try:
 except ImportError:  # pragma: no cover - not POSIX: runs are not locked
     fcntl = None
 
-from .errors import ConfigError
+from .errors import ConfigError, FrameworkError
 
 import matplotlib  # noqa: E402
 
@@ -150,11 +150,15 @@ class Output:
     is untouched.
 
     Only an empty folder or a previous result is replaced: a folder holding the marker file
-    ``.ffsr-results`` and nothing but the files it lists (what that run wrote). Anything else
-    (a user's folder, a result with files added to it, a file) is refused before anything
-    runs, so no user file is ever lost. Summaries-only folders (``summary.json`` alone) from
-    before the marker are results too; so are folders with the marker of earlier versions,
-    which did not list their files.
+    ``.ffsr-results`` that lists its files, and nothing but those files (what that run wrote).
+    Anything else (a user's folder, a result with files added to it, a marker that lists nothing:
+    empty, ``{}`` or an earlier version's text, a file) is refused before anything runs, and the
+    previous result must be writable (it is moved and deleted at the swap). At the swap the
+    target is checked again: if anything in it changed while the run was going (a file added,
+    edited or removed, another run's result made inside it), it is put back as it is and the new
+    result is kept beside it (``<name>.new``, ``<name>.new2``, ...), named in the error raised. If
+    the swap itself fails (a folder that cannot be moved), the new result is kept there too. So no
+    user file and no finished result is ever lost.
 
     A run holds a lock on its target (``.<name>.lock`` beside it, an ``flock`` the kernel
     releases when the process dies): a second run on the same target is refused in one line
@@ -172,11 +176,16 @@ class Output:
         self._lock: _Lock | None = None
 
     def __enter__(self) -> "Output":
+        if not self.target.name:
+            raise ConfigError(f"{self.target}: cannot write a result folder there (the file system's root): choose "
+                              "another --out")
         _writable_parent(self.target)
         self._lock = _Lock.acquire(self.target)
         try:
             self._recover()
             _check_replaceable(self.target)
+            _check_removable(self.target)
+            self._before = _snapshot(self.target)
             self.dir = self._temporary()
         except BaseException:
             self._lock.release()
@@ -218,14 +227,47 @@ class Output:
                 return False
             files = _files_in(self.dir)
             _write_marker(self.dir, {"owner": _me(self.target), "files": files})  # still ours during the swap
-            if os.path.lexists(self.target):
-                os.replace(self.target, self.dir / PREVIOUS)
-            os.replace(self.dir, self.target)
-            shutil.rmtree(self.target / PREVIOUS, ignore_errors=True)
-            _write_marker(self.target, {"files": files})  # a result names no host, pid or absolute path
+            self._swap(files)
         finally:
             self._lock.release()
         return False
+
+    def _swap(self, files: list[str]) -> None:
+        """Move the previous result into the temporary folder, check that it is what was checked at the start
+        (else put it back and keep the new result beside it), then move the temporary folder into place."""
+        previous = self.dir / PREVIOUS
+        try:
+            if os.path.lexists(self.target):
+                os.replace(self.target, previous)
+            changed = _changes(self._before, _snapshot(previous))
+            if changed:
+                if not os.path.lexists(self.target):
+                    os.replace(previous, self.target)
+                kept = self._keep_aside(files)
+                raise FrameworkError(f"{self.target}: changed while this run was going ({changed}); refusing to "
+                                     f"replace it: the new result is in {kept}")
+            os.replace(self.dir, self.target)
+        except OSError as exc:
+            if os.path.lexists(previous) and not os.path.lexists(self.target):
+                os.replace(previous, self.target)
+            kept = self._keep_aside(files)
+            raise FrameworkError(f"{self.target}: cannot replace it ({exc.strerror or exc}); the new result is in "
+                                 f"{kept}") from None
+        shutil.rmtree(self.target / PREVIOUS, ignore_errors=True)
+        _write_marker(self.target, {"files": files})  # a result names no host, pid or absolute path
+
+    def _keep_aside(self, files: list[str]) -> Path:
+        """The finished temporary folder moved to a visible sibling ``<name>.new`` (``.new2``, ...) of the target."""
+        for k in range(1, 1000):
+            aside = self.target.with_name(f"{self.target.name}.new{k if k > 1 else ''}")
+            if not os.path.lexists(aside):
+                try:
+                    os.rename(self.dir, aside)
+                except OSError:
+                    break
+                _write_marker(aside, {"files": files})
+                return aside
+        return self.dir  # nowhere to move it: it stays where it is, named in the message
 
     def path(self, name: str) -> Path:
         self.files.append(name)
@@ -305,9 +347,9 @@ def _foreign(folder: Path) -> list[str]:
     marker = _read_marker(folder)
     if marker is None:  # no marker: not a folder this program wrote, whatever it holds
         return files + _empty_dirs(folder)
-    if not isinstance(marker.get("files"), list):  # the marker of an earlier version: it listed nothing
-        return []
-    listed = set(marker["files"])
+    if not isinstance(marker.get("files"), list):  # a marker that lists nothing (empty, {}, an old text)
+        return files + _empty_dirs(folder) + [f"{MARKER} (it lists no files)"]
+    listed = set(f for f in marker["files"] if isinstance(f, str))
     parents = {p.as_posix() for f in listed for p in Path(f).parents}
     return [f for f in files if f not in listed] + [d for d in _empty_dirs(folder) if d not in parents]
 
@@ -331,6 +373,49 @@ def _check_replaceable(target: Path) -> None:
                           "away or choose another --out")
     raise ConfigError(f"{target}: exists and is not a result folder of ffsr (no {MARKER}; it holds {shown}); "
                       "refusing to replace it: choose another --out")
+
+
+def _check_removable(target: Path) -> None:
+    """The previous result must be movable and its files removable: every folder in it writable."""
+    if not target.is_dir() or target.is_symlink():
+        return
+    for root, dirs, _ in os.walk(target):
+        if not os.access(root, os.W_OK | os.X_OK):
+            raise ConfigError(f"{target}: the previous result cannot be replaced: {root} is not writable; make it "
+                              "writable or choose another --out")
+
+
+def _snapshot(target: Path) -> dict | None:
+    """What a folder holds: per entry (relative path) its kind and, for a file, size, modification time and
+    inode; None if there is nothing there."""
+    if not os.path.lexists(target):
+        return None
+    if not target.is_dir() or target.is_symlink():
+        st = os.lstat(target)
+        return {".": ("file", st.st_size, st.st_mtime_ns, st.st_ino)}
+    out = {}
+    for root, dirs, files in os.walk(target):
+        here = Path(root).relative_to(target)
+        for d in dirs:
+            out[(here / d).as_posix()] = ("link",) if os.path.islink(os.path.join(root, d)) else ("folder",)
+        for f in files:
+            st = os.lstat(os.path.join(root, f))
+            out[(here / f).as_posix()] = ("file", st.st_size, st.st_mtime_ns, st.st_ino)
+    return out
+
+
+def _changes(before: dict | None, after: dict | None) -> str:
+    """What differs between two snapshots, in words ("" when nothing)."""
+    if before == after:
+        return ""
+    if before is None or after is None:
+        return "created meanwhile" if before is None else "removed meanwhile"
+    added = sorted(set(after) - set(before))
+    removed = sorted(set(before) - set(after))
+    edited = sorted(k for k in set(before) & set(after) if before[k] != after[k])
+    parts = [f"{what}: {', '.join(names[:3])}{f' and {len(names) - 3} more' if len(names) > 3 else ''}"
+             for what, names in (("added", added), ("edited", edited), ("removed", removed)) if names]
+    return "; ".join(parts)
 
 
 def replaceable(folder: Path) -> bool:

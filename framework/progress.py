@@ -5,11 +5,45 @@ from __future__ import annotations
 import os
 import sys
 import time
+from contextlib import contextmanager
+
+_PREFIXES: list[str] = []  # the study being run (innermost last): every line it prints starts with it
 
 
 def silenced() -> bool:
-    """True under ``FFSR_QUIET=1`` (sweep points run so: their progress would interleave)."""
+    """True under ``FFSR_QUIET=1`` (``-q``, and sweep points: their progress would interleave)."""
     return os.environ.get("FFSR_QUIET") == "1"
+
+
+@contextmanager
+def quieted(on: bool = True):
+    """Within it (if ``on``): no progress or status lines, as under ``FFSR_QUIET=1``; restored after."""
+    previous = os.environ.get("FFSR_QUIET")
+    if on:
+        os.environ["FFSR_QUIET"] = "1"
+    try:
+        yield
+    finally:
+        if previous is None:
+            os.environ.pop("FFSR_QUIET", None)
+        else:
+            os.environ["FFSR_QUIET"] = previous
+
+
+@contextmanager
+def prefixed(name: str):
+    """Within it, every progress and status line starts with ``[name]`` (``ffsr all`` runs studies side by side)."""
+    _PREFIXES.append(f"[{name}]")
+    try:
+        yield
+    finally:
+        _PREFIXES.pop()
+
+
+def _prefixed(line: str) -> str:
+    if not _PREFIXES or line.startswith(_PREFIXES[-1]):
+        return line
+    return f"{_PREFIXES[-1]} {line.lstrip()}"
 
 
 class Progress:
@@ -35,7 +69,8 @@ class Progress:
         self.last = now
         elapsed = now - self.start
         left = elapsed / self.done * (self.total - self.done) if self.done else float("nan")
-        line = f"{self.label}: {self.done}/{self.total} ({100 * self.done / max(self.total, 1):.0f} %), {elapsed:.1f} s"
+        line = _prefixed(f"{self.label}: {self.done}/{self.total} ({100 * self.done / max(self.total, 1):.0f} %), "
+                         f"{elapsed:.1f} s")
         line += "" if finished else f", about {left:.0f} s left"
         line += f" {note}" if note else ""
         end = "\n" if finished or not self.tty else ""
@@ -46,4 +81,4 @@ class Progress:
 def say(message: str) -> None:
     """A one-line status message on stderr."""
     if not silenced():
-        print(message, file=sys.stderr, flush=True)
+        print(_prefixed(message), file=sys.stderr, flush=True)

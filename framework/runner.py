@@ -16,6 +16,7 @@ the studies it needs are done, the longest remaining chain first.
 from __future__ import annotations
 
 import copy
+import glob
 import json
 import os
 import platform
@@ -31,10 +32,10 @@ from multiprocessing import get_context
 from pathlib import Path
 
 from . import report
-from .config import check, read_toml
+from .config import dump_toml, check, read_toml
 from .errors import ConfigError, FrameworkError, terminate
-from .output import Output
-from .progress import Progress, say
+from .output import MARKER, Output
+from .progress import Progress, prefixed, quieted, say
 from .report import sweep as sweep_report
 from .report.paper import PAPER_STUDIES, write_report
 from .studies import KINDS, kind_module, load_config, schema_of
@@ -64,6 +65,27 @@ def default_studies_dir() -> Path:
 
 def default_results_dir() -> Path:
     return default_studies_dir().parent / "results"
+
+
+def default_out(path: str | Path, name: str | None = None) -> Path:
+    """Where ``ffsr run`` writes a config's results without ``--out``: a config in a folder named ``studies``
+    (or below one) writes ``results/<name>/`` beside that folder; a result's own ``config.toml`` (its folder
+    holds the marker) writes that result again; any other config ``results/<name>/`` beside itself. Never the
+    installed tree for a config outside it. ``name``: the config's ``name`` (default: the file's stem)."""
+    path = Path(path).resolve()
+    name = name or path.stem
+    if (path.parent / MARKER).is_file():
+        return path.parent
+    for folder in path.parents:
+        if folder.name == "studies":
+            return folder.parent / "results" / name
+    return path.parent / "results" / name
+
+
+def study_name(path: str | Path, data: dict) -> str:
+    """A config's name: its ``name`` key, else the file's stem."""
+    name = data.get("name")
+    return name if isinstance(name, str) and name else Path(path).stem
 
 
 def portable(value, root: Path | None = None):
@@ -106,15 +128,71 @@ def _summary(stem: str, kind: str, title: str, body: dict, config: dict, start: 
                      "provenance": provenance(), "run_time_s": time.perf_counter() - start})
 
 
+SAVED = "# ffsr: the config of this result"  # the first line of a result's config.toml
+WRITTEN = "# --- as written:"  # the line before the config's own text (commented) in a result's config.toml
+
+
+def _is_path(value: str, folder: Path) -> bool:
+    """Whether a config string names a file or folder (or a glob pattern of files) relative to ``folder``."""
+    if not value or "\n" in value or len(value) > 4096 or os.path.isabs(value) or ":" in value:
+        return False
+    if "/" not in value and "." not in value:
+        return False
+    here = os.path.join(folder, value)
+    return os.path.exists(here) or bool(glob.glob(here))
+
+
+def _relocated(value, folder: Path, dest: Path):
+    """``value`` (a config's data) with every relative path from ``folder`` rewritten relative to ``dest`` (made
+    absolute when the two are not in one project)."""
+    if isinstance(value, dict):
+        return {k: _relocated(v, folder, dest) for k, v in value.items()}
+    if isinstance(value, list):
+        return [_relocated(v, folder, dest) for v in value]
+    if isinstance(value, str) and _is_path(value, folder):
+        full = os.path.normpath(os.path.join(folder.resolve(), value))
+        root = str(project_root())
+        inside = (full + "/").startswith(root + "/") and (str(dest) + "/").startswith(root + "/")
+        return os.path.relpath(full, dest) if inside else full
+    return value
+
+
+def saved_config(path: Path, data: dict, dest: Path, note: str = "") -> str:
+    """The ``config.toml`` of a result in ``dest``: the config's ``data`` (as read, before defaults) with its
+    ``name``, without ``needs`` (done), its relative paths rewritten for ``dest``, so that ``ffsr run
+    <dest>/config.toml`` runs it as it stands; then the config file's own text, commented out."""
+    text, shown = read_toml_text(path), portable(str(Path(path).resolve()))
+    if text.startswith(SAVED) and WRITTEN in text:  # a result's config run again: keep the original's text
+        written = text[text.index(WRITTEN):]
+    else:
+        written = f"{WRITTEN} {shown}\n" + "".join(f"# {line}\n" if line else "#\n" for line in text.splitlines())
+    body = {"name": study_name(path, data), **{k: v for k, v in data.items() if k not in ("name", "needs")}}
+    head = (f"{SAVED} ({note or shown}): its paths are relative to this folder, so that\n"
+            "# `ffsr run config.toml` runs it again as it stands; the config's own text follows, commented out.\n")
+    return head + dump_toml(_relocated(body, Path(path).parent, Path(dest).resolve())) + "\n" + written
+
+
+def read_toml_text(path: Path) -> str:
+    try:
+        return Path(path).read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError):
+        return ""
+
+
 # --- one study -----------------------------------------------------------------------------
 
 
 def _run_kind(module, config: dict, out: Output, workers: int = 1, scheduler: str | None = None) -> dict:
     """Run the study kind ``module`` on ``config`` into the open ``out``: the study computes its typed
     result, the report layer writes its figures and tables; returns the summary body. A kind declaring
-    ``PARALLEL`` gets the executor (``workers`` local processes or Dask) for its own tasks."""
+    ``PARALLEL`` gets the executor (``workers`` local processes or Dask) for its own tasks:
+    ``executor(task, calls, progress=None, weights=None)``; the tasks print nothing (their lines would
+    interleave), ``progress`` steps by each call's weight as it finishes."""
     if getattr(module, "PARALLEL", False) and (workers > 1 or scheduler):
-        result = module.run(config, executor=lambda task, calls: execute(task, calls, workers, scheduler))
+        def executor(task, calls, progress=None, weights=None):
+            return execute(quiet_task, [(task, *args) for args in calls], workers, scheduler, progress, weights)
+
+        result = module.run(config, executor=executor)
     else:
         result = module.run(config)
     report.write(config["study"], result, out)
@@ -125,28 +203,30 @@ def run_config(config: dict, out_dir: str | Path, quiet: bool = False, config_te
                figures: bool = True, workers: int = 1, scheduler: str | None = None) -> dict:
     """Run a checked config, writing ``out_dir`` atomically; returns the summary.
 
-    ``config_text`` is the TOML written as ``config.toml`` (default: the config file's own text);
+    ``config_text`` is the TOML written as ``config.toml`` (default: :func:`saved_config`, which runs from there);
     ``figures`` off: no figure is written (a sweep's points, unless asked).
     """
     module = kind_module(config["study"])
     source = Path(config["_source"])
+    name = study_name(source, config)
     start = time.perf_counter()
-    if not quiet:
-        say(f"[{source.stem}] {config['study']}: {config['title'] or module.DESCRIPTION}")
-    with Output(out_dir, figures) as out:
-        body = _run_kind(module, config, out, workers, scheduler)
-        ran = {k: v for k, v in config.items() if not k.startswith("_")}
-        summary = _summary(source.stem, config["study"], config["title"], body, ran, start)
-        out.json(summary)
-        out.text(config_text if config_text is not None else source.read_text(), "config.toml")
-    if not quiet:
-        say(f"[{source.stem}] wrote {out_dir} in {summary['run_time_s']:.1f} s")
+    with quieted(quiet), prefixed(name):
+        say(f"[{name}] {config['study']}: {config['title'] or module.DESCRIPTION}")
+        with Output(out_dir, figures) as out:
+            if config_text is None:
+                config_text = saved_config(source, read_toml(source), out.target)
+            body = _run_kind(module, config, out, workers, scheduler)
+            ran = {k: v for k, v in config.items() if not k.startswith("_")}
+            summary = _summary(name, config["study"], config["title"], body, ran, start)
+            out.json(summary)
+            out.text(config_text, "config.toml")
+        say(f"[{name}] wrote {out_dir} in {summary['run_time_s']:.1f} s")
     return summary
 
 
 def run_study(path: str | Path, out_dir: str | Path | None = None, quiet: bool = False, workers: int = 1,
               scheduler: str | None = None, figures: bool = True) -> dict:
-    """Load, check and run the study at ``path``; results go to ``results/<stem>/`` by default.
+    """Load, check and run the study at ``path``; results go to :func:`default_out` by default.
 
     A config with a ``[sweep]`` runs every point (on ``workers`` local processes,
     or on the Dask scheduler at ``scheduler``) and tabulates them; if a point
@@ -154,11 +234,23 @@ def run_study(path: str | Path, out_dir: str | Path | None = None, quiet: bool =
     ``figures`` off: no figure is written (neither the sweep's nor its points').
     """
     path = Path(path)
-    out_dir = Path(out_dir) if out_dir is not None else default_results_dir() / path.stem
     data = read_toml(path)
+    out_dir = Path(out_dir) if out_dir is not None else default_out(path, study_name(path, data))
+    _check_needs(path, data)
     if "sweep" not in data:
         return run_config(load_config(path), out_dir, quiet, figures=figures, workers=workers, scheduler=scheduler)
     return _run_sweep(path, data, out_dir, workers, scheduler, quiet, figures)
+
+
+def _check_needs(path: Path, data: dict) -> None:
+    """``ffsr run``: every study a config ``needs`` is a config beside it (``ffsr all`` runs them first)."""
+    needs = data.get("needs", [])
+    if not (isinstance(needs, list) and all(isinstance(n, str) for n in needs)):
+        return  # the schema's check names the wrong type
+    missing = [n for n in needs if not (path.parent / f"{n}.toml").is_file()]
+    if missing:
+        raise ConfigError(f"{path} key 'needs': no study config {', '.join(f'{n}.toml' for n in missing)} in "
+                          f"{path.parent} (needs names the studies whose results this one reads)")
 
 
 # --- sweeps --------------------------------------------------------------------------------
@@ -169,14 +261,18 @@ def _run_sweep(path: Path, data: dict, out_dir: Path, workers: int, scheduler: s
     """Check every point of the sweep config ``data``, run them all, write the points and their table."""
     raw = copy.deepcopy(data)  # what the config says, before the sweep is taken out
     start = time.perf_counter()
+    name = study_name(path, data)
     sweep = check(data.pop("sweep"), SWEEP_SCHEMA, f"{path} [sweep]", path.parent)
     pairs = check_points(data, schema_of(path, data), path, sweep)
     module = kind_module(data["study"])
-    with Output(out_dir, figures) as out:
-        if not quiet:
-            say(f"[{path.stem}] sweep of {len(pairs)} points over {', '.join(a['key'] for a in sweep['axes'])} "
-                f"({'Dask at ' + scheduler if scheduler else f'{workers} local worker(s)'})")
-        progress = Progress(len(pairs), f"[{path.stem}] sweep points", quiet=quiet)
+    with quieted(quiet), prefixed(name), Output(out_dir, figures) as out:
+        for k, (values, config) in enumerate(pairs):
+            config["_text"] = saved_config(path, config.pop("_raw"), out.target / "points" / f"{k + 1:03d}",
+                                           f"sweep point {k + 1} of {path}: {point_label(values)}")
+        text = saved_config(path, raw, out.target)
+        say(f"[{name}] sweep of {len(pairs)} points over {', '.join(a['key'] for a in sweep['axes'])} "
+            f"({'Dask at ' + scheduler if scheduler else f'{workers} local worker(s)'})")
+        progress = Progress(len(pairs), f"[{name}] sweep points")
         # removed even if the points are killed (a point's folder half removed by its own worker: removed here)
         with tempfile.TemporaryDirectory(prefix="ffsr-sweep-", ignore_cleanup_errors=True) as scratch:
             where = None if scheduler else scratch  # Dask workers may run on other machines
@@ -184,11 +280,10 @@ def _run_sweep(path: Path, data: dict, out_dir: Path, workers: int, scheduler: s
             results = execute(run_point, calls, workers, scheduler, progress)
         body = sweep_report.write(path, sweep, [values for values, _ in pairs], results,
                                   getattr(module, "metrics", None), out)
-        summary = _summary(path.stem, data["study"], data.get("title", ""), body, raw, start)
+        summary = _summary(name, data["study"], data.get("title", ""), body, raw, start)
         out.json(summary)
-        out.text(path.read_text(), "config.toml")
-    if not quiet:
-        say(f"[{path.stem}] wrote {out_dir} in {summary['run_time_s']:.1f} s")
+        out.text(text, "config.toml")
+        say(f"[{name}] wrote {out_dir} in {summary['run_time_s']:.1f} s")
     if body["failed_points"]:
         bad = [p for p in body["points"] if not p["ok"]]
         lines = "; ".join(f"point {p['index']} ({point_label(p['values'])}): {p['error']}" for p in bad[:3])
@@ -223,14 +318,21 @@ def run_point(config: dict, scratch: str | None = None, figures: bool = False) -
 # --- the executor --------------------------------------------------------------------------
 
 
+def quiet_task(task, *args):
+    """``task(*args)`` with its progress and status lines off (a task of a study's own executor)."""
+    with quieted():
+        return task(*args)
+
+
 def execute(task, calls: list[tuple], workers: int = 1, scheduler: str | None = None,
-            progress: Progress | None = None) -> list:
+            progress: Progress | None = None, weights: list[int] | None = None) -> list:
     """``task(*args)`` for every ``args`` of ``calls``; the results in the order of ``calls``.
 
     On the Dask distributed scheduler at ``scheduler``; else on up to ``workers``
     local processes (spawned: nothing of this process is shared); else here, one
     after another. ``task`` must be a module-level function (it is pickled). A
-    worker that dies gives ``{"ok": False, "error": "worker failed: ..."}`` for its call.
+    worker that dies gives ``{"ok": False, "error": "worker failed: ..."}`` for its call. ``progress`` steps
+    by ``weights[k]`` (default 1) when call ``k`` is done.
     """
     results: list = [None] * len(calls)
 
@@ -242,7 +344,7 @@ def execute(task, calls: list[tuple], workers: int = 1, scheduler: str | None = 
             except Exception as exc:  # the worker process died (killed, crashed)
                 results[k] = {"ok": False, "error": f"worker failed: {type(exc).__name__}: {exc}"}
             if progress is not None:
-                progress.step()
+                progress.step(weights[k] if weights else 1)
 
     if scheduler:
         client, completed = _dask(scheduler)
@@ -254,7 +356,7 @@ def execute(task, calls: list[tuple], workers: int = 1, scheduler: str | None = 
         for k, args in enumerate(calls):
             results[k] = task(*args)
             if progress is not None:
-                progress.step()
+                progress.step(weights[k] if weights else 1)
     return results
 
 

@@ -16,7 +16,7 @@ import copy
 import itertools
 from pathlib import Path
 
-from .config import Key, check, dump_toml
+from .config import Key, check
 from .errors import ConfigError
 
 SCHEMA = {
@@ -76,8 +76,13 @@ def point_label(values: dict) -> str:
 def check_points(data: dict, schema: dict, path: Path, sweep: dict) -> list[tuple[dict, dict]]:
     """The checked config of every point (errors name the point), paired with its values.
 
-    Each config carries its own TOML text (``_text``), written as the point's ``config.toml``.
+    Each config carries the point's data as written (``_raw``: the config with the point's values set), of
+    which the runner writes the point's ``config.toml``. The study kind and its name are not swept.
     """
+    for axis in sweep["axes"]:
+        if axis["key"].split(".")[0] in ("study", "name", "needs"):
+            raise ConfigError(f"{path} [sweep] axis {axis['key']!r}: the study kind, its name and needs are not swept "
+                              "(one sweep is one study kind: write a config per kind)")
     out = []
     for k, values in enumerate(points(sweep, str(path))):
         raw = copy.deepcopy(data)
@@ -86,7 +91,6 @@ def check_points(data: dict, schema: dict, path: Path, sweep: dict) -> list[tupl
             set_dotted(raw, key, value, where)
         config = check(raw, schema, where, path.parent)
         config["_source"] = str(path)
-        config["_text"] = (f"# sweep point {k + 1} of {path}: {point_label(values)}\n"
-                           f"# (relative paths are relative to {path.parent})\n" + dump_toml(raw))
+        config["_raw"] = raw
         out.append((values, config))
     return out

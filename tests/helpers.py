@@ -12,6 +12,7 @@ from __future__ import annotations
 import importlib
 import io
 import os
+import re
 import signal
 import subprocess
 from contextlib import redirect_stderr, redirect_stdout
@@ -39,8 +40,10 @@ def edits(text: str, *changes: tuple[str, str]) -> str:
 
 
 def study_text(name: str) -> str:
-    """``studies/<name>.toml`` with its robot (and reference) paths absolute, to be run from a temporary folder."""
+    """``studies/<name>.toml`` with its robot (and reference) paths absolute and without its ``needs`` (the
+    studies beside it), to be run from a temporary folder."""
     text = edit((ROOT / "studies" / f"{name}.toml").read_text(), '"robots/', f'"{ROOT}/studies/robots/')
+    text = re.sub(r"(?m)^needs = .*$", "", text)
     if '"reference/' in text:  # only the configs that compare with the paper name the reference file
         text = edit(text, '"reference/', f'"{ROOT}/studies/reference/')
     return text

@@ -18,7 +18,7 @@ import pytest
 
 import framework as fw
 from conftest import PAPER_URDF, ROOT
-from helpers import ffsr_here
+from helpers import ffsr_here, study_text
 from framework import runner
 from framework.config import Key, check, read_toml
 from framework.errors import ConfigError, ModelError, SimulationError
@@ -464,8 +464,7 @@ def test_a_rank_deficient_estimate_is_marked_and_refused_downstream_unless_compl
     run_config(load_config(ident), tmp_path / "one", quiet=True, figures=False)  # its tables and summary
     table = (tmp_path / "one" / "comparison.csv").read_text()
     assert "ours determined" in table and table.count("NO (minimum-norm value)") == 6  # I11, I12, I22; MC and EM
-    fig5 = (ROOT / "studies" / "fig5.toml").read_text().replace('"robots/', f'"{ROOT}/studies/robots/')
-    fig5 = fig5.replace('source = "../results/table3/summary.json"', f'source = "{tmp_path}/one/summary.json"')
+    fig5 = study_text("fig5").replace('source = "../results/table3/summary.json"', f'source = "{tmp_path}/one/summary.json"')
     fig5 = fig5.replace('method = "MC"', 'method = "EM"').replace("t_end = 6.0", "t_end = 0.5")
     assert f"{tmp_path}/one/summary.json" in fig5 and "t_end = 0.5" in fig5
     (tmp_path / "fig5.toml").write_text(fig5)

@@ -202,6 +202,13 @@ def _flags(record: Record) -> tuple:
     return ("base_moving_at_rest",) if joints_still and base_moving else ()
 
 
+def log_file_name(trial: str) -> str:
+    """The file name of a trial's log: ``<trial>.csv``, characters other than letters, digits, ``-`` and ``.``
+    replaced by ``_`` (a leading ``.`` too: no hidden file)."""
+    stem = "".join(c if c.isalnum() or c in "-." else "_" for c in trial)
+    return ("_" + stem[1:] if stem.startswith(".") else stem) + ".csv"
+
+
 def read_logs(paths, joint_names, degree: int = DEGREE) -> list[Log]:
     """Every log of ``paths`` (in that order)."""
     return [read_log(p, joint_names, degree) for p in paths]

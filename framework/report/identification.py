@@ -5,7 +5,7 @@ from __future__ import annotations
 import matplotlib.pyplot as plt
 import numpy as np
 
-from ..identification.logs import log_text
+from ..identification.logs import log_file_name, log_text
 from ..inertia import PARAMETER_NAMES as PHYSICAL
 from ..inertia import PHI_NAMES, phi_of
 from ..output import Table
@@ -172,9 +172,8 @@ def fit_figure(example: dict):
 
 
 def log_name(trial: str) -> str:
-    """The file name of a trial's log: ``logs/<trial>.csv``, characters other than letters, digits, ``-``
-    and ``.`` replaced by ``_``."""
-    return "logs/" + "".join(c if c.isalnum() or c in "-." else "_" for c in trial) + ".csv"
+    """The file name of a trial's log: ``logs/`` and :func:`~framework.identification.logs.log_file_name`."""
+    return "logs/" + log_file_name(trial)
 
 
 def write_records(records: dict, joint_names, out) -> None:

@@ -32,6 +32,8 @@ KINDS = {
 COMMON = {
     "study": Key("str", doc="the study kind", choices=tuple(KINDS)),
     "title": Key("str", "", doc="one line shown by `ffsr list` and on the figures"),
+    "name": Key("str", None, doc="the study's name: its results folder results/<name>/ and the [name] of its lines "
+                "(default: the config file's stem; a result's config.toml gives it)"),
     "needs": Key("strs", [], doc="studies whose results this one reads (run first by `ffsr paper` / `ffsr all`)"),
 }
 

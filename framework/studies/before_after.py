@@ -63,8 +63,8 @@ SCHEMA = {
     **{k: v for k, v in tracking.SCHEMA.items() if k != "identified"},
     "simulation": _SIMULATION,
     "identification": {
-        "config": Key("path", doc="an identification config (robot, identify.link, trials, sensors, preprocess): "
-                      "the paper's trials and their noise, e.g. estimators.toml"),
+        "config": Key("path", doc="an estimators or identification study's config (robot, identify.link, trials, "
+                      "sensors, preprocess): the paper's trials and their noise, e.g. estimators.toml or table3.toml"),
         "designed": Key("str", None, doc="the designed trials (the excitation study's designed_trials.toml), "
                         "relative to this config; needed by setups with trials = 'designed'"),
         "nodes": Key("int", 40, minimum=8, doc="Chebyshev nodes per trial of the likelihood (paper trials)"),
@@ -89,14 +89,7 @@ class Identifications:
 
     def __init__(self, config: dict, where: str):
         cfg = config["identification"]
-        path = Path(cfg["config"])
-        data = read_toml(path)
-        if data.get("study") != "estimators":
-            raise ConfigError(f"{where} [identification] key 'config': {path} is a {data.get('study')!r} study; "
-                              "give an estimators study's config (its trials, sensors and preprocessing)")
-        data = {k: v for k, v in data.items() if k not in ("study", "title", "needs")}
-        base = check(data, estimators_study.SCHEMA, str(path), path.parent)
-        base["_source"] = str(path)
+        base = identification_config(config, where)
         self.setups = [s for s in config["setups"] if s["kind"] == "identified"]
         self.kinds = {}
         for trials in dict.fromkeys(s["trials"] for s in self.setups):
@@ -104,7 +97,7 @@ class Identifications:
             methods = list(dict.fromkeys(s["data"] for s in self.setups if s["trials"] == trials))
             sub = {**base, "identify": {**base["identify"], "methods": methods}}
             if trials == "designed":
-                sub["trials"] = _designed(cfg["designed"], where, Path(where).parent)
+                sub["trials"] = base["_designed"]
             exp = ident.Experiment(sub, label=f"{Path(where).stem} {trials} trials")
             nodes = cfg["nodes_designed" if trials == "designed" else "nodes"]
             self.kinds[trials] = estimators_study.Estimators(exp, list(range(len(exp.trials))), names, nodes,
@@ -122,6 +115,17 @@ class Identifications:
             est.__dict__.pop("_memo", None)  # (the batch's memo of draws: not needed again)
         return [{s["name"]: batches[s["trials"]][s["data"]][s["estimator"]][k] for s in self.setups}
                 for k in range(len(seeds))]
+
+
+def identification_config(config: dict, where: str) -> dict:
+    """The checked estimators config of ``[identification] config`` (an estimators or an identification
+    study's config: its robot, trials, sensors and preprocessing), with the designed trials (``_designed``)
+    when a setup uses them: every error found here, before any draw runs."""
+    cfg = config["identification"]
+    base = estimators_study.config_of(Path(cfg["config"]), f"{where} [identification] key 'config'")
+    uses = {s["trials"] for s in config["setups"] if s["kind"] == "identified"}
+    base["_designed"] = _designed(cfg["designed"], where, Path(where).parent) if "designed" in uses else None
+    return base
 
 
 def _designed(name: str | None, where: str, base: Path) -> list[dict]:
@@ -327,10 +331,16 @@ def run(config: dict, executor=None) -> BeforeAfterResult:
                           f"'true' (got {names})")
     first, count = config["draws"]["first_seed"], config["draws"]["count"]
     seeds = list(range(first, first + count))
+    tracking.setup({**config, "controllers": _specs(config), "identified": {}})  # config errors before any task
+    if any(x["kind"] == "identified" for x in config["setups"]):
+        identification_config(config, where)
     if executor is None:
         rows, bad = draw_chunk(config, seeds)
     else:
-        rows, bad = _merge(executor(draw_chunk, [(config, chunk) for chunk in _chunks(seeds, config["draws"])]))
+        chunks = _chunks(seeds, config["draws"])
+        progress = Progress(len(seeds), f"[{stem}] identify, inject, control")  # the chunks' own lines are off
+        rows, bad = _merge(executor(draw_chunk, [(config, chunk) for chunk in chunks], progress,
+                                    [len(chunk) for chunk in chunks]))
     specs = {x["name"]: x for x in config["setups"]}
     setups = {n: {**_describe(config, specs.get(n), n), **_statistics(r, rows["nominal"], bad[n])}
               for n, r in rows.items()}

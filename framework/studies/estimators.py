@@ -28,7 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..config import Key
+from ..config import Key, check, read_toml
 from ..errors import ConfigError, IdentificationError
 from ..identification import likelihood as lk
 from ..identification import regression
@@ -61,10 +61,12 @@ def identification_schema(drop: dict) -> dict:
     return out
 
 
-# the likelihood's weights assume Gaussian noise only; the Monte Carlo's seeds replace the single draw
+# the likelihood's weights assume Gaussian noise only (no quantum); the Monte Carlo's seeds replace the single
+# draw's (sensors.seed is accepted, so that an identification config's [sensors] reads as it is, and unused)
+NOT_READ = {"compare": None, "sequences": None, "output": None, "monte_carlo": ("error_budget",),
+            "sensors": ("quantum",)}
 SCHEMA = {
-    **identification_schema({"compare": None, "sequences": None, "output": None, "monte_carlo": ("error_budget",),
-                             "sensors": ("quantum", "seed")}),
+    **identification_schema(NOT_READ),
     "estimators": {
         "use": Key("strs", list(ESTIMATORS), doc="estimators to compare: " + ", ".join(ESTIMATORS)),
         "instants": Key("int", 60, doc="instants per trial at which wls, iv and tls evaluate the fitted curves "
@@ -78,6 +80,37 @@ SCHEMA = {
         "level_draws": Key("int", 40, doc="noise draws per level of that figure (0: no figure)", minimum=0),
     },
 }
+
+
+def config_of(path: Path, where: str) -> dict:
+    """The checked config of an estimators study at ``path``, or of an identification study there (its keys this
+    study does not read dropped: sequences, compare, output, the error budget; a quantization refused)."""
+    data = read_toml(path)
+    kind = data.get("study")
+    if kind not in ("estimators", "identification"):
+        raise ConfigError(f"{where}: {path} is a {kind!r} study; give an estimators or identification study's config "
+                          "(its robot, trials, sensors and preprocessing)")
+    data = {k: v for k, v in data.items() if k not in ("study", "title", "needs", "name")}
+    if kind == "identification":
+        sensors = data.get("sensors", {})
+        quantum = sensors.get("quantum", {}) if isinstance(sensors, dict) else {}
+        if isinstance(quantum, dict) and any(v for v in quantum.values()):
+            raise ConfigError(f"{path} [sensors.quantum]: the likelihood estimators assume Gaussian noise: no "
+                              "quantization (set it to 0 or drop it)")
+        data = _without(data, NOT_READ)
+    config = check(data, SCHEMA, str(path), path.parent)
+    config["_source"] = str(path)
+    return config
+
+
+def _without(data: dict, drop: dict) -> dict:
+    out = {}
+    for section, value in data.items():
+        if section in drop and drop[section] is None:
+            continue
+        keys = drop.get(section, ())
+        out[section] = {k: v for k, v in value.items() if k not in keys} if isinstance(value, dict) and keys else value
+    return out
 
 
 REGRESSION = {"wls": regression.weighted_all_samples, "iv": regression.instrumental_variables,

@@ -29,6 +29,7 @@ from ..identification import (PARAMETERS, PLANAR_PARAMETERS, PLANAR_ROWS, Camera
                               Regressors, Sampler, Sampling, Trial, TrialData, add_noise, exact_record, fit_operator,
                               interior_samples, least_squares, phi_of, run_trial)
 from ..budget import check_memory
+from ..identification.logs import log_file_name
 from ..identification.regressors import MEASUREMENTS, measurement_size
 from ..inertia import PARAMETER_NAMES as PHYSICAL  # the table columns: the mass, not its inverse
 from ..inertia import BodyInertia
@@ -251,6 +252,16 @@ class Experiment:
         names = [t.name for t in trials]
         if len(set(names)) != len(names):
             raise ConfigError(f"{where} [[trials]]: trial names must be unique, got {names}")
+        if any(not name.strip() for name in names):
+            raise ConfigError(f"{where} [[trials]] #{names.index(next(n for n in names if not n.strip())) + 1} key "
+                              "'name': empty; a trial needs a name (its label in tables and its log file's name)")
+        if config.get("output", {}).get("records"):
+            files = {}
+            for name in names:  # one log file per trial, also where the file system ignores case
+                other = files.setdefault(log_file_name(name).lower(), name)
+                if other != name:
+                    raise ConfigError(f"{where} [[trials]]: trials {other!r} and {name!r} would share the log file "
+                                      f"logs/{log_file_name(name)} ([output] records = true): rename one")
         if not trials:
             raise ConfigError(f"{where}: no [[trials]]: the identification needs at least one motion")
         return trials
