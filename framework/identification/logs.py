@@ -11,7 +11,7 @@ sample, SI units, every value a number:
 
 ``t``, every ``q_<joint>``, ``v_B_*`` and ``w_B_*`` are required. Rates and accelerations may be absent; they
 are then *derived* from the least-squares Legendre polynomial of degree ``degree`` fitted to the whole trial
-(:func:`~.sensors.fit_operator`) of the signal they derive from, evaluated at every record instant:
+(:func:`~.sensors.fit_values`) of the signal they derive from, evaluated at every record instant:
 ``qd`` is the fit's first derivative of ``q``; ``qdd`` the first derivative of the fit of ``qd`` when ``qd``
 is measured, else the second derivative of the fit of ``q``; ``alpha_B`` the derivative of the fit of ``w_B``;
 ``a_B = d/dt fit(v_B) + w_B x v_B`` (the base-frame derivative of a base-frame vector plus the frame's
@@ -28,6 +28,8 @@ A file that cannot be used raises :class:`~framework.errors.LogError`, one line 
 from __future__ import annotations
 
 import csv
+import io
+import stat
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -35,7 +37,7 @@ import numpy as np
 
 from ..errors import LogError
 from .regressors import MEASUREMENTS
-from .sensors import Record, fit_operator
+from .sensors import Record, fit_noise_gain, fit_values
 
 BASE_SIGNALS = ("v_B", "w_B", "a_B", "alpha_B")
 JOINT_SIGNALS = ("q", "qd", "qdd")
@@ -74,9 +76,17 @@ def _fail(path, row, column, what: str):
     raise LogError(f"{path}: row {row}, column {column!r}: {what}")
 
 
+SEPARATORS = {";": "';'", "\t": "tab", "|": "'|'"}
+
+
 def _header(path, header: list[str], joint_names) -> dict[str, int]:
     """Column name -> index in the file, checked: no duplicates, unknown joints, pose or unknown columns."""
     known = columns(joint_names)
+    if len(header) == 1:
+        used = next((name for sep, name in SEPARATORS.items() if sep in header[0]), None)
+        if used is not None:
+            _fail(path, 1, header[0][:24], f"the columns are separated by {used}; the log format separates them by "
+                  "commas")
     index = {}
     for k, name in enumerate(header):
         name = name.strip()
@@ -101,28 +111,39 @@ def _header(path, header: list[str], joint_names) -> dict[str, int]:
     return index
 
 
-def _rows(path, reader, width: int, names: list[str]) -> np.ndarray:
-    """The data rows as floats, refusing ragged rows, non-numbers and NaN or inf."""
-    values = []
-    for row, cells in enumerate(reader, start=2):
-        if not cells or all(not c.strip() for c in cells):
-            continue
-        if len(cells) != width:
-            _fail(path, row, names[len(cells)] if len(cells) < width else f"#{width + 1} (no header)",
-                  f"{len(cells)} values for {width} columns")
-        try:
-            numbers = [float(c) for c in cells]
-        except ValueError:
-            k = next(k for k, c in enumerate(cells) if not _is_float(c))
-            _fail(path, row, names[k], f"not a number: {cells[k]!r}")
-        bad = [k for k, v in enumerate(numbers) if not np.isfinite(v)]
-        if bad:
-            _fail(path, row, names[bad[0]], f"not finite: {cells[bad[0]].strip()!r}")
-        values.append(numbers)
-    return np.array(values, dtype=float).reshape(-1, width)
+def _rows(path, reader, width: int, names: list[str]) -> tuple[np.ndarray, np.ndarray]:
+    """The data rows as floats and the file's row number of each (blank rows skipped, not renumbered),
+    refusing ragged rows, non-numbers and NaN or inf."""
+    values, numbers_of_rows = [], []
+    try:
+        for cells in reader:
+            row = reader.line_num
+            if not cells or all(not c.strip() for c in cells):
+                continue
+            if len(cells) != width:
+                _fail(path, row, names[len(cells)] if len(cells) < width else f"#{width + 1} (no header)",
+                      f"{len(cells)} values for {width} columns")
+            try:
+                numbers = [float(c) for c in cells]
+            except ValueError:
+                numbers = None
+            if numbers is None or any("_" in c or not c.isascii() for c in cells):
+                k = next(k for k, c in enumerate(cells) if not _is_float(c))
+                _fail(path, row, names[k], f"not a number: {cells[k]!r}")
+            bad = [k for k, v in enumerate(numbers) if not np.isfinite(v)]
+            if bad:
+                _fail(path, row, names[bad[0]], f"not finite: {cells[bad[0]].strip()!r}")
+            values.append(numbers)
+            numbers_of_rows.append(row)
+    except csv.Error as exc:  # a field over the csv module's limit, a stray quote
+        _fail(path, reader.line_num, "", f"not a CSV row: {exc}")
+    return np.array(values, dtype=float).reshape(-1, width), np.array(numbers_of_rows, dtype=int)
 
 
 def _is_float(text: str) -> bool:
+    """A plain decimal number (Python's float() also takes ``1_0`` and digits of other scripts: not here)."""
+    if "_" in text or not text.isascii():
+        return False
     try:
         float(text)
     except ValueError:
@@ -130,40 +151,83 @@ def _is_float(text: str) -> bool:
     return True
 
 
-def _times(path, t: np.ndarray, degree: int) -> None:
+def _times(path, t: np.ndarray, rows: np.ndarray, degree: int) -> None:
     steps = np.diff(t)
     if np.any(steps <= 0):
         k = int(np.argmax(steps <= 0))
-        _fail(path, k + 3, "t", "duplicated time" if steps[k] == 0 else "time goes backwards")
+        _fail(path, rows[k + 1], "t", "duplicated time" if steps[k] == 0 else "time goes backwards")
     if len(t) <= degree:
-        _fail(path, len(t) + 1, "t", f"{len(t)} samples are too few for the degree-{degree} fit (more than "
+        _fail(path, rows[-1], "t", f"{len(t)} samples are too few for the degree-{degree} fit (more than "
               f"{degree} needed)")
+
+
+#: what each derived signal is: (its source, the derivative taken); qdd's when qd is measured, else from q
+DERIVATIONS = {"qd": ("q", 1), "qdd": ("qd", 1), "alpha_B": ("w_B", 1), "a_B": ("v_B", 1)}
+SIGNAL_WORDS = {"qd": "joint rates", "qdd": "joint accelerations", "alpha_B": "base angular accelerations",
+                "a_B": "base accelerations"}
+
+
+def _derivations(present) -> dict[str, tuple[str, int]]:
+    """The absent signals and what each is derived from: ``{signal: (source, derivative)}``."""
+    out = {name: how for name, how in DERIVATIONS.items() if name not in present}
+    if "qd" not in present and "qdd" in out:
+        out["qdd"] = ("q", 2)  # qd itself derived: the second derivative of q's fit
+    return out
+
+
+def _regular_file(path: Path) -> None:
+    """Refuse what is not a regular file (a FIFO would block the read forever, a folder cannot be read)."""
+    try:
+        mode = path.stat().st_mode
+    except OSError as exc:
+        _fail(path, 0, "", f"cannot read: {exc.strerror or exc}")
+    if not stat.S_ISREG(mode):
+        _fail(path, 0, "", "not a regular file (a folder, FIFO or device): a log is a CSV file")
+
+
+def _text(path: Path) -> str:
+    """The file's UTF-8 text (a byte order mark dropped); a foreign encoding refused naming where."""
+    try:
+        data = path.read_bytes()
+    except OSError as exc:
+        _fail(path, 0, "", f"cannot read: {exc.strerror or exc}")
+    try:
+        return data.decode("utf-8-sig")
+    except UnicodeDecodeError as exc:
+        row = data.count(b"\n", 0, exc.start) + 1
+        _fail(path, row, "", f"not UTF-8 text (byte 0x{data[exc.start]:02x} at offset {exc.start}); save the log "
+              "as UTF-8")
 
 
 def read_log(path, joint_names, degree: int = DEGREE) -> Log:
     """Read one log of a robot with ``joint_names``; absent rates and accelerations derived by the degree-
     ``degree`` fit (see the module's docstring). Refusals: :class:`~framework.errors.LogError`."""
     path = Path(path)
+    _regular_file(path)
+    reader = csv.reader(io.StringIO(_text(path), newline=""))
     try:
-        with path.open(newline="") as handle:
-            reader = csv.reader(handle)
-            header = next(reader, None)
-            if header is None:
-                _fail(path, 1, "t", "empty file: no header")
-            index = _header(path, header, joint_names)
-            data = _rows(path, reader, len(header), [h.strip() for h in header])
-    except OSError as exc:
-        raise LogError(f"{path}: row 0, column '': cannot read: {exc.strerror or exc}") from None
+        header = next(reader, None)
+    except csv.Error as exc:
+        _fail(path, 1, "", f"not a CSV header: {exc}")
+    if header is None:
+        _fail(path, 1, "t", "empty file: no header")
+    index = _header(path, header, joint_names)
+    data, rows = _rows(path, reader, len(header), [h.strip() for h in header])
     if len(data) == 0:
         _fail(path, 2, "t", "no samples")
     t = data[:, index["t"]]
-    _times(path, t, degree)
+    _times(path, t, rows, degree)
     signals, measured = {}, []
     for signal in MEASUREMENTS:
         names = [n for n, (s, _) in columns(joint_names).items() if s == signal]
         if names[0] in index:
             signals[signal] = data[:, [index[n] for n in names]]
             measured.append(signal)
+    for name, (source, order) in _derivations(signals).items():
+        if degree <= order:
+            _fail(path, 1, name, f"the {SIGNAL_WORDS[name]} are derived from the {'second ' if order == 2 else ''}"
+                  f"derivative of the fit of {source}, which at degree {degree} does not vary: the degree must be "
+                  f"at least {order + 1}")
     derived = _derive(t, signals, degree)
     record = Record(t, {s: signals[s] for s in MEASUREMENTS})
     return Log(str(path), record, tuple(measured), derived, _flags(record), degree)
@@ -172,19 +236,11 @@ def read_log(path, joint_names, degree: int = DEGREE) -> Log:
 def _derive(t: np.ndarray, signals: dict, degree: int) -> tuple:
     """Fill the absent rates and accelerations in ``signals`` from the fit; the names of those derived."""
     derived = []
-    if "qd" not in signals:
-        signals["qd"] = fit_operator(t, degree, t, 1) @ signals["q"]
-        derived.append("qd")
-    if "qdd" not in signals:
-        signals["qdd"] = fit_operator(t, degree, t, 2) @ signals["q"] if "qd" in derived else \
-            fit_operator(t, degree, t, 1) @ signals["qd"]
-        derived.append("qdd")
-    if "alpha_B" not in signals:
-        signals["alpha_B"] = fit_operator(t, degree, t, 1) @ signals["w_B"]
-        derived.append("alpha_B")
-    if "a_B" not in signals:
-        signals["a_B"] = fit_operator(t, degree, t, 1) @ signals["v_B"] + np.cross(signals["w_B"], signals["v_B"])
-        derived.append("a_B")
+    for name, (source, order) in _derivations(signals).items():
+        signals[name] = fit_values(t, degree, signals[source], t, order)
+        if name == "a_B":
+            signals[name] = signals[name] + np.cross(signals["w_B"], signals["v_B"])
+        derived.append(name)
     return tuple(derived)
 
 
@@ -250,7 +306,7 @@ def _difference_variance(values: np.ndarray, order: int = 4) -> tuple[float, int
 
 def _fit_variance(t: np.ndarray, values: np.ndarray, degree: int) -> tuple[float, int]:
     """Sum of squares of the degree-``degree`` fit's residuals and their degrees of freedom."""
-    r = values - fit_operator(t, degree, t) @ values
+    r = values - fit_values(t, degree, values, t)
     return float(np.sum(r * r)), r.size - (degree + 1) * values.shape[1]
 
 
@@ -274,14 +330,10 @@ def noise_levels(logs, how: str = "differences", degree: int = 7) -> dict[str, f
 def derived_levels(logs, sigma: dict) -> dict[str, float]:
     """The noise of the derived signals, propagated from their sources' sigmas through the derivation's fit
     (the RMS over instants of each fitted value's standard deviation; ``a_B``'s ``w x v`` term is neglected)."""
-    source = {"qd": ("q", 1), "qdd": ("q", 2), "alpha_B": ("w_B", 1), "a_B": ("v_B", 1)}
     out: dict[str, list] = {}
     for log in logs:
         t = log.record.t
-        for name in log.derived:
-            src, order = source[name]
-            if name == "qdd" and "qd" in log.measured:
-                src, order = "qd", 1
-            W = fit_operator(t, log.degree, t, order)
-            out.setdefault(name, []).append(sigma.get(src, 0.0) ** 2 * float(np.mean(np.sum(W * W, axis=1))))
+        for name, (source, order) in _derivations(log.measured).items():
+            gain = fit_noise_gain(t, log.degree, t, order)
+            out.setdefault(name, []).append(sigma.get(source, 0.0) ** 2 * gain**2)
     return {name: float(np.sqrt(np.mean(v))) for name, v in out.items()}

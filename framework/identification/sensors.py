@@ -25,6 +25,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from ..budget import check_memory
 from ..errors import IdentificationError
 from ..simulate import Trajectory
 from .regressors import MEASUREMENTS
@@ -89,19 +90,21 @@ def add_noise(record: Record, sigma: dict[str, float], rng: np.random.Generator,
     return Record(record.t.copy(), out)
 
 
-def fit_operator(t: np.ndarray, degree: int, t_samples: np.ndarray, derivative: int = 0) -> np.ndarray:
-    """Matrix W such that ``W @ y`` is the degree-``degree`` least-squares polynomial fit of the
-    samples ``y(t)`` (or its ``derivative``-th time derivative) evaluated at ``t_samples``.
+FIT_CONDITION = 1e6  # a polynomial fit whose basis at the samples is worse conditioned than this is refused
 
-    The polynomial is in the time scaled to [-1, 1] (Legendre basis) to keep the
-    fit well conditioned.
-    """
+
+def _fit_basis(t, degree: int, t_samples, derivative: int):
+    """The SVD ``(U, s, Vt)`` of the Legendre basis at ``t`` (time scaled to [-1, 1]) and the basis (or its
+    ``derivative``-th time derivative) at ``t_samples``, checked: enough samples, a well-conditioned basis."""
     t = np.asarray(t, dtype=float)
+    if degree < 0:
+        raise IdentificationError(f"a polynomial fit needs a degree of at least 0, got {degree}")
     if len(t) <= degree:
         raise IdentificationError(f"a degree-{degree} fit needs more than {degree} samples, the trial has {len(t)}")
     lo, hi = t[0], t[-1]
     if hi <= lo:
         raise IdentificationError("a trial of zero length cannot be fitted")
+    check_memory(8.0 * len(t) * (degree + 1) * 3, f"a degree-{degree} fit of {len(t)} samples", "fit")
     scale = 2.0 / (hi - lo)
     V = np.polynomial.legendre.legvander(scale * (t - lo) - 1.0, degree)
     basis = np.eye(degree + 1)
@@ -111,13 +114,51 @@ def fit_operator(t: np.ndarray, degree: int, t_samples: np.ndarray, derivative: 
                                       if derivative else basis[k])
         for k in range(degree + 1)
     ])
-    return Vs @ np.linalg.pinv(V)
+    U, sv, Vt = np.linalg.svd(V, full_matrices=False)  # np.linalg.pinv's own factorisation
+    if not sv[-1] * FIT_CONDITION > sv[0]:
+        raise IdentificationError(f"a degree-{degree} fit of {len(t)} samples is ill-conditioned (condition "
+                                  f"{sv[0] / sv[-1]:.2g} > {FIT_CONDITION:g}): the polynomial follows the noise "
+                                  "between its samples; lower the degree")
+    return U, sv, Vt, Vs
+
+
+def fit_operator(t: np.ndarray, degree: int, t_samples: np.ndarray, derivative: int = 0) -> np.ndarray:
+    """Matrix W such that ``W @ y`` is the degree-``degree`` least-squares polynomial fit of the
+    samples ``y(t)`` (or its ``derivative``-th time derivative) evaluated at ``t_samples``.
+
+    The polynomial is in the time scaled to [-1, 1] (Legendre basis) to keep the
+    fit well conditioned; a fit with too few samples, or one whose basis is ill-conditioned at them
+    (condition above :data:`FIT_CONDITION`: a degree too high for the samples), is refused. W has a row
+    per sample instant and a column per record instant: for many instants apply the fit with
+    :func:`fit_values` instead.
+    """
+    U, sv, Vt, Vs = _fit_basis(t, degree, t_samples, derivative)
+    return Vs @ (Vt.T @ ((1.0 / sv)[:, None] * U.T))  # Vs @ pinv(V), as np.linalg.pinv forms it
+
+
+def fit_values(t: np.ndarray, degree: int, y: np.ndarray, t_samples: np.ndarray, derivative: int = 0) -> np.ndarray:
+    """``fit_operator(t, degree, t_samples, derivative) @ y`` without forming the operator (its memory and
+    time are linear in the instants, not quadratic); the same to round-off."""
+    return _apply(_fit_basis(t, degree, t_samples, derivative), y)
+
+
+def _apply(fit, y) -> np.ndarray:
+    U, sv, Vt, Vs = fit
+    return Vs @ (Vt.T @ ((U.T @ np.asarray(y, dtype=float)) / sv.reshape(-1, *([1] * (np.ndim(y) - 1)))))
+
+
+def fit_noise_gain(t: np.ndarray, degree: int, t_samples: np.ndarray, derivative: int = 0) -> float:
+    """The RMS over ``t_samples`` of the norm of each row of :func:`fit_operator` (how white noise of unit
+    variance on the samples passes into a fitted value), without forming the operator."""
+    U, sv, Vt, Vs = _fit_basis(t, degree, t_samples, derivative)
+    rows = Vs @ (Vt.T / sv)  # a row of the operator is this row times U.T, whose rows are orthonormal
+    return float(np.sqrt(np.mean(np.sum(rows * rows, axis=1))))
 
 
 def fit_record(record: Record, degree: int, t_samples: np.ndarray) -> Record:
     """Fit every signal by a polynomial and sample the fitted curves at ``t_samples``."""
-    W = fit_operator(record.t, degree, t_samples)
-    return Record(np.asarray(t_samples, dtype=float), {k: W @ v for k, v in record.signals.items()})
+    fit = _fit_basis(record.t, degree, t_samples, 0)
+    return Record(np.asarray(t_samples, dtype=float), {k: _apply(fit, v) for k, v in record.signals.items()})
 
 
 def interior_samples(t0: float, t1: float, count: int) -> np.ndarray:

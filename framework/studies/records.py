@@ -170,7 +170,18 @@ def _noise(config: dict, logs) -> tuple[dict, dict]:
     for name, value in derived_levels(logs, sigma).items():
         if name not in sigma:
             sigma[name], source[name] = given.get(name, value), "given" if name in given else "derived"
+    check_sigmas(sigma, where, source)
     return sigma, source
+
+
+def check_sigmas(sigma: dict, where: str, source: dict | None = None) -> None:
+    """Refuse a positive sigma whose weight 1/σ² overflows (or whose variance is below the normal floats): the
+    likelihood and the weighted estimators divide by it."""
+    for name, value in sigma.items():
+        if value > 0 and not (value * value >= np.finfo(float).tiny and np.isfinite(1.0 / (value * value))):
+            how = (source or {}).get(name, "given")
+            raise ConfigError(f"{where} key 'sigma.{name}': {value:g} ({how}) is too small to weigh by: its weight "
+                              f"1/sigma^2 is beyond the floating-point numbers (give at least 1e-150, or 0 for none)")
 
 
 def _trial_summary(log, degree: int) -> dict:
