@@ -38,9 +38,15 @@ def _columns(folders: list[Path]) -> list[tuple[str, dict]]:
     """(label, {(panel, line): value}) per run; a sweep contributes one column per point."""
     names = [f.name for f in folders]
     labels = [f"{f.parent.name}/{f.name}" if names.count(f.name) > 1 else f.name for f in folders]
+    summaries = [_load(folder) for folder in folders]
+    kinds = {str(folder): s.get("kind") for folder, s in zip(folders, summaries)}
+    if len(set(kinds.values())) > 1:
+        raise ConfigError("cannot compare summaries of different study kinds: " +
+                          ", ".join(f"{folder} is {kind!r}" for folder, kind in kinds.items()) +
+                          " (their headline numbers differ: compare results of one kind)")
     columns = []
-    for folder, label in zip(folders, labels):
-        summary, path = _load(folder), folder / "summary.json"
+    for folder, label, summary in zip(folders, labels, summaries):
+        path = folder / "summary.json"
         kind = summary.get("kind")
         if kind not in KINDS:
             raise ConfigError(f"{path}: unknown study kind {kind!r}")

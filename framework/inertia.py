@@ -120,6 +120,42 @@ def theta_of_pseudo(J) -> np.ndarray:
     return theta_of(m, c, np.trace(sigma) * np.eye(3) - sigma)
 
 
+ERROR_FLOOR = 0.1  # a true value below this fraction of its group's scale is measured against the group's
+
+
+def parameter_scales(theta, floor: float = ERROR_FLOOR) -> np.ndarray | None:
+    """Each parameter's scale (θ coordinates): its own magnitude when that is at least ``floor`` times its
+    group's scale, else the group's: the mass; for the mass centre the distance from the frame origin to it (the
+    radius of gyration when it is at the origin); for the inertia the largest principal moment. None when θ has
+    no scale (a zero or non-finite mass, no offset and no inertia)."""
+    theta = np.asarray(theta, dtype=float)
+    if not (theta.shape == (10,) and np.all(np.isfinite(theta)) and theta[0] != 0):
+        return None
+    moment = float(np.abs(np.linalg.eigvalsh(from_sharp(theta[4:10]))).max())
+    dist = float(np.linalg.norm(theta[1:4])) or np.sqrt(moment / abs(theta[0]))
+    if not (dist > 0 and moment > 0):
+        return None
+    group = np.array([abs(theta[0]), *[dist] * 3, *[moment] * 6])
+    out = np.abs(theta)
+    return np.where(out >= floor * group, out, group)
+
+
+def error_scales(truth) -> np.ndarray:
+    """What every report's relative error is a percentage of: :func:`parameter_scales` of the truth (each
+    parameter's true value, or its group's where that is below a tenth of the group's: a small or zero
+    parameter is not divided by itself); a truth without a scale is a ValueError."""
+    scale = parameter_scales(truth)
+    if scale is None:
+        raise ValueError(f"the truth {np.round(np.asarray(truth, float), 4).tolist()} has no scale to express "
+                         "errors in percent of")
+    return scale
+
+
+def relative_error(theta, truth) -> np.ndarray:
+    """The one relative error (percent) of every report: ``100 (θ - truth) / error_scales(truth)``."""
+    return 100.0 * (np.asarray(theta, dtype=float) - np.asarray(truth, dtype=float)) / error_scales(truth)
+
+
 def is_physical(theta, tol: float = 1e-9) -> bool:
     """Whether ``θ`` is a physical body: finite, ``m > 0`` and every principal second moment about the mass
     centre above ``tol`` times their sum (``tol = 0``: the pseudo-inertia is positive definite)."""

@@ -512,6 +512,9 @@ class Robot:
         xdot = self._eval["forward_dynamics"](x, tau)
         if not math.isfinite(xdot[-1]):  # the inputs are examined only if the result is not finite (see below)
             self._refuse("forward_dynamics", x, tau=tau)
+            raise InputError(f"{self.name}.forward_dynamics: the result is not finite for finite inputs (|tau| up to "
+                             f"{np.abs(tau).max():.3g} N m, |x| up to {np.abs(x).max():.3g}: an overflow, or a "
+                             "singular state)")
         return xdot
 
     def prescribed_dynamics(self, x, qdd) -> tuple[np.ndarray, np.ndarray]:

@@ -181,8 +181,10 @@ def simulate(
     x0 = _initial_state(robot, x0)
     t_end = _positive(t_end, "t_end", robot)
     control_period = None if control_period is None else _positive(control_period, "control_period", robot)
+    if dt is not None:
+        dt = _positive(dt, "dt", robot)  # None, not 0, asks for the solver's own steps
     t_eval = _output_grid(robot, t_end, dt, t_eval, control_period)
-    options = dict(method=method, rtol=rtol, atol=atol, max_step=max_step)
+    options = _solver_options(robot, method, rtol, atol, max_step)
     _check_rhs(robot, rhs, motion, control_period)
     if motion is not None:
         t, x, tau, xdot, nfev = _run_prescribed(robot, motion, x0, t_end, t_eval, options)
@@ -200,6 +202,23 @@ def advance_held(robot: Robot, x, tau, t0: float, t1: float, *, method: str = "D
     _, xs, nfev = _integrate(lambda t, y: forward(y, u), t0, t1, np.asarray(x, dtype=float), [t1],
                              dict(method=method, rtol=rtol, atol=atol, max_step=max_step), robot.name)
     return xs[-1], nfev
+
+
+METHODS = ("RK45", "RK23", "DOP853", "Radau", "BDF", "LSODA")
+
+
+def _solver_options(robot: Robot, method: str, rtol, atol, max_step) -> dict:
+    """solve_ivp's options, checked: a known method, a positive finite rtol, a finite atol >= 0, a positive
+    max_step (SciPy would warn and clip a negative tolerance, or run with a meaningless one)."""
+    if method not in METHODS:
+        raise _refuse(robot, f"method must be one of {', '.join(METHODS)}, got {method!r}")
+    for name, value, low in (("rtol", rtol, "positive"), ("atol", atol, "at least 0")):
+        number = isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, bool)
+        if not (number and math.isfinite(value) and (value > 0 if name == "rtol" else value >= 0)):
+            raise _refuse(robot, f"{name} must be a finite number {low}, got {value!r}")
+    if not (isinstance(max_step, (int, float, np.integer, np.floating)) and max_step > 0):
+        raise _refuse(robot, f"max_step must be positive, got {max_step!r}")
+    return dict(method=method, rtol=float(rtol), atol=float(atol), max_step=max_step)
 
 
 def _check_rhs(robot: Robot, rhs, motion, control_period) -> None:

@@ -293,7 +293,8 @@ def test_fig4_study_reads_the_identified_estimate_from_a_summary(tmp_path):
     source = tmp_path / "table3" / "summary.json"
     source.parent.mkdir()
     estimate = {"mass": 103.4, "com": [0.72, 0, 0], "inertia": np.diag([11.02, 11.29, 14.31]).tolist()}
-    source.write_text(json.dumps({"methods": {"MC": {"estimate": estimate}}}))
+    determined = dict.fromkeys(("1/m", "a1", "a2", "a3", "I11", "I12", "I13", "I22", "I23", "I33"), True)
+    source.write_text(json.dumps({"methods": {"MC": {"estimate": estimate, "determined": determined}}}))
     extra = "[drawing]\nfps = 5\n[singularity]\nthreshold = 0.7\n"  # above sigma_min (0.6): damping is used
     config = study_config(tmp_path, "fig4", f'source = "{source}"\nmethod = "MC"', extra)
     summary = run_config(load_config(config), tmp_path / "out", quiet=True)

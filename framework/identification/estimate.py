@@ -3,11 +3,21 @@
 The stacked regressor ``A φ = y`` is solved through its singular value
 decomposition after scaling every column to unit norm (so that the rank and
 the condition number do not depend on the units of φ). Directions whose
-singular value is below ``rank_rtol`` times the largest are *undetermined*:
-the data say nothing about them. A parameter is determined when it has no
-component along any undetermined direction. The minimum-norm solution is
-always returned (it is what the paper tabulates when the system is
+singular value is below ``rank_rtol`` times the largest are left out of the
+solution (round-off: the data say nothing about them). The minimum-norm
+solution is always returned (it is what the paper tabulates when the system is
 indeterminate) but is flagged as not an estimate.
+
+*Determined*, on noisy data, is statistical (:func:`solve`'s ``perturbations``): noise alone makes any
+regressor full rank, so a direction counts as determined only where the regressor's signal stands above its
+noise. The noise of the regressor is drawn (:data:`NOISE_DRAWS` draws of the noise model propagated through
+the same preprocessing and regressor: ``E_d``, the change of ``A``); with ``N`` the mean of ``E_dᵀ E_d``,
+the generalized eigenvalues ``μ_k`` of ``(AᵀA, N)`` are each direction's power over the noise's, and the
+largest that noise alone reaches over the draws (the largest eigenvalue of ``(E_dᵀ E_d, N)`` over ``d``) is the
+threshold: a direction with ``μ_k`` at or below it is undetermined (noise alone could have made it). A parameter
+is then determined when less than :data:`NOISY_WEIGHT`² of its unit vector (unit-norm columns) lies outside the
+span of the determined directions (exact data: none of it, below 1e-6). The solution is the same either way; only the rank, the determined
+parameters and the standard errors (full rank only) say what the noise allows.
 """
 
 from __future__ import annotations
@@ -20,7 +30,7 @@ from ..errors import IdentificationError, ModelError
 from ..inertia import PLANAR_NAMES, BodyInertia, from_sharp, phi_names
 from ..urdf import Inertial, check_inertial
 from .data import IdentificationData, check_link
-from .regressors import PARAMETERS, Regressors
+from .regressors import MEASUREMENTS, PARAMETERS, Regressors
 from .sensors import Sampler
 
 PLANAR_PARAMETERS = phi_names(PLANAR_NAMES)
@@ -48,6 +58,8 @@ class Estimate:
     std_error: dict[str, float]
     samples: int
     problems: list[str] = field(default_factory=list)
+    signal_to_noise: list | None = None  # μ_k (ascending), when determined against the noise (module docstring)
+    noise_threshold: float | None = None  # the largest μ noise alone reached
 
     @property
     def full_rank(self) -> bool:
@@ -91,30 +103,85 @@ class Estimate:
                 "inertia": from_sharp(phi[4:10]).tolist()}
 
 
+NOISE_DRAWS = 20  # draws of the noise model that give a regressor's noise (module docstring)
+NOISY_WEIGHT = 0.3  # on noisy data a parameter is undetermined with this much of its unit vector undetermined
+EXACT_WEIGHT = 1e-6  # the same on exact data (round-off)
+
+
 def solve(A: np.ndarray, y: np.ndarray, method: str, parameters=PARAMETERS, rows=None,
-          rank_rtol: float = 1e-9) -> Estimate:
+          rank_rtol: float = 1e-9, perturbations=None) -> Estimate:
     """Least-squares solution of the stacked regressor, restricted to ``parameters`` (and, per
-    sample of six equations, to ``rows``)."""
+    sample of six equations, to ``rows``). ``perturbations``: draws of the regressor's noise (each the
+    change of ``A`` under a draw of the noise model, shape of ``A``); then the rank and the determined
+    parameters are against that noise (module docstring), else against round-off only."""
     if A.size == 0 or len(y) == 0:
         raise IdentificationError(f"{method}: no samples to estimate from")
-    cols, A, y = _restricted(A, y, method, parameters, rows)
-    scaled = _ScaledSolution.of(A, y, method, rank_rtol)
+    cols, A_all, y = _restricted(A, y, method, parameters, rows)
+    scaled = _ScaledSolution.of(A_all, y, method, rank_rtol)
     sol, s, Vt, scale, zero = scaled.solution, scaled.s, scaled.Vt, scaled.scale, scaled.zero
     null = Vt[~scaled.keep]  # rows: undetermined directions (scaled coordinates)
+    ratios = threshold = None
+    if perturbations is not None and len(perturbations):
+        E = [_restricted(P, y * 0, method, parameters, rows)[1] / scale for P in perturbations]
+        ratios, threshold, signal = _against_noise(A_all / scale, E)
+        if len(null):  # what round-off leaves out is not determined by any noise test
+            signal = signal - null.T @ (null @ signal)
+        kept = _orthonormal(signal.T)
+        null = np.linalg.svd(np.vstack([kept, np.zeros((1, len(parameters)))]))[2][len(kept):] if len(kept) else \
+            np.eye(len(parameters))
+    tolerance = NOISY_WEIGHT if ratios is not None else EXACT_WEIGHT
     determined = {}
     for j, name in enumerate(parameters):
         weight = np.linalg.norm(null[:, j]) if len(null) else 0.0
-        determined[name] = bool(weight < 1e-6 and not zero[j])
+        determined[name] = bool(weight < tolerance and not zero[j])
+    rank = len(parameters) - len(null)
     undetermined = [combination(v, parameters) for v in null]
-    residual = A @ sol - y
+    residual = A_all @ sol - y
     residual_rms = float(np.sqrt(np.mean(residual**2)))
-    std_error = _std_errors(residual, len(y) - scaled.rank, scaled, parameters)
+    std_error = _std_errors(residual, len(y) - scaled.rank, scaled, parameters) if rank == len(parameters) else {}
     phi = np.full(len(PARAMETERS), np.nan)
     phi[cols] = sol
-    estimate = Estimate(method, phi, tuple(parameters), scaled.rank, float(s[0] / s[-1]) if s[-1] > 0 else np.inf, s,
-                        determined, undetermined, residual_rms, std_error, len(y) // max(len(rows or range(6)), 1))
+    estimate = Estimate(method, phi, tuple(parameters), rank, float(s[0] / s[-1]) if s[-1] > 0 else np.inf, s,
+                        determined, undetermined, residual_rms, std_error, len(y) // max(len(rows or range(6)), 1),
+                        signal_to_noise=None if ratios is None else ratios.tolist(), noise_threshold=threshold)
     estimate.problems = consistency_problems(estimate)
     return estimate
+
+
+def _against_noise(As: np.ndarray, E: list[np.ndarray]) -> tuple[np.ndarray, float, np.ndarray]:
+    """Each direction's power over the noise's (the generalized eigenvalues of ``(AsᵀAs, N)``, ``N`` the mean
+    noise Gram of the draws ``E``, in the same scaled columns), the largest noise alone reached, and the
+    directions above it (columns, scaled coordinates): the determined ones. The undetermined directions are
+    their orthogonal complement (a parameter is determined when its unit vector lies in their span)."""
+    N = np.mean([e.T @ e for e in E], axis=0)
+    N = N + 1e-12 * max(np.trace(N), 1e-300) * np.eye(len(N)) / len(N)  # noise-free directions: determined
+    L = np.linalg.cholesky(N)
+    Linv = np.linalg.inv(L)
+    threshold = max(float(np.linalg.eigvalsh(Linv @ (e.T @ e) @ Linv.T)[-1]) for e in E)
+    ratios, Y = np.linalg.eigh(Linv @ (As.T @ As) @ Linv.T)
+    return ratios, threshold, Linv.T @ Y[:, ratios > threshold]
+
+
+def _orthonormal(rows: np.ndarray) -> np.ndarray:
+    """An orthonormal basis (rows) of the span of ``rows``."""
+    if len(rows) == 0:
+        return rows
+    _, s, Vt = np.linalg.svd(rows, full_matrices=False)
+    return Vt[s > 1e-10 * s[0]] if s[0] > 0 else Vt[:0]
+
+
+def noise_perturbations(regressors: Regressors, data: IdentificationData, method: str, sampler: Sampler,
+                        draws: int = NOISE_DRAWS, seed: int = 0) -> list[np.ndarray] | None:
+    """Draws of the noise of the paper's stacked regressor on ``data``: the change of ``A`` when the sampled
+    rows get another draw of ``data``'s noise model through the preprocessing (:meth:`~.sensors.Sampler.noise`);
+    None without noise."""
+    if not data.noise.noisy:
+        return None
+    rows = sampler.rows(data.records)
+    A, _ = regressors.stack(rows, method)
+    widths = {name: (regressors.n if name in ("q", "qd", "qdd") else 3) for name in MEASUREMENTS}
+    rng = np.random.default_rng([seed, 20_21])
+    return [regressors.stack(rows + sampler.noise(data.noise, widths, rng), method)[0] - A for _ in range(draws)]
 
 
 def _restricted(A, y, method, parameters, rows):
@@ -180,13 +247,29 @@ def _std_errors(residual, dof, scaled: _ScaledSolution, parameters) -> dict[str,
 
 
 def least_squares(regressors: Regressors, data: IdentificationData, method: str, sampler: Sampler,
-                  parameters=PARAMETERS, rows=None, rank_rtol: float = 1e-9) -> Estimate:
+                  parameters=PARAMETERS, rows=None, rank_rtol: float = 1e-9, against_noise: bool = False) -> Estimate:
     """The paper's procedure on a dataset: each record sampled by ``sampler`` (a polynomial fit and a few
     interior samples, :class:`~.sensors.Sampling`), the regressor of ``method`` ("MC" or "EM") stacked
-    over every trial and solved by :func:`solve`."""
+    over every trial and solved by :func:`solve`; ``against_noise``: its rank and determined parameters
+    against the noise of ``data``'s noise model (:func:`noise_perturbations`), not round-off only."""
     check_link(regressors, data)
     A, y = regressors.stack(sampler.rows(data.records), method)
-    return solve(A, y, method, parameters, rows, rank_rtol)
+    perturbations = noise_perturbations(regressors, data, method, sampler) if against_noise else None
+    return solve(A, y, method, parameters, rows, rank_rtol, perturbations)
+
+
+def against_noise(estimate: Estimate, A: np.ndarray, perturbations, rank_rtol: float = 1e-9) -> Estimate:
+    """``estimate`` (of the regressor ``A`` or of a weighting of it) with the rank, determined parameters
+    and standard errors (kept only at full rank) of ``A`` against the noise ``perturbations``."""
+    if perturbations is None:
+        return estimate
+    judged = solve(A, np.zeros(len(A)), estimate.method, estimate.estimated, None, rank_rtol, perturbations)
+    out = Estimate(**{**estimate.__dict__, "rank": judged.rank, "determined": judged.determined,
+                      "undetermined": judged.undetermined, "signal_to_noise": judged.signal_to_noise,
+                      "noise_threshold": judged.noise_threshold,
+                      "std_error": estimate.std_error if judged.rank == len(estimate.estimated) else {}})
+    out.problems = consistency_problems(out)
+    return out
 
 
 def combination(v: np.ndarray, names) -> str:

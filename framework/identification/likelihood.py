@@ -38,11 +38,12 @@ from .. import dynamics as dyn
 from ..compiled import Columns
 from ..errors import IdentificationError
 from ..inertia import PARAMETER_NAMES as THETA  # θ: mass, mass centre, inertia (sharp)
-from ..inertia import from_sharp, is_physical, phi_of_theta, theta_of, theta_of_phi
+from ..inertia import from_sharp, is_physical, parameter_scales, phi_of_theta, theta_of, theta_of_phi
 from ..model import Robot, _structure_key
 from ..spatial import (force_cross, force_cross_matrix, motion_cross, motion_cross_matrix, rigid_inertia_inverse,
                        skew, spatial_inertia)
 from .data import IdentificationData, check_link
+from .estimate import NOISY_WEIGHT
 from .physical import PhysicalFit, combinations, nearest_physical
 
 __all__ = ["THETA", "CHANNELS", "DATA", "SignalModel", "TrialGrid", "Bound", "Fit", "build_signals", "base_motion",
@@ -384,21 +385,15 @@ def predict(model: SignalModel, grids, theta, jacobian: bool = True) -> list:
 
 
 def scales(theta_true) -> np.ndarray:
-    """What an error is a percentage of: each parameter's true value, or for a parameter whose true
-    value is zero, the distance from the frame origin to the mass centre (a) or the largest principal
-    moment (I). A value smaller than a thousandth of its group's scale (the distance, or the radius of
-    gyration when the mass centre is at the origin; the largest moment) counts as zero, so that
-    percentages of near-zero entries do not explode."""
-    theta_true = np.asarray(theta_true, dtype=float)
-    if not (np.all(np.isfinite(theta_true)) and theta_true[0] != 0):
+    """The parameter scales the likelihood's numerics work in: each parameter's true value, or for a parameter
+    whose true value is zero, the distance from the frame origin to the mass centre (a) or the largest principal
+    moment (I) (:func:`~framework.inertia.parameter_scales` with a floor of a thousandth of the group's; the
+    reports' errors use a tenth, :func:`~framework.inertia.relative_error`)."""
+    out = parameter_scales(theta_true, 1e-3)
+    if out is None:
+        theta_true = np.asarray(theta_true, dtype=float)
         raise IdentificationError(f"cannot express errors in percent of {np.round(theta_true, 4).tolist()}")
-    moment = float(np.abs(np.linalg.eigvalsh(from_sharp(theta_true[4:10]))).max())
-    dist = float(np.linalg.norm(theta_true[1:4])) or np.sqrt(moment / abs(theta_true[0]))
-    if not (dist > 0 and moment > 0):
-        raise IdentificationError("cannot express errors in percent: the body has no offset and no inertia")
-    group = np.array([abs(theta_true[0]), *[dist] * 3, *[moment] * 6])
-    out = np.abs(theta_true)
-    return np.where(out >= 1e-3 * group, out, group)
+    return out
 
 
 def weights(sigma: dict, channels) -> np.ndarray:
@@ -461,7 +456,24 @@ def bound_of(F: np.ndarray, theta_true, samples: int, rank_rtol: float = 1e-9) -
     determined = {name: bool(np.linalg.norm(null[k]) < 1e-6) for k, name in enumerate(THETA)}
     std = np.sqrt(np.diag(cov))
     std[~np.array(list(determined.values()))] = np.nan
-    return Bound(std, 100 * std / scale, cov, F, rank, determined, samples, combinations(null, THETA))
+    percent = 100 * std / parameter_scales(theta_true)  # the reports' scales (inertia.error_scales)
+    return Bound(std, percent, cov, F, rank, determined, samples, combinations(null, THETA))
+
+
+def against_noise(b: Bound, theta, rank_rtol: float = 1e-9) -> tuple[int, dict[str, bool], list[str]]:
+    """Rank, determined parameters and undetermined directions of a bound judged against the noise: a direction
+    (of the information in the coordinates scaled by :func:`~framework.inertia.parameter_scales` at ``theta``, the
+    scales of the reports' relative errors) is determined when its
+    Cramér-Rao standard deviation is below 1 (the data fix it to within its parameters' own size), a parameter
+    when less than ``NOISY_WEIGHT``² of its unit vector lies in the undetermined directions."""
+    scale = parameter_scales(theta)
+    if scale is None:  # no scale to judge by (a zero or non-finite mass): nothing is determined
+        return 0, {name: False for name in THETA}, ["every direction (the estimate has no scale)"]
+    values, vectors = np.linalg.eigh(b.fisher * np.outer(scale, scale))
+    keep = values > max(rank_rtol * max(values.max(), 0.0), 1.0)
+    null = vectors[:, ~keep]
+    determined = {name: bool(np.linalg.norm(null[k]) < NOISY_WEIGHT) for k, name in enumerate(THETA)}
+    return int(keep.sum()), determined, combinations(null, THETA)
 
 
 def _inverse(F: np.ndarray, scale: np.ndarray, rank_rtol: float):

@@ -18,8 +18,8 @@ is measured, else the second derivative of the fit of ``q``; ``alpha_B`` the der
 rotation). Base pose columns (``r_B_*``, ``quat_B_*``: a camera-style log) are not supported: they are refused.
 
 Every trial is assumed to start at rest with zero total momentum (the regressors and the likelihood rest on
-it). A log whose base moves at ``t = 0`` while its joints do not visibly violates it: it is read, and flagged
-``"base_moving_at_rest"``.
+it). A log whose base moves at ``t = 0`` (beyond 1 % of its peak and beyond four of its noise's standard
+deviations) while its joints do not visibly violates it: it is read, and flagged ``"base_moving_at_rest"``.
 
 A file that cannot be used raises :class:`~framework.errors.LogError`, one line naming the file, the row
 (the header is row 1) and the column.
@@ -45,7 +45,8 @@ REQUIRED = ("q", "v_B", "w_B")  # the signals a log must give; the others may be
 POSE_PREFIXES = ("r_B_", "quat_B_")
 AXES = ("x", "y", "z")
 DEGREE = 15  # default degree of the fit rates and accelerations are derived from
-REST_TOLERANCE = 1e-2  # "at rest": below this fraction of the signal's peak over the trial
+REST_TOLERANCE = 1e-2  # "at rest": below this fraction of the signal's peak over the trial,
+REST_NOISE = 4.0  # or within this many of its noise's standard deviations
 
 
 def columns(joint_names) -> dict[str, tuple[str, int]]:
@@ -230,7 +231,7 @@ def read_log(path, joint_names, degree: int = DEGREE) -> Log:
                   f"at least {order + 1}")
     derived = _derive(t, signals, degree)
     record = Record(t, {s: signals[s] for s in MEASUREMENTS})
-    return Log(str(path), record, tuple(measured), derived, _flags(record), degree)
+    return Log(str(path), record, tuple(measured), derived, _flags(record, measured), degree)
 
 
 def _derive(t: np.ndarray, signals: dict, degree: int) -> tuple:
@@ -244,14 +245,19 @@ def _derive(t: np.ndarray, signals: dict, degree: int) -> tuple:
     return tuple(derived)
 
 
-def _flags(record: Record) -> tuple:
-    """``"base_moving_at_rest"`` when the base moves at the first instant and the joints do not (relative to
-    each signal's peak over the trial, :data:`REST_TOLERANCE`)."""
+def _flags(record: Record, measured) -> tuple:
+    """``"base_moving_at_rest"`` when the base moves at the first instant and the joints do not: a signal moves
+    when its first sample exceeds both :data:`REST_TOLERANCE` of its peak over the trial and :data:`REST_NOISE`
+    times its noise (estimated from the log's 4th differences: a noisy log that starts at rest is at rest)."""
 
     def still(name):
         v = record.signals[name]
         peak = float(np.abs(v).max())
-        return peak == 0 or float(np.abs(v[0]).max()) <= REST_TOLERANCE * peak
+        noise = 0.0
+        if name in measured and len(v) > 4:
+            ss, count = _difference_variance(v)
+            noise = np.sqrt(ss / count)
+        return peak == 0 or float(np.abs(v[0]).max()) <= max(REST_TOLERANCE * peak, REST_NOISE * noise)
 
     joints_still = still("qd")
     base_moving = any(np.abs(record.signals[s][0]).max() > 0 and not still(s) for s in ("v_B", "w_B"))

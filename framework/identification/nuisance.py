@@ -277,7 +277,8 @@ def _damped(model, trials, theta, Qs, cost, systems, candidate, wb, wj, rank_rto
         candidate = _candidate(theta, Qs, S, b, parts, rank_rtol, step)
 
 
-def physical_maximum_likelihood(model, trials, data, channels, joint_channels, start) -> NuisanceFit:
+def physical_maximum_likelihood(model, trials, data, channels, joint_channels, start,
+                                max_iterations: int = 60) -> NuisanceFit:
     """:func:`maximum_likelihood` over physically consistent bodies: each θ step is the nearest physical
     body, in the reduced information's metric, to the unconstrained one (as
     :func:`~.likelihood.physical_maximum_likelihood`)."""
@@ -292,7 +293,7 @@ def physical_maximum_likelihood(model, trials, data, channels, joint_channels, s
 
     if not is_physical(start):
         start = nearest_physical(start, np.diag(1 / lk.scales(np.abs(start) + 1e-12) ** 2), space="theta").theta
-    fit = maximum_likelihood(model, trials, data, channels, joint_channels, start, step=step)
+    fit = maximum_likelihood(model, trials, data, channels, joint_channels, start, max_iterations, step=step)
     fit.projection = last.get("fit")
     return fit
 

@@ -47,9 +47,9 @@ import scipy.linalg
 
 from ..errors import IdentificationError
 from .data import IdentificationData, NoiseModel, check_link
-from .estimate import Estimate, consistency_problems, solve
+from .estimate import NOISE_DRAWS, Estimate, consistency_problems, solve
 from .regressors import MEASUREMENTS, PARAMETERS, Regressors
-from .sensors import fit_operator
+from .sensors import add_noise, fit_operator
 
 PARTS = ("all", "even", "odd")
 _CHUNK = 100  # instants per block of the total least squares' noise moments (in cache: a third faster than 1000)
@@ -213,6 +213,23 @@ def _stack(setup: Setup, data: IdentificationData, part: str, method: str, cache
     N = len(meas)
     return _Stack(meas, lev[:, None] * _variance(data.noise, setup.regressors.n)[None, columns],
                   A.reshape(6 * N, -1), y.reshape(6 * N), J.reshape(N, 11, 6, len(columns)))
+
+
+def noise_perturbations(setup: Setup, data: IdentificationData, method: str, draws: int = NOISE_DRAWS,
+                        seed: int = 0) -> tuple[np.ndarray | None, list | None]:
+    """The unweighted stack ``A`` of every fitted instant of ``data`` and draws of its noise (the change of ``A``
+    when each record gets another draw of ``data``'s noise model), for :func:`~.estimate.against_noise`;
+    ``(None, None)`` without noise."""
+    if not data.noise.noisy:
+        return None, None
+
+    def stacked(records):
+        meas = np.vstack([plan.fit(rec.measurements(), "all") for plan, rec in zip(setup.plans, records)])
+        return setup.regressors.stack(meas, method)[0]
+
+    A = stacked(data.records)
+    return A, [stacked([add_noise(r, data.noise.sigma, np.random.default_rng([seed, d, k]), data.noise.quantum)
+                        for k, r in enumerate(data.records)]) - A for d in range(draws)]
 
 
 def _residual_jacobians(setup: Setup, stack: _Stack, phi: np.ndarray, method: str) -> np.ndarray:

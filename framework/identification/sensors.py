@@ -107,6 +107,12 @@ def _fit_basis(t, degree: int, t_samples, derivative: int):
     check_memory(8.0 * len(t) * (degree + 1) * 3, f"a degree-{degree} fit of {len(t)} samples", "fit")
     scale = 2.0 / (hi - lo)
     V = np.polynomial.legendre.legvander(scale * (t - lo) - 1.0, degree)
+    gram = np.linalg.eigvalsh(V.T @ V)  # the condition first, cheaply (a high degree's SVD takes seconds)
+    if not gram[0] * FIT_CONDITION**2 > gram[-1]:
+        condition = np.sqrt(gram[-1] / gram[0]) if gram[0] > 0 else np.inf
+        raise IdentificationError(f"a degree-{degree} fit of {len(t)} samples is ill-conditioned (condition "
+                                  f"{condition:.2g} > {FIT_CONDITION:g}): the polynomial follows the noise "
+                                  "between its samples; lower the degree")
     basis = np.eye(degree + 1)
     Vs = np.column_stack([
         np.polynomial.legendre.legval(scale * (np.asarray(t_samples) - lo) - 1.0,
@@ -115,10 +121,6 @@ def _fit_basis(t, degree: int, t_samples, derivative: int):
         for k in range(degree + 1)
     ])
     U, sv, Vt = np.linalg.svd(V, full_matrices=False)  # np.linalg.pinv's own factorisation
-    if not sv[-1] * FIT_CONDITION > sv[0]:
-        raise IdentificationError(f"a degree-{degree} fit of {len(t)} samples is ill-conditioned (condition "
-                                  f"{sv[0] / sv[-1]:.2g} > {FIT_CONDITION:g}): the polynomial follows the noise "
-                                  "between its samples; lower the degree")
     return U, sv, Vt, Vs
 
 
@@ -205,6 +207,24 @@ class Sampler:
         if len(records) != len(self.plans):
             raise IdentificationError(f"{len(records)} records for a sampler of {len(self.plans)} trials")
         return np.vstack([self._rows(plan, rec) for plan, rec in zip(self.plans, records)])
+
+    def noise(self, noise, widths: dict, rng: np.random.Generator) -> np.ndarray:
+        """A draw of what the noise model ``noise`` (a :class:`~.data.NoiseModel`; quantization as its
+        variance) adds to :meth:`rows`: each trial's sampled noise, Gaussian with the covariance the
+        preprocessing gives white noise (``σ² W Wᵀ`` for the fit ``W``); ``widths``: each signal's columns."""
+        sigma = np.concatenate([np.full(widths[name], np.sqrt(noise.variance(name))) for name in MEASUREMENTS])
+        out = []
+        for k, (size, operator) in enumerate(self.plans):
+            if operator is None or not self.sampling.fit:
+                count = size if operator is None else len(operator)
+                out.append(rng.standard_normal((count, len(sigma))) * sigma)
+                continue
+            if not hasattr(self, "_factors"):
+                self._factors = {}
+            if k not in self._factors:
+                self._factors[k] = np.linalg.cholesky(operator @ operator.T)
+            out.append((self._factors[k] @ rng.standard_normal((len(operator), len(sigma)))) * sigma)
+        return np.vstack(out)
 
     def _rows(self, plan, record: Record) -> np.ndarray:
         size, operator = plan

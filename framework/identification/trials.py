@@ -44,6 +44,11 @@ class Trial:
         return JointMotion(tuple(self.q0), profiles)
 
 
+def record_times(trial: Trial, rate_hz: float) -> np.ndarray:
+    """The instants a trial is recorded at: every ``1 / rate_hz`` from 0 within its duration."""
+    return np.arange(int(np.floor(trial.duration * rate_hz + 1e-9)) + 1) / rate_hz
+
+
 def run_trial(robot: Robot, trial: Trial, rate_hz: float, rtol: float = 1e-11, atol: float = 1e-13) -> Trajectory:
     """Simulate a trial on ``robot`` (the true one), recording at ``rate_hz``."""
     if len(trial.q0) != robot.n:
@@ -55,6 +60,6 @@ def run_trial(robot: Robot, trial: Trial, rate_hz: float, rtol: float = 1e-11, a
     if rate_hz * trial.duration < 2:
         raise IdentificationError(f"trial {trial.name!r}: {rate_hz} Hz over {trial.duration} s gives too few samples")
     motion = trial.motion(robot)
-    t = np.arange(int(np.floor(trial.duration * rate_hz + 1e-9)) + 1) / rate_hz
+    t = record_times(trial, rate_hz)
     return simulate(robot, robot.rest_state(np.asarray(trial.q0)), trial.duration, motion=motion, t_eval=t,
                     rtol=rtol, atol=atol)

@@ -7,13 +7,14 @@ import numpy as np
 
 from ..identification.logs import log_file_name, log_text
 from ..inertia import PARAMETER_NAMES as PHYSICAL
-from ..inertia import PHI_NAMES, phi_of
+from ..inertia import PHI_NAMES, error_scales, phi_of
 from ..output import Table
 from ..studies.identification import SIGNAL_TEXT, IdentificationResult, physical_vector
 
 
-def _error_percent(value, truth):
-    return 100.0 * (value - truth) / truth if truth != 0 else None
+def _error_percent(value, truth, k: int):
+    """Parameter ``k``'s relative error (:func:`~framework.inertia.relative_error`; none for a zero truth)."""
+    return 100.0 * (value - truth[k]) / error_scales(truth)[k] if truth[k] != 0 else None
 
 
 def sequence_table(r: IdentificationResult) -> Table:
@@ -82,12 +83,12 @@ def side_by_side(r: IdentificationResult) -> Table:
         for c in cols:
             k = PHYSICAL.index(c)
             determined = block["determined"].get(PHI_NAMES[k], True)
-            row = [m, c, truth[k], est[k], _error_percent(est[k], truth[k]) if determined else None]
+            row = [m, c, truth[k], est[k], _error_percent(est[k], truth, k) if determined else None]
             row += (["yes" if determined else "NO (minimum-norm value)"] if short else [])
             if paper:
                 theirs = paper.get(m, {}).get(c)
                 printed = paper.get(f"{m}_error_percent", {}).get(c)
-                row += [theirs, None if theirs is None else _error_percent(theirs, truth[k]), printed]
+                row += [theirs, None if theirs is None else _error_percent(theirs, truth, k), printed]
             table.add(*row)
     return table
 

@@ -11,14 +11,15 @@ from ..urdf import Inertial, write_inertial
 
 def estimates_table(r: RecordsResult) -> Table:
     """Each estimator's estimate and standard error per parameter (and the truth and error with a truth)."""
-    head = ["method", "estimator", "parameter", "estimate", "std error"]
+    head = ["method", "estimator", "status", "parameter", "estimate", "std error"]
     if r.truth:
-        head += ["truth", "error % of scale"]
-    table = Table(head, title="Estimates and standard errors (θ: m, mass centre, inertia about it; link frame)")
+        head += ["truth", "relative error %"]
+    table = Table(head, title="Estimates and standard errors (θ: m, mass centre, inertia about it; link frame); "
+                  "an ML status other than converged: where it stopped, not an estimate")
     for m, block in r.methods.items():
         for name, e in block["estimators"].items():
             for p in THETA:
-                row = [m, name, p, e["theta"][p], e["std_error"][p]]
+                row = [m, name, e.get("status", "solved"), p, e["theta"][p], e["std_error"][p]]
                 if r.truth:
                     row += [r.truth[p], e["error_percent"][p]]
                 table.add(*row)
@@ -67,6 +68,8 @@ def trials_table(r: RecordsResult) -> Table:
 def write_urdfs(r: RecordsResult, out) -> None:
     """The robot file with the unknown link replaced by each method's chosen (physical) estimate."""
     for m, block in r.methods.items():
+        if block["urdf"] is None:  # not converged: no estimate to write
+            continue
         theta = r.bodies[m]
         note = f"from logs: {m} data, estimator {block['estimator']}" + \
             (" (nearest physical body of the estimate)" if block["projected"] else "")

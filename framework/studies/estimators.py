@@ -15,9 +15,9 @@ preprocessing) plus ``[estimators]``. The run simulates the trials once, then
   efficiency (RMS / bound) and how often its estimate is not a physical body;
 * repeats a shorter Monte Carlo at several noise levels (the error-against-noise figure).
 
-Errors are percentages of each parameter's true value, or for a parameter whose
-true value is zero, of the distance to the mass centre (a) or the largest
-principal moment (I).
+Errors are the relative errors of :func:`framework.inertia.relative_error`: percentages of each parameter's
+true value, or, for a parameter whose true value is below a tenth of its group's scale, of that scale (the
+distance to the mass centre for a, the largest principal moment for I).
 """
 
 from __future__ import annotations
@@ -32,7 +32,7 @@ from ..config import Key, check, read_toml
 from ..errors import ConfigError, IdentificationError
 from ..identification import likelihood as lk
 from ..identification import regression
-from ..inertia import is_physical
+from ..inertia import error_scales, is_physical
 from ..progress import Progress, say
 from . import identification as ident
 from .result import StudyResult
@@ -279,7 +279,7 @@ def monte_carlo(est: Estimators, seeds, methods, progress, sigma=None, batch: in
 
 
 def statistics(draws: np.ndarray, truth: np.ndarray, bound: lk.Bound) -> dict:
-    scale = lk.scales(truth)
+    scale = error_scales(truth)
     err = draws - truth
     rms = 100 * np.sqrt(np.mean(err**2, axis=0)) / scale
     return {
@@ -350,7 +350,7 @@ def run(config: dict) -> EstimatorsResult:
     exp = _experiment(config, stem)
     est = Estimators(exp, list(range(len(exp.trials))), cfg["use"], cfg["nodes"], cfg["instants"])
     draws, first = config["monte_carlo"]["draws"], config["monte_carlo"]["first_seed"]
-    truth, scale = est.truth, lk.scales(est.truth)
+    truth, scale = est.truth, error_scales(est.truth)
     bounds = {m: est.bound(m) for m in exp.methods}
     progress = Progress(draws * len(exp.methods), f"[{stem}] Monte Carlo of {len(est.names)} estimators")
     arrays = monte_carlo(est, range(first, first + draws), exp.methods, progress)

@@ -30,9 +30,9 @@ from ..config import Key, dump_toml
 from ..errors import ConfigError
 from ..identification import excitation as ex
 from ..identification import likelihood as lk
-from ..inertia import is_physical
+from ..inertia import error_scales, is_physical, relative_error
 from ..progress import Progress, say
-from ..inertia import from_sharp
+from ..inertia import PHI_NAMES, from_sharp
 from . import estimators as es
 from . import identification as ident
 from .common import inertia_matrix
@@ -180,16 +180,19 @@ def _reach(ref_bounds, growth, time_ref: float, total: float, target: float) -> 
     return reach
 
 
-def _seeded_estimates(des, methods, truth, seed: int) -> tuple[dict, dict]:
-    """The seeded draw's physically consistent estimate per data kind (θ), and its summary."""
+def _seeded_estimates(des, methods, truth, seed: int, bounds: dict) -> tuple[dict, dict]:
+    """The seeded draw's physically consistent estimate per data kind (θ), and its summary (``determined``: of the
+    designed trials' bound against the noise, :func:`~framework.identification.likelihood.against_noise`)."""
     thetas, estimates = {}, {}
     for m in methods:
         theta = des.run(m, seed)["ml_physical" if "ml_physical" in des.names else "ml"]
         thetas[m] = theta
+        rank, determined, _ = lk.against_noise(bounds[m], theta)
         estimates[m] = {"estimate": {"mass": float(theta[0]), "com": theta[1:4].tolist(),
                                      "inertia": from_sharp(theta[4:]).tolist()},
+                        "rank": rank, "determined": dict(zip(PHI_NAMES, determined.values())),
                         "physically_consistent": bool(is_physical(theta)),
-                        "error_percent": dict(zip(lk.THETA, (100 * (theta - truth) / lk.scales(truth)).tolist()))}
+                        "error_percent": dict(zip(lk.THETA, relative_error(theta, truth).tolist()))}
         if is_physical(theta):
             estimates[m]["urdf"] = f"identified_{m}.urdf"
     return thetas, estimates
@@ -226,11 +229,11 @@ def run(config: dict) -> ExcitationResult:
     growth = _growth(des, methods, len(design.trials))
     results = _monte_carlo(config, des, des_bounds, methods, truth, stem)
     seed = reference.sensors["seed"]
-    thetas, estimates = _seeded_estimates(des, methods, truth, seed)
+    thetas, estimates = _seeded_estimates(des, methods, truth, seed, des_bounds)
     percent = lambda bounds: {m: dict(zip(lk.THETA, b.percent.tolist())) for m, b in bounds.items()}  # noqa: E731
     return ExcitationResult(
         robot=reference.plant.name, unknown_link=config["identify"]["link"],
-        truth=dict(zip(lk.THETA, truth.tolist())), scale=dict(zip(lk.THETA, lk.scales(truth).tolist())),
+        truth=dict(zip(lk.THETA, truth.tolist())), scale=dict(zip(lk.THETA, error_scales(truth).tolist())),
         noise_sigma=reference.sensors["sigma"], prior=prior_text,
         design={"criterion": design.criterion, "data": d["data"], "status": design.status, "limits_kept": kept,
                 "iterations": design.iterations, "objective": design.objective, "peaks": design.peaks,

@@ -24,15 +24,16 @@ from pathlib import Path
 import numpy as np
 
 from ..config import Key, read_toml
-from ..errors import ConfigError
+from ..errors import ConfigError, IdentificationError
 from ..identification import (PARAMETERS, PLANAR_PARAMETERS, PLANAR_ROWS, Camera, IdentificationData, NoiseModel,
                               Regressors, Sampler, Sampling, Trial, TrialData, add_noise, exact_record, fit_operator,
                               interior_samples, least_squares, phi_of, run_trial)
+from ..identification.trials import record_times
 from ..budget import check_memory
 from ..identification.logs import log_file_name
 from ..identification.regressors import MEASUREMENTS, measurement_size
 from ..inertia import PARAMETER_NAMES as PHYSICAL  # the table columns: the mass, not its inverse
-from ..inertia import BodyInertia
+from ..inertia import BodyInertia, error_scales, relative_error
 from ..inertia import from_sharp
 from ..progress import Progress, say
 from .common import ROBOT, angles_rad, robot_from_config
@@ -144,13 +145,21 @@ class Experiment:
         if self.planar:
             self._check_planar(config["identify"]["link"], where)
         self._check_memory(config, where)
+        times = [record_times(t, self.sensors["rate_hz"]) for t in self.trials]  # the fits checked before simulating
+        try:
+            self._sampling(times)
+        except IdentificationError as exc:
+            raise ConfigError(f"{where} [preprocess] key 'degree': {exc}") from None
         self.records = self._simulate(config["simulation"])
         self.data = IdentificationData(self.regressors.link,
                                        [TrialData(t.name, rec, t.motion(self.plant)) for t, (_, rec) in
                                         zip(self.trials, self.records)],
                                        NoiseModel(self.sensors["sigma"], self.sensors["quantum"]),
                                        BodyInertia.of(self.plant.inertial(self.regressors.link)))
-        times = [rec.t for _, rec in self.records]
+        self._draw, self._drawn = None, None
+
+    def _sampling(self, times) -> None:
+        """The preprocessing of records at ``times`` (one array per trial)."""
         if self.camera is None:
             self.sampler = Sampler(times, Sampling(self.prep["fit"], self.prep["degree"],
                                                    self.prep["samples_per_trial"]))
@@ -159,7 +168,6 @@ class Experiment:
             self._camera_operators = [[fit_operator(t, self.prep["degree"], ts, d) for d in (0, 1, 2)]
                                       for t, ts in zip(times, self._camera_samples)]
             self.sampler = Sampler(self._camera_samples, Sampling(fit=False, samples_per_trial=None))
-        self._draw, self._drawn = None, None
 
     def _identify(self, ident: dict, known, where: str) -> None:
         bad = [m for m in ident["methods"] if m not in ("MC", "EM")]
@@ -308,14 +316,16 @@ class Experiment:
             return self.data.with_records(records, NoiseModel())
         return self.data.drawn(seed, NoiseModel(sigma, self.sensors["quantum"]))
 
-    def estimate(self, trials: list[int], method: str, seed: int | None, sigma: dict | None = None):
-        """The paper's least squares on ``trials`` (indices) of the draw ``seed``."""
-        return self.least_squares(self.draw(seed, sigma).subset(trials), trials, method)
+    def estimate(self, trials: list[int], method: str, seed: int | None, sigma: dict | None = None,
+                 against_noise: bool = False):
+        """The paper's least squares on ``trials`` (indices) of the draw ``seed``; ``against_noise``: its rank and
+        determined parameters against the noise (:mod:`framework.identification.estimate`; the reported draws)."""
+        return self.least_squares(self.draw(seed, sigma).subset(trials), trials, method, against_noise)
 
-    def least_squares(self, data: IdentificationData, trials: list[int], method: str):
+    def least_squares(self, data: IdentificationData, trials: list[int], method: str, against_noise: bool = False):
         """The paper's least squares on ``data``: a draw's subset of ``trials`` (indices)."""
         return least_squares(self.regressors, data, method, self.sampler.subset(trials), self.parameters, self.rows,
-                             self.rank_rtol)
+                             self.rank_rtol, against_noise=against_noise)
 
     @property
     def noisy(self) -> bool:
@@ -333,15 +343,13 @@ def _reported(exp: Experiment) -> list[int]:
     return list(range(10))
 
 
-def _error_percent(value, truth):
-    return 100.0 * (value - truth) / truth if truth != 0 else None
-
-
 def method_summary(exp: Experiment, estimate) -> dict:
     truth = physical_vector(exp.truth)
     est = physical_vector(estimate.phi)
     fill = dict(zip(PARAMETERS, exp.truth * 0.0))  # parameters not estimated (planar) reported as 0
-    errors = {PHYSICAL[k]: _error_percent(est[k], truth[k]) for k in _reported(exp) if truth[k] != 0}
+    with np.errstate(invalid="ignore"):
+        relative = relative_error(est, truth)  # the one relative error (inertia.relative_error)
+    errors = {PHYSICAL[k]: float(relative[k]) for k in _reported(exp) if truth[k] != 0}
     return {
         "estimate": estimate.physical(fill),
         "truth": {"mass": float(truth[0]), "com": truth[1:4].tolist(), "inertia": from_sharp(truth[4:10]).tolist()},
@@ -425,7 +433,7 @@ def _cumulative(exp, sequences: list[dict], seed) -> list[dict]:
         steps = []
         for j in range(1, len(idx) + 1):
             for method in exp.methods:
-                e = exp.estimate(idx[:j], method, seed)
+                e = exp.estimate(idx[:j], method, seed, against_noise=seed is not None)
                 values = physical_vector(e.phi)
                 steps.append({"after": seq["trials"][j - 1], "method": method, "rank": e.rank,
                               "condition": e.condition, "determined": e.determined,
@@ -441,7 +449,7 @@ def _single_draw(exp, main: list[int], seed, stem: str) -> dict:
     """The seeded draw with every trial of the first sequence, and what the polynomial fit alone costs."""
     methods = {}
     for m in exp.methods:
-        estimate = exp.estimate(main, m, seed)
+        estimate = exp.estimate(main, m, seed, against_noise=seed is not None)
         methods[m] = method_summary(exp, estimate)
         if estimate.problems:
             say(f"[{stem}] {m}: " + "; ".join(estimate.problems) +
@@ -569,14 +577,16 @@ def _draws(exp, trials, seeds, progress, sigma=None) -> tuple[dict, dict]:
     return {m: np.array(v) for m, v in values.items()}, inconsistent
 
 
-def _rms_percent(err: np.ndarray, truth: float) -> float:
-    return float(100 * np.sqrt(np.mean(err**2)) / abs(truth))
+def _rms_percent(err: np.ndarray, scale: float) -> float:
+    """The RMS of ``err`` in percent of ``scale`` (a parameter's :func:`~framework.inertia.error_scales`)."""
+    return float(100 * np.sqrt(np.mean(err**2)) / scale)
 
 
 def _monte_carlo(exp, trials, draws, first_seed, label):
     progress = Progress(draws, f"[{label}] Monte Carlo")
     arrays, inconsistent = _draws(exp, trials, range(first_seed, first_seed + draws), progress)
     truth = physical_vector(exp.truth)
+    scale = error_scales(truth)
     summary = {"draws": draws, "first_seed": first_seed, "methods": {}}
     for m, v in arrays.items():
         stats = {}
@@ -586,11 +596,11 @@ def _monte_carlo(exp, trials, draws, first_seed, label):
             stats[PHYSICAL[k]] = {
                 "truth": truth[k], "mean": float(np.mean(col)), "std": float(np.std(col, ddof=1)),
                 "rms_error": float(np.sqrt(np.mean(err**2))),
-                "rms_error_percent": _rms_percent(err, truth[k]) if truth[k] else None,
-                "median_abs_error_percent": float(100 * np.median(np.abs(err)) / abs(truth[k])) if truth[k] else None,
-                "median_error_percent": float(100 * np.median(err) / abs(truth[k])) if truth[k] else None,
-                "p90_abs_error_percent": float(100 * np.percentile(np.abs(err), 90) / abs(truth[k])) if truth[k] else None,
-                "bias_percent": float(100 * np.mean(err) / abs(truth[k])) if truth[k] else None,
+                "rms_error_percent": _rms_percent(err, scale[k]) if truth[k] else None,
+                "median_abs_error_percent": float(100 * np.median(np.abs(err)) / scale[k]) if truth[k] else None,
+                "median_error_percent": float(100 * np.median(err) / scale[k]) if truth[k] else None,
+                "p90_abs_error_percent": float(100 * np.percentile(np.abs(err), 90) / scale[k]) if truth[k] else None,
+                "bias_percent": float(100 * np.mean(err) / scale[k]) if truth[k] else None,
             }
         summary["methods"][m] = {"parameters": stats, "physically_inconsistent_draws": inconsistent[m]}
     return summary, arrays
@@ -602,12 +612,13 @@ def _error_budget(exp, trials, draws, first_seed, label):
     budget_draws = max(20, draws // 4)
     progress = Progress(1 + len(sources) * budget_draws, f"[{label}] error budget")
     truth = physical_vector(exp.truth)
+    scale = error_scales(truth)
     result = {"draws": budget_draws, "sources": {}}
     for source in [None, *sources]:  # None: no noise at all, what the fit alone costs
         sigma = {k: (v if k == source else 0.0) for k, v in exp.sensors["sigma"].items()}
         seeds = range(first_seed, first_seed + (budget_draws if source else 1))
         arrays, _ = _draws(exp, trials, seeds, progress, sigma)
-        per_method = {m: {PHYSICAL[k]: _rms_percent(v[:, k] - truth[k], truth[k])
+        per_method = {m: {PHYSICAL[k]: _rms_percent(v[:, k] - truth[k], scale[k])
                           for k in _reported(exp) if truth[k] != 0} for m, v in arrays.items()}
         result["sources"][source or "none"] = {"sigma": exp.sensors["sigma"][source] if source else 0.0,
                                                 "rms_error_percent": per_method}

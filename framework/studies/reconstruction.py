@@ -772,6 +772,15 @@ def run(config: dict) -> ReconstructionResult:
     named = {label: r for label in ("current", "previous") if (r := _reading(config, label, table.joints, where))}
     model = ReadingModel(table.joints)
     only = set(config["readings"]["only_axes"])
+    bad = [a for a in sorted(only) if len(a) != table.joints or set(a) - set(AXES)]
+    if bad:
+        raise ConfigError(f"{where} [readings] key 'only_axes': {bad} are not joint axes ({table.joints} letters among "
+                          f"{', '.join(AXES)} each, e.g. {'x' * table.joints!r})")
+    for block, keys in (("trials", ("amplitudes", "durations")), ("mc_vs_em", ("amplitudes", "durations")),
+                        ("monte_carlo", ("noise", "degrees"))):
+        for key in keys:
+            if not config[block][key]:
+                raise ConfigError(f"{where} [{block}] key '{key}': empty; give at least one value")
     readings = distinct([r for r in enumerate_readings(table.joints) if not only or r.axes in only], table,
                         [r for r, _ in named.values()])
     truth = truth_paper(table)

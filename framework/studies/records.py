@@ -24,14 +24,16 @@ import numpy as np
 
 from ..config import Key
 from ..errors import ConfigError
-from ..identification import IdentificationData, Regressors, Sampler, Sampling, fit_operator, least_squares
+from ..identification import IdentificationData, Regressors, Sampler, Sampling, fit_values, least_squares
+from ..identification.estimate import against_noise
 from ..identification import likelihood as lk
 from ..identification import nuisance as nu
 from ..identification import regression
 from ..identification.logs import DEGREE, NOISE_ESTIMATORS, derived_levels, noise_levels, read_log
 from ..identification.physical import nearest_physical
 from ..inertia import PARAMETER_NAMES as THETA
-from ..inertia import from_sharp, is_physical, theta_of, theta_of_phi
+from ..inertia import PHI_NAMES
+from ..inertia import from_sharp, is_physical, relative_error, theta_of, theta_of_phi
 from ..model import load_robot
 from ..progress import say
 from .common import inertia_matrix
@@ -87,6 +89,9 @@ SCHEMA = {
                         minimum=2),
         "nodes": Key("int", 40, doc="Chebyshev nodes per trial of the likelihood's joint motion and model",
                      minimum=8),
+        "max_iterations": Key("int", 60, minimum=1, doc="Gauss-Newton iterations of ml and ml_physical; one that "
+                              "stops there has status max_iterations: not an estimate (no URDF, refused by a "
+                              "control study)"),
     },
     "truth": {
         "mass": Key("float", None, unit="kg", doc="optional true body: mass (then errors are reported too)"),
@@ -110,9 +115,17 @@ class RecordsResult(StudyResult):
     ``std_error``, ``rank``, ``condition``, ``determined``, ``undetermined``, ``residual_rms`` (least squares: of
     the stacked regressor's equations, in their units; ML: of every used signal's residual divided by its sigma,
     about 1 when the noise model fits), ``physical``,
-    ``error_percent`` with a truth), ``estimate`` (mass, com, inertia of ``estimator``), ``urdf`` (its file
-    name), ``projected`` (true when the URDF's body is the estimate's nearest physical one) and
-    ``bound_joint_noise`` (Cramér-Rao std and percent of scale, at the estimate); ``truth``: the optional body.
+    ``error_percent`` with a truth (the relative error of :func:`~framework.inertia.relative_error`), ML's
+    ``status``), ``estimate`` (mass, com, inertia of ``estimator``), its ``status`` ("solved" for least squares,
+    the ML's otherwise) and ``converged`` (false: the values are where ML stopped, not an estimate: no URDF is
+    written and a control study refuses it), its ``rank`` and ``determined`` (φ names: what a control study's
+    ``[identified]`` checks), ``urdf`` (its file name, or null), ``projected`` (true when the URDF's body is the
+    estimate's nearest physical one) and ``bound_joint_noise`` (Cramér-Rao std and percent of scale, at the
+    estimate); ``truth``: the optional body.
+
+    Rank and determined are against the noise (:mod:`framework.identification.estimate` for least squares: a
+    direction is determined where the regressor's signal stands above its noise; ML: where its Cramér-Rao
+    standard deviation at the estimate is below the parameter's scale).
     """
 
     robot: str
@@ -187,8 +200,8 @@ def check_sigmas(sigma: dict, where: str, source: dict | None = None) -> None:
 def _trial_summary(log, degree: int) -> dict:
     """A log's description and the RMS residual of the preprocessing fit of each measured signal."""
     t = log.record.t
-    W = fit_operator(t, degree, t)
-    residual = {name: float(np.sqrt(np.mean((log.record.signals[name] - W @ log.record.signals[name]) ** 2)))
+    residual = {name: float(np.sqrt(np.mean((log.record.signals[name] - fit_values(t, degree, log.record.signals[name],
+                                                                                     t)) ** 2)))
                 for name in log.measured}
     return {"file": Path(log.path).name, "samples": len(t), "duration_s": float(t[-1] - t[0]),
             "measured": list(log.measured), "derived": list(log.derived), "flags": list(log.flags),
@@ -223,19 +236,24 @@ class Identification:
                                                                              prep["samples_per_trial"]))
         self.setup = regression.prepare(self.regressors, self.data, prep["degree"], cfg["instants"]) \
             if set(REGRESSION) & set(self.names) else None
-        self.nodes = cfg["nodes"]
+        self.nodes, self.max_iterations = cfg["nodes"], cfg["max_iterations"]
         self.joint_channels = tuple(c for c in nu.JOINT_CHANNELS if all(c in log.measured for log in self.logs))
         self.model = nu.JointSignalModel(self.robot, ident["link"]) if {"ml", "ml_physical"} & set(self.names) \
             else None
 
     def regression(self, method: str) -> dict:
-        """The least-squares estimators' θ, standard errors (θ coordinates) and identifiability."""
+        """The least-squares estimators' θ, standard errors (θ coordinates) and identifiability (against the
+        noise: :mod:`framework.identification.estimate`; wls, iv and tls: of the stack of every fitted instant)."""
         out = {}
+        stack, noise = regression.noise_perturbations(self.setup, self.data, method) \
+            if self.setup is not None else (None, None)
         for name in self.names:
             if name == "paper":
-                e = least_squares(self.regressors, self.data, method, self.sampler, rank_rtol=self.rank_rtol)
+                e = least_squares(self.regressors, self.data, method, self.sampler, rank_rtol=self.rank_rtol,
+                                  against_noise=True)
             elif name in REGRESSION:
-                e = REGRESSION[name](self.setup, self.data, method, rank_rtol=self.rank_rtol)
+                e = against_noise(REGRESSION[name](self.setup, self.data, method, rank_rtol=self.rank_rtol), stack,
+                                  noise, self.rank_rtol)
             else:
                 continue
             theta = theta_of_phi(e.phi)
@@ -253,14 +271,15 @@ class Identification:
         for name, fit_of in (("ml", nu.maximum_likelihood), ("ml_physical", nu.physical_maximum_likelihood)):
             if name not in self.names:
                 continue
-            fit = fit_of(self.model, trials, self.data, channels, self.joint_channels, start)
+            fit = fit_of(self.model, trials, self.data, channels, self.joint_channels, start, self.max_iterations)
             values = sum(len(r.t) for r in self.data.records) * (3 * len(channels) +
                                                                    self.robot.n * len(self.joint_channels))
             b = nu.bound(self.model, trials, fit.joints, fit.theta, self.sigma, channels, self.joint_channels,
                          self.rank_rtol)
-            out[name] = {"theta": fit.theta, "std_error": b.std, "rank": b.rank,
-                         "condition": _condition(b.fisher, fit.theta), "determined": b.determined,
-                         "undetermined": b.undetermined, "residual_rms": float(np.sqrt(max(fit.cost, 0.0) / values)),
+            rank, determined, undetermined = lk.against_noise(b, fit.theta, self.rank_rtol)
+            out[name] = {"theta": fit.theta, "std_error": b.std, "rank": rank,
+                         "condition": _condition(b.fisher, fit.theta), "determined": determined,
+                         "undetermined": undetermined, "residual_rms": float(np.sqrt(max(fit.cost, 0.0) / values)),
                          "status": fit.status, "bound": b}
         return out
 
@@ -284,7 +303,7 @@ def _condition(fisher: np.ndarray, theta: np.ndarray) -> float:
 def _errors(theta: np.ndarray, truth: np.ndarray | None) -> dict | None:
     if truth is None:
         return None
-    return dict(zip(THETA, (100 * (theta - truth) / lk.scales(truth)).tolist()))
+    return dict(zip(THETA, relative_error(theta, truth).tolist()))
 
 
 def _physical_body(theta: np.ndarray) -> tuple[np.ndarray, bool]:
@@ -313,9 +332,17 @@ def _method(ident: Identification, method: str, truth, chosen: str, stem: str) -
             blocks[name]["bound_joint_noise"] = {"std": dict(zip(THETA, b.std.tolist())),
                                                  "percent": dict(zip(THETA, b.percent.tolist()))}
     body, projected = _physical_body(estimates[chosen]["theta"])
-    if projected:
+    status = estimates[chosen].get("status", "solved")  # least squares: a direct solve
+    converged = status in ("solved", "converged")
+    if not converged:
+        say(f"[{stem}] {method}: the {chosen} estimate did not converge ({status}): no URDF is written, and a control "
+            "study refuses it")
+    elif projected:
         say(f"[{stem}] {method}: the {chosen} estimate is not a physical body; the URDF holds its nearest physical one")
-    summary = {"estimators": blocks, "estimator": chosen, "projected": projected, "urdf": f"identified_{method}.urdf",
+    determined = dict(zip(PHI_NAMES, estimates[chosen]["determined"].values()))  # θ's or φ's names: φ's here
+    summary = {"estimators": blocks, "estimator": chosen, "projected": projected,
+               "urdf": f"identified_{method}.urdf" if converged else None, "status": status, "converged": converged,
+               "rank": estimates[chosen]["rank"], "determined": determined,
                "estimate": {"mass": float(body[0]), "com": body[1:4].tolist(), "inertia": from_sharp(body[4:]).tolist()}}
     return summary, body
 

@@ -252,7 +252,20 @@ def identified_estimate(cfg: dict, where: str, base: Path, link: str) -> dict:
     except (KeyError, TypeError, ValueError):
         raise ConfigError(f"{label}: {path} has no methods.{method}.estimate with mass, com (3) and inertia (3x3) "
                           f"(methods there: {', '.join(methods) or 'none'}; key 'method' picks one)") from None
-    undetermined = [n for n, d in methods[method].get("determined", {}).items() if not d]
+    block = methods[method]
+    determined = block.get("determined")
+    if not isinstance(determined, dict) or not determined or not all(isinstance(d, bool) for d in determined.values()):
+        raise ConfigError(f"{label}: {path} methods.{method} does not say which parameters its data determine (no "
+                          "'determined'; a summary of an earlier version?): run the identification again")
+    unknown = [n for n in determined if n not in PHI_NAMES]
+    if unknown:
+        raise ConfigError(f"{label}: {path} methods.{method}.determined names unknown parameters {unknown} "
+                          f"(expected {', '.join(PHI_NAMES)})")
+    if block.get("converged") is False:
+        raise ConfigError(f"{label}: {path} methods.{method}: its estimator did not converge (status "
+                          f"{block.get('status')!r}): the values are where it stopped, not an estimate; identify "
+                          "again (more iterations, other data) or give the estimate as mass, com, inertia")
+    undetermined = [n for n, d in determined.items() if not d]
     return {"mass": mass, "com": com, "inertia": inertia, "source": str(path), "method": method,
             "undetermined": undetermined}
 
