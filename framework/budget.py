@@ -1,4 +1,5 @@
-"""A memory budget: refuse a run whose arrays would not fit before allocating them.
+"""A memory budget and a time budget: refuse a run whose arrays would not fit, or which would take longer
+than the time budget, before starting it.
 
 A config can ask for far more memory than a machine has (``[simulation] t_end = 1e9`` with
 ``dt = 0.01`` is 1e11 output samples, hundreds of GiB). Code that is about to allocate a large
@@ -8,6 +9,12 @@ message that gives the estimate, instead of dying in NumPy (or in the kernel's O
 The budget is :data:`DEFAULT_GIB` GiB (2^30 bytes) unless the environment variable
 ``FFSR_MEMORY_BUDGET_GB`` gives another number of GiB (e.g. ``FFSR_MEMORY_BUDGET_GB=32``).
 It bounds one allocation site's estimate, not the whole process.
+
+The time budget is :data:`DEFAULT_TIME_S` seconds of CPU per study (or sweep) unless
+``FFSR_TIME_BUDGET_S`` gives another number of seconds. A study's estimate
+(:mod:`framework.studies.costs`) counts the work its config asks for at unit costs measured on a
+fast machine (a lower bound: a run refused is surely over), and :func:`check_time` refuses it
+before anything runs.
 """
 
 from __future__ import annotations
@@ -20,6 +27,8 @@ from .errors import ConfigError
 DEFAULT_GIB = 4.0
 ENVIRONMENT = "FFSR_MEMORY_BUDGET_GB"
 GIB = 2**30
+DEFAULT_TIME_S = 4 * 3600.0
+TIME_ENVIRONMENT = "FFSR_TIME_BUDGET_S"
 
 
 def memory_budget() -> float:
@@ -54,3 +63,34 @@ def check_memory(nbytes: float, what: str, where: str) -> None:
     if not nbytes <= budget:  # also refuses NaN
         raise ConfigError(f"{where}: {what} would need about {size_text(nbytes)} of memory, over the budget of "
                           f"{size_text(budget)} (set {ENVIRONMENT} to a number of GiB to allow more)")
+
+
+def time_budget() -> float:
+    """The time budget in seconds: ``FFSR_TIME_BUDGET_S`` if set, else :data:`DEFAULT_TIME_S`."""
+    text = os.environ.get(TIME_ENVIRONMENT, "").strip()
+    if not text:
+        return DEFAULT_TIME_S
+    try:
+        seconds = float(text)
+    except ValueError:
+        seconds = math.nan
+    if not (math.isfinite(seconds) and seconds > 0):
+        raise ConfigError(f"environment variable {TIME_ENVIRONMENT}={text!r}: expected a positive number of seconds")
+    return seconds
+
+
+def duration_text(seconds: float) -> str:
+    """``seconds`` in readable units (``3.2 h``, ``45 s``)."""
+    for unit, scale in (("years", 3.15e7), ("days", 86400.0), ("h", 3600.0), ("min", 60.0)):
+        if seconds >= scale:
+            return f"{seconds / scale:.3g} {unit}"
+    return f"{seconds:.3g} s"
+
+
+def check_time(seconds: float, what: str, where: str) -> None:
+    """Refuse (:class:`~framework.errors.ConfigError`) work estimated at ``seconds`` over the time budget;
+    ``what`` and ``where`` as for :func:`check_memory`."""
+    budget = time_budget()
+    if not seconds <= budget:
+        raise ConfigError(f"{where}: {what} would take at least {duration_text(seconds)}, over the time budget of "
+                          f"{duration_text(budget)} (set {TIME_ENVIRONMENT} to a number of seconds to allow more)")

@@ -38,9 +38,9 @@ from .output import MARKER, Output
 from .progress import Progress, prefixed, quieted, say
 from .report import sweep as sweep_report
 from .report.paper import PAPER_STUDIES, write_report
-from .studies import KINDS, kind_module, load_config, schema_of
+from .studies import KINDS, costs, kind_module, load_config, schema_of
 from .sweep import SCHEMA as SWEEP_SCHEMA
-from .sweep import check_points, point_label
+from .sweep import check_points, count_points, point_label
 
 
 class SweepFailure(FrameworkError):
@@ -209,6 +209,7 @@ def run_config(config: dict, out_dir: str | Path, quiet: bool = False, config_te
     module = kind_module(config["study"])
     source = Path(config["_source"])
     name = study_name(source, config)
+    costs.check(config)  # the time budget, before anything runs
     start = time.perf_counter()
     with quieted(quiet), prefixed(name):
         say(f"[{name}] {config['study']}: {config['title'] or module.DESCRIPTION}")
@@ -263,6 +264,8 @@ def _run_sweep(path: Path, data: dict, out_dir: Path, workers: int, scheduler: s
     start = time.perf_counter()
     name = study_name(path, data)
     sweep = check(data.pop("sweep"), SWEEP_SCHEMA, f"{path} [sweep]", path.parent)
+    base = {**check(copy.deepcopy(data), schema_of(path, data), str(path), path.parent), "_source": str(path)}
+    costs.check(base, count_points(sweep, str(path)))  # before the points are made: a grid may be huge
     pairs = check_points(data, schema_of(path, data), path, sweep)
     module = kind_module(data["study"])
     with quieted(quiet), prefixed(name), Output(out_dir, figures) as out:

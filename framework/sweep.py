@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import copy
 import itertools
+import math
 from pathlib import Path
 
 from .config import Key, check
@@ -51,6 +52,14 @@ def set_dotted(data: dict, key: str, value, where: str) -> None:
         node[int(last)] = value
     else:
         node[last] = value
+
+
+def count_points(sweep: dict, where: str) -> int:
+    """How many points the sweep has (without making them; a grid's is the product of its axes' lengths)."""
+    lengths = [len(a["values"]) for a in sweep["axes"]]
+    if not lengths:
+        raise ConfigError(f"{where} [sweep]: no axes")
+    return min(lengths) if sweep["mode"] == "zip" else math.prod(lengths)
 
 
 def points(sweep: dict, where: str) -> list[dict]:

@@ -35,6 +35,7 @@ import scipy.linalg
 from scipy.linalg import solve_triangular
 
 from .. import dynamics as dyn
+from ..budget import check_memory
 from ..compiled import Columns
 from ..errors import IdentificationError
 from ..inertia import PARAMETER_NAMES as THETA  # θ: mass, mass centre, inertia (sharp)
@@ -341,6 +342,8 @@ class TrialGrid:
         """From a joint motion ``motion(t) -> (q, q̇, q̈)`` and the record instants (at the instants' Gauss
         nodes if they are evenly spaced, else at Chebyshev nodes)."""
         t = np.asarray(t, dtype=float)
+        check_memory(8.0 * len(t) * nodes * 3, f"{nodes} nodes x {len(t)} record instants (the interpolation)",
+                     "the likelihood's grid (nodes per trial)")
         tau = record_nodes(t, nodes)
         E = None
         if tau is not None and np.all(np.diff(tau) > 0):

@@ -26,6 +26,7 @@ import numpy as np
 from controllers.closed_loop import sampled_runs, simulate_closed_loop
 from controllers.rac import ResolvedAccelerationController
 
+from ..budget import check_memory
 from ..config import Key, check, read_toml
 from ..errors import ConfigError, ControlError, FrameworkError, SimulationError
 from ..inertia import from_sharp, is_physical
@@ -330,6 +331,9 @@ def run(config: dict, executor=None) -> BeforeAfterResult:
         raise ConfigError(f"{where} key 'setups': need at least one, with distinct names other than 'nominal' and "
                           f"'true' (got {names})")
     first, count = config["draws"]["first_seed"], config["draws"]["count"]
+    runs = len(config["setups"]) + 2  # the setups and the two references
+    check_memory(count * (36.0 + runs * (len(MEASURES) * 32.0 + 64)), f"{count:g} draws x {runs} runs' error "
+                 "measures", f"{where} [draws] key 'count'")
     seeds = list(range(first, first + count))
     tracking.setup({**config, "controllers": _specs(config), "identified": {}})  # config errors before any task
     if any(x["kind"] == "identified" for x in config["setups"]):

@@ -28,6 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..budget import check_memory
 from ..config import Key, check, read_toml
 from ..errors import ConfigError, IdentificationError
 from ..identification import likelihood as lk
@@ -121,6 +122,9 @@ class Estimators:
     """Every estimator on one experiment; a draw's dataset is shared by all of them."""
 
     def __init__(self, exp: ident.Experiment, trials: list[int], names: list[str], nodes: int, instants: int = 60):
+        samples = max((len(exp.data.trials[k].record.t) for k in trials), default=0)
+        check_memory(8.0 * samples * nodes * 3 * len(trials), f"{nodes} likelihood nodes x {samples} instants x "
+                     f"{len(trials)} trials", f"{exp.where} [estimators] key 'nodes'")
         bad = [n for n in names if n not in ESTIMATORS]
         if bad:
             raise ConfigError(f"[estimators] key 'use': unknown estimators {bad} (known: {', '.join(ESTIMATORS)})")
@@ -351,6 +355,10 @@ def run(config: dict) -> EstimatorsResult:
     est = Estimators(exp, list(range(len(exp.trials))), cfg["use"], cfg["nodes"], cfg["instants"])
     draws, first = config["monte_carlo"]["draws"], config["monte_carlo"]["first_seed"]
     truth, scale = est.truth, error_scales(est.truth)
+    total = draws + len(cfg["noise_levels"]) * cfg["level_draws"]
+    check_memory(8.0 * 10 * total * len(est.names) * len(exp.methods), f"{total:g} draws x {len(est.names)} "
+                 f"estimators x {len(exp.methods)} methods of 10 parameters",
+                 f"{config['_source']} [monte_carlo] key 'draws' and [estimators] key 'level_draws'")
     bounds = {m: est.bound(m) for m in exp.methods}
     progress = Progress(draws * len(exp.methods), f"[{stem}] Monte Carlo of {len(est.names)} estimators")
     arrays = monte_carlo(est, range(first, first + draws), exp.methods, progress)

@@ -26,10 +26,12 @@ from pathlib import Path
 
 import numpy as np
 
+from ..budget import check_memory
 from ..config import Key, dump_toml
 from ..errors import ConfigError
 from ..identification import excitation as ex
 from ..identification import likelihood as lk
+from ..identification.regressors import measurement_size
 from ..inertia import error_scales, is_physical, relative_error
 from ..progress import Progress, say
 from ..inertia import PHI_NAMES, from_sharp
@@ -134,6 +136,20 @@ def _check(config: dict):
                           f"(its estimate comes from maximum likelihood), got {config['estimators']['use']}")
 
 
+def _check_size(d: dict, reference, where: str) -> None:
+    """Refuse, before designing, a design or designed records beyond the memory budget: the limit rows (``8 L``
+    checks per trial, three limits per joint, ``L`` coefficients each), the Gauss points' information terms and
+    the designed trials' records."""
+    n, L, K = reference.plant.n, d["harmonics"], d["trials"]
+    rows, points = 3 * n * max(50, 8 * L) * K, max(40, 7 * L + 10) * K
+    check_memory(8.0 * (4 * rows * L + 30 * points * n * L), f"a design of {K} trials x {n} joints x {L} harmonics "
+                 f"({rows:.3g} limit rows)", f"{where} [design] key 'harmonics'")
+    samples = K * (d["duration"] * reference.sensors["rate_hz"] + 2)
+    per_sample = 8 * (3 * reference.plant.nx + n + measurement_size(n))
+    check_memory(2.0 * samples * per_sample, f"{samples:.3g} samples of the designed trials", f"{where} [design] "
+                 "key 'duration'")
+
+
 def _limits(d: dict, n: int, where: str) -> ex.Limits:
     torque = d["limits"]["torque"]
     if torque is not None and len(torque) not in (1, n):
@@ -216,6 +232,7 @@ def run(config: dict) -> ExcitationResult:
     reference = ident.Experiment(config, label=stem)
     if not reference.noisy:
         raise ConfigError(f"{where} [sensors.sigma]: a design needs the sensors' noise")
+    _check_size(d, reference, where)
     ref = es.Estimators(reference, list(range(len(reference.trials))), ["ml"], config["estimators"]["nodes"])
     truth, methods = ref.truth, reference.methods
     ref_bounds = {m: ref.bound(m) for m in methods}

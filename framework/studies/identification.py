@@ -134,7 +134,7 @@ class Experiment:
     def __init__(self, config: dict, trials: list[Trial] | None = None, label: str | None = None):
         """``trials`` replaces the config's own (e.g. designed ones); ``label`` prefixes progress lines
         (default: the config file's name)."""
-        where = config["_source"]
+        where = self.where = config["_source"]
         self.label = Path(where).stem if label is None else label
         known, loaded = robot_from_config(config["robot"], where)
         self.plant = loaded or known
@@ -188,6 +188,11 @@ class Experiment:
         self.sensors.setdefault("seed", None)
         scale = self.sensors["noise_scale"]
         self.sensors["sigma"] = {k: v * scale for k, v in self.sensors["sigma"].items()}
+        marker = self.sensors.get("camera", {}).get("marker_sigma", 0.0) * scale
+        for name, value in [*self.sensors["sigma"].items(), ("camera.marker_sigma", marker)]:
+            if not np.isfinite(value * value):  # its variance: what every estimator and draw uses
+                raise ConfigError(f"{where} [sensors] key 'noise_scale': {scale:g} times sigma.{name} is {value:g}, "
+                                  "whose variance is beyond the floating-point numbers")
         self.prep = dict(config["preprocess"])
         self.camera = None
         if self.sensors["suite"] == "camera":

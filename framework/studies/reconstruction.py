@@ -45,6 +45,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..budget import check_memory
 from ..config import REQUIRED, Key, read_toml
 from ..errors import ConfigError
 from ..identification.readings import (
@@ -776,6 +777,16 @@ def run(config: dict) -> ReconstructionResult:
     if bad:
         raise ConfigError(f"{where} [readings] key 'only_axes': {bad} are not joint axes ({table.joints} letters among "
                           f"{', '.join(AXES)} each, e.g. {'x' * table.joints!r})")
+    cols = 3 * table.joints + 12
+    per_draw = 8.0 * table.joints * config["trials"]["samples_per_trial"] * (cols + 2 * 66)  # rows and regressors
+    for block in ("monte_carlo", "mc_vs_em"):
+        draws = config[block]["draws"]
+        check_memory(draws * per_draw, f"{draws:g} noise draws of {table.joints} trials", f"{where} [{block}] key "
+                     "'draws'")
+    samples = config["trials"]["rate_hz"] * max([*config["trials"]["durations"], *config["mc_vs_em"]["durations"],
+                                                 config["current"]["duration"]]) + 2
+    check_memory(8.0 * samples * (cols + 3 * config["trials"]["samples_per_trial"]), f"{samples:.3g} record instants "
+                 "per trial (the fits)", f"{where} [trials] key 'rate_hz'")
     for block, keys in (("trials", ("amplitudes", "durations")), ("mc_vs_em", ("amplitudes", "durations")),
                         ("monte_carlo", ("noise", "degrees"))):
         for key in keys:
