@@ -216,7 +216,10 @@ def run_config(config: dict, out_dir: str | Path, quiet: bool = False, config_te
         with Output(out_dir, figures) as out:
             if config_text is None:
                 config_text = saved_config(source, read_toml(source), out.target)
-            body = _run_kind(module, config, out, workers, scheduler)
+            try:
+                body = _run_kind(module, config, out, workers, scheduler)
+            except FrameworkError as exc:
+                raise _naming(exc, source) from None
             ran = {k: v for k, v in config.items() if not k.startswith("_")}
             summary = _summary(name, config["study"], config["title"], body, ran, start)
             out.json(summary)
@@ -241,6 +244,15 @@ def run_study(path: str | Path, out_dir: str | Path | None = None, quiet: bool =
     if "sweep" not in data:
         return run_config(load_config(path), out_dir, quiet, figures=figures, workers=workers, scheduler=scheduler)
     return _run_sweep(path, data, out_dir, workers, scheduler, quiet, figures)
+
+
+def _naming(exc: FrameworkError, source: Path) -> FrameworkError:
+    """``exc`` (its class, exit code and fields kept) with a message that names the config it came from."""
+    if str(source) in str(exc) or not exc.args:
+        return exc
+    named = copy.copy(exc)
+    named.args = (f"{source}: {exc}", *exc.args[1:])
+    return named
 
 
 def _check_needs(path: Path, data: dict) -> None:

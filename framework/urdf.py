@@ -119,6 +119,9 @@ class Description:
 # --- parsing --------------------------------------------------------------------------
 
 
+MAGNITUDE = 1e100  # no value of a robot file may exceed this (SI units): products of a few stay finite
+
+
 def _floats(text: str | None, n: int, where: str, default: tuple[float, ...]) -> np.ndarray:
     if text is None:
         return np.array(default, dtype=float)
@@ -128,6 +131,9 @@ def _floats(text: str | None, n: int, where: str, default: tuple[float, ...]) ->
         raise ModelError(f"{where}: expected {n} numbers, got '{text}'") from None
     if len(values) != n or not np.all(np.isfinite(values)):
         raise ModelError(f"{where}: expected {n} finite numbers, got '{text}'")
+    if not np.all(np.abs(values) <= MAGNITUDE):
+        raise ModelError(f"{where}: {text!r} is beyond {MAGNITUDE:g} in magnitude (SI units): the dynamics multiply "
+                         "such values and would overflow")
     return np.array(values)
 
 

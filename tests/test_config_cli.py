@@ -146,3 +146,36 @@ def test_before_after_counts_its_draws_once_over_its_tasks():
     with pytest.raises(KeyboardInterrupt):
         before_after.run(config, executor=executor)
     assert seen == {"total": 20, "weights": [10, 10], "calls": 2}
+
+
+# --- 16. messages that name the file and the key or row ---------------------------------------------------
+
+
+def test_a_robot_file_value_that_would_overflow_names_the_file_and_element(tmp_path):
+    urdf = (ROOT / "studies" / "robots" / "paper6dof.urdf").read_text()
+    (tmp_path / "big.urdf").write_text(re.sub(r'mass value="[0-9.]+"', 'mass value="1e300"', urdf, count=1))
+    (tmp_path / "jd.toml").write_text(study_text("joint_drive").replace(f"{ROOT}/studies/robots/paper6dof.urdf",
+                                                                        str(tmp_path / "big.urdf")))
+    one_line(ffsr_here("run", str(tmp_path / "jd.toml"), "--out", str(tmp_path / "o")), "jd.toml", "big.urdf",
+             "<mass> attribute 'value'", "1e300")
+
+
+@pytest.mark.parametrize("study, old, new, fragments", [
+    ("joint_drive", "mass = 105.0", "mass = -1", ("[robot.payload]", "mass must be positive")),
+    ("estimators", "noise_levels = [", "noise_levels = [-1.0, ", ("[estimators] key 'noise_levels'",)),
+])
+def test_a_bad_value_names_its_config_and_key(tmp_path, study, old, new, fragments):
+    (tmp_path / "s.toml").write_text(edit(study_text(study), old, new, count=1))
+    one_line(ffsr_here("run", str(tmp_path / "s.toml"), "--out", str(tmp_path / "o")), "s.toml", *fragments)
+
+
+def test_a_log_too_short_for_the_likelihood_names_the_log_and_the_key(tmp_path):
+    logs = ROOT / "studies" / "examples" / "logs"
+    (tmp_path / "logs").mkdir()
+    for k in range(1, 7):
+        lines = (logs / f"trial_{k}.csv").read_text().splitlines()
+        (tmp_path / "logs" / f"trial_{k}.csv").write_text("\n".join(lines[:80] if k == 1 else lines) + "\n")
+    text = (ROOT / "studies" / "examples" / "records.toml").read_text().replace('"../robots/', f'"{ROOT}/studies/robots/')
+    (tmp_path / "r.toml").write_text(text)
+    one_line(ffsr_here("run", str(tmp_path / "r.toml"), "--out", str(tmp_path / "o")), "trial_1.csv: 79 samples",
+             "[estimators] key 'nodes'")

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..config import Key
-from ..errors import ConfigError
+from ..errors import ConfigError, InputError, ModelError
 from ..model import Robot, load_robot
 from ..inertia import from_sharp
 
@@ -51,7 +51,10 @@ def robot_from_config(robot_cfg: dict, where: str) -> tuple[Robot, Robot | None]
     if payload["link"] is None:
         return robot, None
     inertia = inertia_matrix(payload["inertia"], f"{where} [robot.payload]")
-    return robot, robot.with_payload(payload["link"], payload["mass"], payload["com"], inertia)
+    try:
+        return robot, robot.with_payload(payload["link"], payload["mass"], payload["com"], inertia)
+    except (ModelError, InputError) as exc:
+        raise ConfigError(f"{where} [robot.payload]: {exc}") from None
 
 
 def joint_index(robot: Robot, name: str, where: str) -> int:

@@ -77,7 +77,8 @@ SCHEMA = {
                      "which the likelihood's model is evaluated "
                      "and interpolated to every record instant (doubled until it matches the simulated records "
                      "to 1e-8)", minimum=8),
-        "noise_levels": Key("floats", [0.25, 0.5, 1.0, 2.0], doc="noise multiples for the error-against-noise figure"),
+        "noise_levels": Key("floats", [0.25, 0.5, 1.0, 2.0], doc="noise multiples for the error-against-noise figure "
+                            "(positive)", minimum=1e-6),
         "level_draws": Key("int", 40, doc="noise draws per level of that figure (0: no figure)", minimum=0),
     },
 }
