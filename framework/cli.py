@@ -21,7 +21,7 @@ from pathlib import Path
 
 from .compare import compare
 from .errors import FrameworkError, Terminated, terminate
-from .runner import default_results_dir, default_studies_dir, list_studies, paper, run_study
+from .runner import check_scheduler, default_results_dir, default_studies_dir, list_studies, paper, run_study
 
 
 def _list(args) -> int:
@@ -64,6 +64,14 @@ def _workers(text: str) -> int:
     return value
 
 
+def _scheduler(text: str) -> str:
+    """``--scheduler``: a Dask scheduler's address (checked before anything runs)."""
+    try:
+        return check_scheduler(text)
+    except FrameworkError as exc:
+        raise argparse.ArgumentTypeError(str(exc).removeprefix(f"--scheduler {text!r}: ")) from None
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="ffsr", description="Free-flying space robot studies")
     sub = parser.add_subparsers(dest="command", required=True)
@@ -77,7 +85,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("-q", "--quiet", action="store_true", help="no progress or status lines (errors only)")
     p.add_argument("--workers", type=_workers, default=os.cpu_count() or 1,
                    help="local processes for the points of a sweep (default: one per core)")
-    p.add_argument("--scheduler", default=None, metavar="ADDRESS",
+    p.add_argument("--scheduler", default=None, metavar="ADDRESS", type=_scheduler,
                    help="run the points of a sweep on this Dask distributed scheduler (e.g. tcp://host:8786)")
     p.set_defaults(func=_run)
     for name, everything, text in (("paper", False, "run the paper's studies (Tables 2-4, Figs. 4-5) and write results/README.md"),

@@ -20,6 +20,7 @@ import glob
 import json
 import os
 import platform
+import re
 import shutil
 import signal
 import subprocess
@@ -33,7 +34,7 @@ from pathlib import Path
 
 from . import report
 from .config import dump_toml, check, read_toml
-from .errors import ConfigError, FrameworkError, terminate
+from .errors import ConfigError, FrameworkError, Terminated, terminate
 from .output import MARKER, Output
 from .progress import Progress, prefixed, quieted, say
 from .report import sweep as sweep_report
@@ -354,17 +355,22 @@ def execute(task, calls: list[tuple], workers: int = 1, scheduler: str | None = 
     def collect(futures: dict, completed) -> None:
         for future in completed(futures):
             k = futures[future]
-            try:
-                results[k] = future.result()
-            except Exception as exc:  # the worker process died (killed, crashed)
-                results[k] = {"ok": False, "error": f"worker failed: {type(exc).__name__}: {exc}"}
+            if future.cancelled():  # (Dask's: no worker was left to run it)
+                results[k] = {"ok": False, "error": f"worker failed: cancelled, the Dask cluster had no worker for "
+                                                   f"{NO_WORKERS_S:g} s"}
+            else:
+                try:
+                    results[k] = future.result()
+                except Exception as exc:  # the worker process died (killed, crashed)
+                    results[k] = {"ok": False, "error": f"worker failed: {type(exc).__name__}: {exc}"}
             if progress is not None:
                 progress.step(weights[k] if weights else 1)
 
     if scheduler:
-        client, completed = _dask(scheduler)
+        client = _dask(scheduler)
         with client:
-            collect({client.submit(task, *args, pure=False): k for k, args in enumerate(calls)}, completed)
+            futures = {client.submit(task, *args, pure=False): k for k, args in enumerate(calls)}
+            collect(futures, lambda fs: _dask_completed(client, fs))
     elif workers > 1 and len(calls) > 1:
         _local(task, calls, min(workers, len(calls)), collect)
     else:
@@ -382,33 +388,100 @@ def _ignore_interrupts() -> None:
     signal.signal(signal.SIGTERM, terminate)
 
 
+def in_worker(task, *args):
+    """``task(*args)`` in a pool's worker: a SIGTERM (:class:`~framework.errors.Terminated`) unwinds the task and
+    then ends the process (the pool's loop would otherwise catch it and run its next queued call)."""
+    try:
+        return task(*args)
+    except Terminated:
+        os._exit(143)
+
+
+STOP_GRACE_S = 3.0  # how long stopped workers get to unwind (remove their folders) before they are killed
+
+
+def _stop(pool: ProcessPoolExecutor) -> None:
+    """Stop a pool's workers at once: SIGTERM (they unwind), then SIGKILL whatever is left after
+    :data:`STOP_GRACE_S`; queued calls are cancelled."""
+    processes = list(getattr(pool, "_processes", {}).values())
+    for process in processes:  # running tasks cannot be cancelled
+        process.terminate()
+    deadline = time.monotonic() + STOP_GRACE_S
+    for process in processes:  # gone before the sweep removes the folder they write into
+        process.join(timeout=max(0.0, deadline - time.monotonic()))
+    for process in processes:
+        if process.is_alive():
+            process.kill()
+            process.join(timeout=5)
+    pool.shutdown(wait=False, cancel_futures=True)
+
+
 def _local(task, calls: list[tuple], workers: int, collect) -> None:
     """The calls on ``workers`` spawned processes; interrupted (Ctrl-C, SIGTERM), the workers are stopped
-    at once rather than awaited, and the interruption goes on up so that every temporary folder is removed."""
+    at once rather than awaited (:func:`_stop`), and the interruption goes on up so that every temporary
+    folder is removed."""
     pool = ProcessPoolExecutor(workers, mp_context=get_context("spawn"), initializer=_ignore_interrupts)
     try:
-        collect({pool.submit(task, *args): k for k, args in enumerate(calls)}, as_completed)
+        collect({pool.submit(in_worker, task, *args): k for k, args in enumerate(calls)}, as_completed)
     except BaseException:
-        processes = list(getattr(pool, "_processes", {}).values())
-        for process in processes:  # running tasks cannot be cancelled
-            process.terminate()
-        for process in processes:  # gone before the sweep removes the folder they write into
-            process.join(timeout=10)
-        pool.shutdown(wait=False, cancel_futures=True)
+        _stop(pool)
         raise
     pool.shutdown()
 
 
+SCHEDULER = re.compile(r"(?:tcp|tls|ws|wss|ucx)://[A-Za-z0-9._\-\[\]:]+:\d{1,5}/?|inproc://\S+|"
+                       r"[A-Za-z0-9._\-\[\]:]+:\d{1,5}")
+NO_WORKERS_S = 60.0  # a Dask cluster with no workers this long while points wait: they fail (not wait forever)
+
+
+def check_scheduler(address: str) -> str:
+    """A Dask scheduler address: ``tcp://host:port`` (or another Dask protocol, or ``host:port``)."""
+    if not (isinstance(address, str) and SCHEDULER.fullmatch(address.strip())):
+        raise ConfigError(f"--scheduler {address!r}: not the address of a Dask scheduler (expected tcp://host:port, "
+                          "or host:port; http:// is the dashboard's)")
+    return address.strip()
+
+
 def _dask(scheduler: str):
-    """A client of the Dask scheduler at ``scheduler`` and Dask's ``as_completed``."""
+    """A client of the Dask scheduler at ``scheduler``."""
+    scheduler = check_scheduler(scheduler)
     try:
-        from dask.distributed import Client, as_completed as dask_completed  # optional: the 'dask' extra
+        from dask.distributed import Client  # optional: the 'dask' extra
     except ImportError:
         raise ConfigError("--scheduler needs Dask distributed: pip install 'dask[distributed]' (or the 'dask' extra)") from None
     try:
-        return Client(scheduler, timeout="10s"), dask_completed
+        return Client(scheduler, timeout="10s")
     except (OSError, TimeoutError) as exc:
         raise ConfigError(f"cannot reach the Dask scheduler at {scheduler}: {exc}") from None
+    except Exception as exc:  # something answered, but not a Dask scheduler (a web server, garbage)
+        raise ConfigError(f"the address {scheduler} did not answer as a Dask scheduler ({type(exc).__name__}: "
+                          f"{exc})") from None
+
+
+def _dask_completed(client, futures):
+    """Dask's futures as they complete; when the cluster has had no worker for :data:`NO_WORKERS_S` while
+    some wait (the workers were killed), the waiting ones are cancelled and given as failed (their result
+    raises), instead of waiting forever."""
+    from dask.distributed import wait  # optional: the 'dask' extra
+
+    pending, idle_since = set(futures), None
+    while pending:
+        try:
+            done, pending = wait(pending, timeout=1.0, return_when="FIRST_COMPLETED")
+        except TimeoutError:  # (Dask's wait raises when nothing completed in time)
+            done = set()
+        yield from done
+        if not pending or done:
+            idle_since = None
+            continue
+        if client.scheduler_info().get("workers"):
+            idle_since = None
+        elif idle_since is None:
+            idle_since = time.monotonic()
+        elif time.monotonic() - idle_since > NO_WORKERS_S:
+            client.cancel(list(pending))
+            yield from pending
+            return
 
 
 # --- many studies: ffsr paper, ffsr all ---------------------------------------------------
@@ -500,19 +573,25 @@ def run_many(paths: list[Path], results: Path, workers: int) -> dict[str, dict]:
         seconds[stem] = known[0] if known else 0.0
     priority = critical_paths(needs, seconds)
     outcome: dict[str, dict] = {}
-    with ProcessPoolExecutor(min(workers, len(paths)), mp_context=get_context("spawn")) as pool:
+    pool = ProcessPoolExecutor(min(workers, len(paths)), mp_context=get_context("spawn"),
+                               initializer=_ignore_interrupts)
+    try:
         running: dict = {}
         while len(outcome) < len(paths):
             ready = sorted((s for s in by_stem if s not in outcome and s not in running.values()
                             and needs[s] <= set(outcome)), key=lambda s: (-priority[s], s))
             for stem in ready[: workers - len(running)]:
-                running[pool.submit(_run_one, str(by_stem[stem]), str(results / stem), 1)] = stem
+                running[pool.submit(in_worker, _run_one, str(by_stem[stem]), str(results / stem), 1)] = stem
             done = next(as_completed(running))
             stem = running.pop(done)
             try:
                 outcome[stem] = done.result()
             except Exception as exc:  # the worker process died (killed, crashed)
                 outcome[stem] = {"ok": False, "error": f"worker failed: {type(exc).__name__}: {exc}"}
+    except BaseException:  # Ctrl-C, SIGTERM: the studies running are stopped, not awaited
+        _stop(pool)
+        raise
+    pool.shutdown()
     return outcome
 
 

@@ -179,3 +179,74 @@ def test_a_log_too_short_for_the_likelihood_names_the_log_and_the_key(tmp_path):
     (tmp_path / "r.toml").write_text(text)
     one_line(ffsr_here("run", str(tmp_path / "r.toml"), "--out", str(tmp_path / "o")), "trial_1.csv: 79 samples",
              "[estimators] key 'nodes'")
+
+
+# --- 12 and 15: schedulers that answer garbage, sweeps whose workers are gone ---------------------------------
+
+
+@pytest.mark.parametrize("address", ["not a url", "http://localhost:8787", "tcp://host"])
+def test_a_scheduler_that_is_not_an_address_is_refused_at_once(tmp_path, address):
+    done = ffsr_here("run", JD, "--out", str(tmp_path / "o"), "--scheduler", address)
+    assert done.returncode == 2 and "--scheduler" in done.stderr and "Traceback" not in done.stderr
+    assert not (tmp_path / "o").exists()
+
+
+def test_an_address_that_answers_garbage_is_refused_in_one_line(tmp_path):
+    import socket
+    import threading
+
+    server = socket.socket()
+    server.bind(("127.0.0.1", 0))
+    server.listen(4)
+
+    def answer():
+        for _ in range(4):
+            try:
+                conn, _ = server.accept()
+            except OSError:
+                return
+            conn.sendall(b"\xff" * 64 + b"HTTP/1.1 200 OK\r\n\r\n")
+            conn.close()
+
+    threading.Thread(target=answer, daemon=True).start()
+    (tmp_path / "s.toml").write_text(study_text("table2") + '\n[[sweep.axes]]\nkey = "sensors.seed"\nvalues = [1, 2]\n')
+    try:
+        done = ffsr_here("run", str(tmp_path / "s.toml"), "--out", str(tmp_path / "o"), "--scheduler",
+                         f"tcp://127.0.0.1:{server.getsockname()[1]}")
+    finally:
+        server.close()
+    one_line(done, "did not answer as a Dask scheduler")
+    assert not (tmp_path / "o").exists()
+
+
+def test_a_sweep_on_a_cluster_without_workers_fails_its_points_instead_of_waiting(tmp_path, monkeypatch):
+    distributed = pytest.importorskip("dask.distributed")
+    monkeypatch.setattr(runner, "NO_WORKERS_S", 1.0)
+    (tmp_path / "s.toml").write_text(study_text("table2") + '\n[[sweep.axes]]\nkey = "sensors.seed"\nvalues = [1, 2]\n')
+    with distributed.LocalCluster(n_workers=0, processes=False, dashboard_address=None) as cluster:
+        with pytest.raises(runner.SweepFailure, match="2 of 2 sweep points failed.*no worker for 1 s"):
+            runner.run_study(tmp_path / "s.toml", tmp_path / "o", quiet=True, scheduler=cluster.scheduler_address,
+                             figures=False)
+    assert (tmp_path / "o" / "summary.json").exists()  # written, the failures marked
+
+
+def test_ctrl_c_on_a_sweep_of_busy_workers_stops_them_at_once(tmp_path):
+    """The workers' pool catches the SIGTERM that stops a task and runs its next queued call: a stopped sweep
+    waited for every queued point (41 s for four workers). Now each worker ends after unwinding."""
+    import signal
+    import subprocess
+    import sys
+
+    (tmp_path / "s.toml").write_text(study_text("table3") + '\n[[sweep.axes]]\nkey = "sensors.seed"\n'
+                                     'values = [1, 2, 3, 4, 5, 6]\n')
+    proc = subprocess.Popen([sys.executable, "-m", "framework", "run", str(tmp_path / "s.toml"), "--out",
+                             str(tmp_path / "o"), "--workers", "2"], cwd=ROOT, stderr=subprocess.PIPE, text=True)
+    line = proc.stderr.readline()  # the sweep's first line: the workers are starting
+    assert "sweep of 6 points" in line, line
+    __import__("time").sleep(8)  # the workers are running points
+    start = __import__("time").perf_counter()
+    proc.send_signal(signal.SIGINT)
+    err = proc.communicate(timeout=60)[1]
+    assert proc.returncode == 130 and "interrupted" in err and "Traceback" not in err, err
+    assert __import__("time").perf_counter() - start < 6
+    assert not (tmp_path / "o").exists() and not list(tmp_path.glob(".o*"))
