@@ -127,7 +127,7 @@ def test_checks_of_the_previous_and_a_rolling_reading(model):
 def _small(tmp_path, **changes):
     text = edit((ROOT / "studies" / "reconstruction.toml").read_text(), '"reference/', f'"{ROOT}/studies/reference/')
     text = edit(text, "only_axes = []", 'only_axes = ["xyyyzy", "xyyyzx", "xxxxyx", "xzzzyy"]')
-    for old, new in [("draws = 100", "draws = 12"), ("draws = 40", "draws = 6"), ("readings = 4", "readings = 2"),
+    for old, new in [("draws = 400", "draws = 12"), ("draws = 40", "draws = 6"), ("readings = 4", "readings = 2"),
                      ("amplitudes = [0.5, 1.0, 2.0, 3.0]", "amplitudes = [1.0, 2.0]"), *changes.items()]:
         text = edit(text, old, new)
     path = tmp_path / "reconstruction.toml"
@@ -146,9 +146,15 @@ def test_study_summary_keys_and_section(tmp_path):
         assert set(c) >= {"axes", "checks", "score", "trials", "reading"}
         assert set(c["checks"]) == set(s["checks"]) and all(0 <= v <= 1 for v in c["checks"].values())
         assert c["score"] == pytest.approx(sum(c["checks"].values()))
-    assert [c["score"] for c in s["candidates"]] == sorted((c["score"] for c in s["candidates"]), reverse=True)
+        low, high = c["score_range"]
+        assert low <= c["score"] <= high
+    best = max(c["score_range"][0] for c in s["candidates"])  # the best score's low end
+    tied = [c for c in s["candidates"] if c["score_range"][1] >= best - 1e-9]
+    assert s["candidates"][: len(tied)] == tied  # the tied first (fewest changes among them), then by score
+    rest = [c["score"] for c in s["candidates"][len(tied):]]
+    assert rest == sorted(rest, reverse=True)
     adopted = s["adopted"]
-    assert adopted["name"] == s["candidates"][0]["name"] and adopted["score"] >= s["current"]["score"]
+    assert adopted["name"] == s["candidates"][0]["name"] and adopted["score_range"][1] >= best - 1e-9
     assert adopted["better_than_previous"] == (adopted["score"] > s["previous"]["score"])
     assert s["unmet"] == [k for k in s["checks"] if s["best_value"][k] < 1]
     text = section.section({"reconstruction": s})
@@ -160,3 +166,33 @@ def test_study_summary_keys_and_section(tmp_path):
 def test_a_reading_of_the_wrong_length_is_refused(tmp_path):
     with pytest.raises(ConfigError, match=r"\[current\] key 'axes': expected 6 letters among x, y, z, got 'xyz'"):
         run_study(_small(tmp_path, **{'axes = "xyyyzy"': 'axes = "xyz"'}), tmp_path / "out", quiet=True)
+
+
+def test_a_monte_carlo_difference_within_its_sampling_error_is_a_tie():
+    """The issue-21 case: a1's RMS error 23.36 % (MC) against 23.20 % (EM) over 200 draws is no evidence either
+    way; a difference of many standard errors is."""
+    from framework.studies.reconstruction import compare_methods, typical_draw
+
+    rng = np.random.default_rng(0)
+    common = rng.standard_t(3, size=(400, 5)) * 20  # heavy-tailed errors, as ours are
+    errors = {"MC": common + rng.normal(size=(400, 5)), "EM": common + rng.normal(size=(400, 5))}
+    errors["EM"][:, 0] *= 3  # m: EM clearly worse
+    verdicts = {p: v["mc_better"] for p, v in compare_methods(errors).items()}
+    assert verdicts["m"] == 1.0 and all(v == 0.5 for p, v in verdicts.items() if p != "m")
+    a = np.abs(common)
+    paper = [0.0, 1e9, np.percentile(a[:, 2], 50), np.percentile(a[:, 3], 95), np.percentile(a[:, 4], 96)]
+    values, decided = typical_draw(common, paper, [5.0, 95.0])
+    assert decided == [0.0, 0.0, 1.0, 0.5, 0.5]  # outside, outside, inside, at an edge, within 1 % of one
+    assert [round(v) for v, _ in values] == [0, 100, 50, 95, 96] and values[3][1] == pytest.approx(
+        100 * np.sqrt(0.95 * 0.05 / 400), rel=0.05)
+
+
+def test_readings_tied_with_the_best_are_ordered_by_the_fewest_changes():
+    from framework.studies.reconstruction import adoption_order
+
+    cands = [{"name": "new", "score": 8.67, "score_range": [8.37, 8.97], "changes": 1},
+             {"name": "current", "score": 8.52, "score_range": [8.22, 8.82], "changes": 0},
+             {"name": "worse", "score": 8.0, "score_range": [8.0, 8.1], "changes": 0}]
+    assert [c["name"] for c in adoption_order(cands, lambda c: c["changes"])] == ["current", "new", "worse"]
+    cands[1].update(score=8.32, score_range=[8.3, 8.35])  # below the best one's low end: decided
+    assert [c["name"] for c in adoption_order(cands, lambda c: c["changes"])] == ["new", "current", "worse"]

@@ -16,10 +16,12 @@ def _trial_text(c: dict) -> str:
 
 def candidates_table(r: ReconstructionResult) -> Table:
     """Every Monte Carlo'd candidate: its reading, trials, each check and the score."""
-    table = Table(["reading", "trials", *r.checks, "score"],
-                  title="Candidates, best first (each check in [0, 1]: 1 = the paper's fact holds)")
+    table = Table(["reading", "trials", *r.checks, "score", "score low", "score high"],
+                  title="Candidates, best first (each check in [0, 1]: 1 = the paper's fact holds; a Monte Carlo "
+                  "difference within two standard errors is a tie, counted 0.5: low and high if the ties went either "
+                  "way; candidates whose ranges meet the best's are tied with it, the fewest changes first)")
     for c in r.candidates:
-        table.add(c["name"], _trial_text(c), *[c["checks"][k] for k in r.checks], c["score"])
+        table.add(c["name"], _trial_text(c), *[c["checks"][k] for k in r.checks], c["score"], *c["score_range"])
     return table
 
 

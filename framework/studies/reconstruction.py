@@ -24,9 +24,15 @@ joint, fit degree), and scores each against explicit checks, each a number in [0
   the third motion;
 * ``noise_ratios``: fraction of Table 3's seven sigmas within the configured band of their signal's peak;
 * ``mc_better_than_em``: fraction of the five printed parameters with the smaller Monte Carlo RMS error
-  for MC (the paper: MC is better);
+  for MC (the paper: MC is better), each decided by the paired difference of the squared errors over the same
+  draws and its standard error: within two standard errors it is a tie, counted 0.5;
 * ``paper_draw_typical``: fraction of the paper's ten Table 3 errors (MC and EM) whose percentile in our
-  Monte Carlo distribution of |error| lies within the configured central band.
+  Monte Carlo distribution of |error| lies within the configured central band (within two binomial standard
+  errors of an edge: a tie, counted 0.5).
+
+A candidate's ``score_range`` is its score if every tie went against it and if every one went for it; the
+candidates whose range reaches the best one's are tied with it (their difference is within the Monte Carlo's
+sampling error), and among them the fewest changes from the current reading is adopted.
 
 The geometry checks (the first eight) need only the regressors on noise-free samples and run for every
 reading in one batch; the trial settings' noise ratios for the best geometries; the Monte Carlo only for
@@ -518,20 +524,72 @@ def paper_errors(reference: dict, truth: np.ndarray) -> dict:
     return {m: [100 * (t3[m][p] - v) / abs(v) for p, v in zip(PRINTED, true)] for m in ("MC", "EM")}
 
 
+SIGNIFICANCE = 2.0  # standard errors: a Monte Carlo difference within this many is a tie (counted 0.5)
+
+
+def _decided(value: float, error: float) -> float:
+    """1 where ``value`` is positive by more than :data:`SIGNIFICANCE` standard errors ``error``, 0 where negative
+    by as much, 0.5 (a tie: within the sampling error) otherwise."""
+    if value > SIGNIFICANCE * error:
+        return 1.0
+    if value < -SIGNIFICANCE * error:
+        return 0.0
+    return 0.5
+
+
+def compare_methods(errors: dict) -> dict:
+    """Per printed parameter, MC against EM on the same draws: the mean of ``e_EM² - e_MC²`` (positive: MC's RMS
+    error is the smaller), its standard error over the draws (paired: both estimates come from one draw's
+    samples), and the verdict (1 MC better, 0 EM better, 0.5 a tie within :data:`SIGNIFICANCE` standard
+    errors)."""
+    d = errors["EM"] ** 2 - errors["MC"] ** 2
+    mean, se = d.mean(axis=0), d.std(axis=0, ddof=1) / np.sqrt(len(d))
+    return {p: {"mean_difference": float(mean[k]), "standard_error": float(se[k]),
+                "mc_better": _decided(mean[k], se[k])} for k, p in enumerate(PRINTED)}
+
+
+def typical_draw(errors: np.ndarray, paper: list, band) -> tuple[list, list]:
+    """Per printed parameter, the percentile of the paper's |error| in our |error| distribution, its binomial
+    standard error, and whether it lies in the central ``band`` (1 inside by more than :data:`SIGNIFICANCE`
+    standard errors, 0 outside by as much, 0.5 within the sampling error of an edge)."""
+    n = len(errors)
+    values, verdicts = [], []
+    for k in range(len(PRINTED)):
+        p = float(np.mean(np.abs(errors[:, k]) < abs(paper[k])))
+        se = 100 * np.sqrt(max(p, 1 / n) * max(1 - p, 1 / n) / n)
+        inside = min(100 * p - band[0], band[1] - 100 * p)  # positive inside the band
+        values.append((100 * p, float(se)))
+        verdicts.append(_decided(inside, se))
+    return values, verdicts
+
+
 def monte_carlo_checks(sampled: Sampled, sigma: dict, draws: int, seed: int, truth, paper: dict,
                        band) -> tuple[dict, dict]:
     """The Monte Carlo checks of one candidate and its statistics: RMS, median and 90th percentile
-    |error| per method, and the percentile of the paper's draw in our |error| distribution."""
+    |error| per method, the MC-against-EM comparison per printed parameter (:func:`compare_methods`), and the
+    percentile of the paper's draw in our |error| distribution with its standard error (:func:`typical_draw`).
+    A difference within its sampling error is a tie, counted 0.5; ``ties`` counts them (each could move the
+    check by half its weight either way: the score's ``score_range``)."""
     est = sampled.estimates(sigma, draws, seed)
     errors = {m: printed_errors(est[m], truth) for m in est}
     stats = {m: error_statistics(errors[m]) for m in errors}
-    rms = {m: np.array([stats[m][p]["rms_percent"] for p in PRINTED]) for m in stats}
-    pct = {m: [float(100 * np.mean(np.abs(errors[m][:, k]) < abs(paper[m][k]))) for k in range(len(PRINTED))]
-           for m in errors}
-    typical = [band[0] <= v <= band[1] for m in pct for v in pct[m]]
-    checks = {"mc_better_than_em": float(np.mean(rms["MC"] < rms["EM"])),
-              "paper_draw_typical": float(np.mean(typical))}
-    return checks, {"statistics": stats, "paper_draw_percentile": {m: dict(zip(PRINTED, pct[m])) for m in pct}}
+    versus = compare_methods(errors)
+    typical = {m: typical_draw(errors[m], paper[m], band) for m in errors}
+    verdicts = [v for m in typical for v in typical[m][1]]
+    checks = {"mc_better_than_em": float(np.mean([v["mc_better"] for v in versus.values()])),
+              "paper_draw_typical": float(np.mean(verdicts))}
+    ties = {"mc_better_than_em": [sum(v["mc_better"] == 0.5 for v in versus.values()), len(versus)],
+            "paper_draw_typical": [sum(v == 0.5 for v in verdicts), len(verdicts)]}
+    return checks, {"statistics": stats, "mc_against_em": versus, "ties": ties,
+                    "paper_draw_percentile": {m: dict(zip(PRINTED, [v for v, _ in typical[m][0]])) for m in typical},
+                    "paper_draw_percentile_error": {m: dict(zip(PRINTED, [e for _, e in typical[m][0]]))
+                                                    for m in typical}}
+
+
+def score_range(candidate: dict) -> list[float]:
+    """The score if every tie went against it, and if every tie went for it (each tie is half a check's weight)."""
+    spread = sum(0.5 * tied / count for tied, count in candidate.get("ties", {}).values())
+    return [candidate["score"] - spread, candidate["score"] + spread]
 
 
 def error_budget(sampled: Sampled, sigma: dict, draws: int, seed: int, truth) -> dict:
@@ -665,8 +723,9 @@ def _candidates(model, table, config, top, named: dict, sigma, reference, truth)
             checks, stats = monte_carlo_checks(sampled, sigma, mc["draws"], mc["first_seed"], truth, paper,
                                                checks_cfg["typical_band_percent"])
             all_checks = {**s["checks"], "noise_ratios": ratio_check(ratios, checks_cfg["noise_band_percent"]), **checks}
-            out.append({**_describe(r, setting), "checks": all_checks, "score": _score(all_checks),
-                        "noise_to_peak_percent": ratios, "details": s["details"], **stats})
+            candidate = {**_describe(r, setting), "checks": all_checks, "score": _score(all_checks),
+                         "noise_to_peak_percent": ratios, "details": s["details"], **stats}
+            out.append({**candidate, "score_range": score_range(candidate)})
         progress.step()
     return out
 
@@ -684,10 +743,13 @@ def mc_vs_em(model, table, config, readings: dict, sigma, truth, degree: int) ->
             setting = Setting(A, T, noise, degree)
             sampled = Sampled(model, table, reading, setting, cfg["rate_hz"], cfg["samples_per_trial"])
             est = sampled.estimates(sigma, sweep["draws"], config["monte_carlo"]["first_seed"])
-            stats = {m: error_statistics(printed_errors(est[m], truth)) for m in est}
+            errors = {m: printed_errors(est[m], truth) for m in est}
+            stats = {m: error_statistics(errors[m]) for m in est}
             fit = sampled.estimates({k: 0.0 for k in sigma}, 1, 0)  # no noise: what the fit alone costs
-            better = [p for p in PRINTED if stats["MC"][p]["rms_percent"] < stats["EM"][p]["rms_percent"]]
+            versus = compare_methods(errors)
+            better = [p for p in PRINTED if versus[p]["mc_better"] == 1.0]
             rows.append({"amplitude": A, "duration": T, "noise": noise, "mc_better_on": better,
+                         "tied_on": [p for p in PRINTED if versus[p]["mc_better"] == 0.5],
                          "rms_percent": {m: {p: v["rms_percent"] for p, v in stats[m].items()} for m in stats},
                          "fit_only_percent": {m: dict(zip(PRINTED, np.abs(printed_errors(fit[m], truth))[0].tolist()))
                                               for m in fit},
@@ -712,6 +774,10 @@ class ReconstructionResult(StudyResult):
     default robot file and trial configs, scored the same way; ``previous``: the reading used before
     (config ``[previous]``), or null; ``adopted``: the best candidate, with ``is_current``,
     ``better_than_current``, ``current_score`` (and the same for ``previous``).
+    Each candidate also has ``score_range`` (ties either way), ``ties`` (per stochastic check: ties, comparisons),
+    ``mc_against_em`` (per printed parameter: the mean paired difference of squared errors, its standard error,
+    the verdict) and ``paper_draw_percentile_error``; ``adopted.runner_up``: the best other reading, the
+    ``margin`` and whether it is ``within_sampling_error``.
     ``readings_enumerated``, ``meeting_fully`` (check: readings meeting it) and ``best_value`` (check: the
     best value any enumerated reading or candidate reaches); ``unmet``: checks no reading meets fully;
     ``conflicts``: pairs of geometry checks each met by some reading but never together;
@@ -751,12 +817,40 @@ def _find(candidates: list[dict], reading: Reading, setting: Setting) -> dict:
     return next(c for c in candidates if c["reading"] == asdict(reading) and c["trials"] == asdict(setting))
 
 
+def adoption_order(candidates: list[dict], changes) -> list[dict]:
+    """The candidates best first: by score, except that those whose score range (:func:`score_range`) reaches the
+    best one's are tied with it (their difference is within the Monte Carlo's sampling error), and among the tied
+    the fewest ``changes`` (from the current reading and trials) goes first, then the higher score."""
+    ranked = sorted(candidates, key=lambda c: (-round(c["score"], 9), changes(c)))
+    if not ranked:
+        return ranked
+    low = ranked[0]["score_range"][0]
+    tied = [c for c in ranked if c["score_range"][1] >= low - 1e-9]
+    tied.sort(key=lambda c: (changes(c), -round(c["score"], 9)))
+    return tied + [c for c in ranked if c not in tied]
+
+
+def _closeness(candidates: list[dict]) -> dict:
+    """How close the adoption is: the best reading other than the adopted one (its best candidate), the margin
+    between their scores, and whether their score ranges (ties either way) overlap: then the Monte Carlo's
+    sampling error could reverse the order."""
+    best = candidates[0]
+    other = max((c for c in candidates[1:] if c["reading"] != best["reading"]), key=lambda c: c["score"], default=None)
+    if other is None:
+        return {}
+    return {"name": other["name"], "trials": other["trials"], "score": other["score"],
+            "score_range": other["score_range"], "margin": best["score"] - other["score"],
+            "within_sampling_error": bool(min(best["score_range"][0], best["score"]) <= other["score_range"][1]
+                                          and other["score_range"][0] <= best["score_range"][1])}
+
+
 def _adopted(candidates: list[dict], named: dict) -> dict:
     best = candidates[0]
     same = {k: v for k, v in best["trials"].items() if k != "degree"}
     out = {**best, "other_degrees": {str(c["trials"]["degree"]): c["checks"] for c in candidates
                                      if c["reading"] == best["reading"] and c is not best
                                      and {k: v for k, v in c["trials"].items() if k != "degree"} == same}}
+    out["runner_up"] = _closeness(candidates)
     for label, (reading, setting) in named.items():
         other = _find(candidates, reading, setting)
         out[f"is_{label}"] = other is best
@@ -803,7 +897,7 @@ def run(config: dict) -> ReconstructionResult:
                       config["checks"]["rank_rtol"], classes, truth, progress)
     candidates = _candidates(model, table, config, _top(model, table, screened, named, config), named, sigma,
                              reference, truth)
-    candidates.sort(key=lambda c: (-round(c["score"], 9), _changes(c, *named["current"])))
+    candidates = adoption_order(candidates, lambda c: _changes(c, *named["current"]))
     adopted = _adopted(candidates, named)
     full, best = _best_values(screened, candidates)
     compared = {"adopted": (Reading(**adopted["reading"]), Setting(**adopted["trials"]))}

@@ -16,8 +16,9 @@ def _trials(c: dict) -> str:
 def _table(s: dict) -> str:
     shown = s["candidates"][:SHOWN]
     shown += [c for c in (s["current"], s["previous"]) if c is not None and c not in shown]
-    rows = [[c["name"], _trials(c), *[c["checks"][k] for k in s["checks"]], c["score"]] for c in shown]
-    return md_table(["reading", "trials", *s["checks"], "score"], rows)
+    rows = [[c["name"], _trials(c), *[c["checks"][k] for k in s["checks"]], c["score"],
+             "{:.2f}-{:.2f}".format(*c.get("score_range", [c["score"]] * 2))] for c in shown]
+    return md_table(["reading", "trials", *s["checks"], "score", "score, ties either way"], rows)
 
 
 def _inferred(s: dict) -> str:
@@ -102,16 +103,30 @@ def _why(s: dict) -> str:
             "paper's cosine ramp a velocity peak scales with A/T, an acceleration peak with A/T²). ")
 
 
+def _closeness(a: dict) -> str:
+    """How close the adoption is: the best other reading, and whether the two differ beyond the sampling error."""
+    other = a.get("runner_up") or {}
+    if not other:
+        return ""
+    low, high = a["score_range"], other["score_range"]
+    words = "within the Monte Carlo's sampling error: a tie, broken by the fewest changes" \
+        if other["within_sampling_error"] else "beyond the Monte Carlo's sampling error"
+    return (f"; the best other reading ({other['name']}, {_trials(other)}) scores {other['score']:.2f} "
+            f"({high[0]:.2f}-{high[1]:.2f} if its ties (differences within two standard errors, counted 0.5) went "
+            f"either way) against {a['score']:.2f} ({low[0]:.2f}-{low[1]:.2f}), {words}")
+
+
 def _verdict(s: dict) -> str:
     a = s["adopted"]
     if a.get("is_current"):
-        head = f"The default robot file and trial configs use the best-scoring candidate ({a['name']}, {_trials(a)})"
+        head = f"The default robot file and trial configs use the adopted candidate ({a['name']}, {_trials(a)})"
     else:
         head = (f"The best-scoring candidate ({a['name']}, {_trials(a)}, score {a['score']:.2f}) is not the default's "
                 f"({s['current']['name']}, score {s['current']['score']:.2f})")
     if s["previous"] is not None:
         head += (f"; it scores {a['score']:.2f} against {a['previous_score']:.2f} for the reading used before"
                  + ("" if a["better_than_previous"] else " (no better)"))
+    head += _closeness(a)
     for degree, checks in a.get("other_degrees", {}).items():
         head += (f"; with a degree-{degree} fit instead (its own error smaller) MC is better than EM on "
                  f"{checks['mc_better_than_em'] * len(PRINTED):.0f} of the {len(PRINTED)} printed parameters, against "
