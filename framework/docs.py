@@ -19,6 +19,27 @@ from .studies import COMMON, KINDS, kind_module
 START, END = "<!-- config-reference:start -->", "<!-- config-reference:end -->"
 
 
+DEFINITIONS = [
+    "- **Relative error** (every `error_percent`, RMS error % and `% of scale` of the reports): `100 (estimate - "
+    "truth) / scale`, a parameter's scale its true value, or, where that is below a tenth of its group's, the "
+    "group's: the mass; for the mass centre the distance from the link frame origin to it; for the inertia the "
+    "largest principal moment (`framework.inertia.relative_error`). A small or zero parameter is never divided by "
+    "itself.",
+    "- **Determined** (`rank`, `determined`, `undetermined` of an estimate): on exact data, against round-off "
+    "(`rank_rtol`). On noisy data, against the noise: for least squares, the generalized eigenvalues of "
+    "`(AᵀA, N)` (`N` the mean Gram matrix of the regressor's change under 20 draws of the noise model through "
+    "the same preprocessing and regressor) must exceed the largest that noise alone reaches in those draws; "
+    "for maximum likelihood, a direction's Cramér-Rao standard deviation at the estimate must be below the "
+    "parameters' scales. A parameter is determined when less than 9 % of its unit vector lies outside the "
+    "determined directions. One noisy single-joint trial reads as rank 3, not 10.",
+    "- **Converged**: a maximum likelihood that stops at `max_iterations` has that `status`; its values are "
+    "not an estimate (`converged = false`, no URDF, refused as an `[identified] source`).",
+    "- **Budgets**: `FFSR_MEMORY_BUDGET_GB` (default 4) bounds each large array before it is allocated; "
+    "`FFSR_TIME_BUDGET_S` (default 14400) bounds a study's or sweep's estimated CPU time (a lower bound from its "
+    "config: samples, control steps, draws, IPOPT rows, drawn poses) before it starts.",
+]
+
+
 def config_reference() -> str:
     def table(schema: dict) -> list[str]:
         lines = ["| key | type | default | unit | meaning |", "|---|---|---|---|---|"]
@@ -26,7 +47,7 @@ def config_reference() -> str:
             lines.append(f"| `{key}` | {kind} | `{default}` | {unit} | {doc} |")
         return lines
 
-    out = ["### Every study", "", *table(COMMON), "",
+    out = ["### Definitions", "", *DEFINITIONS, "", "### Every study", "", *table(COMMON), "",
            "### `[sweep]` (any study)", "", *table(sweep.SCHEMA), ""]
     for kind in KINDS:
         module = kind_module(kind)
