@@ -9,7 +9,7 @@ import pytest
 
 from conftest import ROOT
 from helpers import edits, ffsr_here, study_text
-from framework.budget import check_time, time_budget
+import framework.budget as budget
 from framework.errors import ConfigError
 
 
@@ -73,9 +73,9 @@ def test_the_time_budget_is_set_by_the_environment(tmp_path, monkeypatch):
                     r"take at least .* over the time budget of 0.1 s \(set FFSR_TIME_BUDGET_S")
     monkeypatch.setenv("FFSR_TIME_BUDGET_S", "soon")
     with pytest.raises(ConfigError, match="FFSR_TIME_BUDGET_S='soon': expected a positive number of seconds"):
-        time_budget()
+        budget.time_budget()
     monkeypatch.delenv("FFSR_TIME_BUDGET_S")
-    check_time(60.0, "a minute", "here")  # the default budget (hours) takes what ffsr all runs
+    budget.check_time(60.0, "a minute", "here")  # the default budget (hours) takes what ffsr all runs
 
 
 def test_a_noise_scale_beyond_the_floats_is_refused_in_one_line(tmp_path):

@@ -12,7 +12,7 @@ from helpers import edit, edits, ffsr_here, study_text
 from framework import runner
 from framework.config import Key, check
 from framework.errors import ConfigError
-from framework.progress import Progress, prefixed, quieted
+from framework.progress import Progress
 from framework.studies import before_after, estimators, load_config
 
 
@@ -84,6 +84,8 @@ def test_quiet_prints_nothing_and_a_run_prefixes_every_line(tmp_path, capsys):
 
 
 def test_prefix_and_quiet_apply_to_progress_lines():
+    from framework.progress import prefixed, quieted
+
     stream = io.StringIO()
     with prefixed("study"):
         Progress(2, "draws", stream=stream).step(2)

@@ -11,7 +11,7 @@ import pytest
 from conftest import ROOT
 from framework.errors import LogError
 from framework.identification import logs
-from framework.identification.sensors import fit_operator, fit_values
+from framework.identification.sensors import fit_operator
 
 LOG = ROOT / "studies" / "examples" / "logs" / "trial_1.csv"
 JOINTS = [f"joint{k}" for k in range(1, 7)]
@@ -113,6 +113,8 @@ def test_a_fit_too_low_for_the_derivatives_it_gives_is_refused(tmp_path):
 
 
 def test_a_fit_too_high_for_its_samples_is_refused(tmp_path):
+    from framework.identification.sensors import fit_values
+
     t = np.linspace(0, 3, 400)
     with pytest.raises(Exception, match=r"degree-300 fit of 400 samples is ill-conditioned"):
         fit_values(t, 300, np.sin(t)[:, None], t)
@@ -120,6 +122,8 @@ def test_a_fit_too_high_for_its_samples_is_refused(tmp_path):
 
 
 def test_fits_are_applied_without_an_operator_per_pair_of_rows():
+    from framework.identification.sensors import fit_values
+
     rng = np.random.default_rng(0)
     t = np.sort(rng.uniform(0, 2, 300))
     y = rng.normal(size=(300, 3))

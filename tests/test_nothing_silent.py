@@ -15,7 +15,7 @@ from helpers import edits, study_text
 from framework.errors import ConfigError, InputError, SimulationInputError
 from framework.identification import estimate as est
 from framework.identification import logs
-from framework.inertia import PHI_NAMES, relative_error
+from framework.inertia import PHI_NAMES
 from framework.runner import run_config, run_study
 from framework.studies import load_config, records, tracking
 
@@ -120,6 +120,8 @@ def test_a_maximum_likelihood_that_stops_at_its_iterations_is_a_status_not_a_res
 
 
 def test_one_relative_error_never_divides_a_small_parameter_by_itself():
+    from framework.inertia import relative_error
+
     truth = np.array([10.0, 0.5, 0.0, 0.0, 1.0, 0.01, 0.0, 1.2, 0.0, 1.5])  # I12 = 0.01, a2 = 0
     theta = truth + np.array([1.0, 0.05, 0.05, 0, 0.1, 0.0327, 0.015, 0, 0, 0])
     err = relative_error(theta, truth)
