@@ -92,5 +92,5 @@ def check_time(seconds: float, what: str, where: str) -> None:
     ``what`` and ``where`` as for :func:`check_memory`."""
     budget = time_budget()
     if not seconds <= budget:
-        raise ConfigError(f"{where}: {what} would take at least {duration_text(seconds)}, over the time budget of "
-                          f"{duration_text(budget)} (set {TIME_ENVIRONMENT} to a number of seconds to allow more)")
+        raise ConfigError(f"{where}: {what} would take at least {duration_text(seconds)} of CPU time, over the budget "
+                          f"of {duration_text(budget)} (set {TIME_ENVIRONMENT} to a number of seconds to allow more)")

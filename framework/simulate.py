@@ -181,8 +181,6 @@ def simulate(
     x0 = _initial_state(robot, x0)
     t_end = _positive(t_end, "t_end", robot)
     control_period = None if control_period is None else _positive(control_period, "control_period", robot)
-    if dt is not None:
-        dt = _positive(dt, "dt", robot)  # None, not 0, asks for the solver's own steps
     t_eval = _output_grid(robot, t_end, dt, t_eval, control_period)
     options = _solver_options(robot, method, rtol, atol, max_step)
     _check_rhs(robot, rhs, motion, control_period)
@@ -265,7 +263,7 @@ def _output_grid(robot: Robot, t_end: float, dt, t_eval, control_period) -> np.n
         if t_eval[0] < 0 or t_eval[-1] > t_end or np.any(np.diff(t_eval) <= 0):
             raise _refuse(robot, f"t_eval must increase within [0, t_end = {t_end:g}] s")
         samples = t_eval.size
-    elif dt:
+    elif dt is not None:  # None, not 0, asks for the solver's own steps
         dt = _positive(dt, "dt", robot)
         if dt > t_end:
             raise _refuse(robot, f"the output interval dt = {dt:g} s is longer than t_end = {t_end:g} s: only the "
@@ -278,7 +276,7 @@ def _output_grid(robot: Robot, t_end: float, dt, t_eval, control_period) -> np.n
     per_sample = _sample_bytes(robot)
     check_memory(samples * per_sample, f"{samples:.3g} output samples of {per_sample} bytes (state, its rate and "
                  "the torque, with the solver's copy)", f"simulate ({robot.name})")
-    if t_eval is None and dt:
+    if t_eval is None and dt is not None:
         t_eval = output_times(t_end, dt)
     return t_eval
 

@@ -35,7 +35,7 @@ def sub(text: str, pattern: str, new: str) -> str:
 
 CASES = {
     "before_after draws": ("before_after", r"^count = \d+", "count = 1000000000", r"\[draws\] key 'count'"),
-    "reconstruction draws": ("reconstruction", r"^draws = 100", "draws = 1000000000", r"\[monte_carlo\] key 'draws'"),
+    "reconstruction draws": ("reconstruction", r"^draws = 400", "draws = 1000000000", r"\[monte_carlo\] key 'draws'"),
     "estimators level draws": ("estimators", r"^level_draws = \d+", "level_draws = 1000000000", r"level_draws"),
     "estimators nodes": ("estimators", r"^nodes = \d+", "nodes = 100000", r"\[estimators\] key 'nodes'"),
     "excitation harmonics": ("excitation", r"^harmonics = \d+", "harmonics = 1000000", r"\[design\] key 'harmonics'"),
@@ -56,7 +56,7 @@ def test_a_config_asking_for_too_much_is_refused_before_it_runs(tmp_path, case):
     if study == "before_after":
         text = re.sub(r'(?m)^config = "estimators.toml"', f'config = "{ROOT}/studies/estimators.toml"', text)
         text = re.sub(r'(?m)^designed = .*$', f'designed = "{ROOT}/results/excitation/designed_trials.toml"', text)
-    elapsed = refused_at_once(tmp_path, sub(text, pattern, new), key, r"(memory|time budget|more than a figure)")
+    elapsed = refused_at_once(tmp_path, sub(text, pattern, new), key, r"(memory|CPU time, over the budget|more than a figure)")
     assert elapsed < 20  # at once: nothing of the work is done (the excitation's reference trials, a few s)
 
 
@@ -64,13 +64,13 @@ def test_a_huge_sweep_grid_is_refused_before_its_points_are_made(tmp_path):
     axis = "[" + ", ".join(str(k) for k in range(1000)) + "]"
     text = study_text("table2") + f'\n[[sweep.axes]]\nkey = "sensors.seed"\nvalues = {axis}\n' \
         f'[[sweep.axes]]\nkey = "monte_carlo.first_seed"\nvalues = {axis}\n'
-    assert refused_at_once(tmp_path, text, r"1e\+06 sweep points", "time budget") < 10
+    assert refused_at_once(tmp_path, text, r"1e\+06 sweep points", "CPU time, over the budget") < 10
 
 
 def test_the_time_budget_is_set_by_the_environment(tmp_path, monkeypatch):
     monkeypatch.setenv("FFSR_TIME_BUDGET_S", "0.1")
-    refused_at_once(tmp_path, study_text("table3"), r"400 noise draws x 2 methods \(\[monte_carlo\] key 'draws'\) would "
-                    r"take at least .* over the time budget of 0.1 s \(set FFSR_TIME_BUDGET_S")
+    refused_at_once(tmp_path, study_text("table3"), r"\[monte_carlo\] key 'draws': 400 noise draws x 2 methods would "
+                    r"take at least .* of CPU time, over the budget of 0.1 s \(set FFSR_TIME_BUDGET_S")
     monkeypatch.setenv("FFSR_TIME_BUDGET_S", "soon")
     with pytest.raises(ConfigError, match="FFSR_TIME_BUDGET_S='soon': expected a positive number of seconds"):
         budget.time_budget()

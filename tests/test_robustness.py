@@ -463,7 +463,8 @@ def test_a_rank_deficient_estimate_is_marked_and_refused_downstream_unless_compl
     ident.write_text(IDENTIFY + "[sensors.sigma]\nv_B = 0.031\n")
     run_config(load_config(ident), tmp_path / "one", quiet=True, figures=False)  # its tables and summary
     table = (tmp_path / "one" / "comparison.csv").read_text()
-    assert "ours determined" in table and table.count("NO (minimum-norm value)") == 6  # I11, I12, I22; MC and EM
+    # against the v_B noise: MC leaves a1, a2, I11, I12, I22 undetermined, EM I11, I12, I22 (as without noise)
+    assert "ours determined" in table and table.count("NO (minimum-norm value)") == 8
     fig5 = study_text("fig5").replace('source = "../results/table3/summary.json"', f'source = "{tmp_path}/one/summary.json"')
     fig5 = fig5.replace('method = "MC"', 'method = "EM"').replace("t_end = 6.0", "t_end = 0.5")
     assert f"{tmp_path}/one/summary.json" in fig5 and "t_end = 0.5" in fig5

@@ -145,8 +145,8 @@ def check(config: dict, points: int = 1) -> float:
     terms = estimate(config)
     total = points * (sum(s for s, _, _ in terms) + (UNIT["point"] if points > 1 else 0.0))
     seconds, what, key = max(terms, default=(0.0, "the study", ""))
-    what = f"{what} ({key})" if key else what
+    where = f"{config['_source']} {key}" if key and points == 1 else config["_source"]
     if points > 1:
-        what = f"{points:g} sweep points, each with {what}"
-    check_time(total, what, config["_source"])
+        what = f"{points:g} sweep points, each with {what}" + (f" ({key})" if key else "")
+    check_time(total, what, where)
     return total
