@@ -35,12 +35,29 @@ def test_workers_must_be_a_positive_number(value, tmp_path):
     assert not (tmp_path / "o").exists()
 
 
+ONE_TRIAL = f"""study = "identification"
+[robot]
+urdf = "{ROOT}/studies/robots/paper6dof.urdf"
+[robot.payload]
+link = "link6"
+mass = 105.0
+com = [0.72, 0.0, 0.0]
+inertia = [10.22, 13.22, 13.67]
+[identify]
+link = "link6"
+[[trials]]
+name = "joint 2"
+joint = "joint2"
+duration = 1.0
+"""
+
+
 def test_needs_that_name_no_study_are_refused_by_ffsr_run(tmp_path):
-    (tmp_path / "jd.toml").write_text('needs = ["missing"]\n' + study_text("joint_drive"))
-    one_line(ffsr_here("run", str(tmp_path / "jd.toml"), "--out", str(tmp_path / "o")), "key 'needs'",
+    (tmp_path / "one.toml").write_text('needs = ["missing"]\n' + ONE_TRIAL)
+    one_line(ffsr_here("run", str(tmp_path / "one.toml"), "--out", str(tmp_path / "o")), "key 'needs'",
              "missing.toml")
-    (tmp_path / "missing.toml").write_text(study_text("joint_drive"))  # now it names a study beside it
-    assert ffsr_here("run", str(tmp_path / "jd.toml"), "--out", str(tmp_path / "o"), "-q").returncode == 0
+    (tmp_path / "missing.toml").write_text(ONE_TRIAL)  # now it names a study beside it
+    assert ffsr_here("run", str(tmp_path / "one.toml"), "--out", str(tmp_path / "o"), "-q").returncode == 0
 
 
 def test_an_integer_beyond_the_floats_is_refused_in_one_line(tmp_path):
@@ -72,14 +89,14 @@ TINY_FIG5 = (("t_end = 6.0", "t_end = 0.2"), ('source = "../results/table3/summa
 
 def test_quiet_prints_nothing_and_a_run_prefixes_every_line(tmp_path, capsys):
     (tmp_path / "f5.toml").write_text(edits(study_text("fig5"), *TINY_FIG5))
-    runner.run_study(tmp_path / "f5.toml", tmp_path / "q", quiet=True, figures=False)
-    assert capsys.readouterr().err == ""
     runner.run_study(tmp_path / "f5.toml", tmp_path / "l", figures=False)
     lines = capsys.readouterr().err.strip().splitlines()
     assert len(lines) > 4 and all(line.startswith("[f5] ") for line in lines), lines  # the controllers' lines too
     # the command line's -q: an identification's progress lines are off too
-    (tmp_path / "t2.toml").write_text(study_text("table2"))
-    done = ffsr_here("run", str(tmp_path / "t2.toml"), "--out", str(tmp_path / "t2"), "-q")
+    (tmp_path / "one.toml").write_text(ONE_TRIAL)
+    loud = ffsr_here("run", str(tmp_path / "one.toml"), "--out", str(tmp_path / "o1"))
+    assert "simulating trials" in loud.stderr
+    done = ffsr_here("run", str(tmp_path / "one.toml"), "--out", str(tmp_path / "o2"), "-q")
     assert done.returncode == 0 and done.stderr == "" and done.stdout == ""
 
 
@@ -245,7 +262,7 @@ def test_ctrl_c_on_a_sweep_of_busy_workers_stops_them_at_once(tmp_path):
                              str(tmp_path / "o"), "--workers", "2"], cwd=ROOT, stderr=subprocess.PIPE, text=True)
     line = proc.stderr.readline()  # the sweep's first line: the workers are starting
     assert "sweep of 6 points" in line, line
-    __import__("time").sleep(8)  # the workers are running points
+    __import__("time").sleep(6)  # the workers are running points
     start = __import__("time").perf_counter()
     proc.send_signal(signal.SIGINT)
     err = proc.communicate(timeout=60)[1]

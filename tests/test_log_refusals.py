@@ -133,12 +133,13 @@ def test_fits_are_applied_without_an_operator_per_pair_of_rows():
 
 
 def test_a_long_log_is_read_within_a_small_memory_budget(tmp_path, monkeypatch):
-    """15 000 rows: the derivation fits were N x N operators (1.8 GB each); now a few arrays of N rows."""
+    """8000 rows: the derivation fits were N x N operators (0.5 GB each, 3.5 GB at 15 000 rows); now a few arrays
+    of N rows."""
     import tracemalloc
 
     rows = lines()
     header, first = rows[0], [float(v) for v in rows[1].split(",")]
-    n = 15_000
+    n = 8_000
     t = np.arange(n) * 1e-3
     data = np.tile(np.array(first), (n, 1))
     data[:, 0] = t

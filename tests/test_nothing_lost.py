@@ -82,17 +82,17 @@ def test_a_folder_whose_marker_lists_nothing_is_not_replaced(tmp_path, marker):
 
 
 def test_a_config_outside_a_studies_folder_writes_beside_itself(tmp_path, monkeypatch):
-    config = tmp_path / "copy" / "joint_drive.toml"
+    config = tmp_path / "copy" / "table2.toml"
     config.parent.mkdir()
-    config.write_text(study_text("joint_drive"))
+    config.write_text(study_text("table2"))
     monkeypatch.chdir(tmp_path)
-    assert runner.default_out(config) == config.parent / "results" / "joint_drive"
+    assert runner.default_out(config) == config.parent / "results" / "table2"
     assert runner.default_out(ROOT / "studies" / "fig5.toml") == ROOT / "results" / "fig5"
     assert runner.default_out(ROOT / "studies" / "examples" / "records.toml") == ROOT / "results" / "records"
-    committed = (ROOT / "results" / "joint_drive" / "summary.json").read_bytes()
-    assert ffsr_here("run", str(config), "-q").returncode == 0
-    assert (config.parent / "results" / "joint_drive" / "summary.json").is_file()
-    assert (ROOT / "results" / "joint_drive" / "summary.json").read_bytes() == committed
+    committed = (ROOT / "results" / "table2" / "summary.json").read_bytes()
+    runner.run_study(config, quiet=True, figures=False)
+    assert (config.parent / "results" / "table2" / "summary.json").is_file()
+    assert (ROOT / "results" / "table2" / "summary.json").read_bytes() == committed
 
 
 # --- 4. record names never collide -------------------------------------------------------------------
@@ -157,14 +157,14 @@ def test_dump_toml_escapes_newlines_controls_and_keys_that_are_not_bare():
 
 
 def test_a_saved_config_runs_from_its_result_folder(tmp_path):
-    out = tmp_path / "jd"
-    assert ffsr_here("run", str(ROOT / "studies" / "joint_drive.toml"), "--out", str(out), "-q").returncode == 0
+    out = tmp_path / "t2"
+    runner.run_study(ROOT / "studies" / "table2.toml", out, quiet=True, figures=False)  # relative robot, reference
     saved = out / "config.toml"
-    assert "joint 2 pushed" in saved.read_text()  # the config's own text (its comments) is kept
+    assert "# the unknown body U: link 6 together with the object" in saved.read_text()  # its own text, commented
     again = tmp_path / "again"
-    done = ffsr_here("run", str(saved), "--out", str(again), "-q")
-    assert done.returncode == 0, done.stderr
+    runner.run_study(saved, again, quiet=True, figures=False)
     first, second = (json.loads((d / "summary.json").read_text()) for d in (out, again))
     for summary in (first, second):
         del summary["provenance"], summary["run_time_s"], summary["config"]["name"]
-    assert first == second and first["study"] == "joint_drive"
+    assert first == second and first["study"] == "table2"
+    assert runner.default_out(saved, "table2") == out  # without --out it writes that result again
