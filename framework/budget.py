@@ -31,18 +31,23 @@ DEFAULT_TIME_S = 4 * 3600.0
 TIME_ENVIRONMENT = "FFSR_TIME_BUDGET_S"
 
 
+def _positive(variable: str, default: float, unit: str) -> float:
+    """The positive number the environment variable ``variable`` gives, else ``default``."""
+    text = os.environ.get(variable, "").strip()
+    if not text:
+        return default
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not (math.isfinite(value) and value > 0):
+        raise ConfigError(f"environment variable {variable}={text!r}: expected a positive number of {unit}")
+    return value
+
+
 def memory_budget() -> float:
     """The budget in bytes: ``FFSR_MEMORY_BUDGET_GB`` GiB if set, else :data:`DEFAULT_GIB` GiB."""
-    text = os.environ.get(ENVIRONMENT, "").strip()
-    if not text:
-        return DEFAULT_GIB * GIB
-    try:
-        gib = float(text)
-    except ValueError:
-        gib = math.nan
-    if not (math.isfinite(gib) and gib > 0):
-        raise ConfigError(f"environment variable {ENVIRONMENT}={text!r}: expected a positive number of GiB")
-    return gib * GIB
+    return _positive(ENVIRONMENT, DEFAULT_GIB, "GiB") * GIB
 
 
 def size_text(nbytes: float) -> str:
@@ -67,16 +72,7 @@ def check_memory(nbytes: float, what: str, where: str) -> None:
 
 def time_budget() -> float:
     """The time budget in seconds: ``FFSR_TIME_BUDGET_S`` if set, else :data:`DEFAULT_TIME_S`."""
-    text = os.environ.get(TIME_ENVIRONMENT, "").strip()
-    if not text:
-        return DEFAULT_TIME_S
-    try:
-        seconds = float(text)
-    except ValueError:
-        seconds = math.nan
-    if not (math.isfinite(seconds) and seconds > 0):
-        raise ConfigError(f"environment variable {TIME_ENVIRONMENT}={text!r}: expected a positive number of seconds")
-    return seconds
+    return _positive(TIME_ENVIRONMENT, DEFAULT_TIME_S, "seconds")
 
 
 def duration_text(seconds: float) -> str:

@@ -23,6 +23,27 @@ from conftest import ROOT
 from framework.cli import main
 
 
+# the paper's robot carrying its object, identifying link 6 (what the small identification configs share)
+PAPER_WITH_OBJECT = f"""[robot]
+urdf = "{ROOT}/studies/robots/paper6dof.urdf"
+[robot.payload]
+link = "link6"
+mass = 105.0
+com = [0.72, 0.0, 0.0]
+inertia = [10.22, 13.22, 13.67]
+[identify]
+link = "link6"
+"""
+
+# one trial of joint 2 (1 s): the cheapest identification study
+ONE_TRIAL = f"""study = "identification"
+{PAPER_WITH_OBJECT}[[trials]]
+name = "joint 2"
+joint = "joint2"
+duration = 1.0
+"""
+
+
 def edit(text: str, old: str, new: str, count: int | None = None) -> str:
     """``text`` with every ``old`` replaced by ``new``; raises unless ``old`` occurs (exactly ``count`` times)."""
     found = text.count(old)

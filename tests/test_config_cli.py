@@ -8,7 +8,7 @@ import re
 import pytest
 
 from conftest import ROOT
-from helpers import edit, edits, ffsr_here, study_text
+from helpers import ONE_TRIAL, edit, edits, ffsr_here, study_text
 from framework import runner
 from framework.config import Key, check
 from framework.errors import ConfigError
@@ -28,28 +28,14 @@ def one_line(result, *fragments, code=2):
 JD = str(ROOT / "studies" / "joint_drive.toml")
 
 
-@pytest.mark.parametrize("value", ["0", "-2", "two"])
-def test_workers_must_be_a_positive_number(value, tmp_path):
-    done = ffsr_here("run", JD, "--out", str(tmp_path / "o"), "--workers", value)
-    assert done.returncode == 2 and "--workers" in done.stderr and "Traceback" not in done.stderr
+@pytest.mark.parametrize("option, value", [("--workers", "0"), ("--workers", "-2"), ("--workers", "two"),
+                                           ("--scheduler", "not a url"), ("--scheduler", "http://localhost:8787"),
+                                           ("--scheduler", "tcp://host")])
+def test_an_option_without_meaning_is_refused_at_once(tmp_path, option, value):
+    """--workers must be a positive number, --scheduler the address of a Dask scheduler (issue 21 items 10, 15)."""
+    done = ffsr_here("run", JD, "--out", str(tmp_path / "o"), option, value)
+    assert done.returncode == 2 and option in done.stderr and "Traceback" not in done.stderr
     assert not (tmp_path / "o").exists()
-
-
-ONE_TRIAL = f"""study = "identification"
-[robot]
-urdf = "{ROOT}/studies/robots/paper6dof.urdf"
-[robot.payload]
-link = "link6"
-mass = 105.0
-com = [0.72, 0.0, 0.0]
-inertia = [10.22, 13.22, 13.67]
-[identify]
-link = "link6"
-[[trials]]
-name = "joint 2"
-joint = "joint2"
-duration = 1.0
-"""
 
 
 def test_needs_that_name_no_study_are_refused_by_ffsr_run(tmp_path):
@@ -201,13 +187,6 @@ def test_a_log_too_short_for_the_likelihood_names_the_log_and_the_key(tmp_path):
 
 
 # --- 12 and 15: schedulers that answer garbage, sweeps whose workers are gone ---------------------------------
-
-
-@pytest.mark.parametrize("address", ["not a url", "http://localhost:8787", "tcp://host"])
-def test_a_scheduler_that_is_not_an_address_is_refused_at_once(tmp_path, address):
-    done = ffsr_here("run", JD, "--out", str(tmp_path / "o"), "--scheduler", address)
-    assert done.returncode == 2 and "--scheduler" in done.stderr and "Traceback" not in done.stderr
-    assert not (tmp_path / "o").exists()
 
 
 def test_an_address_that_answers_garbage_is_refused_in_one_line(tmp_path):

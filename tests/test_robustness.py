@@ -18,7 +18,7 @@ import pytest
 
 import framework as fw
 from conftest import PAPER_URDF, ROOT
-from helpers import ffsr_here, study_text
+from helpers import ONE_TRIAL, ffsr_here, study_text
 from framework import runner
 from framework.config import Key, check, read_toml
 from framework.errors import ConfigError, ModelError, SimulationError
@@ -426,21 +426,7 @@ def test_a_folder_without_the_marker_is_never_replaced_even_with_only_a_summary(
     assert (tmp_path / "d" / "summary.json").read_text() == "{}"
 
 
-IDENTIFY = f"""study = "identification"
-[robot]
-urdf = "{PAPER_URDF}"
-[robot.payload]
-link = "link6"
-mass = 105.0
-com = [0.72, 0.0, 0.0]
-inertia = [10.22, 13.22, 13.67]
-[identify]
-link = "link6"
-[[trials]]
-name = "joint 2"
-joint = "joint2"
-duration = 1.0
-"""
+IDENTIFY = ONE_TRIAL
 
 
 @pytest.mark.parametrize("extra, message", [

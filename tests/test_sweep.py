@@ -10,7 +10,7 @@ import time
 import pytest
 
 from conftest import ROOT
-from helpers import edit, require
+from helpers import PAPER_WITH_OBJECT, edit, require
 from test_cli import ffsr
 
 from framework.config import read_toml
@@ -30,17 +30,7 @@ values = [0.1, 1.0]
 key = "sensors.seed"
 values = [1, 2]
 
-[robot]
-urdf = "{ROOT}/studies/robots/paper6dof.urdf"
-[robot.payload]
-link = "link6"
-mass = 105.0
-com = [0.72, 0.0, 0.0]
-inertia = [10.22, 13.22, 13.67]
-
-[identify]
-link = "link6"
-
+{PAPER_WITH_OBJECT}
 [[trials]]
 name = "joint 2"
 joint = "joint2"
