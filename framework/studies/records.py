@@ -194,7 +194,7 @@ def check_sigmas(sigma: dict, where: str, source: dict | None = None) -> None:
         if value > 0 and not (value * value >= np.finfo(float).tiny and np.isfinite(1.0 / (value * value))):
             how = (source or {}).get(name, "given")
             raise ConfigError(f"{where} key 'sigma.{name}': {value:g} ({how}) is too small to weigh by: its weight "
-                              f"1/sigma^2 is beyond the floating-point numbers (give at least 1e-150, or 0 for none)")
+                              f"1/sigma^2 is beyond the floating-point numbers (give at least 1e-150)")
 
 
 def _trial_summary(log, degree: int) -> dict:
