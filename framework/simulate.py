@@ -172,7 +172,7 @@ def simulate(robot: Robot, x0, t_end: float, torque=None, motion: Callable | Non
     x0 = _initial_state(robot, x0)
     t_end = _positive(t_end, "t_end", robot)
     t_eval = _output_grid(robot, t_end, dt, t_eval)
-    options = dict(method=method, rtol=rtol, atol=atol, max_step=max_step)
+    options = _solver_options(robot, method, rtol, atol, max_step)
     if rhs is not None and motion is not None:
         raise _refuse(robot, "a given right-hand side integrates torque-driven motion only")
     if motion is not None:
@@ -215,6 +215,23 @@ class _Collapse(Exception):
         self.t = t
 
 
+METHODS = ("RK45", "RK23", "DOP853", "Radau", "BDF", "LSODA")
+
+
+def _solver_options(robot: Robot, method: str, rtol, atol, max_step) -> dict:
+    """solve_ivp's options, checked: a known method, a positive finite rtol, a finite atol >= 0, a positive
+    max_step (SciPy would warn and clip a negative tolerance, or run with a meaningless one)."""
+    if method not in METHODS:
+        raise _refuse(robot, f"method must be one of {', '.join(METHODS)}, got {method!r}")
+    for name, value, low in (("rtol", rtol, "positive"), ("atol", atol, "at least 0")):
+        number = isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, bool)
+        if not (number and math.isfinite(value) and (value > 0 if name == "rtol" else value >= 0)):
+            raise _refuse(robot, f"{name} must be a finite number {low}, got {value!r}")
+    if not (isinstance(max_step, (int, float, np.integer, np.floating)) and max_step > 0):
+        raise _refuse(robot, f"max_step must be positive, got {max_step!r}")
+    return dict(method=method, rtol=float(rtol), atol=float(atol), max_step=max_step)
+
+
 def _refuse(robot: Robot, message: str) -> SimulationInputError:
     return SimulationInputError(f"{robot.name}: {message}")
 
@@ -253,7 +270,7 @@ def _output_grid(robot: Robot, t_end: float, dt, t_eval) -> np.ndarray | None:
         if t_eval[0] < 0 or t_eval[-1] > t_end or np.any(np.diff(t_eval) <= 0):
             raise _refuse(robot, f"t_eval must increase within [0, t_end = {t_end:g}] s")
         samples = t_eval.size
-    elif dt:
+    elif dt is not None:  # None, not 0, asks for the solver's own steps
         dt = _positive(dt, "dt", robot)
         if dt > t_end:
             raise _refuse(robot, f"the output interval dt = {dt:g} s is longer than t_end = {t_end:g} s: only the "
@@ -264,7 +281,7 @@ def _output_grid(robot: Robot, t_end: float, dt, t_eval) -> np.ndarray | None:
     per_sample = _sample_bytes(robot)
     check_memory(samples * per_sample, f"{samples:.3g} output samples of {per_sample} bytes (state, its rate and "
                  "the torque, with the solver's copy)", f"simulate ({robot.name})")
-    if t_eval is None and dt:
+    if t_eval is None and dt is not None:
         t_eval = output_times(t_end, dt)
     return t_eval
 

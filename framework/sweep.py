@@ -14,9 +14,10 @@ from __future__ import annotations
 
 import copy
 import itertools
+import math
 from pathlib import Path
 
-from .config import Key, check, dump_toml
+from .config import Key, check
 from .errors import ConfigError
 
 SCHEMA = {
@@ -53,6 +54,14 @@ def set_dotted(data: dict, key: str, value, where: str) -> None:
         node[last] = value
 
 
+def count_points(sweep: dict, where: str) -> int:
+    """How many points the sweep has (without making them; a grid's is the product of its axes' lengths)."""
+    lengths = [len(a["values"]) for a in sweep["axes"]]
+    if not lengths:
+        raise ConfigError(f"{where} [sweep]: no axes")
+    return min(lengths) if sweep["mode"] == "zip" else math.prod(lengths)
+
+
 def points(sweep: dict, where: str) -> list[dict]:
     """Every point as ``{key: value}`` in axis order."""
     axes = sweep["axes"]
@@ -76,8 +85,13 @@ def point_label(values: dict) -> str:
 def check_points(data: dict, schema: dict, path: Path, sweep: dict) -> list[tuple[dict, dict]]:
     """The checked config of every point (errors name the point), paired with its values.
 
-    Each config carries its own TOML text (``_text``), written as the point's ``config.toml``.
+    Each config carries the point's data as written (``_raw``: the config with the point's values set), of
+    which the runner writes the point's ``config.toml``. The study kind and its name are not swept.
     """
+    for axis in sweep["axes"]:
+        if axis["key"].split(".")[0] in ("study", "name", "needs"):
+            raise ConfigError(f"{path} [sweep] axis {axis['key']!r}: the study kind, its name and needs are not swept "
+                              "(one sweep is one study kind: write a config per kind)")
     out = []
     for k, values in enumerate(points(sweep, str(path))):
         raw = copy.deepcopy(data)
@@ -86,7 +100,6 @@ def check_points(data: dict, schema: dict, path: Path, sweep: dict) -> list[tupl
             set_dotted(raw, key, value, where)
         config = check(raw, schema, where, path.parent)
         config["_source"] = str(path)
-        config["_text"] = (f"# sweep point {k + 1} of {path}: {point_label(values)}\n"
-                           f"# (relative paths are relative to {path.parent})\n" + dump_toml(raw))
+        config["_raw"] = raw
         out.append((values, config))
     return out

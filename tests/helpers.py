@@ -12,6 +12,7 @@ from __future__ import annotations
 import importlib
 import io
 import os
+import re
 import signal
 import subprocess
 from contextlib import redirect_stderr, redirect_stdout
@@ -20,6 +21,27 @@ import pytest
 
 from conftest import ROOT, touching_border  # noqa: F401  (touching_border: for the tests)
 from framework.cli import main
+
+
+# the paper's robot carrying its object, identifying link 6 (what the small identification configs share)
+PAPER_WITH_OBJECT = f"""[robot]
+urdf = "{ROOT}/studies/robots/paper6dof.urdf"
+[robot.payload]
+link = "link6"
+mass = 105.0
+com = [0.72, 0.0, 0.0]
+inertia = [10.22, 13.22, 13.67]
+[identify]
+link = "link6"
+"""
+
+# one trial of joint 2 (1 s): the cheapest identification study
+ONE_TRIAL = f"""study = "identification"
+{PAPER_WITH_OBJECT}[[trials]]
+name = "joint 2"
+joint = "joint2"
+duration = 1.0
+"""
 
 
 def edit(text: str, old: str, new: str, count: int | None = None) -> str:
@@ -39,8 +61,10 @@ def edits(text: str, *changes: tuple[str, str]) -> str:
 
 
 def study_text(name: str) -> str:
-    """``studies/<name>.toml`` with its robot (and reference) paths absolute, to be run from a temporary folder."""
+    """``studies/<name>.toml`` with its robot (and reference) paths absolute and without its ``needs`` (the
+    studies beside it), to be run from a temporary folder."""
     text = edit((ROOT / "studies" / f"{name}.toml").read_text(), '"robots/', f'"{ROOT}/studies/robots/')
+    text = re.sub(r"(?m)^needs = .*$", "", text)
     if '"reference/' in text:  # only the configs that compare with the paper name the reference file
         text = edit(text, '"reference/', f'"{ROOT}/studies/reference/')
     return text

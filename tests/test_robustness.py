@@ -18,7 +18,7 @@ import pytest
 
 import framework as fw
 from conftest import PAPER_URDF, ROOT
-from helpers import ffsr_here
+from helpers import ONE_TRIAL, ffsr_here, study_text
 from framework import runner
 from framework.config import Key, check, read_toml
 from framework.errors import ConfigError, ModelError, SimulationError
@@ -426,21 +426,7 @@ def test_a_folder_without_the_marker_is_never_replaced_even_with_only_a_summary(
     assert (tmp_path / "d" / "summary.json").read_text() == "{}"
 
 
-IDENTIFY = f"""study = "identification"
-[robot]
-urdf = "{PAPER_URDF}"
-[robot.payload]
-link = "link6"
-mass = 105.0
-com = [0.72, 0.0, 0.0]
-inertia = [10.22, 13.22, 13.67]
-[identify]
-link = "link6"
-[[trials]]
-name = "joint 2"
-joint = "joint2"
-duration = 1.0
-"""
+IDENTIFY = ONE_TRIAL
 
 
 @pytest.mark.parametrize("extra, message", [
@@ -463,9 +449,9 @@ def test_a_rank_deficient_estimate_is_marked_and_refused_downstream_unless_compl
     ident.write_text(IDENTIFY + "[sensors.sigma]\nv_B = 0.031\n")
     run_config(load_config(ident), tmp_path / "one", quiet=True, figures=False)  # its tables and summary
     table = (tmp_path / "one" / "comparison.csv").read_text()
-    assert "ours determined" in table and table.count("NO (minimum-norm value)") == 6  # I11, I12, I22; MC and EM
-    fig5 = (ROOT / "studies" / "fig5.toml").read_text().replace('"robots/', f'"{ROOT}/studies/robots/')
-    fig5 = fig5.replace('source = "../results/table3/summary.json"', f'source = "{tmp_path}/one/summary.json"')
+    # against the v_B noise: MC leaves a1, a2, I11, I12, I22 undetermined, EM I11, I12, I22 (as without noise)
+    assert "ours determined" in table and table.count("NO (minimum-norm value)") == 8
+    fig5 = study_text("fig5").replace('source = "../results/table3/summary.json"', f'source = "{tmp_path}/one/summary.json"')
     fig5 = fig5.replace('method = "MC"', 'method = "EM"').replace("t_end = 6.0", "t_end = 0.5")
     assert f"{tmp_path}/one/summary.json" in fig5 and "t_end = 0.5" in fig5
     (tmp_path / "fig5.toml").write_text(fig5)

@@ -5,12 +5,14 @@ from __future__ import annotations
 import numpy as np
 
 from ..config import Key, spec_of
-from ..errors import ConfigError
+from ..errors import ConfigError, InputError, ModelError
 from ..model import Robot, load_robot
 from ..inertia import from_sharp
 
 SHARED = {  # the keys every study has but its kind (framework.studies.COMMON adds the kind)
     "title": Key("str", "", doc="one line shown by `ffsr list` and on the figures"),
+    "name": Key("str", None, doc="the study's name: its results folder results/<name>/ and the [name] of its lines "
+                "(default: the config file's stem; a result's config.toml gives it)"),
     "needs": Key("strs", [], doc="studies whose results this one reads (run first by `ffsr paper` / `ffsr all`)"),
 }
 
@@ -64,7 +66,10 @@ def robot_from_config(robot, where: str) -> tuple[Robot, Robot | None]:
     if payload.link is None:
         return model, None
     inertia = inertia_matrix(payload.inertia, f"{where} [robot.payload]")
-    return model, model.with_payload(payload.link, payload.mass, payload.com, inertia)
+    try:
+        return model, model.with_payload(payload.link, payload.mass, payload.com, inertia)
+    except (ModelError, InputError) as exc:
+        raise ConfigError(f"{where} [robot.payload]: {exc}") from None
 
 
 def joint_index(robot: Robot, name: str, where: str) -> int:

@@ -15,9 +15,9 @@ preprocessing) plus ``[estimators]``. The run simulates the trials once, then
   efficiency (RMS / bound) and how often its estimate is not a physical body;
 * repeats a shorter Monte Carlo at several noise levels (the error-against-noise figure).
 
-Errors are percentages of each parameter's true value, or for a parameter whose
-true value is zero, of the distance to the mass centre (a) or the largest
-principal moment (I).
+Errors are the relative errors of :func:`framework.inertia.relative_error`: percentages of each parameter's
+true value, or, for a parameter whose true value is below a tenth of its group's scale, of that scale (the
+distance to the mass centre for a, the largest principal moment for I).
 """
 
 from __future__ import annotations
@@ -28,12 +28,13 @@ from pathlib import Path
 
 import numpy as np
 
-from ..config import Key
+from ..budget import check_memory
+from ..config import Key, check, read_toml
 from ..errors import ConfigError, IdentificationError
 from ..identification import likelihood as lk
 from ..identification import regression
 from ..identification.registry import labels
-from ..inertia import is_physical
+from ..inertia import error_scales, is_physical
 from ..progress import Progress, say
 from . import identification as ident
 from .result import StudyResult
@@ -55,10 +56,12 @@ def identification_schema(drop: dict) -> dict:
     return out
 
 
-# the likelihood's weights assume Gaussian noise only; the Monte Carlo's seeds replace the single draw
+# the likelihood's weights assume Gaussian noise only (no quantum); the Monte Carlo's seeds replace the single
+# draw's (sensors.seed is accepted, so that an identification config's [sensors] reads as it is, and unused)
+NOT_READ = {"compare": None, "sequences": None, "output": None, "monte_carlo": ("error_budget",),
+            "sensors": ("quantum",)}
 SCHEMA = {
-    **identification_schema({"compare": None, "sequences": None, "output": None, "monte_carlo": ("error_budget",),
-                             "sensors": ("quantum", "seed")}),
+    **identification_schema(NOT_READ),
     "estimators": {
         "use": Key("strs", list(ESTIMATORS), doc="estimators to compare: " + ", ".join(ESTIMATORS)),
         "instants": Key("int", 60, doc="instants per trial at which wls, iv and tls evaluate the fitted curves "
@@ -68,10 +71,42 @@ SCHEMA = {
                      "which the likelihood's model is evaluated "
                      "and interpolated to every record instant (doubled until it matches the simulated records "
                      "to 1e-8)", minimum=8),
-        "noise_levels": Key("floats", [0.25, 0.5, 1.0, 2.0], doc="noise multiples for the error-against-noise figure"),
+        "noise_levels": Key("floats", [0.25, 0.5, 1.0, 2.0], doc="noise multiples for the error-against-noise figure "
+                            "(positive)", minimum=1e-6),
         "level_draws": Key("int", 40, doc="noise draws per level of that figure (0: no figure)", minimum=0),
     },
 }
+
+
+def config_of(path: Path, where: str) -> dict:
+    """The checked config of an estimators study at ``path``, or of an identification study there (its keys this
+    study does not read dropped: sequences, compare, output, the error budget; a quantization refused)."""
+    data = read_toml(path)
+    kind = data.get("study")
+    if kind not in ("estimators", "identification"):
+        raise ConfigError(f"{where}: {path} is a {kind!r} study; give an estimators or identification study's config "
+                          "(its robot, trials, sensors and preprocessing)")
+    data = {k: v for k, v in data.items() if k not in ("study", "title", "needs", "name")}
+    if kind == "identification":
+        sensors = data.get("sensors", {})
+        quantum = sensors.get("quantum", {}) if isinstance(sensors, dict) else {}
+        if isinstance(quantum, dict) and any(v for v in quantum.values()):
+            raise ConfigError(f"{path} [sensors.quantum]: the likelihood estimators assume Gaussian noise: no "
+                              "quantization (set it to 0 or drop it)")
+        data = _without(data, NOT_READ)
+    config = check(data, SCHEMA, str(path), path.parent)
+    config["_source"] = str(path)
+    return config
+
+
+def _without(data: dict, drop: dict) -> dict:
+    out = {}
+    for section, value in data.items():
+        if section in drop and drop[section] is None:
+            continue
+        keys = drop.get(section, ())
+        out[section] = {k: v for k, v in value.items() if k not in keys} if isinstance(value, dict) and keys else value
+    return out
 
 
 REGRESSION = {"wls": regression.weighted_all_samples, "iv": regression.instrumental_variables,
@@ -82,6 +117,9 @@ class Estimators:
     """Every estimator on one experiment; a draw's dataset is shared by all of them."""
 
     def __init__(self, exp: ident.Experiment, trials: list[int], names: list[str], nodes: int, instants: int = 60):
+        samples = max((len(exp.data.trials[k].record.t) for k in trials), default=0)
+        check_memory(8.0 * samples * nodes * 3 * len(trials), f"{nodes} likelihood nodes x {samples} instants x "
+                     f"{len(trials)} trials", f"{exp.where} [estimators] key 'nodes'")
         bad = [n for n in names if n not in ESTIMATORS]
         if bad:
             raise ConfigError(f"[estimators] key 'use': unknown estimators {bad} (known: {', '.join(ESTIMATORS)})")
@@ -240,7 +278,7 @@ def monte_carlo(est: Estimators, seeds, methods, progress, sigma=None, batch: in
 
 
 def statistics(draws: np.ndarray, truth: np.ndarray, bound: lk.Bound) -> dict:
-    scale = lk.scales(truth)
+    scale = error_scales(truth)
     err = draws - truth
     rms = 100 * np.sqrt(np.mean(err**2, axis=0)) / scale
     return {
@@ -311,7 +349,11 @@ def run(config: dict) -> EstimatorsResult:
     exp = _experiment(config, stem)
     est = Estimators(exp, list(range(len(exp.trials))), cfg["use"], cfg["nodes"], cfg["instants"])
     draws, first = config["monte_carlo"]["draws"], config["monte_carlo"]["first_seed"]
-    truth, scale = est.truth, lk.scales(est.truth)
+    truth, scale = est.truth, error_scales(est.truth)
+    total = draws + len(cfg["noise_levels"]) * cfg["level_draws"]
+    check_memory(8.0 * 10 * total * len(est.names) * len(exp.methods), f"{total:g} draws x {len(est.names)} "
+                 f"estimators x {len(exp.methods)} methods of 10 parameters",
+                 f"{config['_source']} [monte_carlo] key 'draws' and [estimators] key 'level_draws'")
     bounds = {m: est.bound(m) for m in exp.methods}
     progress = Progress(draws * len(exp.methods), f"[{stem}] Monte Carlo of {len(est.names)} estimators")
     arrays = monte_carlo(est, range(first, first + draws), exp.methods, progress)
