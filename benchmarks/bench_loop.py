@@ -39,7 +39,7 @@ def main() -> None:
     args = parser.parse_args()
     config = load_config(ROOT / "studies" / "controllers.toml")
     s = tracking.setup(config)
-    spec = next(sp for sp in s.specs if sp["model"] == "nominal" and sp["type"] == "rac")
+    spec = next(c for c in s.choices if c.model == "nominal" and c.type == "rac")
     controller = s.controller(spec)
     x = s.x0.copy()
     forward, terms = s.plant.evaluator("forward_dynamics"), controller.model.evaluator("control_terms")

@@ -31,6 +31,7 @@ from pathlib import Path
 
 import numpy as np
 
+from framework.config import spec_dict
 from framework.errors import ConfigError
 from framework.registry import Registry
 from framework.sensing import SENSORS, Sensor
@@ -137,30 +138,31 @@ def suite(name: str = "ideal", sigma: dict | None = None, quantum: dict | None =
     return Feedback(sensors, Part(ESTIMATORS[estimator], options, estimator), delay_s, seed, name)
 
 
-def from_config(cfg: dict, where: str, folder: Path | None = None) -> Feedback:
-    """The :class:`Feedback` of a checked ``[feedback]`` table: a built-in suite with a built-in estimator, or
-    any ``sensors`` and ``estimator`` (each a built-in name or ``"module:Class"`` with its ``options``); a bad
-    combination is one ConfigError line."""
-    scale, spec = cfg["noise_scale"], cfg["estimator"]
-    sigma = {k: v * scale for k, v in cfg["sigma"].items()}
-    camera = {**cfg["camera"], "marker_sigma": cfg["camera"]["marker_sigma"] * scale}
+def from_config(cfg, where: str, folder: Path | None = None) -> Feedback:
+    """The :class:`Feedback` of a ``[feedback]`` spec (the checked table as a frozen dataclass,
+    :func:`framework.config.spec_of`): a built-in suite with a built-in estimator, or any ``sensors`` and
+    ``estimator`` (each a built-in name or ``"module:Class"`` with its ``options``); a bad combination is one
+    ConfigError line."""
+    scale, spec = cfg.noise_scale, cfg.estimator
+    sigma = {k: v * scale for k, v in spec_dict(cfg.sigma).items()}
+    camera = {**spec_dict(cfg.camera), "marker_sigma": cfg.camera.marker_sigma * scale}
+    quantum, kalman = spec_dict(cfg.quantum), spec_dict(cfg.kalman)
     builtin = spec["type"] in ("none", "kalman", "exact") and not spec["options"]
     try:
-        if cfg["sensors"] is None and builtin:
-            return suite(cfg["suite"], sigma, dict(cfg["quantum"]), camera, spec["type"], dict(cfg["kalman"]),
-                         cfg["delay_s"], cfg["seed"])
-        sensors = suite(cfg["suite"], sigma, dict(cfg["quantum"]), camera, "none", delay_s=cfg["delay_s"]).sensors \
-            if cfg["sensors"] is None else None
+        if cfg.sensors is None and builtin:
+            return suite(cfg.suite, sigma, quantum, camera, spec["type"], kalman, cfg.delay_s, cfg.seed)
+        sensors = suite(cfg.suite, sigma, quantum, camera, "none", delay_s=cfg.delay_s).sensors \
+            if cfg.sensors is None else None
     except ValueError as exc:
         raise ConfigError(f"{where} [feedback]{'' if str(exc).startswith('key ') else ':'} {exc}") from None
     if sensors is None:
-        sensors = tuple(_part(SENSOR_REGISTRY, item, f"{where} [feedback] sensors #{k + 1}", folder)
-                        for k, item in enumerate(cfg["sensors"]))
+        sensors = tuple(_part(SENSOR_REGISTRY, {"type": item.type, "options": item.options},
+                              f"{where} [feedback] sensors #{k + 1}", folder) for k, item in enumerate(cfg.sensors))
     estimator = _part(ESTIMATOR_REGISTRY, spec, f"{where} [feedback] estimator", folder)
     if estimator.cls in (ESTIMATORS["none"], ESTIMATORS["kalman"]):
-        estimator = Part(estimator.cls, {"jerk": {**JERK, **cfg["kalman"]}, **estimator.options}, estimator.name)
+        estimator = Part(estimator.cls, {"jerk": {**JERK, **kalman}, **estimator.options}, estimator.name)
     try:
-        return Feedback(sensors, estimator, cfg["delay_s"], cfg["seed"], "custom")
+        return Feedback(sensors, estimator, cfg.delay_s, cfg.seed, "custom")
     except ValueError as exc:
         raise ConfigError(f"{where} [feedback]: {exc}") from None
 
@@ -169,4 +171,4 @@ def _part(registry: Registry, item: dict, where: str, folder: Path | None) -> Pa
     """A checked ``{ type, options }`` table as a :class:`Part` (its options checked against the class's
     ``OPTIONS``)."""
     cls = registry.get(item["type"], where, folder)
-    return Part(cls, registry.options(cls, item["options"], where, folder), item["type"])
+    return Part(cls, registry.options(cls, dict(item["options"]), where, folder), item["type"])

@@ -31,6 +31,7 @@ def main(out: Path) -> dict:
     config.write_text((ROOT / "studies/fig5.toml").read_text()
                       .replace('"robots/', f'"{ROOT}/studies/robots/')
                       .replace('source = "../results/table3/summary.json"', "")
+                      .replace('needs = ["table3"]', "needs = []")
                       .replace("[identified]", "[identified]\n" + _estimate_toml(body)))
     run_study(config, out / "fig5", quiet=True, figures=False)
     result = fw.load_result(out / "fig5")

@@ -297,29 +297,30 @@ _SPEC_TYPES = {"float": float, "int": int, "str": str, "bool": bool, "path": str
                "strs": tuple[str, ...], "table": types.MappingProxyType, "list": tuple, "part": types.MappingProxyType}
 
 
-def spec_class(schema: dict, name: str = "Spec") -> type:
+def spec_class(schema: dict, name: str = "Spec", top: bool = True) -> type:
     """The frozen dataclass of a schema's table: one field per key (a sub-table: the dataclass of its schema; a
     list of tables: a tuple of its item's dataclass) and, at the top, ``source`` (the config file). Made from
     the schema itself, once per schema, so that a spec cannot drift from its config keys."""
-    key = (name, tuple(schema))
+    key = (name, tuple(schema), top)
     if key not in _SPEC_CLASSES:
         fields = []
         for key, value in schema.items():
             if isinstance(value, dict):
-                kind = spec_class(value, f"{name}_{key}")
+                kind = spec_class(value, f"{name}_{key}", False)
             elif value.kind == "tables":
-                kind = tuple[spec_class(value.item, f"{name}_{key}"), ...]
+                kind = tuple[spec_class(value.item, f"{name}_{key}", False), ...]
             else:
                 kind = _SPEC_TYPES[value.kind] if value.default is not None else _SPEC_TYPES[value.kind] | None
             fields.append((key, kind))
-        fields.append(("source", str, dataclasses.field(default="", repr=False)))
+        if top:
+            fields.append(("source", str, dataclasses.field(default="", repr=False)))
         made = dataclasses.make_dataclass(name, fields, frozen=True)
         made.__module__ = __name__
         _SPEC_CLASSES[key] = made
     return _SPEC_CLASSES[key]
 
 
-def spec_of(schema: dict, table: dict, name: str = "Spec"):
+def spec_of(schema: dict, table: dict, name: str = "Spec", top: bool = True):
     """A checked ``table`` of ``schema`` as its frozen dataclass (:func:`spec_class`): sub-tables as their
     dataclasses, lists of tables as tuples of theirs, lists as tuples, free-form tables read-only (a
     ``MappingProxyType``)."""
@@ -327,12 +328,14 @@ def spec_of(schema: dict, table: dict, name: str = "Spec"):
     for key, value in schema.items():
         item = table.get(key)
         if isinstance(value, dict):
-            values[key] = spec_of(value, item or {}, f"{name}_{key}")
+            values[key] = spec_of(value, item or {}, f"{name}_{key}", False)
         elif value.kind == "tables" and item is not None:
-            values[key] = tuple(spec_of(value.item, v, f"{name}_{key}") for v in item)
+            values[key] = tuple(spec_of(value.item, v, f"{name}_{key}", False) for v in item)
         else:
             values[key] = _frozen(item)
-    return spec_class(schema, name)(**values, source=table.get("_source", ""))
+    if top:
+        values["source"] = table.get("_source", "")
+    return spec_class(schema, name, top)(**values)
 
 
 def _frozen(value):
@@ -341,3 +344,8 @@ def _frozen(value):
     if isinstance(value, list):
         return tuple(_frozen(v) for v in value)
     return value
+
+
+def spec_dict(spec) -> dict:
+    """A spec's fields as a plain dict, one level (its sub-specs stay specs)."""
+    return {f.name: getattr(spec, f.name) for f in dataclasses.fields(spec) if f.name != "source"}

@@ -237,8 +237,8 @@ def test_bad_options_are_refused_naming_the_key(paper, task, options, key):
 
 def test_the_controllers_study_builds_it_and_requires_a_rate():
     config = load_config(ROOT / "studies" / "controllers.toml")
-    spec = next(s for s in setup(config).specs if s["type"] == "adaptive")
-    assert spec["rate_hz"] == 200.0 and spec["checked_options"]["link"] == "link6"
+    choice = next(c for c in setup(config).choices if c.type == "adaptive")
+    assert choice.rate_hz == 200.0 and choice.options["link"] == "link6"
     for entry in config["controllers"]:
         if entry["type"] == "adaptive":
             entry["rate_hz"] = None  # and [control] rate_hz is 0: continuous

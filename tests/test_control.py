@@ -16,7 +16,7 @@ from controllers.rac import DampedLeastSquares, ResolvedAccelerationController, 
 from framework.errors import ConfigError, ControlError
 from framework.runner import run_config, run_study
 from framework.studies import load_config
-from framework.studies.tracking import physical_inertia
+from framework.setups.control import physical_inertia
 from framework.urdf import Inertial, check_inertial, write_inertial
 
 from conftest import PAPER_URDF

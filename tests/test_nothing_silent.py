@@ -5,6 +5,7 @@ status, one relative error everywhere, and values that mean nothing are refused.
 import json
 import re
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -17,7 +18,8 @@ from framework.identification import estimate as est
 from framework.identification import logs
 from framework.inertia import PHI_NAMES
 from framework.runner import run_config, run_study
-from framework.studies import load_config, records, tracking
+from framework.setups import control
+from framework.studies import load_config, records
 
 EXAMPLE = ROOT / "studies" / "examples"
 
@@ -88,17 +90,17 @@ def test_a_records_summary_says_what_its_data_determine_and_a_control_study_read
            "inertia": None}
     block = summary["methods"]["EM"]
     assert set(block["determined"]) == set(PHI_NAMES) and not all(block["determined"].values())
-    estimate = tracking.identified_estimate(cfg, "fig5.toml", tmp_path, "link6")
+    estimate = control.identified_estimate(SimpleNamespace(**cfg), "fig5.toml", tmp_path, "link6")
     assert estimate["undetermined"] == [n for n, d in block["determined"].items() if not d]
     robot = fw.load_robot(ROOT / "studies" / "robots" / "paper6dof.urdf")
     with pytest.raises(ConfigError, match=r"the data leave .* undetermined"):
-        tracking.complete_estimate(estimate, robot, "link6", "refuse", "fig5.toml")
+        control.complete_estimate(estimate, robot, "link6", "refuse", "fig5.toml")
     # a summary that does not say it (an earlier version's) is refused, not read as "all determined"
     old = json.loads((tmp_path / "one" / "summary.json").read_text())
     del old["methods"]["EM"]["determined"]
     (tmp_path / "old.json").write_text(json.dumps(old))
     with pytest.raises(ConfigError, match="does not say which parameters its data determine"):
-        tracking.identified_estimate({**cfg, "source": str(tmp_path / "old.json")}, "fig5.toml", tmp_path, "link6")
+        control.identified_estimate(SimpleNamespace(**{**cfg, "source": str(tmp_path / "old.json")}), "fig5.toml", tmp_path, "link6")
 
 
 def test_a_maximum_likelihood_that_stops_at_its_iterations_is_a_status_not_a_result(tmp_path):
@@ -111,7 +113,7 @@ def test_a_maximum_likelihood_that_stops_at_its_iterations_is_a_status_not_a_res
         cfg = {"source": str(tmp_path / "out" / "summary.json"), "method": m, "mass": None, "com": None,
                "inertia": None}
         with pytest.raises(ConfigError, match=r"did not converge \(status 'max_iterations'\)"):
-            tracking.identified_estimate(cfg, "fig5.toml", tmp_path, "link6")
+            control.identified_estimate(SimpleNamespace(**cfg), "fig5.toml", tmp_path, "link6")
     assert not list((tmp_path / "out").glob("*.urdf"))
     assert "max_iterations" in (tmp_path / "out" / "estimates.md").read_text()
 

@@ -1,6 +1,7 @@
 """The records study as a user runs it: logs in, estimates, standard errors, identifiability, noise and a URDF
 out; no truth needed (errors only with one); its summary is what a control study's [identified] source reads."""
 
+from types import SimpleNamespace
 import json
 import shutil
 
@@ -13,7 +14,7 @@ from helpers import edit, edits
 import framework as fw
 from framework.errors import ConfigError, LogError
 from framework.runner import run_study
-from framework.studies.tracking import identified_estimate
+from framework.setups.control import identified_estimate
 
 EXAMPLE = ROOT / "studies" / "examples"
 
@@ -52,7 +53,7 @@ def test_records_study_without_truth_gives_estimates_errors_and_a_urdf(tmp_path)
         assert body.mass == pytest.approx(block["estimate"]["mass"], rel=1e-9)
         assert abs(body.mass - 105.0) < 5 * wls["std_error"]["m"] + 1.0
         cfg = {"source": str(out / "summary.json"), "method": m, "mass": None, "com": None, "inertia": None}
-        got = identified_estimate(cfg, "fig5.toml", tmp_path, "link6")
+        got = identified_estimate(SimpleNamespace(**cfg), "fig5.toml", tmp_path, "link6")
         assert got["mass"] == block["estimate"]["mass"] and np.allclose(got["inertia"], block["estimate"]["inertia"])
     assert "error %" not in (out / "estimates.md").read_text()
 

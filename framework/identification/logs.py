@@ -241,7 +241,7 @@ def log_of(path, t, signals: dict, degree: int = DEGREE) -> Log:
     :data:`~.regressors.MEASUREMENTS` (``q``, ``v_B``, ``w_B`` required), checked and completed as :func:`read_log`
     completes a CSV file's (times increasing and enough for the fit, absent rates and accelerations derived)."""
     t = np.asarray(t, dtype=float)
-    _times(path, t, degree)
+    _times(path, t, np.arange(len(t)) + 1, degree)  # (a message's row: its index from 1)
     signals = {name: np.asarray(v, dtype=float).reshape(len(t), -1) for name, v in signals.items()}
     for name in REQUIRED:
         if name not in signals:
@@ -249,7 +249,7 @@ def log_of(path, t, signals: dict, degree: int = DEGREE) -> Log:
     measured = tuple(s for s in MEASUREMENTS if s in signals)
     derived = _derive(t, signals, degree)
     record = Record(t, {s: signals[s] for s in MEASUREMENTS})
-    return Log(str(path), record, measured, derived, _flags(record), degree)
+    return Log(str(path), record, measured, derived, _flags(record, measured), degree)
 
 
 def _derive(t: np.ndarray, signals: dict, degree: int) -> tuple:

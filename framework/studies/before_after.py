@@ -30,9 +30,11 @@ from ..config import Key, check, read_toml
 from ..errors import ConfigError, FrameworkError
 from ..inertia import from_sharp, is_physical
 from ..progress import Progress, say
+from ..setups import control
 from . import estimators as estimators_study
 from . import identification as ident
 from . import tracking
+from .common import study_spec
 from .result import StudyResult, series
 
 PARALLEL = True  # run(config, executor): chunks of draws on the runner's executor
@@ -146,7 +148,7 @@ def _designed(name: str | None, where: str, base: Path) -> list[dict]:
     return check({"trials": data.get("trials")}, {"trials": ident.SCHEMA["trials"]}, str(path), path.parent)["trials"]
 
 
-def inject(s: tracking.Setup, theta: np.ndarray, link: str, how: str) -> tuple[object, bool]:
+def inject(s: control.Setup, theta: np.ndarray, link: str, how: str) -> tuple[object, bool]:
     """The controller model of an estimate θ, and whether the estimate was not physical (then projected, or
     the nominal model, as ``how`` says)."""
     nominal = s.models["nominal"]
@@ -155,7 +157,7 @@ def inject(s: tracking.Setup, theta: np.ndarray, link: str, how: str) -> tuple[o
         return nominal.with_payload(link, mass, com, inertia), False
     if how == "project" and mass > 0 and np.all(np.isfinite(theta)):
         try:
-            return nominal.with_payload(link, mass, com, tracking.physical_inertia(mass, com, inertia)), True
+            return nominal.with_payload(link, mass, com, control.physical_inertia(mass, com, inertia)), True
         except (ValueError, ConfigError):
             pass
     return nominal, True
@@ -180,8 +182,15 @@ def references(config: dict) -> dict[tuple, dict[str, str]]:
     return out
 
 
+def base_spec(config: dict):
+    """The control spec of the study's runs: its config with the references' and setups' controllers
+    (:func:`_specs`) and no identified model (each draw injects its own)."""
+    return study_spec(tracking.BASE, {**config, "controllers": _specs(config),
+                                      "identified": {k: None for k in tracking.SCHEMA["identified"]}}, "BeforeAfter")
+
+
 def _specs(config: dict) -> list[dict]:
-    """The controllers ``tracking.setup`` checks: the references of every controller the setups use, the
+    """The controllers the control setup checks: the references of every controller the setups use, the
     identified setups' controllers (on the nominal model, the estimate injected per draw) and the adaptive
     setups."""
     link = config["robot"]["payload"]["link"]
@@ -204,12 +213,12 @@ class Runner:
     """The closed-loop runs of the controllers and draws, through the study's feedback: at one control rate
     with the compiled loop, the runs of a batch of draws step side by side (the loop engine, :mod:`controllers.loop`)."""
 
-    def __init__(self, config: dict, s: tracking.Setup):
+    def __init__(self, config: dict, s: control.Setup):
         self.config, self.s = config, s
         sim = config["simulation"]
         self.solver = dict(method=sim["method"], rtol=sim["rtol"], atol=sim["atol"], dt=sim["dt"])
-        self.specs = {spec["name"]: spec for spec in s.specs}
-        self.watch = tracking.watch(config, s)
+        self.choices = {c.name: c for c in s.choices}
+        self.watch = control.watch(s.spec, s)
         self.references = [n for names in references(config).values() for n in names.values()]
 
     def measures(self, run) -> dict:
@@ -222,15 +231,15 @@ class Runner:
                 "diverged": 0.0}
 
     def named(self, name: str, draw: int) -> dict:
-        spec = self.specs[name]
-        return self.many([(self.s.controller(spec), draw)], tracking.control_rate(self.config, spec))[0]
+        choice = self.choices[name]
+        return self.many([(self.s.controller(choice), draw)], control.control_rate(self.s.spec, choice.rate_hz))[0]
 
 
 
     def injected(self, name: str, model):
         """Setup ``name``'s controller on ``model`` (its estimate injected), and its control rate."""
-        spec = self.specs[name]
-        return self.s.controller(spec, model), tracking.control_rate(self.config, spec)
+        choice = self.choices[name]
+        return self.s.controller(choice, model), control.control_rate(self.s.spec, choice.rate_hz)
 
     def many(self, jobs: list[tuple[object, int]], rate: float) -> list[dict]:
         """The measures of the runs ``(controller, draw)`` at control ``rate``, side by side (the loop engine)."""
@@ -292,7 +301,8 @@ class BeforeAfterResult(StudyResult):
 def _describe(config: dict, setup: dict | None, spec: dict) -> dict:
     """What a setup (or a reference: ``setup`` None) is: its kind, trials, data and estimator, its controller and
     its control rate (None: continuous); ``spec`` its controller (of :func:`_specs`)."""
-    common = {"controller": spec["type"], "control_rate_hz": tracking.control_rate(config, spec) or None}
+    common = {"controller": spec["type"],
+              "control_rate_hz": control.control_rate(base_spec(config), spec["rate_hz"]) or None}
     if setup is None:
         return {"kind": "reference", "trials": None, "data": None, "estimator": None, "model": spec["model"], **common}
     identified = setup["kind"] == "identified"
@@ -320,8 +330,9 @@ def _draws(config, s, runner, ids, seeds, stem) -> tuple[dict, dict]:
                 if fixed:
                     rows[n].append(once[n])
                 elif seed - first < limit.get(n, math.inf):
-                    spec = runner.specs[n]
-                    jobs.setdefault(tracking.control_rate(config, spec), []).append((n, s.controller(spec), seed))
+                    choice = runner.choices[n]
+                    jobs.setdefault(control.control_rate(s.spec, choice.rate_hz), []).append(
+                        (n, s.controller(choice), seed))
             for name, theta in estimates.items():
                 if seed - first >= limit[name]:
                     continue
@@ -339,7 +350,7 @@ def _draws(config, s, runner, ids, seeds, stem) -> tuple[dict, dict]:
 def draw_chunk(config: dict, seeds: list[int]) -> tuple[dict, dict]:
     """The rows and non-physical counts of the draws ``seeds`` (a task of the runner's executor: it builds its
     own plant, trials and estimators)."""
-    s = tracking.setup({**config, "controllers": _specs(config), "identified": {}})
+    s = control.setup(base_spec(config))
     ids = Identifications(config, config["_source"]) if any(x["kind"] == "identified" for x in config["setups"]) \
         else None
     return _draws(config, s, Runner(config, s), ids, seeds, Path(config["_source"]).stem)
@@ -369,7 +380,7 @@ def run(config: dict, executor=None) -> BeforeAfterResult:
     check_memory(count * (36.0 + runs * (len(MEASURES) * 32.0 + 64)), f"{count:g} draws x {runs} runs' error "
                  "measures", f"{where} [draws] key 'count'")
     seeds = list(range(first, first + count))
-    tracking.setup({**config, "controllers": _specs(config), "identified": {}})  # config errors before any task
+    control.setup(base_spec(config))  # config errors before any task
     if any(x["kind"] == "identified" for x in config["setups"]):
         identification_config(config, where)
     if executor is None:

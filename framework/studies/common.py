@@ -5,9 +5,8 @@ from __future__ import annotations
 import numpy as np
 
 from ..config import Key, spec_of
-from ..errors import ConfigError, InputError, ModelError
-from ..model import Robot, load_robot
-from ..inertia import from_sharp
+from ..model import Robot
+from ..setups.robots import angles_rad, inertia_matrix, joint_index, robot_of  # noqa: F401  (the studies' helpers)
 
 SHARED = {  # the keys every study has but its kind (framework.studies.COMMON adds the kind)
     "title": Key("str", "", doc="one line shown by `ffsr list` and on the figures"),
@@ -46,42 +45,7 @@ def study_spec(schema: dict, config: dict, name: str):
     return spec_of({**SHARED, **schema}, config, name)
 
 
-def inertia_matrix(values, where: str) -> np.ndarray:
-    """3 values: diagonal; 6: Ixx Ixy Ixz Iyy Iyz Izz; 9: row-major 3x3."""
-    v = np.asarray(values, dtype=float)
-    if v.size == 3:
-        return np.diag(v)
-    if v.size == 6:
-        return from_sharp(v)
-    if v.size == 9:
-        return v.reshape(3, 3)
-    raise ConfigError(f"{where}: inertia needs 3, 6 or 9 numbers, got {v.size}")
-
-
 def robot_from_config(robot, where: str) -> tuple[Robot, Robot | None]:
-    """The robot of a ``[robot]`` spec (or its checked table), and (if a payload is given) the robot carrying it."""
-    robot = spec_of(ROBOT, robot, "Robot") if isinstance(robot, dict) else robot
-    model = load_robot(robot.urdf, hand=robot.hand)
-    payload = robot.payload
-    if payload.link is None:
-        return model, None
-    inertia = inertia_matrix(payload.inertia, f"{where} [robot.payload]")
-    try:
-        return model, model.with_payload(payload.link, payload.mass, payload.com, inertia)
-    except (ModelError, InputError) as exc:
-        raise ConfigError(f"{where} [robot.payload]: {exc}") from None
-
-
-def joint_index(robot: Robot, name: str, where: str) -> int:
-    if name not in robot.joint_names:
-        raise ConfigError(f"{where}: no joint named {name!r} in {robot.name} (joints: {', '.join(robot.joint_names)})")
-    return robot.joint_names.index(name)
-
-
-def angles_rad(values, robot: Robot, where: str) -> np.ndarray:
-    """Joint angles given in degrees in a config, checked for length, in radians."""
-    if values is None:
-        return np.zeros(robot.n)
-    if len(values) != robot.n:
-        raise ConfigError(f"{where}: expected {robot.n} joint angles for {robot.name}, got {len(values)}")
-    return np.radians(values)
+    """The robot of a ``[robot]`` spec or its checked table (translated to its spec), and (if a payload is given)
+    the robot carrying it (:func:`framework.setups.robots.robot_of`)."""
+    return robot_of(spec_of(ROBOT, robot, "Robot") if isinstance(robot, dict) else robot, where)

@@ -10,7 +10,9 @@ peak torque, the control effort, and the controller's compute time per step.
 from __future__ import annotations
 
 from . import tracking, viewer
-from .tracking import TrackingResult, run_controllers, setup, summarise
+from ..setups import control
+from .common import study_spec
+from .tracking import TrackingResult, summarise
 from .viewer import viewer_of
 
 DESCRIPTION = "controllers compared on one task: hand errors, base rotation, torque, effort and compute time"
@@ -19,10 +21,11 @@ SCHEMA = {**tracking.SCHEMA, "output": viewer.OUTPUT, "controllers": tracking.co
 
 
 def run(config: dict) -> TrackingResult:
-    s = setup(config)
-    runs = run_controllers(config, s)
-    title = config["title"] or "Controllers compared on one task"
-    return TrackingResult(**summarise(config, s, runs), title=title, viewer=viewer_of(config, s, runs))
+    spec = study_spec(SCHEMA, config, "Controllers")
+    s = control.setup(spec)
+    runs = control.run_controllers(s)
+    title = spec.title or "Controllers compared on one task"
+    return TrackingResult(**summarise(s, runs), title=title, viewer=viewer_of(spec, s, runs))
 
 
 def metrics(summary: dict) -> dict[tuple[str, str], float]:

@@ -19,7 +19,9 @@ from ..config import Key
 from ..errors import ConfigError
 from . import tracking, viewer
 from .result import series
-from .tracking import TrackingResult, run_controllers, setup, summarise
+from ..setups import control
+from .common import study_spec
+from .tracking import TrackingResult, summarise
 from .viewer import viewer_of
 
 DESCRIPTION = "the robot under RAC drawn every 1 s in Σ_I, nominal and identified models, and an animation (Fig. 4)"
@@ -97,32 +99,33 @@ def pose_rows(runs, s, every: float) -> list[list]:
 
 
 def run(config: dict) -> Fig4Result:
-    where = config["_source"]
-    drawing = config["drawing"]
-    planes = drawing["projections"]
+    spec = study_spec(SCHEMA, config, "Fig4")
+    drawing = spec.drawing
+    planes = list(drawing.projections)
     bad = [p for p in planes if p not in PLANES]
     if not planes or bad:
-        raise ConfigError(f"{where} [drawing] key 'projections': expected some of {', '.join(PLANES)}, got {planes}")
-    s = setup(config)
-    runs = run_controllers(config, s)
+        raise ConfigError(f"{spec.source} [drawing] key 'projections': expected some of {', '.join(PLANES)}, got "
+                          f"{planes}")
+    s = control.setup(spec)
+    runs = control.run_controllers(s)
     box = base_box(s.plant)
     t_end = runs[next(iter(runs))].t[-1]
-    times = np.arange(0.0, t_end + 1e-9, drawing["every"])
-    frame_times = np.arange(0.0, t_end + 1e-9, 1.0 / drawing["fps"]) if drawing["animation"] else np.zeros(0)
+    times = np.arange(0.0, t_end + 1e-9, drawing.every)
+    frame_times = np.arange(0.0, t_end + 1e-9, 1.0 / drawing.fps) if drawing.animation else np.zeros(0)
     result = Fig4Result(
-        **summarise(config, s, runs),
-        title=config["title"] or "The robot under resolved acceleration control, every 1 s in Σ_I (cf. paper Fig. 4)",
-        animation=None if not drawing["animation"] else {
-            "file": "fig4.gif", "projection": planes[0], "fps": drawing["fps"], "frames": len(frame_times)},
-        planes=planes, every=drawing["every"], snapshot_times=times,
+        **summarise(s, runs),
+        title=spec.title or "The robot under resolved acceleration control, every 1 s in Σ_I (cf. paper Fig. 4)",
+        animation=None if not drawing.animation else {
+            "file": "fig4.gif", "projection": planes[0], "fps": drawing.fps, "frames": len(frame_times)},
+        planes=planes, every=drawing.every, snapshot_times=times,
         snapshots={name: poses_at(run, s.plant, box, times) for name, run in runs.items()},
         desired={name: np.array([s.path(t).p for t in run.t]) for name, run in runs.items()},
         frame_times=frame_times,
         frame_index={name: np.array([np.argmin(np.abs(run.t - t)) for t in frame_times], dtype=int)
                      for name, run in runs.items()},
         frames={name: poses_at(run, s.plant, box, frame_times) for name, run in runs.items()},
-        fps=drawing["fps"], dpi=drawing["dpi"], pose_rows=pose_rows(runs, s, drawing["every"]),
-        viewer=viewer_of(config, s, runs))
+        fps=drawing.fps, dpi=drawing.dpi, pose_rows=pose_rows(runs, s, drawing.every),
+        viewer=viewer_of(spec, s, runs))
     return result
 
 

@@ -11,7 +11,9 @@ closed-loop poles (designed, and linearised at the start pose with each model).
 from __future__ import annotations
 
 from . import tracking, viewer
-from .tracking import TrackingResult, run_controllers, setup, summarise
+from ..setups import control
+from .common import study_spec
+from .tracking import TrackingResult, summarise
 from .viewer import viewer_of
 
 DESCRIPTION = "RAC hand tracking errors e1..e6 with the true, nominal, identified and fixed-base controllers (Fig. 5)"
@@ -20,10 +22,11 @@ SCHEMA = {**tracking.SCHEMA, "output": viewer.OUTPUT, "controllers": tracking.co
 
 
 def run(config: dict) -> TrackingResult:
-    s = setup(config)
-    runs = run_controllers(config, s)
-    title = config["title"] or "Hand error of resolved acceleration control (cf. paper Fig. 5)"
-    return TrackingResult(**summarise(config, s, runs), title=title, viewer=viewer_of(config, s, runs))
+    spec = study_spec(SCHEMA, config, "Fig5")
+    s = control.setup(spec)
+    runs = control.run_controllers(s)
+    title = spec.title or "Hand error of resolved acceleration control (cf. paper Fig. 5)"
+    return TrackingResult(**summarise(s, runs), title=title, viewer=viewer_of(spec, s, runs))
 
 
 metrics = tracking.metrics  # headline numbers for sweeps and `ffsr compare`

@@ -1,50 +1,33 @@
-"""What the control studies ``fig5`` and ``fig4`` share: config, models, controllers, closed-loop runs.
+"""What the control studies (``fig5``, ``fig4``, ``controllers``, ``before_after``) share: their config keys
+(:data:`SCHEMA`), the translation of a checked config into its spec and the setup built from it
+(:mod:`framework.setups.control`: plant, models, controllers, closed-loop runs), and their result.
 
-The plant is the robot file with its grasped object (``[robot.payload]``, the
-true parameters). Each controller owns one model of it:
-
-* ``nominal``: the robot file as it is (link 6 alone, "before identification");
-* ``identified``: the payload link replaced by an identification estimate,
-  read from an identification study's ``summary.json`` (``[identified] source``
-  and ``method``: ``summary["methods"][method]["estimate"]`` with ``mass``,
-  ``com`` and ``inertia``) or given in the config (``mass``, ``com``,
-  ``inertia``); a missing source file is an error, never a silent fallback;
-* ``true``: the plant's own parameters.
-
-A controller is resolved acceleration control with the generalized Jacobian
-J*, or the conventional fixed-base Jacobian (base motion ignored; same torque
-law ``tau = H* q_ddot + c*`` of its model: with the true model the comparison
-isolates the Jacobian).
+A controller is resolved acceleration control with the generalized Jacobian J*, or the conventional fixed-base
+Jacobian (base motion ignored; same torque law ``tau = H* q_ddot + c*`` of its model: with the true model the
+comparison isolates the Jacobian), or any other registered or plug-in controller.
 """
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 
 from controllers import feedback as fb
-from controllers.closed_loop import LOOPS, ClosedLoopRun, Watch, loop_gain, simulate_closed_loop
+from controllers.closed_loop import LOOPS, ClosedLoopRun, loop_gain
 from controllers.loop import offers
-from controllers.gains import Gains, from_matrices, lqr, pole_placement
-from controllers.paths import StraightLinePath
-from controllers.rac import JACOBIANS, ControlSettings, DampedLeastSquares
-from controllers.registry import BUILTIN, build, checked_options, controller_class
+from controllers.rac import JACOBIANS
+from controllers.registry import BUILTIN
 
 from ..config import Key
-from ..errors import ConfigError, ModelError
-from ..identification.physical import BODY_METRIC, nearest_physical
-from ..inertia import PHI_NAMES, BodyInertia, from_sharp, phi_of, sharp, theta_of, theta_of_phi
-from ..model import Robot, load_robot
-from ..progress import say
-from .result import StudyResult, series
-from .common import ROBOT, SOLVER, angles_rad, inertia_matrix, robot_from_config
+from ..model import Robot
+from ..setups import control
+from ..setups.control import DIVERGED_AT_LEAST_M, Setup
+from .common import ROBOT, SOLVER, study_spec
 from .identification import SCHEMA as IDENTIFICATION
+from .result import StudyResult, series
 
 MODELS = ("true", "nominal", "identified")
-DIVERGED_AT_LEAST_M = 1.0  # the default [task] diverged_above_m: the path's displacement, at least this
 
 CONTROLLER = {
     "name": Key("str", doc="label in figures, tables and summary.json"),
@@ -166,289 +149,12 @@ SCHEMA = {
     },
 }
 
-_GAIN_KEYS = {"poles": ("bandwidth", "damping"), "lqr": ("Q", "R"), "matrices": ("Kp", "Kd")}
-
-
-@dataclass
-class Setup:
-    """Everything a control study runs: plant, models, start state, path and controller settings."""
-
-    plant: Robot
-    models: dict[str, Robot]
-    link: str
-    x0: np.ndarray
-    path: StraightLinePath
-    gains: Gains
-    inverse: DampedLeastSquares
-    torque_limit: np.ndarray | None
-    identified: dict | None
-    specs: list[dict]
-    feedback: fb.Feedback = fb.Feedback()
-
-    def controller(self, spec: dict, model: Robot | None = None):
-        """The controller of a ``[[controllers]]`` entry (checked by :func:`controller_options` first), on its
-        model, or on ``model`` (an injected estimate)."""
-        settings = ControlSettings(self.gains, self.inverse, self.torque_limit)
-        return build(spec["class"], self.models[spec["model"]] if model is None else model, self.path,
-                     spec["checked_options"], spec["where"], settings)
-
-
-def controller_options(spec: dict, where: str, folder: Path) -> dict:
-    """A ``[[controllers]]`` entry with its class and checked options; ``jacobian`` is rac's option."""
-    here = f"{where} [[controllers]] {spec['name']!r}"
-    cls = controller_class(spec["type"], here, folder)
-    options = dict(spec["options"])
-    if spec["jacobian"] is not None:
-        if "jacobian" not in getattr(cls, "OPTIONS", {}):
-            raise ConfigError(f"{here} key 'jacobian': controller type {spec['type']!r} takes no Jacobian choice")
-        if options.setdefault("jacobian", spec["jacobian"]) != spec["jacobian"]:
-            raise ConfigError(f"{here}: 'jacobian' and 'options.jacobian' disagree")
-    checked = checked_options(cls, options, here, folder)
-    return {**spec, "class": cls, "checked_options": checked, "where": here,
-            "jacobian": checked.get("jacobian")}
-
-
-def gains_from_config(cfg: dict, where: str) -> Gains:
-    """The feedback gains of ``[gains]``; keys of another design are refused."""
-    design = cfg["design"]
-    for other, keys in _GAIN_KEYS.items():
-        for key in keys:
-            if other != design and cfg[key] is not None:
-                raise ConfigError(f"{where} [gains] key '{key}': only used with design = '{other}' "
-                                  f"(design is '{design}')")
-    for key in _GAIN_KEYS[design]:
-        if cfg[key] is None:
-            raise ConfigError(f"{where} [gains] key '{key}': missing (needed by design = '{design}')")
-    try:
-        if design == "poles":
-            return pole_placement(cfg["bandwidth"], cfg["damping"])
-        if design == "lqr":
-            return lqr(cfg["Q"], cfg["R"])
-        return from_matrices(cfg["Kp"], cfg["Kd"])
-    except (ValueError, np.linalg.LinAlgError) as exc:
-        raise ConfigError(f"{where} [gains]: {exc}") from None
-
-
-def identified_estimate(cfg: dict, where: str, base: Path, link: str) -> dict:
-    """The payload estimate of ``[identified]``: ``mass``, ``com``, ``inertia`` (3x3) and where it came from
-    (the config, an identification ``summary.json``, or a robot file whose ``link`` carries the estimate)."""
-    direct = [k for k in ("mass", "com", "inertia") if cfg[k] is not None]
-    if cfg["source"] is not None and direct:
-        raise ConfigError(f"{where} [identified]: give either 'source' or the estimate ({', '.join(direct)}), not both")
-    if direct:
-        missing = [k for k in ("mass", "com", "inertia") if cfg[k] is None]
-        if missing:
-            raise ConfigError(f"{where} [identified] key '{missing[0]}': missing "
-                              "(the estimate needs mass, com, inertia)")
-        return {"mass": cfg["mass"], "com": np.array(cfg["com"]),
-                "inertia": inertia_matrix(cfg["inertia"], f"{where} [identified]"), "source": "config"}
-    if cfg["source"] is None:
-        raise ConfigError(f"{where} [identified]: a controller uses the identified model; give 'source' "
-                          "(an identification summary.json) or the estimate (mass, com, inertia)")
-    path = (base / cfg["source"]).resolve()
-    label = f"{where} [identified] key 'source'"
-    if not path.is_file():
-        raise ConfigError(f"{label}: {path} not found; run the identification study first "
-                          f"(ffsr run studies/{path.parent.name}.toml), or give the estimate as mass, com, inertia")
-    if path.suffix == ".urdf":
-        body = load_robot(path).inertial(link)
-        return {"mass": float(body.mass), "com": np.array(body.com), "inertia": np.array(body.inertia),
-                "source": str(path), "undetermined": []}
-    try:
-        methods = json.loads(path.read_text()).get("methods", {})
-    except (OSError, json.JSONDecodeError, AttributeError) as exc:
-        raise ConfigError(f"{label}: {path} is not a readable summary.json: {exc}") from None
-    method = cfg["method"]
-    try:
-        estimate = methods[method]["estimate"]
-        mass, com = float(estimate["mass"]), np.asarray(estimate["com"], float).reshape(3)
-        inertia = np.asarray(estimate["inertia"], float).reshape(3, 3)
-    except (KeyError, TypeError, ValueError):
-        raise ConfigError(f"{label}: {path} has no methods.{method}.estimate with mass, com (3) and inertia (3x3) "
-                          f"(methods there: {', '.join(methods) or 'none'}; key 'method' picks one)") from None
-    block = methods[method]
-    determined = block.get("determined")
-    if not isinstance(determined, dict) or not determined or not all(isinstance(d, bool) for d in determined.values()):
-        raise ConfigError(f"{label}: {path} methods.{method} does not say which parameters its data determine (no "
-                          "'determined'; a summary of an earlier version?): run the identification again")
-    unknown = [n for n in determined if n not in PHI_NAMES]
-    if unknown:
-        raise ConfigError(f"{label}: {path} methods.{method}.determined names unknown parameters {unknown} "
-                          f"(expected {', '.join(PHI_NAMES)})")
-    if block.get("converged") is False:
-        raise ConfigError(f"{label}: {path} methods.{method}: its estimator did not converge (status "
-                          f"{block.get('status')!r}): the values are where it stopped, not an estimate; identify "
-                          "again (more iterations, other data) or give the estimate as mass, com, inertia")
-    undetermined = [n for n, d in determined.items() if not d]
-    return {"mass": mass, "com": com, "inertia": inertia, "source": str(path), "method": method,
-            "undetermined": undetermined}
-
-
-def complete_estimate(estimate: dict, robot: Robot, link: str, how: str, where: str) -> dict:
-    """The estimate with its undetermined parameters (φ coordinates) refused or taken from the robot file's
-    ``link`` (``how`` = "refuse" or "nominal"; then ``estimate`` records ``filled_from_nominal``); a
-    non-finite estimate is refused."""
-    label = f"{where} [identified] ({estimate['source']})"
-    missing = estimate.get("undetermined", [])
-    if missing and how == "refuse":
-        raise ConfigError(f"{label}: the data leave {', '.join(missing)} undetermined (the estimate is a "
-                          "minimum-norm solution there, not an estimate); identify with more motions, or set "
-                          "[identified] undetermined = \"nominal\" to take them from the robot file's link")
-    if missing:
-        mass = estimate["mass"]
-        phi = phi_of(mass, estimate["com"], estimate["inertia"]) if np.isfinite(mass) and mass != 0 else np.r_[
-            0.0, estimate["com"], sharp(estimate["inertia"])]  # an infinite mass: 1/m = 0
-        nominal = BodyInertia.of(robot.inertial(link)).to_phi()
-        for name in missing:
-            phi[PHI_NAMES.index(name)] = nominal[PHI_NAMES.index(name)]
-        theta = theta_of_phi(phi)
-        estimate = {**estimate, "mass": float(theta[0]), "com": theta[1:4], "inertia": from_sharp(theta[4:]),
-                    "filled_from_nominal": missing}
-    values = (estimate["mass"], *estimate["com"], *np.ravel(estimate["inertia"]))
-    if not np.all(np.isfinite(values)):
-        raise ConfigError(f"{label}: the {estimate.get('method', '')} estimate is not finite (mass "
-                          f"{estimate['mass']}, com {np.asarray(estimate['com']).tolist()})")
-    return estimate
-
-
-def physical_inertia(mass: float, com, inertia: np.ndarray) -> np.ndarray:
-    """The inertia of the nearest physical body to ``(mass, com, inertia)`` (a positive mass), in the plain
-    distance between bodies (``physical.BODY_METRIC``: the inertia's Frobenius norm; the mass and mass
-    centre, free to stay, stay); a physical inertia is returned unchanged."""
-    theta = theta_of(mass, com, inertia)
-    fit = nearest_physical(theta, BODY_METRIC)
-    return np.asarray(inertia, dtype=float) if not fit.active else fit.inertia
-
-
-def identified_model(robot: Robot, link: str, estimate: dict, physical: str, where: str) -> Robot:
-    """The robot with ``link`` replaced by the estimate; a non-physical inertia is refused or projected
-    (then ``estimate`` records ``inertia_projected``)."""
-    label = f"{where} [identified] ({estimate['source']})"
-    inertia = estimate["inertia"]
-    if physical == "project" and estimate["mass"] > 0:  # a body without positive mass has no physical neighbour
-        try:
-            projected = physical_inertia(estimate["mass"], estimate["com"], inertia)
-        except ValueError as exc:
-            raise ConfigError(f"{label}: {exc}") from None
-        if not np.allclose(projected, inertia, rtol=0, atol=1e-12):
-            estimate["inertia_projected"] = inertia = projected
-            say(f"  identified: the inertia estimate is not physical; using its nearest physical neighbour "
-                f"(principal moments {np.round(np.linalg.eigvalsh(projected), 3).tolist()} kg m^2)")
-    try:
-        return robot.with_payload(link, estimate["mass"], estimate["com"], inertia)
-    except ModelError as exc:
-        hint = (" (physical = 'project' uses the nearest physical inertia instead)"
-                if physical == "require" and estimate["mass"] > 0 else "")
-        raise ConfigError(f"{label}: not a physical payload, so no controller model: {exc}{hint}") from None
+BASE = {**SCHEMA, "controllers": controllers_key([])}  # the keys a control setup reads, whatever the kind
 
 
 def setup(config: dict) -> Setup:
-    """Check the config's content beyond its types and build the plant, models, path and controller settings."""
-    where = config["_source"]
-    robot, plant = robot_from_config(config["robot"], where)
-    if plant is None:
-        raise ConfigError(f"{where} [robot.payload]: the control studies need the grasped object (link, mass, com, "
-                          "inertia): the plant is the robot carrying it")
-    link = config["robot"]["payload"]["link"]
-    names = [s["name"] for s in config["controllers"]]
-    if not names or len(set(names)) != len(names):
-        raise ConfigError(f"{where} key 'controllers': need at least one, with distinct names (got {names})")
-    specs = [controller_options(spec, where, Path(where).parent) for spec in config["controllers"]]
-    feedback = feedback_of(config, where)
-    for spec in specs:
-        rate = control_rate(config, spec)
-        try:
-            feedback.check(robot, 1.0 / rate if rate else None, config["simulation"]["t_end"])
-        except ValueError as exc:
-            raise ConfigError(f"{where} [feedback]: {exc}") from None
-        if not rate and not offers(spec["class"], "continuous"):
-            raise ConfigError(f"{spec['where']}: controller type {spec['type']!r} keeps state between steps, so it "
-                              "needs a control rate: give 'rate_hz' (here or in [control])")
-        if not rate and not feedback.ideal:
-            raise ConfigError(f"{spec['where']}: [feedback] through sensors or with a delay needs a control rate "
-                              "(give [feedback] rate_hz, [control] rate_hz or the controller's rate_hz)")
-    models = {"true": plant, "nominal": robot}
-    identified = None
-    if any(s["model"] == "identified" for s in specs):
-        identified = complete_estimate(identified_estimate(config["identified"], where, Path(where).parent, link), robot,
-                                       link, config["identified"]["undetermined"], where)
-        models["identified"] = identified_model(robot, link, identified, config["identified"]["physical"], where)
-    q0 = angles_rad(config["initial"]["q_deg"], plant, f"{where} [initial] key 'q_deg'")
-    x0 = plant.rest_state(q0)  # at rest: zero momentum, system mass centre at Σ_I's origin
-    p0, R0 = plant.hand_pose(x0)
-    pc = config["path"]
-    path = StraightLinePath(p0, R0, np.array(pc["displacement"]), np.radians(pc["rotation_deg"]), pc["duration"])
-    _within_reach(plant, x0, path, where)
-    sc = config["singularity"]
-    try:
-        inverse = DampedLeastSquares(sc["threshold"], sc["max_damping"])
-    except ValueError as exc:
-        raise ConfigError(f"{where} [singularity]: {exc}") from None
-    limit = config["control"]["torque_limit"]
-    if limit is not None and len(limit) not in (1, plant.n):
-        raise ConfigError(f"{where} [control] key 'torque_limit': 1 or {plant.n} numbers, got {len(limit)}")
-    return Setup(plant, models, link, x0, path, gains_from_config(config["gains"], where), inverse,
-                 None if limit is None else np.array(limit), identified, specs, feedback)
-
-
-def reach(robot: Robot, x0: np.ndarray) -> float:
-    """A bound on how far the hand can get from the system's mass centre (fixed: zero momentum): twice the
-    length of the chain from the base to the hand (the base's offset from the mass centre is at most that)."""
-    desc, hand = robot.description, robot.description.frames[robot.hand]
-    length, body = float(np.linalg.norm(hand.xyz)), hand.body
-    while body > 0:
-        length += float(np.linalg.norm(desc.bodies[body].origin_xyz))
-        body = desc.bodies[body].parent
-    return 2.0 * length
-
-
-def _within_reach(plant: Robot, x0: np.ndarray, path: StraightLinePath, where: str) -> None:
-    """Refuse a path whose end the hand cannot reach (the run would be a long wrestle with a singularity)."""
-    centre = plant.system_com(x0)
-    end = float(np.linalg.norm(path.p0 + np.asarray(path.displacement) - centre))
-    limit = reach(plant, x0)
-    if end > limit:
-        raise ConfigError(f"{where} [path] key 'displacement': the path ends {end:.3g} m from the system's mass "
-                          f"centre, beyond any reach of the arm ({limit:.3g} m: twice its chain from the base)")
-
-
-def control_rate(config: dict, spec: dict) -> float:
-    """A controller's control rate: its own ``rate_hz``, else ``[feedback] rate_hz``, else ``[control] rate_hz``."""
-    for rate in (spec["rate_hz"], config["feedback"]["rate_hz"]):
-        if rate is not None:
-            return rate
-    return config["control"]["rate_hz"]
-
-
-def feedback_of(config: dict, where: str) -> fb.Feedback:
-    """The checked ``[feedback]`` (:mod:`controllers.feedback`)."""
-    return fb.from_config(config["feedback"], where, Path(where).parent)
-
-
-def watch(config: dict, s: Setup) -> Watch:
-    """When a run of the study has diverged (``[task] diverged_above_m``, default from the path)."""
-    limit = config["task"]["diverged_above_m"]
-    return Watch(max(DIVERGED_AT_LEAST_M, float(np.linalg.norm(s.path.displacement))) if limit is None else limit)
-
-
-def run_controllers(config: dict, s: Setup) -> dict[str, ClosedLoopRun]:
-    """Every configured controller in closed loop with the plant, from the start state."""
-    sim = config["simulation"]
-    runs = {}
-    for spec in s.specs:
-        rate = control_rate(config, spec)
-        runs[spec["name"]] = run = simulate_closed_loop(
-            s.plant, s.controller(spec), s.x0, sim["t_end"], rate or None, feedback=s.feedback, loop=sim["loop"],
-            watch=watch(config, s), method=sim["method"], rtol=sim["rtol"], atol=sim["atol"], dt=sim["dt"])
-        m = run.metrics
-        sigma = f"; sigma_min {m['min_singular_value']:.3g}" if "min_singular_value" in m else ""
-        say(f"  {spec['name']:>12}: peak {m['max_position_error_m']:.3g} m, {m['max_orientation_error_rad']:.3g} rad"
-            + sigma)
-        if not run.ok:
-            say(f"  {spec['name']:>12}: {run.status.upper()}: {run.message}")
-        if m.get("damped_fraction", 0) > 0:
-            say(f"  {spec['name']:>12}: damped least squares active for {100 * m['damped_fraction']:.1f} % of the run")
-    return runs
+    """The control setup of a checked control-study config (translated into its spec first)."""
+    return control.setup(study_spec(BASE, config, "Control"))
 
 
 def payload_parameters(model: Robot, link: str) -> dict:
@@ -500,31 +206,31 @@ class TrackingResult(StudyResult):
                 if c["status"] != "ok"]
 
 
-def summarise(config: dict, s: Setup, runs: dict[str, ClosedLoopRun]) -> dict:
-    """The fields both control studies share: setup, gains and poles, and per controller its errors and model."""
+def summarise(s: Setup, runs: dict[str, ClosedLoopRun]) -> dict:
+    """The fields the control studies share: setup, gains and poles, and per controller its errors and model."""
     controllers = {}
-    for spec in s.specs:
-        run = runs[spec["name"]]
+    for choice in s.choices:
+        run = runs[choice.name]
         linear = offers(run.controller, "loop_gain") is not None
         poles = s.gains.poles(loop_gain(s.plant, run.controller, s.x0)) if linear else None
-        controllers[spec["name"]] = {
-            "model": spec["model"],
-            "type": spec["type"],
+        controllers[choice.name] = {
+            "model": choice.model,
+            "type": choice.type,
             "control_rate_hz": None if run.control_period is None else 1.0 / run.control_period,
-            "jacobian": spec["jacobian"],
+            "jacobian": choice.jacobian,
             **run.metrics,
             **run.effort,
             "payload": payload_parameters(run.controller.model, s.link),
             "linearised_poles_at_start": None if poles is None else poles_json(poles),
             "slowest_pole_real": None if poles is None else float(poles.real.max()),
         }
-    rate = config["control"]["rate_hz"]
+    rate = s.spec.control.rate_hz
     identified = None if s.identified is None else {
         k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in s.identified.items()}
     return dict(
         robot=s.plant.name,
         payload_link=s.link,
-        start_pose_deg=config["initial"]["q_deg"],
+        start_pose_deg=None if s.spec.initial.q_deg is None else list(s.spec.initial.q_deg),
         start_hand_position_m=s.path.p0.tolist(),
         gains={"design": s.gains.design, "Kp": s.gains.Kp.tolist(), "Kd": s.gains.Kd.tolist(),
                "designed_poles": poles_json(s.gains.poles())},
@@ -534,10 +240,10 @@ def summarise(config: dict, s: Setup, runs: dict[str, ClosedLoopRun]) -> dict:
         error_definition="e1..e3 = p - p_d in Σ_I (m); e4..e6 = φ, the rotation vector of R R_d^T in Σ_I (rad); "
                          "orientation error = |φ|, the rotation angle of R R_d^T; RMS over the output samples",
         controllers=controllers,
-        move_duration_s=config["path"]["duration"],
-        labels={sp["name"]: f"model {sp['model']}, {sp['jacobian']} Jacobian" if sp["type"] == "rac" else
-                f"model {sp['model']}, {sp['type']}" for sp in s.specs},
-        types={sp["name"]: sp["type"] for sp in s.specs},
+        move_duration_s=s.spec.path.duration,
+        labels={c.name: f"model {c.model}, {c.jacobian} Jacobian" if c.type == "rac" else
+                f"model {c.model}, {c.type}" for c in s.choices},
+        types={c.name: c.type for c in s.choices},
         runs=runs,
     )
 

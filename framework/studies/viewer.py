@@ -52,10 +52,11 @@ def frames(plant, runs: dict, path, fps: int) -> dict:
     return out
 
 
-def viewer_of(config: dict, s, runs: dict) -> dict | None:
-    """The viewer's frames of a control study's runs (``s``: its setup), or None unless ``[output] viewer``."""
-    cfg = config.get("output", {})
-    if not cfg.get("viewer"):
+def viewer_of(spec, s, runs: dict) -> dict | None:
+    """The viewer's frames of a control study's runs (``spec``: the study's, ``s``: its setup), or None unless
+    ``[output] viewer``."""
+    out = getattr(spec, "output", None)
+    if out is None or not out.viewer:
         return None
-    return {"title": config["title"], "runs": frames(s.plant, runs, s.path, cfg["viewer_fps"]),
-            "labels": {sp["name"]: sp["model"] for sp in s.specs}, "fps": cfg["viewer_fps"]}
+    return {"title": spec.title, "runs": frames(s.plant, runs, s.path, out.viewer_fps),
+            "labels": {c.name: c.model for c in s.choices}, "fps": out.viewer_fps}
