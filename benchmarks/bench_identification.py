@@ -27,7 +27,7 @@ import numpy as np  # noqa: E402
 from framework.identification import likelihood as lk  # noqa: E402
 from framework.studies import load_config  # noqa: E402
 from framework.studies import estimators as es  # noqa: E402
-from framework.studies.identification import Experiment  # noqa: E402
+from framework.studies.identification import Experiment, experiment_spec  # noqa: E402
 from timing import row, wall  # noqa: E402
 
 
@@ -40,7 +40,7 @@ def main() -> None:
     args = parser.parse_args()
 
     config = load_config(ROOT / "studies" / "estimators.toml")
-    exp = Experiment(config, label="bench")
+    exp = Experiment(experiment_spec(config), label="bench")
     trials = list(range(len(exp.trials)))
     est = es.Estimators(exp, trials, ["paper", "tls", "ml", "ml_physical"], 40)
     theta, sigma = est.truth, exp.sensors["sigma"]

@@ -191,7 +191,7 @@ class Tracker:
 
     def __init__(self, model, options: dict | None = None):
         options = options or {}
-        self.layout = layout = model.layout
+        self.layout = model.layout
         self.sigma = float(options.get("marker_sigma", 0.0))
         self.planar = bool(options.get("planar", False))
         half = 0.5 * float(options.get("baseline", 0.3))

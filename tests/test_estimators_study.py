@@ -18,7 +18,7 @@ from framework.identification.physical import is_physical
 from framework.runner import run_config, run_study
 from framework.studies import estimators as es
 from framework.studies import load_config
-from framework.studies.identification import Experiment
+from framework.studies.identification import Experiment, experiment_spec
 
 
 # our reconstruction of the paper's six trials, at 1 rad in pi/2 s and 200 Hz (cheap: a degree-15 fit is exact
@@ -46,7 +46,7 @@ def small_experiment(tmp_path_factory):
     whose own error on these smooth records is below 1e-8."""
     path = write(tmp_path_factory.mktemp("est"), edit(SMALL, "degree = 5 ", "degree = 15 "))
     config = load_config(path)
-    return Experiment(config, label="small")
+    return Experiment(experiment_spec(config), label="small")
 
 
 @pytest.mark.parametrize("method", ["MC", "EM"])

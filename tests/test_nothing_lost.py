@@ -105,10 +105,10 @@ def test_trial_names_that_would_share_a_log_file_are_refused(tmp_path):
     text += "\n[output]\nrecords = true\n"
     (tmp_path / "t.toml").write_text(text)
     with pytest.raises(ConfigError, match=r"'joint 1' and 'joint_1'.*logs/joint_1\.csv"):
-        identification.Experiment(load_config(tmp_path / "t.toml"))
+        identification.Experiment(identification.experiment_spec(load_config(tmp_path / "t.toml")))
     (tmp_path / "e.toml").write_text(edit(study_text("table2"), 'name = "joint 2"', 'name = ""', count=1))
     with pytest.raises(ConfigError, match="empty"):
-        identification.Experiment(load_config(tmp_path / "e.toml"))
+        identification.Experiment(identification.experiment_spec(load_config(tmp_path / "e.toml")))
 
 
 # --- 15. the output place and the previous result, checked before computing ---------------------------

@@ -69,7 +69,7 @@ def test_table3_keeps_its_numbers_and_its_sequence_ranks_are_statistical(tmp_pat
     trial after another, the ranks are what the noise allows (they were 10 from the first trial)."""
     from framework.studies import identification as ident
 
-    exp = ident.Experiment(load_config(ROOT / "studies" / "table3.toml"))
+    exp = ident.Experiment(ident.experiment_spec(load_config(ROOT / "studies" / "table3.toml")))
     seed = exp.sensors["seed"]
     for m in ("MC", "EM"):
         judged, plain = exp.estimate(list(range(6)), m, seed, against_noise=True), exp.estimate(list(range(6)), m, seed)

@@ -11,7 +11,7 @@ from framework.identification import (PARAMETERS, PLANAR_PARAMETERS, PLANAR_ROWS
                                       interior_samples, least_squares, phi_of, run_trial)
 from framework.identification import regression as rg
 from framework.studies import load_config
-from framework.studies.identification import Experiment, physical_vector
+from framework.studies.identification import Experiment, experiment_spec, physical_vector
 
 ESTIMATORS = {"wls": rg.weighted_all_samples, "iv": rg.instrumental_variables, "tls": rg.total_least_squares}
 
@@ -23,7 +23,7 @@ def exp250():
     errors-in-variables bias is large and cheap to see."""
     config = load_config(ROOT / "studies" / "alternatives" / "table3_rpppyr.toml")
     config["sensors"]["rate_hz"] = 250.0
-    return Experiment(config, label="test_regression")
+    return Experiment(experiment_spec(config), label="test_regression")
 
 
 def close(phi, truth, rtol):

@@ -105,7 +105,7 @@ class Identifications:
             sub = {**base, "identify": {**base["identify"], "methods": methods}}
             if trials == "designed":
                 sub["trials"] = base["_designed"]
-            exp = ident.Experiment(sub, label=f"{Path(where).stem} {trials} trials")
+            exp = ident.Experiment(ident.experiment_spec(sub), label=f"{Path(where).stem} {trials} trials")
             nodes = cfg["nodes_designed" if trials == "designed" else "nodes"]
             self.kinds[trials] = estimators_study.Estimators(exp, list(range(len(exp.trials))), names, nodes,
                                                              base["estimators"]["instants"])
@@ -175,10 +175,10 @@ def references(config: dict) -> dict[tuple, dict[str, str]]:
     controls = list(dict.fromkeys([default] + [_control(config, x) for x in config["setups"]
                                                if x["kind"] == "identified"]))
     out = {}
-    for k, control in enumerate(controls):
-        suffix = "" if control == default else f" · {control[0]}" + (f" #{k}" if [c[0] for c in controls].count(
-            control[0]) > 1 else "")
-        out[control] = {"nominal": f"nominal{suffix}", "true": f"true{suffix}"}
+    for k, key in enumerate(controls):
+        suffix = "" if key == default else f" · {key[0]}" + (f" #{k}" if [c[0] for c in controls].count(
+            key[0]) > 1 else "")
+        out[key] = {"nominal": f"nominal{suffix}", "true": f"true{suffix}"}
     return out
 
 

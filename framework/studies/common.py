@@ -2,11 +2,7 @@
 
 from __future__ import annotations
 
-import numpy as np
-
 from ..config import Key, spec_of
-from ..model import Robot
-from ..setups.robots import angles_rad, inertia_matrix, joint_index, robot_of  # noqa: F401  (the studies' helpers)
 
 SHARED = {  # the keys every study has but its kind (framework.studies.COMMON adds the kind)
     "title": Key("str", "", doc="one line shown by `ffsr list` and on the figures"),
@@ -43,9 +39,3 @@ def study_spec(schema: dict, config: dict, name: str):
     ``title`` and ``needs``; ``source`` the config file), parsed once (:func:`framework.config.spec_of`): what a
     kind translates into the library objects, which take specs, never the dict."""
     return spec_of({**SHARED, **schema}, config, name)
-
-
-def robot_from_config(robot, where: str) -> tuple[Robot, Robot | None]:
-    """The robot of a ``[robot]`` spec or its checked table (translated to its spec), and (if a payload is given)
-    the robot carrying it (:func:`framework.setups.robots.robot_of`)."""
-    return robot_of(spec_of(ROBOT, robot, "Robot") if isinstance(robot, dict) else robot, where)

@@ -335,7 +335,7 @@ def _noise_levels(cfg: dict, exp, est, truth, first: int, stem: str) -> dict:
 
 
 def _experiment(config: dict, stem: str):
-    exp = ident.Experiment(config, label=stem)
+    exp = ident.Experiment(ident.experiment_spec(config), label=stem)
     if not exp.noisy:
         raise ConfigError(f"{config['_source']} [sensors.sigma]: the estimators study needs noisy sensors")
     if config["monte_carlo"]["draws"] < 2:

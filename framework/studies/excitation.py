@@ -37,7 +37,7 @@ from ..progress import Progress, say
 from ..inertia import PHI_NAMES, from_sharp
 from . import estimators as es
 from . import identification as ident
-from .common import inertia_matrix
+from ..setups.robots import inertia_matrix
 from .result import StudyResult, series
 
 DESCRIPTION = "optimal excitation: designed trials against the paper's, bound and Monte Carlo"
@@ -169,7 +169,7 @@ def _design(config: dict, ref, reference, prior, limits, stem: str):
     if design.status not in ("Solve_Succeeded", "Solved_To_Acceptable_Level", "Maximum_Iterations_Exceeded"):
         raise ConfigError(f"{where} [design]: IPOPT failed ({design.status}); try another seed or fewer harmonics")
     say(f"[{stem}] design: {design.status} after {design.iterations} iterations; peaks {design.peaks}")
-    designed = ident.Experiment(config, trials=design.trials, label=stem)
+    designed = ident.Experiment(ident.experiment_spec(config), trials=design.trials, label=stem)
     kept = _limits_kept(designed, limits)
     if not all(kept.values()):
         over = ", ".join(k for k, v in kept.items() if not v)
@@ -229,7 +229,7 @@ def run(config: dict) -> ExcitationResult:
     stem = Path(config["_source"]).stem
     where, d = config["_source"], config["design"]
     _check(config)
-    reference = ident.Experiment(config, label=stem)
+    reference = ident.Experiment(ident.experiment_spec(config), label=stem)
     if not reference.noisy:
         raise ConfigError(f"{where} [sensors.sigma]: a design needs the sensors' noise")
     _check_size(d, reference, where)

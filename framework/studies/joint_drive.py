@@ -17,7 +17,8 @@ from ..config import Key
 from ..motion import SinePulse
 from ..simulate import simulate
 from .result import StudyResult, series
-from .common import ROBOT, SOLVER, angles_rad, joint_index, robot_from_config, study_spec
+from ..setups.robots import angles_rad, joint_index, robot_of
+from .common import ROBOT, SOLVER, study_spec
 
 DESCRIPTION = "one joint driven by a sine torque pulse; base reaction and momentum conservation"
 
@@ -71,7 +72,7 @@ class JointDriveResult(StudyResult):
 
 def run(config: dict) -> JointDriveResult:
     s = study_spec(SCHEMA, config, "JointDrive")
-    robot, loaded = robot_from_config(s.robot, s.source)
+    robot, loaded = robot_of(s.robot, s.source)
     plant = loaded or robot
     tq = s.torque
     joint = joint_index(plant, tq.joint, f"{s.source} [torque] key 'joint'")

@@ -37,7 +37,7 @@ from ..inertia import PHI_NAMES
 from ..inertia import from_sharp, is_physical, relative_error, theta_of, theta_of_phi
 from ..model import load_robot
 from ..progress import say
-from .common import inertia_matrix
+from ..setups.robots import inertia_matrix
 from .identification import SIGNAL_TEXT, SIGNAL_UNITS
 from .result import StudyResult, series
 
