@@ -52,6 +52,7 @@ from .compiled_rac import LawColumns, functions, supports
 from .feedback import quat_matrix, rotate
 from .gains import Gains
 from .rac import JACOBIANS, ControlSettings, DampedLeastSquares, ResolvedAccelerationController
+from .task import Task
 
 PARAMETERS = 10
 
@@ -238,7 +239,7 @@ class AdaptiveRAC:
         ... and every parameter's standard error (from the equations' residual) at most this fraction of its
         scale (:func:`relative_std`): on noisy states an estimate passes the rank and condition gates at once
         and may be far off (a 10^7 kg mass from the first steps under Table 3 feedback noise).
-    jacobian, inverse, torque_limit
+    jacobian, inverse, torque_limit, task
         As :class:`ResolvedAccelerationController`.
     """
 
@@ -272,7 +273,7 @@ class AdaptiveRAC:
             raise ConfigError(f"adaptive [controllers.options] key '{key}': {problem}")
         try:
             return cls(model, path, settings.gains, **values, jacobian=options["jacobian"], inverse=settings.inverse,
-                       torque_limit=settings.torque_limit)
+                       torque_limit=settings.torque_limit, task=settings.task)
         except IdentificationError as exc:  # a link the regressors cannot take (the base, a fixed link)
             raise ConfigError(f"adaptive [controllers.options] key 'link': {exc}") from None
 
@@ -280,11 +281,11 @@ class AdaptiveRAC:
                  update_rate_hz: float = 10.0, rank_rtol: float = 1e-9, max_condition: float = 1e6,
                  max_relative_std: float = 0.1,
                  jacobian: str = "generalized", inverse: DampedLeastSquares = DampedLeastSquares(),
-                 torque_limit=None):
+                 torque_limit=None, task: Task = Task()):
         problems = _option_problems(model, link, forgetting, update_rate_hz, rank_rtol, max_condition, max_relative_std)
         if problems:
             raise ValueError("; ".join(f"{key}: {problem}" for key, problem in problems))
-        self.rac = ResolvedAccelerationController(model, path, gains, jacobian, inverse, torque_limit)
+        self.rac = ResolvedAccelerationController(model, path, gains, jacobian, inverse, torque_limit, task)
         self.prior, self.link = model, link
         self.regressors = Regressors(model, link)  # the known bodies' parameters come from the given model
         self.estimator = MomentumLeastSquares(forgetting)
@@ -317,6 +318,7 @@ class AdaptiveRAC:
         self.next_update = float(t0)
         self.updates = self.projections = 0
         if x0 is not None:
+            self.rac.reset(t0, x0)
             self.regressors.stack(mc_measurement(np.asarray(x0, dtype=float)[None, :], self.prior.n), "MC")
             self.prior.control_terms(x0)  # the Python law's (near singularities)
             if supports(self.rac):

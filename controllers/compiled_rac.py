@@ -30,10 +30,12 @@ from framework.spatial import skew
 
 from .paths import StraightLinePath
 from .rac import ResolvedAccelerationController
+from .task import Task
 
 SUBSTEPS = 2  # RK4 substeps of one control period in ``step``: at 100 Hz the Fig. 5 task's peak error moves by
 # 3e-12 m from 8 substeps (4: 2e-13 m; measured, ideal and Table 3 feedback), for half the cost of 4
 _CACHE: dict[tuple, CompiledFunctions] = {}
+PATH_SIZE = 26  # the path's 20 numbers and the task's mask of 6
 
 
 def _path_expressions(t, path_in):
@@ -60,19 +62,29 @@ def _rotation_vector(R):
 
 
 def build(robot: Robot, jacobian: str) -> list[ca.Function]:
-    """``law``, ``rhs`` and ``step`` of ``robot``'s structure for the ``generalized`` or ``fixed_base`` Jacobian."""
+    """``law``, ``rhs`` and ``step`` of ``robot``'s structure for the ``generalized`` or ``fixed_base`` Jacobian.
+
+    The path input ends with the task's mask (:attr:`controllers.task.Task.mask`: 1 for a tracked component of
+    ``[p; phi]``, 0 for a free one). With every component tracked the law is the pose law; otherwise it solves the
+    tracked rows only, ``q_ddot = J^T W (W J J^T W + I - W)^-1 W b`` (``W`` the mask's diagonal: the minimum-norm
+    solution of the tracked rows), and the gains see the tracked errors only."""
     n, nx = robot.n, robot.nx
     terms, forward = robot.symbolic("control_terms"), robot.symbolic("forward_dynamics")
     t, x = ca.SX.sym("t"), ca.SX.sym("x", nx)
     P_model, P_plant = ca.SX.sym("model", terms.nnz_in(1)), ca.SX.sym("plant", terms.nnz_in(1))
-    path_in, Kp, Kd = ca.SX.sym("path", 20), ca.SX.sym("Kp", 6, 6), ca.SX.sym("Kd", 6, 6)
+    path_in, Kp, Kd = ca.SX.sym("path", PATH_SIZE), ca.SX.sym("Kp", 6, 6), ca.SX.sym("Kd", 6, 6)
     limit = ca.SX.sym("limit", n)
     p, R, twist, J_star, J_star_dot, H_star, c_star, J_fixed, J_fixed_dot = terms(x, P_model)
     J, drift = (J_star, J_star_dot) if jacobian == "generalized" else (J_fixed, J_fixed_dot)
     p_d, R_d, twist_d, accel_d = _path_expressions(t, path_in)
+    mask = path_in[20:26]
+    W = ca.diag(mask)
     error = ca.vertcat(p - p_d, _rotation_vector(R @ R_d.T))
-    a_ref = accel_d - Kd @ (twist - twist_d) - Kp @ error
-    qdd = ca.solve(J, a_ref - drift) if n == 6 else J.T @ ca.solve(J @ J.T, a_ref - drift)
+    a_ref = accel_d - Kd @ (W @ (twist - twist_d)) - Kp @ (W @ error)  # (x 1: the pose law's numbers)
+    b = a_ref - drift
+    pose = ca.solve(J, b) if n == 6 else J.T @ ca.solve(J @ J.T, b)
+    task = J.T @ (W @ ca.solve(W @ J @ J.T @ W + ca.SX.eye(6) - W, W @ b))
+    qdd = ca.if_else(ca.sum1(mask) == 6, pose, task)
     tau = ca.fmin(ca.fmax(H_star @ qdd + c_star, -limit), limit)
     common = [path_in, Kp, Kd, limit]
     opts = {"cse": True}
@@ -104,29 +116,34 @@ def functions(robot: Robot, jacobian: str) -> CompiledFunctions:
     return _CACHE[key]
 
 
-def path_vector(path: StraightLinePath) -> np.ndarray:
-    """The 20 numbers of a straight-line path the compiled law takes."""
+def path_vector(path: StraightLinePath, task: Task = Task()) -> np.ndarray:
+    """The :data:`PATH_SIZE` numbers of a straight-line path the compiled law takes: 20 of the path, then the
+    task's mask of tracked components (the path prescribes those only)."""
     rotation = np.asarray(path.rotation, float)
     angle = float(np.linalg.norm(rotation))
     axis = rotation / angle if angle > 0 else np.zeros(3)
     duration = path.duration if path.duration > 0 else 1.0  # duration 0: a set point (s stays 0 for t <= 0)
     p0 = np.asarray(path.p0, float)
     if path.duration <= 0:
-        return np.r_[p0, np.ravel(path.R0, order="F"), np.zeros(3), np.zeros(3), 0.0, 1e300]
-    return np.r_[p0, np.ravel(path.R0, order="F"), np.asarray(path.displacement, float), axis, angle, duration]
+        return np.r_[p0, np.ravel(path.R0, order="F"), np.zeros(3), np.zeros(3), 0.0, 1e300, task.mask]
+    return np.r_[p0, np.ravel(path.R0, order="F"), np.asarray(path.displacement, float), axis, angle, duration,
+                 task.mask]
 
 
 def supports(controller) -> bool:
-    """Whether the compiled loop can stand in for ``controller``: exactly the built-in RAC on a straight-line path."""
-    return type(controller) is ResolvedAccelerationController and isinstance(controller.path, StraightLinePath)
+    """Whether the compiled loop can stand in for ``controller``: exactly the built-in RAC on a straight-line path,
+    for the pose task (the loop judges damping by the full Jacobian's smallest singular value) with nothing added
+    in a null space."""
+    return (type(controller) is ResolvedAccelerationController and isinstance(controller.path, StraightLinePath)
+            and controller.task.dofs == "pose" and not controller.null_motion.active(controller.model))
 
 
 def law_inputs(controller: ResolvedAccelerationController, n: int) -> list[np.ndarray]:
-    """The compiled law's inputs after ``(t, x)``: the controller's model parameters, its path, gains and torque
-    limits (``n`` joints)."""
+    """The compiled law's inputs after ``(t, x)``: the controller's model parameters, its path (with the task's
+    mask), gains and torque limits (``n`` joints)."""
     limit = np.full(n, np.inf) if controller.torque_limit is None else np.asarray(controller.torque_limit, float)
-    return [controller.model.params, path_vector(controller.path), np.ravel(controller.gains.Kp, order="F"),
-            np.ravel(controller.gains.Kd, order="F"), limit]
+    return [controller.model.params, path_vector(controller.path, controller.task),
+            np.ravel(controller.gains.Kp, order="F"), np.ravel(controller.gains.Kd, order="F"), limit]
 
 
 @dataclass

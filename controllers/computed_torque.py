@@ -14,9 +14,13 @@ gives the reference acceleration
 
     q_ref_ddot = J*^+ (a_d - K (J* q_ref_dot - v_d) - J*_dot q_ref_dot)
 
-(the exact derivative for a square ``J*``; for ``n > 6`` the rate of the minimum-norm solution's
-null-space part is left out). The torque is the computed-torque law (Luh, Walker and Paul 1980) of
-the free-floating arm on the measured state,
+(the exact derivative for a square ``J*``). For a task other than the pose (:mod:`controllers.task`) the
+reference resolves the task's rows of ``e_ref``, ``v_d`` and ``J*``; where the task leaves joints over
+(``n`` above its dimension) the reference adds the task's ``redundancy`` choice of null-space joint rates,
+and ``q_ref_ddot`` is the derivative of the resolved rates along the reference itself, by a central
+difference along its tangent (second order: the reference's curvature cancels; about 1e-10 relative with
+the step :data:`ComputedTorque.DIFFERENCE_S`). The torque is the computed-torque law (Luh, Walker and Paul
+1980) of the free-floating arm on the measured state,
 
     tau = H*(x) (q_ref_ddot + Kd (q_ref_dot - q_dot) + Kp (q_ref - q)) + c*(x),
 
@@ -40,7 +44,8 @@ from framework.config import Key
 from framework.errors import ConfigError, ControlError
 from framework.model import Robot
 
-from .rac import ControlSettings, DampedLeastSquares, rotation_vector
+from .rac import ControlSettings, DampedLeastSquares, clip_torque
+from .task import NullMotion, Task, hand_error
 
 
 class Reference(NamedTuple):
@@ -83,6 +88,8 @@ class ComputedTorque:
         How ``J*`` is inverted near singularities.
     torque_limit : array (n,) or float, optional
         Symmetric joint torque limits; commands beyond are clipped.
+    task : Task
+        The hand task and its redundancy resolution (default: the 6-D pose, minimum norm).
     """
 
     continuous = True  # the reference is a fixed function of t once reset: the command is a function of (t, x)
@@ -96,6 +103,7 @@ class ComputedTorque:
     }
     SEGMENT_S = 1.0  # length of each integrated piece of the reference
     TOLERANCES = {"rtol": 1e-11, "atol": 1e-12}  # of the reference integration
+    DIFFERENCE_S = 1e-5  # the central difference of the resolved rates of a redundant task (s)
 
     @classmethod
     def from_config(cls, model: Robot, path, options: dict, settings: ControlSettings):
@@ -106,19 +114,18 @@ class ComputedTorque:
                 raise ConfigError(f"computed_torque [controllers.options] key '{key}': must be positive (a stable "
                                   f"joint error), got {options[key]!r}")
         return cls(model, path, options["bandwidth"], options["damping"], options["reference_gain"],
-                   settings.inverse, settings.torque_limit)
+                   settings.inverse, settings.torque_limit, settings.task)
 
     def __init__(self, model: Robot, path, bandwidth: float = 10.0, damping: float = 1.0,
-                 reference_gain: float = 10.0, inverse: DampedLeastSquares = DampedLeastSquares(), torque_limit=None):
+                 reference_gain: float = 10.0, inverse: DampedLeastSquares = DampedLeastSquares(), torque_limit=None,
+                 task: Task = Task()):
         for name, value, floor in (("bandwidth", bandwidth, 0.0), ("damping", damping, 0.0)):
             if not (np.isfinite(value) and value > floor):
                 raise ValueError(f"{name} must be finite and positive, got {value}")
         if not (np.isfinite(reference_gain) and reference_gain >= 0):
             raise ValueError(f"reference_gain must be finite and >= 0, got {reference_gain}")
-        if model.n < 6:
-            raise ValueError(f"{model.name}: a joint reference for the 6-D hand pose needs at least 6 joints, "
-                             f"the robot has {model.n}")
-        self.model, self.path, self.inverse = model, path, inverse
+        task.check(model, "a joint reference")
+        self.model, self.path, self.inverse, self.task, self.null_motion = model, path, inverse, task, NullMotion(task)
         self.Kp, self.Kd, self.K = bandwidth**2, 2.0 * damping * bandwidth, float(reference_gain)
         self.torque_limit = None if torque_limit is None else np.broadcast_to(np.asarray(torque_limit, float),
                                                                               (model.n,))
@@ -129,19 +136,24 @@ class ComputedTorque:
         self.t0 = float(t0)
         self.start = np.array(x0, dtype=float)[: 7 + self.model.n]
         self.segments = []
+        self.null_motion.reset(self.model, x0)
 
     def _resolved_rates(self, t: float, pos: np.ndarray):
-        """``(x_ref, target, J*, e_ref, sigma_min, damping)`` at reference position ``pos`` and time ``t``."""
-        n = self.model.n
+        """``(x_ref, target, J*, e_ref, sigma_min, damping)`` at reference position ``pos`` and time ``t`` (``J*``
+        and the error: the task's rows, the error all six)."""
+        n, r = self.model.n, self.task.rows
         c = self.model.control_terms(np.concatenate([pos, np.zeros(6 + n)]))
         target = self.path(t)
-        error = np.concatenate([c["p"] - target.p, rotation_vector(c["R"] @ target.R.T)])
+        error = hand_error(c["p"], c["R"], target)
+        J = c["J_star"][r]
         try:
-            qd, sigma_min, lam = self.inverse.solve(c["J_star"], target.twist - self.K * error)
+            qd, sigma_min, lam = self.inverse.solve(J, target.twist[r] - self.K * error[r])
         except ControlError as exc:
             raise ControlError(f"computed torque reference at t = {t:.6g} s: {exc}") from None
+        if self.null_motion.active(self.model):
+            qd = qd + self.null_motion.rate(self.model, np.concatenate([pos, np.zeros(6), qd]), J)
         x_ref = self.model.zero_momentum_state(pos[7:], qd, r_B=pos[:3], quat_B=pos[3:7])
-        return x_ref, target, c["J_star"], error, float(sigma_min), float(lam)
+        return x_ref, target, J, error, float(sigma_min), float(lam)
 
     def _ode(self, t: float, pos: np.ndarray) -> np.ndarray:
         return position_rate(self._resolved_rates(t, pos)[0], self.model.n)
@@ -166,28 +178,35 @@ class ComputedTorque:
                                "joint reference)")
         t = max(float(t), self.t0)
         k = int(np.floor((t - self.t0) / self.SEGMENT_S))
-        x_ref, target, J, error, sigma_min, lam = self._resolved_rates(t, self._segment(k)(t))
-        qd_ref = x_ref[13 + self.model.n :]
-        drift = self.model.generalized_jacobian_drift(x_ref)
-        rhs = target.accel - self.K * (J @ qd_ref - target.twist) - drift
-        qdd_ref = self.inverse.solve(J, rhs)[0]
+        pos = self._segment(k)(t)
+        x_ref, target, J, error, sigma_min, lam = self._resolved_rates(t, pos)
+        n, r = self.model.n, self.task.rows
+        qd_ref = x_ref[13 + n :]
+        if n == self.task.size:  # square: the exact derivative of J* q_ref_dot = v_d - K e_ref
+            drift = self.model.generalized_jacobian_drift(x_ref)[r]
+            rhs = target.accel[r] - self.K * (J @ qd_ref - target.twist[r]) - drift
+            qdd_ref = self.inverse.solve(J, rhs)[0]
+        else:  # d/dt of the resolved rates along the reference (the null-space part's rate included)
+            h, rate = self.DIFFERENCE_S, position_rate(x_ref, n)
+            ahead = self._resolved_rates(t + h, pos + h * rate)[0][13 + n :]
+            behind = self._resolved_rates(t - h, pos - h * rate)[0][13 + n :]
+            qdd_ref = (ahead - behind) / (2 * h)
         return Reference(x_ref, qdd_ref, error, sigma_min, lam)
 
     def __call__(self, t: float, x) -> tuple[np.ndarray, dict]:
         """Joint torques for measured state ``x`` at time ``t``, and the step's diagnostics (``sigma_min``,
         ``damping`` of the reference's ``J*``, ``saturated``, ``joint_error`` |q_ref - q| in rad,
-        ``reference_error`` |p_ref - p_d| in m): the controller contract of :mod:`controllers.registry`."""
+        ``reference_error`` |p_ref - p_d| in m, or for an orientation task the angle of ``R_ref R_d^T``): the
+        controller contract of :mod:`controllers.registry`."""
         n = self.model.n
         x = np.asarray(x, dtype=float)
         ref = self.reference(t)
         q_ref, qd_ref = ref.x[7 : 7 + n], ref.x[13 + n :]
         q, qd = x[7 : 7 + n], x[13 + n :]
         H, c = self.model.generalized_inertia(x)
-        tau = H @ (ref.qdd + self.Kd * (qd_ref - qd) + self.Kp * (q_ref - q)) + c
-        saturated = False
-        if self.torque_limit is not None:
-            clipped = np.clip(tau, -self.torque_limit, self.torque_limit)
-            saturated, tau = bool(np.any(clipped != tau)), clipped
+        tau, saturated = clip_torque(H @ (ref.qdd + self.Kd * (qd_ref - qd) + self.Kp * (q_ref - q)) + c,
+                                     self.torque_limit)
+        tracked = ref.error[:3] if self.task.dofs != "orientation" else ref.error[3:]
         return tau, {"sigma_min": ref.sigma_min, "damping": ref.damping, "saturated": float(saturated),
                      "joint_error": float(np.linalg.norm(q_ref - q)),
-                     "reference_error": float(np.linalg.norm(ref.error[:3]))}
+                     "reference_error": float(np.linalg.norm(tracked))}

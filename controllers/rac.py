@@ -12,7 +12,11 @@ measured state, computes
 with ``e = [p - p_d; phi]``: ``phi`` is the rotation vector of ``R R_d^T``,
 the rotation from the desired to the actual hand attitude, in Σ_I (taken from
 the rotation matrices, not from differences of Euler angles). All in Σ_I,
-twists ``[v; omega]``.
+twists ``[v; omega]``. For a task other than the pose (:mod:`controllers.task`:
+``[task] dofs``) the law keeps the task's rows of ``e``, of the twists, of
+``J*`` and of the gains (their diagonal block); a redundant arm's free joint
+accelerations are the task's ``redundancy`` choice added in the null space of
+the task Jacobian.
 
 The controller owns its robot *model*: ``J*``, ``J*_dot q_dot``, ``H*`` and
 ``c*`` come from it (one compiled call, :meth:`Robot.control_terms`), while the
@@ -34,25 +38,17 @@ from dataclasses import dataclass
 from typing import NamedTuple
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from framework.config import Key
 from framework.errors import ControlError
 from framework.model import Robot
 
 from .gains import Gains
+from .task import NullMotion, Task, hand_error, rotation_vector
 
 JACOBIANS = ("generalized", "fixed_base")
-
-
-def rotation_vector(R: np.ndarray) -> np.ndarray:
-    """Rotation vector (axis times angle, angle in [0, pi]) of a rotation matrix: the matrix logarithm."""
-    c = 0.5 * (R[0, 0] + R[1, 1] + R[2, 2] - 1.0)
-    if c < 0.0:  # beyond 90 deg the antisymmetric part loses the axis' accuracy
-        return Rotation.from_matrix(R).as_rotvec()
-    w = 0.5 * np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])  # sin(angle) axis
-    s = np.sqrt(w @ w)
-    return w if s < 1e-12 else (np.arctan2(s, c) / s) * w
+__all__ = ["ResolvedAccelerationController", "DampedLeastSquares", "ControlSettings", "Command", "rotation_vector",
+           "clip_torque"]
 
 
 @dataclass(frozen=True)
@@ -98,8 +94,8 @@ class DampedLeastSquares:
 class Command(NamedTuple):
     """One evaluation of the controller.
 
-    ``tau`` (n,) the joint torques sent; ``error`` (6,) ``[p - p_d; phi]``;
-    ``sigma_min`` the smallest singular value of the Jacobian inverted;
+    ``tau`` (n,) the joint torques sent; ``error`` (6,) ``[p - p_d; phi]`` (every component, the task's free
+    ones too); ``sigma_min`` the smallest singular value of the (task's) Jacobian inverted;
     ``damping`` the ``lambda`` of damped least squares (0: exact inverse);
     ``saturated`` whether a torque limit clipped the command.
     """
@@ -113,12 +109,22 @@ class Command(NamedTuple):
 
 @dataclass(frozen=True)
 class ControlSettings:
-    """What a control study's ``[gains]``, ``[singularity]`` and ``[control]`` sections give every built-in
-    controller: the hand-error gains, the Jacobian inverse and the joint torque limits (None: unlimited)."""
+    """What a control study's ``[gains]``, ``[singularity]``, ``[control]`` and ``[task]`` sections give every
+    built-in controller: the hand-error gains, the Jacobian inverse, the joint torque limits (None: unlimited)
+    and the task (:class:`controllers.task.Task`)."""
 
     gains: Gains
     inverse: DampedLeastSquares = DampedLeastSquares()
     torque_limit: np.ndarray | None = None
+    task: Task = Task()
+
+
+def clip_torque(tau: np.ndarray, limit: np.ndarray | None) -> tuple[np.ndarray, bool]:
+    """``tau`` clipped to the symmetric ``limit`` (None: unlimited) and whether anything was clipped."""
+    if limit is None:
+        return tau, False
+    clipped = np.clip(tau, -limit, limit)
+    return clipped, bool(np.any(clipped != tau))
 
 
 class ResolvedAccelerationController:
@@ -138,9 +144,11 @@ class ResolvedAccelerationController:
         How the Jacobian is inverted near singularities.
     torque_limit : array (n,) or float, optional
         Symmetric joint torque limits; commands beyond are clipped.
+    task : Task
+        The hand task and its redundancy resolution (default: the 6-D pose, minimum norm).
     """
 
-    continuous = True  # a pure function of (t, x): may be evaluated at every solver step
+    continuous = True  # a pure function of (t, x) (after reset): may be evaluated at every solver step
     SERIES = ("sigma_min", "damping")  # the diagnostics worth a column in a report's time series
     OPTIONS = {"jacobian": Key("str", "generalized", choices=JACOBIANS,
                                doc="generalized (J*, free-floating) or fixed_base (base motion ignored)")}
@@ -148,41 +156,53 @@ class ResolvedAccelerationController:
     @classmethod
     def from_config(cls, model: Robot, path, options: dict, settings: ControlSettings):
         """The built-in ``rac`` of a control study: its ``options`` and the study's shared settings."""
-        return cls(model, path, settings.gains, options["jacobian"], settings.inverse, settings.torque_limit)
+        return cls(model, path, settings.gains, options["jacobian"], settings.inverse, settings.torque_limit,
+                   settings.task)
 
     def __init__(self, model: Robot, path, gains: Gains, jacobian: str = "generalized",
-                 inverse: DampedLeastSquares = DampedLeastSquares(), torque_limit=None):
+                 inverse: DampedLeastSquares = DampedLeastSquares(), torque_limit=None, task: Task = Task(),
+                 null_motion: NullMotion | None = None):
         if jacobian not in JACOBIANS:
             raise ValueError(f"jacobian must be one of {', '.join(JACOBIANS)}, got {jacobian!r}")
-        if model.n < 6:
-            raise ValueError(f"{model.name}: resolved acceleration control of the 6-D hand pose needs at least 6 "
-                             f"joints, the robot has {model.n}")
+        task.check(model, "resolved acceleration control")
         self.model, self.path, self.gains, self.jacobian, self.inverse = model, path, gains, jacobian, inverse
+        self.task, self.null_motion = task, null_motion or NullMotion(task)
+        self.Kp, self.Kd = task.gains(gains.Kp), task.gains(gains.Kd)
         self.torque_limit = None if torque_limit is None else np.broadcast_to(np.asarray(torque_limit, float),
                                                                               (model.n,))
         self.jacobian_terms = ("J_star", "J_star_dot_qd") if jacobian == "generalized" else ("J", "J_dot_qd")
 
+    def reset(self, t0: float, x0) -> None:
+        """Fix what a redundancy resolution holds (the start state's joint centres and base attitude)."""
+        self.null_motion.reset(self.model, x0)
+
     def evaluate(self, t: float, x) -> Command:
         """The command for measured state ``x`` at time ``t``, with what went into it."""
+        return self.command(t, x)[0]
+
+    def command(self, t: float, x) -> tuple[Command, dict]:
+        """The command and the null motion's diagnostics (none unless a redundancy resolution is active)."""
         c = self.model.control_terms(x)
         target = self.path(t)
-        error = np.concatenate([c["p"] - target.p, rotation_vector(c["R"] @ target.R.T)])
-        a_ref = target.accel - self.gains.Kd @ (c["twist"] - target.twist) - self.gains.Kp @ error
-        J, drift = c[self.jacobian_terms[0]], c[self.jacobian_terms[1]]
+        error = hand_error(c["p"], c["R"], target)
+        r = self.task.rows
+        a_ref = target.accel[r] - self.Kd @ (c["twist"] - target.twist)[r] - self.Kp @ error[r]
+        J, drift = c[self.jacobian_terms[0]][r], c[self.jacobian_terms[1]][r]
         try:
             qdd, sigma_min, lam = self.inverse.solve(J, a_ref - drift)
         except ControlError as exc:
             raise ControlError(f"RAC ({self.jacobian} Jacobian) at t = {t:.6g} s: {exc}") from None
-        tau = c["H_star"] @ qdd + c["c_star"]
-        saturated = False
-        if self.torque_limit is not None:
-            clipped = np.clip(tau, -self.torque_limit, self.torque_limit)
-            saturated, tau = bool(np.any(clipped != tau)), clipped
-        return Command(tau, error, float(sigma_min), float(lam), saturated)
+        extra = {}
+        if self.null_motion.active(self.model):
+            null, extra = self.null_motion.acceleration(self.model, x, J, qdd, f"RAC at t = {t:.6g} s")
+            qdd = qdd + null
+        tau, saturated = clip_torque(c["H_star"] @ qdd + c["c_star"], self.torque_limit)
+        return Command(tau, error, float(sigma_min), float(lam), saturated), extra
 
     def __call__(self, t: float, x) -> tuple[np.ndarray, dict]:
         """Joint torques for measured state ``x`` at time ``t``, and the step's diagnostics
-        (``sigma_min``, ``damping``, ``saturated``): the controller contract of :mod:`controllers.registry`."""
-        command = self.evaluate(t, x)
+        (``sigma_min``, ``damping``, ``saturated``; with a reactionless null space also ``base_rate``,
+        ``base_angle``, ``authority``): the controller contract of :mod:`controllers.registry`."""
+        command, extra = self.command(t, x)
         return command.tau, {"sigma_min": command.sigma_min, "damping": command.damping,
-                             "saturated": float(command.saturated)}
+                             "saturated": float(command.saturated), **extra}

@@ -27,17 +27,17 @@ controller's own model (``control_terms`` and ``inertia_blocks``): the plant is 
 
 from __future__ import annotations
 
+from dataclasses import replace
 from typing import NamedTuple
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from framework.config import Key
-from framework.errors import ControlError
 from framework.model import Robot
 
 from .gains import Gains
-from .rac import ControlSettings, DampedLeastSquares, ResolvedAccelerationController, rotation_vector
+from .rac import ControlSettings, DampedLeastSquares, ResolvedAccelerationController
+from .task import NullMotion, Task, base_terms, null_space
 
 
 class ReactionlessCommand(NamedTuple):
@@ -63,7 +63,9 @@ class ReactionlessRAC(ResolvedAccelerationController):
 
     ``rate_gain`` Kw (1/s) and ``attitude_gain`` Kr (1/s^2) weigh the base angular velocity and
     attitude error in the null-space objective; ``null_damping`` is ``mu``. A continuous controller:
-    after :meth:`reset` (which fixes the attitude to hold) it is a pure function of ``(t, x)``.
+    after :meth:`reset` (which fixes the attitude to hold) it is a pure function of ``(t, x)``. Whatever
+    the task's ``redundancy`` says, its null space is the reaction null space; the task (``[task] dofs``)
+    must leave joints to it: more joints than the task's dimension.
     """
 
     continuous = True
@@ -81,70 +83,45 @@ class ReactionlessRAC(ResolvedAccelerationController):
     def from_config(cls, model: Robot, path, options: dict, settings: ControlSettings):
         """The built-in ``reactionless`` of a control study: its ``options`` and the study's shared settings."""
         return cls(model, path, settings.gains, options["rate_gain"], options["attitude_gain"],
-                   options["null_damping"], settings.inverse, settings.torque_limit)
+                   options["null_damping"], settings.inverse, settings.torque_limit, settings.task)
 
     def __init__(self, model: Robot, path, gains: Gains, rate_gain: float = 4.0, attitude_gain: float = 4.0,
-                 null_damping: float = 0.01, inverse: DampedLeastSquares = DampedLeastSquares(), torque_limit=None):
-        if model.n <= 6:
-            raise ValueError(f"{model.name}: reactionless control needs a redundant arm (more than 6 joints), "
-                             f"the robot has {model.n}")
+                 null_damping: float = 0.01, inverse: DampedLeastSquares = DampedLeastSquares(), torque_limit=None,
+                 task: Task = Task()):
+        if model.n <= task.size:
+            raise ValueError(f"{model.name}: reactionless control needs a redundant arm (more than {task.size} "
+                             f"joints for {task.description}), the robot has {model.n}")
         for name, value in (("rate_gain", rate_gain), ("attitude_gain", attitude_gain),
                             ("null_damping", null_damping)):
             if not (np.isfinite(value) and value >= 0):
                 raise ValueError(f"{name} must be finite and >= 0, got {value}")
-        super().__init__(model, path, gains, "generalized", inverse, torque_limit)
-        self.rate_gain, self.attitude_gain = float(rate_gain), float(attitude_gain)
-        self.null_damping = float(null_damping)
-        self.R_B0 = None
+        task = replace(task, redundancy="reactionless")
+        super().__init__(model, path, gains, "generalized", inverse, torque_limit, task,
+                         NullMotion(task, rate_gain, attitude_gain, null_damping))
 
-    def reset(self, t0: float, x0) -> None:
-        """Hold the base attitude of ``x0`` (the attitude error ``phi_B`` is measured from it)."""
-        self.R_B0 = Rotation.from_quat(np.asarray(x0, float)[3:7]).as_matrix()
+    @property
+    def rate_gain(self) -> float:
+        return self.null_motion.rate_gain
+
+    @property
+    def attitude_gain(self) -> float:
+        return self.null_motion.attitude_gain
+
+    @property
+    def null_damping(self) -> float:
+        return self.null_motion.null_damping
 
     def base_terms(self, x) -> tuple[np.ndarray, np.ndarray]:
         """``(A_w, b_w)`` of the model: ``w_B_dot = A_w q_ddot + b_w`` with no external wrench on the system."""
-        H_b, H_bm, _, c = self.model.inertia_blocks(x)
-        A = -np.linalg.solve(H_b, np.column_stack([H_bm, c[:6]]))
-        return A[3:, :-1], A[3:, -1]
+        return base_terms(self.model, x)
 
     def null_term(self, x, J: np.ndarray, qdd0: np.ndarray) -> tuple[np.ndarray, float, float, float]:
         """``(N z, |w_B|, |phi_B|, authority)``: the null-space joint accelerations that still the base."""
-        if self.R_B0 is None:
-            raise ControlError("reactionless RAC: call reset(t0, x0) before the first command (it fixes the "
-                               "base attitude to hold)")
-        parts = self.model.split(x)
-        w_B = parts["w_B"]
-        phi_B = rotation_vector(Rotation.from_quat(parts["quat_B"]).as_matrix() @ self.R_B0.T)
-        A_w, b_w = self.base_terms(x)
-        N = np.linalg.svd(J)[2][6:].T  # orthonormal basis of ker J* (n - 6 columns)
-        M = A_w @ N
-        residual = A_w @ qdd0 + b_w + self.rate_gain * w_B + self.attitude_gain * phi_B
-        z = -np.linalg.solve(M.T @ M + self.null_damping**2 * np.eye(M.shape[1]), M.T @ residual)
-        authority = float(np.linalg.svd(M, compute_uv=False)[0])
-        return N @ z, float(np.linalg.norm(w_B)), float(np.linalg.norm(phi_B)), authority
+        self.null_motion._ready("reactionless RAC")
+        null, d = self.null_motion.reactionless(self.model, x, null_space(J), qdd0)
+        return null, d["base_rate"], d["base_angle"], d["authority"]
 
     def evaluate(self, t: float, x) -> ReactionlessCommand:
         """The command for measured state ``x`` at time ``t``, with what went into it."""
-        c = self.model.control_terms(x)
-        target = self.path(t)
-        error = np.concatenate([c["p"] - target.p, rotation_vector(c["R"] @ target.R.T)])
-        a_ref = target.accel - self.gains.Kd @ (c["twist"] - target.twist) - self.gains.Kp @ error
-        try:
-            qdd0, sigma_min, lam = self.inverse.solve(c["J_star"], a_ref - c["J_star_dot_qd"])
-        except ControlError as exc:
-            raise ControlError(f"reactionless RAC at t = {t:.6g} s: {exc}") from None
-        null, base_rate, base_angle, authority = self.null_term(x, c["J_star"], qdd0)
-        tau = c["H_star"] @ (qdd0 + null) + c["c_star"]
-        saturated = False
-        if self.torque_limit is not None:
-            clipped = np.clip(tau, -self.torque_limit, self.torque_limit)
-            saturated, tau = bool(np.any(clipped != tau)), clipped
-        return ReactionlessCommand(tau, error, float(sigma_min), float(lam), saturated, base_rate, base_angle,
-                                   authority)
-
-    def __call__(self, t: float, x) -> tuple[np.ndarray, dict]:
-        """Joint torques and the step's diagnostics (the RAC's, and ``base_rate``, ``base_angle``,
-        ``authority``): the controller contract of :mod:`controllers.registry`."""
-        cmd = self.evaluate(t, x)
-        return cmd.tau, {"sigma_min": cmd.sigma_min, "damping": cmd.damping, "saturated": float(cmd.saturated),
-                         "base_rate": cmd.base_rate, "base_angle": cmd.base_angle, "authority": cmd.authority}
+        command, d = self.command(t, x)
+        return ReactionlessCommand(*command, d["base_rate"], d["base_angle"], d["authority"])

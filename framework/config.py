@@ -35,7 +35,8 @@ class Key:
 
     ``minimum`` (kinds ``"int"``, ``"float"`` and ``"floats"``): the smallest value allowed (for
     ``"floats"``, of every number); a smaller one is refused on load, e.g. ``Key("int", 1, minimum=0)``
-    for a random seed.
+    for a random seed. ``choices`` of a ``"floats"`` key are the strings it takes instead of numbers (e.g.
+    ``"urdf"``: the values from the robot file).
     """
 
     kind: str
@@ -85,6 +86,11 @@ def _check_value(value, key: Key, where: str, base: Path):
     elif kind == "bool":
         ok = isinstance(value, bool)
     elif kind == "floats":
+        if isinstance(value, str) and key.choices is not None:  # a named source of the numbers
+            if value not in key.choices:
+                raise ConfigError(f"{where}: expected a list of numbers or one of {', '.join(map(repr, key.choices))}, "
+                                  f"got {value!r}")
+            return value
         ok = isinstance(value, list) and all(_is_number(v) for v in value)
         if ok and key.length is not None and len(value) != key.length:
             raise ConfigError(f"{where}: expected {key.length} numbers, got {len(value)}")
@@ -105,7 +111,7 @@ def _check_value(value, key: Key, where: str, base: Path):
         raise AssertionError(kind)
     if not ok:
         raise ConfigError(f"{where}: expected {expected}, got {type(value).__name__} {value!r}")
-    if key.choices is not None and value not in key.choices:
+    if key.choices is not None and kind != "floats" and value not in key.choices:
         raise ConfigError(f"{where}: expected one of {', '.join(map(repr, key.choices))}, got {value!r}")
     if key.minimum is not None:
         values = value if isinstance(value, list) else [value]
@@ -181,7 +187,8 @@ def reference(schema: dict, prefix: str = "") -> list[tuple[str, str, str, str, 
             rows.extend(reference(key, f"{full}."))
             continue
         default = "required" if key.default is REQUIRED else repr(key.default) if key.default is not None else "none"
-        kind = key.kind + (f" (one of {', '.join(map(str, key.choices))})" if key.choices else "")
+        kind = key.kind + ("" if not key.choices else f" or {' or '.join(map(str, key.choices))}" if key.kind == "floats"
+                           else f" (one of {', '.join(map(str, key.choices))})")
         rows.append((full, kind, default, key.unit, key.doc))
         if key.item:
             rows.extend(reference(key.item, f"{full}[]."))

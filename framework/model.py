@@ -22,6 +22,7 @@ import math
 from dataclasses import dataclass
 from functools import cached_property
 from pathlib import Path
+from typing import NamedTuple
 
 import casadi as ca
 import numpy as np
@@ -33,6 +34,16 @@ from .spatial import quat_rate, rigid_inertia_inverse, skew
 from .urdf import Description, Inertial, check_inertial, load_description
 
 _FUNCTION_CACHE: dict[tuple, CompiledFunctions] = {}
+
+
+class JointLimits(NamedTuple):
+    """Per joint (:attr:`Robot.joint_names` order), from the robot file's ``<limit>``: position ``lower`` and
+    ``upper`` (rad), ``velocity`` (rad/s), ``effort`` (N m); ``inf`` (``-inf`` for ``lower``) where none is set."""
+
+    lower: np.ndarray
+    upper: np.ndarray
+    velocity: np.ndarray
+    effort: np.ndarray
 # Compiled at -O0 (a third to a quarter of the compile time, half the speed): functions called a few thousand
 # times per study, once per control step at most. Measured over ffsr all: 15 000 to 25 000 calls each, 0.09 s of
 # run time more against 1.6 s less of compiling (the -O1 remainder: forward and prescribed dynamics, control terms
@@ -238,6 +249,12 @@ class Robot:
     @property
     def joint_names(self) -> list[str]:
         return self.description.joint_names
+
+    @property
+    def joint_limits(self) -> "JointLimits":
+        """The joints' limits from the robot file (:class:`JointLimits`, infinite where it sets none)."""
+        limits = [b.limit for b in self.description.bodies[1:]]
+        return JointLimits(*(np.array([getattr(k, f) for k in limits], dtype=float) for f in JointLimits._fields))
 
     @property
     def body_names(self) -> list[str]:

@@ -8,7 +8,9 @@ end-effector. The result is a :class:`Description`: bodies in topological
 order (parents first), each with its joint and inertial parameters in its own
 frame, and every URDF link as a frame of some body. Nothing here is symbolic.
 
-Joint limits, efforts and visual/collision elements are ignored.
+Each joint's ``<limit lower upper velocity effort>`` is read into :class:`JointLimit` (a continuous joint has
+no position limits; an absent attribute, or an absent ``<limit>``, is no limit: infinite); visual and collision
+elements are ignored.
 :func:`write_inertial` writes an identified body back into a copy of the file.
 """
 
@@ -65,6 +67,17 @@ class Inertial:
 
 
 @dataclass(frozen=True)
+class JointLimit:
+    """A joint's limits from its ``<limit>``: position ``lower`` and ``upper`` (rad), ``velocity`` (rad/s) and
+    ``effort`` (N m); infinite where the file sets none (a continuous joint's position, an absent attribute)."""
+
+    lower: float = -np.inf
+    upper: float = np.inf
+    velocity: float = np.inf
+    effort: float = np.inf
+
+
+@dataclass(frozen=True)
 class Body:
     """A rigid body of the model: a URDF link plus the links fixed to it.
 
@@ -80,6 +93,7 @@ class Body:
     origin_xyz: np.ndarray
     origin_R: np.ndarray
     inertial: Inertial
+    limit: JointLimit = JointLimit()
 
 
 @dataclass(frozen=True)
@@ -264,8 +278,27 @@ def _joints(root: ET.Element, links: dict[str, ET.Element], source: str) -> dict
             raise ModelError(f"{where}: link '{child}' already has a parent joint (a tree is required)")
         xyz, R = _origin(joint, where)
         axis = None if kind == "fixed" else _axis(joint, where)
-        joints[child] = dict(name=name, kind=kind, parent=parent, xyz=xyz, R=R, axis=axis)
+        joints[child] = dict(name=name, kind=kind, parent=parent, xyz=xyz, R=R, axis=axis,
+                             limit=_limit(joint, kind, where))
     return joints
+
+
+def _limit(joint: ET.Element, kind: str, where: str) -> JointLimit:
+    """The joint's ``<limit>``: a continuous joint's position is unlimited whatever the file says; an absent
+    attribute is no limit. Refused: ``lower`` not below ``upper``, a velocity or effort that is not positive."""
+    element = joint.find("limit")
+    if element is None or kind == "fixed":
+        return JointLimit()
+    get = {k: _number(element, k, f"{where} <limit>", np.inf if k != "lower" else -np.inf)
+           for k in ("lower", "upper", "velocity", "effort")}
+    if kind == "continuous":
+        get["lower"], get["upper"] = -np.inf, np.inf
+    if not get["lower"] < get["upper"]:
+        raise ModelError(f"{where} <limit>: lower {get['lower']:g} must be below upper {get['upper']:g}")
+    for k in ("velocity", "effort"):
+        if not get[k] > 0:
+            raise ModelError(f"{where} <limit>: {k} must be positive, got {get[k]:g}")
+    return JointLimit(**get)
 
 
 def _joint_end(joint: ET.Element, end: str, links: dict, where: str) -> str:
@@ -306,7 +339,8 @@ def _walk(base: str, links: dict[str, ET.Element], joints: dict[str, dict], sour
         link, body, xyz, R, joint = stack.pop()
         if joint is not None or body < 0:  # the link starts a body: the base, or the child of a moving joint
             bodies.append(Body(link, body, None if joint is None else joint["name"],
-                               None if joint is None else joint["axis"], xyz, R, None))
+                               None if joint is None else joint["axis"], xyz, R, None,
+                               JointLimit() if joint is None else joint["limit"]))
             inertials.append(Inertial(0.0, np.zeros(3), np.zeros((3, 3))))
             body, xyz, R = len(bodies) - 1, np.zeros(3), np.eye(3)
         frames[link] = Frame(body, xyz, R)

@@ -8,6 +8,7 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 import framework as fw
+from controllers.paths import StraightLinePath
 
 ROOT = Path(__file__).resolve().parents[1]
 PAPER_URDF = ROOT / "studies" / "robots" / "paper6dof.urdf"
@@ -27,6 +28,15 @@ def paper():
 @pytest.fixture(scope="session")
 def paper_loaded(paper):
     return paper.with_payload(**OBJECT)
+
+
+@pytest.fixture(scope="session")
+def fig5_start(paper_loaded):
+    """The Fig. 5 start state (at rest in the bent pose of studies/fig5.toml) and path (2 m toward the base, 1 m
+    left in 4 s) for the plant with its object."""
+    x0 = paper_loaded.rest_state(np.radians([0, 75, -60, 60, 90, 90]))
+    p0, R0 = paper_loaded.hand_pose(x0)
+    return x0, StraightLinePath(p0, R0, np.array([-2.0, 1.0, 0.0]), np.zeros(3), 4.0)
 
 
 @pytest.fixture(scope="session")

@@ -21,12 +21,12 @@ pin = require("pinocchio", "the independent dynamics oracle: pip install pin")
 class Oracle:
     """A Pinocchio model of the same URDF and conversions of our state to its (q, v)."""
 
-    def __init__(self, path, robot, payload=None, free=True):
+    def __init__(self, path, robot, payload=None, free=True, joint="joint6"):
         self.model = pin.buildModelFromUrdf(str(path), pin.JointModelFreeFlyer()) if free else \
             pin.buildModelFromUrdf(str(path))
         self.model.gravity.setZero()
         if payload is not None:
-            j = self.model.getJointId("joint6")
+            j = self.model.getJointId(joint)  # the joint of the payload's body
             self.model.inertias[j] = pin.Inertia(payload["mass"], np.array(payload["com"]), payload["inertia"])
         self.data = self.model.createData()
         self.robot = robot

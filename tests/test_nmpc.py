@@ -5,8 +5,7 @@ import pytest
 
 from controllers.closed_loop import simulate_closed_loop
 from controllers.gains import pole_placement
-from controllers.nmpc import TORQUE_SCALE, NonlinearMPC, model_functions
-from controllers.paths import StraightLinePath
+from controllers.nmpc import NonlinearMPC, model_functions
 from controllers.rac import ControlSettings
 from controllers.registry import build, checked_options, controller_class
 from framework.errors import ConfigError, ControlError
@@ -17,11 +16,8 @@ SOLVER = dict(rtol=1e-10, atol=1e-12, dt=0.01)
 
 
 @pytest.fixture(scope="module")
-def setup(paper_loaded):
-    """The Fig. 5 start state and path (2 m toward the base, 1 m left in 4 s) for the plant with its object."""
-    x0 = paper_loaded.rest_state(Q0)
-    p0, R0 = paper_loaded.hand_pose(x0)
-    return x0, StraightLinePath(p0, R0, np.array([-2.0, 1.0, 0.0]), np.zeros(3), 4.0)
+def setup(fig5_start):
+    return fig5_start
 
 
 class Logged:
@@ -57,7 +53,8 @@ def test_the_true_model_tracks_the_path_to_its_discretisation(true_run, setup):
     assert run.position_error.max() < 2e-5  # m, at every 0.01 s sample (measured 6.7e-6)
     assert run.orientation_error.max() < 1e-5  # rad (measured 2.7e-7)
     d = run.steps.diagnostics
-    assert len(d["status_ok"]) == 20 and np.all(d["status_ok"] == 1) and np.all(d["fallback"] == 0)
+    assert len(d["converged"]) == 20 and np.all(d["converged"] == 1) and np.all(d["fallback"] == 0)
+    assert np.all(d["status"] == 0) and np.all(d["cpu_time_s"] > 0)
     assert np.all(d["solve_time_s"] > 0) and np.all(np.isfinite(d["cost"]))
 
 
@@ -80,7 +77,7 @@ def test_the_warm_start_lowers_the_iterations(true_run, paper_loaded, setup):
         t, x, warm, _ = logged.steps[k]
         cold.reset(t, x)
         started_cold = cold(t, x)[1]
-        assert started_cold["status_ok"] == 1 and started_cold["iterations"] > warm["iterations"]
+        assert started_cold["converged"] == 1 and started_cold["iterations"] > warm["iterations"]
         assert np.isclose(started_cold["cost"], warm["cost"], rtol=1e-4)  # to the same optimum
 
 
@@ -118,7 +115,7 @@ def test_the_other_solvers_find_the_same_plan(true_run, paper_loaded, setup, sol
     t, x, reference, plan = logged.steps[12]
     other = NonlinearMPC(paper_loaded, path, solver=solver)
     tau, diagnostics = other(t, x)
-    assert diagnostics["status_ok"] == 1 and np.isclose(diagnostics["cost"], reference["cost"], rtol=1e-6)
+    assert diagnostics["converged"] == 1 and np.isclose(diagnostics["cost"], reference["cost"], rtol=1e-6)
     assert np.abs(tau - plan.tau[0]).max() < 1e-6 * np.abs(plan.tau[0]).max()  # measured 9e-10 (IPOPT)
     assert np.abs(other.prediction.x - plan.x).max() < 1e-6  # measured 2e-8
 
@@ -146,7 +143,8 @@ def test_the_registry_builds_it_with_the_study_limits(paper, setup):
     settings = ControlSettings(pole_placement(4.0, 1.0), torque_limit=np.array([500.0]))
     study = build(cls, paper, path, checked_options(cls, {"horizon": 4}, "test"), "test", settings)
     assert study.N == 4 and np.all(study.torque_limit == 500.0)
-    assert np.all(study.bound.reshape(4, -1)[:, :6] == 500.0 / TORQUE_SCALE)
+    assert np.all(study.tau_scale == 500.0)  # the largest limit is the torques' scale: |u| <= 1
+    assert np.all(study.bound.reshape(4, -1)[:, :6] == 1.0)
     own = build(cls, paper, path, checked_options(cls, {"horizon": 4, "torque_limit": [80.0]}, "test"), "test",
                 settings)
     assert np.all(own.torque_limit == 80.0)

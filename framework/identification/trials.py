@@ -58,3 +58,26 @@ def run_trial(robot: Robot, trial: Trial, rate_hz: float, rtol: float = 1e-11, a
     t = np.arange(int(np.floor(trial.duration * rate_hz + 1e-9)) + 1) / rate_hz
     return simulate(robot, robot.rest_state(np.asarray(trial.q0)), trial.duration, motion=motion, t_eval=t,
                     rtol=rtol, atol=atol)
+
+
+def limit_violation(robot: Robot, trial: Trial, rate_hz: float = 1000.0) -> str | None:
+    """The first way ``trial`` leaves the robot file's joint limits (:attr:`Robot.joint_limits`), as a sentence
+    naming the joint, the limit and the trial's peak, or None if it keeps them: its joint angles (the locked
+    ones at their start) within ``[lower, upper]`` and its rates within ``velocity``, checked at ``rate_hz``
+    (at least 2001 instants) over the motion."""
+    limits = robot.joint_limits
+    motion = trial.motion(robot)
+    t = np.linspace(0.0, trial.duration, max(2001, int(np.ceil(trial.duration * rate_hz)) + 1))
+    q, qd, _ = motion.samples(t)
+    for j, name in enumerate(robot.joint_names):
+        low, high, peak = q[:, j].min(), q[:, j].max(), np.abs(qd[:, j]).max()
+        if low < limits.lower[j]:
+            return (f"trial {trial.name!r}: joint {name!r} reaches {low:.6g} rad, below its lower limit "
+                    f"{limits.lower[j]:.6g} rad")
+        if high > limits.upper[j]:
+            return (f"trial {trial.name!r}: joint {name!r} reaches {high:.6g} rad, above its upper limit "
+                    f"{limits.upper[j]:.6g} rad")
+        if peak > limits.velocity[j]:
+            return (f"trial {trial.name!r}: joint {name!r} reaches {peak:.6g} rad/s, above its velocity limit "
+                    f"{limits.velocity[j]:.6g} rad/s")
+    return None

@@ -17,9 +17,19 @@ COLUMNS = (("max_position_error_m", "peak position error [m]"), ("rms_position_e
            ("control_effort_N2m2s", "effort ∫|τ|² dt [N² m² s]"))
 
 
+def free_label(label: str, r: TrackingResult) -> str:
+    """A column's label, marked as information when it is the error of a component the task leaves free."""
+    free = set((r.task or {}).get("free", ()))
+    position, orientation = {"e1", "e2", "e3"} <= free, {"e4", "e5", "e6"} <= free
+    if (position and "position" in label) or (orientation and "orientation" in label):
+        return f"{label} (free: information)"
+    return label
+
+
 def table(r: TrackingResult) -> Table:
-    """One row per controller: errors, base rotation, torque, effort, compute time and real-time factor."""
-    out = Table(["controller", "type", "model", "control", *[label for _, label in COLUMNS],
+    """One row per controller: errors (of a component the task leaves free marked as information), base
+    rotation, torque, effort, compute time and real-time factor."""
+    out = Table(["controller", "type", "model", "control", *[free_label(label, r) for _, label in COLUMNS],
                  "compute per step, median [s]", "compute per step, max [s]", "real-time factor"],
                 title=r.title)
     for name, c in r.controllers.items():
@@ -37,7 +47,7 @@ def figure(r: TrackingResult):
     for name, run in r.runs.items():
         axes[0].semilogy(run.t, np.maximum(run.position_error, floor), label=name)
         axes[1].semilogy(run.t, np.maximum(run.base_rotation, floor), label=name)
-    axes[0].set(xlabel="time [s]", ylabel="|p - p_d| [m]", title="hand position error")
+    axes[0].set(xlabel="time [s]", ylabel="|p - p_d| [m]", title=free_label("hand position error", r))
     axes[1].set(xlabel="time [s]", ylabel="angle [rad]", title="base rotation from its start")
     names = list(r.runs)
     medians = [r.controllers[n]["compute_time_per_step_s"]["median"] for n in names]

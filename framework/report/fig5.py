@@ -21,8 +21,11 @@ def scaled_unit(peak: float, unit: str) -> tuple[float, str]:
     raise AssertionError  # pragma: no cover
 
 
-def error_figure(runs, labels: dict, t_move: float, title: str):
-    """One row per controller (``labels``: what it is): position error e1..e3 and orientation error e4..e6."""
+def error_figure(runs, labels: dict, t_move: float, title: str, free=()):
+    """One row per controller (``labels``: what it is): position error e1..e3 and orientation error e4..e6; the
+    components in ``free`` (the task leaves them free) are titled as information."""
+    note = {group: " (free: information)" if set(names) <= set(free) else ""
+            for group, names in (("position", ("e1", "e2", "e3")), ("orientation", ("e4", "e5", "e6")))}
     fig, axes = plt.subplots(len(runs), 2, figsize=(11, 2.3 * len(runs) + 0.6), sharex=True, squeeze=False)
     for row, (name, run) in zip(axes, runs.items()):
         for ax, cols, unit, names in ((row[0], slice(0, 3), "m", ("e1 (x)", "e2 (y)", "e3 (z)")),
@@ -35,8 +38,8 @@ def error_figure(runs, labels: dict, t_move: float, title: str):
             ax.set_ylabel(f"[{label}]")
             ax.grid(alpha=0.3)
             ax.legend(fontsize=7, loc="upper right", ncol=3)
-        row[0].set_title(f"{name} ({labels[name]}): position error in Σ_I", fontsize=10)
-        row[1].set_title(f"{name}: orientation error (roll-pitch-yaw of R R_d^T)", fontsize=10)
+        row[0].set_title(f"{name} ({labels[name]}): position error in Σ_I{note['position']}", fontsize=10)
+        row[1].set_title(f"{name}: orientation error (roll-pitch-yaw of R R_d^T){note['orientation']}", fontsize=10)
     for ax in axes[-1]:
         ax.set_xlabel("time [s]  (dotted: end of the path motion)")
     fig.suptitle(f"{title}\nrows: " + "; ".join(f"{name} ({labels[name]})" for name in runs), fontsize=10)
@@ -122,7 +125,8 @@ def comparison_figure(runs, threshold: float):
 
 
 def write(r: TrackingResult, out) -> None:
-    out.figure(lambda: error_figure(r.runs, r.labels, r.move_duration_s, r.title), "fig5")
+    out.figure(lambda: error_figure(r.runs, r.labels, r.move_duration_s, r.title, (r.task or {}).get("free", ())),
+               "fig5")
     out.figure(lambda: paper_figure(r.runs, r.labels, r.move_duration_s), "fig5_paper")  # None: no such figure
     out.figure(lambda: comparison_figure(r.runs, r.singularity["threshold"]), "fig5_comparison")
     write_tables(out, r)

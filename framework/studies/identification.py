@@ -30,6 +30,7 @@ from ..identification import (PARAMETERS, PLANAR_PARAMETERS, PLANAR_ROWS, Camera
                               interior_samples, least_squares, phi_of, run_trial)
 from ..budget import check_memory
 from ..identification.regressors import MEASUREMENTS, measurement_size
+from ..identification.trials import limit_violation
 from ..inertia import PARAMETER_NAMES as PHYSICAL  # the table columns: the mass, not its inverse
 from ..inertia import BodyInertia
 from ..inertia import from_sharp
@@ -107,6 +108,11 @@ SCHEMA = {
         "reference": Key("path", None, doc="file of the paper's numbers (studies/reference/paper.toml)"),
         "table": Key("str", None, doc="which table of it to show side by side"),
     },
+    "limits": {
+        "check": Key("str", "refuse", choices=("refuse", "ignore"), doc="trials (designed ones too) that would "
+                     "leave a joint's position or velocity limit of the robot file (<limit lower upper velocity>): "
+                     "refuse them, naming the joint, the limit and the trial's peak, or ignore the limits"),
+    },
     "output": {
         "records": Key("bool", False, doc="also write the seeded draw's records (what the estimates used) as logs, "
                        "logs/<trial>.csv in the log format of the README (inertial suite only)"),
@@ -140,6 +146,8 @@ class Experiment:
         self._sensing(config, where)
         self.trials = self._trials(config, where) if trials is None else list(trials)
         self.names = [t.name for t in self.trials]
+        if config.get("limits", {}).get("check", "refuse") == "refuse":
+            self._check_limits(where)
         if self.planar:
             self._check_planar(config["identify"]["link"], where)
         self._check_memory(config, where)
@@ -189,6 +197,14 @@ class Experiment:
             self.camera = Camera(self.sensors["rate_hz"], c["marker_sigma"] * scale, c["baseline"], c["encoder_step"])
         if self.prep["fit"] is None:
             self.prep["fit"] = self.noisy  # exact signals need no smoothing, and a fit would only bias them
+
+    def _check_limits(self, where: str) -> None:
+        """Refuse a trial that leaves a joint's position or velocity limit of the robot file."""
+        for trial in self.trials:
+            problem = limit_violation(self.plant, trial, self.sensors["rate_hz"])
+            if problem is not None:
+                raise ConfigError(f"{where} [[trials]] {problem} (the robot file's <limit>; [limits] check = "
+                                  "\"ignore\" runs it anyway)")
 
     def _check_memory(self, config: dict, where: str) -> None:
         """Refuse, before simulating, records or Monte Carlo arrays beyond the memory budget."""

@@ -31,6 +31,7 @@ from controllers.gains import Gains, from_matrices, lqr, pole_placement
 from controllers.paths import StraightLinePath
 from controllers.rac import JACOBIANS, ControlSettings, DampedLeastSquares, ResolvedAccelerationController
 from controllers.registry import BUILTIN, build, checked_options, controller_class
+from controllers.task import DOFS, REDUNDANCY, Task, task_from_config
 
 from ..config import Key
 from ..errors import ConfigError, ControlError, ModelError
@@ -142,8 +143,21 @@ SCHEMA = {
     "control": {
         "rate_hz": Key("float", 0.0, unit="Hz", doc="0: evaluated at every solver step (continuous); "
                        "else sampled at this rate with zero-order hold", minimum=0.0),
-        "torque_limit": Key("floats", None, unit="N m", doc="symmetric joint torque limits, 1 or n numbers "
-                            "(clipped and reported); none: unlimited", minimum=1e-12),
+        "torque_limit": Key("floats", None, unit="N m", choices=("urdf",), doc="symmetric joint torque limits, 1 "
+                            "or n numbers, or \"urdf\": each joint's <limit effort> from the robot file (clipped and "
+                            "reported); none: unlimited", minimum=1e-12),
+    },
+    "task": {
+        "dofs": Key("str", "pose", choices=tuple(DOFS), doc="what the controllers track: pose (the 6-D hand pose), "
+                    "position (the 3-D hand position, the orientation free) or orientation (the position free); "
+                    "the path's free part must be zero; fewer joints than the task's dimension are refused"),
+        "redundancy": Key("str", "minimum_norm", choices=REDUNDANCY, doc="the joints a task leaves over (more "
+                          "joints than its dimension): minimum_norm (the least-squares inverse alone), joint_centring "
+                          "(a null-space pull towards the middle of each joint's limits, else its start angle) or "
+                          "reactionless (null-space motion that keeps the base attitude still); nmpc weighs the joint "
+                          "rates, the joints' distance from their centres or the base's angular velocity in its cost"),
+        "centring_bandwidth": Key("float", 1.0, unit="rad/s", minimum=1e-6, doc="w of joint_centring: null-space "
+                                  "joint acceleration -w^2 (q - q_c) - 2 w q_dot"),
     },
     "simulation": {"t_end": Key("float", 6.0, unit="s", doc="simulated time", minimum=1e-6), **SOLVER,
                    "loop": Key("str", "reference", choices=LOOPS, doc="reference: each controller's Python call and "
@@ -171,10 +185,11 @@ class Setup:
     identified: dict | None
     specs: list[dict]
     feedback: fb.Feedback = fb.Feedback()
+    task: Task = Task()
 
     def controller(self, spec: dict):
         """The controller of a ``[[controllers]]`` entry (checked by :func:`controller_options` first)."""
-        settings = ControlSettings(self.gains, self.inverse, self.torque_limit)
+        settings = ControlSettings(self.gains, self.inverse, self.torque_limit, self.task)
         return build(spec["class"], self.models[spec["model"]], self.path, spec["checked_options"],
                      spec["where"], settings)
 
@@ -322,6 +337,7 @@ def setup(config: dict) -> Setup:
     if plant is None:
         raise ConfigError(f"{where} [robot.payload]: the control studies need the grasped object (link, mass, com, "
                           "inertia): the plant is the robot carrying it")
+    task = task_of(config, plant, where)
     link = config["robot"]["payload"]["link"]
     names = [s["name"] for s in config["controllers"]]
     if not names or len(set(names)) != len(names):
@@ -352,11 +368,38 @@ def setup(config: dict) -> Setup:
         inverse = DampedLeastSquares(sc["threshold"], sc["max_damping"])
     except ValueError as exc:
         raise ConfigError(f"{where} [singularity]: {exc}") from None
+    return Setup(plant, models, link, x0, path, gains_from_config(config["gains"], where), inverse,
+                 torque_limit_of(config, plant, where), identified, specs, feedback, task)
+
+
+def task_of(config: dict, plant: Robot, where: str) -> Task:
+    """The checked ``[task]``: its dimension within the robot's joints, the path's free part zero."""
+    task = task_from_config(config["task"], where)
+    if plant.n < task.size:
+        raise ConfigError(f"{where} [task] dofs = {task.dofs!r}: {task.description} needs at least {task.size} "
+                          f"joints, {plant.name} has {plant.n}")
+    free = {"position": ("rotation_deg", "the orientation"), "orientation": ("displacement", "the position")}
+    if task.dofs in free:
+        key, what = free[task.dofs]
+        if np.any(np.asarray(config["path"][key]) != 0):
+            raise ConfigError(f"{where} [path] key '{key}': the {task.dofs} task leaves {what} free; give it as zeros "
+                              f"(got {config['path'][key]})")
+    return task
+
+
+def torque_limit_of(config: dict, plant: Robot, where: str) -> np.ndarray | None:
+    """``[control] torque_limit``: none, 1 or n numbers, or ``"urdf"`` (every joint's effort from the robot file)."""
     limit = config["control"]["torque_limit"]
+    if limit == "urdf":
+        effort = plant.joint_limits.effort
+        missing = [name for name, e in zip(plant.joint_names, effort) if not np.isfinite(e)]
+        if missing:
+            raise ConfigError(f"{where} [control] torque_limit = \"urdf\": the robot file sets no <limit effort> for "
+                              f"joint{'s' if len(missing) > 1 else ''} {', '.join(missing)}")
+        return effort.copy()
     if limit is not None and len(limit) not in (1, plant.n):
         raise ConfigError(f"{where} [control] key 'torque_limit': 1 or {plant.n} numbers, got {len(limit)}")
-    return Setup(plant, models, link, x0, path, gains_from_config(config["gains"], where), inverse,
-                 None if limit is None else np.array(limit), identified, specs, feedback)
+    return None if limit is None else np.array(limit)
 
 
 def control_rate(config: dict, spec: dict) -> float:
@@ -393,6 +436,15 @@ def run_controllers(config: dict, s: Setup) -> dict[str, ClosedLoopRun]:
     return runs
 
 
+def torque_against_limit(peaks, limit) -> dict:
+    """``torque_limit_Nm`` (per joint, None: unlimited) and ``peak_torque_over_limit`` (the largest peak torque as
+    a fraction of its joint's limit; None: unlimited) of a run's per-joint peak torques."""
+    if limit is None:
+        return {"torque_limit_Nm": None, "peak_torque_over_limit": None}
+    limit = np.broadcast_to(np.asarray(limit, float), (len(peaks),))
+    return {"torque_limit_Nm": limit.tolist(), "peak_torque_over_limit": float(np.max(np.asarray(peaks) / limit))}
+
+
 def payload_parameters(model: Robot, link: str) -> dict:
     inertial = model.inertial(link)
     return {"mass": inertial.mass, "com": inertial.com.tolist(), "inertia": inertial.inertia.tolist()}
@@ -411,8 +463,11 @@ class TrackingResult(StudyResult):
     its error measures (``max_position_error_m``, ``rms_position_error_m``,
     ``final_position_error_m``, the same for the orientation in rad,
     ``min_singular_value``, ``damped_fraction``, ``max_damping``,
-    ``saturated_fraction``, ``max_abs_torque_Nm``), its ``payload`` parameters
-    and the loop's poles linearised at the start pose. ``identified`` is the
+    ``saturated_fraction``, ``max_abs_torque_Nm``; ``torque_limit_Nm`` and
+    ``peak_torque_over_limit``, None without limits), its ``payload`` parameters
+    and the loop's poles linearised at the start pose. ``task``: ``dofs``,
+    ``redundancy``, the ``tracked`` and ``free`` components (e1..e6; the free
+    ones' errors are information, not error). ``identified`` is the
     injected estimate and where it came from (``inertia_projected`` when the
     estimate was not physical). ``runs`` (the closed-loop runs) feeds the figures.
     """
@@ -427,6 +482,7 @@ class TrackingResult(StudyResult):
     identified: dict | None
     error_definition: str
     controllers: dict
+    task: dict = None
     title: str = series("")
     move_duration_s: float = series(0.0)
     labels: dict = series()
@@ -439,7 +495,8 @@ def summarise(config: dict, s: Setup, runs: dict[str, ClosedLoopRun]) -> dict:
     controllers = {}
     for spec in s.specs:
         run = runs[spec["name"]]
-        rac = isinstance(run.controller, ResolvedAccelerationController)
+        # (loop_gain linearises the pose task's loop: for another task its free axes would show as poles at 0)
+        rac = isinstance(run.controller, ResolvedAccelerationController) and s.task.dofs == "pose"
         poles = s.gains.poles(loop_gain(s.plant, run.controller, s.x0)) if rac else None
         controllers[spec["name"]] = {
             "model": spec["model"],
@@ -448,6 +505,7 @@ def summarise(config: dict, s: Setup, runs: dict[str, ClosedLoopRun]) -> dict:
             "jacobian": spec["jacobian"],
             **run.metrics,
             **run.effort,
+            **torque_against_limit(run.metrics["max_abs_torque_Nm"], s.torque_limit),
             "payload": payload_parameters(run.controller.model, s.link),
             "linearised_poles_at_start": None if poles is None else poles_json(poles),
             "slowest_pole_real": None if poles is None else float(poles.real.max()),
@@ -467,6 +525,8 @@ def summarise(config: dict, s: Setup, runs: dict[str, ClosedLoopRun]) -> dict:
         identified=identified,
         error_definition="e1..e3 = p - p_d in Σ_I (m); e4..e6 = roll, pitch, yaw of R R_d^T (rad); orientation "
                          "error = rotation angle of R R_d^T; RMS over the output samples",
+        task={"dofs": s.task.dofs, "redundancy": s.task.redundancy, "tracked": list(s.task.tracked),
+              "free": list(s.task.free)},
         controllers=controllers,
         move_duration_s=config["path"]["duration"],
         labels={sp["name"]: f"model {sp['model']}, {sp['jacobian']} Jacobian" if sp["type"] == "rac" else
