@@ -40,9 +40,9 @@ from framework.errors import FrameworkError  # noqa: E402
 GAINS = pole_placement(4.0, 1.0)
 SOLVER = dict(rtol=1e-10, atol=1e-12, dt=0.01)
 DIVERGED_M = 0.1
-ZOO = [(1, 3, False), (2, 3, False), (3, 3, False), (4, 4, True), (5, 4, False), (6, 4, False), (7, 4, False),
-       (8, 5, True), (9, 5, False), (10, 5, False), (11, 5, False), (12, 6, True), (13, 6, False), (14, 6, False),
-       (15, 7, True), (16, 7, False), (17, 7, False), (18, 8, True), (19, 9, True), (20, 9, False)]  # tests/test_zoo.py
+ZOO = [(1, 3, False), (2, 3, False), (3, 3, False), (21, 3, False), (4, 4, True), (5, 4, False), (6, 4, False),
+       (7, 4, False), (22, 4, False), (8, 5, True), (9, 5, False), (10, 5, False), (11, 5, False), (12, 6, True),
+       (13, 6, False), (15, 7, True), (16, 7, False), (17, 7, False), (18, 8, True), (20, 9, False)]  # test_zoo's
 
 
 class Robot:

@@ -457,7 +457,7 @@ class NonlinearMPC:
         columns) and twist of nodes 1..N (and, for joint centring, the joints' centres)."""
         nodes = (self.path(t + k * self.h) for k in range(1, self.N + 1))
         if self.redundancy == "joint_centring":
-            self.null_motion._ready("nmpc")
+            self.null_motion.ready("nmpc")
             centre = self.null_motion.centre
         else:
             centre = np.zeros(0)

@@ -117,7 +117,7 @@ class ReactionlessRAC(ResolvedAccelerationController):
 
     def null_term(self, x, J: np.ndarray, qdd0: np.ndarray) -> tuple[np.ndarray, float, float, float]:
         """``(N z, |w_B|, |phi_B|, authority)``: the null-space joint accelerations that still the base."""
-        self.null_motion._ready("reactionless RAC")
+        self.null_motion.ready("reactionless RAC")
         null, d = self.null_motion.reactionless(self.model, x, null_space(J), qdd0)
         return null, d["base_rate"], d["base_angle"], d["authority"]
 

@@ -141,7 +141,7 @@ class NullMotion:
         self.centre = parts["q"].copy()
         self.centre[bounded] = 0.5 * (limits.lower[bounded] + limits.upper[bounded])
 
-    def _ready(self, what: str) -> None:
+    def ready(self, what: str) -> None:
         if self.centre is None:
             raise ControlError(f"{what}: call reset(t0, x0) before the first command (it fixes the start state the "
                                f"{self.task.redundancy.replace('_', ' ')} null space holds)")
@@ -149,7 +149,7 @@ class NullMotion:
     def acceleration(self, model: Robot, x, J: np.ndarray, qdd0: np.ndarray, what: str) -> tuple[np.ndarray, dict]:
         """The null-space joint acceleration to add to the task's solution ``qdd0`` (``J`` the task Jacobian),
         and its diagnostics (reactionless: ``base_rate``, ``base_angle``, ``authority``)."""
-        self._ready(what)
+        self.ready(what)
         N = null_space(J)
         if self.task.redundancy == "joint_centring":
             parts = model.split(x)
@@ -174,7 +174,7 @@ class NullMotion:
         """The null-space joint rate a resolved-rate reference adds to the minimum-norm rates ``qd0`` that ``x``
         carries: joint centring ``-w (q - q_c)`` projected; reactionless, the rate that cancels the base's angular
         velocity, ``N z`` with ``z = -(M^T M + mu^2)^-1 M^T A_w qd0``, ``M = A_w N``."""
-        self._ready("the joint reference")
+        self.ready("the joint reference")
         parts = model.split(x)
         N = null_space(J)
         if self.task.redundancy == "joint_centring":

@@ -64,7 +64,8 @@ def test_the_task_law_uses_the_task_rows_only(paper_loaded, start):
         r = task.rows
         target = path(0.7)
         e = rac.evaluate(0.7, x).error
-        a_ref = target.accel[r] - GAINS.Kd[np.ix_(r, r)] @ (c["twist"] - target.twist)[r] - GAINS.Kp[np.ix_(r, r)] @ e[r]
+        Kp, Kd = GAINS.Kp[np.ix_(r, r)], GAINS.Kd[np.ix_(r, r)]
+        a_ref = target.accel[r] - Kd @ (c["twist"] - target.twist)[r] - Kp @ e[r]
         assert np.allclose(c["J_star"][r] @ qdd + c["J_star_dot_qd"][r], a_ref, atol=1e-9)
         assert np.abs(null_space(c["J_star"][r]).T @ qdd).max() < 1e-9
 
@@ -103,7 +104,8 @@ def test_fewer_joints_than_the_task_is_refused_at_load_in_one_line(tmp_path):
     config = tmp_path / "c.toml"
     for dofs, size in (("pose", 6), ("position", 3)):
         config.write_text(f'study = "fig5"\n[robot]\nurdf = "{urdf}"\n[robot.payload]\nlink = '
-                          f'"link2"\nmass = 1.0\ninertia = [0.1, 0.1, 0.1]\n[task]\ndofs = "{dofs}"\n[initial]\nq_deg = [10, 20]\n'
+                          f'"link2"\nmass = 1.0\ninertia = [0.1, 0.1, 0.1]\n[task]\ndofs = "{dofs}"\n'
+                          '[initial]\nq_deg = [10, 20]\n'
                           '[path]\n'
                           'displacement = [0.1, 0.0, 0.0]\nduration = 1.0\n[gains]\nbandwidth = 4.0\ndamping = 1.0\n'
                           '[[controllers]]\nname = "rac"\nmodel = "true"\n')
@@ -155,6 +157,13 @@ def test_a_trial_beyond_a_limit_is_named_with_the_limit_and_its_peak(skewed):
     fast = limit_violation(skewed, Trial("fast", q0, {"a3": -2.5}, 0.5))
     assert fast == f"trial 'fast': joint 'a3' reaches {2.5 * np.pi / 1.0:.6g} rad/s, above its velocity limit 5 rad/s"
     assert limit_violation(skewed, Trial("free", q0, {"a2": 10.0}, 2.0)) is None  # continuous
+    designed = Trial("designed", q0, {}, 4.0, series={"a3": [1.5, 0.8]})  # a sine series (what excitation designs)
+    t = np.linspace(0.0, 4.0, 400001)  # its angle, sum_l c_l T / (l pi) (1 - cos(l pi t / T)), densely
+    angle = sum(c * 4.0 / (l * np.pi) * (1 - np.cos(l * np.pi * t / 4.0)) for l, c in ((1, 1.5), (2, 0.8)))
+    message = limit_violation(skewed, designed)
+    assert message.startswith("trial 'designed': joint 'a3' reaches ")
+    assert message.endswith("above its upper limit 3 rad")
+    assert abs(float(message.split("reaches ")[1].split(" rad")[0]) - angle.max()) < 1e-5
 
 
 def test_an_identification_study_refuses_the_trial_unless_told_to_ignore(tmp_path):

@@ -7,6 +7,7 @@ import numpy as np
 
 from ..output import Table
 from ..studies.tracking import TrackingResult
+from .fig5 import FREE_GROUPS
 
 COLUMNS = (("max_position_error_m", "peak position error [m]"), ("rms_position_error_m", "RMS position error [m]"),
            ("final_position_error_m", "final position error [m]"),
@@ -20,8 +21,7 @@ COLUMNS = (("max_position_error_m", "peak position error [m]"), ("rms_position_e
 def free_label(label: str, r: TrackingResult) -> str:
     """A column's label, marked as information when it is the error of a component the task leaves free."""
     free = set((r.task or {}).get("free", ()))
-    position, orientation = {"e1", "e2", "e3"} <= free, {"e4", "e5", "e6"} <= free
-    if (position and "position" in label) or (orientation and "orientation" in label):
+    if any(group in label and set(names) <= free for group, names in FREE_GROUPS):
         return f"{label} (free: information)"
     return label
 

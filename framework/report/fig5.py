@@ -10,6 +10,7 @@ import numpy as np
 from ..output import Table
 from ..studies.tracking import TrackingResult
 
+FREE_GROUPS = (("position", ("e1", "e2", "e3")), ("orientation", ("e4", "e5", "e6")))  # a task may leave either free
 _PREFIXES = ((1.0, ""), (1e-3, "m"), (1e-6, "µ"), (1e-9, "n"), (1e-12, "p"), (1e-15, "f"))
 
 
@@ -24,8 +25,7 @@ def scaled_unit(peak: float, unit: str) -> tuple[float, str]:
 def error_figure(runs, labels: dict, t_move: float, title: str, free=()):
     """One row per controller (``labels``: what it is): position error e1..e3 and orientation error e4..e6; the
     components in ``free`` (the task leaves them free) are titled as information."""
-    note = {group: " (free: information)" if set(names) <= set(free) else ""
-            for group, names in (("position", ("e1", "e2", "e3")), ("orientation", ("e4", "e5", "e6")))}
+    note = {group: " (free: information)" if set(names) <= set(free) else "" for group, names in FREE_GROUPS}
     fig, axes = plt.subplots(len(runs), 2, figsize=(11, 2.3 * len(runs) + 0.6), sharex=True, squeeze=False)
     for row, (name, run) in zip(axes, runs.items()):
         for ax, cols, unit, names in ((row[0], slice(0, 3), "m", ("e1 (x)", "e2 (y)", "e3 (z)")),
@@ -137,7 +137,10 @@ def write_tables(out, r: TrackingResult) -> None:
     keys = ["max_position_error_m", "rms_position_error_m", "final_position_error_m", "max_orientation_error_rad",
             "rms_orientation_error_rad", "final_orientation_error_rad", "min_singular_value", "damped_fraction",
             "saturated_fraction", "slowest_pole_real"]
-    errors = Table(["controller", "model", "jacobian", *keys], title="Hand tracking errors")
+    task = r.task or {"dofs": "pose", "free": []}
+    free = [group for group, names in FREE_GROUPS if set(names) <= set(task["free"])]
+    note = f" (the {task['dofs']} task: the {free[0]} columns are information, not error)" if free else ""
+    errors = Table(["controller", "model", "jacobian", *keys], title=f"Hand tracking errors{note}")
     models = Table(["controller", "model", "mass_kg", "com_x_m", "com_y_m", "com_z_m", "Ixx", "Iyy", "Izz", "Ixy",
                     "Ixz", "Iyz"], title=f"The controllers' payload parameters ({r.payload_link}; inertia in kg m^2)")
     poles = Table(["loop", "slowest_pole_real", "poles"], title="Closed-loop poles of the error dynamics")
