@@ -45,7 +45,8 @@ class Key:
 
     ``minimum`` (kinds ``"int"``, ``"float"`` and ``"floats"``): the smallest value allowed (for
     ``"floats"``, of every number); a smaller one is refused on load, e.g. ``Key("int", 1, minimum=0)``
-    for a random seed.
+    for a random seed. ``choices`` of a ``"floats"`` key are the strings it takes instead of numbers (e.g.
+    ``"urdf"``: the values from the robot file).
     """
 
     kind: str
@@ -81,6 +82,18 @@ def _is_number(v) -> bool:
     return isinstance(v, (int, float)) and not isinstance(v, bool)
 
 
+def _check_floats(value, key: Key, where: str):
+    ok = isinstance(value, list) and all(_is_number(v) for v in value)
+    if not ok:
+        return False, value
+    if key.length is not None and len(value) != key.length:
+        raise ConfigError(f"{where}: expected {key.length} numbers, got {len(value)}")
+    value = [_float(v, where) for v in value]
+    if not all(math.isfinite(v) for v in value):
+        raise ConfigError(f"{where}: expected finite numbers, got {value}")
+    return True, value
+
+
 def _check_value(value, key: Key, where: str, base: Path):
     kind = key.kind
     expected = _KIND_TEXT[kind] + (f" ({key.unit})" if key.unit else "")
@@ -96,12 +109,12 @@ def _check_value(value, key: Key, where: str, base: Path):
     elif kind == "bool":
         ok = isinstance(value, bool)
     elif kind == "floats":
-        ok = isinstance(value, list) and all(_is_number(v) for v in value)
-        if ok and key.length is not None and len(value) != key.length:
-            raise ConfigError(f"{where}: expected {key.length} numbers, got {len(value)}")
-        value = [_float(v, where) for v in value] if ok else value
-        if ok and not all(math.isfinite(v) for v in value):
-            raise ConfigError(f"{where}: expected finite numbers, got {value}")
+        if isinstance(value, str) and key.choices is not None:  # a named source of the numbers
+            if value not in key.choices:
+                raise ConfigError(f"{where}: expected a list of numbers or one of {', '.join(map(repr, key.choices))}, "
+                                  f"got {value!r}")
+            return value
+        ok, value = _check_floats(value, key, where)
     elif kind == "strs":
         ok = isinstance(value, list) and all(isinstance(v, str) for v in value)
     elif kind == "table":
@@ -128,7 +141,7 @@ def _check_value(value, key: Key, where: str, base: Path):
         raise AssertionError(kind)
     if not ok:
         raise ConfigError(f"{where}: expected {expected}, got {type(value).__name__} {value!r}")
-    if key.choices is not None and value not in key.choices:
+    if key.choices is not None and kind != "floats" and value not in key.choices:
         raise ConfigError(f"{where}: expected one of {', '.join(map(repr, key.choices))}, got {value!r}")
     if key.minimum is not None:
         values = value if isinstance(value, list) else [value]
@@ -234,7 +247,8 @@ def reference(schema: dict, prefix: str = "") -> list[tuple[str, str, str, str, 
             rows.extend(reference(key, f"{full}."))
             continue
         default = "required" if key.default is REQUIRED else repr(key.default) if key.default is not None else "none"
-        kind = key.kind + (f" (one of {', '.join(map(str, key.choices))})" if key.choices else "")
+        kind = key.kind + ("" if not key.choices else f" or {' or '.join(map(str, key.choices))}" if key.kind == "floats"
+                           else f" (one of {', '.join(map(str, key.choices))})")
         rows.append((full, kind, default, key.unit, key.doc))
         if key.item:
             rows.extend(reference(key.item, f"{full}[]."))

@@ -241,7 +241,7 @@ class Encoders:
 
     def __init__(self, model, options: dict | None = None):
         options = options or {}
-        self.layout = layout = model.layout
+        self.layout = model.layout
         self.step, self.sigma = float(options.get("step", 0.0)), float(options.get("sigma", 0.0))
         self.rate_hz, self.latency_s = options.get("rate_hz"), options.get("latency_s", 0.0)
 

@@ -27,7 +27,7 @@ import numpy as np
 
 from ..budget import check_memory
 from ..errors import IdentificationError
-from ..sensing import Encoders, Tracker, gaussian, inertial_signals, quantize
+from ..sensing import Encoders, Tracker, gaussian, inertial_signals
 from ..simulate import Trajectory
 from .regressors import MEASUREMENTS
 

@@ -12,7 +12,7 @@ from scipy.spatial.transform import Rotation
 from ..output import Table
 from . import viewer
 from ..studies.tracking import TrackingResult
-from .fig5 import marked
+from .fig5 import FREE_GROUPS, marked
 
 COLUMNS = (("max_position_error_m", "peak position error [m]"), ("rms_position_error_m", "RMS position error [m]"),
            ("final_position_error_m", "final position error [m]"),
@@ -23,9 +23,18 @@ COLUMNS = (("max_position_error_m", "peak position error [m]"), ("rms_position_e
            ("control_effort_N2m2s", "effort ∫|τ|² dt [N² m² s]"))
 
 
+def free_label(label: str, r: TrackingResult) -> str:
+    """A column's label, marked as information when it is the error of a component the task leaves free."""
+    free = set((r.task or {}).get("free", ()))
+    if any(group in label and set(names) <= free for group, names in FREE_GROUPS):
+        return f"{label} (free: information)"
+    return label
+
+
 def table(r: TrackingResult) -> Table:
-    """One row per controller: errors, base rotation, torque, effort, compute time and real-time factor."""
-    out = Table(["controller", "type", "model", "control", *[label for _, label in COLUMNS],
+    """One row per controller: errors (of a component the task leaves free marked as information), base
+    rotation, torque, effort, compute time and real-time factor."""
+    out = Table(["controller", "type", "model", "control", *[free_label(label, r) for _, label in COLUMNS],
                  "compute per step, median [s]", "compute per step, max [s]", "real-time factor"],
                 title=r.title)
     for name, c in r.controllers.items():
@@ -56,7 +65,7 @@ def figure(r: TrackingResult):
         axes[0, 1].plot(run.t, np.degrees(run.base_rotation), **kw)
         order = np.argsort(run.steps.t, kind="stable")  # a continuous controller logs every solver call
         axes[0, 2].plot(run.steps.t[order], np.abs(run.steps.tau[order]).max(axis=1), **kw)
-    axes[0, 0].set(xlabel="time [s]", ylabel="|p - p_d| [m]", title="hand position error")
+    axes[0, 0].set(xlabel="time [s]", ylabel="|p - p_d| [m]", title=free_label("hand position error", r))
     axes[0, 1].set(xlabel="time [s]", ylabel="rotation angle [deg]", title="base rotation from its start attitude")
     axes[0, 2].set(xlabel="time [s]", ylabel="max_i |τ_i| [N m]", title="largest joint torque")
     if _span_is_wide([np.abs(run.steps.tau).max() for run in r.runs.values()]):

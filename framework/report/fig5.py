@@ -13,6 +13,7 @@ from . import viewer
 from ..studies.tracking import TrackingResult
 from .paper.common import model_source
 
+FREE_GROUPS = (("position", ("e1", "e2", "e3")), ("orientation", ("e4", "e5", "e6")))  # a task may leave either free
 _PREFIXES = ((1.0, ""), (1e-3, "m"), (1e-6, "µ"), (1e-9, "n"), (1e-12, "p"), (1e-15, "f"))
 
 
@@ -29,11 +30,13 @@ ORIENTATION = ("e4 = φx", "e5 = φy", "e6 = φz")  # of φ, the rotation vector
 ORIENTATION_TEXT = "φ, the rotation vector of R R_dᵀ (Σ_I)"
 
 
-def error_figure(runs, labels: dict, t_move: float, title: str, sources: dict | None = None):
+def error_figure(runs, labels: dict, t_move: float, title: str, sources: dict | None = None, free=()):
     """One row per controller (``labels``: what it is; ``sources``: where its model comes from): position error
     e1..e3 and orientation error e4..e6 (the rotation vector of R R_dᵀ). Each column has one unit; a row whose
     error is below 1e-3 of the column's largest (the true model's: the integrator's tolerance) is drawn on that
-    floor's scale, its own peak in its title, so round-off does not fill a panel."""
+    floor's scale, its own peak in its title, so round-off does not fill a panel. The components in ``free``
+    (the task leaves them free) are titled as information."""
+    note = {group: " (free: information)" if set(names) <= set(free) else "" for group, names in FREE_GROUPS}
     fig, axes = plt.subplots(len(runs), 2, figsize=(11, 2.3 * len(runs) + 1.0), sharex=True, squeeze=False,
                              layout="constrained")
     columns = ((0, slice(0, 3), "m", POSITION, "p - p_d (Σ_I)"), (1, slice(3, 6), "rad", ORIENTATION, "φ"))
@@ -52,7 +55,8 @@ def error_figure(runs, labels: dict, t_move: float, title: str, sources: dict | 
             ax.set_ylabel(f"{quantity} [{label}]")
             ax.grid(alpha=0.3)
             norm = float(np.max(run.position_error if col == 0 else run.orientation_error))
-            what = f"position error, peak |p - p_d| {norm:.2g} m" if col == 0 else f"orientation error, peak |φ| {norm:.2g} rad"
+            what = f"position error{note['position']}, peak |p - p_d| {norm:.2g} m" if col == 0 else \
+                f"orientation error{note['orientation']}, peak |φ| {norm:.2g} rad"
             head = f"{name} ({labels[name]}): " if col == 0 else f"{name}: "
             source = (sources or {}).get(name, "") if col == 0 else ""
             ax.set_title(head + what + (f"\n{source}" if source else ""), fontsize=8)
@@ -154,7 +158,8 @@ def sources(r: TrackingResult) -> dict[str, str]:
 
 def write(r: TrackingResult, out) -> None:
     where = sources(r)
-    out.figure(lambda: error_figure(r.runs, r.labels, r.move_duration_s, r.title, where), "fig5")
+    out.figure(lambda: error_figure(r.runs, r.labels, r.move_duration_s, r.title, where,
+                                    (r.task or {}).get("free", ())), "fig5")
     out.figure(lambda: paper_figure(r.runs, r.labels, r.move_duration_s, sources=where), "fig5_paper")  # None: none
     out.figure(lambda: comparison_figure(r.runs, r.singularity["threshold"], r.title), "fig5_comparison")
     write_tables(out, r)
@@ -166,7 +171,10 @@ def write_tables(out, r: TrackingResult) -> None:
     keys = ["max_position_error_m", "rms_position_error_m", "final_position_error_m", "max_orientation_error_rad",
             "rms_orientation_error_rad", "final_orientation_error_rad", "min_singular_value", "damped_fraction",
             "saturated_fraction", "slowest_pole_real"]
-    errors = Table(["controller", "model", "jacobian", *keys], title="Hand tracking errors")
+    task = r.task or {"dofs": "pose", "free": []}
+    free = [group for group, names in FREE_GROUPS if set(names) <= set(task["free"])]
+    note = f" (the {task['dofs']} task: the {free[0]} columns are information, not error)" if free else ""
+    errors = Table(["controller", "model", "jacobian", *keys], title=f"Hand tracking errors{note}")
     models = Table(["controller", "model", "source", "mass_kg", "com_x_m", "com_y_m", "com_z_m", "Ixx", "Iyy", "Izz", "Ixy",
                     "Ixz", "Iyz"], title=f"The controllers' payload parameters ({r.payload_link}; inertia in kg m^2)")
     poles = Table(["loop", "slowest_pole_real", "poles"], title="Closed-loop poles of the error dynamics")

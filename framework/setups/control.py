@@ -29,6 +29,7 @@ from controllers.loop import offers
 from controllers.paths import StraightLinePath
 from controllers.rac import ControlSettings, DampedLeastSquares
 from controllers.registry import build, checked_options, controller_class
+from controllers.task import Task, task_from_config
 
 from ..errors import ConfigError, ModelError
 from ..identification.physical import BODY_METRIC, nearest_physical
@@ -72,10 +73,11 @@ class Setup:
     identified: dict | None
     choices: tuple[Choice, ...]
     feedback: fb.Feedback = fb.Feedback()
+    task: Task = Task()
 
     def controller(self, choice: Choice, model: Robot | None = None):
         """The controller of a ``[[controllers]]`` entry, on its model, or on ``model`` (an injected estimate)."""
-        settings = ControlSettings(self.gains, self.inverse, self.torque_limit)
+        settings = ControlSettings(self.gains, self.inverse, self.torque_limit, self.task)
         return build(choice.cls, self.models[choice.model] if model is None else model, self.path,
                      dict(choice.options), choice.where, settings)
 
@@ -239,6 +241,7 @@ def setup(spec) -> Setup:
     if plant is None:
         raise ConfigError(f"{where} [robot.payload]: the control studies need the grasped object (link, mass, com, "
                           "inertia): the plant is the robot carrying it")
+    task = task_of(spec, plant, where)
     link = spec.robot.payload.link
     names = [c.name for c in spec.controllers]
     if not names or len(set(names)) != len(names):
@@ -262,11 +265,40 @@ def setup(spec) -> Setup:
         inverse = DampedLeastSquares(spec.singularity.threshold, spec.singularity.max_damping)
     except ValueError as exc:
         raise ConfigError(f"{where} [singularity]: {exc}") from None
+    return Setup(spec, plant, models, link, x0, path, gains_of(spec.gains, where), inverse,
+                 torque_limit_of(spec, plant, where), identified, choices, feedback, task)
+
+
+def task_of(spec, plant: Robot, where: str) -> Task:
+    """The spec's ``[task]``: its dimension within the robot's joints, the path's free part zero."""
+    t = spec.task
+    task = task_from_config({"dofs": t.dofs, "redundancy": t.redundancy, "centring_bandwidth": t.centring_bandwidth},
+                            where)
+    if plant.n < task.size:
+        raise ConfigError(f"{where} [task] dofs = {task.dofs!r}: {task.description} needs at least {task.size} "
+                          f"joints, {plant.name} has {plant.n}")
+    free = {"position": ("rotation_deg", "the orientation"), "orientation": ("displacement", "the position")}
+    if task.dofs in free:
+        key, what = free[task.dofs]
+        if np.any(np.asarray(getattr(spec.path, key)) != 0):
+            raise ConfigError(f"{where} [path] key '{key}': the {task.dofs} task leaves {what} free; give it as zeros "
+                              f"(got {list(getattr(spec.path, key))})")
+    return task
+
+
+def torque_limit_of(spec, plant: Robot, where: str) -> np.ndarray | None:
+    """``[control] torque_limit``: none, 1 or n numbers, or ``"urdf"`` (every joint's effort from the robot file)."""
     limit = spec.control.torque_limit
+    if limit == "urdf":
+        effort = plant.joint_limits.effort
+        missing = [name for name, e in zip(plant.joint_names, effort) if not np.isfinite(e)]
+        if missing:
+            raise ConfigError(f"{where} [control] torque_limit = \"urdf\": the robot file sets no <limit effort> for "
+                              f"joint{'s' if len(missing) > 1 else ''} {', '.join(missing)}")
+        return effort.copy()
     if limit is not None and len(limit) not in (1, plant.n):
         raise ConfigError(f"{where} [control] key 'torque_limit': 1 or {plant.n} numbers, got {len(limit)}")
-    return Setup(spec, plant, models, link, x0, path, gains_of(spec.gains, where), inverse,
-                 None if limit is None else np.array(limit), identified, choices, feedback)
+    return None if limit is None else np.array(limit)
 
 
 def _check_rate(spec, choice: Choice, feedback: fb.Feedback, robot: Robot) -> None:

@@ -19,7 +19,7 @@ from ..identification import (PARAMETERS, PLANAR_PARAMETERS, PLANAR_ROWS, Camera
                               interior_samples, least_squares, phi_of, run_trial)
 from ..identification.logs import log_file_name
 from ..identification.regressors import measurement_size
-from ..identification.trials import record_times
+from ..identification.trials import limit_violation, record_times
 from ..inertia import BodyInertia
 from ..progress import Progress
 from .robots import angles_rad, robot_of
@@ -42,6 +42,8 @@ class Experiment:
         self._sensing(spec, where)
         self.trials = self._trials(spec, where) if trials is None else list(trials)
         self.names = [t.name for t in self.trials]
+        if getattr(getattr(spec, "limits", None), "check", None) != "ignore":
+            self._check_limits(where)
         if self.planar:
             self._check_planar(spec.identify.link, where)
         self._check_memory(spec, where)
@@ -128,6 +130,14 @@ class Experiment:
             records.append((traj, exact_record(traj)))
             progress.step()
         return records
+
+    def _check_limits(self, where: str) -> None:
+        """Refuse a trial that leaves a joint's position or velocity limit of the robot file."""
+        for trial in self.trials:
+            problem = limit_violation(self.plant, trial, self.sensors["rate_hz"])
+            if problem is not None:
+                raise ConfigError(f"{where} [[trials]] {problem} (the robot file's <limit>; [limits] check = "
+                                  "\"ignore\" runs it anyway)")
 
     def _check_planar(self, link: str, where: str) -> None:
         """The planar equations assume every joint turns about U's z axis (the plane's normal) in every trial."""

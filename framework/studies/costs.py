@@ -10,7 +10,6 @@ estimate is a lower bound: a refused run is surely over the budget; one that is 
 
 from __future__ import annotations
 
-import math
 
 from ..budget import check_time
 from ..errors import ConfigError

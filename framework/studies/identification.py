@@ -105,6 +105,11 @@ SCHEMA = {
         "reference": Key("path", None, doc="file of the paper's numbers (studies/reference/paper.toml)"),
         "table": Key("str", None, doc="which table of it to show side by side"),
     },
+    "limits": {
+        "check": Key("str", "refuse", choices=("refuse", "ignore"), doc="trials (designed ones too) that would "
+                     "leave a joint's position or velocity limit of the robot file (<limit lower upper velocity>): "
+                     "refuse them, naming the joint, the limit and the trial's peak, or ignore the limits"),
+    },
     "output": {
         "records": Key("bool", False, doc="also write the seeded draw's records (what the estimates used) as logs, "
                        "logs/<trial>.csv in the log format of docs/logs.md (inertial suite only)"),

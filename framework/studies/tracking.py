@@ -18,6 +18,7 @@ from controllers.closed_loop import LOOPS, ClosedLoopRun, loop_gain
 from controllers.loop import offers
 from controllers.rac import JACOBIANS
 from controllers.registry import BUILTIN
+from controllers.task import DOFS, REDUNDANCY
 
 from ..config import Key
 from ..model import Robot
@@ -132,8 +133,25 @@ SCHEMA = {
     "control": {
         "rate_hz": Key("float", 0.0, unit="Hz", doc="0: evaluated at every solver step (continuous); "
                        "else sampled at this rate with zero-order hold", minimum=0.0),
-        "torque_limit": Key("floats", None, unit="N m", doc="symmetric joint torque limits, 1 or n numbers "
-                            "(clipped and reported); none: unlimited", minimum=1e-12),
+        "torque_limit": Key("floats", None, unit="N m", choices=("urdf",), doc="symmetric joint torque limits, 1 "
+                            "or n numbers, or \"urdf\": each joint's <limit effort> from the robot file (clipped and "
+                            "reported); none: unlimited", minimum=1e-12),
+    },
+    "task": {
+        "dofs": Key("str", "pose", choices=tuple(DOFS), doc="what the controllers track: pose (the 6-D hand pose), "
+                    "position (the 3-D hand position, the orientation free) or orientation (the position free); "
+                    "the path's free part must be zero; fewer joints than the task's dimension are refused"),
+        "redundancy": Key("str", "minimum_norm", choices=REDUNDANCY, doc="the joints a task leaves over (more "
+                          "joints than its dimension): minimum_norm (the least-squares inverse alone), joint_centring "
+                          "(a null-space pull towards the middle of each joint's limits, else its start angle) or "
+                          "reactionless (null-space motion that keeps the base attitude still); nmpc weighs the joint "
+                          "rates, the joints' distance from their centres or the base's angular velocity in its cost"),
+        "centring_bandwidth": Key("float", 1.0, unit="rad/s", minimum=1e-6, doc="w of joint_centring: null-space "
+                                  "joint acceleration -w^2 (q - q_c) - 2 w q_dot"),
+        "diverged_above_m": Key("float", None, unit="m", minimum=0.0,
+                                doc="a run whose hand is further than this from its path has diverged (its status; "
+                                    "the run stops there); default: the path's displacement length, at least "
+                                    f"{DIVERGED_AT_LEAST_M:g} m"),
     },
     "simulation": {"t_end": Key("float", 6.0, unit="s", doc="simulated time", minimum=1e-6), **SOLVER,
                    "loop": Key("str", "reference", choices=tuple(LOOPS), doc="reference: each controller's Python call and "
@@ -141,12 +159,6 @@ SCHEMA = {
                                "function and, at a control rate, the plant's compiled RK4 step (same trajectory to "
                                "the integrator's tolerance, about 10x faster)")},
     "feedback": FEEDBACK,
-    "task": {
-        "diverged_above_m": Key("float", None, unit="m", minimum=0.0,
-                                doc="a run whose hand is further than this from its path has diverged (its status; "
-                                    "the run stops there); default: the path's displacement length, at least "
-                                    f"{DIVERGED_AT_LEAST_M:g} m"),
-    },
 }
 
 BASE = {**SCHEMA, "controllers": controllers_key([])}  # the keys a control setup reads, whatever the kind
@@ -155,6 +167,15 @@ BASE = {**SCHEMA, "controllers": controllers_key([])}  # the keys a control setu
 def setup(config: dict) -> Setup:
     """The control setup of a checked control-study config (translated into its spec first)."""
     return control.setup(study_spec(BASE, config, "Control"))
+
+
+def torque_against_limit(peaks, limit) -> dict:
+    """``torque_limit_Nm`` (per joint, None: unlimited) and ``peak_torque_over_limit`` (the largest peak torque as
+    a fraction of its joint's limit; None: unlimited) of a run's per-joint peak torques."""
+    if limit is None:
+        return {"torque_limit_Nm": None, "peak_torque_over_limit": None}
+    limit = np.broadcast_to(np.asarray(limit, float), (len(peaks),))
+    return {"torque_limit_Nm": limit.tolist(), "peak_torque_over_limit": float(np.max(np.asarray(peaks) / limit))}
 
 
 def payload_parameters(model: Robot, link: str) -> dict:
@@ -178,8 +199,10 @@ class TrackingResult(StudyResult):
     ``saturated_fraction``, ``max_abs_torque_Nm``; an iterative controller's ``converged_fraction`` and
     ``fallback_steps``), how the run ended (``status``: ok, diverged or failed; ``message``), its compute time
     per step (``compute_time_per_step_s`` wall and ``cpu_time_per_step_s`` CPU, ``median`` and ``max``, the first
-    call apart as ``first_call_s``), its ``payload`` parameters
-    and the loop's poles linearised at the start pose. ``identified`` is the
+    call apart as ``first_call_s``), ``torque_limit_Nm`` and ``peak_torque_over_limit`` (None without limits),
+    its ``payload`` parameters and the loop's poles linearised at the start pose (pose tasks). ``task``: ``dofs``,
+    ``redundancy``, the ``tracked`` and ``free`` components (e1..e6; the free ones' errors are information, not
+    error). ``identified`` is the
     injected estimate and where it came from (``inertia_projected`` when the
     estimate was not physical). ``runs`` (the closed-loop runs) feeds the figures.
     """
@@ -194,6 +217,7 @@ class TrackingResult(StudyResult):
     identified: dict | None
     error_definition: str
     controllers: dict
+    task: dict = None
     title: str = series("")
     move_duration_s: float = series(0.0)
     labels: dict = series()
@@ -211,7 +235,8 @@ def summarise(s: Setup, runs: dict[str, ClosedLoopRun]) -> dict:
     controllers = {}
     for choice in s.choices:
         run = runs[choice.name]
-        linear = offers(run.controller, "loop_gain") is not None
+        # (loop_gain linearises the pose task's loop: for another task its free axes would show as poles at 0)
+        linear = offers(run.controller, "loop_gain") is not None and s.task.dofs == "pose"
         poles = s.gains.poles(loop_gain(s.plant, run.controller, s.x0)) if linear else None
         controllers[choice.name] = {
             "model": choice.model,
@@ -220,6 +245,7 @@ def summarise(s: Setup, runs: dict[str, ClosedLoopRun]) -> dict:
             "jacobian": choice.jacobian,
             **run.metrics,
             **run.effort,
+            **torque_against_limit(run.metrics["max_abs_torque_Nm"], s.torque_limit),
             "payload": payload_parameters(run.controller.model, s.link),
             "linearised_poles_at_start": None if poles is None else poles_json(poles),
             "slowest_pole_real": None if poles is None else float(poles.real.max()),
@@ -240,6 +266,8 @@ def summarise(s: Setup, runs: dict[str, ClosedLoopRun]) -> dict:
         error_definition="e1..e3 = p - p_d in Σ_I (m); e4..e6 = φ, the rotation vector of R R_d^T in Σ_I (rad); "
                          "orientation error = |φ|, the rotation angle of R R_d^T; RMS over the output samples",
         controllers=controllers,
+        task={"dofs": s.task.dofs, "redundancy": s.task.redundancy, "tracked": list(s.task.tracked),
+              "free": list(s.task.free)},
         move_duration_s=s.spec.path.duration,
         labels={c.name: f"model {c.model}, {c.jacobian} Jacobian" if c.type == "rac" else
                 f"model {c.model}, {c.type}" for c in s.choices},
