@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import fcntl
 import hashlib
+import math
 import os
 import shutil
 import subprocess
@@ -26,6 +27,8 @@ from pathlib import Path
 
 import casadi as ca
 import numpy as np
+
+from .errors import InputError
 
 # -O1: as fast as -O2 on this straight-line code (measured), and compiles in half the time
 CFLAGS = ["-O1", "-fPIC", "-shared", "-fno-math-errno"]
@@ -48,26 +51,56 @@ class CompiledFunctions:
 
     Compiling one function at a time keeps the first run of a study short: it
     compiles only what the study calls (about 0.4 s for the forward dynamics
-    of a six-joint robot, 1.5 s for the biggest function). ``flags``: optimisation flags by function name
-    (:func:`compile_function`'s; the others get :data:`CFLAGS`' ``-O1``).
+    of a six-joint robot, 1.5 s for the biggest function). ``functions``: the CasADi functions, or their names
+    and a ``build(name)`` that makes one (called on first use: building a function can cost more than loading
+    its compiled library). ``flags``: optimisation flags by function name (:func:`compile_function`'s; the
+    others get :data:`CFLAGS`' ``-O1``).
     """
 
-    def __init__(self, functions: list[ca.Function], label: str, flags: dict[str, list[str]] | None = None):
-        self.symbolic = {f.name(): f for f in functions}
+    def __init__(self, functions: list[ca.Function] | list[str], label: str, flags: dict[str, list[str]] | None = None,
+                 build=None):
+        if build is None:
+            made = {f.name(): f for f in functions}
+            names, build = list(made), made.__getitem__
+        else:
+            names = list(functions)
+        self.symbolic = _Built(names, build)
         self.label = label
         self.flags = dict(flags or {})
         self._ready: dict[str, ca.Function] = {}
+        self._expanded: dict[str, ca.Function] = {}
 
     def __getitem__(self, name: str) -> ca.Function:
         if name not in self._ready:
             self._ready[name] = compile_function(self.symbolic[name], self.label, flags=self.flags.get(name))
         return self._ready[name]
 
+    def expanded(self, name: str) -> ca.Function:
+        """The function ``name`` as an SX function (an MX one expanded, once), e.g. to call on SX symbols."""
+        if name not in self._expanded:
+            f = self.symbolic[name]
+            self._expanded[name] = f.expand() if f.is_a("MXFunction") else f
+        return self._expanded[name]
+
     def __contains__(self, name: str) -> bool:
-        return name in self.symbolic
+        return name in self.symbolic.names
 
     def __iter__(self):
-        return iter(self.symbolic)
+        return iter(self.symbolic.names)
+
+
+class _Built(dict):
+    """CasADi functions by name, each made by ``build(name)`` on first use."""
+
+    def __init__(self, names: list[str], build):
+        super().__init__()
+        self.names, self._build = names, build
+
+    def __missing__(self, name: str) -> ca.Function:
+        if name not in self.names:
+            raise KeyError(name)
+        function = self[name] = self._build(name)
+        return function
 
 
 def compile_function(function: ca.Function, label: str, reverse: bool = False, flags=None) -> ca.Function:
@@ -168,12 +201,45 @@ class Evaluator:
             outputs.append(array)
             rows, cols = function.size_out(i)
             shapes.append((rows,) if cols == 1 else (rows, cols))
+        self._parts = trigger, inputs, outputs, shapes
         self.call = _caller(trigger, inputs, outputs, shapes)
         # the closure must keep the buffer (and the bound arrays) alive: they own the memory it writes
         self.call.keep = (self._buffer, self._keep, function)
 
     def __call__(self, *args):
         return self.call(*args)
+
+    def checked(self, refuse, probe: tuple[int, int | None] = (0, -1)):
+        """The call checking its two free inputs on the way, for a public method (a few tenths of a microsecond).
+
+        Each argument must have as many entries as its input (``len``) and copy into its buffer (NumPy refuses
+        every other shape but a broadcast one, which the length excludes, and anything that is not numbers).
+        Where either fails, ``refuse(*args)`` is called, which must raise naming the argument. The result is
+        examined at ``probe`` (output, entry; entry ``None``: every entry): if that is not finite, ``refuse`` is
+        called too, and the result returned if it returns (finite inputs, a result that is not: the caller's to
+        report). The probe entry must depend on every input for a non-finite input to be noticed."""
+        trigger, (a, b), outputs, shapes = self._parts
+        size_a, size_b = len(a), len(b)
+        finish = _finisher(outputs, shapes)
+        out, entry = outputs[probe[0]], probe[1]
+        finite = (lambda: math.isfinite(out.dot(out))) if entry is None else (lambda: math.isfinite(out[entry]))
+
+        def call(x, y):
+            try:
+                if len(x) != size_a or len(y) != size_b:
+                    raise ValueError
+                a[:] = x
+                b[:] = y
+            except (TypeError, ValueError):
+                refuse(x, y)
+                raise InputError(f"{self.function.name()}: the arguments must be arrays of numbers") from None
+            trigger()
+            if not finite():
+                refuse(x, y)
+            return finish()
+
+        call.keep = self.call.keep
+        return call
 
 
 class Columns:
@@ -260,18 +326,23 @@ class _MapBuffers:
             out[start:stop] = buffer[: stop - start]
 
 
+def _finisher(outputs, shapes):
+    """The copy of the output buffers a call returns (one array bare, several as a tuple)."""
+    if len(outputs) == 1 and len(shapes[0]) == 1:
+        return outputs[0].copy
+    views = [o.reshape(s, order="F") for o, s in zip(outputs, shapes)]  # views of the buffers, made once
+    if len(views) == 1:
+        return views[0].copy
+
+    def finish():
+        return tuple([v.copy() for v in views])
+
+    return finish
+
+
 def _caller(trigger, inputs, outputs, shapes):
     """The fastest plain-Python closure for this arity (see :class:`Evaluator`)."""
-    if len(outputs) == 1 and len(shapes[0]) == 1:
-        out = outputs[0]
-        finish = out.copy
-    else:
-        pairs = list(zip(outputs, shapes))
-
-        def finish():
-            result = tuple(o.reshape(s, order="F").copy() for o, s in pairs)
-            return result[0] if len(result) == 1 else result
-
+    finish = _finisher(outputs, shapes)
     if len(inputs) == 1:
         (a,) = inputs
 

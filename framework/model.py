@@ -18,8 +18,8 @@ compiled (:mod:`framework.compiled`); inertial parameters are an input, so
 
 from __future__ import annotations
 
+import functools
 import math
-from dataclasses import dataclass
 from functools import cached_property
 from pathlib import Path
 
@@ -29,7 +29,7 @@ import numpy as np
 from . import dynamics as dyn
 from .compiled import Columns, CompiledFunctions, Evaluator
 from .errors import InputError, ModelError
-from .spatial import quat_rate, rigid_inertia_inverse, skew
+from .spatial import rigid_inertia_inverse, skew
 from .urdf import Description, Inertial, check_inertial, load_description
 
 _FUNCTION_CACHE: dict[tuple, CompiledFunctions] = {}
@@ -41,132 +41,175 @@ RARELY_CALLED = ("generalized_inertia", "generalized_jacobian_drift", "inertia_b
 CONTROL_TERMS = ("p", "R", "twist", "J_star", "J_star_dot_qd", "H_star", "c_star", "J", "J_dot_qd")
 
 
-def build_functions(desc: Description, hand: str) -> list[ca.Function]:
-    """Every model function, as CasADi functions of ``(x, ..., params)``."""
-    s = _Symbols.of(desc)
-    e: dict[str, ca.SX] = {}
-    _free_dynamics(s, e)
-    _prescribed_dynamics(s, e)
-    _inverse_dynamics(s, e)
-    _generalized_terms(s, e, desc.frames[hand])
-    _bookkeeping(s, e)
-    return _functions(s, e)
+# the functions: inputs (the parameters come last) and outputs (name: expression of _Model)
+FUNCTIONS = {
+    "forward_dynamics": (("x", "tau"), {"xdot": "forward"}),
+    "prescribed_dynamics": (("x", "qdd"), {"xdot": "prescribed", "tau": "tau_pres"}),
+    "inverse_dynamics": (("x", "nu_dot"), {"Q": "Q"}),
+    "link_poses": (("x",), {"R": "rotations", "p": "origins"}),
+    "hand_state": (("x",), {"p": "p_hand", "R": "R_hand", "twist": "twist_hand"}),
+    "momentum": (("x",), {"h": "momentum", "T": "energy", "com": "com_tot", "I": "I_tot"}),
+    "inertia_blocks": (("x",), {"H_b": "H_b", "H_bm": "H_bm", "H_m": "Hm", "c": "c_full"}),
+    "generalized_inertia": (("x",), {"H_star": "H_star", "c_star": "c_star"}),
+    "generalized_jacobian": (("x",), {"J_star": "J_star"}),
+    "generalized_jacobian_drift": (("x",), {"J_star_dot_qd": "J_star_drift"}),
+    "fixed_base_jacobian": (("x",), {"J": "J_fixed", "J_dot_qd": "J_fixed_drift"}),
+    "control_terms": (("x",), dict(zip(CONTROL_TERMS, ("p_hand", "R_hand", "twist_hand", "J_star", "J_star_drift",
+                                                        "H_star", "c_star", "J_fixed", "J_fixed_drift")))),
+}
+# From this many joints the functions are MX graphs of per-body SX functions (framework.dynamics.per_body) instead
+# of one expression: gcc's time on one function grows faster than its size (register allocation), so a 48-joint
+# forward dynamics took 9 s to compile as one expression and compiles in XXX as calls. Below, one expression runs
+# about 10 % faster (measured by benchmarks/bench_dynamics.py) and compiles in under a second.
+STRUCTURED_FROM = 8
 
 
-@dataclass
-class _Symbols:
-    """The symbolic inputs of the model functions and the tree evaluated at the state."""
+def build_functions(desc: Description, hand: str, structured: bool | None = None) -> list[ca.Function]:
+    """Every model function, as CasADi functions of ``(x, ..., params)`` (``structured``: MX graphs of per-body
+    functions; default: from :data:`STRUCTURED_FROM` joints)."""
+    model = _Model(desc, hand, structured)
+    return [model.function(name) for name in FUNCTIONS]
 
-    n: int
-    x: ca.SX
-    params: ca.SX
-    tau: ca.SX
-    qdd: ca.SX
-    nu_dot: ca.SX
-    parts: tuple  # r_B, quat, q, v_B, w_B, qd
-    pos: ca.SX  # [r_B, quat, q]
-    pos_rate: ca.SX
-    tree: dyn.Tree
 
-    @classmethod
-    def of(cls, desc: Description) -> "_Symbols":
+class _Model:
+    """The symbolic inputs of the model functions and their expressions, each built on first use (with what it
+    needs: building every expression of a six-joint robot took a second, most of it in CasADi's common
+    subexpression elimination of functions a study never calls)."""
+
+    def __init__(self, desc: Description, hand: str, structured: bool | None = None):
         nb, n = len(desc.bodies), len(desc.bodies) - 1
-        x = ca.SX.sym("x", 13 + 2 * n)
-        params = ca.SX.sym("params", dyn.PARAMS_PER_BODY * nb)
-        tau, qdd, nu_dot = ca.SX.sym("tau", n), ca.SX.sym("qdd", n), ca.SX.sym("nu_dot", 6 + n)
-        parts = dyn.split_state(x, n)
-        pos, pos_rate = x[: 7 + n], dyn.position_rate(x, n)
-        return cls(n, x, params, tau, qdd, nu_dot, parts, pos, pos_rate, dyn.build_tree(desc, x, params))
+        self.structured = n >= STRUCTURED_FROM if structured is None else structured
+        kind = ca.MX if self.structured else ca.SX
+        self.n, self.frame = n, desc.frames[hand]
+        self.inputs = {"x": kind.sym("x", 13 + 2 * n), "tau": kind.sym("tau", n), "qdd": kind.sym("qdd", n),
+                       "nu_dot": kind.sym("nu_dot", 6 + n), "params": kind.sym("params", dyn.PARAMS_PER_BODY * nb)}
+        self.x = self.inputs["x"]
+        self.parts = dyn.split_state(self.x, n)  # r_B, quat, q, v_B, w_B, qd
+        self.tree = dyn.build_tree(desc, self.x, self.inputs["params"])
+        self.e: dict = {}
+
+    def __getitem__(self, key: str):
+        if key not in self.e:
+            _BUILDERS[key](self)
+        return self.e[key]
+
+    def function(self, name: str) -> ca.Function:
+        """The CasADi function ``name`` of :data:`FUNCTIONS` (dense outputs, common subexpressions shared)."""
+        inputs, outputs = FUNCTIONS[name]
+        return ca.Function(name, [self.inputs[k] for k in (*inputs, "params")],
+                           [ca.densify(self[key]) for key in outputs.values()], [*inputs, "params"], list(outputs),
+                           {"cse": True})
 
     def xdot(self, nu_dot_base, joint_acc):
         """The state derivative from the base's coordinate accelerations and the joint accelerations."""
-        _, quat, _, v_B, w_B, qd = self.parts
-        return ca.vertcat(v_B, quat_rate(quat, w_B), qd, nu_dot_base, joint_acc)
+        return ca.vertcat(dyn.position_rate(self.x, self.n), nu_dot_base, joint_acc)
+
+    def zeros(self, rows: int):
+        return dyn.zeros(self.x, rows)
 
 
-def _free_dynamics(s: _Symbols, e: dict) -> None:
-    """Forward dynamics by the articulated-body algorithm: ``forward``."""
-    A0, qdd_fd = dyn.aba(s.tree, s.parts[5], s.tau)
-    e["forward"] = s.xdot(dyn.base_coordinates_rate(s.x, s.n, A0), qdd_fd)
+_BUILDERS: dict = {}
 
 
-def _prescribed_dynamics(s: _Symbols, e: dict) -> None:
-    """Prescribed joint accelerations: the base moves so that no external wrench acts (``prescribed``,
-    ``tau_pres``); also the system inertia and the CRBA blocks the later terms share."""
-    qd = s.parts[5]
-    e["m_tot"], e["com_tot"], e["I_tot"] = dyn.system_inertia(s.tree)
-    e["Mc0_inv"] = Mc0_inv = rigid_inertia_inverse(e["m_tot"], e["com_tot"], e["I_tot"])
-    e["zero6"] = zero6 = ca.SX.zeros(6)
-    Fc_bias, tau_bias = dyn.rnea(s.tree, qd, zero6, s.qdd)
-    A0_pres = -Mc0_inv @ Fc_bias[0]
-    e["Mc"], e["B"], e["Hm"] = dyn.crba(s.tree)
-    e["tau_pres"] = tau_bias + e["B"].T @ A0_pres
-    e["prescribed"] = s.xdot(dyn.base_coordinates_rate(s.x, s.n, A0_pres), s.qdd)
+def _builds(*keys: str):
+    """Registers a builder of the expressions ``keys`` of :class:`_Model`."""
+
+    def register(builder):
+        _BUILDERS.update(dict.fromkeys(keys, builder))
+        return builder
+
+    return register
 
 
-def _inverse_dynamics(s: _Symbols, e: dict) -> None:
-    """Full inverse dynamics in the state's coordinates, ``Q = H nu_dot + c`` (``Q``, ``c_full``, ``XB``)."""
-    r_B, qd = s.parts[0], s.parts[5]
-    e["XB"] = XB = ca.vertcat(ca.horzcat(ca.SX.eye(3), skew(r_B)), ca.horzcat(ca.SX.zeros(3, 3), ca.SX.eye(3)))
-    Fc_id, tau_id = dyn.rnea(s.tree, qd, dyn.base_acceleration(s.x, s.n, s.nu_dot[:6]), s.nu_dot[6:])
-    e["Q"] = ca.vertcat(XB.T @ Fc_id[0], tau_id)
-    Fc_c, tau_c = dyn.rnea(s.tree, qd, dyn.base_acceleration(s.x, s.n, e["zero6"]), ca.SX.zeros(s.n))
-    e["c_full"] = ca.vertcat(XB.T @ Fc_c[0], tau_c)
+@_builds("forward")
+def _free_dynamics(m: _Model) -> None:
+    """Forward dynamics by the articulated-body algorithm."""
+    A0, qdd_fd = dyn.aba(m.tree, m.parts[5], m.inputs["tau"])
+    m.e["forward"] = m.xdot(dyn.base_coordinates_rate(m.x, m.n, A0), qdd_fd)
 
 
-def _generalized_terms(s: _Symbols, e: dict, frame) -> None:
-    """Generalized inertia and Jacobian (zero momentum) and the hand's pose, twist and Jacobians."""
-    q, qd, tree = s.parts[2], s.parts[5], s.tree
-    Fc0, tau0 = dyn.rnea(tree, qd, e["zero6"], ca.SX.zeros(s.n))
-    e["H_star"] = e["Hm"] - e["B"].T @ e["Mc0_inv"] @ e["B"]
-    e["c_star"] = tau0 - e["B"].T @ e["Mc0_inv"] @ Fc0[0]
-    hb = frame.body
-    e["p_hand"] = p_hand = tree.p[hb] + tree.R[hb] @ ca.DM(frame.xyz)
-    e["R_hand"] = tree.R[hb] @ ca.DM(frame.R)
+@_builds("m_tot", "com_tot", "I_tot", "Mc0_inv")
+def _system(m: _Model) -> None:
+    """The system's mass, mass centre, rotational inertia and the inverse of its spatial inertia."""
+    m.e["m_tot"], m.e["com_tot"], m.e["I_tot"] = dyn.system_inertia(m.tree)
+    m.e["Mc0_inv"] = _rigid_inertia_inverse(m.e["m_tot"], m.e["com_tot"], m.e["I_tot"])
+
+
+@_builds("Mc", "B", "Hm")
+def _crba(m: _Model) -> None:
+    m.e["Mc"], m.e["B"], m.e["Hm"] = dyn.crba(m.tree)
+
+
+@_builds("prescribed", "tau_pres")
+def _prescribed_dynamics(m: _Model) -> None:
+    """Prescribed joint accelerations: the base moves so that no external wrench acts."""
+    qdd = m.inputs["qdd"]
+    Fc_bias, tau_bias = dyn.rnea(m.tree, m.parts[5], m.zeros(6), qdd)
+    A0_pres = -m["Mc0_inv"] @ Fc_bias[0]
+    m.e["tau_pres"] = tau_bias + m["B"].T @ A0_pres
+    m.e["prescribed"] = m.xdot(dyn.base_coordinates_rate(m.x, m.n, A0_pres), qdd)
+
+
+@_builds("Q", "c_full", "H_b", "H_bm")
+def _inverse_dynamics(m: _Model) -> None:
+    """Full inverse dynamics in the state's coordinates, ``Q = H nu_dot + c``, and the mass matrix's base blocks."""
+    qd, nu_dot = m.parts[5], m.inputs["nu_dot"]
+    XB = _base_twist_map(m.parts[0])
+    Fc_id, tau_id = dyn.rnea(m.tree, qd, dyn.base_acceleration(m.x, m.n, nu_dot[:6]), nu_dot[6:])
+    m.e["Q"] = ca.vertcat(XB.T @ Fc_id[0], tau_id)
+    Fc_c, tau_c = dyn.rnea(m.tree, qd, dyn.base_acceleration(m.x, m.n, m.zeros(6)), m.zeros(m.n))
+    m.e["c_full"] = ca.vertcat(XB.T @ Fc_c[0], tau_c)
+    m.e["H_b"], m.e["H_bm"] = XB.T @ m["Mc"][0] @ XB, XB.T @ m["B"]
+
+
+@_builds("H_star", "c_star")
+def _generalized_inertia(m: _Model) -> None:
+    """Generalized inertia and nonlinear term under zero momentum."""
+    Fc0, tau0 = dyn.rnea(m.tree, m.parts[5], m.zeros(6), m.zeros(m.n))
+    m.e["H_star"] = m["Hm"] - m["B"].T @ m["Mc0_inv"] @ m["B"]
+    m.e["c_star"] = tau0 - m["B"].T @ m["Mc0_inv"] @ Fc0[0]
+
+
+@_builds("p_hand", "R_hand", "twist_hand", "J_fixed", "J_star")
+def _hand(m: _Model) -> None:
+    """The hand's pose and twist, its fixed-base Jacobian and the generalized Jacobian J*."""
+    tree, hb = m.tree, m.frame.body
+    m.e["p_hand"] = p_hand = tree.p[hb] + tree.R[hb] @ ca.DM(m.frame.xyz)
+    m.e["R_hand"] = tree.R[hb] @ ca.DM(m.frame.R)
     T_hand = dyn.point_twist_map(p_hand)
-    e["twist_hand"] = T_hand @ tree.V[hb]
-    e["J_fixed"] = J_fixed = T_hand @ dyn.joint_columns(tree, hb)
-    e["J_star"] = J_star = J_fixed - T_hand @ e["Mc0_inv"] @ e["B"]
-    e["J_star_drift"] = ca.jtimes(J_star @ qd, s.pos, s.pos_rate)
-    e["J_fixed_drift"] = ca.jtimes(J_fixed @ qd, q, qd)
+    m.e["twist_hand"] = T_hand @ tree.V[hb]
+    m.e["J_fixed"] = J_fixed = T_hand @ dyn.joint_columns(tree, hb)
+    m.e["J_star"] = J_fixed - T_hand @ m["Mc0_inv"] @ m["B"]
 
 
-def _bookkeeping(s: _Symbols, e: dict) -> None:
+@_builds("J_star_drift", "J_fixed_drift")
+def _drifts(m: _Model) -> None:
+    """``J̇* qd`` and ``J̇ qd``, by forward differentiation along the motion (the state's position part moving
+    at its rate; the fixed base's Jacobian along the joint angles only)."""
+    n, qd = m.n, m.parts[5]
+    rest = m.zeros(6 + n)
+    pos_rate = ca.vertcat(dyn.position_rate(m.x, n), rest)
+    m.e["J_star_drift"] = ca.jtimes(m["J_star"] @ qd, m.x, pos_rate)
+    m.e["J_fixed_drift"] = ca.jtimes(m["J_fixed"] @ qd, m.x, ca.vertcat(m.zeros(7), qd, rest))
+
+
+@_builds("momentum", "energy", "rotations", "origins")
+def _bookkeeping(m: _Model) -> None:
     """Momentum, kinetic energy and every body's pose."""
-    tree, nb = s.tree, len(s.tree.M)
-    e["momentum"] = sum(tree.M[i] @ tree.V[i] for i in range(1, nb)) + tree.M[0] @ tree.V[0]
-    e["energy"] = 0.5 * sum(ca.dot(tree.V[i], tree.M[i] @ tree.V[i]) for i in range(nb))
-    e["rotations"] = ca.horzcat(*tree.R)
-    e["origins"] = ca.horzcat(*tree.p)
+    tree, nb = m.tree, len(m.tree.M)
+    m.e["momentum"] = sum(tree.M[i] @ tree.V[i] for i in range(1, nb)) + tree.M[0] @ tree.V[0]
+    m.e["energy"] = 0.5 * sum(ca.dot(tree.V[i], tree.M[i] @ tree.V[i]) for i in range(nb))
+    m.e["rotations"] = ca.horzcat(*tree.R)
+    m.e["origins"] = ca.horzcat(*tree.p)
 
 
-def _functions(s: _Symbols, e: dict) -> list[ca.Function]:
-    """The CasADi functions (dense outputs, common subexpressions shared) of the expressions ``e``."""
+_rigid_inertia_inverse = dyn.per_body(rigid_inertia_inverse)
 
-    def fn(name, inputs, outputs, in_names, out_names):
-        outputs = [ca.densify(o) for o in outputs]
-        return ca.Function(name, inputs, outputs, in_names, out_names, {"cse": True})
 
-    x, P, XB = s.x, "params", e["XB"]
-    hand = [e["p_hand"], e["R_hand"], e["twist_hand"]]
-    control = [*hand, e["J_star"], e["J_star_drift"], e["H_star"], e["c_star"], e["J_fixed"], e["J_fixed_drift"]]
-    return [
-        fn("forward_dynamics", [x, s.tau, s.params], [e["forward"]], ["x", "tau", P], ["xdot"]),
-        fn("prescribed_dynamics", [x, s.qdd, s.params], [e["prescribed"], e["tau_pres"]], ["x", "qdd", P],
-           ["xdot", "tau"]),
-        fn("inverse_dynamics", [x, s.nu_dot, s.params], [e["Q"]], ["x", "nu_dot", P], ["Q"]),
-        fn("link_poses", [x, s.params], [e["rotations"], e["origins"]], ["x", P], ["R", "p"]),
-        fn("hand_state", [x, s.params], hand, ["x", P], ["p", "R", "twist"]),
-        fn("momentum", [x, s.params], [e["momentum"], e["energy"], e["com_tot"], e["I_tot"]], ["x", P],
-           ["h", "T", "com", "I"]),
-        fn("inertia_blocks", [x, s.params], [XB.T @ e["Mc"][0] @ XB, XB.T @ e["B"], e["Hm"], e["c_full"]], ["x", P],
-           ["H_b", "H_bm", "H_m", "c"]),
-        fn("generalized_inertia", [x, s.params], [e["H_star"], e["c_star"]], ["x", P], ["H_star", "c_star"]),
-        fn("generalized_jacobian", [x, s.params], [e["J_star"]], ["x", P], ["J_star"]),
-        fn("generalized_jacobian_drift", [x, s.params], [e["J_star_drift"]], ["x", P], ["J_star_dot_qd"]),
-        fn("fixed_base_jacobian", [x, s.params], [e["J_fixed"], e["J_fixed_drift"]], ["x", P], ["J", "J_dot_qd"]),
-        fn("control_terms", [x, s.params], control, ["x", P], list(CONTROL_TERMS)),
-    ]
+@dyn.per_body
+def _base_twist_map(r_B):
+    """``X_B``: the base coordinates' velocities ``[v_B; w_B]`` to the base twist at O."""
+    return ca.vertcat(ca.horzcat(ca.SX.eye(3), skew(r_B)), ca.horzcat(ca.SX.zeros(3, 3), ca.SX.eye(3)))
 
 
 def _structure_key(desc: Description, hand: str) -> tuple:
@@ -282,15 +325,17 @@ class Robot:
     def _functions(self) -> CompiledFunctions:
         key = _structure_key(self.description, self.hand)
         if key not in _FUNCTION_CACHE:
-            _FUNCTION_CACHE[key] = CompiledFunctions(build_functions(self.description, self.hand), "robot",
-                                                     {name: ["-O0"] for name in RARELY_CALLED})
+            model = _Model(self.description, self.hand)
+            _FUNCTION_CACHE[key] = CompiledFunctions(list(FUNCTIONS), "robot", {name: ["-O0"] for name in RARELY_CALLED},
+                                                     build=model.function)
         return _FUNCTION_CACHE[key]
 
     def symbolic(self, name: str) -> ca.Function:
-        """The CasADi function ``name`` (inputs ``x, ..., params``), for building further expressions."""
+        """The CasADi function ``name`` (inputs ``x, ..., params``), an SX function for building further
+        expressions (a large robot's, compiled as calls of per-body functions, expanded into one expression)."""
         if name not in self._functions:
             raise InputError(f"{self.name}.symbolic: no function '{name}' (functions: {', '.join(self._functions)})")
-        return self._functions.symbolic[name]
+        return self._functions.expanded(name)
 
     def evaluator(self, name: str):
         """The compiled function ``name`` with this robot's parameters bound, *unchecked*.
@@ -503,45 +548,34 @@ class Robot:
 
     def forward_dynamics(self, x, tau) -> np.ndarray:
         """State derivative for joint torques ``tau`` and no external force (same layout as ``x``)."""
-        try:  # the checks are written out: this is the hottest public method
-            x, tau = np.asarray(x, dtype=float), np.asarray(tau, dtype=float)
-        except (TypeError, ValueError):
-            self._refuse_types("forward_dynamics", x=x, tau=tau)
-        if x.shape != self._x_shape or tau.shape != self._n_shape:
-            self._refuse_shapes("forward_dynamics", x=x, tau=tau)
-        xdot = self._eval["forward_dynamics"](x, tau)
-        if not math.isfinite(xdot[-1]):  # the inputs are examined only if the result is not finite (see below)
-            self._refuse("forward_dynamics", x, tau=tau)
-        return xdot
+        return self._dynamics["forward_dynamics"](x, tau)  # checked on the way: see _Dynamics
 
     def prescribed_dynamics(self, x, qdd) -> tuple[np.ndarray, np.ndarray]:
         """For prescribed joint accelerations: the state derivative and the joint torques they need.
 
         The base is free: its acceleration is what makes the external wrench zero.
         """
-        try:
-            x, qdd = np.asarray(x, dtype=float), np.asarray(qdd, dtype=float)
-        except (TypeError, ValueError):
-            self._refuse_types("prescribed_dynamics", x=x, qdd=qdd)
-        if x.shape != self._x_shape or qdd.shape != self._n_shape:
-            self._refuse_shapes("prescribed_dynamics", x=x, qdd=qdd)
-        xdot, tau = self._eval["prescribed_dynamics"](x, qdd)
-        if not math.isfinite(tau[-1]):
-            self._refuse("prescribed_dynamics", x, qdd=qdd)
-        return xdot, tau
+        return self._dynamics["prescribed_dynamics"](x, qdd)
 
     def inverse_dynamics(self, x, nu_dot) -> np.ndarray:
         """Generalized forces ``H nu_dot + c``: ``[F_B; N_B; tau]`` (see :meth:`inertia_blocks`)."""
+        return self._dynamics["inverse_dynamics"](x, nu_dot)
+
+    @cached_property
+    def _dynamics(self) -> "_Dynamics":
+        return _Dynamics(self)
+
+    def _refuse_dynamics(self, method: str, names: tuple[str, str], *values) -> None:
+        """Raise :class:`InputError` naming the argument of a dynamics method that is not numbers, of the wrong
+        shape or not finite (or a zero quaternion); return if all is well."""
+        arguments = dict(zip(names, values))
         try:
-            x, nu_dot = np.asarray(x, dtype=float), np.asarray(nu_dot, dtype=float)
+            arrays = {name: np.asarray(value, dtype=float) for name, value in arguments.items()}
         except (TypeError, ValueError):
-            self._refuse_types("inverse_dynamics", x=x, nu_dot=nu_dot)
-        if x.shape != self._x_shape or nu_dot.shape != self._nu_shape:
-            self._refuse_shapes("inverse_dynamics", x=x, nu_dot=nu_dot)
-        Q = self._eval["inverse_dynamics"](x, nu_dot)
-        if not math.isfinite(Q.dot(Q)):
-            self._refuse("inverse_dynamics", x, nu_dot=nu_dot)
-        return Q
+            self._refuse_types(method, **arguments)
+        self._refuse_shapes(method, **arrays)
+        x, (other, value) = arrays.pop("x"), arrays.popitem()
+        self._refuse(method, x, **{other: value})
 
     def __repr__(self) -> str:
         return f"Robot({self.name!r}, {self.n} joints, hand={self.hand!r}, mass={self.total_mass:g} kg)"
@@ -583,15 +617,41 @@ def _numbers(value, shape: tuple, name: str, where: str, finite: bool = True, re
 
 
 class _Evaluators(dict):
-    """Fast callers of a robot's functions with its parameters bound, made on first use."""
+    """Fast callers of a robot's functions with its parameters bound, made on first use (``made``: their
+    :class:`~framework.compiled.Evaluator` by name)."""
 
     def __init__(self, functions: CompiledFunctions, params: np.ndarray):
         super().__init__()
         self.functions, self.params = functions, params
+        self.made: dict[str, Evaluator] = {}
 
     def __missing__(self, name: str):
         f = self.functions[name]
-        call = self[name] = Evaluator(f, {f.n_in() - 1: self.params}).call
+        evaluator = self.made[name] = Evaluator(f, {f.n_in() - 1: self.params})
+        call = self[name] = evaluator.call
+        return call
+
+
+# the dynamics methods: their second argument, and the output entry that depends on every input
+# (output, entry; None: the whole output), which the checked call examines for a non-finite result
+_DYNAMICS = {"forward_dynamics": ("tau", (0, -1)), "prescribed_dynamics": ("qdd", (1, -1)),
+             "inverse_dynamics": ("nu_dot", (0, None))}
+
+
+class _Dynamics(dict):
+    """The dynamics methods' checked callers (:meth:`~framework.compiled.Evaluator.checked`: a length check and
+    NumPy's copy into the buffers on the way in; a look at the inputs only if the probed entry of the result is
+    not finite), sharing the buffers of the robot's unchecked evaluators."""
+
+    def __init__(self, robot: "Robot"):
+        super().__init__()
+        self.robot = robot
+
+    def __missing__(self, name: str):
+        robot, (other, probe) = self.robot, _DYNAMICS[name]
+        robot._eval[name]  # noqa: B018  (made on first use)
+        refuse = functools.partial(robot._refuse_dynamics, name, ("x", other))
+        call = self[name] = robot._eval.made[name].checked(refuse, probe)
         return call
 
 

@@ -64,43 +64,40 @@ def test_draws_are_the_experiments_draws(exp250):
 
 
 @pytest.mark.parametrize("method", ["MC", "EM"])
-def test_residual_jacobian_matches_central_differences(exp250, method):
-    """dr/dmeas (compiled, from the regressor expressions) against central differences of
-    Regressors.sample at a generic measurement (every joint moving, base turning) and parameter vector;
-    the regressor Jacobian of [A, -y] gives the same dr/dmeas contracted with [phi; 1]."""
+def test_regressor_jacobian_matches_central_differences(exp250, method):
+    """The Jacobian of [A, -y] the estimators use (compiled with the regressors' expressions, both methods in
+    one function, on many rows at once), contracted with [phi; 1], against central differences of the
+    residual A phi - y of Regressors.sample, at a generic measurement (every joint moving, base turning) and
+    parameter vector."""
     reg = exp250.regressors
     rng = np.random.default_rng(3)
     meas = exp250.records[1][1].measurements()[200] + rng.normal(0.0, 0.3, 30)
     phi = exp250.truth * (1 + 0.2 * rng.normal(size=10)) + 0.05 * rng.normal(size=10)
-    r, J = reg.residual_jacobian(meas, phi, method)
+    rows = np.vstack([meas, exp250.records[2][1].measurements()[::50]])
+    A_all, y_all, G_all = reg.regressor_jacobians(rows, method)
+    columns = reg.jacobian_columns(method)
+    assert G_all.shape == (len(rows), 66, len(columns)) and G_all.flags.c_contiguous
     offset = {"MC": 0, "EM": 2}[method]
 
     def residual(m):
         A, y = reg.sample(m)[offset : offset + 2]
         return A @ phi - y
 
-    assert np.allclose(r, residual(meas), rtol=1e-12, atol=1e-9)
+    A0, y0 = reg.sample(meas)[offset : offset + 2]
+    assert np.array_equal(A_all[0], A0) and np.array_equal(y_all[0], y0)
+    J = np.zeros((6, len(meas)))
+    J[:, columns] = np.einsum("k,kjc->jc", np.append(phi, 1.0), G_all[0].reshape(11, 6, -1))
     fd = np.empty_like(J)
     for c in range(len(meas)):
         h = 1e-5 * max(1.0, abs(meas[c]))
         step = np.zeros_like(meas)
         step[c] = h
         fd[:, c] = (residual(meas + step) - residual(meas - step)) / (2 * h)
-    # entry by entry, relative to the entry (or to a thousandth of its row's largest): measured <= 6e-9
+    # entry by entry, relative to the entry (or to a thousandth of its row's largest): measured <= 6e-9;
+    # the measurements outside the method's columns have no effect
     scale = np.maximum(np.abs(J), 1e-3 * np.abs(J).max(axis=1, keepdims=True))
     assert np.all(np.abs(J).max(axis=1) > 0) and np.all(np.abs(fd - J) <= 1e-6 * scale)
-    A, y, G = reg.regressor_jacobian(meas, method)
-    A0, y0 = reg.sample(meas)[offset : offset + 2]
-    assert np.array_equal(A, A0) and np.array_equal(y, y0)
-    contracted = np.einsum("k,kjc->jc", np.append(phi, 1.0), G.reshape(11, 6, -1))
-    assert np.allclose(contracted, J, rtol=0, atol=1e-9 * np.abs(J).max())
-    # the stacks' Jacobians (both methods from one compiled function, many rows at once) are the same numbers
-    rows = np.vstack([meas, exp250.records[2][1].measurements()[::50]])
     both = reg.regressor_jacobians_by_method(rows)
-    A_all, y_all, G_all = both[method]
-    columns = reg.jacobian_columns(method)
-    assert G_all.shape == (len(rows), 66, len(columns)) and G_all.flags.c_contiguous
-    assert np.array_equal(A_all[0], A) and np.array_equal(y_all[0], y) and np.array_equal(G_all[0], G[:, columns])
     assert all(np.array_equal(a, b) for a, b in zip(reg.regressor_jacobians(rows, method), both[method]))
 
 

@@ -56,8 +56,10 @@ class JointSignalModel:
         self.robot, self.link, self.body, self.n = robot, link, base.body, robot.n
         key = (_structure_key(robot.description, robot.hand), self.body)
         if key not in _CACHE:
+            # -O0: 2 s to compile instead of 15, 17 ms a 256-node call instead of 8 (the test suite makes about
+            # 400: 3.5 s more running, 26 s less compiling for its two robots)
             _CACHE[key] = compile_function(build_joint_signals(robot.description, self.body).map(lk.CHUNK),
-                                           "likelihood")
+                                           "likelihood", flags=["-O0"])
         self._mapped = _CACHE[key]
 
     def __call__(self, joints: np.ndarray, theta):

@@ -33,7 +33,7 @@ import casadi as ca
 import numpy as np
 
 from .. import dynamics as dyn
-from ..compiled import Columns, CompiledFunctions, Evaluator
+from ..compiled import Columns, Evaluator
 from ..errors import IdentificationError
 from ..inertia import PHI_NAMES as PARAMETERS  # φ's coordinates: the regressors' columns, in this order
 from ..model import Robot, _structure_key
@@ -158,8 +158,9 @@ class Regressors:
         return A.reshape(-1, A.shape[-1]), y.reshape(-1)
 
     def regressor_jacobians(self, measurements, method: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """:meth:`regressor_jacobian` at every row of ``measurements`` (N, 3n+12), in one compiled call per 256
-        rows: ``A (N, 6, 10)``, ``y (N, 6)`` and ``J (N, 66, k)`` (C-contiguous), the Jacobian's columns
+        """The outputs of :func:`build_regressor_jacobian` at every row of ``measurements`` (N, 3n+12), in one
+        compiled call per 256 rows: ``A (N, 6, 10)``, ``y (N, 6)`` and ``J (N, 66, k)`` (C-contiguous), the
+        Jacobian's columns
         restricted to the ``k`` measurements of :meth:`jacobian_columns`. Both methods are evaluated (one
         function: :func:`build_regressor_jacobians`); :meth:`regressor_jacobians_by_method` gives both."""
         if method not in METHODS:
@@ -194,37 +195,10 @@ class Regressors:
             calls[name] = _COLUMNS_CACHE[key]
         return calls[name]
 
-    # noise propagation (used by :mod:`.regression`): compiled on first use, once per structure and method
-
-    def residual_jacobian(self, measurement, phi, method: str) -> tuple[np.ndarray, np.ndarray]:
-        """``(r, dr/dmeasurement)`` of one method at one measurement vector and parameter vector ``phi``:
-        ``r = A phi - y`` (6) and its Jacobian (6 x (3n+12)) (:func:`build_residual_jacobian`)."""
-        return self._noise_call("residual_jacobian", method)(measurement, phi)
-
-    def regressor_jacobian(self, measurement, method: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """``(A, y, J)`` of one method at one measurement vector, ``J`` the Jacobian of ``[A, -y]``
-        (:func:`build_regressor_jacobian`)."""
-        return self._noise_call("regressor_jacobian", method)(measurement)
-
-    def _noise_call(self, kind: str, method: str):
-        calls = self.__dict__.setdefault("_noise_calls", {})
-        if (kind, method) not in calls:
-            if method not in METHODS:
-                raise IdentificationError(f"unknown method {method!r} (MC or EM)")
-            desc = self.robot.description
-            key = (_structure_key(desc, self.robot.hand), self.body, kind, method)
-            if key not in _NOISE_CACHE:
-                build = {"residual_jacobian": build_residual_jacobian,
-                         "regressor_jacobian": build_regressor_jacobian}[kind]
-                _NOISE_CACHE[key] = CompiledFunctions([build(desc, self.body, method)], "regressors")
-            calls[(kind, method)] = Evaluator(_NOISE_CACHE[key][f"{kind}_{method}"], {1: self.robot.params}).call
-        return calls[(kind, method)]
-
 
 # --- noise propagation through the regressors (used by :mod:`.regression`) ---------------------
 
 METHODS = ("MC", "EM")
-_NOISE_CACHE: dict[tuple, CompiledFunctions] = {}
 _COLUMNS_CACHE: dict[tuple, Columns] = {}
 _JACOBIANS_CACHE: dict[tuple, tuple] = {}
 
@@ -239,17 +213,6 @@ def _method_expressions(desc, unknown: int, method: str):
     offset = {"MC": 0, "EM": 2}[method]
     out = f(meas, params)
     return meas, params, out[offset], out[offset + 1]
-
-
-def build_residual_jacobian(desc, unknown: int, method: str) -> ca.Function:
-    """CasADi function ``(measurement, params, phi) -> (r, dr/dmeasurement)`` of one method, with the
-    residual ``r = A(measurement) phi - y(measurement)`` (6) and its Jacobian (6 x (3n+12))."""
-    meas, params, A, y = _method_expressions(desc, unknown, method)
-    phi = ca.SX.sym("phi", len(PARAMETERS))
-    r = A @ phi - y
-    return ca.Function(f"residual_jacobian_{method}", [meas, params, phi],
-                       [ca.densify(r), ca.densify(ca.jacobian(r, meas))],
-                       ["measurement", "params", "phi"], ["r", "dr_dmeasurement"], {"cse": True})
 
 
 def build_regressor_jacobian(desc, unknown: int, method: str) -> ca.Function:
