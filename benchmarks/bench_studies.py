@@ -5,7 +5,7 @@
     python benchmarks/bench_studies.py --from results   # read the run times of an earlier run, run nothing
     python benchmarks/bench_studies.py --profile 0      # the run times only
 
-First the run times: ``ffsr all`` into a temporary results folder (its wall time, and each study's
+First the run times: ``ffsr all`` into a temporary results folder (its wall and CPU time, and each study's
 ``run_time_s`` from its summary; studies run side by side, so they add up to more than the wall time).
 Then each of the two slowest studies is run again alone, in this process (warm: once plain, then under
 cProfile; what it needs read from the project's results/), and its time
@@ -22,6 +22,7 @@ import cProfile
 import json
 import os
 import pstats
+import resource
 import subprocess
 import sys
 import tempfile
@@ -93,16 +94,18 @@ GENERIC = [("figures and tables", "report/__init__.py", "write"),
            ("compiling (cold cache)", "framework/compiled.py", "_build_library")]
 
 
-def run_all(results: Path, cache: str | None, workers: int) -> float:
-    """``ffsr all`` into ``results``; its wall time."""
+def run_all(results: Path, cache: str | None, workers: int) -> tuple[float, float]:
+    """``ffsr all`` into ``results``; its wall time and CPU time (its processes' and their compilers', user and
+    system: what the run costs on a machine shared with other work)."""
     env = dict(os.environ)
     env.pop("FFSR_QUIET", None)
     if cache is not None:
         env["FFSR_CACHE"] = cache
-    start = time.perf_counter()
+    before, start = resource.getrusage(resource.RUSAGE_CHILDREN), time.perf_counter()
     subprocess.run([sys.executable, "-m", "framework", "all", "--results", str(results), "--workers", str(workers)],
                    cwd=ROOT, env=env, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    return time.perf_counter() - start
+    wall, after = time.perf_counter() - start, resource.getrusage(resource.RUSAGE_CHILDREN)
+    return wall, after.ru_utime - before.ru_utime + after.ru_stime - before.ru_stime
 
 
 def run_times(results: Path) -> dict[str, float]:
@@ -164,10 +167,10 @@ def main() -> None:
             cache = None if args.warm else str(Path(tmp) / "cache")
             print(f"ffsr all: {args.workers} workers, {'warm' if args.warm else 'cold'} compile cache, "
                   f"{os.cpu_count()} cores, load average {os.getloadavg()[0]:.2f} ...", flush=True)
-            wall = run_all(results, cache, args.workers)
+            wall, cpu = run_all(results, cache, args.workers)
         times = run_times(results)
         if wall is not None:
-            print(f"ffsr all: {wall:.1f} s wall")
+            print(f"ffsr all: {wall:.1f} s wall, {cpu:.1f} s CPU (load average now {os.getloadavg()[0]:.2f})")
         print(f"{'study':<22} {'kind':<16} {'run time [s]':>12}")
         for stem, seconds in sorted(times.items(), key=lambda kv: -kv[1]):
             print(f"{stem:<22} {kind_of(stem):<16} {seconds:12.1f}")

@@ -235,12 +235,14 @@ class Robot:
     wrong shape (a scalar is not spread over the joints), a non-finite value or a zero base
     quaternion is an :class:`~framework.errors.InputError` (also a ``ValueError``) that names
     the method and the argument. The state methods check ``x`` before the call. The dynamics
-    methods check shapes before the call and look for a non-finite input only when the result
-    is not finite: the forward dynamics' last joint acceleration, and the torque of the last
-    joint in the prescribed dynamics, depend on every input (through the free base, every
-    joint's motion and torque moves every other joint), so one non-finite entry, or a zero
-    quaternion, makes them NaN (a test checks every entry). That keeps the cost of a call to
-    about half a microsecond more; :meth:`evaluator` gives the unchecked callers for hot loops.
+    methods check on the way in (each argument's length, then NumPy's copy into the compiled
+    function's buffers, which refuses every other wrong shape and anything not numbers) and
+    look for a non-finite input only when the result is not finite: the forward dynamics' last
+    joint acceleration, the torque of the last joint in the prescribed dynamics and the
+    generalized forces together depend on every input (through the free base, every joint's
+    motion and torque moves every other joint), so one non-finite entry, or a zero quaternion,
+    makes them NaN (a test checks every entry). That keeps a call within a few tenths of a
+    microsecond of the unchecked one (:meth:`evaluator`, for hot loops).
     """
 
     def __init__(self, description: Description, hand: str = "hand"):

@@ -31,6 +31,13 @@ def test_a_scalar_state_or_torque_is_not_spread(paper_loaded, x):
     refused(r"inverse_dynamics: nu_dot needs 12 values \(one per coordinate\), got shape \(6,\)",
             r.inverse_dynamics, x, np.zeros(6))
     refused(r"forward_dynamics: tau must be 6 numbers, got str", r.forward_dynamics, x, "strong")
+    # what NumPy's copy into the buffers would broadcast or reshape is refused too
+    refused(r"forward_dynamics: tau needs 6 values .*got shape \(1,\)", r.forward_dynamics, x, np.zeros(1))
+    refused(r"forward_dynamics: x needs 25 values .*got shape \(1, 25\)", r.forward_dynamics, x[None, :], np.zeros(6))
+    refused(r"forward_dynamics: x needs 25 values .*got shape \(25, 1\)", r.forward_dynamics, x[:, None].tolist(),
+            np.zeros(6))
+    refused(r"prescribed_dynamics: qdd needs 6 values .*got shape \(6, 6\)", r.prescribed_dynamics, x, np.eye(6))
+    refused(r"inverse_dynamics: nu_dot must be 12 numbers, got list", r.inverse_dynamics, x, ["a"] * 12)
 
 
 def test_non_finite_state_and_zero_quaternion_are_named(paper_loaded, x):
