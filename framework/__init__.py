@@ -1,22 +1,23 @@
 """ffsr: closed-loop control studies of free-flying space robots.
 
-The flow of data (see README): URDF -> :class:`Robot` (compiled dynamics) ->
+The flow of data (see docs/index.md): URDF -> :class:`Robot` (compiled dynamics) ->
 :func:`simulate` -> :class:`Trajectory` -> sensors -> identification ->
 controllers -> studies writing ``results/<study>/``.
+
+Importing it changes nothing in the process: the command line and its workers apply the process
+settings (BLAS threads, plotting backend: :mod:`framework.process`).
 """
 
-import os
-
-# Our matrices are small (at most a few hundred rows by a hundred columns) and studies run in
-# parallel processes: a multi-threaded BLAS only adds contention (measured: 5x slower maximum
-# likelihood on 2 busy cores). Set before NumPy loads; a value in the environment wins.
-for _name in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
-    os.environ.setdefault(_name, "1")
-
 from .errors import ConfigError, FrameworkError, ModelError, SimulationError
+from .identification import Estimate, Record
+from .identification.physical import nearest_physical
+from .inertia import BodyInertia
 from .model import Robot, load_robot
 from .motion import CosineRamp, JointMotion, SinePulse, SineSeries
+from .notebook import LogRecord, SavedResult, identify, load_result, read_logs
 from .simulate import Trajectory, simulate
 
-__all__ = ["Robot", "load_robot", "simulate", "Trajectory", "CosineRamp", "JointMotion", "SinePulse", "SineSeries", "FrameworkError", "ModelError", "ConfigError", "SimulationError"]
+__all__ = ["Robot", "load_robot", "simulate", "Trajectory", "CosineRamp", "JointMotion", "SinePulse", "SineSeries",
+           "BodyInertia", "Record", "LogRecord", "Estimate", "read_logs", "identify", "nearest_physical",
+           "load_result", "SavedResult", "FrameworkError", "ModelError", "ConfigError", "SimulationError"]
 __version__ = "0.1.0"

@@ -29,6 +29,7 @@ import numpy as np
 from . import dynamics as dyn
 from .compiled import Columns, CompiledFunctions, Evaluator
 from .errors import InputError, ModelError
+from .layout import QUAT_B, R_B, StateLayout, StateView
 from .spatial import rigid_inertia_inverse, skew
 from .urdf import Description, Inertial, check_inertial, load_description
 
@@ -80,9 +81,10 @@ class _Model:
         nb, n = len(desc.bodies), len(desc.bodies) - 1
         self.structured = n >= STRUCTURED_FROM if structured is None else structured
         kind = ca.MX if self.structured else ca.SX
-        self.n, self.frame = n, desc.frames[hand]
-        self.inputs = {"x": kind.sym("x", 13 + 2 * n), "tau": kind.sym("tau", n), "qdd": kind.sym("qdd", n),
-                       "nu_dot": kind.sym("nu_dot", 6 + n), "params": kind.sym("params", dyn.PARAMS_PER_BODY * nb)}
+        self.n, self.frame, self.layout = n, desc.frames[hand], StateLayout(n)
+        self.inputs = {"x": kind.sym("x", self.layout.nx), "tau": kind.sym("tau", n), "qdd": kind.sym("qdd", n),
+                       "nu_dot": kind.sym("nu_dot", self.layout.nv),
+                       "params": kind.sym("params", dyn.PARAMS_PER_BODY * nb)}
         self.x = self.inputs["x"]
         self.parts = dyn.split_state(self.x, n)  # r_B, quat, q, v_B, w_B, qd
         self.tree = dyn.build_tree(desc, self.x, self.inputs["params"])
@@ -186,11 +188,12 @@ def _hand(m: _Model) -> None:
 def _drifts(m: _Model) -> None:
     """``J̇* qd`` and ``J̇ qd``, by forward differentiation along the motion (the state's position part moving
     at its rate; the fixed base's Jacobian along the joint angles only)."""
-    n, qd = m.n, m.parts[5]
-    rest = m.zeros(6 + n)
-    pos_rate = ca.vertcat(dyn.position_rate(m.x, n), rest)
-    m.e["J_star_drift"] = ca.jtimes(m["J_star"] @ qd, m.x, pos_rate)
-    m.e["J_fixed_drift"] = ca.jtimes(m["J_fixed"] @ qd, m.x, ca.vertcat(m.zeros(7), qd, rest))
+    qd, layout = m.parts[5], m.layout
+    along_motion, along_joints = m.zeros(layout.nx), m.zeros(layout.nx)
+    along_motion[layout.position] = dyn.position_rate(m.x, m.n)
+    along_joints[layout.q] = qd
+    m.e["J_star_drift"] = ca.jtimes(m["J_star"] @ qd, m.x, along_motion)
+    m.e["J_fixed_drift"] = ca.jtimes(m["J_fixed"] @ qd, m.x, along_joints)
 
 
 @_builds("momentum", "energy", "rotations", "origins")
@@ -269,6 +272,7 @@ class Robot:
 
     @property
     def name(self) -> str:
+        """The robot's name (the URDF's)."""
         return self.description.name
 
     @property
@@ -278,41 +282,83 @@ class Robot:
 
     @property
     def nx(self) -> int:
-        return 13 + 2 * self.n
+        """Length of the state vector, ``13 + 2 n`` (layout in the docs' conventions)."""
+        return self.layout.nx
+
+    @cached_property
+    def layout(self) -> StateLayout:
+        """Where each part of the state sits (:class:`~framework.layout.StateLayout`: ``layout.q`` a slice)."""
+        return StateLayout(self.n)
+
+    def view(self, x) -> StateView:
+        """The named parts of a state (nx,) or of states (..., nx): views ``r_B, quat_B, q, v_B, w_B, qd``."""
+        return self.layout.view(x)
 
     @property
     def joint_names(self) -> list[str]:
+        """The joints, in the order of ``q`` (depth-first from the base, URDF order)."""
         return self.description.joint_names
 
     @property
     def body_names(self) -> list[str]:
+        """The bodies (links after fixed joints are merged), the base first."""
         return [b.name for b in self.description.bodies]
 
     @property
     def total_mass(self) -> float:
+        """The mass of every body together (kg)."""
         return float(sum(b.inertial.mass for b in self.description.bodies))
 
     def inertial(self, link: str) -> Inertial:
         """Inertial parameters of the body carrying ``link`` (in that body's frame)."""
         return self.description.bodies[self.description.body_index(link)].inertial
 
-    def with_payload(self, link: str, mass: float, com, inertia) -> "Robot":
+    def with_payload(self, link: str, mass, com=None, inertia=None) -> "Robot":
         """A copy whose body ``link`` has the given inertial parameters.
 
-        ``com``: mass centre from the link frame origin, ``inertia``: 3x3 about the
-        mass centre, both in the link frame. The parameters replace those of the
-        whole body (the link and anything fixed to it). A non-physical set
-        (mass <= 0, inertia not positive definite) is refused. For a link fixed to
-        its body by a fixed joint, the parameters are given in that link's frame.
+        Parameters
+        ----------
+        link : str
+            The link whose body is replaced (the link and anything fixed to it).
+        mass : float or BodyInertia
+            The mass (kg), or a body (:class:`~framework.inertia.BodyInertia`, e.g. an identification
+            estimate's ``estimate.body``) giving all three, then without ``com`` and ``inertia``.
+        com : array_like, shape (3,)
+            Mass centre from the link frame origin, in the link frame (m).
+        inertia : array_like, shape (3, 3)
+            Inertia about the mass centre, in the link frame (kg m²).
+
+        Returns
+        -------
+        Robot
+            The copy; the compiled functions are shared (the parameters are an input).
+
+        Raises
+        ------
+        ModelError
+            A non-physical body (mass <= 0, inertia not positive definite or violating the triangle
+            inequality): its nearest physical one is ``estimate.project()`` or
+            :func:`framework.nearest_physical`. For a link fixed to its body by a fixed joint, the
+            parameters are given in that link's frame.
         """
+        if com is None and inertia is None and all(hasattr(mass, k) for k in ("mass", "com", "inertia")):
+            mass, com, inertia = mass.mass, mass.com, mass.inertia
+        elif com is None or inertia is None:
+            raise InputError(f"with_payload('{link}', ...): give a body (mass, com, inertia attributes), or mass, com "
+                             "and inertia")
         body = self.description.body_index(link)
         if not float(mass) > 0:
-            raise ModelError(f"payload for link '{link}': mass must be positive, got {mass}")
+            raise ModelError(f"payload for link '{link}': mass must be positive, got {mass} (a non-physical estimate: "
+                             "use estimate.project(), its nearest physical body)")
         where = f"payload for link '{link}'"
         com = _numbers(com, (3,), "com", where, finite=False, reshape=True)  # finiteness: check_inertial
         inertia = _numbers(inertia, (3, 3), "inertia", where, finite=False, reshape=True)
         inertial = Inertial(float(mass), com, inertia)
-        check_inertial(inertial, f"payload for link '{link}'")
+        try:
+            check_inertial(inertial, f"payload for link '{link}'")
+        except ModelError as exc:
+            raise ModelError(f"{exc} (a non-physical estimate: use estimate.project(), its nearest physical body, or "
+                             "framework.nearest_physical)") from None
         frame = self.description.frames[link]  # a link merged into its body by a fixed joint
         inertial = inertial.transformed(frame.R, frame.xyz)
         robot = Robot.__new__(Robot)
@@ -381,7 +427,7 @@ class Robot:
             self._refuse_types(method, x=x)
         if x.shape != self._x_shape:
             self._refuse_shapes(method, x=x)
-        a, b, c, d = x[3:7].tolist()  # (cheaper than a second dot product)
+        a, b, c, d = x[QUAT_B].tolist()  # (cheaper than a second dot product)
         if not (math.isfinite(x.dot(x)) and a * a + b * b + c * c + d * d > _MIN_QUAT_NORM2):
             self._refuse(method, x)
         return x
@@ -418,7 +464,7 @@ class Robot:
         if bad.any():
             k = int(np.argmax(bad))
             raise InputError(f"{where}: x is not finite ({_state_entry(k, self.n)} = {x[k]})")
-        quat = x[3:7]
+        quat = x[QUAT_B]
         if not float(quat @ quat) > _MIN_QUAT_NORM2:
             raise InputError(f"{where}: x holds a zero base quaternion quat_B = {quat.tolist()} "
                              "(a unit quaternion x y z w is needed)")
@@ -444,18 +490,16 @@ class Robot:
 
     def split(self, x) -> dict[str, np.ndarray]:
         """The state's parts by name: r_B, quat_B, q, v_B, w_B, qd (of one state or of states along the last axis)."""
-        n = self.n
         x = np.asarray(x)
         if x.ndim == 0 or x.shape[-1] != self._x_shape[0]:
             raise InputError(f"{self.name}.split: x needs {self._x_shape[0]} values along its last axis, "
                              f"got {_shape_text(x)}")
-        return dict(r_B=x[..., 0:3], quat_B=x[..., 3:7], q=x[..., 7 : 7 + n], v_B=x[..., 7 + n : 10 + n],
-                    w_B=x[..., 10 + n : 13 + n], qd=x[..., 13 + n :])
+        return self.layout.view(x)._asdict()
 
     def rest_state(self, q=None, quat_B=(0, 0, 0, 1)) -> np.ndarray:
         """At rest at joint angles ``q``, base placed so that the system mass centre is at Σ_I's origin."""
         x = self.state(q, quat_B=quat_B)
-        x[0:3] -= self.system_com(x)
+        x[R_B] -= self.system_com(x)
         return x
 
     def zero_momentum_state(self, q, qd, r_B=None, quat_B=(0, 0, 0, 1)) -> np.ndarray:
@@ -465,9 +509,9 @@ class Robot:
         """
         x = self.state(q, qd, quat_B=quat_B, r_B=(0, 0, 0) if r_B is None else r_B)
         if r_B is None:
-            x[0:3] -= self.system_com(x)
+            x[R_B] -= self.system_com(x)
         H_b, H_bm, _, _ = self.inertia_blocks(x)
-        x[7 + self.n : 13 + self.n] = -np.linalg.solve(H_b, H_bm @ np.asarray(qd, dtype=float))
+        x[self.layout.base_velocity] = -np.linalg.solve(H_b, H_bm @ np.asarray(qd, dtype=float))
         return x
 
     # --- kinematics -------------------------------------------------------------------
@@ -511,6 +555,7 @@ class Robot:
         return h[:3], h[3:]
 
     def kinetic_energy(self, x) -> float:
+        """Kinetic energy (J) at the state ``x``."""
         return float(self._eval["momentum"](self._checked(x, "kinetic_energy"))[1][0])
 
     def inertia_blocks(self, x):
@@ -520,6 +565,7 @@ class Robot:
         return self._eval["inertia_blocks"](self._checked(x, "inertia_blocks"))
 
     def mass_matrix(self, x) -> np.ndarray:
+        """The full mass matrix ``[[H_b, H_bm], [H_bm^T, H_m]]`` in ``nu = [v_B, w_B, qd]``."""
         H_b, H_bm, H_m, _ = self.inertia_blocks(x)
         return np.block([[H_b, H_bm], [H_bm.T, H_m]])
 
@@ -658,5 +704,23 @@ class _Dynamics(dict):
 
 
 def load_robot(path: str | Path, hand: str = "hand") -> Robot:
-    """Read a free-floating robot from a URDF file; ``hand`` names the end-effector link."""
+    """Read a free-floating robot from a URDF file.
+
+    Parameters
+    ----------
+    path : str or Path
+        The URDF file: its root link is the base, the rest a tree of revolute (or fixed) joints.
+    hand : str
+        The end-effector link.
+
+    Returns
+    -------
+    Robot
+        The model; its CasADi functions are built once per structure and compiled on first use.
+
+    Raises
+    ------
+    ModelError
+        A file that cannot be used (malformed, unsupported joint, non-physical body), in one line.
+    """
     return Robot(load_description(path), hand)

@@ -18,7 +18,7 @@ from contextlib import redirect_stderr, redirect_stdout
 
 import pytest
 
-from conftest import ROOT
+from conftest import ROOT, touching_border  # noqa: F401  (touching_border: for the tests)
 from framework.cli import main
 
 
@@ -74,3 +74,4 @@ def ffsr_here(*args: str) -> subprocess.CompletedProcess:
     finally:
         signal.signal(signal.SIGTERM, handler)
     return subprocess.CompletedProcess(["ffsr", *args], code, out.getvalue(), err.getvalue())
+

@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 from controllers.closed_loop import simulate_closed_loop
-from controllers.feedback import Feedback
+from controllers.feedback import suite as feedback_suite
+from controllers.loop import Estimation, Sensing, variances
 from controllers.gains import pole_placement
 from controllers.paths import StraightLinePath
 from controllers.rac import DampedLeastSquares, ResolvedAccelerationController
@@ -55,7 +56,7 @@ def test_compiled_continuous_loop_is_the_reference_loop(task, model):
 @pytest.mark.parametrize("delay", [0.0, 0.004, 0.013])
 def test_compiled_sampled_loop_is_the_reference_loop(task, delay):
     plant, x0, path, models = task
-    fb = Feedback(delay_s=delay)
+    fb = feedback_suite(delay_s=delay)
     ref = simulate_closed_loop(plant, rac(models["nominal"], path), x0, 6.0, 100.0, feedback=fb, **SOLVER)
     fast = simulate_closed_loop(plant, rac(models["nominal"], path), x0, 6.0, 100.0, feedback=fb, loop="compiled",
                                 **SOLVER)
@@ -66,7 +67,7 @@ def test_compiled_sampled_loop_is_the_reference_loop(task, delay):
 
 def test_a_delay_holds_the_last_command_until_the_new_one_arrives(task):
     plant, x0, path, models = task
-    runs = {d: simulate_closed_loop(plant, rac(models["paper"], path), x0, 6.0, 100.0, feedback=Feedback(delay_s=d),
+    runs = {d: simulate_closed_loop(plant, rac(models["paper"], path), x0, 6.0, 100.0, feedback=feedback_suite(delay_s=d),
                                     loop="compiled", **SOLVER) for d in (0.0, 0.01)}
     # the torque applied over a period is the command of that instant, or with a delay of one period the one before
     now, late = runs[0.0], runs[0.01]
@@ -92,13 +93,15 @@ def test_an_estimator_on_noise_free_data_returns_the_state(task, suite, estimato
     run = simulate_closed_loop(plant, rac(plant, path), x0, 6.0, 100.0, loop="compiled", **SOLVER)
     X, U = run.trajectory.x, run.trajectory.tau
     forward = plant.evaluator("forward_dynamics")
-    observer = Feedback(suite, camera=CAMERA, estimator=estimator).observer(plant.n, 0.01, 0)
-    observer.reset(X[0])
+    fb = feedback_suite(suite, camera=CAMERA, estimator=estimator)
+    sensing, estimation = Sensing(plant, fb, [0], 0.01), Estimation(fb, [plant], 0.01, variances(plant, fb))
+    estimation.reset(0.0, X[:1])
     n = plant.n
     gap = []
     for k in range(len(X) - 1):  # the accelerations of the torque held over the step that ends at t_k
-        seen = observer.observe(0.01 * k, X[k], forward(X[k], U[k - 1] if k else np.zeros(n)))
-        gap.append(np.abs(seen - X[k]))
+        xdot = forward(X[k], U[k - 1] if k else np.zeros(n))
+        seen = estimation.update(0.01 * k, sensing.measure(0.01 * k, X[k : k + 1], xdot[None, :], [0]), U[k : k + 1])
+        gap.append(np.abs(seen[0] - X[k]))
     gap = np.array(gap)
     pose, rates = np.r_[0:7 + n], np.r_[7 + n:13 + 2 * n]
     if suite == "inertial":  # the base pose is integrated from the velocities: 1e-6 of the path's 2 m after 6 s
@@ -109,7 +112,7 @@ def test_an_estimator_on_noise_free_data_returns_the_state(task, suite, estimato
 
 def test_feedback_noise_is_reproducible_from_its_seed_and_draw(task):
     plant, x0, path, models = task
-    fb = Feedback("inertial", {k: 0.01 * v for k, v in TABLE3_NOISE.items()}, estimator="kalman", seed=3)
+    fb = feedback_suite("inertial", {k: 0.01 * v for k, v in TABLE3_NOISE.items()}, estimator="kalman", seed=3)
 
     def peak(draw):
         return simulate_closed_loop(plant, rac(plant, path), x0, 6.0, 100.0, feedback=fb, loop="compiled", draw=draw,
@@ -124,7 +127,7 @@ def test_the_kalman_filter_reduces_the_noise_it_sees(task):
     plant, x0, path, models = task
     errors = {}
     for estimator in ("none", "kalman"):
-        fb = Feedback("inertial", {"q": 0.01, "qd": 0.01, "qdd": 0.01}, estimator=estimator)
+        fb = feedback_suite("inertial", {"q": 0.01, "qd": 0.01, "qdd": 0.01}, estimator=estimator)
         run = simulate_closed_loop(plant, rac(plant, path), x0, 6.0, 100.0, feedback=fb, loop="compiled", draw=1,
                                    **SOLVER)
         errors[estimator] = run.trajectory.tau.std(axis=0).max()
@@ -273,3 +276,23 @@ def test_a_bad_feedback_value_exits_2_in_one_line(tmp_path):
     assert result.returncode == 2 and "Traceback" not in result.stderr
     lines = [line for line in result.stderr.splitlines() if "delay_s" in line]
     assert len(lines) == 1 and str(path) in lines[0]
+
+
+def test_a_setup_drives_any_controller_against_its_own_references(tmp_path):
+    """A setup's estimate goes into the controller it names (here computed torque, on its first two draws only),
+    compared with the nominal and true models under that controller; the RAC setups keep the RAC references."""
+    block = ('[[setups]]\nname = "paper LS (MC) · computed_torque"\ntrials = "paper"\ndata = "MC"\n'
+             'estimator = "paper"\ncontroller = "computed_torque"\ndraws = 2\n')
+    config = before_after_config(tmp_path, 3, drop=("ML (MC)", "ML (EM)", "designed ML (EM)"))
+    path = tmp_path / "before_after.toml"
+    path.write_text(path.read_text().replace("[[setups]]", block + "\n[[setups]]", 1))
+    from framework.studies import before_after
+
+    setups = before_after.run(load_config(path)).setups
+    ct, rac = setups["paper LS (MC) · computed_torque"], setups["paper LS (MC)"]
+    assert ct["controller"] == "computed_torque" and rac["controller"] == "rac" and ct["draws"] == 2 < rac["draws"]
+    assert setups["nominal · computed_torque"]["controller"] == "computed_torque"
+    assert setups["nominal · computed_torque"]["model"] == "nominal" and setups["true"]["model"] == "true"
+    nominal = setups["nominal · computed_torque"]["max_position_error_m"]["median"]
+    assert ct["ratio_to_nominal"]["median"] == pytest.approx(nominal / ct["max_position_error_m"]["median"], rel=1e-9)
+    assert ct["max_position_error_m"]["median"] < 1e-3 * nominal  # exact data: its estimate is the truth

@@ -10,22 +10,10 @@ from conftest import ROOT
 from helpers import edit, edits, ffsr_here, study_text
 
 from framework.config import read_toml
-from framework.docs import END, START, config_reference
 from framework.errors import ConfigError, FrameworkError
 from framework.report.paper import ReportError, write_report
 from framework.runner import paper, run_config, run_study, study_levels
 from framework.studies import load_config
-
-
-def test_readme_config_reference_is_current():
-    text = (ROOT / "README.md").read_text()
-    block = text.split(START, 1)[1].split(END, 1)[0].strip()
-    assert block == config_reference().strip(), "run: python -m framework.docs --write"
-
-
-def test_readme_starts_with_the_two_commands():
-    head = (ROOT / "README.md").read_text().split("\n## ", 1)[0]
-    assert "make reproduce" in head and "make test" in head
 
 
 def test_study_levels_follow_needs(tmp_path):
@@ -164,9 +152,15 @@ def test_fig5_figures_name_every_row_and_draw_before_and_after_together():
 
     runs = {"true": run(1e-12), "nominal": run(0.5), "identified": run(1e-2), "fixed_base": run(0.1)}
     labels = {k: f"{k} model" for k in runs}
-    fig = error_figure(runs, labels, 4.0, "Fig. 5")
-    title = fig._suptitle.get_text()
-    assert all(f"{k} ({k} model)" in title for k in runs)
+    sources = {k: f"model: from {k}" for k in runs}
+    fig = error_figure(runs, labels, 4.0, "Fig. 5", sources)
+    left, right = fig.axes[0::2], fig.axes[1::2]
+    assert all(f"{k} ({k} model)" in ax.get_title() and sources[k] in ax.get_title() for k, ax in zip(runs, left))
+    assert "rotation vector" in fig._suptitle.get_text()
+    for column in (left, right):  # one unit per column; the round-off row is not blown up to fill its panel
+        assert len({ax.get_ylabel() for ax in column}) == 1
+        tops = [ax.get_ylim()[1] for ax in column]
+        assert min(tops) >= 0.9e-3 * max(tops)  # the floor, 1e-3 of the largest peak (autoscale adds 5 %)
     plt.close(fig)
     fig = paper_figure(runs, labels, 4.0)
     shared = fig.axes[0]
@@ -174,3 +168,26 @@ def test_fig5_figures_name_every_row_and_draw_before_and_after_together():
     assert fig.axes[2].get_yscale() == "log"
     plt.close(fig)
     assert paper_figure({"true": runs["true"]}, labels, 4.0) is None
+
+
+def test_the_border_check_sees_a_figure_cut_by_its_canvas(tmp_path):
+    """The autouse check of conftest (every PNG a test writes) flags a label drawn outside the canvas; the same figure through Output's tight box is whole."""
+    import matplotlib.pyplot as plt
+
+    from framework.output import Output
+
+    from helpers import touching_border
+
+    def draw():
+        fig, ax = plt.subplots(figsize=(3, 2))
+        ax.plot([0, 1], [0, 1])
+        ax.set_ylabel("a label pushed off the left edge", labelpad=60)
+        return fig
+
+    fig = draw()
+    fig.savefig(tmp_path.parent / f"{tmp_path.name}-cut.png")  # outside tmp_path: the autouse check would fail it
+    plt.close(fig)
+    assert "left" in touching_border(tmp_path.parent / f"{tmp_path.name}-cut.png")
+    with Output(tmp_path / "out") as out:
+        out.figure(draw, "whole")
+    assert touching_border(tmp_path / "out" / "whole.png") == []

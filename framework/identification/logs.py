@@ -1,6 +1,6 @@
 """Recorded logs: one CSV file per trial, read into a :class:`~.sensors.Record` and written from one.
 
-The format (documented in the README, section "Identifying from logs"): a header row, then one row per
+The format (documented in docs/logs.md): a header row, then one row per
 sample, SI units, every value a number:
 
 * ``t`` (s), strictly increasing;
@@ -30,10 +30,12 @@ from __future__ import annotations
 import csv
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Protocol, runtime_checkable
 
 import numpy as np
 
 from ..errors import LogError
+from ..registry import Registry
 from .regressors import MEASUREMENTS
 from .sensors import Record, fit_operator
 
@@ -88,7 +90,7 @@ def _header(path, header: list[str], joint_names) -> dict[str, int]:
             prefix = next((p for p in ("qdd_", "qd_", "q_") if name.startswith(p)), None)
             if prefix is not None:
                 _fail(path, 1, name, f"unknown joint {name[len(prefix):]!r} (joints: {', '.join(joint_names)})")
-            _fail(path, 1, name, "unknown column (see the log format in the README)")
+            _fail(path, 1, name, "unknown column (see the log format: docs/logs.md)")
         index[name] = k
     for name, (signal, _) in known.items():
         if name not in index and (name == "t" or signal in REQUIRED):
@@ -169,6 +171,22 @@ def read_log(path, joint_names, degree: int = DEGREE) -> Log:
     return Log(str(path), record, tuple(measured), derived, _flags(record), degree)
 
 
+def log_of(path, t, signals: dict, degree: int = DEGREE) -> Log:
+    """A :class:`Log` from signals read by another reader (a ROS 2 bag, :mod:`~.bags`): ``t`` (N,) and some of
+    :data:`~.regressors.MEASUREMENTS` (``q``, ``v_B``, ``w_B`` required), checked and completed as :func:`read_log`
+    completes a CSV file's (times increasing and enough for the fit, absent rates and accelerations derived)."""
+    t = np.asarray(t, dtype=float)
+    _times(path, t, degree)
+    signals = {name: np.asarray(v, dtype=float).reshape(len(t), -1) for name, v in signals.items()}
+    for name in REQUIRED:
+        if name not in signals:
+            _fail(path, 0, name, "missing signal")
+    measured = tuple(s for s in MEASUREMENTS if s in signals)
+    derived = _derive(t, signals, degree)
+    record = Record(t, {s: signals[s] for s in MEASUREMENTS})
+    return Log(str(path), record, measured, derived, _flags(record), degree)
+
+
 def _derive(t: np.ndarray, signals: dict, degree: int) -> tuple:
     """Fill the absent rates and accelerations in ``signals`` from the fit; the names of those derived."""
     derived = []
@@ -200,6 +218,31 @@ def _flags(record: Record) -> tuple:
     joints_still = still("qd")
     base_moving = any(np.abs(record.signals[s][0]).max() > 0 and not still(s) for s in ("v_B", "w_B"))
     return ("base_moving_at_rest",) if joints_still and base_moving else ()
+
+
+@runtime_checkable
+class LogReader(Protocol):
+    """What a reader of a log format is (``[data] format`` of the records study, :data:`LOG_FORMATS`).
+
+    1. A function ``read(path, joint_names, data) -> Log``: one trial's log at ``path`` (a file or folder)
+       of a robot whose joints are ``joint_names`` (in the model's order); ``data`` the records study's checked
+       ``[data]`` table (``degree``: the fit that derives absent rates and accelerations; ``topics``, ...).
+    2. The :class:`Log`'s record holds every signal of :data:`~framework.identification.regressors.MEASUREMENTS`
+       in SI units, the base ones in the base link frame, and says which were measured and which derived.
+    3. A bad log is a :class:`~framework.errors.LogError` in one line naming the file, the row and the column.
+    """
+
+    def __call__(self, path, joint_names, data: dict) -> Log:
+        ...
+
+
+def read_trial(path, joint_names, data: dict) -> Log:
+    """One CSV log as a :class:`LogReader` (:func:`read_log` with ``data["degree"]``)."""
+    return read_log(path, joint_names, data.get("degree", DEGREE))
+
+
+LOG_FORMATS = Registry("log format", {"csv": read_trial, "rosbag2": "framework.identification.bags:read_trial"},
+                       LogReader)
 
 
 def read_logs(paths, joint_names, degree: int = DEGREE) -> list[Log]:

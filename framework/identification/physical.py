@@ -19,12 +19,12 @@ import scipy.linalg
 
 from ..compiled import Evaluator, compile_function
 from ..errors import ModelError
-from ..inertia import (LOG_CHOLESKY_NAMES, PARAMETER_NAMES, PHI_NAMES, BodyInertia, cholesky_factor, coordinates,
+from ..inertia import (LOG_CHOLESKY_NAMES, PARAMETER_NAMES, PHI_NAMES, BodyInertia, cholesky_factor, combination,
+                       coordinates,
                        from_sharp, is_physical, log_cholesky, phi_of_theta, pseudo_inertia, second_moment, sharp,
                        theta_of, theta_of_factor, theta_of_log_cholesky, theta_of_phi, theta_of_pseudo)
 from ..urdf import Inertial, check_inertial
 from ..spatial import ldl_solve
-from .estimate import combination
 
 __all__ = ["LOG_CHOLESKY", "FLAGS", "PhysicalFit", "combinations", "is_physical", "log_cholesky",
            "nearest_physical", "phi_of_theta", "physical_least_squares", "pseudo_inertia", "theta_of",
@@ -325,6 +325,24 @@ def nearest_physical(target, metric, space: str = "theta", prior=None, margin: f
     scale), from the better of the prior and the neighbour. ``margin`` keeps every principal second moment
     above about ``margin`` times their sum. The result is always physical and finite (``flags`` say when
     IPOPT failed and the start point was kept).
+
+    Parameters
+    ----------
+    target : array_like, shape (10,)
+        The body to project, in ``space``: θ = (m, c, I#) or φ = (1/m, c, I#).
+    metric : array_like, shape (10, 10)
+        The distance's weight (e.g. a Fisher information, or ``BODY_METRIC``).
+    space : {"theta", "phi"}
+        The coordinates of ``target``, ``metric`` and ``prior``.
+    prior : array_like, shape (10,), optional
+        A physical body the undetermined directions are drawn to.
+    margin, rank_rtol, regularization : float
+        The principal moments' margin, the metric's rank threshold and the last penalty weight.
+
+    Returns
+    -------
+    PhysicalFit
+        ``body`` (a physical BodyInertia), ``active``, ``objective``, ``undetermined``, ``status``, ``flags``.
     """
     pb = _problem(target, metric, space, prior, margin, rank_rtol, regularization)
     v_free = _unconstrained(pb)

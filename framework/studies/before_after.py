@@ -23,11 +23,10 @@ from pathlib import Path
 
 import numpy as np
 
-from controllers.closed_loop import sampled_runs, simulate_closed_loop
-from controllers.rac import ResolvedAccelerationController
+from controllers.closed_loop import runs as loop_runs
 
 from ..config import Key, check, read_toml
-from ..errors import ConfigError, ControlError, FrameworkError, SimulationError
+from ..errors import ConfigError, FrameworkError
 from ..inertia import from_sharp, is_physical
 from ..progress import Progress, say
 from . import estimators as estimators_study
@@ -51,9 +50,14 @@ SETUP = {
     "data": Key("str", "MC", choices=("MC", "EM"), doc="MC (base velocities) or EM (with the accelerometers)"),
     "estimator": Key("str", "paper", choices=tuple(estimators_study.ESTIMATORS),
                      doc="an estimator of the estimators study"),
-    "rate_hz": Key("float", None, unit="Hz", minimum=0.0, doc="adaptive: its control rate (default: the loop's, "
-                   "else 100 Hz)"),
-    "options": Key("table", {}, doc="adaptive: the controller's options (link defaults to [robot.payload] link)"),
+    "controller": Key("str", "rac", doc="identified: the controller the estimate is injected into, a built-in "
+                      "(rac, computed_torque, nmpc, reactionless) or 'module:Class'; it is compared with the nominal "
+                      "and true models under the same controller (adaptive setups: the adaptive RAC)"),
+    "rate_hz": Key("float", None, unit="Hz", minimum=0.0, doc="the setup's control rate (default: the loop's; "
+                   "adaptive: else 100 Hz)"),
+    "options": Key("table", {}, doc="the controller's options (adaptive: link defaults to [robot.payload] link)"),
+    "draws": Key("int", None, minimum=1, doc="how many of the draws this setup runs (the first ones; default all): "
+                 "for a slow controller"),
 }
 
 _SIMULATION = dict(tracking.SCHEMA["simulation"])
@@ -152,65 +156,85 @@ def inject(s: tracking.Setup, theta: np.ndarray, link: str, how: str) -> tuple[o
     return nominal, True
 
 
+def _control(config: dict, spec: dict) -> tuple:
+    """What a setup's controller is (its type, options and rate): setups with the same share their references."""
+    return spec["controller"], tuple(sorted(spec["options"].items())), spec["rate_hz"]
+
+
+def references(config: dict) -> dict[tuple, dict[str, str]]:
+    """The nominal and true reference runs of every controller the identified setups use: ``{control: {"nominal":
+    name, "true": name}}``; the built-in RAC's (always there) are ``nominal`` and ``true``."""
+    default = ("rac", (), None)
+    controls = list(dict.fromkeys([default] + [_control(config, x) for x in config["setups"]
+                                               if x["kind"] == "identified"]))
+    out = {}
+    for k, control in enumerate(controls):
+        suffix = "" if control == default else f" · {control[0]}" + (f" #{k}" if [c[0] for c in controls].count(
+            control[0]) > 1 else "")
+        out[control] = {"nominal": f"nominal{suffix}", "true": f"true{suffix}"}
+    return out
+
+
 def _specs(config: dict) -> list[dict]:
-    """The controllers ``tracking.setup`` checks: the two references and the adaptive setups."""
-    refs = [{"name": n, "model": n, "type": "rac", "jacobian": None, "options": {}, "rate_hz": None}
-            for n in ("nominal", "true")]
+    """The controllers ``tracking.setup`` checks: the references of every controller the setups use, the
+    identified setups' controllers (on the nominal model, the estimate injected per draw) and the adaptive
+    setups."""
     link = config["robot"]["payload"]["link"]
     rate = config["feedback"]["rate_hz"] or config["control"]["rate_hz"] or 100.0
-    adaptive = [{"name": s["name"], "model": "nominal", "type": "adaptive", "jacobian": None,
-                 "options": {"link": link, **s["options"]}, "rate_hz": s["rate_hz"] or rate}
-                for s in config["setups"] if s["kind"] == "adaptive"]
-    return refs + adaptive
+    specs = []
+    for (kind, options, rate_hz), names in references(config).items():
+        specs += [{"name": names[m], "model": m, "type": kind, "jacobian": None, "options": dict(options),
+                   "rate_hz": rate_hz} for m in ("nominal", "true")]
+    for x in config["setups"]:
+        if x["kind"] == "adaptive":
+            specs.append({"name": x["name"], "model": "nominal", "type": "adaptive", "jacobian": None,
+                          "options": {"link": link, **x["options"]}, "rate_hz": x["rate_hz"] or rate})
+        else:
+            specs.append({"name": x["name"], "model": "nominal", "type": x["controller"], "jacobian": None,
+                          "options": dict(x["options"]), "rate_hz": x["rate_hz"]})
+    return specs
 
 
 class Runner:
     """The closed-loop runs of the controllers and draws, through the study's feedback: at one control rate
-    with the compiled loop, the runs of a batch of draws step side by side (:func:`sampled_runs`)."""
+    with the compiled loop, the runs of a batch of draws step side by side (the loop engine, :mod:`controllers.loop`)."""
 
     def __init__(self, config: dict, s: tracking.Setup):
         self.config, self.s = config, s
         sim = config["simulation"]
         self.solver = dict(method=sim["method"], rtol=sim["rtol"], atol=sim["atol"], dt=sim["dt"])
         self.specs = {spec["name"]: spec for spec in s.specs}
-        self.rate = config["feedback"]["rate_hz"] or config["control"]["rate_hz"]
+        self.watch = tracking.watch(config, s)
+        self.references = [n for names in references(config).values() for n in names.values()]
 
     def measures(self, run) -> dict:
-        """A run's error measures; a loop that diverged (its state or torque not finite) has infinite errors."""
-        if isinstance(run, Exception):
+        """A run's error measures; a run that did not end ok (diverged, failed) has infinite errors."""
+        if not run.ok:
             return {**{k: math.inf for k in MEASURES}, "diverged": 1.0}
         p, o = run.position_error, run.orientation_error  # as ClosedLoopRun.metrics, without its bookkeeping
         return {"max_position_error_m": float(p.max()), "rms_position_error_m": float(np.sqrt(np.mean(p**2))),
                 "max_orientation_error_rad": float(o.max()), "rms_orientation_error_rad": float(np.sqrt(np.mean(o**2))),
                 "diverged": 0.0}
 
-    def run(self, controller, rate: float, draw: int) -> dict:
-        sim = self.config["simulation"]
-        try:
-            run = simulate_closed_loop(self.s.plant, controller, self.s.x0, sim["t_end"], rate or None,
-                                       feedback=self.s.feedback, loop=sim["loop"], draw=draw, **self.solver)
-        except (SimulationError, ControlError, ValueError, np.linalg.LinAlgError) as exc:
-            run = exc
-        return self.measures(run)
-
     def named(self, name: str, draw: int) -> dict:
         spec = self.specs[name]
-        return self.run(self.s.controller(spec), tracking.control_rate(self.config, spec), draw)
+        return self.many([(self.s.controller(spec), draw)], tracking.control_rate(self.config, spec))[0]
 
-    def rac(self, model) -> ResolvedAccelerationController:
-        """The built-in RAC of the study's settings on ``model``."""
-        s = self.s
-        return ResolvedAccelerationController(model, s.path, s.gains, "generalized", s.inverse, s.torque_limit)
+
+
+    def injected(self, name: str, model):
+        """Setup ``name``'s controller on ``model`` (its estimate injected), and its control rate."""
+        spec = self.specs[name]
+        return self.s.controller(spec, model), tracking.control_rate(self.config, spec)
 
     def many(self, jobs: list[tuple[object, int]], rate: float) -> list[dict]:
-        """The measures of the runs ``(controller, draw)`` at control ``rate``: side by side with the compiled loop
-        at a control rate (:func:`sampled_runs`), else one by one."""
+        """The measures of the runs ``(controller, draw)`` at control ``rate``, side by side (the loop engine)."""
+        if not jobs:
+            return []
         sim = self.config["simulation"]
-        if not (rate and sim["loop"] == "compiled" and jobs):
-            return [self.run(c, rate, draw) for c, draw in jobs]
-        runs = sampled_runs(self.s.plant, [c for c, _ in jobs], self.s.x0, sim["t_end"], 1.0 / rate,
-                            self.s.feedback, [d for _, d in jobs], self.solver)
-        return [self.measures(r) for r in runs]
+        done = loop_runs(self.s.plant, [c for c, _ in jobs], self.s.x0, sim["t_end"], rate or None, self.s.feedback,
+                         sim["loop"], [d for _, d in jobs], self.watch, **self.solver)
+        return [self.measures(r) for r in done]
 
 
 def _percentile(v: np.ndarray, q: float) -> float:
@@ -242,7 +266,9 @@ class BeforeAfterResult(StudyResult):
     draws), ``ratio_to_nominal`` (the nominal controller's peak position error over the setup's, per draw:
     ``median``, ``p05``), ``non_physical_fraction`` (of the draws' estimates), ``diverged_fraction`` (runs whose
     loop became non-finite: their errors are infinite), ``draws``; and the setup's ``kind``, ``trials``, ``data``,
-    ``estimator``, ``control_rate_hz``. The references ``nominal`` and ``true`` are setups too. ``feedback`` says what the controllers saw; ``run_time_s`` the study's own time."""
+    ``estimator``, ``controller``, ``control_rate_hz``. The references ``nominal`` and ``true`` (the built-in
+    RAC on the nominal and true models; ``nominal · <controller>`` and ``true · <controller>`` for every other
+    controller a setup uses, each setup's ratio taken to its controller's nominal run) are setups too. ``feedback`` says what the controllers saw; ``run_time_s`` the study's own time."""
 
     title: str
     draws: int
@@ -253,44 +279,51 @@ class BeforeAfterResult(StudyResult):
     run_time_s: float
     samples: dict = series()
 
+    def runs_not_ok(self) -> list[str]:
+        return [f"setup {name!r}: {round(v['diverged_fraction'] * v['draws'])} of {v['draws']} runs diverged or failed"
+                for name, v in self.setups.items() if v["diverged_fraction"] > 0]
 
-def _describe(config: dict, spec: dict | None, name: str) -> dict:
-    """What a setup is, and its control rate (None: continuous)."""
-    rate = config["feedback"]["rate_hz"] or config["control"]["rate_hz"] or None
-    if spec is None:
-        return {"kind": "reference", "trials": None, "data": None, "estimator": None, "model": name,
-                "control_rate_hz": rate}
-    if spec["kind"] == "adaptive":
-        rate = next(c["rate_hz"] for c in _specs(config) if c["name"] == name)
-    identified = spec["kind"] == "identified"
-    return {"kind": spec["kind"], "trials": spec["trials"] if identified else None,
-            "data": spec["data"] if identified else None, "estimator": spec["estimator"] if identified else None,
-            "control_rate_hz": rate}
+
+def _describe(config: dict, setup: dict | None, spec: dict) -> dict:
+    """What a setup (or a reference: ``setup`` None) is: its kind, trials, data and estimator, its controller and
+    its control rate (None: continuous); ``spec`` its controller (of :func:`_specs`)."""
+    common = {"controller": spec["type"], "control_rate_hz": tracking.control_rate(config, spec) or None}
+    if setup is None:
+        return {"kind": "reference", "trials": None, "data": None, "estimator": None, "model": spec["model"], **common}
+    identified = setup["kind"] == "identified"
+    return {"kind": setup["kind"], "trials": setup["trials"] if identified else None,
+            "data": setup["data"] if identified else None, "estimator": setup["estimator"] if identified else None,
+            **common}
 
 
 def _draws(config, s, runner, ids, seeds, stem) -> tuple[dict, dict]:
-    """Every setup's error measures per draw, and its non-physical count."""
+    """Every setup's error measures per draw it runs, and its non-physical count."""
     fixed = s.feedback.ideal  # the references and the adaptive setups do not depend on the draw
+    first = config["draws"]["first_seed"]
     adaptive = [x["name"] for x in config["setups"] if x["kind"] == "adaptive"]
-    once = {n: runner.named(n, seeds[0]) for n in ("nominal", "true", *adaptive)} if fixed else {}
-    rows = {n: [] for n in ("nominal", "true", *[x["name"] for x in config["setups"]])}
+    limit = {x["name"]: x["draws"] or math.inf for x in config["setups"]}
+    once = {n: runner.named(n, seeds[0]) for n in (*runner.references, *adaptive)} if fixed else {}
+    rows = {n: [] for n in (*runner.references, *[x["name"] for x in config["setups"]])}
     bad = {n: 0 for n in rows}
     progress = Progress(len(seeds), f"[{stem}] identify, inject, control")
-    for first in range(0, len(seeds), BATCH):
-        block = seeds[first : first + BATCH]
+    for start in range(0, len(seeds), BATCH):
+        block = seeds[start : start + BATCH]
         thetas = ids.draws(block) if ids else [{} for _ in block]
         jobs = {}  # per control rate, the runs of the block (setup, controller, draw), stepped side by side
         for seed, estimates in zip(block, thetas):
-            for n in ("nominal", "true", *adaptive):
+            for n in (*runner.references, *adaptive):
                 if fixed:
                     rows[n].append(once[n])
-                else:
+                elif seed - first < limit.get(n, math.inf):
                     spec = runner.specs[n]
                     jobs.setdefault(tracking.control_rate(config, spec), []).append((n, s.controller(spec), seed))
             for name, theta in estimates.items():
+                if seed - first >= limit[name]:
+                    continue
                 model, non_physical = inject(s, theta, ids.link, config["identification"]["physical"])
                 bad[name] += non_physical
-                jobs.setdefault(runner.rate, []).append((name, runner.rac(model), seed))
+                controller, rate = runner.injected(name, model)
+                jobs.setdefault(rate, []).append((name, controller, seed))
         for rate, runs in jobs.items():
             for (name, _, _), row in zip(runs, runner.many([(c, d) for _, c, d in runs], rate), strict=True):
                 rows[name].append(row)
@@ -322,9 +355,10 @@ def run(config: dict, executor=None) -> BeforeAfterResult:
     where = config["_source"]
     stem = Path(where).stem
     names = [x["name"] for x in config["setups"]]
-    if not names or len(set(names)) != len(names) or {"nominal", "true"} & set(names):
-        raise ConfigError(f"{where} key 'setups': need at least one, with distinct names other than 'nominal' and "
-                          f"'true' (got {names})")
+    reserved = {n for refs in references(config).values() for n in refs.values()}
+    if not names or len(set(names)) != len(names) or reserved & set(names):
+        raise ConfigError(f"{where} key 'setups': need at least one, with distinct names other than the references' "
+                          f"({', '.join(sorted(reserved))}) (got {names})")
     first, count = config["draws"]["first_seed"], config["draws"]["count"]
     seeds = list(range(first, first + count))
     if executor is None:
@@ -332,7 +366,11 @@ def run(config: dict, executor=None) -> BeforeAfterResult:
     else:
         rows, bad = _merge(executor(draw_chunk, [(config, chunk) for chunk in _chunks(seeds, config["draws"])]))
     specs = {x["name"]: x for x in config["setups"]}
-    setups = {n: {**_describe(config, specs.get(n), n), **_statistics(r, rows["nominal"], bad[n])}
+    reference_of = {n: names["nominal"] for names in references(config).values() for n in names.values()}
+    reference_of.update({x["name"]: references(config)[_control(config, x)]["nominal"] if x["kind"] == "identified"
+                         else "nominal" for x in config["setups"]})
+    controllers = {spec["name"]: spec for spec in _specs(config)}
+    setups = {n: {**_describe(config, specs.get(n), controllers[n]), **_statistics(r, rows[reference_of[n]], bad[n])}
               for n, r in rows.items()}
     for n, v in setups.items():
         say(f"[{stem}] {n:>24}: peak position error median {v['max_position_error_m']['median']:.3g} m, "
@@ -340,7 +378,7 @@ def run(config: dict, executor=None) -> BeforeAfterResult:
     fb = config["feedback"]
     return BeforeAfterResult(
         title=config["title"] or DESCRIPTION, draws=len(seeds), first_seed=seeds[0],
-        feedback={"suite": fb["suite"], "estimator": fb["estimator"], "delay_s": fb["delay_s"],
+        feedback={"suite": fb["suite"], "estimator": fb["estimator"]["type"], "delay_s": fb["delay_s"],
                   "rate_hz": fb["rate_hz"] or config["control"]["rate_hz"], "noise_scale": fb["noise_scale"]},
         loop=config["simulation"]["loop"], setups=setups, run_time_s=time.perf_counter() - start,
         samples={n: {m: [row[m] for row in r] for m in MEASURES} for n, r in rows.items()})

@@ -26,14 +26,15 @@ from pathlib import Path
 import numpy as np
 
 from controllers import feedback as fb
-from controllers.closed_loop import LOOPS, ClosedLoopRun, loop_gain, simulate_closed_loop
+from controllers.closed_loop import LOOPS, ClosedLoopRun, Watch, loop_gain, simulate_closed_loop
+from controllers.loop import offers
 from controllers.gains import Gains, from_matrices, lqr, pole_placement
 from controllers.paths import StraightLinePath
-from controllers.rac import JACOBIANS, ControlSettings, DampedLeastSquares, ResolvedAccelerationController
+from controllers.rac import JACOBIANS, ControlSettings, DampedLeastSquares
 from controllers.registry import BUILTIN, build, checked_options, controller_class
 
 from ..config import Key
-from ..errors import ConfigError, ControlError, ModelError
+from ..errors import ConfigError, ModelError
 from ..identification.physical import BODY_METRIC, nearest_physical
 from ..inertia import PHI_NAMES, BodyInertia, from_sharp, phi_of, sharp, theta_of, theta_of_phi
 from ..model import Robot, load_robot
@@ -43,6 +44,7 @@ from .common import ROBOT, SOLVER, angles_rad, inertia_matrix, robot_from_config
 from .identification import SCHEMA as IDENTIFICATION
 
 MODELS = ("true", "nominal", "identified")
+DIVERGED_AT_LEAST_M = 1.0  # the default [task] diverged_above_m: the path's displacement, at least this
 
 CONTROLLER = {
     "name": Key("str", doc="label in figures, tables and summary.json"),
@@ -77,8 +79,13 @@ FEEDBACK = {
                  "state, the paper's loop), inertial (base velocities and accelerations in the base frame, joint "
                  "angles, rates, accelerations; base pose dead-reckoned) or camera (tracked base pose, quantized "
                  "encoders)"),
-    "estimator": Key("str", "none", choices=fb.ESTIMATORS, doc="none (the measurements as they come) or kalman (a "
-                     "kinematic Kalman filter per channel, accelerations as its inputs; README)"),
+    "estimator": Key("part", "none", doc="the state estimator: none (the measurements as they come), kalman (a "
+                     "kinematic Kalman filter per channel, accelerations as its inputs; docs/studies.md), or "
+                     "{ type = 'module:Class', options = { ... } } of your own (the StateEstimator contract)"),
+    "sensors": Key("tables", None, item={"type": Key("str", doc="a built-in sensor (state, inertial, tracker, "
+                                                             "encoders) or 'module:Class' (the Sensor contract)"),
+                                         "options": Key("table", {}, doc="the sensor's own settings")},
+                   doc="sensors of your own instead of the suite's: [[feedback.sensors]] with type and options"),
     "rate_hz": Key("float", None, unit="Hz", minimum=0.0, doc="the control rate the controller is sampled at "
                    "(zero-order hold) for every controller without its own rate_hz; default [control] rate_hz"),
     "delay_s": Key("float", 0.0, unit="s", minimum=0.0, doc="computation delay: a command reaches the plant this "
@@ -146,11 +153,17 @@ SCHEMA = {
                             "(clipped and reported); none: unlimited", minimum=1e-12),
     },
     "simulation": {"t_end": Key("float", 6.0, unit="s", doc="simulated time", minimum=1e-6), **SOLVER,
-                   "loop": Key("str", "reference", choices=LOOPS, doc="reference: each controller's Python call and "
+                   "loop": Key("str", "reference", choices=tuple(LOOPS), doc="reference: each controller's Python call and "
                                "SciPy's integrator; compiled: the built-in RAC compiled with the plant into one "
                                "function and, at a control rate, the plant's compiled RK4 step (same trajectory to "
                                "the integrator's tolerance, about 10x faster)")},
     "feedback": FEEDBACK,
+    "task": {
+        "diverged_above_m": Key("float", None, unit="m", minimum=0.0,
+                                doc="a run whose hand is further than this from its path has diverged (its status; "
+                                    "the run stops there); default: the path's displacement length, at least "
+                                    f"{DIVERGED_AT_LEAST_M:g} m"),
+    },
 }
 
 _GAIN_KEYS = {"poles": ("bandwidth", "damping"), "lqr": ("Q", "R"), "matrices": ("Kp", "Kd")}
@@ -172,11 +185,12 @@ class Setup:
     specs: list[dict]
     feedback: fb.Feedback = fb.Feedback()
 
-    def controller(self, spec: dict):
-        """The controller of a ``[[controllers]]`` entry (checked by :func:`controller_options` first)."""
+    def controller(self, spec: dict, model: Robot | None = None):
+        """The controller of a ``[[controllers]]`` entry (checked by :func:`controller_options` first), on its
+        model, or on ``model`` (an injected estimate)."""
         settings = ControlSettings(self.gains, self.inverse, self.torque_limit)
-        return build(spec["class"], self.models[spec["model"]], self.path, spec["checked_options"],
-                     spec["where"], settings)
+        return build(spec["class"], self.models[spec["model"]] if model is None else model, self.path,
+                     spec["checked_options"], spec["where"], settings)
 
 
 def controller_options(spec: dict, where: str, folder: Path) -> dict:
@@ -330,7 +344,11 @@ def setup(config: dict) -> Setup:
     feedback = feedback_of(config, where)
     for spec in specs:
         rate = control_rate(config, spec)
-        if not rate and not getattr(spec["class"], "continuous", False):
+        try:
+            feedback.check(robot, 1.0 / rate if rate else None, config["simulation"]["t_end"])
+        except ValueError as exc:
+            raise ConfigError(f"{where} [feedback]: {exc}") from None
+        if not rate and not offers(spec["class"], "continuous"):
             raise ConfigError(f"{spec['where']}: controller type {spec['type']!r} keeps state between steps, so it "
                               "needs a control rate: give 'rate_hz' (here or in [control])")
         if not rate and not feedback.ideal:
@@ -347,6 +365,7 @@ def setup(config: dict) -> Setup:
     p0, R0 = plant.hand_pose(x0)
     pc = config["path"]
     path = StraightLinePath(p0, R0, np.array(pc["displacement"]), np.radians(pc["rotation_deg"]), pc["duration"])
+    _within_reach(plant, x0, path, where)
     sc = config["singularity"]
     try:
         inverse = DampedLeastSquares(sc["threshold"], sc["max_damping"])
@@ -359,6 +378,27 @@ def setup(config: dict) -> Setup:
                  None if limit is None else np.array(limit), identified, specs, feedback)
 
 
+def reach(robot: Robot, x0: np.ndarray) -> float:
+    """A bound on how far the hand can get from the system's mass centre (fixed: zero momentum): twice the
+    length of the chain from the base to the hand (the base's offset from the mass centre is at most that)."""
+    desc, hand = robot.description, robot.description.frames[robot.hand]
+    length, body = float(np.linalg.norm(hand.xyz)), hand.body
+    while body > 0:
+        length += float(np.linalg.norm(desc.bodies[body].origin_xyz))
+        body = desc.bodies[body].parent
+    return 2.0 * length
+
+
+def _within_reach(plant: Robot, x0: np.ndarray, path: StraightLinePath, where: str) -> None:
+    """Refuse a path whose end the hand cannot reach (the run would be a long wrestle with a singularity)."""
+    centre = plant.system_com(x0)
+    end = float(np.linalg.norm(path.p0 + np.asarray(path.displacement) - centre))
+    limit = reach(plant, x0)
+    if end > limit:
+        raise ConfigError(f"{where} [path] key 'displacement': the path ends {end:.3g} m from the system's mass "
+                          f"centre, beyond any reach of the arm ({limit:.3g} m: twice its chain from the base)")
+
+
 def control_rate(config: dict, spec: dict) -> float:
     """A controller's control rate: its own ``rate_hz``, else ``[feedback] rate_hz``, else ``[control] rate_hz``."""
     for rate in (spec["rate_hz"], config["feedback"]["rate_hz"]):
@@ -369,7 +409,13 @@ def control_rate(config: dict, spec: dict) -> float:
 
 def feedback_of(config: dict, where: str) -> fb.Feedback:
     """The checked ``[feedback]`` (:mod:`controllers.feedback`)."""
-    return fb.from_config(config["feedback"], where)
+    return fb.from_config(config["feedback"], where, Path(where).parent)
+
+
+def watch(config: dict, s: Setup) -> Watch:
+    """When a run of the study has diverged (``[task] diverged_above_m``, default from the path)."""
+    limit = config["task"]["diverged_above_m"]
+    return Watch(max(DIVERGED_AT_LEAST_M, float(np.linalg.norm(s.path.displacement))) if limit is None else limit)
 
 
 def run_controllers(config: dict, s: Setup) -> dict[str, ClosedLoopRun]:
@@ -378,16 +424,15 @@ def run_controllers(config: dict, s: Setup) -> dict[str, ClosedLoopRun]:
     runs = {}
     for spec in s.specs:
         rate = control_rate(config, spec)
-        try:
-            runs[spec["name"]] = run = simulate_closed_loop(
-                s.plant, s.controller(spec), s.x0, sim["t_end"], rate or None, feedback=s.feedback, loop=sim["loop"],
-                method=sim["method"], rtol=sim["rtol"], atol=sim["atol"], dt=sim["dt"])
-        except ControlError as exc:
-            raise ControlError(f"{spec['where']}: {exc}") from None
+        runs[spec["name"]] = run = simulate_closed_loop(
+            s.plant, s.controller(spec), s.x0, sim["t_end"], rate or None, feedback=s.feedback, loop=sim["loop"],
+            watch=watch(config, s), method=sim["method"], rtol=sim["rtol"], atol=sim["atol"], dt=sim["dt"])
         m = run.metrics
         sigma = f"; sigma_min {m['min_singular_value']:.3g}" if "min_singular_value" in m else ""
         say(f"  {spec['name']:>12}: peak {m['max_position_error_m']:.3g} m, {m['max_orientation_error_rad']:.3g} rad"
             + sigma)
+        if not run.ok:
+            say(f"  {spec['name']:>12}: {run.status.upper()}: {run.message}")
         if m.get("damped_fraction", 0) > 0:
             say(f"  {spec['name']:>12}: damped least squares active for {100 * m['damped_fraction']:.1f} % of the run")
     return runs
@@ -411,7 +456,10 @@ class TrackingResult(StudyResult):
     its error measures (``max_position_error_m``, ``rms_position_error_m``,
     ``final_position_error_m``, the same for the orientation in rad,
     ``min_singular_value``, ``damped_fraction``, ``max_damping``,
-    ``saturated_fraction``, ``max_abs_torque_Nm``), its ``payload`` parameters
+    ``saturated_fraction``, ``max_abs_torque_Nm``; an iterative controller's ``converged_fraction`` and
+    ``fallback_steps``), how the run ended (``status``: ok, diverged or failed; ``message``), its compute time
+    per step (``compute_time_per_step_s`` wall and ``cpu_time_per_step_s`` CPU, ``median`` and ``max``, the first
+    call apart as ``first_call_s``), its ``payload`` parameters
     and the loop's poles linearised at the start pose. ``identified`` is the
     injected estimate and where it came from (``inertia_projected`` when the
     estimate was not physical). ``runs`` (the closed-loop runs) feeds the figures.
@@ -432,6 +480,11 @@ class TrackingResult(StudyResult):
     labels: dict = series()
     types: dict = series()
     runs: dict = series()
+    viewer: dict | None = series(None)  # the 3-D viewer's frames ([output] viewer; framework.studies.viewer)
+
+    def runs_not_ok(self) -> list[str]:
+        return [f"controller {name!r}: {c['status']} ({c.get('message', '')})" for name, c in self.controllers.items()
+                if c["status"] != "ok"]
 
 
 def summarise(config: dict, s: Setup, runs: dict[str, ClosedLoopRun]) -> dict:
@@ -439,8 +492,8 @@ def summarise(config: dict, s: Setup, runs: dict[str, ClosedLoopRun]) -> dict:
     controllers = {}
     for spec in s.specs:
         run = runs[spec["name"]]
-        rac = isinstance(run.controller, ResolvedAccelerationController)
-        poles = s.gains.poles(loop_gain(s.plant, run.controller, s.x0)) if rac else None
+        linear = offers(run.controller, "loop_gain") is not None
+        poles = s.gains.poles(loop_gain(s.plant, run.controller, s.x0)) if linear else None
         controllers[spec["name"]] = {
             "model": spec["model"],
             "type": spec["type"],
@@ -465,8 +518,8 @@ def summarise(config: dict, s: Setup, runs: dict[str, ClosedLoopRun]) -> dict:
         control="continuous (every solver step)" if not rate else f"zero-order hold at {rate:g} Hz",
         singularity={"threshold": s.inverse.threshold, "max_damping": s.inverse.max_damping},
         identified=identified,
-        error_definition="e1..e3 = p - p_d in Σ_I (m); e4..e6 = roll, pitch, yaw of R R_d^T (rad); orientation "
-                         "error = rotation angle of R R_d^T; RMS over the output samples",
+        error_definition="e1..e3 = p - p_d in Σ_I (m); e4..e6 = φ, the rotation vector of R R_d^T in Σ_I (rad); "
+                         "orientation error = |φ|, the rotation angle of R R_d^T; RMS over the output samples",
         controllers=controllers,
         move_duration_s=config["path"]["duration"],
         labels={sp["name"]: f"model {sp['model']}, {sp['jacobian']} Jacobian" if sp["type"] == "rac" else
