@@ -65,6 +65,12 @@ def main() -> None:
           "(CPU s: the test process, its children: compilers, subprocesses):")
     for r in sorted(records, key=lambda r: -(r["cpu"] + r["children"]))[: args.top]:
         print(f"  {r['cpu'] + r['children']:6.1f}  ({r['cpu']:5.1f} + {r['children']:5.1f})  {r['test']}")
+    by_file: dict[str, float] = {}
+    for r in records:
+        by_file[r["test"].split("::")[0]] = by_file.get(r["test"].split("::")[0], 0.0) + r["cpu"] + r["children"]
+    print(f"\nby file, the {args.top} most expensive (CPU s):")
+    for name, seconds in sorted(by_file.items(), key=lambda kv: -kv[1])[: args.top]:
+        print(f"  {seconds:6.1f}  {name}")
 
 
 if __name__ == "__main__":

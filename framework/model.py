@@ -60,8 +60,8 @@ FUNCTIONS = {
 }
 # From this many joints the functions are MX graphs of per-body SX functions (framework.dynamics.per_body) instead
 # of one expression: gcc's time on one function grows faster than its size (register allocation), so a 48-joint
-# forward dynamics took 9 s to compile as one expression and compiles in XXX as calls. Below, one expression runs
-# about 10 % faster (measured by benchmarks/bench_dynamics.py) and compiles in under a second.
+# forward dynamics and J* took 16 s of CPU to compile as expressions and take 3.6 s as calls (benchmarks/
+# bench_scale.py). Below, one expression calls 5-8 % faster and compiles in about a second.
 STRUCTURED_FROM = 8
 
 
@@ -225,7 +225,9 @@ def _structure_key(desc: Description, hand: str) -> tuple:
     return geometry, frame.body, tuple(frame.xyz), tuple(frame.R.ravel())
 
 
-MAX_JOINTS = 100  # the expressions grow with the square of the joints: 60 take 10 s to build, 100 about 30 s
+# H*, the mass matrix and their terms grow with the square of the joints: a 100-joint chain's forward dynamics
+# compiles in about 5 s of CPU, its control terms in about 32 s
+MAX_JOINTS = 100
 
 
 class Robot:
