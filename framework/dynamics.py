@@ -179,14 +179,17 @@ def system_inertia(tree: Tree):
     return m, com, inertia
 
 
-def aba(tree: Tree, qd, tau):
-    """Articulated-body algorithm with a free base and no external force.
+def aba(tree: Tree, qd, tau, f_base=None):
+    """Articulated-body algorithm with a free base; ``f_base`` an external wrench on the base (a spatial force
+    at O, None: none).
 
     Returns the base's spatial acceleration and the joint accelerations.
     """
     nb = len(tree.M)
     IA = list(tree.M)
     pA = [force_cross(V, M @ V) for V, M in zip(tree.V, tree.M)]
+    if f_base is not None:
+        pA[0] = pA[0] - f_base
     c = [None] + [motion_cross(tree.V[i], tree.S[i]) * qd[i - 1] for i in range(1, nb)]
     U, D, u = [None] * nb, [None] * nb, [None] * nb
     for i in range(nb - 1, 0, -1):

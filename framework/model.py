@@ -27,10 +27,11 @@ import casadi as ca
 import numpy as np
 
 from . import dynamics as dyn
+from .actuators import Actuators
 from .compiled import Columns, CompiledFunctions, Evaluator
 from .errors import InputError, ModelError
 from .layout import QUAT_B, R_B, StateLayout, StateView
-from .spatial import quat_rate, rigid_inertia_inverse, skew
+from .spatial import quat_rate, quat_to_matrix, rigid_inertia_inverse, skew
 from .urdf import Description, Inertial, check_inertial, load_description
 
 _FUNCTION_CACHE: dict[tuple, CompiledFunctions] = {}
@@ -42,9 +43,11 @@ RARELY_CALLED = ("generalized_inertia", "generalized_jacobian_drift", "inertia_b
 CONTROL_TERMS = ("p", "R", "twist", "J_star", "J_star_dot_qd", "H_star", "c_star", "J", "J_dot_qd")
 
 
-def build_functions(desc: Description, hand: str) -> list[ca.Function]:
-    """Every model function, as CasADi functions of ``(x, ..., params)``."""
-    s = _Symbols.of(desc)
+def build_functions(desc: Description, hand: str, thrusters: bool = False) -> list[ca.Function]:
+    """Every model function, as CasADi functions of ``(x, ..., params)``; with ``thrusters`` the forward dynamics
+    take ``u = [tau; f; n]``, the joint torques and the thrusters' wrench on the base (base frame, the torque
+    about the base origin), instead of ``tau``."""
+    s = _Symbols.of(desc, thrusters)
     e: dict[str, ca.SX] = {}
     _free_dynamics(s, e)
     _prescribed_dynamics(s, e)
@@ -68,16 +71,19 @@ class _Symbols:
     pos: ca.SX  # [r_B, quat, q]
     pos_rate: ca.SX
     tree: dyn.Tree
+    u: ca.SX | None = None  # with thrusters: [tau; f; n], the forward dynamics' input
 
     @classmethod
-    def of(cls, desc: Description) -> "_Symbols":
+    def of(cls, desc: Description, thrusters: bool = False) -> "_Symbols":
         nb, n = len(desc.bodies), len(desc.bodies) - 1
         x = ca.SX.sym("x", 13 + 2 * n)
         params = ca.SX.sym("params", dyn.PARAMS_PER_BODY * nb)
         tau, qdd, nu_dot = ca.SX.sym("tau", n), ca.SX.sym("qdd", n), ca.SX.sym("nu_dot", 6 + n)
         parts = dyn.split_state(x, n)
         pos, pos_rate = x[StateLayout(n).position], dyn.position_rate(x, n)
-        return cls(n, x, params, tau, qdd, nu_dot, parts, pos, pos_rate, dyn.build_tree(desc, x, params))
+        u = ca.SX.sym("u", n + 6) if thrusters else None
+        return cls(n, x, params, u[:n] if thrusters else tau, qdd, nu_dot, parts, pos, pos_rate,
+                   dyn.build_tree(desc, x, params), u)
 
     def xdot(self, nu_dot_base, joint_acc):
         """The state derivative from the base's coordinate accelerations and the joint accelerations."""
@@ -87,8 +93,16 @@ class _Symbols:
 
 def _free_dynamics(s: _Symbols, e: dict) -> None:
     """Forward dynamics by the articulated-body algorithm: ``forward``."""
-    A0, qdd_fd = dyn.aba(s.tree, s.parts[5], s.tau)
+    A0, qdd_fd = dyn.aba(s.tree, s.parts[5], s.tau, None if s.u is None else base_wrench(s.x, s.n, s.u[s.n:]))
     e["forward"] = s.xdot(dyn.base_coordinates_rate(s.x, s.n, A0), qdd_fd)
+
+
+def base_wrench(x, n: int, wrench):
+    """A base-frame wrench ``[f; n]`` on the base (torque about the base origin) as a spatial force at O, Σ_I."""
+    r_B, quat = x[R_B], x[QUAT_B]
+    R = quat_to_matrix(quat)
+    f, torque = R @ wrench[0:3], R @ wrench[3:6]
+    return ca.vertcat(f, torque + ca.cross(r_B, f))
 
 
 def _prescribed_dynamics(s: _Symbols, e: dict) -> None:
@@ -152,7 +166,8 @@ def _functions(s: _Symbols, e: dict) -> list[ca.Function]:
     hand = [e["p_hand"], e["R_hand"], e["twist_hand"]]
     control = [*hand, e["J_star"], e["J_star_drift"], e["H_star"], e["c_star"], e["J_fixed"], e["J_fixed_drift"]]
     return [
-        fn("forward_dynamics", [x, s.tau, s.params], [e["forward"]], ["x", "tau", P], ["xdot"]),
+        fn("forward_dynamics", [x, s.tau if s.u is None else s.u, s.params], [e["forward"]],
+           ["x", "tau" if s.u is None else "u", P], ["xdot"]),
         fn("prescribed_dynamics", [x, s.qdd, s.params], [e["prescribed"], e["tau_pres"]], ["x", "qdd", P],
            ["xdot", "tau"]),
         fn("inverse_dynamics", [x, s.nu_dot, s.params], [e["Q"]], ["x", "nu_dot", P], ["Q"]),
@@ -201,7 +216,7 @@ class Robot:
     about half a microsecond more; :meth:`evaluator` gives the unchecked callers for hot loops.
     """
 
-    def __init__(self, description: Description, hand: str = "hand"):
+    def __init__(self, description: Description, hand: str = "hand", actuators: Actuators | None = None):
         if hand not in description.frames:
             raise ModelError(
                 f"{description.source}: no hand frame '{hand}' (links: {', '.join(description.frames)}); "
@@ -211,15 +226,22 @@ class Robot:
         if joints > MAX_JOINTS:
             raise ModelError(f"{description.source}: {joints} joints; the model supports at most {MAX_JOINTS} "
                              "(its symbolic expressions grow with the square of the joint count)")
-        self._set(description, hand)
+        actuators = actuators or Actuators()
+        wheels = actuators.wheel_indices(description)
+        if description.frames[hand].body - 1 in wheels:
+            raise ModelError(f"{description.source}: the hand '{hand}' is on a reaction wheel; a wheel is not part "
+                             "of the hand chain")
+        self._set(description, hand, actuators)
 
-    def _set(self, description: Description, hand: str) -> None:
+    def _set(self, description: Description, hand: str, actuators: Actuators | None = None) -> None:
         self.description = description
         self.hand = hand
+        self.actuators = actuators or Actuators()
         self.params = np.concatenate([b.inertial.vector() for b in description.bodies])
         self.params.flags.writeable = False
         n = len(description.bodies) - 1
         self._x_shape, self._n_shape, self._nu_shape = (13 + 2 * n,), (n,), (6 + n,)
+        self._u_shape = (n + 6,) if self.actuators.thrusters is not None else (n,)
 
     # --- structure --------------------------------------------------------------------
 
@@ -232,6 +254,27 @@ class Robot:
     def n(self) -> int:
         """Number of joints."""
         return len(self.description.bodies) - 1
+
+    @property
+    def n_inputs(self) -> int:
+        """Length of the plant's input ``u``: the ``n`` joint torques (reaction wheels included), then, with
+        thrusters, their wrench on the base ``[f; n]`` (base frame, torque about the base origin): ``n + 6``."""
+        return self._u_shape[0]
+
+    @cached_property
+    def wheels(self) -> tuple[int, ...]:
+        """The reaction wheels' indices into the joints (``q``, ``qd``, ``tau``), in the order of ``[robot] wheels``."""
+        return self.actuators.wheel_indices(self.description)
+
+    @cached_property
+    def arm(self) -> tuple[int, ...]:
+        """The joints that are not reaction wheels (the arm's), in the order of ``q``."""
+        return tuple(j for j in range(self.n) if j not in self.wheels)
+
+    @property
+    def thrusters(self):
+        """The base's thrusters (:class:`~framework.actuators.Thrusters`), None without."""
+        return self.actuators.thrusters
 
     @property
     def nx(self) -> int:
@@ -315,7 +358,7 @@ class Robot:
         frame = self.description.frames[link]  # a link merged into its body by a fixed joint
         inertial = inertial.transformed(frame.R, frame.xyz)
         robot = Robot.__new__(Robot)
-        robot._set(self.description.with_inertial(body, inertial), self.hand)
+        robot._set(self.description.with_inertial(body, inertial), self.hand, self.actuators)
         if "_functions" in self.__dict__:
             robot.__dict__["_functions"] = self._functions
         return robot
@@ -324,9 +367,10 @@ class Robot:
 
     @cached_property
     def _functions(self) -> CompiledFunctions:
-        key = _structure_key(self.description, self.hand)
+        thrusters = self.thrusters is not None
+        key = (_structure_key(self.description, self.hand), thrusters)
         if key not in _FUNCTION_CACHE:
-            _FUNCTION_CACHE[key] = CompiledFunctions(build_functions(self.description, self.hand), "robot",
+            _FUNCTION_CACHE[key] = CompiledFunctions(build_functions(self.description, self.hand, thrusters), "robot",
                                                      {name: ["-O0"] for name in RARELY_CALLED})
         return _FUNCTION_CACHE[key]
 
@@ -363,10 +407,10 @@ class Robot:
         return _Evaluators(self._functions, self.params)
 
     def __getstate__(self):
-        return {"description": self.description, "hand": self.hand}
+        return {"description": self.description, "hand": self.hand, "actuators": self.actuators}
 
     def __setstate__(self, state):
-        self._set(state["description"], state["hand"])
+        self._set(state["description"], state["hand"], state.get("actuators"))
 
     # --- arguments --------------------------------------------------------------------
 
@@ -385,7 +429,8 @@ class Robot:
 
     def _sizes(self) -> dict[str, tuple[int, str]]:
         n = self.n
-        return {"x": (13 + 2 * n, f"the state: 7 + 2 x {n} joints + 6"), "tau": (n, "one per joint"),
+        inputs = "one per joint" if self.thrusters is None else f"{n} joint torques and the thrusters' wrench (6)"
+        return {"x": (13 + 2 * n, f"the state: 7 + 2 x {n} joints + 6"), "tau": (self.n_inputs, inputs),
                 "qdd": (n, "one per joint"), "nu_dot": (6 + n, "one per coordinate")}
 
     def _refuse_types(self, method: str, **arguments) -> None:
@@ -546,12 +591,13 @@ class Robot:
     # --- dynamics ---------------------------------------------------------------------
 
     def forward_dynamics(self, x, tau) -> np.ndarray:
-        """State derivative for joint torques ``tau`` and no external force (same layout as ``x``)."""
+        """State derivative for the input ``tau`` (same layout as ``x``): the joint torques, no external force; with
+        thrusters ``u = [tau; f; n]`` (:attr:`n_inputs`), their wrench on the base in the base frame."""
         try:  # the checks are written out: this is the hottest public method
             x, tau = np.asarray(x, dtype=float), np.asarray(tau, dtype=float)
         except (TypeError, ValueError):
             self._refuse_types("forward_dynamics", x=x, tau=tau)
-        if x.shape != self._x_shape or tau.shape != self._n_shape:
+        if x.shape != self._x_shape or tau.shape != self._u_shape:
             self._refuse_shapes("forward_dynamics", x=x, tau=tau)
         xdot = self._eval["forward_dynamics"](x, tau)
         if not math.isfinite(xdot[-1]):  # the inputs are examined only if the result is not finite (see below)
@@ -588,7 +634,9 @@ class Robot:
         return Q
 
     def __repr__(self) -> str:
-        return f"Robot({self.name!r}, {self.n} joints, hand={self.hand!r}, mass={self.total_mass:g} kg)"
+        actuated = (f", wheels={list(self.actuators.wheels)}" if self.wheels else "") + \
+            (", thrusters" if self.thrusters is not None else "")
+        return f"Robot({self.name!r}, {self.n} joints, hand={self.hand!r}, mass={self.total_mass:g} kg{actuated})"
 
 
 _MIN_QUAT_NORM2 = 1e-12  # a base quaternion shorter than 1e-6 is taken for a zero one (not normalisable)
@@ -639,7 +687,7 @@ class _Evaluators(dict):
         return call
 
 
-def load_robot(path: str | Path, hand: str = "hand") -> Robot:
+def load_robot(path: str | Path, hand: str = "hand", actuators: Actuators | None = None) -> Robot:
     """Read a free-floating robot from a URDF file.
 
     Parameters
@@ -648,6 +696,9 @@ def load_robot(path: str | Path, hand: str = "hand") -> Robot:
         The URDF file: its root link is the base, the rest a tree of revolute (or fixed) joints.
     hand : str
         The end-effector link.
+    actuators : Actuators, optional
+        The base's reaction wheels (joints of the base, by name, with their limits) and thrusters
+        (:mod:`framework.actuators`).
 
     Returns
     -------
@@ -659,4 +710,4 @@ def load_robot(path: str | Path, hand: str = "hand") -> Robot:
     ModelError
         A file that cannot be used (malformed, unsupported joint, non-physical body), in one line.
     """
-    return Robot(load_description(path), hand)
+    return Robot(load_description(path), hand, actuators)

@@ -26,13 +26,16 @@ import numpy as np
 from scipy.integrate import solve_ivp
 
 from .budget import check_memory
+from .compiled import Columns, Evaluator
 from .errors import FrameworkError, SimulationError, SimulationInputError
+from .holds import held_function
 from .model import Robot
 
 
 @dataclass
 class Trajectory:
-    """A simulated motion: ``t`` (N,), states ``x`` (N, nx), torques ``tau`` (N, n), state rates ``xdot``.
+    """A simulated motion: ``t`` (N,), states ``x`` (N, nx), inputs ``tau`` (N, n_inputs: the joint torques, then
+    with thrusters their wrench on the base), state rates ``xdot``.
 
     The torque at ``t[k]`` is the one applied (torque-driven) or needed
     (prescribed) at that instant; ``xdot[k]`` is the state derivative there,
@@ -134,7 +137,7 @@ def output_times(t_end: float, dt: float) -> np.ndarray:
 
 def simulate(robot: Robot, x0, t_end: float, torque=None, motion: Callable | None = None, *, method: str = "DOP853",
              rtol: float = 1e-9, atol: float = 1e-12, max_step: float = np.inf, dt: float | None = 0.01, t_eval=None,
-             rhs: Callable | None = None) -> Trajectory:
+             rhs: Callable | None = None, hold: str | None = None) -> Trajectory:
     """Integrate the robot from ``x0`` over ``[0, t_end]``.
 
     Parameters
@@ -154,6 +157,9 @@ def simulate(robot: Robot, x0, t_end: float, torque=None, motion: Callable | Non
         Output times: every ``dt`` s (and ``t_end``; ``dt <= t_end``), or ``t_eval`` (increasing, in [0, t_end]).
     rhs : callable ``(t, x) -> x_dot``, optional
         A continuous closed loop as one function (e.g. compiled with the plant); ``torque`` only reports.
+    hold : {"attitude_hold", "pose_hold"}, optional
+        With ``motion``: the base's actuators hold it while the arm follows the motion (:mod:`framework.holds`;
+        the wheels' accelerations are solved, the motion's ignored); None: the base floats free.
 
     Returns
     -------
@@ -175,8 +181,10 @@ def simulate(robot: Robot, x0, t_end: float, torque=None, motion: Callable | Non
     options = dict(method=method, rtol=rtol, atol=atol, max_step=max_step)
     if rhs is not None and motion is not None:
         raise _refuse(robot, "a given right-hand side integrates torque-driven motion only")
+    if hold is not None and motion is None:
+        raise _refuse(robot, "a held base needs a prescribed motion")
     if motion is not None:
-        t, x, tau, xdot, nfev = _run_prescribed(robot, motion, x0, t_end, t_eval, options)
+        t, x, tau, xdot, nfev = _run_prescribed(robot, motion, x0, t_end, t_eval, options, hold)
     else:
         t, x, tau, xdot, nfev = _run_torque(robot, torque, x0, t_end, t_eval, options, rhs)
     info = dict(method=method, rtol=rtol, atol=atol, nfev=nfev, control_period=None)
@@ -272,12 +280,19 @@ def _output_grid(robot: Robot, t_end: float, dt, t_eval) -> np.ndarray | None:
 def _sample_bytes(robot: Robot) -> int:
     """Memory per output sample: the solver's state, ours and its rate (3 nx floats), the torque (n),
     and the Python objects of the per-sample rate and torque arrays (about 100 bytes each)."""
-    return 8 * (3 * robot.nx + robot.n) + 2 * 100
+    return 8 * (3 * robot.nx + robot.n_inputs) + 2 * 100
 
 
-def _run_prescribed(robot: Robot, motion, x0, t_end, t_eval, options):
-    """Prescribed joint motion: integrate, then the state rates and torques at the output times."""
-    n, prescribed = robot.n, robot.evaluator("prescribed_dynamics")
+def _run_prescribed(robot: Robot, motion, x0, t_end, t_eval, options, hold=None):
+    """Prescribed joint motion (the base free, or held by its actuators: ``hold``): integrate, then the state rates
+    and the inputs at the output times."""
+    n = robot.n
+    if hold is None or hold == "free_floating":
+        prescribed, columns = robot.evaluator("prescribed_dynamics"), None
+    else:
+        f = held_function(robot, hold)
+        prescribed = Evaluator(f, {2: robot.params}).call
+        columns = Columns(f, 256, {2: robot.params}, compile=False)
     q0, qd0, qdd0 = (_joint_values(robot, v, f"motion(0)[{k}]") for k, v in enumerate(motion(0.0)))
     view = robot.view(x0)
     view.q[:], view.qd[:] = q0, qd0
@@ -294,7 +309,9 @@ def _run_prescribed(robot: Robot, motion, x0, t_end, t_eval, options):
         qdd = np.asarray(motion.samples(t)[2], dtype=float)
     else:
         qdd = np.array([joint_accelerations(tk) for tk in t])
-    xdot, tau = robot.columns("prescribed_dynamics", max(1, min(len(t), 1024)))(x, qdd)
+    xdot, tau = (columns or robot.columns("prescribed_dynamics", max(1, min(len(t), 1024))))(x, qdd)
+    if tau.shape[1] < robot.n_inputs:  # a free base: no thrust
+        tau = np.hstack([tau, np.zeros((len(tau), robot.n_inputs - tau.shape[1]))])
     return t, x, tau, xdot, nfev
 
 
@@ -317,8 +334,8 @@ def _joint_values(robot: Robot, value, name: str) -> np.ndarray:
 
 
 def _as_torque(robot: Robot, torque) -> Callable:
-    """``(t, x) -> tau`` of shape (n,): a callable's result is checked at every call (a scalar is refused)."""
-    n = robot.n
+    """``(t, x) -> tau`` of shape (n_inputs,): a callable's result is checked at every call (a scalar is refused)."""
+    n = robot.n_inputs
     if torque is None:
         zero = np.zeros(n)
         return lambda t, x: zero
@@ -327,14 +344,18 @@ def _as_torque(robot: Robot, torque) -> Callable:
             tau = torque(t, x)
             if np.shape(tau) != (n,):
                 raise _refuse(robot, f"the torque callable returned shape {np.shape(tau)} at t = {t:g} s; "
-                                     f"the torque needs {n} values (one per joint)")
+                                     f"the torque needs {n} values ({_inputs(robot)})")
             return tau
 
         return checked
     constant = np.asarray(torque, dtype=float)
     if constant.shape != (n,):
-        raise SimulationInputError(f"torque needs {n} values, got shape {constant.shape}")
+        raise SimulationInputError(f"torque needs {n} values ({_inputs(robot)}), got shape {constant.shape}")
     return lambda t, x: constant
+
+
+def _inputs(robot: Robot) -> str:
+    return "one per joint" if robot.thrusters is None else f"{robot.n} joint torques and the thrusters' wrench (6)"
 
 
 class _NonFinite(Exception):

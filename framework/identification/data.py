@@ -19,12 +19,14 @@ from ..inertia import BodyInertia
 from .regressors import MEASUREMENTS
 from .sensors import Record, add_noise
 
+NOISY = MEASUREMENTS + ("F_B", "N_B")  # the signals with noise of their own (the impulse's is the wrench's, integrated)
+
 
 def _levels(values: dict | None, what: str) -> dict[str, float]:
     out = {}
     for name, value in (values or {}).items():
-        if name not in MEASUREMENTS:
-            raise IdentificationError(f"noise {what}: unknown signal {name!r} (signals: {', '.join(MEASUREMENTS)})")
+        if name not in NOISY:
+            raise IdentificationError(f"noise {what}: unknown signal {name!r} (signals: {', '.join(NOISY)})")
         value = float(value)
         if not (np.isfinite(value) and value >= 0):
             raise IdentificationError(f"noise {what} of {name!r} must be finite and non-negative, got {value}")
@@ -36,7 +38,7 @@ def _levels(values: dict | None, what: str) -> dict[str, float]:
 class NoiseModel:
     """Independent white Gaussian noise per signal (standard deviation ``sigma[name]``, SI units) and
     quantization (step ``quantum[name]``); signals not named have none. Names: those of
-    :data:`~.regressors.MEASUREMENTS`."""
+    :data:`~.regressors.MEASUREMENTS` and the thrusters' commanded wrench ``F_B``, ``N_B``."""
 
     sigma: dict = field(default_factory=dict)
     quantum: dict = field(default_factory=dict)

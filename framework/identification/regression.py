@@ -131,10 +131,11 @@ def prepare(regressors: Regressors, data: IdentificationData, degree: int = 7, i
     return Setup(regressors, plans, degree)
 
 
-def _variance(noise: NoiseModel, n: int) -> np.ndarray:
-    """The noise variance of each measurement column (layout MEASUREMENTS) of a robot with ``n`` joints."""
-    widths = {"q": n, "qd": n, "qdd": n, "v_B": 3, "w_B": 3, "a_B": 3, "alpha_B": 3}
-    return np.concatenate([np.full(widths[s], noise.variance(s)) for s in MEASUREMENTS])
+def _variance(noise: NoiseModel, n: int, names=MEASUREMENTS) -> np.ndarray:
+    """The noise variance of each measurement column (layout ``names``) of a robot with ``n`` joints; the
+    thrusters' impulse (``P_B``, ``L_B``: the wrench's noise integrated, not white) is counted as exact."""
+    widths = {"q": n, "qd": n, "qdd": n}
+    return np.concatenate([np.full(widths.get(s, 3), noise.variance(s)) for s in names])
 
 
 # --- stacking -----------------------------------------------------------------------------------
@@ -211,7 +212,8 @@ def _stack(setup: Setup, data: IdentificationData, part: str, method: str, cache
     A, y, J = jacobians  # J's columns: those of jacobian_columns
     columns = setup.regressors.jacobian_columns(method)
     N = len(meas)
-    return _Stack(meas, lev[:, None] * _variance(data.noise, setup.regressors.n)[None, columns],
+    variance = _variance(data.noise, setup.regressors.n, setup.regressors.measurements)
+    return _Stack(meas, lev[:, None] * variance[None, columns],
                   A.reshape(6 * N, -1), y.reshape(6 * N), J.reshape(N, 11, 6, len(columns)))
 
 

@@ -21,7 +21,16 @@ with K every body but U: ``P_K = Σ m_k ṙ_k``, ``L_K = Σ (I_k ω_k + m_k (r_k
 
 Inputs are *measurements*, not the simulator's state: the base velocities and
 accelerations expressed in the base frame (``^B ṗ_B``, ``^B ω_B``, ``^B p̈_B``,
-``^B ω̇_B``) and the joint angles, rates and accelerations. The kinematics are
+``^B ω̇_B``) and the joint angles, rates and accelerations (reaction wheels are
+joints: their measured speeds and accelerations enter as any joint's, so MC
+holds with the wheels' momentum included).
+
+With thrusters (:data:`EXTERNAL`) the momentum is no longer zero and the wrench not zero: the
+commanded thruster wrench ``F``, ``N`` (base frame, torque about the base origin) and its impulse
+``P(t) = P(0) + ∫F dt``, ``L`` (the total angular momentum about the base origin, base frame) are
+inputs too. MC then replaces ``P_K`` by ``P_K - P`` and ``L_K`` by ``L_K - (L - p_U x P)``, EM
+``f_K`` by ``f_K - F`` and ``n_K`` by ``n_K + N - p_U x F`` (the moments moved from the base
+origin to U's frame origin): still linear in φ. The kinematics are
 evaluated with the base at the origin and aligned with the evaluation frame:
 every term is a relative position or is re-expressed in Σ_U, so the base pose
 in Σ_I is not needed. MC and EM share everything but the last step.
@@ -39,6 +48,13 @@ from ..inertia import PHI_NAMES as PARAMETERS  # φ's coordinates: the regressor
 from ..model import Robot, _structure_key
 from ..spatial import skew
 MEASUREMENTS = ("q", "qd", "qdd", "v_B", "w_B", "a_B", "alpha_B")  # layout of one sample, in this order
+# with thrusters, after those: the commanded wrench on the base and its impulse, base frame (3 each)
+EXTERNAL = ("F_B", "N_B", "P_B", "L_B")
+
+
+def measurement_names(external: bool = False) -> tuple[str, ...]:
+    """The signals of one measurement row, in order: :data:`MEASUREMENTS`, then with thrusters :data:`EXTERNAL`."""
+    return MEASUREMENTS + EXTERNAL if external else MEASUREMENTS
 
 
 
@@ -52,23 +68,24 @@ def hash_matrix(v):
     )
 
 
-def measurement_size(n: int) -> int:
-    return 3 * n + 12
+def measurement_size(n: int, external: bool = False) -> int:
+    return 3 * n + 12 + (12 if external else 0)
 
 
-def build_regressors(desc, unknown: int) -> ca.Function:
-    """CasADi function ``(measurement, params) -> (A_MC, y_MC, A_EM, y_EM)``, each A 6 x 10."""
+def build_regressors(desc, unknown: int, external: bool = False) -> ca.Function:
+    """CasADi function ``(measurement, params) -> (A_MC, y_MC, A_EM, y_EM)``, each A 6 x 10 (``external``: the
+    measurement row ends with the thrusters' wrench and impulse, :data:`EXTERNAL`)."""
     nb, n = len(desc.bodies), len(desc.bodies) - 1
-    meas = ca.SX.sym("measurement", measurement_size(n))
+    meas = ca.SX.sym("measurement", measurement_size(n, external))
     params = ca.SX.sym("params", dyn.PARAMS_PER_BODY * nb)
-    outputs = regressor_expressions(desc, unknown, meas, params)
+    outputs = regressor_expressions(desc, unknown, meas, params, external)
     return ca.Function("regressors", [meas, params], outputs, ["measurement", "params"],
                        ["A_MC", "y_MC", "A_EM", "y_EM"], {"cse": True})
 
 
-def regressor_expressions(desc, unknown: int, meas, params) -> list:
+def regressor_expressions(desc, unknown: int, meas, params, external: bool = False) -> list:
     """``[A_MC, y_MC, A_EM, y_EM]`` as expressions of the symbols ``meas`` and ``params`` (and of the
-    description's geometry, which may itself be symbolic)."""
+    description's geometry, which may itself be symbolic); ``external``: with the thrusters' wrench and impulse."""
     nb, n = len(desc.bodies), len(desc.bodies) - 1
     q, qd, qdd = meas[0:n], meas[n : 2 * n], meas[2 * n : 3 * n]
     v_B, w_B, a_B, alpha_B = (meas[3 * n + 3 * k : 3 * n + 3 * k + 3] for k in range(4))
@@ -96,6 +113,10 @@ def regressor_expressions(desc, unknown: int, meas, params) -> list:
         L_K += I @ w + m * ca.cross(c - p_U, rd)
         f_K += m * rdd
         n_K -= I @ dw + ca.cross(w, I @ w) + m * ca.cross(c - p_U, rdd)
+    if external:  # the known impulse and wrench (base frame = Σ_I here, moments about the base origin = O)
+        F, N, P, L = (meas[3 * n + 12 + 3 * k : 3 * n + 15 + 3 * k] for k in range(4))
+        P_K, L_K = P_K - P, L_K - (L - ca.cross(p_U, P))
+        f_K, n_K = f_K - F, n_K + N - ca.cross(p_U, F)
 
     # everything in Σ_U
     to_U = R_U.T
@@ -132,6 +153,8 @@ class Regressors:
             raise IdentificationError(f"{robot.name}: link {link!r} is fixed to body {desc.bodies[body].name!r}; "
                                       f"identify that body instead")
         self.robot, self.link, self.body = robot, link, body
+        self.external = robot.thrusters is not None
+        self.measurements = measurement_names(self.external)  # the columns of a measurement row, by signal
         # the point function from the library of its map (stack's): one compile for both
         self._call = Evaluator(self._columns("regressors").point, {1: robot.params}).call
 
@@ -140,15 +163,17 @@ class Regressors:
         return self.robot.n
 
     def sample(self, measurement) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """``(A_MC, y_MC, A_EM, y_EM)`` for one measurement vector (layout :data:`MEASUREMENTS`)."""
+        """``(A_MC, y_MC, A_EM, y_EM)`` for one measurement vector (layout :attr:`measurements`)."""
         return self._call(measurement)
 
     def stack(self, measurements, method: str) -> tuple[np.ndarray, np.ndarray]:
-        """Stacked ``(A, y)`` of one method ("MC" or "EM") over measurement rows ``(N, 3n+12)``."""
+        """Stacked ``(A, y)`` of one method ("MC" or "EM") over measurement rows ``(N, 3n+12)`` (with thrusters
+        ``3n+24``: :attr:`measurements`)."""
         measurements = np.atleast_2d(np.asarray(measurements, dtype=float))
-        if measurements.shape[1] != measurement_size(self.n):
+        size = measurement_size(self.n, self.external)
+        if measurements.shape[1] != size:
             raise IdentificationError(
-                f"measurements need {measurement_size(self.n)} columns ({', '.join(MEASUREMENTS)}), got {measurements.shape[1]}")
+                f"measurements need {size} columns ({', '.join(self.measurements)}), got {measurements.shape[1]}")
         if not np.all(np.isfinite(measurements)):
             raise IdentificationError("measurements contain NaN or inf")
         if method not in METHODS:
@@ -176,7 +201,7 @@ class Regressors:
         :meth:`regressor_jacobians`: those of the (dense) output of :func:`build_regressor_jacobian`."""
         if method not in METHODS:
             raise IdentificationError(f"unknown method {method!r} (MC or EM)")
-        return _regressor_jacobians(self.robot.description, self.robot.hand, self.body)[1][method]
+        return _regressor_jacobians(self.robot.description, self.robot.hand, self.body, self.external)[1][method]
 
     def _columns(self, name: str) -> Columns:
         """The compiled caller of the ``name`` function ("regressors" or "regressor_jacobians") on many
@@ -184,10 +209,10 @@ class Regressors:
         calls = self.__dict__.setdefault("_column_calls", {})
         if name not in calls:
             desc = self.robot.description
-            key = (_structure_key(desc, self.robot.hand), self.body, name, self.robot.params.tobytes())
+            key = (_structure_key(desc, self.robot.hand), self.body, name, self.robot.params.tobytes(), self.external)
             if key not in _COLUMNS_CACHE:
-                f = build_regressors(desc, self.body) if name == "regressors" else \
-                    _regressor_jacobians(desc, self.robot.hand, self.body)[0]
+                f = build_regressors(desc, self.body, self.external) if name == "regressors" else \
+                    _regressor_jacobians(desc, self.robot.hand, self.body, self.external)[0]
                 # the Jacobians C-ordered, (N, 66, k): the stacks' layout
                 _COLUMNS_CACHE[key] = Columns(f, 256, {1: self.robot.params}, "regressors",
                                               c_order=name == "regressor_jacobians")
@@ -212,11 +237,11 @@ class Regressors:
             if method not in METHODS:
                 raise IdentificationError(f"unknown method {method!r} (MC or EM)")
             desc = self.robot.description
-            key = (_structure_key(desc, self.robot.hand), self.body, kind, method)
+            key = (_structure_key(desc, self.robot.hand), self.body, kind, method, self.external)
             if key not in _NOISE_CACHE:
                 build = {"residual_jacobian": build_residual_jacobian,
                          "regressor_jacobian": build_regressor_jacobian}[kind]
-                _NOISE_CACHE[key] = CompiledFunctions([build(desc, self.body, method)], "regressors")
+                _NOISE_CACHE[key] = CompiledFunctions([build(desc, self.body, method, self.external)], "regressors")
             calls[(kind, method)] = Evaluator(_NOISE_CACHE[key][f"{kind}_{method}"], {1: self.robot.params}).call
         return calls[(kind, method)]
 
@@ -229,11 +254,11 @@ _COLUMNS_CACHE: dict[tuple, Columns] = {}
 _JACOBIANS_CACHE: dict[tuple, tuple] = {}
 
 
-def _method_expressions(desc, unknown: int, method: str):
+def _method_expressions(desc, unknown: int, method: str, external: bool = False):
     """Symbols ``(measurement, params)`` and the method's ``(A, y)`` as expressions of them."""
     if method not in METHODS:
         raise IdentificationError(f"unknown method {method!r} (MC or EM)")
-    f = build_regressors(desc, unknown)
+    f = build_regressors(desc, unknown, external)
     meas = ca.SX.sym("measurement", f.size1_in(0))
     params = ca.SX.sym("params", f.size1_in(1))
     offset = {"MC": 0, "EM": 2}[method]
@@ -241,10 +266,10 @@ def _method_expressions(desc, unknown: int, method: str):
     return meas, params, out[offset], out[offset + 1]
 
 
-def build_residual_jacobian(desc, unknown: int, method: str) -> ca.Function:
+def build_residual_jacobian(desc, unknown: int, method: str, external: bool = False) -> ca.Function:
     """CasADi function ``(measurement, params, phi) -> (r, dr/dmeasurement)`` of one method, with the
     residual ``r = A(measurement) phi - y(measurement)`` (6) and its Jacobian (6 x (3n+12))."""
-    meas, params, A, y = _method_expressions(desc, unknown, method)
+    meas, params, A, y = _method_expressions(desc, unknown, method, external)
     phi = ca.SX.sym("phi", len(PARAMETERS))
     r = A @ phi - y
     return ca.Function(f"residual_jacobian_{method}", [meas, params, phi],
@@ -252,7 +277,7 @@ def build_residual_jacobian(desc, unknown: int, method: str) -> ca.Function:
                        ["measurement", "params", "phi"], ["r", "dr_dmeasurement"], {"cse": True})
 
 
-def build_regressor_jacobian(desc, unknown: int, method: str) -> ca.Function:
+def build_regressor_jacobian(desc, unknown: int, method: str, external: bool = False) -> ca.Function:
     """CasADi function ``(measurement, params) -> (A, y, J)`` of one method.
 
     ``J`` ((6*11) x (3n+12)) is the Jacobian of the augmented rows ``a = [A, -y]`` (6 x 11, so that
@@ -260,13 +285,13 @@ def build_regressor_jacobian(desc, unknown: int, method: str) -> ca.Function:
     ``d a[j, k] / d measurement`` (``vec`` order). It does not depend on ``phi``: the residual's
     Jacobian at any ``phi`` is ``sum_k [phi; 1]_k  J[k*6:(k+1)*6]``.
     """
-    meas, params, A, y = _method_expressions(desc, unknown, method)
+    meas, params, A, y = _method_expressions(desc, unknown, method, external)
     J = ca.jacobian(ca.vec(ca.horzcat(A, -y)), meas)
     return ca.Function(f"regressor_jacobian_{method}", [meas, params], [ca.densify(A), ca.densify(y), ca.densify(J)],
                        ["measurement", "params"], ["A", "y", "J"], {"cse": True})
 
 
-def build_regressor_jacobians(desc, unknown: int) -> tuple[ca.Function, dict[str, np.ndarray]]:
+def build_regressor_jacobians(desc, unknown: int, external: bool = False) -> tuple[ca.Function, dict[str, np.ndarray]]:
     """CasADi function ``(measurement, params) -> (A_MC, y_MC, J_MC, A_EM, y_EM, J_EM)`` of both methods
     (outputs of :func:`build_regressor_jacobian`, ``J`` restricted to the method's columns), and those columns
     by method: the measurement columns of ``J``'s (dense) output.
@@ -278,7 +303,7 @@ def build_regressor_jacobians(desc, unknown: int) -> tuple[ca.Function, dict[str
     function compiles in twice the time: 4.4 s against 2.3 s at -O1, measured)."""
     outputs, names, columns = [], [], {}
     for method in METHODS:
-        f = build_regressor_jacobian(desc, unknown, method)
+        f = build_regressor_jacobian(desc, unknown, method, external)
         if not outputs:
             symbols = f.sx_in()
         A, y, J = f.call(symbols)
@@ -289,9 +314,9 @@ def build_regressor_jacobians(desc, unknown: int) -> tuple[ca.Function, dict[str
                        {"cse": True}), columns
 
 
-def _regressor_jacobians(desc, hand: str, unknown: int) -> tuple[ca.Function, dict[str, np.ndarray]]:
+def _regressor_jacobians(desc, hand: str, unknown: int, external: bool = False) -> tuple[ca.Function, dict[str, np.ndarray]]:
     """:func:`build_regressor_jacobians`, built once per structure and unknown body."""
-    key = (_structure_key(desc, hand), unknown)
+    key = (_structure_key(desc, hand), unknown, external)
     if key not in _JACOBIANS_CACHE:
-        _JACOBIANS_CACHE[key] = build_regressor_jacobians(desc, unknown)
+        _JACOBIANS_CACHE[key] = build_regressor_jacobians(desc, unknown, external)
     return _JACOBIANS_CACHE[key]

@@ -25,10 +25,13 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from scipy.integrate import cumulative_trapezoid
+from scipy.spatial.transform import Rotation
+
 from ..errors import IdentificationError
 from ..sensing import Encoders, Tracker, gaussian, inertial_signals, quantize
 from ..simulate import Trajectory
-from .regressors import MEASUREMENTS
+from .regressors import measurement_names
 
 # the paper's Table 3 noise (standard deviations, SI units)
 TABLE3_NOISE = {"a_B": 0.031, "v_B": 0.031, "alpha_B": 0.1, "w_B": 0.1, "qdd": 0.1, "qd": 0.1, "q": 0.1}
@@ -38,18 +41,26 @@ TABLE3_NOISE = {"a_B": 0.031, "v_B": 0.031, "alpha_B": 0.1, "w_B": 0.1, "qdd": 0
 class Record:
     """Time histories of the measured signals: ``t`` (N,) and ``signals[name]`` (N, k).
 
-    Signal names are those of :data:`~framework.identification.regressors.MEASUREMENTS`.
+    Signal names are those of :data:`~framework.identification.regressors.MEASUREMENTS` (and, for a robot with
+    thrusters, :data:`~framework.identification.regressors.EXTERNAL`: the commanded wrench ``F_B``, ``N_B`` and
+    its impulse ``P_B``, ``L_B``).
     """
 
     t: np.ndarray
     signals: dict[str, np.ndarray] = field(default_factory=dict)
 
+    @property
+    def names(self) -> tuple[str, ...]:
+        """The signals of its measurement rows: :data:`~.regressors.MEASUREMENTS`, then the thrusters' when it
+        has them (``F_B``)."""
+        return measurement_names("F_B" in self.signals)
+
     def measurements(self) -> np.ndarray:
-        """Rows in the regressors' layout ``[q, qd, qdd, v_B, w_B, a_B, alpha_B]``."""
-        missing = [s for s in MEASUREMENTS if s not in self.signals]
+        """Rows in the regressors' layout ``[q, qd, qdd, v_B, w_B, a_B, alpha_B]`` (then ``F_B, N_B, P_B, L_B``)."""
+        missing = [s for s in self.names if s not in self.signals]
         if missing:
             raise IdentificationError(f"the record lacks the signals {missing}")
-        return np.hstack([self.signals[s] for s in MEASUREMENTS])
+        return np.hstack([self.signals[s] for s in self.names])
 
     def at(self, index) -> "Record":
         """The record at the instants ``index`` (an index array, slice or mask)."""
@@ -57,16 +68,34 @@ class Record:
 
 
 def exact_record(traj: Trajectory) -> Record:
-    """The noise-free inertial-suite signals at the trajectory's output times (:mod:`framework.sensing`)."""
-    return Record(traj.t.copy(), inertial_signals(traj.robot.layout, traj.x, traj.xdot))
+    """The noise-free inertial-suite signals at the trajectory's output times (:mod:`framework.sensing`); with
+    thrusters also the commanded wrench ``F_B``, ``N_B`` (the trajectory's inputs after the joint torques) and its
+    impulse ``P_B``, ``L_B``: the momentum it gave the robot from rest, in the base frame, the angular part about
+    the base origin (the integral of the commanded wrench, exact here: a test checks the two agree)."""
+    robot = traj.robot
+    signals = inertial_signals(robot.layout, traj.x, traj.xdot)
+    if robot.thrusters is not None:
+        n, view = robot.n, robot.view(traj.x)
+        h = robot.columns("momentum", max(1, min(len(traj.t), 1024)))(traj.x)[0]
+        to_base = Rotation.from_quat(view.quat_B).inv()
+        P, L = h[:, :3], h[:, 3:] - np.cross(view.r_B, h[:, :3])  # L about the base origin
+        signals.update(F_B=traj.tau[:, n : n + 3].copy(), N_B=traj.tau[:, n + 3 :].copy(), P_B=to_base.apply(P),
+                       L_B=to_base.apply(L))
+    return Record(traj.t.copy(), signals)
 
 
 def add_noise(record: Record, sigma: dict[str, float], rng: np.random.Generator,
               quantum: dict[str, float] | None = None) -> Record:
     """A copy with zero-mean Gaussian noise (standard deviation per signal) and quantization: the inertial
     suite's noise (:func:`framework.sensing.gaussian`; signals drawn in a fixed order, so a seed gives the same
-    noise whatever the dict order)."""
-    return Record(record.t.copy(), gaussian(record.signals, sigma, rng, quantum))
+    noise whatever the dict order). The impulse ``P_B``, ``L_B`` is the integral of the commanded wrench, so it
+    gets the integral of the wrench's noise (trapezoid rule over the record's instants), not noise of its own."""
+    noisy = gaussian({k: v for k, v in record.signals.items() if k not in ("P_B", "L_B")}, sigma, rng, quantum)
+    for impulse, wrench in (("P_B", "F_B"), ("L_B", "N_B")):
+        if impulse in record.signals:
+            error = noisy[wrench] - record.signals[wrench]
+            noisy[impulse] = record.signals[impulse] + cumulative_trapezoid(error, record.t, axis=0, initial=0.0)
+    return Record(record.t.copy(), noisy)
 
 
 def fit_operator(t: np.ndarray, degree: int, t_samples: np.ndarray, derivative: int = 0) -> np.ndarray:
@@ -153,7 +182,7 @@ class Sampler:
         if operator is None:
             return record.measurements()
         if self.sampling.fit:
-            return np.hstack([operator @ record.signals[name] for name in MEASUREMENTS])
+            return np.hstack([operator @ record.signals[name] for name in record.names])
         return record.at(operator).measurements()
 
 

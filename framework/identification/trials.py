@@ -2,7 +2,9 @@
 
 The paper's protocol drives one joint along a rest-to-rest profile while
 brakes lock the others; any prescribed multi-joint motion works the same way.
-The base floats free, so total momentum stays zero.
+The base floats free, so total momentum stays zero; or its actuators hold it
+(``base``: :mod:`framework.holds`), the reaction wheels' motion then solved, not
+prescribed.
 """
 
 from __future__ import annotations
@@ -11,7 +13,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..errors import IdentificationError
+from ..errors import IdentificationError, ModelError
+from ..holds import check_mode
 from ..model import Robot
 from ..motion import CosineRamp, JointMotion, SineSeries
 from ..simulate import Trajectory, simulate
@@ -22,13 +25,15 @@ class Trial:
     """From rest at ``q0`` (rad), the joints in ``amplitudes`` (name -> rad) each move along
     ``theta0 + A (1 - cos(pi t / duration)) / 2``, those in ``series`` (name -> rate coefficients,
     rad/s) along a :class:`~framework.motion.SineSeries`; the others are locked. The record lasts
-    ``duration``."""
+    ``duration``. ``base``: ``free_floating`` (the paper), ``attitude_hold`` or ``pose_hold``
+    (:data:`framework.holds.MODES`)."""
 
     name: str
     q0: tuple
     amplitudes: dict
     duration: float
     series: dict = field(default_factory=dict)
+    base: str = "free_floating"
 
     def motion(self, robot: Robot) -> JointMotion:
         profiles = {}
@@ -54,7 +59,19 @@ def run_trial(robot: Robot, trial: Trial, rate_hz: float, rtol: float = 1e-11, a
         raise IdentificationError(f"trial {trial.name!r}: drives no joint")
     if rate_hz * trial.duration < 2:
         raise IdentificationError(f"trial {trial.name!r}: {rate_hz} Hz over {trial.duration} s gives too few samples")
+    try:
+        check_mode(robot, trial.base, f"trial {trial.name!r}")
+    except ModelError as exc:
+        raise IdentificationError(str(exc)) from None
     motion = trial.motion(robot)
     t = np.arange(int(np.floor(trial.duration * rate_hz + 1e-9)) + 1) / rate_hz
+    if robot.wheels:  # a wheel's speed is on the scale of its limit: its tolerances are relative to that scale (to
+        # rtol of its largest speed and angle), else the solve's round-off in a still wheel's acceleration (1e-10 of a
+        # driven wheel's) makes the steps shrink to ~1e-5 s (200 000 evaluations for one trial)
+        atol = np.full(robot.nx, atol)
+        index, wheels = np.arange(robot.nx), list(robot.wheels)
+        scale = rtol * robot.actuators.max_speed
+        atol[index[robot.layout.q][wheels]] = np.maximum(atol[index[robot.layout.q][wheels]], scale * trial.duration)
+        atol[index[robot.layout.qd][wheels]] = np.maximum(atol[index[robot.layout.qd][wheels]], scale)
     return simulate(robot, robot.rest_state(np.asarray(trial.q0)), trial.duration, motion=motion, t_eval=t,
-                    rtol=rtol, atol=atol)
+                    rtol=rtol, atol=atol, hold=None if trial.base == "free_floating" else trial.base)

@@ -24,7 +24,8 @@ from pathlib import Path
 import numpy as np
 
 from ..config import Key, read_toml
-from ..errors import ConfigError
+from ..errors import ConfigError, ModelError
+from ..holds import MODES, check_mode
 from ..identification import (PARAMETERS, PLANAR_PARAMETERS, PLANAR_ROWS, Camera, IdentificationData, NoiseModel,
                               Regressors, Sampler, Sampling, Trial, TrialData, add_noise, exact_record, fit_operator,
                               interior_samples, least_squares, phi_of, run_trial)
@@ -40,10 +41,12 @@ from .result import StudyResult, series
 DESCRIPTION = "payload identification by momentum conservation (MC) and equations of motion (EM)"
 
 SIGNAL_UNITS = {"a_B": "m/s^2", "v_B": "m/s", "alpha_B": "rad/s^2", "w_B": "rad/s", "qdd": "rad/s^2",
-                "qd": "rad/s", "q": "rad"}
+                "qd": "rad/s", "q": "rad", "F_B": "N", "N_B": "N m"}
 SIGNAL_TEXT = {"a_B": "base acceleration", "v_B": "base velocity", "alpha_B": "base angular acceleration",
-               "w_B": "base angular velocity", "qdd": "joint accelerations", "qd": "joint rates",
-               "q": "joint angles"}
+               "w_B": "base angular velocity", "qdd": "joint accelerations (reaction wheels included)",
+               "qd": "joint rates (reaction wheels included)", "q": "joint angles",
+               "F_B": "thrusters' commanded force on the base (base frame)",
+               "N_B": "thrusters' commanded torque about the base origin (base frame)"}
 
 TRIAL = {
     "name": Key("str", doc="label used in tables and sequences"),
@@ -54,6 +57,7 @@ TRIAL = {
     "duration": Key("float", None, unit="s", doc="ramp and record length (default: trial_defaults.duration)"),
     "series": Key("table", None, unit="rad/s", doc="instead of joint(s): joint name -> rate coefficients c_l of "
                   "sum_l c_l sin(l pi t / duration), a rest-to-rest motion (what `excitation` designs)"),
+    "base": Key("str", None, choices=MODES, doc="what the base does (default: trial_defaults.base)"),
 }
 
 SCHEMA = {
@@ -71,6 +75,10 @@ SCHEMA = {
         "amplitude": Key("float", 1.0, unit="rad", doc="joint travel A of theta0 + A (1 - cos(pi t / T)) / 2"),
         "duration": Key("float", math.pi / 2, unit="s", doc="ramp time T (rest to rest), also the record length",
                         minimum=0.0),
+        "base": Key("str", "free_floating", choices=MODES,
+                    doc="free_floating: the base floats free, reaction wheels locked (the paper); attitude_hold: the "
+                        "wheels hold the base attitude exactly; pose_hold: thrusters (force) and wheels (torque) hold "
+                        "the base still (docs/studies.md, actuated base)"),
     },
     "trials": Key("tables", doc="the trials, in the order they are driven", item=TRIAL),
     "sequences": Key("tables", [], doc="cumulative solves: each a name and a list of trial names (default: all)",
@@ -194,7 +202,7 @@ class Experiment:
         """Refuse, before simulating, records or Monte Carlo arrays beyond the memory budget."""
         samples = sum(self.sensors["rate_hz"] * t.duration + 2 for t in self.trials)
         n = self.plant.n
-        per_sample = 8 * (3 * self.plant.nx + n + measurement_size(n))  # states, rates, torques; the record
+        per_sample = 8 * (3 * self.plant.nx + n + measurement_size(n, self.plant.thrusters is not None))  # (record)
         check_memory(2 * samples * per_sample, f"{samples:.3g} record samples of {len(self.trials)} trials",
                      f"{where} [sensors] key 'rate_hz'")
         draws = config.get("monte_carlo", {}).get("draws", 0)
@@ -246,8 +254,16 @@ class Experiment:
             duration = item["duration"] if item["duration"] is not None else defaults["duration"]
             if not duration > 0:
                 raise ConfigError(f"{here} key 'duration': a trial needs a positive duration, got {duration}")
+            base = item.get("base") or defaults.get("base", "free_floating")
+            try:
+                check_mode(self.plant, base, f"{here} key 'base'")
+            except ModelError as exc:
+                raise ConfigError(str(exc)) from None
+            driven = [w for w in [*joints, *series] if w in self.plant.actuators.wheels]
+            if driven and base != "free_floating":
+                raise ConfigError(f"{here}: drives the reaction wheel {driven[0]!r}, which holds the base in {base!r}")
             trials.append(Trial(item["name"], tuple(angles_rad(q0, self.plant, f"{here} key 'q0_deg'")),
-                                dict(zip(joints, amplitudes)), duration, series))
+                                dict(zip(joints, amplitudes)), duration, series, base))
         names = [t.name for t in trials]
         if len(set(names)) != len(names):
             raise ConfigError(f"{where} [[trials]]: trial names must be unique, got {names}")
