@@ -39,6 +39,7 @@ from ..compiled import Columns
 from ..errors import IdentificationError
 from ..inertia import PARAMETER_NAMES as THETA  # θ: mass, mass centre, inertia (sharp)
 from ..inertia import from_sharp, is_physical, phi_of_theta, theta_of, theta_of_phi
+from ..holds import held_expressions, held_rates
 from ..model import Robot, _structure_key
 from ..spatial import (force_cross, force_cross_matrix, motion_cross, motion_cross_matrix, rigid_inertia_inverse,
                        skew, spatial_inertia)
@@ -50,7 +51,7 @@ __all__ = ["THETA", "CHANNELS", "DATA", "SignalModel", "TrialGrid", "Bound", "Fi
            "measured_signals", "maximum_likelihood", "physical_maximum_likelihood", "theta_of", "phi_of_theta",
            "theta_of_phi", "chebyshev_nodes", "interpolation_matrix", "record_nodes", "barycentric_weights",
            "Projected", "project_data", "project_datasets", "costs", "maximum_likelihood_many", "physical_maximum_likelihood_many",
-           "build_node_terms", "build_node_signals", "NODE_TERMS"]
+           "build_node_terms", "build_node_signals", "NODE_TERMS", "HeldSignalModel", "signal_model", "HELD_CHANNELS"]
 
 CHANNELS = ("v_B", "w_B", "a_B", "alpha_B")  # the model's outputs, three components each, base frame
 DATA = {"MC": ("v_B", "w_B"), "EM": ("v_B", "w_B", "a_B", "alpha_B")}  # what each method's sensors give
@@ -204,6 +205,17 @@ class SignalModel:
         self._terms, self._signals, self._jacobian = _CACHE[self.key]
         self.n = robot.n
 
+    channels = CHANNELS  # the model's outputs, 3 components each: the base signals (base frame)
+    data = DATA  # the channels each method's data use
+
+    def weights(self, sigma: dict, channels) -> np.ndarray:
+        """The 12 inverse standard deviations of the outputs (:func:`weights`)."""
+        return weights(sigma, channels)
+
+    def measured(self, data: IdentificationData) -> list[np.ndarray]:
+        """Per trial, the record's outputs ``(N, 12)`` (:func:`measured_signals`)."""
+        return measured_signals(data)
+
     def terms(self, joints: np.ndarray) -> np.ndarray:
         """``(N, NODE_TERMS)``: the θ-independent part of the model at joint rows ``(N, 3n)`` ([q, q̇, q̈])."""
         joints = np.atleast_2d(np.asarray(joints, dtype=float))
@@ -229,6 +241,107 @@ class SignalModel:
         if theta.shape != (10,):
             raise IdentificationError(f"the signal model needs joint rows of {3 * self.n} values and 10 parameters")
         return self.signals(self.terms(joints), theta)
+
+
+# --- the base held by its actuators (framework.holds): the signals that carry the information instead ----------
+
+HELD_CHANNELS = {"attitude_hold": ("v_B", "wheel_qd", "a_B", "wheel_qdd"),
+                 "pose_hold": ("P_B", "wheel_qd", "F_B", "wheel_qdd")}
+# MC data: the velocity-level signals; pose_hold's impulse is the commanded force integrated (its noise is not
+# white), so its MC data take the force itself, its EM data the force and the wheels' rates and accelerations
+HELD_DATA = {"attitude_hold": {"MC": ("v_B", "wheel_qd"), "EM": HELD_CHANNELS["attitude_hold"]},
+             "pose_hold": {"MC": ("wheel_qd", "F_B"), "EM": ("wheel_qd", "F_B", "wheel_qdd")}}
+_SOURCES = {"wheel_qd": "qd", "wheel_qdd": "qdd"}  # a wheel channel: its joint signal's columns and noise
+
+
+class HeldSignalModel:
+    """The signals of trials with the base held (``attitude_hold``, ``pose_hold``: :mod:`framework.holds`) as
+    functions of the arm's commanded motion and the unknown body's θ, with the interface of
+    :class:`SignalModel`. Held attitude: the base's velocity and acceleration (``v_B``, ``a_B``) and the three
+    reaction wheels' rates and accelerations (zero momentum); held pose: the linear momentum ``P_B`` (the
+    thrusters' impulse), the wheels' rates and accelerations and the thrusters' force ``F_B``. One stage: the
+    model's "terms" are the joint rows themselves. The wheels must be three and axisymmetric (each mass centre
+    on its axis, equal transverse moments), so that their angles, which the commanded motion does not give, do
+    not enter."""
+
+    def __init__(self, robot: Robot, link: str, mode: str):
+        desc = robot.description
+        if link not in desc.frames or desc.frames[link].body == 0:
+            raise IdentificationError(f"{robot.name}: no link {link!r} other than the base to identify")
+        if mode not in HELD_CHANNELS:
+            raise IdentificationError(f"held signal model: base must be one of {', '.join(HELD_CHANNELS)}, got {mode!r}")
+        if len(robot.wheels) != 3 or not all(_axisymmetric(desc.bodies[j + 1]) for j in robot.wheels):
+            raise IdentificationError(f"{robot.name}: the likelihood of a held base needs three axisymmetric reaction "
+                                      "wheels (mass centre on the axis, equal transverse moments)")
+        self.robot, self.link, self.body, self.mode, self.n = robot, link, desc.frames[link].body, mode, robot.n
+        self.channels, self.data = HELD_CHANNELS[mode], HELD_DATA[mode]
+        self.key = (_structure_key(desc, robot.hand), self.body, robot.params.tobytes(), mode, robot.wheels)
+        if self.key not in _CACHE:
+            joints, theta, y = self._expressions()
+            f = ca.Function("held_signals", [joints, theta], [y, ca.jacobian(y, theta)], {"cse": True})
+            g = ca.Function("held_signals_only", [joints, theta], [y], {"cse": True})
+            _CACHE[self.key] = (Columns(g, CHUNK, label="likelihood"), Columns(f, CHUNK, label="likelihood"))
+        self._signals, self._jacobian = _CACHE[self.key]
+
+    def _expressions(self):
+        robot, n, W = self.robot, self.n, list(self.robot.wheels)
+        joints, theta = ca.SX.sym("joints", 3 * n), ca.SX.sym("theta", dyn.PARAMS_PER_BODY)
+        u = dyn.PARAMS_PER_BODY * self.body
+        params = ca.DM(robot.params)
+        p = ca.vertcat(params[:u], theta, params[u + dyn.PARAMS_PER_BODY :])
+        q, qd, qdd = joints[:n], joints[n : 2 * n], joints[2 * n :]
+        pose = ca.vertcat(ca.SX.zeros(3), ca.DM([0, 0, 0, 1]), q)
+        twist, rates = held_rates(robot, self.mode, ca.vertcat(pose, ca.SX.zeros(6 + n)), qd, p)
+        x = ca.vertcat(pose, twist, rates)
+        xdot, inputs = held_expressions(robot, self.mode, x, qdd, p)
+        view = robot.layout.view(xdot)
+        wheel_rates, wheel_acc = ca.vertcat(*[rates[j] for j in W]), ca.vertcat(*[view.qd[j] for j in W])
+        if self.mode == "attitude_hold":
+            return joints, theta, ca.vertcat(twist[0:3], wheel_rates, view.v_B, wheel_acc)
+        _, H_bm, _, _ = robot.symbolic("inertia_blocks")(x, p)
+        return joints, theta, ca.vertcat(H_bm[0:3, :] @ rates, wheel_rates, inputs[n : n + 3], wheel_acc)
+
+    def terms(self, joints: np.ndarray) -> np.ndarray:
+        """The joint rows ``(N, 3n)`` themselves (one stage)."""
+        joints = np.atleast_2d(np.asarray(joints, dtype=float))
+        if joints.shape[1] != 3 * self.n:
+            raise IdentificationError(f"the signal model needs joint rows of {3 * self.n} values")
+        return joints
+
+    signals = SignalModel.signals
+    __call__ = SignalModel.__call__
+
+    def weights(self, sigma: dict, channels) -> np.ndarray:
+        """The 12 inverse standard deviations of the outputs; a wheel channel's noise is its joint signal's."""
+        return inverse_sigmas({c: sigma.get(_SOURCES.get(c, c), 0.0) for c in self.channels}, self.channels,
+                              channels, 3)
+
+    def measured(self, data: IdentificationData) -> list[np.ndarray]:
+        """Per trial, the record's outputs ``(N, 12)`` (a channel the record lacks is NaN)."""
+        W = list(self.robot.wheels)
+        out = []
+        for rec in data.records:
+            missing = np.full((len(rec.t), 3), np.nan)
+            out.append(np.hstack([rec.signals[_SOURCES[c]][:, W] if c in _SOURCES and _SOURCES[c] in rec.signals
+                                  else rec.signals.get(c, missing) for c in self.channels]))
+        return out
+
+
+def _axisymmetric(body) -> bool:
+    """Whether a wheel body's mass centre is on its axis and its inertia symmetric about it."""
+    k, c, I = body.axis, body.inertial.com, body.inertial.inertia
+    along = float(k @ I @ k)
+    transverse = I - along * np.outer(k, k)  # the moments about the axes normal to k, on that plane
+    scale = max(float(np.abs(I).max()), 1e-300)
+    plane = np.eye(3) - np.outer(k, k)
+    return bool(np.linalg.norm(np.cross(c, k)) < 1e-9 and np.allclose(I @ k, along * k, atol=1e-9 * scale)
+                and np.allclose(transverse, plane * (np.trace(transverse) / 2), atol=1e-9 * scale))
+
+
+def signal_model(robot: Robot, link: str, base: str = "free_floating"):
+    """The likelihood's model of trials with the base ``base``: :class:`SignalModel` (free floating) or
+    :class:`HeldSignalModel`."""
+    return SignalModel(robot, link) if base == "free_floating" else HeldSignalModel(robot, link, base)
 
 
 def chebyshev_nodes(t0: float, t1: float, count: int) -> np.ndarray:
@@ -474,7 +587,7 @@ def _inverse(F: np.ndarray, scale: np.ndarray, rank_rtol: float):
 
 def cramer_rao(model: SignalModel, grids, theta, sigma: dict, channels, rank_rtol: float = 1e-9) -> Bound:
     """The bound of the trials ``grids`` (each sensed at every record instant) at the parameters θ."""
-    F = fisher_information(model, grids, theta, weights(sigma, channels))
+    F = fisher_information(model, grids, theta, model.weights(sigma, channels))
     return bound_of(F, theta, sum(g.samples for g in grids), rank_rtol)
 
 
@@ -559,7 +672,7 @@ def project_datasets(model, grids, datasets) -> list[Projected]:
         check_link(model, data)
         if len(grids) != len(data.trials):
             raise IdentificationError(f"{len(grids)} grids for {len(data.trials)} trials of data")
-        signals.append(measured_signals(data))
+        signals.append(model.measured(data))
     parts, finite = [[] for _ in datasets], [[] for _ in datasets]
     for k, grid in enumerate(grids):
         ys = [s[k] for s in signals]
@@ -625,7 +738,7 @@ def _truncated_step(F: np.ndarray, g: np.ndarray, rtol: float) -> np.ndarray:
 def costs(model: SignalModel, grids, data, channels, thetas) -> np.ndarray:
     """:func:`cost` at several parameter vectors ``thetas (D, 10)`` (one model call)."""
     projected = project_data(model, grids, data)
-    w = weights(projected.sigma, channels)
+    w = model.weights(projected.sigma, channels)
     weighted = projected.weighted(w)
     return _evaluate_batch(model, grids, np.atleast_2d(thetas), [(weighted, w)] * len(np.atleast_2d(thetas)),
                            jacobian=False)
@@ -730,7 +843,7 @@ def maximum_likelihood_many(model: SignalModel, grids, datasets, channels, start
     problems = []
     for data, start, step in zip(datasets, starts, steps or [None] * len(datasets), strict=True):
         projected = project_data(model, grids, data)
-        w = weights(projected.sigma, channels)
+        w = model.weights(projected.sigma, channels)
         problems.append((_gauss_newton(start, max_iterations, tol, rank_rtol, step), projected.weighted(w), w))
     return _drive(model, grids, problems)
 

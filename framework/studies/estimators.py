@@ -89,7 +89,10 @@ class Estimators:
             raise ConfigError("[estimators]: the likelihood estimators need the inertial sensor suite and all ten "
                               "parameters")
         self.exp, self.trials, self.names, self.instants = exp, trials, names, instants
-        self.model = lk.SignalModel(exp.regressors.robot, exp.regressors.link)
+        bases = sorted({exp.trials[k].base for k in trials})
+        if len(bases) > 1:
+            raise ConfigError(f"[trials]: the likelihood needs one base mode for all trials, got {', '.join(bases)}")
+        self.model = lk.signal_model(exp.regressors.robot, exp.regressors.link, bases[0])
         self.truth = lk.theta_of_phi(exp.truth)
         exact = exp.data.subset(trials)
         self.setup = None
@@ -112,19 +115,19 @@ class Estimators:
 
     def _agreement(self, exact) -> float:
         """Largest gap between the likelihood's interpolated model (true parameters) and the simulator's
-        exact base signals, relative to each signal's peak (over its three components)."""
-        gap = 0.0
+        exact base signals, relative to each signal's peak (over its three components and every trial: a signal
+        that one trial leaves at round-off, 1e-19 against 0.1 in the others, is not compared with itself)."""
         predicted = lk.predict(self.model, self.grids, self.truth)
-        for grid, signals, (yn, _) in zip(self.grids, lk.measured_signals(exact), predicted):
-            error = np.abs(grid.E @ yn - signals).reshape(-1, 4, 3).max(axis=(0, 2))  # per signal (3-vector)
-            peak = np.abs(signals).reshape(-1, 4, 3).max(axis=(0, 2))
-            gap = max(gap, float(np.max(error / np.maximum(peak, 1e-12 * peak.max() + 1e-300))))
-        return gap
+        measured = self.model.measured(exact)
+        errors = [np.abs(grid.E @ yn - signals).reshape(-1, 4, 3).max(axis=(0, 2))  # per signal (3-vector)
+                  for grid, signals, (yn, _) in zip(self.grids, measured, predicted)]
+        peak = np.max([np.abs(signals).reshape(-1, 4, 3).max(axis=(0, 2)) for signals in measured], axis=0)
+        return float(np.max(np.array(errors) / np.maximum(peak, 1e-12 * peak.max() + 1e-300)))
 
     def bound(self, method: str, sigma: dict | None = None, grids=None) -> lk.Bound:
         """The Cramér-Rao bound of the trials (or of ``grids``, a subset) for ``method``'s data."""
         return lk.cramer_rao(self.model, self.grids if grids is None else grids, self.truth,
-                             sigma or self.exp.sensors["sigma"], lk.DATA[method], self.exp.rank_rtol)
+                             sigma or self.exp.sensors["sigma"], self.model.data[method], self.exp.rank_rtol)
 
     def starts(self, least_squares: list, datasets: list, channels, others: list | None = None) -> list[np.ndarray]:
         """Where maximum likelihood starts on each dataset: its least-squares estimate, unless the robot file's
@@ -140,7 +143,7 @@ class Estimators:
         problems = []
         for data, cands in zip(datasets, candidates):
             projected = lk.project_data(self.model, self.grids, data)
-            w = lk.weights(projected.sigma, channels)
+            w = self.model.weights(projected.sigma, channels)
             problems += [(projected.weighted(w), w)] * len(cands)
         costs = lk._evaluate_batch(self.model, self.grids, np.vstack([c for cands in candidates for c in cands]),
                                    problems, jacobian=False)
@@ -191,7 +194,7 @@ class Estimators:
                 values["paper"] = papers
             values.update(regressions[method])
             if self._likelihood:
-                channels = lk.DATA[method]
+                channels = self.model.data[method]
                 # a draw's ML estimate from the data kind before (MC) is a start for the next (EM) if it fits
                 # better than least squares (it does: 3 Gauss-Newton iterations instead of 7 on the designed trials)
                 starts = self.starts(papers, projected, channels, earlier)
