@@ -561,7 +561,7 @@ def plant_step_function(plant: Robot) -> ca.Function:
     key = id(plant._functions)
     if key not in _STEPS:
         forward = plant.symbolic("forward_dynamics")
-        _STEPS[key] = CompiledFunctions([_rk4_step(forward, plant.nx, plant.n, forward.nnz_in(2))], "plant-step")
+        _STEPS[key] = CompiledFunctions([_rk4_step(forward, plant.nx, plant.n_inputs, forward.nnz_in(2))], "plant-step")
     return _STEPS[key]["plant_step"]
 
 
@@ -666,7 +666,7 @@ class _Sampled:
     commands, the output samples so far (``out``: ``(t, X, U)``), each run's bookkeeping."""
 
     def __init__(self, plant, controllers, x0, t_end, period, feedback, draws, integrator, compiled, watch, solver):
-        K, n = len(controllers), plant.n
+        K, n = len(controllers), plant.n_inputs
         self.plant, self.controllers, self.x0, self.t_end, self.period = plant, controllers, x0, t_end, period
         self.feedback, self.watch, self.K = feedback, watch, K
         self.runs, self.logs = [_Run() for _ in controllers], [_Log(n) for _ in controllers]
@@ -782,7 +782,7 @@ class _Sampled:
         tau = np.array([sample[2][k] for sample in self.out]).reshape(len(t), -1)
         keep = (t <= run.ended + 1e-12) & np.isfinite(x).all(axis=1)
         t, x, tau = (t[keep], x[keep], tau[keep]) if keep.any() else \
-            (np.zeros(1), self.x0[None, :], np.zeros((1, self.plant.n)))
+            (np.zeros(1), self.x0[None, :], np.zeros((1, self.plant.n_inputs)))
         steps = self.logs[k].log()
         info = dict(method=self.seam.name, nfev=self.nfev, control_period=self.period)
         return _assemble(self.plant, self.controllers[k], t, x, tau, steps, _at_samples(steps, t, self.period),
@@ -857,13 +857,13 @@ def _continuous(plant, controller, x0, t_end, compiled, watch, solver) -> Closed
         result = _fused(plant, controller, law, x0, t_end, watch, solver)
         if result is not None:
             return result
-    log = _Log(plant.n)
+    log = _Log(plant.n_inputs)
     budget = watch.max_evaluations_per_s * t_end + 1000
 
     def torque(t, x):
         if len(log.t) > budget:
             raise _Collapse()
-        tau, diagnostics, wall, cpu = call(controller, t, x, plant.n)
+        tau, diagnostics, wall, cpu = call(controller, t, x, plant.n_inputs)
         log.add(t, tau, diagnostics, wall, cpu)
         return tau
 
@@ -879,9 +879,9 @@ def _continuous(plant, controller, x0, t_end, compiled, watch, solver) -> Closed
     except SimulationError as exc:
         run.status, run.message = "diverged", str(exc)
         return _stopped(plant, controller, x0, run, log)
-    probe = _Log(plant.n)
+    probe = _Log(plant.n_inputs)
     for t, x in zip(traj.t, traj.x):  # the diagnostics at the output samples: its value at that state
-        tau, diagnostics, wall, cpu = call(controller, t, x, plant.n)
+        tau, diagnostics, wall, cpu = call(controller, t, x, plant.n_inputs)
         probe.add(t, tau, diagnostics, wall, cpu)
     return _assemble(plant, controller, traj.t, traj.x, traj.tau, log.log(), probe.log().diagnostics, None,
                      traj.solver, run)
@@ -889,8 +889,8 @@ def _continuous(plant, controller, x0, t_end, compiled, watch, solver) -> Closed
 
 def _stopped(plant, controller, x0, run: _Run, log: _Log | None = None) -> ClosedLoopRun:
     """A run that could not start or did not finish: its start sample, its status and message."""
-    tau = np.zeros((1, plant.n))
-    steps = (log or _Log(plant.n)).log()
+    tau = np.zeros((1, plant.n_inputs))
+    steps = (log or _Log(plant.n_inputs)).log()
     return _assemble(plant, controller, np.zeros(1), x0[None, :], tau, steps, {}, None,
                      dict(method="none", nfev=0, control_period=None), run)
 
@@ -918,12 +918,12 @@ def _fused(plant, controller, law: CompiledLaw, x0, t_end, watch, solver) -> Clo
     the law's check fails at any of them (the controller's own call then decides the whole run)."""
     bound = {2 + i: np.asarray(v, dtype=float) for i, v in enumerate([plant.params, *law.inputs])}
     rhs = Evaluator(fused_function(plant, law), bound).call
-    laws = Laws([controller], [law], plant.n)
+    laws = Laws([controller], [law], plant.n_inputs)
 
     def xdot(t, x):
         return rhs(t, x)[0]
 
-    log = _Log(plant.n)
+    log = _Log(plant.n_inputs)
     valid = [True]
 
     def torque(t, x):

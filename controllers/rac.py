@@ -115,11 +115,13 @@ class Command(NamedTuple):
 @dataclass(frozen=True)
 class ControlSettings:
     """What a control study's ``[gains]``, ``[singularity]`` and ``[control]`` sections give every built-in
-    controller: the hand-error gains, the Jacobian inverse and the joint torque limits (None: unlimited)."""
+    controller: the hand-error gains, the Jacobian inverse and the joint torque limits (None: unlimited); the base
+    pose's gains of ``[gains.base]`` (None: the hand's), for a controller that holds the base."""
 
     gains: Gains
     inverse: DampedLeastSquares = DampedLeastSquares()
     torque_limit: np.ndarray | None = None
+    base_gains: Gains | None = None
 
 
 class ResolvedAccelerationController:

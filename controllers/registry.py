@@ -26,7 +26,9 @@ class Controller(Protocol):
        the config's ``[controllers.options]`` table. A class with a class method ``from_config(model, path,
        options, settings)`` is constructed through it instead, with the study's shared
        :class:`controllers.rac.ControlSettings` (gains, Jacobian inverse, torque limits), as the built-ins are.
-    2. It is called as ``controller(t, x) -> tau`` (``n`` finite joint torques) or ``-> (tau, diagnostics)``
+    2. It is called as ``controller(t, x) -> tau`` (the plant's input: ``n`` finite joint torques, reaction wheels
+       included, then for a robot with thrusters their wrench on the base, ``model.n_inputs`` numbers) or
+       ``-> (tau, diagnostics)``
        with a dict of numbers (one number per name and step) the loop records per control step. ``x`` is the
        state estimate (the layout of :mod:`framework.layout`), read-only: it must not be modified.
     3. It has the attributes ``path`` and ``model`` it was given (``path`` is needed for the tracking errors;
@@ -62,6 +64,7 @@ CONTROLLERS = Registry("controller", {
     "nmpc": "controllers.nmpc:NonlinearMPC",
     "adaptive": "controllers.adaptive:AdaptiveRAC",
     "reactionless": "controllers.reactionless:ReactionlessRAC",
+    "coordinated": "controllers.coordinated:CoordinatedControl",
 }, Controller)
 BUILTIN = CONTROLLERS.names
 

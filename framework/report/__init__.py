@@ -7,12 +7,12 @@ One module per study kind writes that study's figures (PNG, PDF) and tables
 
 from __future__ import annotations
 
-from . import before_after, controllers, estimators, excitation, fig4, fig5, identification, joint_drive, reconstruction, records
+from . import base_modes, before_after, controllers, estimators, excitation, fig4, fig5, identification, joint_drive, reconstruction, records
 
 WRITERS = {"joint_drive": joint_drive.write, "fig5": fig5.write, "fig4": fig4.write, "controllers": controllers.write,
            "estimators": estimators.write, "excitation": excitation.write,
            "identification": identification.write, "records": records.write, "before_after": before_after.write,
-           "reconstruction": reconstruction.write}
+           "reconstruction": reconstruction.write, "base_modes": base_modes.write}
 
 
 def write(kind: str, result, out) -> None:

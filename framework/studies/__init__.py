@@ -15,8 +15,8 @@ from typing import Protocol, runtime_checkable
 from ..config import Key, check, read_toml
 from ..errors import ConfigError
 from ..registry import Registry
-from . import (before_after, controllers, estimators, excitation, fig4, fig5, identification, joint_drive,
-               reconstruction, records)
+from . import (base_modes, before_after, controllers, estimators, excitation, fig4, fig5, identification,
+               joint_drive, reconstruction, records)
 
 
 @runtime_checkable
@@ -55,6 +55,7 @@ KINDS = Registry("study kind", {
     "records": records,
     "before_after": before_after,
     "reconstruction": reconstruction,
+    "base_modes": base_modes,
 }, StudyKind)
 
 COMMON = {

@@ -139,6 +139,12 @@ SCHEMA = {
         "R": Key("floats", None, doc="LQR weight on the acceleration: 1, 6 or 36 numbers"),
         "Kp": Key("floats", None, unit="1/s^2", doc="1, 6 or 36 numbers (matrices)"),
         "Kd": Key("floats", None, unit="1/s", doc="1, 6 or 36 numbers (matrices)"),
+        "base": {
+            "bandwidth": Key("float", None, unit="rad/s", minimum=1e-9,
+                             doc="a controller that holds the base (coordinated): natural frequency of its position "
+                                 "and attitude errors (default: the hand's gains)"),
+            "damping": Key("float", 1.0, minimum=1e-9, doc="their damping ratio (with bandwidth)"),
+        },
     },
     "singularity": {
         "threshold": Key("float", 0.1, doc="sigma_min(J) below which damped least squares is used (0: off)",
@@ -184,11 +190,12 @@ class Setup:
     identified: dict | None
     specs: list[dict]
     feedback: fb.Feedback = fb.Feedback()
+    base_gains: Gains | None = None
 
     def controller(self, spec: dict, model: Robot | None = None):
         """The controller of a ``[[controllers]]`` entry (checked by :func:`controller_options` first), on its
         model, or on ``model`` (an injected estimate)."""
-        settings = ControlSettings(self.gains, self.inverse, self.torque_limit)
+        settings = ControlSettings(self.gains, self.inverse, self.torque_limit, self.base_gains)
         return build(spec["class"], self.models[spec["model"]] if model is None else model, self.path,
                      spec["checked_options"], spec["where"], settings)
 
@@ -374,8 +381,10 @@ def setup(config: dict) -> Setup:
     limit = config["control"]["torque_limit"]
     if limit is not None and len(limit) not in (1, plant.n):
         raise ConfigError(f"{where} [control] key 'torque_limit': 1 or {plant.n} numbers, got {len(limit)}")
+    base = config["gains"].get("base", {})
+    base_gains = None if base.get("bandwidth") is None else pole_placement(base["bandwidth"], base["damping"])
     return Setup(plant, models, link, x0, path, gains_from_config(config["gains"], where), inverse,
-                 None if limit is None else np.array(limit), identified, specs, feedback)
+                 None if limit is None else np.array(limit), identified, specs, feedback, base_gains)
 
 
 def reach(robot: Robot, x0: np.ndarray) -> float:
