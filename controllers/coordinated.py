@@ -26,7 +26,8 @@ were still. The arm by resolved acceleration with the fixed-base Jacobian and th
 (force) with the whole robot locked as its model (``H_b [a_ref_B; α_ref]``).
 
 Limits: the joint torque limit of ``[control]`` clips the arm's torques; each wheel's torque is clipped to its
-``max_torque``, and a wheel at its ``max_speed`` gets no torque that would speed it up further; the thrusters
+``max_torque``, and a wheel near its ``max_speed`` gets less of the torque that would speed it up (none at the
+limit: :data:`SPEED_BAND`); the thrusters
 deliver what their limits allow (an ideal wrench clipped per component; a layout mixed,
 :meth:`~framework.actuators.Thrusters.realise`). Every command reports ``saturated`` (the arm's torque limit),
 ``wheel_saturated`` and ``thruster_saturated``.
@@ -37,6 +38,8 @@ it (then mixes a thruster layout's forces), and the loop fuses it with the plant
 """
 
 from __future__ import annotations
+
+from itertools import permutations
 
 import casadi as ca
 import numpy as np
@@ -56,6 +59,8 @@ from .rac import ControlSettings
 BASES = ("free", "attitude", "pose")
 JACOBIANS = ("coordinated", "fixed_base")
 SELECTORS = {"free": (1.0, 0.0), "attitude": (0.0, 0.0), "pose": (0.0, 1.0)}  # (wheels locked, thrusters on)
+SPEED_BAND = 0.01  # a wheel's torque that would speed it up fades to zero over its last 1 % below the limit (a step
+# there makes a continuous loop chatter: the integrator's step size collapses)
 _CACHE: dict[tuple, CompiledFunctions] = {}
 
 
@@ -76,52 +81,96 @@ def _terms(robot: Robot, x, params):
     return p, R, twist, J_h, drift, ca.vertcat(ca.horzcat(H_b, H_bm), ca.horzcat(H_bm.T, H_m)), c, J, J_dot_qd
 
 
-def _command(robot: Robot, jacobian: str, H, c, J_h, drift, J, J_dot_qd, a_ref, base_ref, R_B, lock, thrust):
-    """``Q = [F_B; N_B; τ]`` of the coordinated law (module docstring; ``lock``, ``thrust``: the mode's selectors)
-    or of the fixed-base baseline."""
+def _room(speed, limit):
+    """How much of a torque that speeds a wheel up it may get: 1 below the speed band, 0 at the limit."""
+    return ca.fmin(1, ca.fmax(0, (limit - ca.fabs(speed)) / (SPEED_BAND * limit)))
+
+
+def _command(robot: Robot, jacobian: str, terms, a_ref, base_ref, R_B, mode, speed, limit):
+    """``(Q, Q_free)``: ``[F_B; N_B; τ]`` of the coordinated law (module docstring) or of the fixed-base baseline,
+    a wheel near its speed ``limit`` locked (its acceleration zero, in place of its attitude row) as far as it
+    would otherwise speed up; and ``Q_free`` the same without the speed limits. ``mode``: the selectors
+    ``(lock, thrust)``; ``speed``: the wheels' rates."""
+    H, c, J_h, drift, J, J_dot_qd = terms
     n, nv, W, arm = robot.n, robot.layout.nv, list(robot.wheels), list(robot.arm)
+    lock, thrust = mode[0], mode[1]
     E = ca.DM.eye(nv)
     if jacobian == "coordinated":
-        X = [lock * E[[6 + j for j in W], :] + (1 - lock) * E[3:6, :]] if W else []
-        Y = thrust * E[0:3, :] + (1 - thrust) * H[0:3, :]
-        A = ca.vertcat(J_h, *X, Y, H[3:6, :])
-        b = ca.vertcat(a_ref - drift, *([(1 - lock) * base_ref[3:6]] if W else []),
-                       thrust * base_ref[0:3] - (1 - thrust) * c[0:3], -c[3:6])
-        return H @ _solve(A, b) + c
+        axes = wheel_axes(robot)
+        pair = _pairing(axes) if W else []  # the attitude axis whose row each wheel's lock replaces
+        # the lock row enters against the attitude row with the sign that keeps every blend regular: the base's
+        # and the wheel's accelerations couple through the wheel's inertia along its axis (a plain blend of the
+        # two rows is singular near s = I_wheel / (I_base + 2 I_wheel))
+        sign = [-np.sign(axes[a, k]) for k, a in enumerate(pair)]
+
+        def solve(locked):  # locked: per wheel, the weight of its lock row against its attitude row
+            X = [s * g * E[6 + j, :] + (1 - s) * E[3 + a, :] for s, g, j, a in zip(locked, sign, W, pair)]
+            Y = thrust * E[0:3, :] + (1 - thrust) * H[0:3, :]
+            A = ca.vertcat(J_h, *X, Y, H[3:6, :])
+            b = ca.vertcat(a_ref - drift, *[(1 - s) * base_ref[3 + a] for s, a in zip(locked, pair)],
+                           thrust * base_ref[0:3] - (1 - thrust) * c[0:3], -c[3:6])
+            return _solve(A, b)
+
+        free = solve([lock] * len(W))
+        locked = [lock + (1 - lock) * ca.if_else(free[6 + j] * speed[k] > 0, 1 - _room(speed[k], limit[k]), 0)
+                  for k, j in enumerate(W)]
+        return H @ (solve(locked) if W else free) + c, H @ free + c
     qdd_arm = _solve(J[:, arm], a_ref - J_dot_qd)
     tau = H[6:, 6:] @ ca.vertcat(*[qdd_arm[arm.index(j)] if j in arm else ca.SX(0) for j in range(n)]) + c[6:]
     wrench = H[0:6, 0:6] @ base_ref  # the locked robot's [F; N] about the base origin, Σ_I
-    if W:  # a wheel's torque reacts on the base about its axis (the minimum norm for more than three)
+    held = free_tau = tau
+    if W:  # a wheel's torque reacts on the base about its axis (the minimum norm for more than three); near its
+        # speed limit it tends to the torque that locks it (the fixed-base dynamics' with its acceleration zero)
         wheel = -_solve(R_B @ ca.DM(wheel_axes(robot)), wrench[3:6])
-        tau = ca.vertcat(*[lock * tau[j] + (1 - lock) * wheel[W.index(j)] if j in W else tau[j] for j in range(n)])
-    return ca.vertcat(thrust * wrench[0:3], ca.SX.zeros(3), tau)
+        pd = {j: lock * tau[j] + (1 - lock) * wheel[k] for k, j in enumerate(W)}
+        weight = {j: ca.if_else(pd[j] * speed[k] > 0, _room(speed[k], limit[k]), 1) for k, j in enumerate(W)}
+        held = ca.vertcat(*[weight[j] * pd[j] + (1 - weight[j]) * tau[j] if j in W else tau[j] for j in range(n)])
+        free_tau = ca.vertcat(*[pd[j] if j in W else tau[j] for j in range(n)])
+    force = ca.vertcat(thrust * wrench[0:3], ca.SX.zeros(3))
+    return ca.vertcat(force, held), ca.vertcat(force, free_tau)
 
 
-def _limited(robot: Robot, Q, x, R_B, thrust, limits):
-    """The plant's input within the limits, and the input before them: ``(u, raw)``."""
+def _limited(robot: Robot, Q, Q_free, R_B, thrust, limits):
+    """The plant's input within the torque and thrust limits, the wrench wanted of the thrusters (base frame), and
+    which limits cut the command: ``(u, wanted, flags)``, ``flags = [arm, wheels, thrusters]`` (1: cut)."""
     n, W, k = robot.n, list(robot.wheels), len(robot.wheels)
-    arm_limit, wheel_torque, wheel_speed = limits[0:n], limits[n : n + k], limits[n + k : n + 2 * k]
-    speed, raw, u = robot.layout.view(x).qd, Q[6:], []
-    for j in range(n):
-        if j in W:
-            w = W.index(j)
-            value = ca.fmin(ca.fmax(raw[j], -wheel_torque[w]), wheel_torque[w])
-            value = ca.if_else(ca.logic_and(ca.fabs(speed[j]) >= wheel_speed[w], value * speed[j] > 0), 0, value)
-        else:
-            value = ca.fmin(ca.fmax(raw[j], -arm_limit[j]), arm_limit[j])
-        u.append(value)
-    u = ca.vertcat(*u)
-    if robot.thrusters is None:
-        return u, raw
+    arm_limit, wheel_torque = limits[0:n], limits[n : n + k]
+    bound = [wheel_torque[W.index(j)] if j in W else arm_limit[j] for j in range(n)]
+    tau = Q[6:]
+    u = ca.vertcat(*[ca.fmin(ca.fmax(tau[j], -bound[j]), bound[j]) for j in range(n)])
+    cut = [ca.fabs(tau[j]) > bound[j] for j in range(n)]
+    # a wheel is saturated where its torque was clipped or its speed limit changed its command
+    moved = [ca.fabs(Q[6 + j] - Q_free[6 + j]) > 1e-9 * (ca.fabs(Q_free[6 + j]) + 1) for j in W]
+    flags = [_any(cut[j] for j in range(n) if j not in W), _any(ca.logic_or(cut[j], m) for j, m in zip(W, moved)),
+             ca.SX(0)]
     wanted = thrust * ca.vertcat(R_B.T @ Q[0:3], R_B.T @ Q[3:6])
-    bound = limits[n + 2 * k :]
-    return ca.vertcat(u, ca.fmin(ca.fmax(wanted, -bound), bound)), ca.vertcat(raw, wanted)
+    if robot.thrusters is not None:
+        limit = limits[n + 2 * k :]
+        u, flags[2] = ca.vertcat(u, ca.fmin(ca.fmax(wanted, -limit), limit)), _any(ca.fabs(wanted) > limit)
+    return u, wanted, ca.vertcat(*flags)
+
+
+def _any(conditions):
+    """The logical or of CasADi conditions (an expression's entries, or an iterable of them); 0 for none."""
+    items = [conditions[i] for i in range(conditions.numel())] if isinstance(conditions, ca.SX) else list(conditions)
+    out = ca.SX(0)
+    for item in items:
+        out = ca.logic_or(out, item)
+    return out
+
+
+def _pairing(axes: np.ndarray) -> list[int]:
+    """For each wheel (a column of ``axes``, base frame), a distinct base axis, the wheels' axes best aligned with
+    them (the assignment with the largest product of alignments)."""
+    k = axes.shape[1]
+    best = max(permutations(range(3), k), key=lambda p: np.prod([abs(axes[a, w]) for w, a in enumerate(p)]))
+    return list(best)
 
 
 def law_function(robot: Robot, jacobian: str) -> tuple[ca.Function, ca.Function]:
-    """``coordinated_law(t, x, params, path, Kp, Kd, Kp_b, Kd_b, target, mode, limits) -> (u, e, raw)`` compiled, and
-    as an expression: the plant's input within the limits, the hand error ``[p - p_d; phi]`` and the input before
-    the limits; ``target`` the base's start pose ``[r_B0; vec(R_B0)]``, ``mode`` the selectors ``(lock, thrust)``
+    """``coordinated_law(t, x, params, path, Kp, Kd, Kp_b, Kd_b, target, mode, limits) -> (u, e, wanted, flags)``
+    compiled, and as an expression: the plant's input within the limits, the hand error ``[p - p_d; phi]``, the
+    wrench wanted of the thrusters (base frame) and which limits cut the command (arm, wheels, thrusters); ``target`` the base's start pose ``[r_B0; vec(R_B0)]``, ``mode`` the selectors ``(lock, thrust)``
     of :data:`SELECTORS`, ``limits`` those of :meth:`CoordinatedControl.law_inputs`. Built once per structure
     (wheels and thrusters) and Jacobian: every mode and model is one function."""
     key = (id(robot._functions), robot.wheels, robot.thrusters is not None, jacobian)
@@ -132,6 +181,7 @@ def law_function(robot: Robot, jacobian: str) -> tuple[ca.Function, ca.Function]
         Kp, Kd, Kp_b, Kd_b = (ca.SX.sym(name, 6, 6) for name in ("Kp", "Kd", "Kp_b", "Kd_b"))
         limits = ca.SX.sym("limits", n + 2 * k + 6)
         p, R, twist, J_h, drift, H, c, J, J_dot_qd = _terms(robot, x, params)
+        W = list(robot.wheels)
         p_d, R_d, twist_d, accel_d = _path_expressions(t, path)
         error = ca.vertcat(p - p_d, _rotation_vector(R @ R_d.T))
         a_ref = accel_d - Kd @ (twist - twist_d) - Kp @ error
@@ -139,24 +189,24 @@ def law_function(robot: Robot, jacobian: str) -> tuple[ca.Function, ca.Function]
         R_B = quat_to_matrix(view.quat_B)
         base_error = ca.vertcat(view.r_B - target[0:3], _rotation_vector(R_B @ ca.reshape(target[3:12], 3, 3).T))
         base_ref = -Kd_b @ ca.vertcat(view.v_B, view.w_B) - Kp_b @ base_error
-        Q = _command(robot, jacobian, H, c, J_h, drift, J, J_dot_qd, a_ref, base_ref, R_B, mode[0], mode[1])
-        u, raw = _limited(robot, Q, x, R_B, mode[1], limits)
+        speed = ca.vertcat(*[view.qd[j] for j in W]) if W else ca.SX.zeros(0)
+        Q, Q_free = _command(robot, jacobian, (H, c, J_h, drift, J, J_dot_qd), a_ref, base_ref, R_B, mode, speed,
+                             limits[n + k : n + 2 * k])
+        u, wanted, flags = _limited(robot, Q, Q_free, R_B, mode[1], limits)
         f = ca.Function("coordinated_law", [t, x, params, path, Kp, Kd, Kp_b, Kd_b, target, mode, limits],
-                        [u, error, raw], {"cse": True})
-        _CACHE[key] = CompiledFunctions([f], f"coordinated-{jacobian}")
+                        [u, error, wanted, flags], {"cse": True})
+        # -O0 (a third of the compile time, half the speed): in a continuous loop the law is fused with the plant
+        # (loop.fused_function) and called alone only at the output samples (9 000 calls in base_modes)
+        _CACHE[key] = CompiledFunctions([f], f"coordinated-{jacobian}", {"coordinated_law": ["-O0"]})
     return _CACHE[key]["coordinated_law"], _CACHE[key].symbolic["coordinated_law"]
 
 
-def _check(outputs: list, arm, wheels, thrusters) -> tuple[np.ndarray, dict]:
+def _check(outputs: list) -> tuple[np.ndarray, dict]:
     """Where the compiled law stands for the controller's call (where it is finite), and the steps' diagnostics:
-    which limits cut the command. ``arm``, ``wheels``, ``thrusters``: the columns of the input that are theirs
-    (a row per run, all alike)."""
-    u, _, raw = outputs
-    cut = np.abs(u - raw) > 1e-12 * np.maximum(np.abs(raw), 1.0)
-    return np.isfinite(u).all(axis=1), {
-        "saturated": cut[:, arm[0].astype(int)].any(axis=1).astype(float),
-        "wheel_saturated": cut[:, wheels[0].astype(int)].any(axis=1).astype(float),
-        "thruster_saturated": cut[:, thrusters[0].astype(int)].any(axis=1).astype(float)}
+    which limits cut the command (the law's flags)."""
+    u, flags = outputs[0], outputs[3]
+    return np.isfinite(u).all(axis=1), {"saturated": flags[:, 0], "wheel_saturated": flags[:, 1],
+                                        "thruster_saturated": flags[:, 2]}
 
 
 class CoordinatedControl:
@@ -236,10 +286,6 @@ class CoordinatedControl:
             self.gains.Kp, self.gains.Kd, self.base_gains.Kp, self.base_gains.Kd)), np.r_[r0, np.ravel(R0, order="F")],
             np.array(SELECTORS[self.base]), np.r_[arm, act.max_torque, act.max_speed, wrench]]
 
-    def _columns(self) -> list[np.ndarray]:
-        columns = np.arange(self.model.n_inputs)
-        return [columns[list(self.model.arm)], columns[list(self.model.wheels)], columns[self.model.n:]]
-
     def compiled_law(self) -> CompiledLaw | None:
         """The law compiled, for the loop to call for many runs at once and to fuse with the plant (rule 7 of the
         controller contract); None with a thruster layout (its mixing is the controller's own call) or before
@@ -248,17 +294,15 @@ class CoordinatedControl:
         if self.target is None or (thrusters is not None and thrusters.layout):
             return None
         function, symbolic = law_function(self.model, self.jacobian)
-        return CompiledLaw(function, self.law_inputs(), _check, self._columns(), symbolic)
+        return CompiledLaw(function, self.law_inputs(), _check, [], symbolic)
 
     def __call__(self, t: float, x) -> tuple[np.ndarray, dict]:
         """The plant's input (joint torques, then with thrusters their wrench) and the step's diagnostics."""
         if self._law is None:
             self.reset(t, x)
-        u, error, raw = self._law(t, x)
+        u, _, wanted, flags = self._law(t, x)
         thrusters = self.model.thrusters
         if thrusters is not None and thrusters.layout:
-            u[self.model.n:], _, cut = thrusters.realise(raw[self.model.n:])
-        _, diagnostics = _check([u[None], error[None], raw[None]], *[c[None] for c in self._columns()])
-        if thrusters is not None and thrusters.layout:
-            diagnostics["thruster_saturated"] = np.array([float(cut)])
-        return u, {k: float(v[0]) for k, v in diagnostics.items()}
+            u[self.model.n:], _, cut = thrusters.realise(wanted)
+            flags[2] = float(cut)
+        return u, dict(zip(("saturated", "wheel_saturated", "thruster_saturated"), flags.tolist()))

@@ -119,8 +119,7 @@ class Thrusters:
             wrench = np.clip(wanted, -limit, limit)
             return wrench, wrench, bool(np.any(wrench != wanted))
         B, fmax = self._B, np.array([t.max_force for t in self.layout])
-        scale = float(fmax.max())
-        A = np.vstack([B, 1e-4 * np.ones((1, B.shape[1]))]) * scale
+        A = np.vstack([B, 1e-6 * np.ones((1, B.shape[1]))])  # (the penalty moves the wrench by ~1e-12 of it)
         f = lsq_linear(A, np.r_[wanted, 0.0], bounds=(0.0, fmax), method="bvls").x if np.any(wanted) else 0 * fmax
         if self.mode == "on_off":
             f = np.round(f / fmax * self.pwm_steps) / self.pwm_steps * fmax

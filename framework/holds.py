@@ -111,5 +111,5 @@ def held_function(robot: Robot, mode: str) -> ca.Function:
         xdot, u = held_expressions(robot, mode, x, qdd, params)
         f = ca.Function(f"held_{mode}", [x, qdd, params], [xdot, u], ["x", "qdd", "params"], ["xdot", "u"],
                         {"cse": True})
-        _CACHE[key] = CompiledFunctions([f], "holds")
+        _CACHE[key] = CompiledFunctions([f], "holds", {f.name(): ["-O0"]})  # a trial's few thousand calls
     return _CACHE[key][f"held_{mode}"]

@@ -276,12 +276,12 @@ class HeldSignalModel:
         self.robot, self.link, self.body, self.mode, self.n = robot, link, desc.frames[link].body, mode, robot.n
         self.channels, self.data = HELD_CHANNELS[mode], HELD_DATA[mode]
         self.key = (_structure_key(desc, robot.hand), self.body, robot.params.tobytes(), mode, robot.wheels)
-        if self.key not in _CACHE:
+        if self.key not in _CACHE:  # one function for the signals with or without their Jacobian, at -O0: the
+            # likelihood evaluates it at the nodes, a few thousand points per fit
             joints, theta, y = self._expressions()
             f = ca.Function("held_signals", [joints, theta], [y, ca.jacobian(y, theta)], {"cse": True})
-            g = ca.Function("held_signals_only", [joints, theta], [y], {"cse": True})
-            _CACHE[self.key] = (Columns(g, CHUNK, label="likelihood"), Columns(f, CHUNK, label="likelihood"))
-        self._signals, self._jacobian = _CACHE[self.key]
+            _CACHE[self.key] = Columns(f, CHUNK, label="likelihood", flags=["-O0"])
+        self._jacobian = _CACHE[self.key]
 
     def _expressions(self):
         robot, n, W = self.robot, self.n, list(self.robot.wheels)
@@ -308,7 +308,11 @@ class HeldSignalModel:
             raise IdentificationError(f"the signal model needs joint rows of {3 * self.n} values")
         return joints
 
-    signals = SignalModel.signals
+    def signals(self, terms: np.ndarray, theta, jacobian: bool = True):
+        """As :meth:`SignalModel.signals` (the Jacobian is computed either way)."""
+        out = SignalModel.signals(self, terms, theta, True)
+        return out if jacobian else out[0]
+
     __call__ = SignalModel.__call__
 
     def weights(self, sigma: dict, channels) -> np.ndarray:

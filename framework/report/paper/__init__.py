@@ -12,7 +12,7 @@ from datetime import datetime, timezone
 from pathlib import Path
 
 from ...errors import FrameworkError
-from . import before_after, beyond, controllers, fig4, fig5, reconstruction, table2, table3, table4
+from . import base_modes, before_after, beyond, controllers, fig4, fig5, reconstruction, table2, table3, table4
 
 PAPER_STUDIES = ("table2", "table3", "table4", "fig5", "fig4")
 SECTIONS = {"table2": table2.section, "table3": table3.section, "table4": table4.section, "fig5": fig5.section,
@@ -63,6 +63,9 @@ def write_report(results: Path, summaries: dict[str, dict], elapsed: float, fail
     if extra:
         lines.append(extra)
     extra = _section("before and after", before_after.section, summaries)
+    if extra:
+        lines.append(extra)
+    extra = _section("an actuated base", base_modes.section, summaries)
     if extra:
         lines.append(extra)
     others = [s for s in summaries if s not in PAPER_STUDIES]
