@@ -168,10 +168,6 @@ class Actuators:
         return cls(wheels, _per(max_speed, len(wheels), "max_speed_rad_s", where),
                    _per(max_torque, len(wheels), "max_torque_Nm", where), thrusters)
 
-    @property
-    def any(self) -> bool:
-        return bool(self.wheels) or self.thrusters is not None
-
     def wheel_indices(self, description) -> tuple[int, ...]:
         """The wheels' indices into the joints (``q``) of ``description``; a wheel must be a joint whose parent
         is the base and that carries nothing else (refused in one line otherwise)."""

@@ -146,8 +146,9 @@ def simulate(robot: Robot, x0, t_end: float, torque=None, motion: Callable | Non
         The plant.
     x0 : array (nx,)
         Initial state (layout in :mod:`framework.model`).
-    torque : callable ``(t, x) -> tau``, array (n,) or None
-        Joint torques (torque-driven motion). None is zero torque.
+    torque : callable ``(t, x) -> tau``, array (n_inputs,) or None
+        The plant's input (torque-driven motion): the joint torques, then for a robot with thrusters their wrench
+        on the base (:attr:`Robot.n_inputs`). None is zero.
     motion : callable ``t -> (q, qd, qdd)``, optional
         A prescribed joint motion instead of torques; the initial joint angles
         and rates are taken from ``motion(0)``.

@@ -8,6 +8,7 @@ resolved-acceleration controller of the paper's robot with the wheels fused into
 model).
 """
 
+import json
 from pathlib import Path
 
 import numpy as np
@@ -114,19 +115,24 @@ def test_held_trials_hold_the_base(robot):
     assert rel(record.signals["P_B"][[300, 750]], impulse) < 1e-6
 
 
-def _config(tmp_path: Path, base: str, extra: str = "") -> dict:
-    text = f"""study = "identification"
-[robot]
-urdf = "{WHEELED}"
-wheels = ["wheel_a", "wheel_b", "wheel_c"]
+def robot_toml(urdf: Path, wheels: list[str], speed, torque: float, force: float, moment: float) -> str:
+    """A config's ``[robot]`` with wheels and ideal thrusters, and their limits (up to ``[robot.payload]``)."""
+    return f"""[robot]
+urdf = "{urdf}"
+wheels = {json.dumps(wheels)}
 [robot.wheel_limits]
-max_speed_rad_s = [1000.0]
-max_torque_Nm = [1000.0]
+max_speed_rad_s = [{speed}]
+max_torque_Nm = [{torque}]
 [robot.thrusters]
 type = "ideal"
-max_force_N = [500.0]
-max_torque_Nm = [200.0]
-[robot.payload]
+max_force_N = [{force}]
+max_torque_Nm = [{moment}]
+"""
+
+
+def _config(tmp_path: Path, base: str, extra: str = "") -> dict:
+    text = f"""study = "identification"
+{robot_toml(WHEELED, WHEELS, 1000.0, 1000.0, 500.0, 200.0)}[robot.payload]
 link = "link3"
 mass = {PAYLOAD['mass']}
 com = {PAYLOAD['com']}
@@ -221,17 +227,7 @@ def test_a_thruster_layout_delivers_the_wanted_wrench_within_its_limits():
 
 
 CONTROL = f"""study = "controllers"
-[robot]
-urdf = "{PAPER_WHEELS}"
-wheels = ["wheel_x", "wheel_y", "wheel_z"]
-[robot.wheel_limits]
-max_speed_rad_s = [SPEED]
-max_torque_Nm = [8000.0]
-[robot.thrusters]
-type = "ideal"
-max_force_N = [1500.0]
-max_torque_Nm = [500.0]
-[robot.payload]
+{robot_toml(PAPER_WHEELS, ["wheel_x", "wheel_y", "wheel_z"], "SPEED", 8000.0, 1500.0, 500.0)}[robot.payload]
 link = "link6"
 mass = 105.0
 com = [0.72, 0.0, 0.0]
