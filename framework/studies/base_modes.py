@@ -21,7 +21,7 @@ information each mode keeps.
 
 from __future__ import annotations
 
-import math
+import dataclasses
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -47,7 +47,9 @@ ESTIMATES = {"paper_ls": "paper", "ml": "ml"}  # a model of an estimate: the est
 LIMIT_TOLERANCE = 1e-6  # a limit counts as exceeded beyond this fraction of it (integration and round-off)
 
 _IDENT = estimators_study.identification_schema({"compare": None, "sequences": None, "output": None,
-                                                 "monte_carlo": None, "simulation": None})
+                                                 "monte_carlo": None, "simulation": None, "trial_defaults": ("base",)})
+_IDENT["trials"] = dataclasses.replace(_IDENT["trials"], item={k: v for k, v in _IDENT["trials"].item.items()
+                                                                if k != "base"})  # (the study sets every trial's)
 
 SCHEMA = {
     **_IDENT,
@@ -103,7 +105,6 @@ class BaseModesResult(StudyResult):
 def _experiment(config: dict, mode: str) -> ident.Experiment:
     """The identification trials of ``mode``, simulated on the plant."""
     sub = {**config, "trial_defaults": {**config["trial_defaults"], "base": mode},
-           "trials": [{**t, "base": None} for t in config["trials"]],
            "simulation": {"rtol": config["identification"]["rtol"], "atol": config["identification"]["atol"]},
            "identify": {**config["identify"], "methods": [config["identification"]["data"]]}}
     return ident.Experiment(sub, label=f"{Path(config['_source']).stem} {mode}")
