@@ -26,8 +26,9 @@ were still. The arm by resolved acceleration with the fixed-base Jacobian and th
 (force) with the whole robot locked as its model (``H_b [a_ref_B; α_ref]``).
 
 Limits: the joint torque limit of ``[control]`` clips the arm's torques; each wheel's torque is clipped to its
-``max_torque``, and a wheel near its ``max_speed`` gets less of the torque that would speed it up (none at the
-limit: :data:`SPEED_BAND`); the thrusters
+``max_torque``, and a wheel that would speed up beyond its ``max_speed`` is locked (its acceleration zero in place
+of its attitude row, progressively over the last :data:`SPEED_BAND` of its range; zero torque is not enough: the
+base's rotation changes the wheel's speed relative to it); the thrusters
 deliver what their limits allow (an ideal wrench clipped per component; a layout mixed,
 :meth:`~framework.actuators.Thrusters.realise`). Every command reports ``saturated`` (the arm's torque limit),
 ``wheel_saturated`` and ``thruster_saturated``.
@@ -59,8 +60,8 @@ from .rac import ControlSettings
 BASES = ("free", "attitude", "pose")
 JACOBIANS = ("coordinated", "fixed_base")
 SELECTORS = {"free": (1.0, 0.0), "attitude": (0.0, 0.0), "pose": (0.0, 1.0)}  # (wheels locked, thrusters on)
-SPEED_BAND = 0.01  # a wheel's torque that would speed it up fades to zero over its last 1 % below the limit (a step
-# there makes a continuous loop chatter: the integrator's step size collapses)
+SPEED_BAND = 0.01  # a wheel that would speed up is locked progressively over its last 1 % below the speed limit (a
+# switch there makes a continuous loop chatter: the integrator's step size collapses)
 _CACHE: dict[tuple, CompiledFunctions] = {}
 
 
@@ -170,9 +171,10 @@ def _pairing(axes: np.ndarray) -> list[int]:
 def law_function(robot: Robot, jacobian: str) -> tuple[ca.Function, ca.Function]:
     """``coordinated_law(t, x, params, path, Kp, Kd, Kp_b, Kd_b, target, mode, limits) -> (u, e, wanted, flags)``
     compiled, and as an expression: the plant's input within the limits, the hand error ``[p - p_d; phi]``, the
-    wrench wanted of the thrusters (base frame) and which limits cut the command (arm, wheels, thrusters); ``target`` the base's start pose ``[r_B0; vec(R_B0)]``, ``mode`` the selectors ``(lock, thrust)``
-    of :data:`SELECTORS`, ``limits`` those of :meth:`CoordinatedControl.law_inputs`. Built once per structure
-    (wheels and thrusters) and Jacobian: every mode and model is one function."""
+    wrench wanted of the thrusters (base frame) and which limits cut the command (arm, wheels, thrusters).
+    ``target``: the base's start pose ``[r_B0; vec(R_B0)]``; ``mode``: the selectors ``(lock, thrust)`` of
+    :data:`SELECTORS`; ``limits``: those of :meth:`CoordinatedControl.law_inputs`. Built once per structure (wheels
+    and thrusters) and Jacobian: every mode and model is one function."""
     key = (id(robot._functions), robot.wheels, robot.thrusters is not None, jacobian)
     if key not in _CACHE:
         n, k = robot.n, len(robot.wheels)

@@ -35,7 +35,8 @@ def _per(values, count: int, name: str, where: str) -> np.ndarray:
     if v.size == 1:
         v = np.full(count, v[0])
     if v.size != count or not np.all(np.isfinite(v)) or not np.all(v > 0):
-        raise ModelError(f"{where}: {name} needs one positive number or {count} (one each), got {np.ravel(values).tolist()}")
+        raise ModelError(f"{where}: {name} needs one positive number or {count} (one each), got "
+                         f"{np.ravel(values).tolist()}")
     return v
 
 

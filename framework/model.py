@@ -93,11 +93,11 @@ class _Symbols:
 
 def _free_dynamics(s: _Symbols, e: dict) -> None:
     """Forward dynamics by the articulated-body algorithm: ``forward``."""
-    A0, qdd_fd = dyn.aba(s.tree, s.parts[5], s.tau, None if s.u is None else base_wrench(s.x, s.n, s.u[s.n:]))
+    A0, qdd_fd = dyn.aba(s.tree, s.parts[5], s.tau, None if s.u is None else base_wrench(s.x, s.u[s.n:]))
     e["forward"] = s.xdot(dyn.base_coordinates_rate(s.x, s.n, A0), qdd_fd)
 
 
-def base_wrench(x, n: int, wrench):
+def base_wrench(x, wrench):
     """A base-frame wrench ``[f; n]`` on the base (torque about the base origin) as a spatial force at O, Σ_I."""
     r_B, quat = x[R_B], x[QUAT_B]
     R = quat_to_matrix(quat)

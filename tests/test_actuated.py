@@ -171,7 +171,8 @@ def test_noise_free_identification_in_every_mode(tmp_path, base):
              "N_B": 1.0}  # the likelihood's weights; the records stay exact
     truth, scale = lk.theta_of_phi(exp.truth), lk.scales(lk.theta_of_phi(exp.truth))
     body = exp.regressors.robot.inertial("link3")
-    assert (np.abs(lk.theta_of(body.mass, body.com, body.inertia) - truth) / scale).max() > 0.1  # (a start, not the truth)
+    nominal = lk.theta_of(body.mass, body.com, body.inertia)  # where the likelihood may start: not the truth
+    assert (np.abs(nominal - truth) / scale).max() > 0.1
     out = est.run_many(["MC", "EM"], [None], sigma)
     for method in ("MC", "EM"):
         for name, thetas in out[method].items():

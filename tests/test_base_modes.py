@@ -1,4 +1,5 @@
-"""Study base_modes on a reduced config: a shorter task, two of the three modes, the controllers' Python calls. Its outputs, summary keys and section of results/README.md, and
+"""Study base_modes on a reduced config: a shorter task, two of the three modes, the controllers' Python calls.
+Its outputs, summary keys and section of results/README.md, and
 what the numbers must say: the true model holds the hand and what the mode holds, identification cuts the nominal
 model's error, the impulse is zero without thrust."""
 

@@ -51,7 +51,8 @@ __all__ = ["THETA", "CHANNELS", "DATA", "SignalModel", "TrialGrid", "Bound", "Fi
            "measured_signals", "maximum_likelihood", "physical_maximum_likelihood", "theta_of", "phi_of_theta",
            "theta_of_phi", "chebyshev_nodes", "interpolation_matrix", "record_nodes", "barycentric_weights",
            "Projected", "project_data", "project_datasets", "costs", "maximum_likelihood_many", "physical_maximum_likelihood_many",
-           "build_node_terms", "build_node_signals", "NODE_TERMS", "HeldSignalModel", "signal_model", "HELD_CHANNELS"]
+           "build_node_terms", "build_node_signals", "NODE_TERMS", "HeldSignalModel", "signal_model",
+           "HELD_CHANNELS"]
 
 CHANNELS = ("v_B", "w_B", "a_B", "alpha_B")  # the model's outputs, three components each, base frame
 DATA = {"MC": ("v_B", "w_B"), "EM": ("v_B", "w_B", "a_B", "alpha_B")}  # what each method's sensors give
@@ -269,7 +270,8 @@ class HeldSignalModel:
         if link not in desc.frames or desc.frames[link].body == 0:
             raise IdentificationError(f"{robot.name}: no link {link!r} other than the base to identify")
         if mode not in HELD_CHANNELS:
-            raise IdentificationError(f"held signal model: base must be one of {', '.join(HELD_CHANNELS)}, got {mode!r}")
+            raise IdentificationError(f"held signal model: base must be one of {', '.join(HELD_CHANNELS)}, got "
+                                      f"{mode!r}")
         if len(robot.wheels) != 3 or not all(_axisymmetric(desc.bodies[j + 1]) for j in robot.wheels):
             raise IdentificationError(f"{robot.name}: the likelihood of a held base needs three axisymmetric reaction "
                                       "wheels (mass centre on the axis, equal transverse moments)")

@@ -291,7 +291,8 @@ def build_regressor_jacobian(desc, unknown: int, method: str, external: bool = F
                        ["measurement", "params"], ["A", "y", "J"], {"cse": True})
 
 
-def build_regressor_jacobians(desc, unknown: int, external: bool = False) -> tuple[ca.Function, dict[str, np.ndarray]]:
+def build_regressor_jacobians(desc, unknown: int,
+                              external: bool = False) -> tuple[ca.Function, dict[str, np.ndarray]]:
     """CasADi function ``(measurement, params) -> (A_MC, y_MC, J_MC, A_EM, y_EM, J_EM)`` of both methods
     (outputs of :func:`build_regressor_jacobian`, ``J`` restricted to the method's columns), and those columns
     by method: the measurement columns of ``J``'s (dense) output.
@@ -314,7 +315,8 @@ def build_regressor_jacobians(desc, unknown: int, external: bool = False) -> tup
                        {"cse": True}), columns
 
 
-def _regressor_jacobians(desc, hand: str, unknown: int, external: bool = False) -> tuple[ca.Function, dict[str, np.ndarray]]:
+def _regressor_jacobians(desc, hand: str, unknown: int,
+                         external: bool = False) -> tuple[ca.Function, dict[str, np.ndarray]]:
     """:func:`build_regressor_jacobians`, built once per structure and unknown body."""
     key = (_structure_key(desc, hand), unknown, external)
     if key not in _JACOBIANS_CACHE:

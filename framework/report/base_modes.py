@@ -10,7 +10,8 @@ from ..studies.base_modes import BaseModesResult
 
 COLUMNS = (("max_position_error_m", "peak position error [m]"), ("rms_position_error_m", "RMS position error [m]"),
            ("max_base_rotation_rad", "peak base rotation [rad]"), ("max_base_position_m", "peak base displacement [m]"),
-           ("max_wheel_speed_rad_s", "peak wheel speed [rad/s]"), ("wheel_speed_limit_rad_s", "wheel speed limit [rad/s]"),
+           ("max_wheel_speed_rad_s", "peak wheel speed [rad/s]"),
+           ("wheel_speed_limit_rad_s", "wheel speed limit [rad/s]"),
            ("thruster_impulse_Ns", "thruster impulse [N s]"), ("delta_v_m_s", "Δv [m/s]"), ("fuel_kg", "fuel [kg]"),
            ("ratio_to_nominal", "ratio to nominal"))
 
@@ -35,8 +36,8 @@ def figure(r: BaseModesResult):
                              squeeze=False)
     bars, width = axes[0, 0], 0.8 / len(models)
     for k, model in enumerate(models):
-        values = [max(r.modes[mode][model]["max_position_error_m"], 1e-15) if model in r.modes[mode] else np.nan
-                  for mode in modes]
+        values = [r.modes[mode][model]["max_position_error_m"] if model in r.modes[mode] else np.nan for mode in modes]
+        values = [max(v, 1e-15) if np.isfinite(v) else np.nan for v in values]  # (a run that did not end ok: none)
         bars.bar(np.arange(len(modes)) + (k - (len(models) - 1) / 2) * width, values, width, color=color[model],
                  label=model)
     bars.set_yscale("log")

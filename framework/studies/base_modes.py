@@ -14,14 +14,15 @@ of ``[trial_defaults] base``: ``free_floating``, ``attitude_hold``, ``pose_hold`
 
 Each run gives its peak and RMS hand errors, the base's peak rotation and position change, the wheels' peak speed
 against their limit, the thrusters' impulse (and the Δv and fuel it stands for), the ratio of the nominal model's
-peak error to its own, and its status: the loop's (ok, diverged, failed), or ``limit_exceeded`` when an input or
-a wheel speed went beyond its limit. The Cramér-Rao bound of each mode's trials (MC and EM data) says what
+peak error to its own, and its status: the loop's (ok, diverged, failed: its errors then infinite), or
+``limit_exceeded`` when an input or a wheel speed went beyond its limit. The Cramér-Rao bound of each mode's trials (MC and EM data) says what
 information each mode keeps.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import math
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -165,7 +166,9 @@ def _measures(plant, run, limits: dict) -> dict:
     out.update(thruster_impulse_Ns=impulse, delta_v_m_s=impulse / plant.total_mass,
                fuel_kg=thrusters.fuel_kg(impulse) if thrusters is not None else 0.0)
     out["status"], out["message"] = run.status, run.message
-    if run.ok:
+    if not run.ok:  # its samples end where it stopped: its errors are not measured, they are infinite
+        out.update({k: math.inf for k in ("max_position_error_m", "rms_position_error_m", "max_orientation_error_rad")})
+    else:
         exceeded = _exceeded(plant, tr, speed, limits)
         if exceeded:
             out["status"], out["message"] = "limit_exceeded", exceeded
@@ -194,10 +197,9 @@ def _run_mode(config: dict, s: tracking.Setup, mode: str, estimates: dict) -> tu
     out, runs = {}, {}
     for spec in [sp for sp in s.specs if sp["name"].startswith(f"{mode} ")]:
         model = spec["name"][len(mode) + 1:]
-        controller = s.controller(spec)
-        if model in estimates:
-            injected, projected = inject(s, estimates[model], link, config["identification"]["physical"])
-            controller = s.controller(spec, injected)
+        injected, projected = inject(s, estimates[model], link, config["identification"]["physical"]) \
+            if model in estimates else (None, False)
+        controller = s.controller(spec, injected)
         run = tracking.simulate_closed_loop(s.plant, controller, s.x0, sim["t_end"], None, feedback=s.feedback,
                                             loop=sim["loop"], watch=tracking.watch(config, s), method=sim["method"],
                                             rtol=sim["rtol"], atol=sim["atol"], dt=sim["dt"])
@@ -224,7 +226,7 @@ def run(config: dict) -> BaseModesResult:
         raise ConfigError(f"{where} key 'modes': distinct modes of {', '.join(MODES)}, got {modes}")
     specs = [spec for mode in modes for spec in _specs(config, mode)]
     s = tracking.setup({**config, "controllers": specs, "identified": {}, "feedback": _IDEAL})
-    if config["simulation"]["loop"] == "compiled" and config["control"]["rate_hz"]:
+    if config["control"]["rate_hz"]:
         raise ConfigError(f"{where} [control] key 'rate_hz': base_modes runs its loops continuous (rate 0)")
     results, identification, runs = {}, {}, {}
     seed = None

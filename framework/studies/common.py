@@ -33,10 +33,11 @@ ROBOT = {
                   "states (docs/studies.md, actuated base)"),
     "wheel_limits": {
         "max_speed_rad_s": Key("floats", None, unit="rad/s", minimum=0.0,
-                               doc="each wheel's largest speed: a list: one number for all or one per wheel (required with "
-                                   "wheels)"),
+                               doc="each wheel's largest speed: a list, one number for all or one per wheel "
+                                   "(required with wheels)"),
         "max_torque_Nm": Key("floats", None, unit="N m", minimum=0.0,
-                             doc="each wheel's largest torque: a list, one number or one per wheel (required with wheels)"),
+                             doc="each wheel's largest torque: a list, one number or one per wheel (required "
+                                 "with wheels)"),
     },
     "thrusters": {
         "type": Key("str", "none", choices=("none", "ideal", "layout"),
