@@ -35,7 +35,9 @@ deliver what their limits allow (an ideal wrench clipped per component; a layout
 
 The law is one compiled CasADi function of ``(t, x)`` and its numeric inputs (the model's parameters, the path,
 the gains, the base's start pose, the mode and the limits), written once: the controller's own call evaluates
-it (then mixes a thruster layout's forces), and the loop fuses it with the plant (:meth:`compiled_law`).
+it (then mixes a thruster layout's forces), and the loop fuses it with the plant (:meth:`compiled_law`). Its
+inputs include the base's start pose, known only at :meth:`~CoordinatedControl.reset`: at a control rate, where the
+loop asks for compiled laws before resetting, each run calls its own (the same function).
 """
 
 from __future__ import annotations
