@@ -111,13 +111,15 @@ class Command(NamedTuple):
 @dataclass(frozen=True)
 class ControlSettings:
     """What a control study's ``[gains]``, ``[singularity]``, ``[control]`` and ``[task]`` sections give every
-    built-in controller: the hand-error gains, the Jacobian inverse, the joint torque limits (None: unlimited)
-    and the task (:class:`controllers.task.Task`)."""
+    built-in controller: the hand-error gains, the Jacobian inverse, the joint torque limits (None: unlimited), the
+    task (:class:`controllers.task.Task`) and the base pose's gains of ``[gains.base]`` (None: the hand's), for a
+    controller that holds the base."""
 
     gains: Gains
     inverse: DampedLeastSquares = DampedLeastSquares()
     torque_limit: np.ndarray | None = None
     task: Task = Task()
+    base_gains: Gains | None = None
 
 
 def clip_torque(tau: np.ndarray, limit: np.ndarray | None) -> tuple[np.ndarray, bool]:

@@ -28,10 +28,11 @@ import casadi as ca
 import numpy as np
 
 from . import dynamics as dyn
+from .actuators import Actuators
 from .compiled import Columns, CompiledFunctions, Evaluator
 from .errors import InputError, ModelError
 from .layout import QUAT_B, R_B, StateLayout, StateView
-from .spatial import rigid_inertia_inverse, skew
+from .spatial import quat_to_matrix, rigid_inertia_inverse, skew
 from .urdf import Description, Inertial, check_inertial, load_description
 
 _FUNCTION_CACHE: dict[tuple, CompiledFunctions] = {}
@@ -76,10 +77,13 @@ FUNCTIONS = {
 STRUCTURED_FROM = 8
 
 
-def build_functions(desc: Description, hand: str, structured: bool | None = None) -> list[ca.Function]:
+def build_functions(desc: Description, hand: str, structured: bool | None = None,
+                    thrusters: bool = False) -> list[ca.Function]:
     """Every model function, as CasADi functions of ``(x, ..., params)`` (``structured``: MX graphs of per-body
-    functions; default: from :data:`STRUCTURED_FROM` joints)."""
-    model = _Model(desc, hand, structured)
+    functions; default: from :data:`STRUCTURED_FROM` joints); with ``thrusters`` the forward dynamics take
+    ``u = [tau; f; n]``, the joint torques and the thrusters' wrench on the base (base frame, the torque about the
+    base origin), instead of ``tau``."""
+    model = _Model(desc, hand, structured, thrusters)
     return [model.function(name) for name in FUNCTIONS]
 
 
@@ -88,7 +92,7 @@ class _Model:
     needs: building every expression of a six-joint robot took a second, most of it in CasADi's common
     subexpression elimination of functions a study never calls)."""
 
-    def __init__(self, desc: Description, hand: str, structured: bool | None = None):
+    def __init__(self, desc: Description, hand: str, structured: bool | None = None, thrusters: bool = False):
         nb, n = len(desc.bodies), len(desc.bodies) - 1
         self.structured = n >= STRUCTURED_FROM if structured is None else structured
         kind = ca.MX if self.structured else ca.SX
@@ -96,6 +100,9 @@ class _Model:
         self.inputs = {"x": kind.sym("x", self.layout.nx), "tau": kind.sym("tau", n), "qdd": kind.sym("qdd", n),
                        "nu_dot": kind.sym("nu_dot", self.layout.nv),
                        "params": kind.sym("params", dyn.PARAMS_PER_BODY * nb)}
+        self.thrusters = thrusters
+        if thrusters:  # the forward dynamics' input u = [tau; f; n]
+            self.inputs["u"] = kind.sym("u", n + 6)
         self.x = self.inputs["x"]
         self.parts = dyn.split_state(self.x, n)  # r_B, quat, q, v_B, w_B, qd
         self.tree = dyn.build_tree(desc, self.x, self.inputs["params"])
@@ -109,6 +116,8 @@ class _Model:
     def function(self, name: str) -> ca.Function:
         """The CasADi function ``name`` of :data:`FUNCTIONS` (dense outputs, common subexpressions shared)."""
         inputs, outputs = FUNCTIONS[name]
+        if self.thrusters and name == "forward_dynamics":
+            inputs = ("x", "u")
         return ca.Function(name, [self.inputs[k] for k in (*inputs, "params")],
                            [ca.densify(self[key]) for key in outputs.values()], [*inputs, "params"], list(outputs),
                            {"cse": True})
@@ -136,9 +145,21 @@ def _builds(*keys: str):
 
 @_builds("forward")
 def _free_dynamics(m: _Model) -> None:
-    """Forward dynamics by the articulated-body algorithm."""
-    A0, qdd_fd = dyn.aba(m.tree, m.parts[5], m.inputs["tau"])
+    """Forward dynamics by the articulated-body algorithm (with thrusters, under their wrench on the base)."""
+    if m.thrusters:
+        u = m.inputs["u"]
+        A0, qdd_fd = dyn.aba(m.tree, m.parts[5], u[:m.n], base_wrench(m.x, u[m.n:]))
+    else:
+        A0, qdd_fd = dyn.aba(m.tree, m.parts[5], m.inputs["tau"])
     m.e["forward"] = m.xdot(dyn.base_coordinates_rate(m.x, m.n, A0), qdd_fd)
+
+
+def base_wrench(x, wrench):
+    """A base-frame wrench ``[f; n]`` on the base (torque about the base origin) as a spatial force at O, Σ_I."""
+    r_B, quat = x[R_B], x[QUAT_B]
+    R = quat_to_matrix(quat)
+    f, torque = R @ wrench[0:3], R @ wrench[3:6]
+    return ca.vertcat(f, torque + ca.cross(r_B, f))
 
 
 @_builds("m_tot", "com_tot", "I_tot", "Mc0_inv")
@@ -261,7 +282,7 @@ class Robot:
     microsecond of the unchecked one (:meth:`evaluator`, for hot loops).
     """
 
-    def __init__(self, description: Description, hand: str = "hand"):
+    def __init__(self, description: Description, hand: str = "hand", actuators: Actuators | None = None):
         if hand not in description.frames:
             raise ModelError(
                 f"{description.source}: no hand frame '{hand}' (links: {', '.join(description.frames)}); "
@@ -271,15 +292,22 @@ class Robot:
         if joints > MAX_JOINTS:
             raise ModelError(f"{description.source}: {joints} joints; the model supports at most {MAX_JOINTS} "
                              "(its symbolic expressions grow with the square of the joint count)")
-        self._set(description, hand)
+        actuators = actuators or Actuators()
+        wheels = actuators.wheel_indices(description)
+        if description.frames[hand].body - 1 in wheels:
+            raise ModelError(f"{description.source}: the hand '{hand}' is on a reaction wheel; a wheel is not part "
+                             "of the hand chain")
+        self._set(description, hand, actuators)
 
-    def _set(self, description: Description, hand: str) -> None:
+    def _set(self, description: Description, hand: str, actuators: Actuators | None = None) -> None:
         self.description = description
         self.hand = hand
+        self.actuators = actuators or Actuators()
         self.params = np.concatenate([b.inertial.vector() for b in description.bodies])
         self.params.flags.writeable = False
         n = len(description.bodies) - 1
         self._x_shape, self._n_shape, self._nu_shape = (13 + 2 * n,), (n,), (6 + n,)
+        self._u_shape = (n + 6,) if self.actuators.thrusters is not None else (n,)
 
     # --- structure --------------------------------------------------------------------
 
@@ -292,6 +320,27 @@ class Robot:
     def n(self) -> int:
         """Number of joints."""
         return len(self.description.bodies) - 1
+
+    @property
+    def n_inputs(self) -> int:
+        """Length of the plant's input ``u``: the ``n`` joint torques (reaction wheels included), then, with
+        thrusters, their wrench on the base ``[f; n]`` (base frame, torque about the base origin): ``n + 6``."""
+        return self._u_shape[0]
+
+    @cached_property
+    def wheels(self) -> tuple[int, ...]:
+        """The reaction wheels' indices into the joints (``q``, ``qd``, ``tau``), in the order of ``[robot] wheels``."""
+        return self.actuators.wheel_indices(self.description)
+
+    @cached_property
+    def arm(self) -> tuple[int, ...]:
+        """The joints that are not reaction wheels (the arm's), in the order of ``q``."""
+        return tuple(j for j in range(self.n) if j not in self.wheels)
+
+    @property
+    def thrusters(self):
+        """The base's thrusters (:class:`~framework.actuators.Thrusters`), None without."""
+        return self.actuators.thrusters
 
     @property
     def nx(self) -> int:
@@ -381,7 +430,7 @@ class Robot:
         frame = self.description.frames[link]  # a link merged into its body by a fixed joint
         inertial = inertial.transformed(frame.R, frame.xyz)
         robot = Robot.__new__(Robot)
-        robot._set(self.description.with_inertial(body, inertial), self.hand)
+        robot._set(self.description.with_inertial(body, inertial), self.hand, self.actuators)
         if "_functions" in self.__dict__:
             robot.__dict__["_functions"] = self._functions
         return robot
@@ -390,9 +439,10 @@ class Robot:
 
     @cached_property
     def _functions(self) -> CompiledFunctions:
-        key = _structure_key(self.description, self.hand)
+        thrusters = self.thrusters is not None
+        key = (_structure_key(self.description, self.hand), thrusters)
         if key not in _FUNCTION_CACHE:
-            model = _Model(self.description, self.hand)
+            model = _Model(self.description, self.hand, thrusters=thrusters)
             _FUNCTION_CACHE[key] = CompiledFunctions(list(FUNCTIONS), "robot", {name: ["-O0"] for name in RARELY_CALLED},
                                                      build=model.function)
         return _FUNCTION_CACHE[key]
@@ -431,10 +481,10 @@ class Robot:
         return _Evaluators(self._functions, self.params)
 
     def __getstate__(self):
-        return {"description": self.description, "hand": self.hand}
+        return {"description": self.description, "hand": self.hand, "actuators": self.actuators}
 
     def __setstate__(self, state):
-        self._set(state["description"], state["hand"])
+        self._set(state["description"], state["hand"], state.get("actuators"))
 
     # --- arguments --------------------------------------------------------------------
 
@@ -453,7 +503,8 @@ class Robot:
 
     def _sizes(self) -> dict[str, tuple[int, str]]:
         n = self.n
-        return {"x": (13 + 2 * n, f"the state: 7 + 2 x {n} joints + 6"), "tau": (n, "one per joint"),
+        inputs = "one per joint" if self.thrusters is None else f"{n} joint torques and the thrusters' wrench (6)"
+        return {"x": (13 + 2 * n, f"the state: 7 + 2 x {n} joints + 6"), "tau": (self.n_inputs, inputs),
                 "qdd": (n, "one per joint"), "nu_dot": (6 + n, "one per coordinate")}
 
     def _refuse_types(self, method: str, **arguments) -> None:
@@ -614,7 +665,8 @@ class Robot:
     # --- dynamics ---------------------------------------------------------------------
 
     def forward_dynamics(self, x, tau) -> np.ndarray:
-        """State derivative for joint torques ``tau`` and no external force (same layout as ``x``)."""
+        """State derivative for the input ``tau`` (same layout as ``x``): the joint torques, no external force; with
+        thrusters ``u = [tau; f; n]`` (:attr:`n_inputs`), their wrench on the base in the base frame."""
         xdot = self._dynamics["forward_dynamics"](x, tau)  # checked on the way: see _Dynamics
         if not math.isfinite(xdot[-1]):  # finite inputs (the checked call refused any other)
             raise InputError(f"{self.name}.forward_dynamics: the result is not finite for finite inputs (|tau| up to "
@@ -650,7 +702,9 @@ class Robot:
         self._refuse(method, x, **{other: value})
 
     def __repr__(self) -> str:
-        return f"Robot({self.name!r}, {self.n} joints, hand={self.hand!r}, mass={self.total_mass:g} kg)"
+        actuated = (f", wheels={list(self.actuators.wheels)}" if self.wheels else "") + \
+            (", thrusters" if self.thrusters is not None else "")
+        return f"Robot({self.name!r}, {self.n} joints, hand={self.hand!r}, mass={self.total_mass:g} kg{actuated})"
 
 
 _MIN_QUAT_NORM2 = 1e-12  # a base quaternion shorter than 1e-6 is taken for a zero one (not normalisable)
@@ -727,7 +781,7 @@ class _Dynamics(dict):
         return call
 
 
-def load_robot(path: str | Path, hand: str = "hand") -> Robot:
+def load_robot(path: str | Path, hand: str = "hand", actuators: Actuators | None = None) -> Robot:
     """Read a free-floating robot from a URDF file.
 
     Parameters
@@ -736,6 +790,9 @@ def load_robot(path: str | Path, hand: str = "hand") -> Robot:
         The URDF file: its root link is the base, the rest a tree of revolute (or fixed) joints.
     hand : str
         The end-effector link.
+    actuators : Actuators, optional
+        The base's reaction wheels (joints of the base, by name, with their limits) and thrusters
+        (:mod:`framework.actuators`).
 
     Returns
     -------
@@ -747,4 +804,4 @@ def load_robot(path: str | Path, hand: str = "hand") -> Robot:
     ModelError
         A file that cannot be used (malformed, unsupported joint, non-physical body), in one line.
     """
-    return Robot(load_description(path), hand)
+    return Robot(load_description(path), hand, actuators)

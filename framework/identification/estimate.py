@@ -218,7 +218,7 @@ def noise_perturbations(regressors: Regressors, data: IdentificationData, method
         return None
     rows = sampler.rows(data.records)
     A, _ = regressors.stack(rows, method)
-    widths = {name: (regressors.n if name in ("q", "qd", "qdd") else 3) for name in MEASUREMENTS}
+    widths = {name: (regressors.n if name in ("q", "qd", "qdd") else 3) for name in regressors.measurements}
     rng = np.random.default_rng([seed, 20_21])
     return [regressors.stack(rows + sampler.noise(data.noise, widths, rng), method)[0] - A for _ in range(draws)]
 

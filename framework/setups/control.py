@@ -74,10 +74,11 @@ class Setup:
     choices: tuple[Choice, ...]
     feedback: fb.Feedback = fb.Feedback()
     task: Task = Task()
+    base_gains: Gains | None = None  # [gains.base], for a controller that holds the base
 
     def controller(self, choice: Choice, model: Robot | None = None):
         """The controller of a ``[[controllers]]`` entry, on its model, or on ``model`` (an injected estimate)."""
-        settings = ControlSettings(self.gains, self.inverse, self.torque_limit, self.task)
+        settings = ControlSettings(self.gains, self.inverse, self.torque_limit, self.task, self.base_gains)
         return build(choice.cls, self.models[choice.model] if model is None else model, self.path,
                      dict(choice.options), choice.where, settings)
 
@@ -265,8 +266,10 @@ def setup(spec) -> Setup:
         inverse = DampedLeastSquares(spec.singularity.threshold, spec.singularity.max_damping)
     except ValueError as exc:
         raise ConfigError(f"{where} [singularity]: {exc}") from None
+    base = spec.gains.base
+    base_gains = None if base.bandwidth is None else pole_placement(base.bandwidth, base.damping)
     return Setup(spec, plant, models, link, x0, path, gains_of(spec.gains, where), inverse,
-                 torque_limit_of(spec, plant, where), identified, choices, feedback, task)
+                 torque_limit_of(spec, plant, where), identified, choices, feedback, task, base_gains)
 
 
 def task_of(spec, plant: Robot, where: str) -> Task:

@@ -13,7 +13,8 @@ import numpy as np
 
 from ..budget import check_memory
 from ..config import spec_dict
-from ..errors import ConfigError, IdentificationError
+from ..errors import ConfigError, IdentificationError, ModelError
+from ..holds import check_mode
 from ..identification import (PARAMETERS, PLANAR_PARAMETERS, PLANAR_ROWS, Camera, IdentificationData, NoiseModel,
                               Regressors, Sampler, Sampling, Trial, TrialData, exact_record, fit_operator,
                               interior_samples, least_squares, phi_of, run_trial)
@@ -114,7 +115,7 @@ class Experiment:
         """Refuse, before simulating, records or Monte Carlo arrays beyond the memory budget."""
         samples = sum(self.sensors["rate_hz"] * t.duration + 2 for t in self.trials)
         n = self.plant.n
-        per_sample = 8 * (3 * self.plant.nx + n + measurement_size(n))  # states, rates, torques; the record
+        per_sample = 8 * (3 * self.plant.nx + n + measurement_size(n, self.plant.thrusters is not None))  # (record)
         check_memory(2 * samples * per_sample, f"{samples:.3g} record samples of {len(self.trials)} trials",
                      f"{where} [sensors] key 'rate_hz'")
         draws = getattr(getattr(spec, "monte_carlo", None), "draws", 0) or 0
@@ -174,8 +175,16 @@ class Experiment:
             duration = item.duration if item.duration is not None else defaults.duration
             if not duration > 0:
                 raise ConfigError(f"{here} key 'duration': a trial needs a positive duration, got {duration}")
+            base = getattr(item, "base", None) or getattr(defaults, "base", None) or "free_floating"
+            try:
+                check_mode(self.plant, base, f"{here} key 'base'")
+            except ModelError as exc:
+                raise ConfigError(str(exc)) from None
+            driven = [w for w in [*joints, *series] if w in self.plant.actuators.wheels]
+            if driven and base != "free_floating":
+                raise ConfigError(f"{here}: drives the reaction wheel {driven[0]!r}, which holds the base in {base!r}")
             trials.append(Trial(item.name, tuple(angles_rad(q0, self.plant, f"{here} key 'q0_deg'")),
-                                dict(zip(joints, amplitudes)), duration, series))
+                                dict(zip(joints, amplitudes)), duration, series, base))
         names = [t.name for t in trials]
         if len(set(names)) != len(names):
             raise ConfigError(f"{where} [[trials]]: trial names must be unique, got {names}")

@@ -16,8 +16,8 @@ from ..config import Key, check, read_toml
 from ..errors import ConfigError
 from ..registry import Registry
 from .common import SHARED
-from . import (before_after, controllers, estimators, excitation, fig4, fig5, identification, joint_drive,
-               reconstruction, records)
+from . import (base_modes, before_after, controllers, estimators, excitation, fig4, fig5, identification,
+               joint_drive, reconstruction, records)
 
 
 @runtime_checkable
@@ -58,6 +58,7 @@ KINDS = Registry("study kind", {
     "records": records,
     "before_after": before_after,
     "reconstruction": reconstruction,
+    "base_modes": base_modes,
 }, StudyKind)
 
 COMMON = {"study": Key("str", doc="the study kind", choices=tuple(KINDS)), **SHARED}

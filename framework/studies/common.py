@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from ..actuators import THRUSTER_MODES
 from ..config import Key, spec_of
 
 SHARED = {  # the keys every study has but its kind (framework.studies.COMMON adds the kind)
@@ -19,11 +20,47 @@ PAYLOAD = {
                    doc="about the mass centre, link frame: 3 values (diagonal), 6 (Ixx Ixy Ixz Iyy Iyz Izz) or 9"),
 }
 
+THRUSTER = {
+    "position": Key("floats", [0.0, 0.0, 0.0], length=3, unit="m", doc="where it acts on the base, base frame"),
+    "direction": Key("floats", length=3, doc="the direction of its force on the base, base frame (normalised)"),
+    "max_force_N": Key("float", None, unit="N", minimum=0.0, doc="its largest force (required)"),
+}
+
 ROBOT = {
     "urdf": Key("path", doc="robot description, relative to the config file"),
     "hand": Key("str", "hand", doc="name of the end-effector link"),
     "payload": PAYLOAD,
+    "wheels": Key("strs", [], doc="reaction wheels: joints whose parent is the base (each carrying nothing else); "
+                  "they are then neither arm joints nor in the hand chain, their torques inputs and their speeds "
+                  "states (docs/studies.md, actuated base)"),
+    "wheel_limits": {
+        "max_speed_rad_s": Key("floats", None, unit="rad/s", minimum=0.0,
+                               doc="each wheel's largest speed: a list, one number for all or one per wheel "
+                                   "(required with wheels)"),
+        "max_torque_Nm": Key("floats", None, unit="N m", minimum=0.0,
+                             doc="each wheel's largest torque: a list, one number or one per wheel (required "
+                                 "with wheels)"),
+    },
+    "thrusters": {
+        "type": Key("str", "none", choices=("none", "ideal", "layout"),
+                    doc="none; ideal: a 6-D wrench on the base, each component within its limit; layout: thrusters "
+                        "at positions on the base, mixed from the wanted wrench"),
+        "max_force_N": Key("floats", None, unit="N", minimum=0.0,
+                           doc="ideal: the largest force per base axis, one number or three (required)"),
+        "max_torque_Nm": Key("floats", None, unit="N m", minimum=0.0,
+                             doc="ideal: the largest torque per base axis, one number or three (required)"),
+        "layout": Key("tables", [], item=THRUSTER, doc="layout: the thrusters, each [[robot.thrusters.layout]] with "
+                      "position, direction and max_force_N"),
+        "mode": Key("str", "proportional", choices=THRUSTER_MODES,
+                    doc="layout: proportional (any force up to the maximum) or on_off (pulse-width modulated over a "
+                        "control period, the duty in steps of 1 / pwm_steps)"),
+        "pwm_steps": Key("int", 10, minimum=1, doc="on_off: duty steps per control period"),
+        "torque_arm_m": Key("float", 1.0, unit="m", minimum=1e-9,
+                            doc="ideal: the lever arm of the thruster couples its torque stands for (for the fuel)"),
+        "isp_s": Key("float", 220.0, unit="s", minimum=1e-9, doc="specific impulse, for the fuel mass"),
+    },
 }
+
 
 SOLVER = {
     "method": Key("str", "DOP853", doc="scipy.integrate.solve_ivp method",

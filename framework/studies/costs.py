@@ -120,6 +120,14 @@ def _reconstruction(config: dict) -> list[tuple[float, str, str]]:
              "[mc_vs_em] key 'draws'")]
 
 
+def _base_modes(config: dict) -> list[tuple[float, str, str]]:
+    modes = len(config["modes"])
+    loops = modes * (4 + bool(config["fixed_base"]))  # nominal, paper_ls, ml, true (and fixed_base) per mode
+    samples = _trials(config) * modes
+    return _simulation({**config, "controllers": [{}] * loops}) + [
+        (samples * UNIT["sample"], f"{samples:.3g} record samples", "key 'modes' (times the trials' samples)")]
+
+
 ESTIMATES = {
     "joint_drive": _simulation,
     "fig5": _simulation,
@@ -130,6 +138,7 @@ ESTIMATES = {
     "excitation": _excitation,
     "before_after": lambda c: _simulation({**c, "controllers": None}) + _before_after(c),
     "reconstruction": _reconstruction,
+    "base_modes": _base_modes,
     "records": lambda c: [],  # its size is the logs' (read, then bounded by the fit and the iterations)
 }
 

@@ -25,6 +25,7 @@ import numpy as np
 
 from ..config import Key, read_toml
 from ..errors import ConfigError
+from ..holds import MODES
 from ..identification import PARAMETERS, add_noise, fit_operator, interior_samples
 from ..identification.regressors import MEASUREMENTS
 from ..inertia import PARAMETER_NAMES as PHYSICAL  # the table columns: the mass, not its inverse
@@ -38,10 +39,12 @@ from .result import StudyResult, series
 DESCRIPTION = "payload identification by momentum conservation (MC) and equations of motion (EM)"
 
 SIGNAL_UNITS = {"a_B": "m/s^2", "v_B": "m/s", "alpha_B": "rad/s^2", "w_B": "rad/s", "qdd": "rad/s^2",
-                "qd": "rad/s", "q": "rad"}
+                "qd": "rad/s", "q": "rad", "F_B": "N", "N_B": "N m"}
 SIGNAL_TEXT = {"a_B": "base acceleration", "v_B": "base velocity", "alpha_B": "base angular acceleration",
-               "w_B": "base angular velocity", "qdd": "joint accelerations", "qd": "joint rates",
-               "q": "joint angles"}
+               "w_B": "base angular velocity", "qdd": "joint accelerations (reaction wheels included)",
+               "qd": "joint rates (reaction wheels included)", "q": "joint angles",
+               "F_B": "thrusters' commanded force on the base (base frame)",
+               "N_B": "thrusters' commanded torque about the base origin (base frame)"}
 
 TRIAL = {
     "name": Key("str", doc="label used in tables and sequences"),
@@ -52,6 +55,7 @@ TRIAL = {
     "duration": Key("float", None, unit="s", doc="ramp and record length (default: trial_defaults.duration)"),
     "series": Key("table", None, unit="rad/s", doc="instead of joint(s): joint name -> rate coefficients c_l of "
                   "sum_l c_l sin(l pi t / duration), a rest-to-rest motion (what `excitation` designs)"),
+    "base": Key("str", None, choices=MODES, doc="what the base does (default: trial_defaults.base)"),
 }
 
 SCHEMA = {
@@ -69,6 +73,10 @@ SCHEMA = {
         "amplitude": Key("float", 1.0, unit="rad", doc="joint travel A of theta0 + A (1 - cos(pi t / T)) / 2"),
         "duration": Key("float", math.pi / 2, unit="s", doc="ramp time T (rest to rest), also the record length",
                         minimum=0.0),
+        "base": Key("str", "free_floating", choices=MODES,
+                    doc="free_floating: the base floats free, reaction wheels locked (the paper); attitude_hold: the "
+                        "wheels hold the base attitude exactly; pose_hold: thrusters (force) and wheels (torque) hold "
+                        "the base still (docs/studies.md, actuated base)"),
     },
     "trials": Key("tables", doc="the trials, in the order they are driven", item=TRIAL),
     "sequences": Key("tables", [], doc="cumulative solves: each a name and a list of trial names (default: all)",

@@ -123,6 +123,12 @@ SCHEMA = {
         "R": Key("floats", None, doc="LQR weight on the acceleration: 1, 6 or 36 numbers"),
         "Kp": Key("floats", None, unit="1/s^2", doc="1, 6 or 36 numbers (matrices)"),
         "Kd": Key("floats", None, unit="1/s", doc="1, 6 or 36 numbers (matrices)"),
+        "base": {
+            "bandwidth": Key("float", None, unit="rad/s", minimum=1e-9,
+                             doc="a controller that holds the base (coordinated): natural frequency of its position "
+                                 "and attitude errors (default: the hand's gains)"),
+            "damping": Key("float", 1.0, minimum=1e-9, doc="their damping ratio (with bandwidth)"),
+        },
     },
     "singularity": {
         "threshold": Key("float", 0.1, doc="sigma_min(J) below which damped least squares is used (0: off)",
