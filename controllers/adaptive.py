@@ -407,6 +407,12 @@ class AdaptiveGroup:
             return [PartFailure(f"controller AdaptiveRAC at t = {t:.6g} s: {type(exc).__name__}: {exc}")
                     for _ in rows]
         wall, cpu = (time.perf_counter() - wall) / len(rows), (time.process_time() - cpu) / len(rows)
+        return self.commands(t, X, rows, learned, wall, cpu)
+
+    def commands(self, t: float, X: np.ndarray, rows: list[int], learned: list, wall: float = 0.0,
+                 cpu: float = 0.0) -> list:
+        """The RAC commands of the runs ``rows`` on their current models (the laws' inputs refreshed where a model
+        changed), each answer's diagnostics with its run's ``learned`` ones and ``wall``, ``cpu`` added."""
         for k in rows:
             rac = self.controllers[k].rac
             if self.models[k] is not rac.model and isinstance(self.laws, Laws):

@@ -31,6 +31,8 @@ from scipy.spatial.transform import Rotation
 
 from framework.sensing import quat_matrix, rotate, turn
 
+from .ekf import ExtendedKalman
+
 JERK = {"joint": 1.0, "linear": 0.01, "angular": 0.01, "floor": 1e-3}
 
 
@@ -278,4 +280,4 @@ class Kinematic(_Estimate):
         return self._state(joints[0], joints[1], base[0], self.quat, base[1], w)
 
 
-ESTIMATORS = {"exact": Exact, "none": Raw, "kalman": Kinematic}
+ESTIMATORS = {"exact": Exact, "none": Raw, "kalman": Kinematic, "ekf": ExtendedKalman}

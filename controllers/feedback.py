@@ -12,15 +12,20 @@ The built-in suites of ``[feedback] suite`` (:func:`suite`):
   measures the base pose: it is dead-reckoned from the (estimated) base velocities, from the known start;
 * ``camera``: the ``tracker`` (markers on the base at the tracker's rate, ``marker_sigma`` per marker and
   axis, the pose by least squares) and ``encoders`` (joint angles quantized to ``encoder_step``); no rate is
-  measured.
+  measured;
+* ``spacecraft``: a flight suite at datasheet levels (:data:`SPACECRAFT`; each value overridable): a
+  ``star_tracker`` (the base attitude), a ``gyro`` and an ``accelerometer`` on the base (white noise and a
+  walking bias), joint ``encoders`` at a stated resolution with the drives' joint-rate estimates, and
+  ``relative_navigation`` for the base position, each at its own rate and latency.
 
-With the estimator ``none`` (the measurements as they come) or ``kalman`` (a kinematic Kalman filter per
-channel), :mod:`controllers.estimators`. Or any sensors and estimator of one's own: ``sensors = [{ type =
+With the estimator ``none`` (the measurements as they come), ``kalman`` (a kinematic Kalman filter per
+channel; inertial and camera suites), :mod:`controllers.estimators`, or ``ekf`` (an extended Kalman filter on the
+controller's own model, :mod:`controllers.ekf`; any suite). Or any sensors and estimator of one's own: ``sensors = [{ type =
 "module:Class", options = {...} }, ...]`` and ``estimator = { type = "module:Class", options = {...} }``
 (the contracts :class:`framework.sensing.Sensor` and :class:`controllers.estimators.StateEstimator`).
 
 The delay: the command computed at a control instant reaches the plant ``delay_s`` later (zero torque
-before the first command arrives); the loop applies it.
+before the first command arrives); the loop applies it, and the actuators' noise ``torque_sigma``.
 """
 
 from __future__ import annotations
@@ -37,7 +42,24 @@ from framework.sensing import SENSORS, Sensor
 
 from .estimators import ESTIMATORS, JERK, StateEstimator
 
-SUITES = ("ideal", "inertial", "camera")
+# The spacecraft suite's typical values (SI units; the config reference, [feedback.spacecraft], names the source of
+# each): per sensor of framework.sensing, its options
+ARCSEC, DEG_PER_HOUR, MICRO_G = math.radians(1 / 3600), math.radians(1) / 3600, 9.80665e-6
+SPACECRAFT = {
+    "star_tracker": {"cross_sigma": 2 * ARCSEC, "roll_sigma": 10 * ARCSEC, "rate_hz": 10.0, "latency_s": 0.03},
+    "gyro": {"noise_density": 0.07 * math.radians(1) / 60, "bias_sigma": 1 * DEG_PER_HOUR,
+             "bias_walk": 1 * DEG_PER_HOUR / 10, "rate_hz": 100.0},
+    "accelerometer": {"noise_density": 50 * MICRO_G, "bias_sigma": 300 * MICRO_G, "bias_walk": 300 * MICRO_G / 10,
+                      "rate_hz": 100.0},
+    "encoders": {"step": 2 * math.pi / 2**20, "rate_sigma": 2 * math.pi / 2**20 / (math.sqrt(6) * 0.01),
+                 "rate_hz": 100.0},
+    "relative_navigation": {"sigma": 0.01, "rate_hz": 5.0, "latency_s": 0.1},
+}
+NOISES = {"cross_sigma", "roll_sigma", "noise_density", "bias_sigma", "bias_walk", "rate_sigma", "sigma"}  # scaled
+ESTIMATES = ("none", "kalman", "ekf")
+
+SUITES = ("ideal", "inertial", "camera", "spacecraft")
+ACTUATORS = 1_000_000  # the actuators' generator: [seed, draw, ACTUATORS] (no sensor has this index)
 SENSOR_REGISTRY = Registry("sensor", SENSORS, Sensor)
 ESTIMATOR_REGISTRY = Registry("state estimator", ESTIMATORS, StateEstimator)
 
@@ -58,18 +80,23 @@ class Part:
 
 @dataclass(frozen=True)
 class Feedback:
-    """The measurement side of the loop (module docstring): ``sensors``, ``estimator``, ``delay_s`` and
-    ``seed`` (run ``d``'s sensor ``j`` draws from ``default_rng([seed, d])``, ``[seed, d, j]`` for ``j > 0``)."""
+    """The measurement side of the loop (module docstring): ``sensors``, ``estimator``, ``delay_s``, ``seed``
+    (run ``d``'s sensor ``j`` draws from ``default_rng([seed, d])``, ``[seed, d, j]`` for ``j > 0``) and
+    ``torque_sigma``: the actuators' noise (N m per joint, white over control steps: each command reaches the plant
+    with it, drawn from ``default_rng([seed, d, ACTUATORS])``; the estimator is told the command)."""
 
     sensors: tuple = (Part(SENSORS["state"], {}, "state"),)
     estimator: Part = Part(ESTIMATORS["exact"], {}, "exact")
     delay_s: float = 0.0
     seed: int = 1
     suite: str = "ideal"
+    torque_sigma: float = 0.0
 
     def __post_init__(self):
         if not (math.isfinite(self.delay_s) and self.delay_s >= 0):
             raise ValueError(f"delay_s must be a finite number >= 0, got {self.delay_s}")
+        if not (math.isfinite(self.torque_sigma) and self.torque_sigma >= 0):
+            raise ValueError(f"torque_sigma must be a finite number >= 0, got {self.torque_sigma}")
 
     @property
     def exact_state(self) -> bool:
@@ -78,13 +105,17 @@ class Feedback:
 
     @property
     def ideal(self) -> bool:
-        """The plant's exact state, undelayed: the paper's loop."""
-        return self.exact_state and self.delay_s == 0
+        """The plant's exact state, undelayed, exact torques: the paper's loop."""
+        return self.exact_state and self.delay_s == 0 and self.torque_sigma == 0
 
     def rng(self, draw: int | None, sensor: int = 0) -> np.random.Generator:
         """The noise generator of sensor ``sensor`` in the run of ``draw``."""
         key = [self.seed] if draw is None else [self.seed, draw]
         return np.random.default_rng(key if sensor == 0 else [*key, sensor])
+
+    def actuator_rng(self, draw: int | None) -> np.random.Generator:
+        """The actuators' noise generator in the run of ``draw``."""
+        return self.rng(draw, ACTUATORS)
 
     def check(self, plant, period: float | None, t_end: float) -> None:
         """Build every part once for ``plant`` (what the loop will do), so that a bad option is refused before
@@ -111,21 +142,43 @@ def _built(part: Part, make):
             from None
 
 
+def spacecraft_sensors(values: dict | None = None, scale: float = 1.0) -> tuple:
+    """The spacecraft suite's sensors: :data:`SPACECRAFT` with ``values`` (sensor -> option -> value) over it, every
+    noise (not the encoders' step, the rates or the latencies) times ``scale``."""
+    values = values or {}
+    unknown = sorted(set(values) - set(SPACECRAFT))
+    if unknown:
+        raise ValueError(f"spacecraft: no sensor {unknown[0]!r} (sensors: {', '.join(SPACECRAFT)})")
+    out = []
+    for sensor, defaults in SPACECRAFT.items():
+        options = {**defaults, **{k: v for k, v in values.get(sensor, {}).items() if v is not None}}
+        out.append(Part(SENSORS[sensor], {k: v * scale if k in NOISES else v for k, v in options.items()}, sensor))
+    return tuple(out)
+
+
 def suite(name: str = "ideal", sigma: dict | None = None, quantum: dict | None = None, camera: dict | None = None,
-          estimator: str = "none", jerk: dict | None = None, delay_s: float = 0.0, seed: int = 1) -> Feedback:
-    """The :class:`Feedback` of a built-in suite (module docstring) with a built-in estimator."""
+          estimator: str = "none", jerk: dict | None = None, delay_s: float = 0.0, seed: int = 1,
+          spacecraft: dict | None = None, ekf: dict | None = None, torque_sigma: float = 0.0,
+          scale: float = 1.0) -> Feedback:
+    """The :class:`Feedback` of a built-in suite (module docstring) with a built-in estimator (``ekf``: its options;
+    ``scale``: the spacecraft suite's noise multiplier)."""
     if name not in SUITES:
         raise ValueError(f"suite {name!r} is not one of {', '.join(SUITES)}")
     if name == "ideal":
         if estimator not in ("none", "exact"):
             raise ValueError("key 'estimator': the ideal suite passes the plant's state; an estimator needs "
-                             "sensors (suite = 'inertial' or 'camera')")
-        return Feedback(delay_s=delay_s, seed=seed)
-    if estimator not in ("none", "kalman"):
-        raise ValueError(f"estimator {estimator!r} is not one of none, kalman")
+                             "sensors (suite = 'inertial', 'camera' or 'spacecraft')")
+        return Feedback(delay_s=delay_s, seed=seed, torque_sigma=torque_sigma)
+    if estimator not in ESTIMATES:
+        raise ValueError(f"estimator {estimator!r} is not one of {', '.join(ESTIMATES)}")
+    if name == "spacecraft" and estimator == "kalman":
+        raise ValueError("key 'estimator': the kinematic Kalman filter reads the inertial or the camera suite; the "
+                         "spacecraft suite needs ekf (or none)")
     if name == "inertial":
         sensors = (Part(SENSORS["inertial"], {"sigma": dict(sigma or {}), "quantum": dict(quantum or {})},
                         "inertial"),)
+    elif name == "spacecraft":
+        sensors = spacecraft_sensors(spacecraft, scale)
     else:
         c = dict(camera or {})
         if not c.get("rate_hz", 0) > 0:
@@ -133,8 +186,8 @@ def suite(name: str = "ideal", sigma: dict | None = None, quantum: dict | None =
         sensors = (Part(SENSORS["tracker"], {"marker_sigma": c.get("marker_sigma", 0.0),
                                              "baseline": c.get("baseline", 0.3), "rate_hz": c["rate_hz"]}, "tracker"),
                    Part(SENSORS["encoders"], {"step": c.get("encoder_step", 0.0)}, "encoders"))
-    options = {"jerk": {**JERK, **(jerk or {})}}
-    return Feedback(sensors, Part(ESTIMATORS[estimator], options, estimator), delay_s, seed, name)
+    options = dict(ekf or {}) if estimator == "ekf" else {"jerk": {**JERK, **(jerk or {})}}
+    return Feedback(sensors, Part(ESTIMATORS[estimator], options, estimator), delay_s, seed, name, torque_sigma)
 
 
 def from_config(cfg: dict, where: str, folder: Path | None = None) -> Feedback:
@@ -144,12 +197,14 @@ def from_config(cfg: dict, where: str, folder: Path | None = None) -> Feedback:
     scale, spec = cfg["noise_scale"], cfg["estimator"]
     sigma = {k: v * scale for k, v in cfg["sigma"].items()}
     camera = {**cfg["camera"], "marker_sigma": cfg["camera"]["marker_sigma"] * scale}
-    builtin = spec["type"] in ("none", "kalman", "exact") and not spec["options"]
+    builtin = spec["type"] in ("none", "kalman", "exact", "ekf") and not spec["options"]
+    common = dict(delay_s=cfg["delay_s"], seed=cfg["seed"], spacecraft=cfg["spacecraft"], ekf=dict(cfg["ekf"]),
+                  torque_sigma=cfg["torque_sigma"] * scale, scale=scale)
     try:
         if cfg["sensors"] is None and builtin:
             return suite(cfg["suite"], sigma, dict(cfg["quantum"]), camera, spec["type"], dict(cfg["kalman"]),
-                         cfg["delay_s"], cfg["seed"])
-        sensors = suite(cfg["suite"], sigma, dict(cfg["quantum"]), camera, "none", delay_s=cfg["delay_s"]).sensors \
+                         **common)
+        sensors = suite(cfg["suite"], sigma, dict(cfg["quantum"]), camera, "none", **common).sensors \
             if cfg["sensors"] is None else None
     except ValueError as exc:
         raise ConfigError(f"{where} [feedback]{'' if str(exc).startswith('key ') else ':'} {exc}") from None
@@ -159,8 +214,10 @@ def from_config(cfg: dict, where: str, folder: Path | None = None) -> Feedback:
     estimator = _part(ESTIMATOR_REGISTRY, spec, f"{where} [feedback] estimator", folder)
     if estimator.cls in (ESTIMATORS["none"], ESTIMATORS["kalman"]):
         estimator = Part(estimator.cls, {"jerk": {**JERK, **cfg["kalman"]}, **estimator.options}, estimator.name)
+    if estimator.cls is ESTIMATORS["ekf"]:
+        estimator = Part(estimator.cls, {**cfg["ekf"], **estimator.options}, estimator.name)
     try:
-        return Feedback(sensors, estimator, cfg["delay_s"], cfg["seed"], "custom")
+        return Feedback(sensors, estimator, cfg["delay_s"], cfg["seed"], "custom", cfg["torque_sigma"] * scale)
     except ValueError as exc:
         raise ConfigError(f"{where} [feedback]: {exc}") from None
 

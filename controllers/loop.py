@@ -47,11 +47,10 @@ from framework.model import Robot
 from framework.sensing import is_stacked, schedule
 from framework.simulate import Trajectory, integrate_held, output_times, simulate
 
+from .discrete import SUBSTEPS, plant_step_function
 from .feedback import Feedback
 
 INTEGRATORS = ("scipy", "rk4")
-SUBSTEPS = 2  # RK4 substeps per interval between events: at 100 Hz the Fig. 5 task's peak error moves by 3e-12 m
-# from 8 substeps (4: 2e-13 m; measured, ideal and Table 3 feedback), for half the cost of 4
 # what a part's call may raise that ends its own run, not the runs stepping beside it
 STEP_FAILURES = (FrameworkError, ValueError, ArithmeticError, np.linalg.LinAlgError)
 STATUSES = ("ok", "diverged", "failed")
@@ -138,7 +137,9 @@ class ClosedLoopRun:
     feeds back; ``orientation_error`` its angle ``|φ|``. ``steps`` is the controller's log (:class:`StepLog`); ``diagnostics`` its numbers
     at the output samples (the step in force there; for a continuous controller, its value at that state).
     ``control_period`` is None for a continuous controller. ``status`` is ``"ok"``, ``"diverged"`` or
-    ``"failed"`` (``message`` says why); a run that ended early has its samples up to its end.
+    ``"failed"`` (``message`` says why); a run that ended early has its samples up to its end. ``estimator``: what
+    a state estimator that measures its own consistency reported per control step (``nees`` and ``nees_dof``,
+    its normalised estimation error squared against the true state and its degrees of freedom), else empty.
     """
 
     controller: object
@@ -151,6 +152,7 @@ class ClosedLoopRun:
     control_period: float | None = None
     status: str = "ok"
     message: str = ""
+    estimator: dict = field(default_factory=dict)
 
     @property
     def ok(self) -> bool:
@@ -455,7 +457,7 @@ class Sensing:
             rngs = [feedback.rng(d, j) for d in draws]
             self.sensors.append({"part": part, "each": instances, "stacked": stacked, "rate": rate,
                                  "latency": latency, "rngs": rngs, "next": 0})
-        self.pending: deque = deque()
+        self.pending: list = []
 
     def measure(self, t: float, X: np.ndarray, Xdot: np.ndarray, rows: list[int]) -> dict[str, np.ndarray]:
         """The readings (signal -> (K, width)) delivered at ``t``: those measured now or earlier whose latency
@@ -472,8 +474,10 @@ class Sensing:
             self.pending.append((t + s["latency"], readings))
         delivered: dict[str, np.ndarray] = {}
         eps = 1e-9 * self.period
-        while self.pending and self.pending[0][0] <= t + eps:
-            delivered.update(self.pending.popleft()[1])
+        due = [readings for arrival, readings in self.pending if arrival <= t + eps]  # in the order they were taken
+        self.pending = [(arrival, readings) for arrival, readings in self.pending if arrival > t + eps]
+        for readings in due:
+            delivered.update(readings)
         return delivered
 
     def _read(self, s: dict, t: float, X: np.ndarray, Xdot: np.ndarray) -> dict[str, np.ndarray]:
@@ -491,15 +495,22 @@ class Sensing:
 
 class Estimation:
     """The state estimators of K runs (one stacked instance per model, or one per run), each given its run's
-    controller model."""
+    controller model. ``noise``: what the loop adds to the estimator's options (rule 1 of the StateEstimator
+    contract): the sensors' ``variances``, ``biases`` and ``latencies`` and the actuators' ``torque_variance``
+    (:func:`noise_model`), a dict of variances alone, and per run ``identify`` (the link a controller learns) and
+    ``groups`` (a key per run: runs of one model and controller class, and the controller's ``estimation_group``,
+    may share what does not depend on their data)."""
 
-    def __init__(self, feedback: Feedback, models: list, period: float, variances: dict):
+    def __init__(self, feedback: Feedback, models: list, period: float, noise: dict):
         part = feedback.estimator
-        options = {**part.options, "period_s": period, "variances": variances}
+        noise = noise if "variances" in noise else {"variances": noise}
+        per_run = {k: list(noise.get(k) or [None] * len(models)) for k in ("identify", "groups")}
+        options = {**part.options, "period_s": period, **{k: v for k, v in noise.items() if k not in per_run}}
         self.name, self.K = part.name, len(models)
         cls = part.cls
         self.stacked = bool(getattr(cls, "stacked", False))
-        self.each = [part.make(models, options)] if self.stacked else [part.make(m, options) for m in models]
+        self.each = [part.make(models, {**options, **per_run})] if self.stacked else \
+            [part.make(m, {**options, **{k: v[j] for k, v in per_run.items()}}) for j, m in enumerate(models)]
 
     def reset(self, t0: float, X0: np.ndarray) -> None:
         self._guard(t0, lambda: [e.reset(t0, X0 if self.stacked else X0[k]) for k, e in enumerate(self.each)])
@@ -511,10 +522,9 @@ class Estimation:
             return np.array([e.update(t, {k: v[j] for k, v in readings.items()}, U[j])
                              for j, e in enumerate(self.each)], dtype=float)
         X = self._guard(t, run)
-        if X.shape != (self.K, X.shape[-1]) or not np.all(np.isfinite(X)):
-            raise PartFailure(f"state estimator {self.name} at t = {t:.6g} s returned "
-                              f"{'non-finite states' if X.ndim == 2 else f'shape {X.shape}'}")
-        return X
+        if X.ndim != 2 or X.shape[0] != self.K:
+            raise PartFailure(f"state estimator {self.name} at t = {t:.6g} s returned shape {X.shape}")
+        return X  # (a run whose row is not finite ends alone: _Sampled.control)
 
     def _guard(self, t: float, run):
         try:
@@ -524,45 +534,59 @@ class Estimation:
         except BaseException as exc:
             raise _failure(f"state estimator {self.name}", t, exc) from None
 
+    def _each(self, method: str) -> list | None:
+        """Per run, what an optional method of the estimators gives (None if they have none)."""
+        if not callable(getattr(self.each[0], method, None)):
+            return None
+        if self.stacked:
+            return getattr(self.each[0], method)()
+        return [getattr(e, method)() for e in self.each]
 
-def variances(plant: Robot, feedback: Feedback) -> dict[str, float]:
-    """Each measured signal's error variance, from the sensors that declare it (rule 3 of the Sensor contract)."""
-    out = {}
+    def inform(self, t: float, controllers: list, rows: list[int]) -> None:
+        """Pass each run's identified body (an estimator's optional ``identified()``: per run None or an estimate with
+        ``theta``, ``covariance`` and ``consistent``) to its controller's ``adopt(t, estimate)`` (rule 11 of the
+        controller contract: the controller decides)."""
+        found = self._guard(t, lambda: self._each("identified"))
+        for k in rows if found else ():
+            adopt = getattr(controllers[k], "adopt", None)
+            taken = adopt(t, found[k]) if found[k] is not None and callable(adopt) else None
+            told = getattr(self.each[0] if self.stacked else self.each[k], "adopted", None)
+            if taken is not None and callable(told):  # what the controller took, its estimator's model takes too
+                self._guard(t, lambda: told(k if self.stacked else 0, np.asarray(taken, dtype=float)))
+
+    def nees(self, X: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+        """Per run the NEES of the estimate against the true states ``X`` and its degrees of freedom, from an
+        estimator's optional ``nees(X)`` (a diagnostic: the estimators never see the truth otherwise); None if it has
+        none."""
+        if not callable(getattr(self.each[0], "nees", None)):
+            return None
+        if self.stacked:
+            return self.each[0].nees(X)
+        pairs = [e.nees(X[k][None, :]) for k, e in enumerate(self.each)]
+        return np.array([p[0][0] for p in pairs]), np.array([p[1][0] for p in pairs])
+
+
+def noise_model(plant: Robot, feedback: Feedback) -> dict:
+    """What the sensors declare of their errors (rules 3, 4 and 6 of the Sensor contract): each signal's
+    ``variances``, ``biases`` and ``latencies`` (s), and the actuators' ``torque_variance`` (per joint)."""
+    out = {"variances": {}, "biases": {}, "latencies": {}, "torque_variance": feedback.torque_sigma**2}
     for part in feedback.sensors:
         made = part.make(plant, part.options)
-        if callable(getattr(made, "variances", None)):
-            out.update(made.variances())
+        declared = made.variances() if callable(getattr(made, "variances", None)) else {}
+        out["variances"].update(declared)
+        if callable(getattr(made, "biases", None)):
+            out["biases"].update(made.biases())
+        latency = schedule(made)[1]
+        out["latencies"].update({signal: latency for signal in declared})
     return out
 
 
+def variances(plant: Robot, feedback: Feedback) -> dict[str, float]:
+    """Each measured signal's error variance, from the sensors that declare it (rule 3 of the Sensor contract)."""
+    return noise_model(plant, feedback)["variances"]
+
+
 # --- the integrator seams ----------------------------------------------------------------------------------
-
-
-_STEPS: dict[int, CompiledFunctions] = {}
-
-
-def _rk4_step(forward: ca.Function, nx: int, n: int, params: int) -> ca.Function:
-    """``plant_step(x, tau, h, params)``: :data:`SUBSTEPS` RK4 steps of the forward dynamics with ``tau`` held
-    (MX calls of the one forward function, so its code is generated once)."""
-    x, tau, h, P = ca.MX.sym("x", nx), ca.MX.sym("tau", n), ca.MX.sym("h"), ca.MX.sym("plant", params)
-    f = lambda y: forward(y, tau, P)  # noqa: E731
-    y, dt = x, h / SUBSTEPS
-    for _ in range(SUBSTEPS):
-        k1 = f(y)
-        k2 = f(y + dt / 2 * k1)
-        k3 = f(y + dt / 2 * k2)
-        k4 = f(y + dt * k3)
-        y = y + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-    return ca.Function("plant_step", [x, tau, h, P], [y])
-
-
-def plant_step_function(plant: Robot) -> ca.Function:
-    """The compiled RK4 step of ``plant``'s structure (built once per structure)."""
-    key = id(plant._functions)
-    if key not in _STEPS:
-        forward = plant.symbolic("forward_dynamics")
-        _STEPS[key] = CompiledFunctions([_rk4_step(forward, plant.nx, plant.n, forward.nnz_in(2))], "plant-step")
-    return _STEPS[key]["plant_step"]
 
 
 class RK4:
@@ -678,9 +702,16 @@ class _Sampled:
         self.forward = plant.columns("forward_dynamics", K)
         self.sensing = Sensing(plant, feedback, draws, period)
         models = [getattr(c, "model", plant) for c in controllers]  # (rule 3; a controller without one: the plant's)
-        self.estimation = Estimation(feedback, models, period, variances(plant, feedback))
+        identify = [getattr(c, "identifies", None) for c in controllers]  # a controller learning a body's parameters
+        shared = [(id(m), type(c).__name__, getattr(c, "estimation_group", None)) for m, c in zip(models, controllers)]
+        self.estimation = Estimation(feedback, models, period, {**noise_model(plant, feedback), "identify": identify,
+                                                                 "groups": shared})
         self.stepping = groups(controllers, n, compiled)
         self.X, self.current, self.pending = np.tile(x0, (K, 1)), np.zeros((K, n)), deque()
+        self.commanded = self.current  # what the controllers commanded (the plant gets it with the actuators' noise)
+        self.actuators = None if not feedback.torque_sigma else feedback.torque_sigma * np.stack(
+            [feedback.actuator_rng(d).standard_normal((self.steps + 1, n)) for d in draws], axis=1)
+        self.nees: list = []
         self.out, self.j, self.nfev, self.eps = [], 0, 0, 1e-12 * period
         self.check_every = max(1, int(round(watch.every_s / period)))
         try:
@@ -726,10 +757,19 @@ class _Sampled:
             X_live, Xdot_live = self.X.copy(), Xdot.copy()
             X_live[dead], Xdot_live[dead] = self.x0, 0.0
         try:
-            X_seen = self.estimation.update(t0, self.sensing.measure(t0, X_live, Xdot_live, rows), self.current)
+            X_seen = self.estimation.update(t0, self.sensing.measure(t0, X_live, Xdot_live, rows), self.commanded)
+            self.estimation.inform(t0, self.controllers, rows)
         except PartFailure as exc:
             self.end_all(str(exc), t0)
             return
+        for r in np.flatnonzero(~np.isfinite(X_seen).all(axis=1)):
+            if r in rows:
+                self.end(int(r), "failed", f"state estimator {self.estimation.name} at t = {t0:.6g} s returned a "
+                                           "non-finite state", t0)
+        rows = self.alive()
+        consistency = self.estimation.nees(X_live)
+        if consistency is not None:
+            self.nees.append(consistency)
         command = self.current.copy()
         for members, group in self.stepping:
             mine = [r for r in members if r in rows]
@@ -741,7 +781,8 @@ class _Sampled:
                     continue
                 command[r] = a[0]
                 self.logs[r].add(t0, *a)
-        self.pending.append((t0 + self.feedback.delay_s, command))
+        noisy = command if self.actuators is None else command + self.actuators[k]
+        self.pending.append((t0 + self.feedback.delay_s, noisy, command))
 
     def advance(self, k: int) -> None:
         """Through control period ``k``: commands arriving and output times in order, the plant integrated
@@ -749,7 +790,7 @@ class _Sampled:
         t1, start, eps = min((k + 1) * self.period, self.t_end), min(k * self.period, self.t_end), self.eps
         while True:
             while self.pending and self.pending[0][0] <= start + eps:
-                self.current = self.pending.popleft()[1]
+                _, self.current, self.commanded = self.pending.popleft()
             while self.j < len(self.t_out) and self.t_out[self.j] <= start + eps:
                 self.out.append((self.t_out[self.j], self.X.copy(), self.current.copy()))
                 self.j += 1
@@ -785,8 +826,12 @@ class _Sampled:
             (np.zeros(1), self.x0[None, :], np.zeros((1, self.plant.n)))
         steps = self.logs[k].log()
         info = dict(method=self.seam.name, nfev=self.nfev, control_period=self.period)
-        return _assemble(self.plant, self.controllers[k], t, x, tau, steps, _at_samples(steps, t, self.period),
-                         self.period, info, run)
+        out = _assemble(self.plant, self.controllers[k], t, x, tau, steps, _at_samples(steps, t, self.period),
+                        self.period, info, run)
+        if self.nees:
+            out.estimator = {"nees": np.array([v[k] for v, _ in self.nees]),
+                             "nees_dof": np.array([dof[k] for _, dof in self.nees])}
+        return out
 
     def watch_errors(self, k: int) -> None:
         """Every ``watch.every_s``: end the runs whose hand is further than ``watch.diverged_above_m`` from its

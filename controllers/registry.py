@@ -44,6 +44,15 @@ class Controller(Protocol):
     9. ``SERIES`` (optional): the names of the diagnostics worth a column in a report's time series.
     10. ``loop_gain(plant, x) -> M`` (optional): the hand acceleration per unit of reference acceleration of
         the loop linearised at rest at ``x``, from which a study reports the linearised poles (the RACs).
+    11. ``identifies`` (optional attribute): the link whose inertial parameters it learns; the loop asks its
+        state estimator to estimate them too (an estimator that can: the ``ekf``'s augmented state) and then calls
+        ``adopt(t, estimate)`` at every control instant, before the step, with the estimator's estimate
+        (``theta``: mass, mass centre and inertia about it; ``covariance``; ``ratio``, its consistency; ``in_force``,
+        that of the model the controller holds); the controller decides what to do with it (the ``online`` RAC's
+        gate) and returns the body's parameters its model now holds if they changed (None otherwise), which the
+        estimator's model then takes too.
+    12. ``estimation_group`` (optional attribute): a label; the runs side by side of one model, controller class
+        and label may share what their state estimator computes independently of the data (the EKF's covariance).
 
     Everything it raises while it is called (rule 2) or reset (rule 5) ends its own run with the status
     ``"failed"`` and a message naming the controller and the call; the runs beside it go on.
@@ -61,6 +70,7 @@ CONTROLLERS = Registry("controller", {
     "computed_torque": "controllers.computed_torque:ComputedTorque",
     "nmpc": "controllers.nmpc:NonlinearMPC",
     "adaptive": "controllers.adaptive:AdaptiveRAC",
+    "online": "controllers.online:OnlineRAC",
     "reactionless": "controllers.reactionless:ReactionlessRAC",
 }, Controller)
 BUILTIN = CONTROLLERS.names

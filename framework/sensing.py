@@ -18,7 +18,14 @@ obeys, named in a config as ``{ type = "module:Class", options = { ... } }``. Bu
   the base x axis, seen in the Σ_I x-y plane (the paper's hardware experiment): ``xy`` and ``yaw``.
   Otherwise the pose from the markers by least squares (Kabsch): ``r_B``, ``quat_B``. The planar tracker is
   the 3-D one's two-marker case projected on the plane;
-* ``encoders``: joint angles quantized to ``step`` (``q``).
+* ``encoders``: joint angles quantized to ``step`` (``q``), and with ``rate_sigma`` the joint rates (``qd``) with
+  Gaussian noise (the drive's rate estimate);
+* the spacecraft's own (``suite = "spacecraft"`` of :mod:`controllers.feedback`): ``star_tracker`` (the base
+  attitude ``quat_B`` turned by a small rotation of noise in the base frame, ``cross_sigma`` across the boresight
+  and ``roll_sigma`` about it), ``gyro`` (``w_B``) and ``accelerometer`` (``a_B``) in the base frame, each with
+  white noise of its random-walk density and a bias that starts at ``bias_sigma`` and walks (``bias_walk``: the
+  bias instability over a run, a random walk), and ``relative_navigation`` (the base position ``r_B`` with noise
+  ``sigma`` per axis). These carry state (their biases), one per run.
 
 Noise is drawn per signal in the fixed order of :data:`SIGNAL_ORDER`, for all rows of a call at once
 (``rng.standard_normal((rows, width))``), so that a seed gives the same noise whatever the dict order. In
@@ -53,8 +60,9 @@ class Sensor(Protocol):
        (a :class:`numpy.random.Generator` of the run), so a seed reproduces the run; ``rng = None`` asks for
        the exact signals (no noise, no quantization). It must not modify ``x`` or ``xdot`` (the loop passes
        read-only arrays).
-    3. ``variances() -> dict[str, float]`` (optional): the variance of each signal's error (noise and
-       quantization), for a state estimator to weigh it.
+    3. ``variances() -> dict[str, float]`` (optional): the variance of each signal's white error (noise and
+       quantization), for a state estimator to weigh it; a signal's value may instead be one variance per
+       component (the star tracker's ``quat_B``: per base-frame axis of its rotation-vector error).
     4. ``rate_hz`` (optional attribute, default every control step) and ``latency_s`` (default 0): it
        measures only at its own instants (the first control instant at or after each multiple of
        ``1 / rate_hz``), and a reading reaches the estimator ``latency_s`` later (at the first control instant
@@ -62,6 +70,9 @@ class Sensor(Protocol):
     5. ``stacked = True`` (optional class attribute): ``measure`` also takes the states of K runs stepping side
        by side, ``x`` (K, nx) and ``xdot`` (K, nx), with a list of their K generators, and returns (K, width)
        arrays (the built-ins do; the loop calls any other sensor once per run).
+    6. ``biases() -> dict[str, tuple[float, float]]`` (optional): the signals that carry a slowly varying bias
+       besides their white error, each ``(sigma, walk)``: the bias's standard deviation at the start and the
+       density of its random walk (unit/s/sqrt(s) for a rate's bias), for a state estimator to estimate it.
     """
 
     def measure(self, t: float, x: np.ndarray, xdot: np.ndarray, rng) -> dict[str, np.ndarray]:
@@ -235,7 +246,8 @@ class Tracker:
 
 
 class Encoders:
-    """Joint angles quantized to ``step`` (rad), with optional Gaussian noise ``sigma`` (rad)."""
+    """Joint angles quantized to ``step`` (rad), with optional Gaussian noise ``sigma`` (rad); with ``rate_sigma``
+    (rad/s) also the joint rates ``qd`` with Gaussian noise of that standard deviation (the drive's estimate)."""
 
     stacked = True
 
@@ -243,22 +255,165 @@ class Encoders:
         options = options or {}
         self.layout = layout = model.layout
         self.step, self.sigma = float(options.get("step", 0.0)), float(options.get("sigma", 0.0))
+        self.rate_sigma = options.get("rate_sigma")
         self.rate_hz, self.latency_s = options.get("rate_hz"), options.get("latency_s", 0.0)
 
     def measure(self, t, x, xdot, rng) -> dict[str, np.ndarray]:
-        q = self.layout.view(np.asarray(x, dtype=float)).q
+        s = self.layout.view(np.asarray(x, dtype=float))
+        q, out = s.q, {}
+        if self.rate_sigma is not None:
+            out["qd"] = s.qd + (0.0 if rng is None else _normal(rng, s.qd.shape, self.rate_sigma))
         if rng is None:
-            return {"q": q.copy()}
+            return {"q": q.copy(), **out}
         if self.sigma > 0:
-            q = q + (rng.normal(0.0, self.sigma, q.shape) if not isinstance(rng, list) else
-                     np.array([r.normal(0.0, self.sigma, self.layout.n) for r in rng]))
-        return {"q": quantize(q, self.step)}
+            q = q + _normal(rng, q.shape, self.sigma)
+        return {"q": quantize(q, self.step), **out}
 
     def variances(self) -> dict[str, float]:
-        return {"q": self.sigma**2 + self.step**2 / 12.0}
+        out = {"q": self.sigma**2 + self.step**2 / 12.0}
+        if self.rate_sigma is not None:
+            out["qd"] = float(self.rate_sigma) ** 2
+        return out
 
 
-SENSORS = {"state": ExactState, "inertial": Inertial, "tracker": Tracker, "encoders": Encoders}
+def _normal(rng, shape, sigma):
+    """Gaussian noise of ``sigma`` for rows of one generator, or one row per run of a list of generators."""
+    if not isinstance(rng, list):
+        return rng.normal(0.0, sigma, shape)
+    return np.array([r.normal(0.0, sigma, shape[-1]) for r in rng])
+
+
+def _schedule(options: dict, rate: float | None = None) -> tuple[float | None, float]:
+    return options.get("rate_hz", rate), float(options.get("latency_s", 0.0))
+
+
+class StarTracker:
+    """The base attitude from a star tracker (module docstring). Options: ``cross_sigma`` and ``roll_sigma``
+    (rad, 1 sigma: across and about the boresight), ``boresight`` (the base axis it looks along: 0, 1, 2 for x, y,
+    z; default z), ``rate_hz``, ``latency_s``. The measured attitude is ``R exp([n x])``, ``n`` Gaussian in the
+    base frame."""
+
+    stacked = True
+
+    def __init__(self, model, options: dict | None = None):
+        options = options or {}
+        self.layout = model.layout
+        sigma = np.full(3, float(options.get("cross_sigma", 0.0)))
+        sigma[int(options.get("boresight", 2))] = float(options.get("roll_sigma", 0.0))
+        self.sigma = sigma
+        self.rate_hz, self.latency_s = _schedule(options)
+
+    def measure(self, t, x, xdot, rng) -> dict[str, np.ndarray]:
+        quat = self.layout.view(np.asarray(x, dtype=float)).quat_B
+        single = quat.ndim == 1
+        quat = np.atleast_2d(quat)
+        if rng is not None:
+            noise = self.sigma * (np.array([r.standard_normal(3) for r in rng]) if isinstance(rng, list) else
+                                  rng.standard_normal(quat.shape[:1] + (3,)))
+            quat = (Rotation.from_quat(quat) * Rotation.from_rotvec(noise)).as_quat()
+        quat = np.array(quat, dtype=float)
+        return {"quat_B": quat[0] if single else quat}
+
+    def variances(self) -> dict[str, np.ndarray]:
+        return {"quat_B": self.sigma**2}
+
+
+class BiasedRate:
+    """A rate sensor in the base frame with white noise and a walking bias (module docstring): ``signal`` the
+    gyro's ``w_B`` or the accelerometer's ``a_B``. Options: ``noise_density`` (the white noise's density: the
+    angular or velocity random walk, unit/sqrt(Hz)), ``bias_sigma`` (the bias's standard deviation at the start),
+    ``bias_walk`` (its random-walk density, unit/sqrt(s)), ``rate_hz`` (the sample rate, default 100 Hz: a
+    sample's white noise is ``noise_density * sqrt(rate_hz)``, the mean over a sample interval), ``latency_s``.
+    Each run's bias is drawn at its first measurement and walks between measurements (over the time elapsed)."""
+
+    stacked = True
+    signal = ""
+
+    def __init__(self, model, options: dict | None = None):
+        options = options or {}
+        self.layout = model.layout
+        self.density = float(options.get("noise_density", 0.0))
+        self.bias_sigma, self.bias_walk = float(options.get("bias_sigma", 0.0)), float(options.get("bias_walk", 0.0))
+        self.rate_hz, self.latency_s = _schedule(options, 100.0)
+        self.bias, self.last = None, None
+        self._streams = _Streams(lambda rng: {"walk": rng.standard_normal((BLOCK, 3)),
+                                              "white": rng.standard_normal((BLOCK, 3))})
+
+    def exact(self, x: np.ndarray, xdot: np.ndarray) -> np.ndarray:
+        s, d = self.layout.view(np.atleast_2d(x)), self.layout.view(np.atleast_2d(xdot))
+        u = s.w_B if self.signal == "w_B" else d.v_B
+        return rotate(quat_matrix(s.quat_B).transpose(0, 2, 1), np.asarray(u, dtype=float))
+
+    def measure(self, t, x, xdot, rng) -> dict[str, np.ndarray]:
+        single = np.ndim(x) == 1
+        value = self.exact(x, xdot)
+        if rng is not None:
+            rngs = rng if isinstance(rng, list) else [rng]
+            if self.bias is None:  # each run's bias at the start, then its noise in blocks of instants
+                self.bias = np.array([self.bias_sigma * r.standard_normal(3) for r in rngs])
+                noise = self._streams.next(rngs)
+            else:
+                noise = self._streams.next(rngs)
+                self.bias = self.bias + math.sqrt(max(t - self.last, 0.0)) * self.bias_walk * noise["walk"]
+            self.last = t
+            value = value + self.bias + self.density * math.sqrt(self.rate_hz) * noise["white"]
+        return {self.signal: value[0] if single else value}
+
+    def variances(self) -> dict[str, float]:
+        return {self.signal: self.density**2 * self.rate_hz}
+
+    def biases(self) -> dict[str, tuple[float, float]]:
+        return {self.signal: (self.bias_sigma, self.bias_walk)}
+
+
+class Gyro(BiasedRate):
+    """Rate gyros on the base: ``w_B`` in the base frame (:class:`BiasedRate`; ``noise_density`` is the angular
+    random walk, rad/sqrt(s))."""
+
+    signal = "w_B"
+
+
+class Accelerometer(BiasedRate):
+    """Accelerometers at the base origin: ``a_B``, its inertial acceleration in the base frame (free fall: no
+    gravity; :class:`BiasedRate`; ``noise_density`` is the velocity random walk, (m/s)/sqrt(s))."""
+
+    signal = "a_B"
+
+
+class RelativeNavigation:
+    """The base position ``r_B`` in Σ_I from relative navigation to a target at rest in Σ_I (a lidar or camera
+    solution): Gaussian noise ``sigma`` (m) per axis; with ``velocity_sigma`` (m/s) also the base velocity, in the
+    base frame (``v_B``: the solution's range rates); ``rate_hz``, ``latency_s``."""
+
+    stacked = True
+
+    def __init__(self, model, options: dict | None = None):
+        options = options or {}
+        self.layout, self.sigma = model.layout, float(options.get("sigma", 0.0))
+        self.velocity_sigma = options.get("velocity_sigma")
+        self.rate_hz, self.latency_s = _schedule(options)
+
+    def measure(self, t, x, xdot, rng) -> dict[str, np.ndarray]:
+        s = self.layout.view(np.atleast_2d(np.asarray(x, dtype=float)))
+        out = {"r_B": np.array(s.r_B, dtype=float)}
+        if self.velocity_sigma is not None:
+            out["v_B"] = rotate(quat_matrix(s.quat_B).transpose(0, 2, 1), np.array(s.v_B, dtype=float))
+        if rng is not None:
+            out["r_B"] = out["r_B"] + _normal(rng, out["r_B"].shape, self.sigma)
+            if "v_B" in out:
+                out["v_B"] = out["v_B"] + _normal(rng, out["v_B"].shape, self.velocity_sigma)
+        return {k: v[0] for k, v in out.items()} if np.ndim(x) == 1 else out
+
+    def variances(self) -> dict[str, float]:
+        out = {"r_B": self.sigma**2}
+        if self.velocity_sigma is not None:
+            out["v_B"] = float(self.velocity_sigma) ** 2
+        return out
+
+
+SENSORS = {"state": ExactState, "inertial": Inertial, "tracker": Tracker, "encoders": Encoders,
+           "star_tracker": StarTracker, "gyro": Gyro, "accelerometer": Accelerometer,
+           "relative_navigation": RelativeNavigation}
 
 
 def is_stacked(sensor) -> bool:

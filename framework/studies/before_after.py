@@ -10,7 +10,12 @@ For each draw ``d`` (seeds ``first_seed``, ``first_seed + 1``, ...): the identif
 ``d`` (the estimators study's draw), the estimate (a non-physical one projected onto its nearest physical
 neighbour, or replaced by the nominal model, as ``[identification] physical`` says; counted either way), the
 closed loop with the feedback noise of ``[feedback] seed`` and ``d``, and its peak and RMS hand errors. With ideal
-feedback the references and the adaptive setup do not depend on the draw and run once.
+feedback the references and the adaptive setup do not depend on the draw and run once. A setup of kind ``online``
+identifies online through the loop's state estimator (:class:`controllers.online.OnlineRAC`: with the ``ekf``, its
+augmented state; with another estimator, the adaptive RAC's own least squares).
+
+With ``[[feedbacks]]`` (each a named ``[feedback]`` table) every setup runs under each of them: one identification
+per draw for all (the same estimates), the loops of each feedback side by side.
 """
 
 from __future__ import annotations
@@ -24,6 +29,7 @@ from pathlib import Path
 import numpy as np
 
 from controllers.closed_loop import runs as loop_runs
+from controllers.ekf import in_band
 
 from ..config import Key, check, read_toml
 from ..errors import ConfigError, FrameworkError
@@ -43,8 +49,10 @@ MEASURES = ("max_position_error_m", "rms_position_error_m", "max_orientation_err
 
 SETUP = {
     "name": Key("str", doc="label in the figure, tables and summary.json"),
-    "kind": Key("str", "identified", choices=("identified", "adaptive"),
-                doc="identified: identify from trials, then control; adaptive: identified online in the loop"),
+    "kind": Key("str", "identified", choices=("identified", "adaptive", "online"),
+                doc="identified: identify from trials, then control; adaptive: identified online in the loop from its "
+                    "states (the adaptive RAC's least squares); online: identified online by the loop's state "
+                    "estimator (the online RAC: the ekf's augmented state)"),
     "trials": Key("str", "paper", choices=("paper", "designed"),
                   doc="the identification config's trials, or those of [identification] designed"),
     "data": Key("str", "MC", choices=("MC", "EM"), doc="MC (base velocities) or EM (with the accelerometers)"),
@@ -84,7 +92,11 @@ SCHEMA = {
         "chunks": Key("int", 2, minimum=1, doc="with --workers or --scheduler: the draws split into this many tasks "
                       "(each simulates its own trials)"),
     },
-    "setups": Key("tables", doc="the identify-then-control (or adaptive) setups", item=SETUP),
+    "setups": Key("tables", doc="the identify-then-control (or adaptive, online) setups", item=SETUP),
+    "feedbacks": Key("tables", None, item={"name": Key("str", doc="the feedback setup's name (summary.json's "
+                                                              "feedback.<name>)"), **tracking.FEEDBACK},
+                     doc="several feedback setups, each a [feedback] table with a name: every setup runs under each "
+                         "(instead of the one [feedback])"),
 }
 
 
@@ -186,8 +198,8 @@ def _specs(config: dict) -> list[dict]:
         specs += [{"name": names[m], "model": m, "type": kind, "jacobian": None, "options": dict(options),
                    "rate_hz": rate_hz} for m in ("nominal", "true")]
     for x in config["setups"]:
-        if x["kind"] == "adaptive":
-            specs.append({"name": x["name"], "model": "nominal", "type": "adaptive", "jacobian": None,
+        if x["kind"] in ("adaptive", "online"):
+            specs.append({"name": x["name"], "model": "nominal", "type": x["kind"], "jacobian": None,
                           "options": {"link": link, **x["options"]}, "rate_hz": x["rate_hz"] or rate})
         else:
             specs.append({"name": x["name"], "model": "nominal", "type": x["controller"], "jacobian": None,
@@ -208,13 +220,21 @@ class Runner:
         self.references = [n for names in references(config).values() for n in names.values()]
 
     def measures(self, run) -> dict:
-        """A run's error measures; a run that did not end ok (diverged, failed) has infinite errors."""
+        """A run's error measures; a run that did not end ok (diverged, failed) has infinite errors. With a state
+        estimator that measures its consistency, its steps whose NEES lies in the 95 % chi-square band
+        (``nees_in_band``) of its steps with a NEES (``nees_steps``)."""
+        nees = {}
+        if run.estimator:
+            v, dof = run.estimator["nees"], run.estimator["nees_dof"]
+            counted = np.isfinite(v) & (dof > 0)
+            nees = {"nees_in_band": float(np.sum(in_band(v[counted], dof[counted]))),
+                    "nees_steps": float(np.sum(counted))}
         if not run.ok:
-            return {**{k: math.inf for k in MEASURES}, "diverged": 1.0}
+            return {**{k: math.inf for k in MEASURES}, "diverged": 1.0, **nees}
         p, o = run.position_error, run.orientation_error  # as ClosedLoopRun.metrics, without its bookkeeping
         return {"max_position_error_m": float(p.max()), "rms_position_error_m": float(np.sqrt(np.mean(p**2))),
                 "max_orientation_error_rad": float(o.max()), "rms_orientation_error_rad": float(np.sqrt(np.mean(o**2))),
-                "diverged": 0.0}
+                "diverged": 0.0, **nees}
 
     def named(self, name: str, draw: int) -> dict:
         spec = self.specs[name]
@@ -223,9 +243,12 @@ class Runner:
 
 
     def injected(self, name: str, model):
-        """Setup ``name``'s controller on ``model`` (its estimate injected), and its control rate."""
+        """Setup ``name``'s controller on ``model`` (its estimate injected), and its control rate; the runs of one
+        setup share what their state estimator computes independently of the data (``estimation_group``)."""
         spec = self.specs[name]
-        return self.s.controller(spec, model), tracking.control_rate(self.config, spec)
+        controller = self.s.controller(spec, model)
+        controller.estimation_group = name
+        return controller, tracking.control_rate(self.config, spec)
 
     def many(self, jobs: list[tuple[object, int]], rate: float) -> list[dict]:
         """The measures of the runs ``(controller, draw)`` at control ``rate``, side by side (the loop engine)."""
@@ -268,7 +291,12 @@ class BeforeAfterResult(StudyResult):
     loop became non-finite: their errors are infinite), ``draws``; and the setup's ``kind``, ``trials``, ``data``,
     ``estimator``, ``controller``, ``control_rate_hz``. The references ``nominal`` and ``true`` (the built-in
     RAC on the nominal and true models; ``nominal · <controller>`` and ``true · <controller>`` for every other
-    controller a setup uses, each setup's ratio taken to its controller's nominal run) are setups too. ``feedback`` says what the controllers saw; ``run_time_s`` the study's own time."""
+    controller a setup uses, each setup's ratio taken to its controller's nominal run) are setups too. ``feedback`` says what the controllers saw; ``run_time_s`` the study's own time.
+
+    With ``[[feedbacks]]``, ``setups`` is empty and ``feedback.<name>`` holds each feedback setup: what the
+    controllers saw (``suite``, ``estimator``, ``delay_s``, ``rate_hz``, ``noise_scale``, ``torque_sigma``), its
+    ``setups`` (as above) and ``nees_in_band_fraction``: of the true model's filter's steps, pooled over the draws,
+    the fraction whose NEES lies in its 95 % chi-square band (None for an estimator that does not measure it)."""
 
     title: str
     draws: int
@@ -280,8 +308,10 @@ class BeforeAfterResult(StudyResult):
     samples: dict = series()
 
     def runs_not_ok(self) -> list[str]:
-        return [f"setup {name!r}: {round(v['diverged_fraction'] * v['draws'])} of {v['draws']} runs diverged or failed"
-                for name, v in self.setups.items() if v["diverged_fraction"] > 0]
+        return [f"{'' if label is None else f'feedback {label!r} '}setup {name!r}: "
+                f"{round(v['diverged_fraction'] * v['draws'])} of {v['draws']} runs diverged or failed"
+                for label, setups in feedback_setups(self.summary()).items() for name, v in setups.items()
+                if v["diverged_fraction"] > 0]
 
 
 def _describe(config: dict, setup: dict | None, spec: dict) -> dict:
@@ -296,56 +326,97 @@ def _describe(config: dict, setup: dict | None, spec: dict) -> dict:
             **common}
 
 
-def _draws(config, s, runner, ids, seeds, stem) -> tuple[dict, dict]:
-    """Every setup's error measures per draw it runs, and its non-physical count."""
-    fixed = s.feedback.ideal  # the references and the adaptive setups do not depend on the draw
+def _draws(config, loops, ids, seeds, stem) -> tuple[dict, dict]:
+    """Per feedback setup (``loops``: its name, its config, :class:`tracking.Setup` and :class:`Runner`), every
+    setup's error measures per draw it runs, and its non-physical count; each draw identified once for all."""
     first = config["draws"]["first_seed"]
-    adaptive = [x["name"] for x in config["setups"] if x["kind"] == "adaptive"]
+    learners = [x["name"] for x in config["setups"] if x["kind"] in ("adaptive", "online")]
     limit = {x["name"]: x["draws"] or math.inf for x in config["setups"]}
-    once = {n: runner.named(n, seeds[0]) for n in (*runner.references, *adaptive)} if fixed else {}
-    rows = {n: [] for n in (*runner.references, *[x["name"] for x in config["setups"]])}
-    bad = {n: 0 for n in rows}
+    rows = {label: {n: [] for n in (*runner.references, *[x["name"] for x in config["setups"]])}
+            for label, _, _, runner in loops}
+    bad = {label: {n: 0 for n in rows[label]} for label in rows}
+    once = {label: {n: runner.named(n, seeds[0]) for n in (*runner.references, *learners)} if s.feedback.ideal else {}
+            for label, _, s, runner in loops}  # with ideal feedback the references and learners do not depend on the draw
     progress = Progress(len(seeds), f"[{stem}] identify, inject, control")
     for start in range(0, len(seeds), BATCH):
         block = seeds[start : start + BATCH]
         thetas = ids.draws(block) if ids else [{} for _ in block]
-        jobs = {}  # per control rate, the runs of the block (setup, controller, draw), stepped side by side
-        for seed, estimates in zip(block, thetas):
-            for n in (*runner.references, *adaptive):
-                if fixed:
-                    rows[n].append(once[n])
-                elif seed - first < limit.get(n, math.inf):
-                    spec = runner.specs[n]
-                    jobs.setdefault(tracking.control_rate(config, spec), []).append((n, s.controller(spec), seed))
-            for name, theta in estimates.items():
-                if seed - first >= limit[name]:
-                    continue
-                model, non_physical = inject(s, theta, ids.link, config["identification"]["physical"])
-                bad[name] += non_physical
-                controller, rate = runner.injected(name, model)
-                jobs.setdefault(rate, []).append((name, controller, seed))
-        for rate, runs in jobs.items():
-            for (name, _, _), row in zip(runs, runner.many([(c, d) for _, c, d in runs], rate), strict=True):
-                rows[name].append(row)
+        for label, cfg, s, runner in loops:
+            jobs = {}  # per control rate, the runs of the block (setup, controller, draw), stepped side by side
+            for seed, estimates in zip(block, thetas):
+                for n in (*runner.references, *learners):
+                    if once[label]:
+                        rows[label][n].append(once[label][n])
+                    elif seed - first < limit.get(n, math.inf):
+                        spec = runner.specs[n]
+                        jobs.setdefault(tracking.control_rate(cfg, spec), []).append((n, s.controller(spec), seed))
+                for name, theta in estimates.items():
+                    if seed - first >= limit[name]:
+                        continue
+                    model, non_physical = inject(s, theta, ids.link, config["identification"]["physical"])
+                    bad[label][name] += non_physical
+                    controller, rate = runner.injected(name, model)
+                    jobs.setdefault(rate, []).append((name, controller, seed))
+            for rate, runs in jobs.items():
+                for (name, _, _), row in zip(runs, runner.many([(c, d) for _, c, d in runs], rate), strict=True):
+                    rows[label][name].append(row)
         progress.step(len(block))
     return rows, bad
 
 
+def feedback_views(config: dict) -> list[tuple[str | None, dict]]:
+    """The study's feedback setups: ``[[feedbacks]]`` (each name with the config under that ``[feedback]``), or the
+    one ``[feedback]`` (name None)."""
+    if not config.get("feedbacks"):
+        return [(None, config)]
+    return [(f["name"], {**config, "feedback": {k: v for k, v in f.items() if k != "name"}})
+            for f in config["feedbacks"]]
+
+
 def draw_chunk(config: dict, seeds: list[int]) -> tuple[dict, dict]:
-    """The rows and non-physical counts of the draws ``seeds`` (a task of the runner's executor: it builds its
-    own plant, trials and estimators)."""
-    s = tracking.setup({**config, "controllers": _specs(config), "identified": {}})
+    """The rows and non-physical counts of the draws ``seeds``, per feedback setup (a task of the runner's executor:
+    it builds its own plant, trials and estimators)."""
+    loops = []
+    for label, cfg in feedback_views(config):
+        s = tracking.setup({**cfg, "controllers": _specs(cfg), "identified": {}})
+        loops.append((label, cfg, s, Runner(cfg, s)))
     ids = Identifications(config, config["_source"]) if any(x["kind"] == "identified" for x in config["setups"]) \
         else None
-    return _draws(config, s, Runner(config, s), ids, seeds, Path(config["_source"]).stem)
+    return _draws(config, loops, ids, seeds, Path(config["_source"]).stem)
 
 
 def _merge(chunks: list) -> tuple[dict, dict]:
     failed = [c["error"] for c in chunks if isinstance(c, dict)]
     if failed:
         raise FrameworkError(f"before_after: a task of draws failed: {failed[0]}")
-    rows = {n: [r for chunk, _ in chunks for r in chunk[n]] for n in chunks[0][0]}
-    return rows, {n: sum(bad[n] for _, bad in chunks) for n in chunks[0][1]}
+    first_rows, first_bad = chunks[0]
+    rows = {label: {n: [r for chunk, _ in chunks for r in chunk[label][n]] for n in v} for label, v in first_rows.items()}
+    return rows, {label: {n: sum(bad[label][n] for _, bad in chunks) for n in v} for label, v in first_bad.items()}
+
+
+def _feedback_summary(config: dict, cfg: dict, rows: dict, bad: dict, stem: str, label: str | None) -> dict:
+    """One feedback setup's part of the summary: what the controllers saw, every setup's statistics, and the true
+    model's filter's NEES in band (the fraction of its steps, pooled over the draws; None without a NEES)."""
+    specs = {x["name"]: x for x in config["setups"]}
+    refs = references(cfg)
+    reference_of = {n: names["nominal"] for names in refs.values() for n in names.values()}
+    reference_of.update({x["name"]: refs[_control(cfg, x)]["nominal"] if x["kind"] == "identified" else "nominal"
+                         for x in config["setups"]})
+    controllers = {spec["name"]: spec for spec in _specs(cfg)}
+    setups = {n: {**_describe(cfg, specs.get(n), controllers[n]), **_statistics(r, rows[reference_of[n]], bad[n])}
+              for n, r in rows.items()}
+    for n, v in setups.items():
+        say(f"[{stem}]{'' if label is None else ' ' + label} {n:>24}: peak position error median "
+            f"{v['max_position_error_m']['median']:.3g} m, p95 {v['max_position_error_m']['p95']:.3g} m; ratio to "
+            f"nominal {v['ratio_to_nominal']['median']:.3g}")
+    fb = cfg["feedback"]
+    true = rows["true"]
+    steps = sum(r.get("nees_steps", 0.0) for r in true)
+    return {"suite": fb["suite"], "estimator": fb["estimator"]["type"], "delay_s": fb["delay_s"],
+            "rate_hz": fb["rate_hz"] or cfg["control"]["rate_hz"], "noise_scale": fb["noise_scale"],
+            "torque_sigma": fb["torque_sigma"],
+            "nees_in_band_fraction": sum(r.get("nees_in_band", 0.0) for r in true) / steps if steps else None,
+            "setups": setups}
 
 
 def run(config: dict, executor=None) -> BeforeAfterResult:
@@ -359,29 +430,27 @@ def run(config: dict, executor=None) -> BeforeAfterResult:
     if not names or len(set(names)) != len(names) or reserved & set(names):
         raise ConfigError(f"{where} key 'setups': need at least one, with distinct names other than the references' "
                           f"({', '.join(sorted(reserved))}) (got {names})")
+    labels = [f["name"] for f in config.get("feedbacks") or []]
+    if len(set(labels)) != len(labels):
+        raise ConfigError(f"{where} key 'feedbacks': their names must be distinct (got {labels})")
     first, count = config["draws"]["first_seed"], config["draws"]["count"]
     seeds = list(range(first, first + count))
     if executor is None:
         rows, bad = draw_chunk(config, seeds)
     else:
         rows, bad = _merge(executor(draw_chunk, [(config, chunk) for chunk in _chunks(seeds, config["draws"])]))
-    specs = {x["name"]: x for x in config["setups"]}
-    reference_of = {n: names["nominal"] for names in references(config).values() for n in names.values()}
-    reference_of.update({x["name"]: references(config)[_control(config, x)]["nominal"] if x["kind"] == "identified"
-                         else "nominal" for x in config["setups"]})
-    controllers = {spec["name"]: spec for spec in _specs(config)}
-    setups = {n: {**_describe(config, specs.get(n), controllers[n]), **_statistics(r, rows[reference_of[n]], bad[n])}
-              for n, r in rows.items()}
-    for n, v in setups.items():
-        say(f"[{stem}] {n:>24}: peak position error median {v['max_position_error_m']['median']:.3g} m, "
-            f"p95 {v['max_position_error_m']['p95']:.3g} m; ratio to nominal {v['ratio_to_nominal']['median']:.3g}")
-    fb = config["feedback"]
-    return BeforeAfterResult(
-        title=config["title"] or DESCRIPTION, draws=len(seeds), first_seed=seeds[0],
-        feedback={"suite": fb["suite"], "estimator": fb["estimator"]["type"], "delay_s": fb["delay_s"],
-                  "rate_hz": fb["rate_hz"] or config["control"]["rate_hz"], "noise_scale": fb["noise_scale"]},
-        loop=config["simulation"]["loop"], setups=setups, run_time_s=time.perf_counter() - start,
-        samples={n: {m: [row[m] for row in r] for m in MEASURES} for n, r in rows.items()})
+    views = feedback_views(config)
+    parts = {label: _feedback_summary(config, cfg, rows[label], bad[label], stem, label) for label, cfg in views}
+    samples = {label: {n: {m: [row[m] for row in r] for m in MEASURES} for n, r in rows[label].items()}
+               for label, _ in views}
+    common = dict(title=config["title"] or DESCRIPTION, draws=len(seeds), first_seed=seeds[0],
+                  loop=config["simulation"]["loop"], run_time_s=time.perf_counter() - start)
+    if labels:
+        return BeforeAfterResult(**common, feedback=parts, setups={}, samples=samples)
+    part = parts[None]
+    return BeforeAfterResult(**common, feedback={k: part[k] for k in ("suite", "estimator", "delay_s", "rate_hz",
+                                                                      "noise_scale")},
+                             setups=part["setups"], samples=samples[None])
 
 
 def _chunks(seeds: list[int], cfg: dict) -> list[list[int]]:
@@ -392,9 +461,19 @@ def _chunks(seeds: list[int], cfg: dict) -> list[list[int]]:
 def metrics(summary: dict) -> dict[tuple[str, str], float]:
     """Per measure (panel) and setup (line): the median over the draws, and the median ratio to nominal."""
     out = {}
-    for name, v in summary["setups"].items():
-        out[("median peak position error [m]", name)] = v["max_position_error_m"]["median"]
-        out[("p95 peak position error [m]", name)] = v["max_position_error_m"]["p95"]
-        out[("median peak orientation error [rad]", name)] = v["max_orientation_error_rad"]["median"]
-        out[("median ratio to nominal", name)] = v["ratio_to_nominal"]["median"]
+    for label, setups in feedback_setups(summary).items():
+        prefix = "" if label is None else f"{label}: "
+        for name, v in setups.items():
+            out[("median peak position error [m]", prefix + name)] = v["max_position_error_m"]["median"]
+            out[("p95 peak position error [m]", prefix + name)] = v["max_position_error_m"]["p95"]
+            out[("median peak orientation error [rad]", prefix + name)] = v["max_orientation_error_rad"]["median"]
+            out[("median ratio to nominal", prefix + name)] = v["ratio_to_nominal"]["median"]
     return out
+
+
+def feedback_setups(summary: dict) -> dict:
+    """The setups of a summary per feedback setup: ``{name: setups}`` with ``[[feedbacks]]``, else ``{None:
+    setups}``."""
+    if summary["setups"] or not all(isinstance(v, dict) and "setups" in v for v in summary["feedback"].values()):
+        return {None: summary["setups"]}
+    return {name: v["setups"] for name, v in summary["feedback"].items()}

@@ -26,6 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from controllers import feedback as fb
+from controllers.ekf import OPTIONS as EKF_OPTIONS
 from controllers.closed_loop import LOOPS, ClosedLoopRun, Watch, loop_gain, simulate_closed_loop
 from controllers.loop import offers
 from controllers.gains import Gains, from_matrices, lqr, pole_placement
@@ -74,13 +75,71 @@ def controllers_key(names: list[str]) -> Key:
 
 _SENSORS = IDENTIFICATION["sensors"]
 
+
+def _spacecraft(sensor: str, option: str, unit: str, doc: str, minimum: float = 0.0) -> Key:
+    """A [feedback.spacecraft] key: ``None`` takes the typical value of :data:`controllers.feedback.SPACECRAFT`."""
+    value = fb.SPACECRAFT[sensor][option]
+    return Key("float", None, unit=unit, minimum=minimum, doc=f"{doc} (default {value:.3g} {unit})".replace(" )", ")"))
+
+
+SPACECRAFT_KEYS = {  # the spacecraft suite: typical values from datasheets and the literature, each source named
+    "star_tracker": {
+        "cross_sigma": _spacecraft("star_tracker", "cross_sigma", "rad", "attitude noise across the boresight, 1 sigma: "
+                                   "2 arcsec, typical of current star trackers (Markley and Crassidis, Fundamentals "
+                                   "of Spacecraft Attitude Determination and Control, Springer 2014, ch. 5: a few "
+                                   "arcsec across, several times more about the boresight)"),
+        "roll_sigma": _spacecraft("star_tracker", "roll_sigma", "rad", "attitude noise about the boresight (the base "
+                                  "z axis), 1 sigma: 10 arcsec (the same source)"),
+        "rate_hz": _spacecraft("star_tracker", "rate_hz", "Hz", "update rate: 10 Hz (e.g. the ArcSec Sagitta's "
+                               "datasheet)", 1e-3),
+        "latency_s": _spacecraft("star_tracker", "latency_s", "s", "from exposure to delivery: 30 ms (a modelling "
+                                 "choice: exposure and processing of one frame)"),
+    },
+    "gyro": {
+        "noise_density": _spacecraft("gyro", "noise_density", "rad/s^0.5", "angular random walk: 0.07 deg/sqrt(h) "
+                                     "(Northrop Grumman LN-200S fibre-optic IMU datasheet)"),
+        "bias_sigma": _spacecraft("gyro", "bias_sigma", "rad/s", "the bias at the start, 1 sigma: 1 deg/h (LN-200S "
+                                  "bias repeatability)"),
+        "bias_walk": _spacecraft("gyro", "bias_walk", "rad/s^1.5", "the bias's random walk (its instability over a "
+                                 "run): 1 deg/h reached in 100 s"),
+        "rate_hz": _spacecraft("gyro", "rate_hz", "Hz", "sample rate: 100 Hz (a sample's white noise is the random "
+                               "walk times sqrt(rate))", 1e-3),
+    },
+    "accelerometer": {
+        "noise_density": _spacecraft("accelerometer", "noise_density", "m/s^1.5", "velocity random walk: 50 "
+                                     "micro-g/sqrt(Hz) (LN-200S datasheet)"),
+        "bias_sigma": _spacecraft("accelerometer", "bias_sigma", "m/s^2", "the bias at the start, 1 sigma: 300 "
+                                  "micro-g (LN-200S bias repeatability)"),
+        "bias_walk": _spacecraft("accelerometer", "bias_walk", "m/s^2.5", "the bias's random walk: 300 micro-g "
+                                 "reached in 100 s"),
+        "rate_hz": _spacecraft("accelerometer", "rate_hz", "Hz", "sample rate: 100 Hz", 1e-3),
+    },
+    "encoders": {
+        "step": _spacecraft("encoders", "step", "rad", "joint angle resolution: 20 bits per turn (the installed "
+                            "accuracy, +-1 arcsec, of an absolute optical encoder such as Renishaw's RESOLUTE, whose "
+                            "finest resolution, 32 bits, is far below it)"),
+        "rate_sigma": _spacecraft("encoders", "rate_sigma", "rad/s", "the drive's joint-rate estimate, 1 sigma: the "
+                                  "angle at 1 kHz differenced over the 10 ms control period (step / (sqrt(6) 10 ms))"),
+        "rate_hz": _spacecraft("encoders", "rate_hz", "Hz", "sample rate: 100 Hz", 1e-3),
+    },
+    "relative_navigation": {
+        "sigma": _spacecraft("relative_navigation", "sigma", "m", "base position noise per axis, 1 sigma: 1 cm, "
+                             "typical of close-range lidar relative navigation (e.g. Jena-Optronik's RVS 3000: "
+                             "centimetre-level at tens of metres)"),
+        "rate_hz": _spacecraft("relative_navigation", "rate_hz", "Hz", "update rate: 5 Hz", 1e-3),
+        "latency_s": _spacecraft("relative_navigation", "latency_s", "s", "from measurement to delivery: 0.1 s"),
+    },
+}
+
 FEEDBACK = {
     "suite": Key("str", "ideal", choices=fb.SUITES, doc="what the controller measures: ideal (the plant's exact "
                  "state, the paper's loop), inertial (base velocities and accelerations in the base frame, joint "
-                 "angles, rates, accelerations; base pose dead-reckoned) or camera (tracked base pose, quantized "
-                 "encoders)"),
+                 "angles, rates, accelerations; base pose dead-reckoned), camera (tracked base pose, quantized "
+                 "encoders) or spacecraft (star tracker, gyro, accelerometer, encoders with rates, relative "
+                 "navigation at datasheet levels: [feedback.spacecraft])"),
     "estimator": Key("part", "none", doc="the state estimator: none (the measurements as they come), kalman (a "
-                     "kinematic Kalman filter per channel, accelerations as its inputs; docs/studies.md), or "
+                     "kinematic Kalman filter per channel, accelerations as its inputs; docs/studies.md), ekf (an "
+                     "extended Kalman filter on the controller's own model; [feedback.ekf]), or "
                      "{ type = 'module:Class', options = { ... } } of your own (the StateEstimator contract)"),
     "sensors": Key("tables", None, item={"type": Key("str", doc="a built-in sensor (state, inertial, tracker, "
                                                              "encoders) or 'module:Class' (the Sensor contract)"),
@@ -95,6 +154,11 @@ FEEDBACK = {
     "sigma": _SENSORS["sigma"],
     "quantum": _SENSORS["quantum"],
     "camera": {"rate_hz": Key("float", 60.0, unit="Hz", minimum=1e-3, doc="tracker frame rate"), **_SENSORS["camera"]},
+    "torque_sigma": Key("float", 0.0, unit="N m", minimum=0.0, doc="the actuators' torque noise (per joint, white over "
+                        "control steps: each command reaches the plant with it; the estimator knows the command). A "
+                        "modelling choice, not a datasheet's: a drive's ripple and friction; scaled by noise_scale"),
+    "spacecraft": SPACECRAFT_KEYS,
+    "ekf": {k: v for k, v in EKF_OPTIONS.items()},
     "kalman": {
         "floor": Key("float", 1e-3, minimum=0.0, doc="inertial suite: the accelerations' variation within a control "
                      "step, added to their noise as process noise (unit/s^2)"),

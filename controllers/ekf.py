@@ -1,0 +1,751 @@
+"""``ekf``: an extended Kalman filter over the free-floating state, propagated with its own model's dynamics.
+
+The filter of a run predicts with the compiled RK4 step (:mod:`controllers.discrete`) of the controller's own
+model (nominal, identified or true: a wrong model shows) under the command the plant received, and corrects
+with whatever the sensors deliver. Its error state, for a robot of ``n`` joints,
+
+    delta = [dr_B (3), dtheta (3), dq (n), dv_B (3), dw_B (3), dqd (n), the sensors' biases (3 each)]
+
+is additive but for the attitude: ``R = exp([dtheta x]) R_hat`` (a rotation vector in Σ_I, as the multiplicative
+EKF of spacecraft attitude). Its parts:
+
+* **prediction**: ``x_hat+ = step(x_hat, tau)`` (``substeps`` RK4 steps); the covariance by ``Phi = I + A h +
+  (A h)^2 / 2``, ``A`` the error-state Jacobian of the forward dynamics (CasADi's, every ``jacobian_every`` steps),
+  and the process noise: of the actuators (``torque_sigma`` per joint, held over the step: ``Gamma Sigma Gamma^T``
+  with ``Gamma = (I + A h / 2) B h``), of the model (``acceleration_sigma``: white joint accelerations, the base
+  reacting as the model says, so that the noise conserves momentum as the plant does), of the biases (random
+  walks) and of the linearisation (:data:`LINEARISATION`, :data:`INFLATION`). The command is taken as held over
+  the whole step (exact for delays that are whole control periods);
+* **measurements**: every signal of :data:`SIGNALS` a sensor delivers, weighed by its variance (rule 3 of
+  :class:`framework.sensing.Sensor`); a signal with a bias (rule 6) gets three bias states. A reading that
+  arrives ``latency_s`` after it was taken is fused on arrival by Larsen's method (:meth:`Filter.late`);
+* **conservation** (``momentum = true``): the model's total momentum and system mass centre keep their start
+  values. The model's dynamics and the process noise conserve both, so the covariance never spreads along them;
+  after every update the estimate's (second-order) violation is removed by moving the base (its position and
+  velocities solve the constraint);
+* **doubt** (``model_sigma``): while the readings' normalised innovations say the model does not explain them
+  (:meth:`Filter.track`), the filter allows a model error (white accelerations of every coordinate, base
+  included), stops imposing the model's conservation laws and trusts its predicted accelerations less: a wrong
+  model gives way to the readings, and the true model's filter stays the plain EKF;
+* **identification** (the runs whose controller names a link, ``identifies``): besides the run's filter, a
+  learning filter with the link's ten standard inertial parameters ``xi = (m, m c, I_O)`` in its state (constant,
+  the prior centred on the model's own body, ``prior_sigma``): the dynamics depend on them, and the momentum,
+  linear in them given the state, is their pseudo-measurement (the MC equations, their state errors the errors in
+  variables). :meth:`ExtendedKalman.identified` offers its estimate to the controller, which decides; the run's
+  own filter takes what the controller adopts (:meth:`ExtendedKalman.adopted`), so the learning filter's state
+  estimate never reaches the loop.
+
+Stacked: one instance for the runs side by side, every model call one mapped call, the covariance algebra
+batched NumPy, and runs of one model and controller share one covariance (``share_covariance``).
+:meth:`ExtendedKalman.nees` measures consistency (the normalised estimation error squared against the true state:
+a diagnostic, never used by the estimate).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import NamedTuple
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+from scipy.stats import chi2
+
+from framework.compiled import Columns
+from framework.config import Key
+from framework.dynamics import PARAMS_PER_BODY
+from framework.sensing import quat_matrix, rotate, turn
+
+from .discrete import (SUBSTEPS, body_jacobian, conservation_function, dynamics_jacobian, forward_function, pi_of_theta,
+                       plant_step_function, theta_of_pi)
+
+SIGNALS = ("x", "q", "qd", "qdd", "r_B", "xy", "quat_B", "yaw", "v_B", "w_B", "a_B", "alpha_B")
+BIASED = ("v_B", "w_B", "a_B", "alpha_B")  # the signals a bias state can join
+PRIOR_SIGMA = (100.0,) + (100.0,) * 3 + (100.0,) * 6  # xi = (m, m c, I_O#): kg, kg m, kg m^2
+CONSERVED = 9  # the conserved quantities: linear and angular momentum (6), the system mass centre (3)
+ITERATIONS = 1  # of the base's move onto the conservation laws: after one the violation is below 1e-14 of them
+ITERATED = 2  # Gauss-Newton iterations of the identified body's momentum pseudo-measurement
+MOMENTUM_SIGMA = 1.0  # N s, N m s: the identified body's momentum pseudo-measurement (soft: it is learning)
+FLOOR = 1e-18  # the smallest measurement variance (an exact signal: 1e-9 of its unit, round-off beside the sensors')
+# The linearisation's allowance, process noise per step in every state coordinate: 1e-9 (m, rad, m/s, rad/s) and
+# INFLATION of the coordinate's own standard deviation. The truth's error leaves the linear model at second order;
+# along the directions the model determines best (base pose and joint angles combined, to 1e-9) that is as large as
+# the covariance. Measured on the Fig. 5 task at 100 Hz, the true model's filter, NEES in band (4 draws): without
+# either 59 % of the steps (overconfident); with 1e-9 alone 91-95 % (spacecraft suite) but 76-97 % (Table 3 noise:
+# larger errors, larger second-order terms); with INFLATION 0.003 too, 88-96 % and 86-99 %; 0.01 and more made the
+# Table 3 filter conservative (11-57 % of the steps below the band)
+LINEARISATION, INFLATION = 1e-9, 0.003
+BAND = 0.95  # the two-sided chi-square band of the NEES
+MEMORY, TRUSTED = 10, 1.5  # the model's doubt: the innovations' memory (instants) and the largest ratio trusted
+DOUBT = 1e4  # the largest doubt: its model error's variance, in model_sigma^2
+
+OPTIONS = {
+    "momentum": Key("bool", True, doc="conserve the model's momentum and mass centre (a perfect pseudo-measurement "
+                    "after every update)"),
+    "torque_sigma": Key("float", None, unit="N m", minimum=0.0, doc="the actuators' torque noise the filter assumes "
+                        "(per joint, held over a step); default: the loop's [feedback] torque_sigma"),
+    "acceleration_sigma": Key("float", 0.0, unit="rad/s^2", minimum=0.0, doc="model error the filter allows: white "
+                              "noise in the joint accelerations over a step (the base reacting as the model says), "
+                              "beyond the actuators'"),
+    "jacobian_every": Key("int", 1, minimum=1, doc="recompute the dynamics' Jacobian every this many steps"),
+    "substeps": Key("int", SUBSTEPS, minimum=1, doc="RK4 substeps of the prediction per control step (the plant's: "
+                    "the true model's filter then predicts the plant exactly; 1 halves the cost, its difference at "
+                    "100 Hz is below 1e-12 of the state)"),
+    "share_covariance": Key("bool", True, doc="runs side by side of one model and controller share one covariance "
+                            "(computed at the first's estimate; their gains differ only through their states): the "
+                            "covariance algebra once per group instead of once per run"),
+    "model_sigma": Key("float", 1.0, minimum=0.0, doc="the model error allowed while the readings' normalised "
+                       "innovations say the model does not explain them: white accelerations (m/s^2, rad/s^2) of every "
+                       "coordinate, base included, times the square root of the excess (0: never; the true model's "
+                       "filter is the plain EKF)"),
+    "prior_sigma": Key("floats", list(PRIOR_SIGMA), length=10, minimum=0.0, doc="identifying a link: the prior's "
+                       "standard deviations of its standard inertial parameters (mass, kg; first moment m c, kg m; "
+                       "inertia about the link's origin, 6 entries, kg m^2)"),
+    "momentum_sigma": Key("float", MOMENTUM_SIGMA, minimum=0.0, doc="identifying a link: the momentum "
+                          "pseudo-measurement's standard deviation (N s, N m s)"),
+}
+
+
+def lag(latency: float, h: float) -> int:
+    """Control steps between a reading's instant and its arrival (the loop's rule: the first instant at or after)."""
+    return max(0, int(math.ceil(latency / h - 1e-9)))
+
+
+def solve(A: np.ndarray, B: np.ndarray) -> np.ndarray:
+    """``A^-1 B`` for stacks (k, m, m) and (k, m, p); a row whose ``A`` is singular or not finite gets NaN (its run
+    is lost, :meth:`Filter.set_aside`), the others their solution."""
+    try:
+        return np.linalg.solve(A, B)
+    except np.linalg.LinAlgError:
+        out = np.full(np.broadcast_shapes(A.shape[:-1], B.shape[:-2] + B.shape[-2:-1]) + B.shape[-1:], np.nan)
+        for i in range(len(A)):
+            try:
+                out[i] = np.linalg.solve(A[i], B[i] if B.ndim == A.ndim else B)
+            except np.linalg.LinAlgError:
+                pass
+        return out
+
+
+def skew(v: np.ndarray) -> np.ndarray:
+    """``[v x]`` of rows of vectors (k, 3) -> (k, 3, 3)."""
+    S = np.zeros(v.shape[:-1] + (3, 3))
+    S[..., 0, 1], S[..., 0, 2], S[..., 1, 2] = -v[..., 2], v[..., 1], -v[..., 0]
+    S[..., 1, 0], S[..., 2, 0], S[..., 2, 1] = v[..., 2], -v[..., 1], v[..., 0]
+    return S
+
+
+class ErrorState:
+    """The error coordinates of a robot's state (module docstring): their indices and the maps to the state."""
+
+    def __init__(self, layout):
+        n = self.n = layout.n
+        self.layout, self.d, self.att = layout, 12 + 2 * n, layout.quat_B
+        self.r, self.theta = np.arange(0, 3), np.arange(3, 6)
+        self.q, self.v = np.arange(6, 6 + n), np.arange(6 + n, 9 + n)
+        self.w, self.qd = np.arange(9 + n, 12 + n), np.arange(12 + n, 12 + 2 * n)
+        self.plain = np.r_[self.r, self.q, self.v, self.w, self.qd]  # the error coordinates that are differences
+        places = lambda part: np.arange(layout.nx)[part]  # noqa: E731
+        self.x_of = {"r": places(layout.r_B), "q": places(layout.q), "v": places(layout.v_B), "w": places(layout.w_B),
+                     "qd": places(layout.qd)}
+        self.plain_x = np.r_[self.x_of["r"], self.x_of["q"], places(layout.velocity)]  # ... and their places in x
+
+    def retract(self, X: np.ndarray, D: np.ndarray) -> np.ndarray:
+        """``x (+) delta`` of rows."""
+        out = X.copy()
+        out[:, self.plain_x] += D[:, self.plain]
+        out[:, self.att] = turn(D[:, self.theta], X[:, self.att])
+        return out
+
+    def difference(self, X: np.ndarray, Xhat: np.ndarray) -> np.ndarray:
+        """``x (-) x_hat`` of rows: the error coordinates that take ``x_hat`` to ``x``."""
+        D = np.empty((len(X), self.d))
+        D[:, self.plain] = X[:, self.plain_x] - Xhat[:, self.plain_x]
+        D[:, self.theta] = (Rotation.from_quat(X[:, self.att]) * Rotation.from_quat(Xhat[:, self.att]).inv()).as_rotvec()
+        return D
+
+    def embedding(self, X: np.ndarray) -> np.ndarray:
+        """``E = dx / d delta`` at ``x_hat`` (k, nx, d): the identity but for the quaternion, ``dq / dtheta =
+        (1/2) [[w I - [v x]]; [-v^T]]`` (the left product with ``(dtheta / 2, 0)``)."""
+        E = np.zeros((len(X), self.layout.nx, self.d))
+        E[:, self.plain_x, self.plain] = 1.0
+        quat = X[:, self.att] / np.linalg.norm(X[:, self.att], axis=1)[:, None]
+        v, w = quat[:, :3], quat[:, 3]
+        vector, scalar = np.arange(self.layout.nx)[self.att][:3], np.arange(self.layout.nx)[self.att][3]
+        E[:, vector[:, None], self.theta] = 0.5 * (w[:, None, None] * np.eye(3) - skew(v))
+        E[:, scalar, self.theta] = -0.5 * v
+        return E
+
+    def rates(self, F: np.ndarray) -> np.ndarray:
+        """The error coordinates' part of rows of state-rate derivatives ``F`` (k, nx, m): the plain rows (the
+        attitude's rate is not a plain derivative: :meth:`transition` writes it)."""
+        out = np.zeros((len(F), self.d, F.shape[2]))
+        out[:, self.plain] = F[:, self.plain_x]
+        return out
+
+    def transition(self, J: np.ndarray, B: np.ndarray, X: np.ndarray, h: float) -> tuple[np.ndarray, np.ndarray]:
+        """``(A h, B h)`` of one step in error coordinates from the forward dynamics' Jacobians ``J = dx_dot / dx``
+        and ``B = dx_dot / dtau`` at ``x_hat``: the attitude error's rate ``dw + [w_hat x] dtheta``, the others'
+        ``J E delta``."""
+        A = self.rates(J @ self.embedding(X))
+        A[:, self.theta[:, None], self.theta] = skew(X[:, self.layout.w_B])
+        A[:, self.theta[:, None], self.w] = np.eye(3)
+        return A * h, self.rates(B) * h
+
+
+@dataclass
+class Belief:
+    """A filter's estimate of its runs at one instant: states ``x`` (k, nx), biases ``b`` (k, nb), parameters
+    ``xi`` (k, 10 or 0) and the error covariance ``P`` (k, d, d)."""
+
+    x: np.ndarray
+    b: np.ndarray
+    xi: np.ndarray
+    P: np.ndarray
+
+    def copy(self) -> "Belief":
+        return Belief(self.x.copy(), self.b.copy(), self.xi.copy(), self.P.copy())
+
+
+@dataclass
+class Instant:
+    """One control instant of a filter's history: its posterior, the command held up to it (``tau``), and what
+    took the posterior before it to this one: the transition ``Phi`` and ``transfer``, the product of this
+    instant's updates' ``I - K H`` (so that an error at an earlier instant reaches this one through
+    ``transfer Phi``)."""
+
+    post: Belief
+    tau: np.ndarray
+    Phi: np.ndarray | None
+    transfer: np.ndarray | None
+
+
+class Filter:
+    """The EKF of runs of one kind: plain, or identifying body ``body`` (its ``xi`` in the state).
+
+    ``groups`` (k,) says which runs share one covariance (0 .. g-1): the covariance algebra (the transition, the
+    gains) is done once per group, at its first run's estimate (:attr:`rep`), and every run's own estimate is
+    corrected by its group's gain. Runs of one model stepping side by side at the same instants with the same
+    sensors differ in their gains only through their states (as the kinematic filter's runs, which share theirs);
+    each run in its own group is the EKF of each run."""
+
+    def __init__(self, models: list, options: dict, body: int | None, groups: np.ndarray | None = None):
+        model = models[0]
+        self.models, self.k, self.body = models, len(models), body
+        self.group = np.arange(self.k) if groups is None else np.asarray(groups)
+        self.g = int(self.group.max()) + 1
+        self.rep = np.array([int(np.flatnonzero(self.group == j)[0]) for j in range(self.g)])
+        self.err = err = ErrorState(model.layout)
+        self.h = float(options["period_s"])
+        variances = dict(options.get("variances", {}))
+        unknown = sorted(set(variances) - set(SIGNALS))
+        if unknown:
+            raise ValueError(f"ekf: no measurement model for signal {unknown[0]!r} (it reads {', '.join(SIGNALS)})")
+        self.variances = {s: np.maximum(np.atleast_1d(np.asarray(v, dtype=float)), FLOOR) for s, v in variances.items()}
+        self.lags = {s: lag(v, self.h) for s, v in options.get("latencies", {}).items()}
+        self.momentum = bool(options.get("momentum", True))
+        torque = options.get("torque_sigma")
+        self.torque_variance = float(options.get("torque_variance", 0.0) if torque is None else torque**2)
+        self.acceleration_sigma = float(options.get("acceleration_sigma", 0.0))
+        self.every = int(options.get("jacobian_every", 1))
+        self.allowance = float(options.get("model_sigma", 1.0))
+        self.momentum_sigma = float(options.get("momentum_sigma", MOMENTUM_SIGMA))
+        biased = {s: tuple(map(float, b)) for s, b in options.get("biases", {}).items()
+                  if s in BIASED and s in variances and (b[0] > 0 or b[1] > 0)}
+        self.bias = {s: np.arange(err.d + 3 * i, err.d + 3 * i + 3) for i, s in enumerate(biased)}
+        self.bias_prior, self.nb = biased, 3 * len(biased)
+        self.ixi = np.arange(err.d + self.nb, err.d + self.nb + PARAMS_PER_BODY) if body is not None else np.arange(0)
+        self.d = err.d + self.nb + len(self.ixi)
+        self.prior_sigma = np.asarray(options.get("prior_sigma", PRIOR_SIGMA), dtype=float)
+        self.params = np.array([m.params for m in models])
+        k, g = self.k, self.g
+        self.step = Columns(plant_step_function(model, int(options.get("substeps", SUBSTEPS))), k, compile=False)
+        self.forward = Columns(forward_function(model), k, compile=False)
+        self.conserved = Columns(conservation_function(model), k, compile=False)
+        self.jacobian = Columns(dynamics_jacobian(model), g, compile=False)
+        self.body_jacobian = Columns(body_jacobian(model, body), g, compile=False) if body is not None else None
+        self.slots = slice(PARAMS_PER_BODY * body, PARAMS_PER_BODY * (body + 1)) if body is not None else None
+
+    # --- the identified body's parameters ---
+
+    def theta(self, xi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """θ (rows, 10) of ``xi`` and ``dθ / dxi`` (rows, 10, 10) (the last asked kept: asked many times a step)."""
+        key = xi.tobytes()
+        if getattr(self, "_theta_key", None) != key:
+            if not hasattr(self, "_theta_map") or self._theta_map[0] != len(xi):
+                self._theta_map = (len(xi), Columns(theta_of_pi(), max(1, len(xi)), label="ekf-theta", c_order=True))
+            theta, dtheta = self._theta_map[1](xi)
+            self._theta_key, self._theta_value = key, (theta, dtheta)
+        return self._theta_value
+
+    def params_of(self, belief: Belief, rows=slice(None)) -> np.ndarray:
+        if self.body is None:
+            return self.params[rows]
+        P = self.params[rows].copy()
+        P[:, self.slots] = self.theta(belief.xi[rows])[0]
+        return P
+
+    # --- the start, the steps ---
+
+    def reset(self, X0: np.ndarray) -> None:
+        P = np.zeros((self.g, self.d, self.d))
+        for s, idx in self.bias.items():
+            P[:, idx, idx] = self.bias_prior[s][0] ** 2
+        xi = np.zeros((self.k, 0))
+        if self.body is not None:
+            xi = np.array([pi_of_theta(m.params[self.slots]) for m in self.models])
+            P[:, self.ixi, self.ixi] = self.prior_sigma**2
+        self.belief = Belief(np.array(X0, dtype=float), np.zeros((self.k, self.nb)), xi, P)
+        self.start, self.lost = self.belief.copy(), np.zeros(self.k, dtype=bool)
+        self.c0 = self.conserved(self.belief.x, self.params_of(self.belief))[0]
+        self.history: list[Instant] = []
+        self.depth = max(self.lags.values(), default=0) + 1
+        self.steps, self.J = 0, None
+        self.constraint, self.nis = None, None
+        self.ratio, self.doubt = np.ones(self.g), np.zeros(self.g)
+
+    def update(self, m: dict, tau: np.ndarray, start: bool) -> np.ndarray:
+        """One control instant: the prediction over the step under ``tau`` (not at the ``start``), the readings taken
+        now, the conservation laws, then the readings that were taken earlier and arrive now (:meth:`late`)."""
+        now = {s: v for s, v in m.items() if self.lags.get(s, 0) == 0}
+        Phi = None
+        if start:
+            self.jacobians(self.belief, tau)
+            prior = self.belief
+        else:
+            prior, Phi = self.predict(self.belief, tau)
+        self.transfer = np.broadcast_to(np.eye(self.d), (self.g, self.d, self.d))
+        self.belief = self.correct(prior, now, tau)
+        self.history.append(Instant(self.belief, tau, Phi, self.transfer))
+        self.history = self.history[-self.depth:]
+        late = {}
+        for s, v in m.items():
+            if self.lags.get(s, 0) > 0:
+                late.setdefault(self.lags[s], {})[s] = v
+        for lag_, readings in sorted(late.items()):
+            if lag_ < len(self.history):
+                self.belief = self.late(self.history[-1 - lag_], lag_, readings)
+                self.history[-1].post = self.belief
+        return self.belief.x
+
+    def late(self, then: Instant, steps: int, m: dict) -> Belief:
+        """The readings ``m`` taken ``steps`` instants ago (at ``then``), fused now (Larsen, Andersen, Ravn and
+        Poulsen 1998): their innovation and gain at that instant's posterior, carried here by ``M``, the product of
+        the instants since of ``transfer Phi`` (the cross-covariance of now's error with then's is ``M P_then``):
+        for a linear system the estimate and covariance are those of fusing them then and filtering since."""
+        M = np.broadcast_to(np.eye(self.d), (self.g, self.d, self.d))
+        for entry in self.history[len(self.history) - steps:]:
+            M = entry.transfer @ entry.Phi @ M
+        y, H, R = self.stacked(then.post, m, then.tau)
+        P_then = then.post.P
+        PHt = M @ P_then @ H.transpose(0, 2, 1)
+        S = H @ P_then @ H.transpose(0, 2, 1) + R
+        K = solve(S, PHt.transpose(0, 2, 1)).transpose(0, 2, 1)
+        out = self.shifted(self.belief, np.einsum("kij,kj->ki", K[self.group], y))
+        out.P = self.belief.P - K @ PHt.transpose(0, 2, 1)
+        out.P = 0.5 * (out.P + out.P.transpose(0, 2, 1))
+        return out
+
+    def predict(self, belief: Belief, tau: np.ndarray) -> tuple[Belief, np.ndarray]:
+        """The prior at the next instant under ``tau`` held: each run's model RK4 step; each group's covariance
+        through its transition and process noise."""
+        err, h, g, d, rep = self.err, self.h, self.g, self.d, self.rep
+        if self.steps % self.every == 0:
+            self.jacobians(belief, tau)
+        self.steps += 1
+        Ah, Bh = err.transition(self.J, self.B, belief.x[rep], h)
+        A = np.zeros((g, d, d))
+        A[:, :err.d, :err.d] = Ah
+        if self.body is not None:  # the state's dependence on the parameters over the step
+            A[:, :err.d, self.ixi] = self.dfdxi * h
+        Phi = np.eye(d) + A + 0.5 * A @ A
+        G = np.zeros((g, d, Bh.shape[2]))
+        G[:, :err.d] = Bh + 0.5 * Ah @ Bh
+        Q = self.torque_variance * G @ G.transpose(0, 2, 1)
+        if self.acceleration_sigma > 0:  # joint accelerations, the base reacting: the torques H* a
+            Ga = G @ solve(self.B[:, err.x_of["qd"], :], np.broadcast_to(np.eye(err.n), (g, err.n, err.n)))
+            Q += self.acceleration_sigma**2 * Ga @ Ga.transpose(0, 2, 1)
+        if self.allowance > 0 and self.doubt.any():  # white accelerations of every coordinate: breaks momentum
+            a = self.doubt * self.allowance**2
+            for pos, vel in ((err.r, err.v), (err.theta, err.w), (err.q, err.qd)):
+                Q[:, pos, pos] += (a * h**4 / 4)[:, None]
+                Q[:, vel, vel] += (a * h**2)[:, None]
+                Q[:, pos, vel] += (a * h**3 / 2)[:, None]
+                Q[:, vel, pos] += (a * h**3 / 2)[:, None]
+        for s, idx in self.bias.items():
+            Q[:, idx, idx] += self.bias_prior[s][1] ** 2 * h
+        diag = np.einsum("kii->ki", belief.P[:, :err.d, :err.d])
+        Q[:, range(err.d), range(err.d)] += LINEARISATION**2 + INFLATION**2 * diag
+        x = self.step(belief.x, tau, np.array([h]), self.params_of(belief))[0]
+        P = Phi @ belief.P @ Phi.transpose(0, 2, 1) + Q
+        return Belief(x, belief.b.copy(), belief.xi.copy(), P), Phi
+
+    def jacobians(self, belief: Belief, tau: np.ndarray) -> None:
+        """The forward dynamics' Jacobians at each group's estimate (and in the identified body's ``xi``)."""
+        rep = self.rep
+        params = self.params_of(belief, rep)
+        _, self.J, self.B = self.jacobian(belief.x[rep], tau[rep], params)
+        if self.body is not None:
+            theta, dtheta = self.theta(belief.xi[rep])
+            dfdtheta, _ = self.body_jacobian(belief.x[rep], tau[rep], params, theta)
+            self.dfdxi = self.err.rates(dfdtheta @ dtheta)
+
+    def shifted(self, belief: Belief, D: np.ndarray) -> Belief:
+        """``belief`` with its estimates moved by error coordinates ``D`` (k, d) (its covariances as they are)."""
+        return Belief(self.err.retract(belief.x, D[:, :self.err.d]), belief.b + D[:, self.err.d:self.err.d + self.nb],
+                      belief.xi + D[:, self.ixi], belief.P)
+
+    # --- the corrections ---
+
+    def correct(self, belief: Belief, m: dict, tau: np.ndarray) -> Belief:
+        """The readings ``m`` taken at this instant, then the conservation laws (after the start)."""
+        if any(s in self.variances for s in m):
+            belief, self.nis = self.gain(belief, *self.stacked(belief, m, tau))
+            self.track(*self.nis)
+        if self.momentum and self.steps > 0:
+            belief = self.conserve(belief, self.doubt[self.group] == 0)
+        return belief
+
+    def track(self, nis: np.ndarray, dof: int) -> None:
+        """How far the model is from explaining the readings: their normalised innovations squared per degree of
+        freedom, averaged over the group's runs and about :data:`MEMORY` instants (``ratio``; 1 when the model and
+        the noise are right), and the doubt it casts, ``ratio - TRUSTED`` where positive: the multiple of
+        ``model_sigma^2`` of the model error the next predictions allow (an adaptive process noise); while it is not
+        zero the model's conservation laws are not imposed and its accelerations are as uncertain. The true model's
+        filter stays the plain EKF."""
+        per_run = np.minimum(np.nan_to_num(nis / dof, nan=1.0), 1e12)
+        per_group = np.bincount(self.group, per_run, self.g) / np.bincount(self.group, None, self.g)
+        weight = 1.0 / MEMORY
+        self.ratio = (1 - weight) * self.ratio + weight * per_group
+        self.doubt = np.clip(self.ratio - TRUSTED, 0.0, DOUBT) if self.allowance > 0 else np.zeros(self.g)
+
+    def stacked(self, belief: Belief, m: dict, tau: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The innovations (k, m) of the readings ``m``, and their Jacobians (g, m, d) and noise covariance (g, m, m)
+        at each group's estimate."""
+        self.cache = {}  # what several readings share at this estimate: rotations, the model's rates
+        rows = [self.reading(belief, s, np.atleast_2d(np.asarray(v, dtype=float)), tau) for s, v in m.items()
+                if s in self.variances]
+        y = np.concatenate([r[0] for r in rows], axis=1)
+        H = np.concatenate([r[1] for r in rows], axis=1)
+        R = np.zeros((self.g, y.shape[1], y.shape[1]))
+        at = 0
+        for _, _, block in rows:
+            size = block.shape[1]
+            R[:, at:at + size, at:at + size] = block
+            at += size
+        return y, H, R
+
+    def gain(self, belief: Belief, y: np.ndarray, H: np.ndarray, R: np.ndarray, transfer: bool = True
+             ) -> tuple[Belief, tuple]:
+        """The Kalman update with innovations ``y`` (k, m) and each group's ``H`` (g, m, d), ``R`` (g, m, m) (Joseph
+        form); and the runs' normalised innovations squared with their degrees of freedom."""
+        P = belief.P
+        PHt = P @ H.transpose(0, 2, 1)
+        S_inv = solve(H @ PHt + R, np.broadcast_to(np.eye(H.shape[1]), (self.g, H.shape[1], H.shape[1])))
+        K = PHt @ S_inv
+        out = self.shifted(belief, np.einsum("kij,kj->ki", K[self.group], y))
+        I_KH = np.eye(self.d) - K @ H
+        out.P = I_KH @ P @ I_KH.transpose(0, 2, 1) + K @ R @ K.transpose(0, 2, 1)
+        self.last_gain = K
+        if transfer:
+            self.transfer = I_KH @ self.transfer
+        nis = np.einsum("ki,kij,kj->k", y, S_inv[self.group], y)
+        return out, (nis, y.shape[1])
+
+    def conserve(self, belief: Belief, trusted: np.ndarray) -> Belief:
+        """The model's momentum and mass centre at their start values. Its dynamics and the process noise (torques,
+        :meth:`predict`) conserve both, so the covariance has no spread along them; what the updates leave is the
+        estimate's second-order violation, removed by moving the base (its position for the mass centre, its
+        velocities for the momentum: the constraint solved for them). With an identified body the momentum also
+        depends on ``xi``: then first a perfect pseudo-measurement of the momentum (the MC equations), in the
+        directions where the covariance has spread (:func:`conditioned`). Runs whose model is in doubt
+        (``trusted`` False) keep their estimate."""
+        if self.body is not None:  # the constraint soft: moving the base onto it would hide the parameters' error
+            return self.identify(belief, trusted)
+        base, base_x = np.r_[self.err.r, self.err.v, self.err.w], np.r_[self.err.x_of["r"], self.err.x_of["v"],
+                                                                        self.err.x_of["w"]]
+        for _ in range(ITERATIONS):  # the angular momentum is bilinear in the base position and velocities
+            c, C = self.conserved(belief.x, self.params_of(belief))
+            D = np.zeros((self.k, self.d))
+            D[:, base] = solve(C[:, :, base_x], np.where(trusted[:, None], self.c0 - c,
+                                                         0.0)[:, :, None])[:, :, 0]
+            belief = self.shifted(belief, D)
+        rep = self.rep
+        self.constraint = C[rep] @ self.err.embedding(belief.x[rep])  # (for nees: each group's, at its estimate)
+        return belief
+
+    def identify(self, belief: Belief, trusted: np.ndarray) -> Belief:
+        """The momentum of the model with the identified body conserved (the MC equations: linear in ``xi``, the
+        body's standard parameters, given the state), a pseudo-measurement of ``momentum_sigma`` (soft: the model
+        is being learnt), iterated :data:`ITERATED` times (Gauss-Newton from the prior: bilinear in the state and
+        ``xi``). The start is at rest, so the momentum's start value is zero whatever ``xi``. (The mass centre's
+        conservation is left out here: it needs the base position to 1e-4 m, and the relative navigation's 1 cm
+        biased the mass by tens of kilograms, measured.)"""
+        prior, R = belief, np.broadcast_to(np.diag(np.full(6, self.momentum_sigma**2)), (self.g, 6, 6))
+        for _ in range(ITERATED):
+            c, H = self.constraint_rows(belief)
+            H = H[:, :6]
+            y = np.where(trusted[:, None], self.c0 - c, 0.0)[:, :6] + np.einsum("kij,kj->ki", H, self.delta(belief, prior))
+            belief, _ = self.gain(prior, y, H[self.rep], R, transfer=False)
+        self.transfer = (np.eye(self.d) - self.last_gain @ H[self.rep]) @ self.transfer
+        return belief
+
+    def delta(self, new: Belief, old: Belief) -> np.ndarray:
+        """The error coordinates (k, d) that take ``old``'s estimates to ``new``'s."""
+        D = np.zeros((self.k, self.d))
+        D[:, :self.err.d] = self.err.difference(new.x, old.x)
+        D[:, self.err.d:self.err.d + self.nb] = new.b - old.b
+        D[:, self.ixi] = new.xi - old.xi
+        return D
+
+    def constraint_rows(self, belief: Belief) -> tuple[np.ndarray, np.ndarray]:
+        """The conserved quantities of the runs' estimates (k, 9) and their Jacobians in the error coordinates
+        (k, 9, d); the state part kept for :meth:`nees`."""
+        params = self.params_of(belief)
+        c, C = self.conserved(belief.x, params)
+        H = np.zeros((self.k, CONSERVED, self.d))
+        H[:, :, :self.err.d] = C @ self.err.embedding(belief.x)
+        if self.body is not None:
+            theta, dtheta = self.theta(belief.xi)
+            _, dcdtheta = self.body_jacobian_all(belief.x, params, theta)
+            H[:, :, self.ixi] = dcdtheta @ dtheta
+        return c, H
+
+    def body_jacobian_all(self, x: np.ndarray, params: np.ndarray, theta: np.ndarray):
+        """:func:`controllers.discrete.body_jacobian` at every run (the conserved quantities need no torque)."""
+        if not hasattr(self, "_body_all"):
+            self._body_all = Columns(body_jacobian(self.models[0], self.body), self.k, compile=False)
+        return self._body_all(x, np.zeros((self.k, self.err.n)), params, theta)
+
+    def reading(self, belief: Belief, s: str, z: np.ndarray, tau) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Signal ``s``'s innovations (k, m), and at each group's estimate its Jacobian ``H`` (g, m, d) and noise
+        covariance (g, m, m)."""
+        err, x, rep, g = self.err, belief.x, self.rep, self.g
+        view = err.layout.view(x)
+        width = 3 if s == "quat_B" else z.shape[1]
+        H = np.zeros((g, width, self.d))
+        R = np.zeros((g, width, width))
+        if s != "quat_B":
+            R[:] = np.diag(np.broadcast_to(self.variances[s], (width,)))
+        if s == "x":
+            y = err.difference(z, x)
+            H[:, :, :err.d] = np.eye(err.d)
+        elif s in ("q", "qd", "r_B", "xy"):
+            part = {"q": "q", "qd": "qd", "r_B": "r", "xy": "r"}[s]
+            idx = getattr(err, part)[:width]
+            y = z - x[:, err.x_of[part][:width]]
+            H[:, np.arange(width), idx] = 1.0
+        elif s == "quat_B":
+            y = (Rotation.from_quat(z) * Rotation.from_quat(view.quat_B).inv()).as_rotvec()
+            H[:, :, err.theta] = np.eye(3)
+            Rb = quat_matrix(view.quat_B[rep])  # a per-axis variance is in the base frame's axes
+            R = Rb @ (np.broadcast_to(self.variances[s], (3,)) * np.eye(3)) @ Rb.transpose(0, 2, 1)
+        elif s == "yaw":
+            Rb = quat_matrix(view.quat_B)
+            y = np.angle(np.exp(1j * (z[:, 0] - np.arctan2(Rb[:, 1, 0], Rb[:, 0, 0]))))[:, None]
+            H[:, 0, err.theta[2]] = 1.0
+        elif s in ("v_B", "w_B", "a_B", "alpha_B"):
+            y, H = self.base_reading(belief, s, z, tau, H)
+        else:  # qdd
+            y = z - self.model_rates(belief, tau)[:, err.x_of["qd"]]
+            H[:, :, :err.d] = self.rates(belief)[:, err.qd]
+            if self.body is not None:
+                H[:, :, self.ixi] = self.dfdxi[:, err.qd]
+        if s in ("qdd", "a_B", "alpha_B"):
+            # the acceleration read is under the torque applied, the commanded one with the actuators' noise; and the
+            # model's accelerations are as doubtful as the model
+            rows = {"qdd": err.x_of["qd"], "a_B": err.x_of["v"], "alpha_B": err.x_of["w"]}[s]
+            Bu = self.B[:, rows, :] if s == "qdd" else self.to_base(belief)[rep] @ self.B[:, rows, :]
+            R = R + self.torque_variance * Bu @ Bu.transpose(0, 2, 1) + \
+                (self.doubt * self.allowance**2)[:, None, None] * np.eye(width)
+        return y, H, R
+
+    def rates(self, belief: Belief) -> np.ndarray:
+        """``d x_dot / d delta`` in error coordinates' rows (g, d0, d0) from the step's Jacobian, at each group's
+        estimate."""
+        if "rates" not in self.cache:
+            self.cache["rates"] = self.err.rates(self.J @ self.err.embedding(belief.x[self.rep]))
+        return self.cache["rates"]
+
+    def model_rates(self, belief: Belief, tau: np.ndarray) -> np.ndarray:
+        """The model's state rates (k, nx) at the estimates under ``tau``."""
+        if "model" not in self.cache:
+            self.cache["model"] = self.forward(belief.x, tau, self.params_of(belief))[0]
+        return self.cache["model"]
+
+    def to_base(self, belief: Belief) -> np.ndarray:
+        """The rotations Σ_I -> base frame (k, 3, 3) of the estimates."""
+        if "to_base" not in self.cache:
+            self.cache["to_base"] = quat_matrix(self.err.layout.view(belief.x).quat_B).transpose(0, 2, 1)
+        return self.cache["to_base"]
+
+    def base_reading(self, belief: Belief, s: str, z: np.ndarray, tau, H: np.ndarray):
+        """A base-frame reading ``R^T u + b``: ``u`` the base velocity (``v_B``, ``w_B``) or acceleration (``a_B``,
+        ``alpha_B``, from the model's forward dynamics under ``tau``) in Σ_I, ``b`` its bias state if it has one."""
+        err, x, rep = self.err, belief.x, self.rep
+        Rt = self.to_base(belief)
+        part = "v" if s in ("v_B", "a_B") else "w"
+        if s in ("v_B", "w_B"):
+            u = x[:, err.x_of[part]]
+            H[:, :, getattr(err, part)] = Rt[rep]
+        else:
+            u = self.model_rates(belief, tau)[:, err.x_of[part]]
+            H[:, :, :err.d] = Rt[rep] @ self.rates(belief)[:, getattr(err, part)]
+            if self.body is not None:
+                H[:, :, self.ixi] = Rt[rep] @ self.dfdxi[:, getattr(err, part)]
+        H[:, :, err.theta] += Rt[rep] @ skew(u[rep])  # R = exp(dtheta) R_hat: d(R^T u)/d dtheta = R_hat^T [u x]
+        predicted = rotate(Rt, u)
+        if s in self.bias:
+            predicted = predicted + belief.b[:, self.bias[s] - err.d]
+            H[:, :, self.bias[s]] = np.eye(3)
+        return z - predicted, H
+
+    def set_aside(self) -> None:
+        """Runs whose estimate is no longer finite are lost: their rows restart from the start (so that the batched
+        algebra stays finite; their estimates are NaN to the loop, which ends them), and a group whose covariance is
+        no longer finite restarts from the start's, its first run still going its representative."""
+        b = self.belief
+        bad = ~(np.isfinite(b.x).all(axis=1) & np.isfinite(b.xi).all(axis=1) & np.isfinite(b.b).all(axis=1))
+        bad |= ~np.isfinite(b.P).all(axis=(1, 2))[self.group]
+        self.lost |= bad
+        if not bad.any():
+            return
+        broken = ~np.isfinite(b.P).all(axis=(1, 2))
+        for belief in [b] + [entry.post for entry in self.history]:
+            for name in ("x", "b", "xi"):
+                getattr(belief, name)[bad] = getattr(self.start, name)[bad]
+            belief.P[broken] = self.start.P[broken]
+        for j in range(self.g):
+            going = np.flatnonzero((self.group == j) & ~self.lost)
+            if len(going):
+                self.rep[j] = going[0]
+
+    # --- what it tells ---
+
+    def nees(self, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The NEES of the state part of each run's estimate against the true states ``X`` (k, nx), and its degrees
+        of freedom (k,): over the state's error coordinates but the directions the conservation laws fix (the
+        estimate and the truth both satisfy them), and those the covariance has not yet opened (a start known
+        exactly)."""
+        err, group = self.err, self.group
+        e = err.difference(X, self.belief.x)
+        P = self.belief.P[:, :err.d, :err.d]
+        if self.momentum and self.constraint is not None:  # each group's basis, at its estimate
+            N = np.linalg.qr(np.nan_to_num(self.constraint).transpose(0, 2, 1), mode="complete")[0][:, :, CONSERVED:]
+            e = np.einsum("kji,kj->ki", N[group], e)
+            P = N.transpose(0, 2, 1) @ P @ N
+        scale = np.sqrt(np.maximum(np.einsum("kii->ki", P), 1e-300))
+        Pn = np.nan_to_num(P / scale[:, :, None] / scale[:, None, :])
+        en = e / scale[group]
+        values, vectors = np.linalg.eigh(Pn)
+        keep = values > 1e-9 * values[:, -1:]
+        inverse = np.where(keep, 1.0 / np.where(keep, values, 1.0), 0.0)
+        coordinates = np.einsum("kji,kj->ki", vectors[group], en)
+        nees = np.sum(coordinates**2 * inverse[group], axis=1)
+        return np.where(self.lost, np.nan, nees), keep.sum(axis=1)[group]
+
+
+class Identified(NamedTuple):
+    """An estimator's estimate of an identified body: ``theta`` (10,) (mass, mass centre, inertia about it, in the
+    body's frame), ``covariance`` (10, 10), and ``ratio``: the readings' normalised innovations squared per degree of
+    freedom, averaged over the last instants (1 when the model with this estimate explains them: a consistency
+    test), and ``in_force`` the same of the run's own filter, on the model its controller holds."""
+
+    theta: np.ndarray
+    covariance: np.ndarray
+    ratio: float
+    in_force: float = 1.0
+
+
+def in_band(nees: np.ndarray, dof: np.ndarray, band: float = BAND) -> np.ndarray:
+    """Whether each NEES lies within the two-sided ``band`` of the chi-square distribution of its degrees of freedom."""
+    low, high = chi2.ppf((1 - band) / 2, dof), chi2.ppf((1 + band) / 2, dof)
+    return (nees >= low) & (nees <= high)
+
+
+class ExtendedKalman:
+    """``ekf`` (module docstring): one stacked instance for the runs side by side. Every run's state estimate is a
+    plain :class:`Filter`'s on its controller's model; a run that identifies a body (``identify``) has besides a
+    learning :class:`Filter` with the body's parameters in its state, whose estimate the controller is offered
+    (:meth:`identified`) and whose state estimate it never sees: an estimate that goes wrong cannot take the loop
+    with it. What the controller adopts the plain filter's model takes too (:meth:`adopted`).
+
+    Options (:data:`OPTIONS`; the loop adds ``period_s``, the sensors' ``variances``, ``biases`` and
+    ``latencies``, ``torque_variance`` (the actuators' noise), and per run ``identify`` (the link its controller
+    identifies, or None) and ``groups`` (the runs that may share their covariance))."""
+
+    stacked = True
+    OPTIONS = OPTIONS
+
+    def __init__(self, models, options: dict | None = None):
+        options = dict(options or {})
+        models = models if isinstance(models, list) else [models]
+        identify = options.get("identify") or [None] * len(models)
+        share = options.get("groups") if options.get("share_covariance", True) else None
+        keys = list(share) if share is not None else list(range(len(models)))
+        labels: dict = {}  # (a run that identifies a body shares nothing: its model changes on its own)
+        groups = np.array([labels.setdefault(keys[k] if identify[k] is None else ("own", k), len(labels))
+                           for k in range(len(models))])
+        self.plain = Filter(models, options, None, groups)
+        kinds: dict = {}
+        for k, (model, link) in enumerate(zip(models, identify)):
+            if link is None:
+                continue
+            if model.description.frames[link].xyz.any() or not np.allclose(model.description.frames[link].R, np.eye(3)):
+                raise ValueError(f"ekf: link {link!r} is fixed to its body away from the body's frame; identify the "
+                                 "body's own link")
+            kinds.setdefault(model.description.body_index(link), []).append(k)
+        self.rows = list(kinds.values())
+        self.learners = [Filter([models[k] for k in rows], options, body) for body, rows in kinds.items()]
+        self.K, self.nx = len(models), models[0].nx
+
+    def reset(self, t0: float, x0: np.ndarray) -> None:
+        X0 = np.atleast_2d(np.asarray(x0, dtype=float))
+        self.single = np.ndim(x0) == 1
+        X0 = np.broadcast_to(X0, (self.K, self.nx))
+        self.plain.reset(X0)
+        for rows, f in zip(self.rows, self.learners):
+            f.reset(X0[rows])
+        self.started = False
+
+    def update(self, t: float, measurements: dict, tau: np.ndarray) -> np.ndarray:
+        tau = np.broadcast_to(np.atleast_2d(np.asarray(tau, dtype=float)), (self.K, np.shape(tau)[-1]))
+        m = {s: np.atleast_2d(np.asarray(v, dtype=float)) for s, v in measurements.items()}
+        for f, rows in [(self.plain, slice(None))] + list(zip(self.learners, self.rows)):
+            with np.errstate(all="ignore"):  # a run gone non-finite is set aside (its row NaN from now on)
+                try:
+                    f.update({s: v[rows] for s, v in m.items()}, tau[rows], not self.started)
+                except ValueError:  # a quaternion gone non-finite in one run's rotations
+                    f.belief.x[~np.isfinite(f.belief.x).all(axis=1)] = np.nan
+            f.set_aside()
+        self.started = True
+        out = np.where(self.plain.lost[:, None], np.nan, self.plain.belief.x)
+        return out[0] if self.single else out
+
+    def nees(self, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Per run: the NEES of its state estimate against the true state (:meth:`Filter.nees`) and its degrees of
+        freedom."""
+        return self.plain.nees(np.atleast_2d(X))
+
+    def identified(self) -> list:
+        """Per run: None, or for a run that identifies a body an :class:`Identified`: the body's ten parameters
+        (mass, mass centre, inertia about it) now, their covariance (through the Jacobian of ``xi -> theta``), and
+        the innovations' ratio of its learning filter (:meth:`Filter.track`)."""
+        out = [None] * self.K
+        for rows, f in zip(self.rows, self.learners):
+            theta, dtheta = f.theta(f.belief.xi)
+            Pxi = f.belief.P[:, f.ixi][:, :, f.ixi][f.group]
+            cov = dtheta @ Pxi @ dtheta.transpose(0, 2, 1)
+            ratio = np.where(f.lost, np.inf, f.ratio[f.group])
+            in_force = self.plain.ratio[self.plain.group]
+            for i, k in enumerate(rows):
+                if not f.lost[i]:
+                    out[k] = Identified(theta[i], cov[i], float(ratio[i]), float(in_force[k]))
+        return out
+
+    def adopted(self, k: int, theta: np.ndarray) -> None:
+        """Run ``k``'s controller took ``theta`` for its identified body: its plain filter's model takes it too (the
+        conservation laws' start values with it)."""
+        for rows, f in zip(self.rows, self.learners):
+            if k in rows:
+                self.plain.params[k, f.slots] = theta
+                self.plain.c0[k] = self.plain.conserved(self.plain.start.x, self.plain.params)[0][k]

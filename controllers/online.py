@@ -1,0 +1,156 @@
+"""``online``: RAC that identifies its payload online from what the loop's state estimator identifies.
+
+The errors-in-variables problem of the adaptive RAC (:mod:`controllers.adaptive`: least squares on the MC
+equations of noisy loop states is biased, and its standard errors do not see the bias) is the state
+estimator's to solve: this controller names the link it learns (``identifies``), the loop's estimator carries that
+link's parameters in its state (the ``ekf``'s augmented state, :mod:`controllers.ekf`: the dynamics and the
+conservation laws of the model with the parameters, the states' errors the errors in the variables), and each
+step the loop hands the controller the estimator's estimate (``adopt``). The controller injects it into its
+RAC's model only when it passes a consistency test:
+
+* the model in force does not explain the readings and the estimator's model with the estimate does (their
+  normalised innovations squared per degree of freedom, averaged over the last instants, above and at most
+  ``max_innovation_ratio``: :meth:`controllers.ekf.Filter.track`),
+* the mass is at least the link's own (a grasped object adds mass), and the estimate's mass and mass centre are
+  determined: their standard deviations, from the estimator's covariance, at most ``max_relative_std`` of their
+  scale (the mass; the mass centre's distance, at least the link's own or 0.1 m),
+* it has settled: the estimate offered :data:`SETTLE_S` before agrees with it to the same fraction,
+* it is a physical body the model accepts, and it is due (at most every ``1 / update_rate_hz``).
+
+A model injected that the run's own filter finds does not explain the readings for :data:`REVERT_S` is dropped
+for good: the prior model comes back. So no estimate stays in the loop that its readings contradict.
+
+The inertia goes in with the mass and mass centre whatever its spread (weakly observed: the estimator's prior
+where the data say little), made physical where its estimate is not (:func:`physical_inertia`, counted). With an
+estimator that identifies nothing (the kinematic filters) it is the adaptive RAC, its own least squares gated by
+their standard errors.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from framework.config import Key
+from framework.errors import ModelError
+from framework.inertia import PARAMETER_NAMES, BodyInertia, is_physical
+
+from .adaptive import AdaptiveGroup, AdaptiveRAC, learn
+from .ekf import TRUSTED
+from .loop import STEP_FAILURES, PartFailure
+
+SETTLE_S = 0.5  # an estimate is injected only if the one offered this long before agrees with it
+REVERT_S = 0.1  # an injected model the readings doubt this long goes, for good (the prior model back)
+
+def physical_inertia(theta: np.ndarray) -> BodyInertia:
+    """The body of ``theta`` with its inertia made physical where it is not: its second moments about the mass centre
+    clipped at zero (the nearest physical inertia in their Frobenius norm; the mass and mass centre kept)."""
+    if is_physical(theta):
+        return BodyInertia.from_theta(theta)
+    body = BodyInertia.from_theta(theta)
+    second = 0.5 * np.trace(body.inertia) * np.eye(3) - body.inertia
+    values, vectors = np.linalg.eigh(0.5 * (second + second.T))
+    second = vectors @ np.diag(np.maximum(values, 1e-6 * max(values.max(), 1e-12))) @ vectors.T
+    return BodyInertia(body.mass, body.com, np.trace(second) * np.eye(3) - second)
+
+
+class OnlineRAC(AdaptiveRAC):
+    """The adaptive RAC (:class:`controllers.adaptive.AdaptiveRAC`, its options) fed by the loop's estimator (module
+    docstring): ``identifies`` the link, ``adopt(t, estimate)`` the estimator's estimate."""
+
+    OPTIONS = {**AdaptiveRAC.OPTIONS,
+               "max_innovation_ratio": Key("float", TRUSTED, minimum=1.0, doc="no update while the estimator's readings' "
+                                           "normalised innovations squared, per degree of freedom and averaged over "
+                                           "its last instants, exceed this (1: the model explains them)"),
+               "max_relative_std": Key("float", 0.1, minimum=0.0, doc="no update while the mass's or the mass "
+                                       "centre's standard deviation exceeds this fraction of its scale (the "
+                                       "estimator's covariance; without an identifying estimator, the adaptive "
+                                       "RAC's gate on every parameter's standard error)")}
+
+    max_innovation_ratio = TRUSTED
+
+    @classmethod
+    def from_config(cls, model, path, options: dict, settings):
+        """As the adaptive RAC's, with ``max_innovation_ratio``."""
+        out = super().from_config(model, path, options, settings)
+        out.max_innovation_ratio = float(options["max_innovation_ratio"])
+        return out
+
+    def reset(self, t0: float, x0) -> None:
+        super().reset(t0, x0)
+        self.fed = False  # whether the loop's estimator identifies the link (then no least squares of its own)
+        self.history = []  # the estimates offered over the last SETTLE_S
+        self.doubted, self.reverted = None, False  # since when the injected model is doubted; whether it went
+        prior = self.prior.inertial(self.link)
+        self.prior_mass = float(prior.mass)  # a grasped object adds mass: an estimate below the link's is refused
+        self.prior_size = max(float(np.linalg.norm(prior.com)), 0.1)
+        self.injected = False  # at this step
+
+    @property
+    def identifies(self) -> str:
+        """The link whose parameters the loop's estimator should estimate (rule 11 of the controller contract)."""
+        return self.link
+
+    def adopt(self, t: float, estimate):
+        """The estimator's estimate of the link's body (``estimate.theta``: mass, mass centre, inertia about it in
+        the link's frame; ``covariance``; ``ratio``, the consistency of the readings with it; ``in_force``, with the
+        model held): injected if it passes the module docstring's test and is due, the prior model back if the one
+        injected does not explain the readings. Returns the parameters the model now holds if they changed."""
+        self.fed = True
+        theta, covariance = np.asarray(estimate.theta, dtype=float), np.asarray(estimate.covariance, dtype=float)
+        self.history = [(t, theta)] + [(s, v) for s, v in self.history if s > t - SETTLE_S - 1e-9]
+        if self.updates and not self.reverted:  # the model injected must explain the readings, or it goes
+            self.doubted = self.doubted if estimate.in_force > self.max_innovation_ratio else None
+            self.doubted = t if self.doubted is None and estimate.in_force > self.max_innovation_ratio else self.doubted
+            if self.doubted is not None and t - self.doubted >= REVERT_S - 1e-9:
+                self.rac.model, self.body, self.reverted = self.prior, BodyInertia.of(self.prior.inertial(self.link)), True
+                self.injected = True
+                return self.body.to_theta()
+            return None
+        if self.reverted or not (estimate.in_force > self.max_innovation_ratio >= estimate.ratio and
+                                 t >= self.next_update - 1e-9 and np.all(np.isfinite(theta)) and
+                                 theta[0] >= self.prior_mass):
+            return None
+        spread = np.sqrt(np.maximum(np.diag(covariance), 0.0))
+        size = max(self.prior_size, float(np.linalg.norm(theta[1:4])))  # the mass centre's scale
+        close = lambda a, b: (abs(a[0] - b[0]) <= self.max_relative_std * theta[0] and  # noqa: E731
+                              np.abs(a[1:4] - b[1:4]).max() <= self.max_relative_std * size)
+        determined = spread[0] <= self.max_relative_std * theta[0] and spread[1:4].max() <= self.max_relative_std * size
+        then = self.history[-1]
+        if not (determined and then[0] <= t - SETTLE_S + 1e-9 and close(then[1], theta)):
+            return None
+        body = physical_inertia(theta)
+        try:
+            model = self.prior.with_payload(self.link, body.mass, body.com, body.inertia)
+        except ModelError:
+            return None
+        self.rac.model, self.projections = model, self.projections + int(not is_physical(theta))
+        self.body, self.updates, self.injected = body, self.updates + 1, True
+        self.next_update = t + self.update_period
+        return body.to_theta()
+
+    @classmethod
+    def group(cls, controllers: list) -> "OnlineGroup":
+        return OnlineGroup(controllers)
+
+
+class OnlineGroup(AdaptiveGroup):
+    """Online RACs of runs side by side: those the estimator feeds keep their adopted models, the others learn by
+    their own least squares (:func:`controllers.adaptive.learn`); the RAC commands as the adaptive group's."""
+
+    def step(self, t: float, X: np.ndarray, rows: list[int]) -> list:
+        own = [k for k in rows if not self.controllers[k].fed]
+        learned = {}
+        if own:
+            try:
+                learned = dict(zip(own, learn([self.controllers[k] for k in own], t, X[own])))
+            except STEP_FAILURES as exc:
+                return [PartFailure(f"controller OnlineRAC at t = {t:.6g} s: {type(exc).__name__}: {exc}")
+                        for _ in rows]
+        for k in rows:
+            c = self.controllers[k]
+            if k not in learned:
+                learned[k] = {"updated": float(c.injected), **dict(zip(PARAMETER_NAMES, c.body.to_theta().tolist()))}
+                c.injected = False
+        return self.commands(t, X, rows, [learned[k] for k in rows])
