@@ -77,7 +77,7 @@ FLOOR = 1e-18  # the smallest measurement variance (an exact signal: 1e-9 of its
 LINEARISATION, INFLATION = 1e-9, 0.003
 BAND = 0.95  # the two-sided chi-square band of the NEES
 MEMORY, TRUSTED = 10, 1.5  # the model's doubt: the innovations' memory (instants) and the largest ratio trusted
-DOUBT = 1e4  # the largest doubt: its model error's variance, in model_sigma^2
+DOUBT = 100.0  # the largest doubt: its model error's variance, in model_sigma^2
 
 OPTIONS = {
     "momentum": Key("bool", True, doc="conserve the model's momentum and mass centre (a perfect pseudo-measurement "
@@ -296,6 +296,7 @@ class Filter:
             P[:, self.ixi, self.ixi] = self.prior_sigma**2
         self.belief = Belief(np.array(X0, dtype=float), np.zeros((self.k, self.nb)), xi, P)
         self.start, self.lost = self.belief.copy(), np.zeros(self.k, dtype=bool)
+        self.finite_P = P.copy()
         self.c0 = self.conserved(self.belief.x, self.params_of(self.belief))[0]
         self.history: list[Instant] = []
         self.depth = max(self.lags.values(), default=0) + 1
@@ -600,20 +601,22 @@ class Filter:
         return z - predicted, H
 
     def set_aside(self) -> None:
-        """Runs whose estimate is no longer finite are lost: their rows restart from the start (so that the batched
-        algebra stays finite; their estimates are NaN to the loop, which ends them), and a group whose covariance is
-        no longer finite restarts from the start's, its first run still going its representative."""
+        """Runs whose estimate is no longer finite are lost (and a group's representative whose covariance is no
+        longer finite): their rows restart from the start, so that the batched algebra stays finite; their
+        estimates are NaN to the loop, which ends them. Such a group takes its last finite covariance back and its
+        first run still going as its representative: the runs sharing it go on."""
         b = self.belief
         bad = ~(np.isfinite(b.x).all(axis=1) & np.isfinite(b.xi).all(axis=1) & np.isfinite(b.b).all(axis=1))
-        bad |= ~np.isfinite(b.P).all(axis=(1, 2))[self.group]
+        bad |= (~np.isfinite(b.P).all(axis=(1, 2)))[self.group] & np.isin(np.arange(self.k), self.rep)
         self.lost |= bad
-        if not bad.any():
+        if not (bad.any() or not np.isfinite(b.P).all()):
+            self.finite_P = b.P.copy()
             return
         broken = ~np.isfinite(b.P).all(axis=(1, 2))
         for belief in [b] + [entry.post for entry in self.history]:
             for name in ("x", "b", "xi"):
                 getattr(belief, name)[bad] = getattr(self.start, name)[bad]
-            belief.P[broken] = self.start.P[broken]
+            belief.P[broken] = self.finite_P[broken]  # the group's last finite covariance, its runs going on
         for j in range(self.g):
             going = np.flatnonzero((self.group == j) & ~self.lost)
             if len(going):
@@ -648,12 +651,15 @@ class Identified(NamedTuple):
     """An estimator's estimate of an identified body: ``theta`` (10,) (mass, mass centre, inertia about it, in the
     body's frame), ``covariance`` (10, 10), and ``ratio``: the readings' normalised innovations squared per degree of
     freedom, averaged over the last instants (1 when the model with this estimate explains them: a consistency
-    test), and ``in_force`` the same of the run's own filter, on the model its controller holds."""
+    test), ``in_force`` the same of the run's own filter, on the model its controller holds, and ``momentum``: the
+    size (N s, N m s) of the momentum the estimate gives the run's own filter's state (zero: it keeps the momentum
+    the readings show)."""
 
     theta: np.ndarray
     covariance: np.ndarray
     ratio: float
     in_force: float = 1.0
+    momentum: float = 0.0
 
 
 def in_band(nees: np.ndarray, dof: np.ndarray, band: float = BAND) -> np.ndarray:
@@ -682,9 +688,8 @@ class ExtendedKalman:
         identify = options.get("identify") or [None] * len(models)
         share = options.get("groups") if options.get("share_covariance", True) else None
         keys = list(share) if share is not None else list(range(len(models)))
-        labels: dict = {}  # (a run that identifies a body shares nothing: its model changes on its own)
-        groups = np.array([labels.setdefault(keys[k] if identify[k] is None else ("own", k), len(labels))
-                           for k in range(len(models))])
+        labels: dict = {}
+        groups = np.array([labels.setdefault(keys[k], len(labels)) for k in range(len(models))])
         self.plain = Filter(models, options, None, groups)
         kinds: dict = {}
         for k, (model, link) in enumerate(zip(models, identify)):
@@ -695,6 +700,8 @@ class ExtendedKalman:
                                  "body's own link")
             kinds.setdefault(model.description.body_index(link), []).append(k)
         self.rows = list(kinds.values())
+        # (the learners share nothing: their estimates part from the first instants, and a shared gain at one's
+        # estimate made others diverge, measured)
         self.learners = [Filter([models[k] for k in rows], options, body) for body, rows in kinds.items()]
         self.K, self.nx = len(models), models[0].nx
 
@@ -737,9 +744,13 @@ class ExtendedKalman:
             cov = dtheta @ Pxi @ dtheta.transpose(0, 2, 1)
             ratio = np.where(f.lost, np.inf, f.ratio[f.group])
             in_force = self.plain.ratio[self.plain.group]
+            params = self.plain.params[rows].copy()
+            params[:, f.slots] = theta
+            h = f.conserved(self.plain.belief.x[rows], params)[0][:, :6]
+            size = np.linalg.norm(self.plain.c0[rows, :6] - h, axis=1)
             for i, k in enumerate(rows):
                 if not f.lost[i]:
-                    out[k] = Identified(theta[i], cov[i], float(ratio[i]), float(in_force[k]))
+                    out[k] = Identified(theta[i], cov[i], float(ratio[i]), float(in_force[k]), float(size[i]))
         return out
 
     def adopted(self, k: int, theta: np.ndarray) -> None:

@@ -18,7 +18,8 @@ The contract (:class:`StateEstimator`) is what a user's own estimator obeys, nam
   attitude. Its assumptions: white, independent measurement noise (quantization as uniform noise of
   variance ``step^2 / 12``), slowly varying accelerations (the input's variation within a step as process
   noise ``floor``), a known start at rest. It starts from the exact start state with zero covariance; a
-  channel's covariance is shared by every run and axis (the same model and measurements).
+  channel's covariance is shared by every run and axis (the same model and measurements);
+* ``ekf``: an extended Kalman filter on the controller's own model (:mod:`controllers.ekf`).
 """
 
 from __future__ import annotations
@@ -43,7 +44,11 @@ class StateEstimator(Protocol):
     1. It is constructed as ``Class(model, options)``: ``model`` the controller's own
        :class:`~framework.model.Robot` (nominal, identified or true: a model-based estimator shows a wrong
        model), ``options`` the dict of its config table, to which the loop adds ``period_s`` (the control
-       period) and ``variances`` (each measured signal's error variance, from the sensors' ``variances()``).
+       period), ``variances`` (each measured signal's error variance, from the sensors' ``variances()``),
+       ``biases`` (the sensors' ``biases()``), ``latencies`` (each signal's sensor latency, s), ``torque_variance``
+       (the actuators' noise per joint), and per run ``identify`` (the link its controller learns, or None) and
+       ``groups`` (a key per run: runs of one model, controller class and ``estimation_group`` may share what does
+       not depend on their data).
     2. ``reset(t0, x0) -> None`` starts it at the known start state ``x0`` (nx,) at ``t0``.
     3. ``update(t, measurements, tau) -> x_hat`` is called at every control instant ``t`` (the first at
        ``t0``) with the signals that reached it then (a dict of name -> 1-D array; a sensor that did not
@@ -54,6 +59,13 @@ class StateEstimator(Protocol):
        is constructed as ``Class(models, options)`` with the list of the runs' models, and ``reset`` and
        ``update`` take the K runs' arrays: ``x0`` (K, nx), measurements (K, width), ``tau`` (K, n), returning
        (K, nx) (the built-ins do).
+    5. ``nees(x) -> (values, dof)`` (optional, a diagnostic): the normalised estimation error squared of the
+       estimate against the true state ``x`` and its degrees of freedom (per run when stacked); the loop records it
+       per step (``ClosedLoopRun.estimator``). The estimate never depends on it.
+    6. ``identified() -> list`` (optional): per run None or an estimate of the body its controller identifies
+       (``theta``, ``covariance``, ``ratio``, ``in_force``, ``momentum``: :class:`controllers.ekf.Identified`), which
+       the loop hands to the controller's ``adopt`` (rule 11 of the controller contract); ``adopted(k, theta)``
+       (optional) is then told what run ``k``'s controller took.
     """
 
     def reset(self, t0: float, x0: np.ndarray) -> None:

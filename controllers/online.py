@@ -11,9 +11,11 @@ RAC's model only when it passes a consistency test:
 * the model in force does not explain the readings and the estimator's model with the estimate does (their
   normalised innovations squared per degree of freedom, averaged over the last instants, above and at most
   ``max_innovation_ratio``: :meth:`controllers.ekf.Filter.track`),
+* the momentum it gives the run's own state estimate is at most ``max_momentum`` (the conserved zero: an estimate
+  its learning filter's state has absorbed does not pass),
 * the mass is at least the link's own (a grasped object adds mass), and the estimate's mass and mass centre are
   determined: their standard deviations, from the estimator's covariance, at most ``max_relative_std`` of their
-  scale (the mass; the mass centre's distance, at least the link's own or 0.1 m),
+  scale (the mass; the link's own mass centre distance, at least 0.1 m),
 * it has settled: the estimate offered :data:`SETTLE_S` before agrees with it to the same fraction,
 * it is a physical body the model accepts, and it is due (at most every ``1 / update_rate_hz``).
 
@@ -63,18 +65,22 @@ class OnlineRAC(AdaptiveRAC):
                "max_innovation_ratio": Key("float", TRUSTED, minimum=1.0, doc="no update while the estimator's readings' "
                                            "normalised innovations squared, per degree of freedom and averaged over "
                                            "its last instants, exceed this (1: the model explains them)"),
+               "max_momentum": Key("float", 1.0, minimum=0.0, doc="no update while the estimate leaves more than "
+                                   "this (N s, N m s) of momentum in the run's own state estimate"),
                "max_relative_std": Key("float", 0.1, minimum=0.0, doc="no update while the mass's or the mass "
                                        "centre's standard deviation exceeds this fraction of its scale (the "
                                        "estimator's covariance; without an identifying estimator, the adaptive "
                                        "RAC's gate on every parameter's standard error)")}
 
     max_innovation_ratio = TRUSTED
+    max_momentum = 1.0  # N s, N m s: what the estimate may leave of the momentum of the run's own state estimate
 
     @classmethod
     def from_config(cls, model, path, options: dict, settings):
         """As the adaptive RAC's, with ``max_innovation_ratio``."""
         out = super().from_config(model, path, options, settings)
         out.max_innovation_ratio = float(options["max_innovation_ratio"])
+        out.max_momentum = float(options["max_momentum"])
         return out
 
     def reset(self, t0: float, x0) -> None:
@@ -110,10 +116,10 @@ class OnlineRAC(AdaptiveRAC):
             return None
         if self.reverted or not (estimate.in_force > self.max_innovation_ratio >= estimate.ratio and
                                  t >= self.next_update - 1e-9 and np.all(np.isfinite(theta)) and
-                                 theta[0] >= self.prior_mass):
+                                 theta[0] >= self.prior_mass and estimate.momentum <= self.max_momentum):
             return None
         spread = np.sqrt(np.maximum(np.diag(covariance), 0.0))
-        size = max(self.prior_size, float(np.linalg.norm(theta[1:4])))  # the mass centre's scale
+        size = self.prior_size  # the mass centre's scale
         close = lambda a, b: (abs(a[0] - b[0]) <= self.max_relative_std * theta[0] and  # noqa: E731
                               np.abs(a[1:4] - b[1:4]).max() <= self.max_relative_std * size)
         determined = spread[0] <= self.max_relative_std * theta[0] and spread[1:4].max() <= self.max_relative_std * size

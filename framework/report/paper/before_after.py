@@ -94,9 +94,97 @@ def _feedback(s: dict) -> str:
             "feedback noise sets.")
 
 
+REALISTIC = "before_after_realistic"
+TARGETS = {"ml_ratio": 100.0, "online_m": 1e-3, "true_over_nominal": 2.0, "nees": 0.9}  # issue 23's
+
+
+def _median(v: dict, key: str = "max_position_error_m") -> float:
+    return v[key]["median"]
+
+
+def _find(setups: dict, **match) -> tuple[str, dict] | tuple[None, None]:
+    """The first setup whose description matches (kind, trials, data, estimator, model)."""
+    for name, v in setups.items():
+        if all(v.get(k) == value for k, value in match.items()):
+            return name, v
+    return None, None
+
+
+def _separate(setups: dict, names: list[str]) -> list[str]:
+    """The pairs of ``names`` whose 5th-95th percentile intervals of the peak error overlap (none: they separate)."""
+    pairs = []
+    for i, a in enumerate(names):
+        for b in names[i + 1:]:
+            pa, pb = setups[a]["max_position_error_m"], setups[b]["max_position_error_m"]
+            if not (pa["p95"] < pb["p05"] or pb["p95"] < pa["p05"]):
+                pairs.append(f"{a} and {b}")
+    return pairs
+
+
+def _realistic_verdicts(s: dict) -> list[str]:
+    """Issue 23's targets, each computed from the summary (met or not, with the numbers)."""
+    fb, out = s["feedback"], []
+    met = lambda ok: "met" if ok else "not met"  # noqa: E731
+    sc = fb.get("spacecraft_ekf")
+    if sc is not None:
+        setups = sc["setups"]
+        ml, ml_v = _find(setups, kind="identified", trials="paper", estimator="ml", data="EM")
+        paper, paper_v = _find(setups, kind="identified", trials="paper", estimator="paper")
+        designed, designed_v = _find(setups, kind="identified", trials="designed")
+        online, online_v = _find(setups, kind="online")
+        if ml_v is not None:
+            r = ml_v["ratio_to_nominal"]["median"]
+            out.append(f"Flight suite and EKF: {ml}'s median ratio to nominal is {r:.0f} (target at least "
+                       f"{TARGETS['ml_ratio']:.0f}: {met(r >= TARGETS['ml_ratio'])}).")
+        chain = [("nominal", setups["nominal"]), (paper, paper_v), (ml, ml_v), (designed, designed_v)]
+        chain = [(n, v) for n, v in chain if v is not None]
+        ordered = all(_median(a) > _median(b) for (_, a), (_, b) in zip(chain, chain[1:]))
+        out.append(f"The medians order as {' > '.join(n for n, _ in chain)}: {met(ordered)} "
+                   f"({', '.join(f'{_median(v):.2g} m' for _, v in chain)}).")
+        if online_v is not None:
+            m = _median(online_v)
+            out.append(f"{online}'s median peak error is {m:.2g} m (target at most {TARGETS['online_m'] * 1e3:g} mm: "
+                       f"{met(m <= TARGETS['online_m'])}); nominal's is {_median(setups['nominal']):.2g} m.")
+    t3, kalman = fb.get("table3_ekf"), fb.get("table3_kalman")
+    if t3 is not None:
+        setups = t3["setups"]
+        r = setups["true"]["ratio_to_nominal"]["median"]
+        before = f", against {kalman['setups']['true']['ratio_to_nominal']['median']:.2g} with the kinematic filter" \
+            if kalman is not None else ""
+        out.append(f"Table 3 noise and EKF: the true model is {r:.3g} times better than nominal (median ratio; target "
+                   f"at least {TARGETS['true_over_nominal']:g}{before}: {met(r >= TARGETS['true_over_nominal'])}).")
+        named = ["nominal"] + [n for n, v in setups.items() if v["kind"] == "identified"]
+        overlap = _separate(setups, named)
+        out.append("The identified models' 5th-95th percentile intervals separate from nominal's and from each other"
+                   + (": met." if not overlap else f": not met ({'; '.join(overlap)} overlap)."))
+        online, online_v = _find(setups, kind="online")
+        paper, paper_v = _find(setups, kind="identified", trials="paper", estimator="paper")
+        if online_v is not None and paper_v is not None:
+            out.append(f"{online}'s median peak error {_median(online_v):.2g} m against {paper}'s "
+                       f"{_median(paper_v):.2g} m (target at or below: {met(_median(online_v) <= _median(paper_v))}).")
+    diverged = [f"{label} {name} ({100 * v['diverged_fraction']:.0f} %)" for label, part in fb.items()
+                for name, v in part["setups"].items() if v["diverged_fraction"] > 0]
+    out.append("No setup has a diverged run: " + ("met." if not diverged else f"not met ({', '.join(diverged)})."))
+    for label, part in fb.items():
+        f = part["nees_in_band_fraction"]
+        if f is not None:
+            out.append(f"{label}: the true model's filter's NEES is in its 95 % band on {100 * f:.1f} % of the steps "
+                       f"(target at least {100 * TARGETS['nees']:.0f} %: {met(f >= TARGETS['nees'])}).")
+    return out
+
+
+def realistic(s: dict) -> list[str]:
+    """The realistic loop's part: a table per feedback setup and the targets' verdicts."""
+    text = [f"{s['title']} (study {REALISTIC}: {s['draws']} draws, {s['run_time_s']:.0f} s).", ""]
+    for label, part in s["feedback"].items():
+        text += [f"Feedback {label} ({part['suite']} suite, {part['estimator']} estimator, {part['rate_hz']:g} Hz, "
+                 f"{part['torque_sigma']:g} N m of actuator noise):", "", _table(part), ""]
+    return text + [" ".join(_realistic_verdicts(s)), "", f"![before and after]({REALISTIC}/before_after.png)", ""]
+
+
 def section(summaries: dict) -> str:
     present = [stem for stem in STUDIES if stem in summaries]
-    if not present:
+    if not present and REALISTIC not in summaries:
         return ""
     text = ["## Before and after identification, over many draws", ""]
     for stem in present:
@@ -105,4 +193,6 @@ def section(summaries: dict) -> str:
         text += [f"{s['title']} (study {stem}: {s['draws']} draws, {s['run_time_s']:.0f} s).", "", _table(s),
                  " ".join(v for v in verdicts if v), "",
                  f"![before and after]({stem}/before_after.png)", ""]
+    if REALISTIC in summaries:
+        text += realistic(summaries[REALISTIC])
     return "\n".join(text)

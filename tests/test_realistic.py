@@ -1,0 +1,67 @@
+"""before_after with several feedback setups (studies/before_after_realistic.toml reduced): the summary's keys per
+feedback setup, one identification for all, and zero noise collapsing every distribution to the ideal loop's
+numbers at the same control rate (Fig. 5's task)."""
+
+import pytest
+
+from controllers.closed_loop import simulate_closed_loop
+from controllers.rac import ResolvedAccelerationController
+from framework.identification.sensors import TABLE3_NOISE
+from framework.report.paper.before_after import section
+from framework.runner import run_config
+from framework.studies import load_config
+from framework.studies.tracking import setup
+
+from helpers import edit, edits, study_text
+
+DESIGNED = '[[setups]]\nname = "designed ML (EM)"\ntrials = "designed"\ndata = "EM"\nestimator = "ml"\n'
+ONLINE = ('[[setups]]               # identified online by the loop\'s state estimator (the ekf\'s augmented state; '
+          'with the\nname = "online"          # kinematic filter, the adaptive RAC\'s own least squares), no trials\n'
+          'kind = "online"\nrate_hz = 100.0\n')
+ML = ('[[setups]]               # maximum likelihood with the accelerometers (EM data)\nname = "ML (EM)"\n'
+      'trials = "paper"\ndata = "EM"\nestimator = "ml"\n')
+
+
+def realistic_config(tmp_path, draws: int, scale: float) -> dict:
+    """studies/before_after_realistic.toml with ``draws`` draws and the paper LS setup alone (the online one is
+    tests/test_online.py's), the identification's and the feedbacks' noise times ``scale`` (0: exact records, raw
+    samples)."""
+    estimators = study_text("estimators")
+    for name, value in TABLE3_NOISE.items():
+        estimators = edit(estimators, f"\n{name} = {value}", f"\n{name} = {value * scale}", count=1)
+    if scale == 0:
+        estimators = edit(estimators, "fit = true", "fit = false")
+    (tmp_path / "estimators.toml").write_text(estimators)
+    text = edits(study_text("before_after_realistic"), ("count = 100", f"count = {draws}"),
+                 ('designed = "../results/excitation/designed_trials.toml"', ""), (DESIGNED, ""), (ML, ""),
+                 (ONLINE, ""))
+    text = text.replace("torque_sigma = 1.0\n", f"torque_sigma = 1.0\nnoise_scale = {scale}\n")
+    path = tmp_path / "before_after_realistic.toml"
+    path.write_text(text)
+    return load_config(path)
+
+
+def test_zero_noise_collapses_every_distribution_to_the_ideal_loops_numbers(tmp_path):
+    config = realistic_config(tmp_path, 2, 0.0)
+    summary = run_config(config, tmp_path / "out", quiet=True, figures=False)
+    assert set(summary["feedback"]) == {"spacecraft_ekf", "table3_ekf", "table3_kalman"} and summary["setups"] == {}
+    s = setup({**config, "feedback": {**config["feedbacks"][0], "suite": "ideal", "estimator": {"type": "none",
+                                                                                                 "options": {}}},
+               "controllers": [{"name": "nominal", "model": "nominal", "type": "rac", "jacobian": None,
+                                "options": {}, "rate_hz": None}]})
+    ideal = {name: simulate_closed_loop(s.plant, ResolvedAccelerationController(s.models[name], s.path, s.gains),
+                                        s.x0, 6.0, 100.0, loop="compiled", dt=0.01).metrics["max_position_error_m"]
+             for name in ("nominal", "true")}  # the ideal loop at the study's rate (Fig. 5's task at 100 Hz)
+    for label, part in summary["feedback"].items():
+        for name, v in part["setups"].items():
+            p = v["max_position_error_m"]
+            assert set(p) == {"median", "p05", "p95"} and set(v["ratio_to_nominal"]) == {"median", "p05"}
+            assert p["p05"] == pytest.approx(p["p95"], rel=1e-9), (label, name)  # every draw the same
+            assert v["diverged_fraction"] == 0 and "kind" in v, (label, name)
+        true, paper = part["setups"]["true"], part["setups"]["paper LS (MC)"]
+        assert paper["max_position_error_m"]["median"] == pytest.approx(true["max_position_error_m"]["median"],
+                                                                        rel=1e-6)  # exact data: the true model
+        for name in ("nominal", "true"):  # 0.5 % and 0.4 % at most measured (the filters' floors at zero noise)
+            assert part["setups"][name]["max_position_error_m"]["median"] == pytest.approx(ideal[name], rel=0.01)
+    text = section({"before_after_realistic": summary})
+    assert "No setup has a diverged run: met." in text
