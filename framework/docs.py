@@ -68,6 +68,9 @@ def template(kind: str) -> str:
             if key.kind == "tables":
                 lines.append(f"# [[{prefix}{name}]]: a list of tables, each with:")
                 for item, sub in key.item.items():
+                    if isinstance(sub, dict):  # a table inside each (e.g. a feedback setup's [feedbacks.sigma])
+                        lines.append(f"#   [{prefix}{name}.{item}]: a table of {', '.join(sub)}")
+                        continue
                     value = "..." if sub.default is REQUIRED else "(optional)" if sub.default is None else \
                         _toml_value(sub.default)
                     lines.append(f"#   {item} = {value}    # {sub.doc}")

@@ -82,6 +82,17 @@ def _spacecraft(sensor: str, option: str, unit: str, doc: str, minimum: float = 
     return Key("float", None, unit=unit, minimum=minimum, doc=f"{doc} (default {value:.3g} {unit})".replace(" )", ")"))
 
 
+def _biased(sensor: str, unit: str, noise: str, bias: str, walk: str) -> dict:
+    """The keys of a rate sensor with a walking bias (the gyro's, the accelerometer's)."""
+    return {"noise_density": _spacecraft(sensor, "noise_density", f"{unit}/Hz^0.5",
+                                         f"{noise} (Northrop Grumman LN-200S fibre-optic IMU datasheet)"),
+            "bias_sigma": _spacecraft(sensor, "bias_sigma", unit, f"the bias at the start, 1 sigma: {bias}"),
+            "bias_walk": _spacecraft(sensor, "bias_walk", f"{unit}/s^0.5", f"the bias's random walk (its instability "
+                                     f"over a run): {walk} reached in 100 s"),
+            "rate_hz": _spacecraft(sensor, "rate_hz", "Hz", "sample rate: 100 Hz (a sample's white noise is the "
+                                   "random walk's density times sqrt(rate))", 1e-3)}
+
+
 SPACECRAFT_KEYS = {  # the spacecraft suite: typical values from datasheets and the literature, each source named
     "star_tracker": {
         "cross_sigma": _spacecraft("star_tracker", "cross_sigma", "rad", "attitude noise across the boresight, 1 sigma: "
@@ -95,25 +106,10 @@ SPACECRAFT_KEYS = {  # the spacecraft suite: typical values from datasheets and 
         "latency_s": _spacecraft("star_tracker", "latency_s", "s", "from exposure to delivery: 30 ms (a modelling "
                                  "choice: exposure and processing of one frame)"),
     },
-    "gyro": {
-        "noise_density": _spacecraft("gyro", "noise_density", "rad/s^0.5", "angular random walk: 0.07 deg/sqrt(h) "
-                                     "(Northrop Grumman LN-200S fibre-optic IMU datasheet)"),
-        "bias_sigma": _spacecraft("gyro", "bias_sigma", "rad/s", "the bias at the start, 1 sigma: 1 deg/h (LN-200S "
-                                  "bias repeatability)"),
-        "bias_walk": _spacecraft("gyro", "bias_walk", "rad/s^1.5", "the bias's random walk (its instability over a "
-                                 "run): 1 deg/h reached in 100 s"),
-        "rate_hz": _spacecraft("gyro", "rate_hz", "Hz", "sample rate: 100 Hz (a sample's white noise is the random "
-                               "walk times sqrt(rate))", 1e-3),
-    },
-    "accelerometer": {
-        "noise_density": _spacecraft("accelerometer", "noise_density", "m/s^1.5", "velocity random walk: 50 "
-                                     "micro-g/sqrt(Hz) (LN-200S datasheet)"),
-        "bias_sigma": _spacecraft("accelerometer", "bias_sigma", "m/s^2", "the bias at the start, 1 sigma: 300 "
-                                  "micro-g (LN-200S bias repeatability)"),
-        "bias_walk": _spacecraft("accelerometer", "bias_walk", "m/s^2.5", "the bias's random walk: 300 micro-g "
-                                 "reached in 100 s"),
-        "rate_hz": _spacecraft("accelerometer", "rate_hz", "Hz", "sample rate: 100 Hz", 1e-3),
-    },
+    "gyro": _biased("gyro", "rad/s", "angular random walk: 0.07 deg/sqrt(h)", "1 deg/h (LN-200S bias repeatability)",
+                    "1 deg/h"),
+    "accelerometer": _biased("accelerometer", "m/s^2", "velocity random walk: 50 micro-g/sqrt(Hz)",
+                             "300 micro-g (LN-200S bias repeatability)", "300 micro-g"),
     "encoders": {
         "step": _spacecraft("encoders", "step", "rad", "joint angle resolution: 20 bits per turn (the installed "
                             "accuracy, +-1 arcsec, of an absolute optical encoder such as Renishaw's RESOLUTE, whose "
@@ -128,6 +124,8 @@ SPACECRAFT_KEYS = {  # the spacecraft suite: typical values from datasheets and 
                              "centimetre-level at tens of metres)"),
         "rate_hz": _spacecraft("relative_navigation", "rate_hz", "Hz", "update rate: 5 Hz", 1e-3),
         "latency_s": _spacecraft("relative_navigation", "latency_s", "s", "from measurement to delivery: 0.1 s"),
+        "velocity_sigma": Key("float", None, unit="m/s", minimum=0.0, doc="the base velocity too (v_B, base frame), "
+                              "noise per axis, 1 sigma (default: not measured)"),
     },
 }
 
