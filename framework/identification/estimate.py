@@ -31,7 +31,7 @@ from ..inertia import PARAMETER_NAMES, PLANAR_NAMES, BodyInertia, combination, f
 from ..urdf import Inertial, check_inertial
 from .data import IdentificationData, check_link
 from .physical import nearest_physical
-from .regressors import MEASUREMENTS, PARAMETERS, Regressors
+from .regressors import PARAMETERS, Regressors
 from .sensors import Sampler
 
 PLANAR_PARAMETERS = phi_names(PLANAR_NAMES)

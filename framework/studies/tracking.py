@@ -14,6 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from controllers import feedback as fb
+from controllers.ekf import OPTIONS as EKF_OPTIONS
 from controllers.closed_loop import LOOPS, ClosedLoopRun, loop_gain
 from controllers.loop import offers
 from controllers.rac import JACOBIANS
@@ -58,13 +59,69 @@ def controllers_key(names: list[str]) -> Key:
 
 _SENSORS = IDENTIFICATION["sensors"]
 
+
+def _spacecraft(sensor: str, option: str, unit: str, doc: str, minimum: float = 0.0) -> Key:
+    """A [feedback.spacecraft] key: ``None`` takes the typical value of :data:`controllers.feedback.SPACECRAFT`."""
+    value = fb.SPACECRAFT[sensor][option]
+    return Key("float", None, unit=unit, minimum=minimum, doc=f"{doc} (default {value:.3g} {unit})".replace(" )", ")"))
+
+
+def _biased(sensor: str, unit: str, noise: str, bias: str, walk: str) -> dict:
+    """The keys of a rate sensor with a walking bias (the gyro's, the accelerometer's)."""
+    return {"noise_density": _spacecraft(sensor, "noise_density", f"{unit}/Hz^0.5",
+                                         f"{noise} (Northrop Grumman LN-200S fibre-optic IMU datasheet)"),
+            "bias_sigma": _spacecraft(sensor, "bias_sigma", unit, f"the bias at the start, 1 sigma: {bias}"),
+            "bias_walk": _spacecraft(sensor, "bias_walk", f"{unit}/s^0.5", f"the bias's random walk (its instability "
+                                     f"over a run): {walk} reached in 100 s"),
+            "rate_hz": _spacecraft(sensor, "rate_hz", "Hz", "sample rate: 100 Hz (a sample's white noise is the "
+                                   "random walk's density times sqrt(rate))", 1e-3)}
+
+
+SPACECRAFT_KEYS = {  # the spacecraft suite: typical values from datasheets and the literature, each source named
+    "star_tracker": {
+        "cross_sigma": _spacecraft("star_tracker", "cross_sigma", "rad", "attitude noise across the boresight, 1 sigma: "
+                                   "2 arcsec, typical of current star trackers (Markley and Crassidis, Fundamentals "
+                                   "of Spacecraft Attitude Determination and Control, Springer 2014, ch. 5: a few "
+                                   "arcsec across, several times more about the boresight)"),
+        "roll_sigma": _spacecraft("star_tracker", "roll_sigma", "rad", "attitude noise about the boresight (the base "
+                                  "z axis), 1 sigma: 10 arcsec (the same source)"),
+        "rate_hz": _spacecraft("star_tracker", "rate_hz", "Hz", "update rate: 10 Hz (e.g. the ArcSec Sagitta's "
+                               "datasheet)", 1e-3),
+        "latency_s": _spacecraft("star_tracker", "latency_s", "s", "from exposure to delivery: 30 ms (a modelling "
+                                 "choice: exposure and processing of one frame)"),
+    },
+    "gyro": _biased("gyro", "rad/s", "angular random walk: 0.07 deg/sqrt(h)", "1 deg/h (LN-200S bias repeatability)",
+                    "1 deg/h"),
+    "accelerometer": _biased("accelerometer", "m/s^2", "velocity random walk: 50 micro-g/sqrt(Hz)",
+                             "300 micro-g (LN-200S bias repeatability)", "300 micro-g"),
+    "encoders": {
+        "step": _spacecraft("encoders", "step", "rad", "joint angle resolution: 20 bits per turn (the installed "
+                            "accuracy, +-1 arcsec, of an absolute optical encoder such as Renishaw's RESOLUTE, whose "
+                            "finest resolution, 32 bits, is far below it)"),
+        "rate_sigma": _spacecraft("encoders", "rate_sigma", "rad/s", "the drive's joint-rate estimate, 1 sigma: the "
+                                  "angle at 1 kHz differenced over the 10 ms control period (step / (sqrt(6) 10 ms))"),
+        "rate_hz": _spacecraft("encoders", "rate_hz", "Hz", "sample rate: 100 Hz", 1e-3),
+    },
+    "relative_navigation": {
+        "sigma": _spacecraft("relative_navigation", "sigma", "m", "base position noise per axis, 1 sigma: 1 cm, "
+                             "typical of close-range lidar relative navigation (e.g. Jena-Optronik's RVS 3000: "
+                             "centimetre-level at tens of metres)"),
+        "rate_hz": _spacecraft("relative_navigation", "rate_hz", "Hz", "update rate: 5 Hz", 1e-3),
+        "latency_s": _spacecraft("relative_navigation", "latency_s", "s", "from measurement to delivery: 0.1 s"),
+        "velocity_sigma": Key("float", None, unit="m/s", minimum=0.0, doc="the base velocity too (v_B, base frame), "
+                              "noise per axis, 1 sigma (default: not measured)"),
+    },
+}
+
 FEEDBACK = {
     "suite": Key("str", "ideal", choices=fb.SUITES, doc="what the controller measures: ideal (the plant's exact "
                  "state, the paper's loop), inertial (base velocities and accelerations in the base frame, joint "
-                 "angles, rates, accelerations; base pose dead-reckoned) or camera (tracked base pose, quantized "
-                 "encoders)"),
+                 "angles, rates, accelerations; base pose dead-reckoned), camera (tracked base pose, quantized "
+                 "encoders) or spacecraft (star tracker, gyro, accelerometer, encoders with rates, relative "
+                 "navigation at datasheet levels: [feedback.spacecraft])"),
     "estimator": Key("part", "none", doc="the state estimator: none (the measurements as they come), kalman (a "
-                     "kinematic Kalman filter per channel, accelerations as its inputs; docs/studies.md), or "
+                     "kinematic Kalman filter per channel, accelerations as its inputs; docs/studies.md), ekf (an "
+                     "extended Kalman filter on the controller's own model; [feedback.ekf]), or "
                      "{ type = 'module:Class', options = { ... } } of your own (the StateEstimator contract)"),
     "sensors": Key("tables", None, item={"type": Key("str", doc="a built-in sensor (state, inertial, tracker, "
                                                              "encoders) or 'module:Class' (the Sensor contract)"),
@@ -79,6 +136,11 @@ FEEDBACK = {
     "sigma": _SENSORS["sigma"],
     "quantum": _SENSORS["quantum"],
     "camera": {"rate_hz": Key("float", 60.0, unit="Hz", minimum=1e-3, doc="tracker frame rate"), **_SENSORS["camera"]},
+    "torque_sigma": Key("float", 0.0, unit="N m", minimum=0.0, doc="the actuators' torque noise (per joint, white over "
+                        "control steps: each command reaches the plant with it; the estimator knows the command). A "
+                        "modelling choice, not a datasheet's: a drive's ripple and friction; scaled by noise_scale"),
+    "spacecraft": SPACECRAFT_KEYS,
+    "ekf": {k: v for k, v in EKF_OPTIONS.items()},
     "kalman": {
         "floor": Key("float", 1e-3, minimum=0.0, doc="inertial suite: the accelerations' variation within a control "
                      "step, added to their noise as process noise (unit/s^2)"),
