@@ -304,6 +304,10 @@ class AdaptiveRAC:
         return self.rac.path
 
     @property
+    def task(self) -> Task:
+        return self.rac.task
+
+    @property
     def jacobian(self) -> str:
         return self.rac.jacobian
 

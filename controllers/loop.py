@@ -22,7 +22,8 @@ step its instances together (a class method ``group(controllers)`` returning a :
 RAC's stacked least squares). Any other controller is called once per run.
 
 **Every run ends with a status**: ``"ok"``; ``"diverged"`` (its state became non-finite, its hand position
-error exceeded :attr:`Watch.diverged_above_m`, or the integrator's work exploded: step-size collapse);
+error exceeded :attr:`Watch.diverged_above_m` or its orientation error :attr:`Watch.diverged_above_rad`
+(each where its task tracks it), or the integrator's work exploded: step-size collapse);
 ``"failed"`` (its controller, sensor or estimator raised, or returned what the contract forbids). A run that
 ended keeps its samples up to its end; the others go on unaffected.
 """
@@ -100,14 +101,24 @@ class Group(Protocol):
 
 @dataclass(frozen=True)
 class Watch:
-    """When a run has diverged: ``diverged_above_m`` the hand position error (m) beyond which it has lost the
-    task (None: not checked), checked every ``every_s`` of simulated time; ``max_evaluations_per_s`` the
-    integrator's right-hand-side evaluations per simulated second beyond which its step size has collapsed
-    (a stiff or exploding loop)."""
+    """When a run has diverged: ``diverged_above_m`` the hand position error (m) and ``diverged_above_rad`` the
+    hand orientation error angle (rad) beyond which it has lost its task (None: not checked), each checked only
+    where the run's controller tracks it (its ``task``, :class:`controllers.task.Task`; a controller without one
+    tracks the pose), every ``every_s`` of simulated time; ``max_evaluations_per_s`` the integrator's
+    right-hand-side evaluations per simulated second beyond which its step size has collapsed (a stiff or
+    exploding loop)."""
 
     diverged_above_m: float | None = None
+    diverged_above_rad: float | None = None
     every_s: float = 0.1
     max_evaluations_per_s: float = 2e4  # the Fig. 5 run takes about 270 a second, near a singularity 1 100
+
+    def bounds(self, controller) -> tuple[float | None, float | None]:
+        """The position and orientation bounds that judge ``controller``'s runs: a bound of a component its task
+        leaves free is None."""
+        rows = set(getattr(getattr(controller, "task", None), "rows", range(6)))
+        return (self.diverged_above_m if rows & {0, 1, 2} else None,
+                self.diverged_above_rad if rows & {3, 4, 5} else None)
 
 
 # --- what the engine gives back ----------------------------------------------------------------------------
@@ -789,18 +800,28 @@ class _Sampled:
                          self.period, info, run)
 
     def watch_errors(self, k: int) -> None:
-        """Every ``watch.every_s``: end the runs whose hand is further than ``watch.diverged_above_m`` from its
-        path's position."""
-        limit, rows = self.watch.diverged_above_m, self.alive()
-        if limit is None or not rows or (k % self.check_every and k != self.steps):
+        """Every ``watch.every_s``: end the runs whose hand is further from its path than the watch's bounds of
+        what their tasks track (:meth:`Watch.bounds`)."""
+        rows = self.alive()
+        if (self.watch.diverged_above_m is None and self.watch.diverged_above_rad is None) or not rows or \
+                (k % self.check_every and k != self.steps):
             return
         t = min((k + 1) * self.period, self.t_end)
-        p = self.plant.columns("hand_state", max(1, len(rows)))(self.X[rows])[0]
+        p, R, _ = self.plant.columns("hand_state", max(1, len(rows)))(self.X[rows])
         for i, r in enumerate(rows):
-            distance = float(np.linalg.norm(p[i] - self.controllers[r].path(t).p))
-            if not distance <= limit:
-                self.end(r, "diverged", f"the hand is {distance:.3g} m from its path at t = {t:.6g} s (diverged "
-                                        f"above {limit:g} m)", t)
+            meters, radians = self.watch.bounds(self.controllers[r])
+            target = self.controllers[r].path(t)
+            if meters is not None:
+                distance = float(np.linalg.norm(p[i] - target.p))
+                if not distance <= meters:
+                    self.end(r, "diverged", f"the hand is {distance:.3g} m from its path at t = {t:.6g} s "
+                                            f"(diverged above {meters:g} m)", t)
+                    continue
+            if radians is not None:
+                angle = float(Rotation.from_matrix(R[i] @ target.R.T).magnitude())
+                if not angle <= radians:
+                    self.end(r, "diverged", f"the hand is turned {angle:.3g} rad from its path at t = {t:.6g} s "
+                                            f"(diverged above {radians:g} rad)", t)
 
 
 def _assemble(plant, controller, t, x, tau, steps, diagnostics, period, info, run: _Run) -> ClosedLoopRun:

@@ -19,9 +19,11 @@ from controllers.gains import pole_placement
 from controllers.loop import Watch, simulate_runs
 from controllers.paths import StraightLinePath
 from controllers.rac import ResolvedAccelerationController
+from controllers.task import Task
 from framework.errors import ConfigError
 from framework.runner import run_config as fw_run
 from framework.sensing import BLOCK, Inertial
+from framework.setups import control
 from framework.studies import load_config
 from framework.studies.tracking import setup
 
@@ -108,6 +110,54 @@ def test_a_diverging_loop_is_stopped_and_says_so(task):
         run = simulate_closed_loop(plant, stiff, x0, 6.0, 20.0, loop=loop, watch=Watch(1.0), dt=0.01)
         assert run.status == "diverged" and run.t[-1] < 3.0, (loop, run.t[-1])
         assert re.search(r"from its path at t = [0-9.]+ s \(diverged above 1 m\)|non-finite|collapsed", run.message)
+
+
+def test_an_orientation_task_is_watched_on_its_orientation_not_its_position(task):
+    """Under one watch (1 mm, 1 rad): the orientation task tracked with the true model drifts centimetres in its
+    free position and is ok; with the nominal model it turns its hand beyond 1 rad and is stopped there, on its
+    orientation, while the pose task with the nominal model is stopped on its position."""
+    plant, x0, path, nominal = task
+    hold = StraightLinePath(path.p0, path.R0, np.zeros(3), np.radians([0.0, 0.0, 20.0]), 4.0)
+    watch = Watch(1e-3, 1.0)
+
+    def run(model, dofs):
+        rac = ResolvedAccelerationController(model, hold, GAINS, task=Task(dofs))
+        return simulate_closed_loop(plant, rac, x0, 6.0, 20.0, loop="compiled", watch=watch, dt=0.01)
+
+    tracked = run(plant, "orientation")
+    assert tracked.status == "ok" and tracked.t[-1] == 6.0
+    assert tracked.position_error.max() > 1e-2 and tracked.orientation_error.max() < 1e-3
+    turned = run(nominal, "orientation")
+    assert turned.status == "diverged" and turned.t[-1] < 6.0
+    assert re.search(r"turned [0-9.]+ rad from its path at t = [0-9.]+ s \(diverged above 1 rad\)", turned.message)
+    assert turned.orientation_error.max() == pytest.approx(1.0, abs=0.1)
+    pose = run(nominal, "pose")
+    assert pose.status == "diverged" and "m from its path" in pose.message
+    assert watch.bounds(object()) == (1e-3, 1.0)  # a controller without a task tracks the pose
+    assert Watch(1e-3, 1.0).bounds(ResolvedAccelerationController(plant, path, GAINS, task=Task("position"))) \
+        == (1e-3, None)
+
+
+def test_the_pose_task_is_judged_on_its_position_by_default(tmp_path):
+    """The study's watch checks the orientation of an orientation task (1 rad) but not of the pose unless
+    [task] diverged_above_rad says so: Fig. 5's nominal-model run at 20 Hz turns its hand 1.7 rad within 0.35 m
+    of its path and stays ok, as in results/."""
+    text = edit(study_text("fig5"), "rate_hz = 0.0", "rate_hz = 20.0")  # without the identified model:
+    text = text[:text.index("[identified]")] + text[text.index("[initial]"):text.index('[[controllers]]\nname = "id')]
+    for rad, status in ((None, "ok"), (1.5, "diverged")):
+        config = tmp_path / "c.toml"
+        config.write_text(text + ("" if rad is None else f"\n[task]\ndiverged_above_rad = {rad}\n"))
+        s = setup(load_config(config))
+        watch = control.watch(s.spec, s)
+        assert watch.diverged_above_rad == rad
+        nominal = next(c for c in s.choices if c.name == "nominal")
+        run = simulate_closed_loop(s.plant, s.controller(nominal), s.x0, 6.0, 20.0, loop="compiled", watch=watch,
+                                   dt=0.01)
+        assert run.status == status and run.orientation_error.max() > 1.5 and run.position_error.max() < 0.35
+    hold = edits(text, ("displacement = [-2.0, 1.0, 0.0]", "displacement = [0.0, 0.0, 0.0]"))
+    config.write_text(hold + '\n[task]\ndofs = "orientation"\n')
+    s = setup(load_config(config))
+    assert control.watch(s.spec, s).diverged_above_rad == 1.0
 
 
 def test_a_stiff_continuous_loop_ends_as_diverged_when_the_step_size_collapses(task):

@@ -39,6 +39,9 @@ from ..progress import say
 from .robots import angles_rad, inertia_matrix, robot_of
 
 DIVERGED_AT_LEAST_M = 1.0  # the default [task] diverged_above_m: the path's displacement, at least this
+# the default [task] diverged_above_rad of an orientation task; a pose task is judged on its position alone by
+# default: the paper's nominal-model RAC turns the hand 1.72 rad from its path within 0.34 m of it (Fig. 5)
+DIVERGED_ABOVE_RAD = 1.0
 _GAIN_KEYS = {"poles": ("bandwidth", "damping"), "lqr": ("Q", "R"), "matrices": ("Kp", "Kd")}
 
 
@@ -347,9 +350,15 @@ def control_rate(spec, own: float | None) -> float:
 
 
 def watch(spec, s: Setup) -> Watch:
-    """When a run of the study has diverged (``[task] diverged_above_m``, default from the path)."""
-    limit = spec.task.diverged_above_m
-    return Watch(max(DIVERGED_AT_LEAST_M, float(np.linalg.norm(s.path.displacement))) if limit is None else limit)
+    """When a run of the study has diverged: ``[task] diverged_above_m`` (default from the path) and
+    ``diverged_above_rad`` (default :data:`DIVERGED_ABOVE_RAD` for a task that leaves the position free, else
+    unchecked), each checked where a run's task tracks it (:meth:`controllers.loop.Watch.bounds`)."""
+    meters, radians = spec.task.diverged_above_m, spec.task.diverged_above_rad
+    if meters is None:
+        meters = max(DIVERGED_AT_LEAST_M, float(np.linalg.norm(s.path.displacement)))
+    if radians is None and not set(s.task.rows) & {0, 1, 2}:
+        radians = DIVERGED_ABOVE_RAD
+    return Watch(meters, radians)
 
 
 def run_controllers(s: Setup) -> dict[str, ClosedLoopRun]:

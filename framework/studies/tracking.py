@@ -23,7 +23,7 @@ from controllers.task import DOFS, REDUNDANCY
 from ..config import Key
 from ..model import Robot
 from ..setups import control
-from ..setups.control import DIVERGED_AT_LEAST_M, Setup
+from ..setups.control import DIVERGED_ABOVE_RAD, DIVERGED_AT_LEAST_M, Setup
 from .common import ROBOT, SOLVER, study_spec
 from .identification import SCHEMA as IDENTIFICATION
 from .result import StudyResult, series
@@ -152,6 +152,12 @@ SCHEMA = {
                                 doc="a run whose hand is further than this from its path has diverged (its status; "
                                     "the run stops there); default: the path's displacement length, at least "
                                     f"{DIVERGED_AT_LEAST_M:g} m"),
+        "diverged_above_rad": Key("float", None, unit="rad", minimum=0.0,
+                                  doc="a run whose hand orientation error angle exceeds this has diverged (its "
+                                      "status; the run stops there); checked where the task tracks the orientation; "
+                                      f"default: {DIVERGED_ABOVE_RAD:g} rad for the orientation task, unchecked for "
+                                      "the pose (judged on its position: the paper's nominal-model run turns its hand "
+                                      "1.7 rad within 0.34 m of its path)"),
     },
     "simulation": {"t_end": Key("float", 6.0, unit="s", doc="simulated time", minimum=1e-6), **SOLVER,
                    "loop": Key("str", "reference", choices=tuple(LOOPS), doc="reference: each controller's Python call and "
