@@ -201,7 +201,7 @@ SETUP_BLOCKS = {
 def before_after_config(tmp_path, draws: int, feedback: str = "", sigma_scale: float = 0.0,
                         drop=("ML (EM)", "designed ML (EM)")) -> dict:
     """A small before_after config: the paper's trials with Table 3 noise times ``sigma_scale`` (none: raw exact
-    samples), the setups of studies/before_after.toml but those in ``drop``; ``feedback``: a [feedback] section."""
+    samples), the RAC setups of studies/before_after.toml but those in ``drop``; ``feedback``: a [feedback] section."""
     estimators = study_text("estimators")
     for name, value in TABLE3_NOISE.items():
         estimators = edit(estimators, f"\n{name} = {value}", f"\n{name} = {value * sigma_scale}", count=1)
@@ -212,6 +212,9 @@ def before_after_config(tmp_path, draws: int, feedback: str = "", sigma_scale: f
                  ('designed = "../results/excitation/designed_trials.toml"', ""))
     for name in drop:
         text = edit(text, SETUP_BLOCKS[name], "")
+    start, end = text.index("[[setups]]               # the paper's estimate and the ML (EM) one injected"), \
+        text.index("[[setups]]               # online identification")
+    text = text[:start] + text[end:]  # the other controllers' setups: below, where a test asks for one
     if feedback:
         text = edit(text, '[feedback]               # the paper\'s loop: the controller sees the plant\'s exact '
                     'state, continuously\nsuite = "ideal"', feedback)
