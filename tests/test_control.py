@@ -13,7 +13,7 @@ from controllers.closed_loop import loop_gain, simulate_closed_loop
 from controllers.gains import from_matrices, lqr, pole_placement
 from controllers.paths import StraightLinePath, smooth_step
 from controllers.rac import DampedLeastSquares, ResolvedAccelerationController, rotation_vector
-from framework.errors import ConfigError, ControlError
+from framework.errors import ConfigError
 from framework.runner import run_config, run_study
 from framework.studies import load_config
 from framework.setups.control import physical_inertia

@@ -1,6 +1,5 @@
 """The feedback layer (sensors, estimator, delay), the compiled RAC loop, and the before_after study."""
 
-import json
 
 import numpy as np
 import pytest
@@ -286,7 +285,7 @@ def test_a_setup_drives_any_controller_against_its_own_references(tmp_path):
     compared with the nominal and true models under that controller; the RAC setups keep the RAC references."""
     block = ('[[setups]]\nname = "paper LS (MC) · computed_torque"\ntrials = "paper"\ndata = "MC"\n'
              'estimator = "paper"\ncontroller = "computed_torque"\ndraws = 2\n')
-    config = before_after_config(tmp_path, 3, drop=("ML (MC)", "ML (EM)", "designed ML (EM)"))
+    before_after_config(tmp_path, 3, drop=("ML (MC)", "ML (EM)", "designed ML (EM)"))
     path = tmp_path / "before_after.toml"
     path.write_text(path.read_text().replace("[[setups]]", block + "\n[[setups]]", 1))
     from framework.studies import before_after

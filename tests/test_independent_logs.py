@@ -7,7 +7,7 @@ benchmarks/bench_logs.py)."""
 import numpy as np
 import pytest
 
-from conftest import ROOT, SKEWED_URDF
+from conftest import SKEWED_URDF
 from helpers import require
 from independent import PinocchioLogs
 from test_identification import SKEW_PAYLOAD

@@ -7,8 +7,7 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from framework.errors import ModelError
-from framework.inertia import (LOG_CHOLESKY_NAMES, PARAMETER_NAMES, PHI_NAMES, PLANAR_NAMES, BodyInertia, from_sharp,
-                               phi_names, sharp)
+from framework.inertia import LOG_CHOLESKY_NAMES, PARAMETER_NAMES, PHI_NAMES, PLANAR_NAMES, BodyInertia, phi_names
 from framework.urdf import Inertial, check_inertial
 
 R = Rotation.from_rotvec([0.3, -0.5, 0.7]).as_matrix()

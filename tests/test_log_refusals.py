@@ -2,7 +2,6 @@
 encodings, separators, field sizes, blank lines, FIFOs, the fit degree, and fits that are linear in the rows."""
 
 import os
-import re
 import threading
 
 import numpy as np

@@ -6,7 +6,6 @@ import re
 import shutil
 import subprocess
 import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -14,7 +13,6 @@ import pytest
 import framework as fw
 from controllers.closed_loop import runs as side_by_side
 from controllers.closed_loop import simulate_closed_loop
-from controllers.feedback import suite
 from controllers.gains import pole_placement
 from controllers.loop import Watch, simulate_runs, tracking_errors
 from controllers.paths import StraightLinePath

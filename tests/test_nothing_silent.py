@@ -3,7 +3,6 @@ records summary says what a control study needs to refuse it, a maximum likeliho
 status, one relative error everywhere, and values that mean nothing are refused."""
 
 import json
-import re
 from pathlib import Path
 from types import SimpleNamespace
 

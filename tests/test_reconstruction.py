@@ -137,7 +137,7 @@ def _small(tmp_path, **changes):
 
 def test_study_summary_keys_and_section(tmp_path):
     out = tmp_path / "rec"
-    summary = run_study(_small(tmp_path), out, quiet=True)
+    run_study(_small(tmp_path), out, quiet=True)
     for name in ("candidates.md", "facts.csv", "mc_vs_em.md", "error_budget.csv", "scores.png", "mc_vs_em.pdf"):
         assert (out / name).stat().st_size > 0, name
     s = json.loads((out / "summary.json").read_text())

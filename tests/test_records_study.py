@@ -2,7 +2,6 @@
 out; no truth needed (errors only with one); its summary is what a control study's [identified] source reads."""
 
 from types import SimpleNamespace
-import json
 import shutil
 
 import numpy as np

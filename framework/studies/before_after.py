@@ -94,6 +94,9 @@ SCHEMA = {
         "first_seed": Key("int", 1000, minimum=0, doc="seeds first_seed, first_seed + 1, ..."),
         "chunks": Key("int", 2, minimum=1, doc="with --workers or --scheduler: the draws split into this many tasks "
                       "(each simulates its own trials)"),
+        "diverged_allowed": Key("float", 0.0, minimum=0.0, doc="the fraction of a setup's runs that may diverge or "
+                                "fail (each counted in diverged_fraction, its errors infinite) before the study "
+                                "exits 1; 0: any; for a setup whose divergence is the finding"),
     },
     "setups": Key("tables", doc="the identify-then-control (or adaptive, online) setups", item=SETUP),
     "feedbacks": Key("tables", None, item={"name": Key("str", doc="the feedback setup's name (summary.json's "
@@ -302,7 +305,8 @@ class BeforeAfterResult(StudyResult):
     ``max_orientation_error_rad``, ``rms_orientation_error_rad`` (each ``median``, ``p05``, ``p95`` over the
     draws), ``ratio_to_nominal`` (the nominal controller's peak position error over the setup's, per draw:
     ``median``, ``p05``), ``non_physical_fraction`` (of the draws' estimates), ``diverged_fraction`` (runs whose
-    loop became non-finite: their errors are infinite), ``draws``; and the setup's ``kind``, ``trials``, ``data``,
+    loop diverged or failed: their errors are infinite; more than ``diverged_allowed``, of ``[draws]``, and the
+    study exits 1), ``draws``; and the setup's ``kind``, ``trials``, ``data``,
     ``estimator``, ``controller``, ``control_rate_hz``. The references ``nominal`` and ``true`` (the built-in
     RAC on the nominal and true models; ``nominal · <controller>`` and ``true · <controller>`` for every other
     controller a setup uses, each setup's ratio taken to its controller's nominal run) are setups too. ``feedback`` says what the controllers saw; ``run_time_s`` the study's own time.
@@ -319,13 +323,16 @@ class BeforeAfterResult(StudyResult):
     loop: str
     setups: dict
     run_time_s: float
+    diverged_allowed: float = 0.0
     samples: dict = series()
 
     def runs_not_ok(self) -> list[str]:
+        """The setups with more runs diverged or failed than ``diverged_allowed`` (``[draws]``) lets pass."""
+        allowed = f" (more than the {self.diverged_allowed:g} allowed)" if self.diverged_allowed else ""
         return [f"{'' if label is None else f'feedback {label!r} '}setup {name!r}: "
-                f"{round(v['diverged_fraction'] * v['draws'])} of {v['draws']} runs diverged or failed"
+                f"{round(v['diverged_fraction'] * v['draws'])} of {v['draws']} runs diverged or failed{allowed}"
                 for label, setups in feedback_setups(self.summary()).items() for name, v in setups.items()
-                if v["diverged_fraction"] > 0]
+                if v["diverged_fraction"] > self.diverged_allowed]
 
 
 def _describe(config: dict, setup: dict | None, spec: dict) -> dict:
@@ -470,7 +477,8 @@ def run(config: dict, executor=None) -> BeforeAfterResult:
     samples = {label: {n: {m: [row[m] for row in r] for m in MEASURES} for n, r in rows[label].items()}
                for label, _ in views}
     common = dict(title=config["title"] or DESCRIPTION, draws=len(seeds), first_seed=seeds[0],
-                  loop=config["simulation"]["loop"], run_time_s=time.perf_counter() - start)
+                  loop=config["simulation"]["loop"], run_time_s=time.perf_counter() - start,
+                  diverged_allowed=config["draws"]["diverged_allowed"])
     if labels:
         return BeforeAfterResult(**common, feedback=parts, setups={}, samples=samples)
     part = parts[None]
