@@ -99,3 +99,14 @@ def ffsr_here(*args: str) -> subprocess.CompletedProcess:
         signal.signal(signal.SIGTERM, handler)
     return subprocess.CompletedProcess(["ffsr", *args], code, out.getvalue(), err.getvalue())
 
+
+def write_estimators(tmp_path, scale: float) -> None:
+    """studies/estimators.toml into ``tmp_path`` with Table 3 noise times ``scale`` (0: exact records, raw samples):
+    the identification a small before_after config reads."""
+    from framework.identification.sensors import TABLE3_NOISE
+    estimators = study_text("estimators")
+    for name, value in TABLE3_NOISE.items():
+        estimators = edit(estimators, f"\n{name} = {value}", f"\n{name} = {value * scale}", count=1)
+    if scale == 0:
+        estimators = edit(estimators, "fit = true", "fit = false")
+    (tmp_path / "estimators.toml").write_text(estimators)

@@ -17,7 +17,7 @@ from framework.runner import run_config
 from framework.studies import load_config
 
 from conftest import ROOT
-from helpers import edit, edits, study_text
+from helpers import edit, edits, study_text, write_estimators
 
 START_DEG = [0, 75, -60, 60, 90, 90]
 PAPER_MC = dict(mass=103.4, com=[0.72, 0.0, 0.0], inertia=np.diag([11.02, 11.29, 14.31]))
@@ -201,12 +201,7 @@ def before_after_config(tmp_path, draws: int, feedback: str = "", sigma_scale: f
                         drop=("ML (EM)", "designed ML (EM)")) -> dict:
     """A small before_after config: the paper's trials with Table 3 noise times ``sigma_scale`` (none: raw exact
     samples), the RAC setups of studies/before_after.toml but those in ``drop``; ``feedback``: a [feedback] section."""
-    estimators = study_text("estimators")
-    for name, value in TABLE3_NOISE.items():
-        estimators = edit(estimators, f"\n{name} = {value}", f"\n{name} = {value * sigma_scale}", count=1)
-    if sigma_scale == 0:
-        estimators = edit(estimators, "fit = true", "fit = false")
-    (tmp_path / "estimators.toml").write_text(estimators)
+    write_estimators(tmp_path, sigma_scale)
     text = edits(study_text("before_after"), ("count = 100", f"count = {draws}"),
                  ('designed = "../results/excitation/designed_trials.toml"', ""))
     for name in drop:

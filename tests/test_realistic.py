@@ -6,18 +6,18 @@ import pytest
 
 from controllers.closed_loop import simulate_closed_loop
 from controllers.rac import ResolvedAccelerationController
-from framework.identification.sensors import TABLE3_NOISE
 from framework.report.paper.before_after import section
 from framework.runner import run_config
 from framework.studies import load_config
 from framework.studies.tracking import setup
 
-from helpers import edit, edits, study_text
+from helpers import edits, study_text, write_estimators
 
 DESIGNED = '[[setups]]\nname = "designed ML (EM)"\ntrials = "designed"\ndata = "EM"\nestimator = "ml"\n'
 ONLINE = ('[[setups]]               # identified online by the loop\'s state estimator (the ekf\'s augmented state; '
           'with the\nname = "online"          # kinematic filter, the adaptive RAC\'s own least squares), no trials\n'
-          'kind = "online"\nrate_hz = 100.0\n')
+          'kind = "online"\nrate_hz = 100.0\ndraws = 5                # its learning filter costs 1-2 s of CPU a run: '
+          'the first 5 draws\n')
 ML = ('[[setups]]               # maximum likelihood with the accelerometers (EM data)\nname = "ML (EM)"\n'
       'trials = "paper"\ndata = "EM"\nestimator = "ml"\n')
 
@@ -26,13 +26,8 @@ def realistic_config(tmp_path, draws: int, scale: float) -> dict:
     """studies/before_after_realistic.toml with ``draws`` draws and the paper LS setup alone (the online one is
     tests/test_online.py's), the identification's and the feedbacks' noise times ``scale`` (0: exact records, raw
     samples)."""
-    estimators = study_text("estimators")
-    for name, value in TABLE3_NOISE.items():
-        estimators = edit(estimators, f"\n{name} = {value}", f"\n{name} = {value * scale}", count=1)
-    if scale == 0:
-        estimators = edit(estimators, "fit = true", "fit = false")
-    (tmp_path / "estimators.toml").write_text(estimators)
-    text = edits(study_text("before_after_realistic"), ("count = 100", f"count = {draws}"),
+    write_estimators(tmp_path, scale)
+    text = edits(study_text("before_after_realistic"), ("count = 20 ", f"count = {draws} "),
                  ('designed = "../results/excitation/designed_trials.toml"', ""), (DESIGNED, ""), (ML, ""),
                  (ONLINE, ""))
     text = text.replace("torque_sigma = 1.0\n", f"torque_sigma = 1.0\nnoise_scale = {scale}\n")
