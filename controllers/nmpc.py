@@ -299,7 +299,7 @@ def solver_options(solver: str, tr: Transcription, N: int, nx: int, n: int, max_
                    line_search: int = 0):
     """``(plugin, options)`` of ``nlpsol`` for one of :data:`SOLVERS`, with the transcription's derivatives;
     ``line_search``: the SQP's line-search trials on its merit function (0: full steps)."""
-    common = {"print_time": False, "calc_lam_p": False}
+    common = {"print_time": False, "calc_lam_p": False, "show_eval_warnings": False}  # (its status says)
     w, p = tr.nlp["x"], tr.nlp["p"]
     if solver == "ipopt":
         lam_f, lam_g = ca.MX.sym("lam_f"), ca.MX.sym("lam_g", N * nx)
