@@ -61,8 +61,8 @@
   </joint>
   <link name="link6">
     <!-- identified inertial of the whole body (link 'link6' and the links fixed to it) by maximum likelihood from the MC data of the designed trials, seed 1 -->
-    <inertial><origin xyz="0.7205781165730853 0.0004809283767625528 -0.001312282045476321" rpy="0 0 0"/><mass value="104.92396710796709"/>
-      <inertia ixx="9.893258904598058" ixy="-0.28864224050787385" ixz="-0.704896051850915" iyy="12.733980192439594" iyz="0.2654243428960754" izz="13.974315955900908"/></inertial>
+    <inertial><origin xyz="0.7205781165730818 0.000480928376771429 -0.0013122820454820835" rpy="0 0 0"/><mass value="104.92396710796706"/>
+      <inertia ixx="9.893258904598472" ixy="-0.2886422405077263" ixz="-0.7048960518503316" iyy="12.7339801924379" iyz="0.2654243428966613" izz="13.974315955899804"/></inertial>
   </link>
   <joint name="hand_joint" type="fixed">
     <parent link="link6"/><child link="hand"/>
