@@ -63,16 +63,19 @@ def test_zero_noise_collapses_every_distribution_to_the_ideal_loops_numbers(tmp_
 
 
 def test_diverged_allowed_lets_a_setups_runaway_fraction_pass_and_no_more():
-    """A setup with 2 of 20 runs diverged fails the study by default, passes with diverged_allowed = 0.1 (the
-    fraction is still in the summary), fails again with 0.05; the message names the setup and the allowance."""
+    """A setup with 2 of 20 runs diverged fails the study by default, passes with its diverged_allowed = 0.1 (the
+    fraction is still in the summary), fails again with 0.05; another setup's allowance does not count for it; the
+    message names the setup and the allowance."""
     from framework.studies.before_after import BeforeAfterResult
-    setups = {"paper LS (MC)": {"diverged_fraction": 0.1, "draws": 20}, "true": {"diverged_fraction": 0.0, "draws": 20}}
 
-    def result(allowed):
+    def result(allowed, other=0.0):
+        setups = {"paper LS (MC)": {"diverged_fraction": 0.1, "draws": 20, "diverged_allowed": allowed},
+                  "ML (EM)": {"diverged_fraction": 0.0, "draws": 20, "diverged_allowed": other}}
         return BeforeAfterResult(title="t", draws=20, first_seed=0, feedback={}, loop="compiled", setups=setups,
-                                 run_time_s=0.0, diverged_allowed=allowed)
+                                 run_time_s=0.0)
 
     assert result(0.0).runs_not_ok() == ["setup 'paper LS (MC)': 2 of 20 runs diverged or failed"]
+    assert result(0.0, other=1.0).runs_not_ok() == result(0.0).runs_not_ok()
     assert result(0.1).runs_not_ok() == [] and result(0.1).summary()["setups"]["paper LS (MC)"]["diverged_fraction"] == 0.1
     assert result(0.05).runs_not_ok() == ["setup 'paper LS (MC)': 2 of 20 runs diverged or failed (more than the "
                                           "0.05 allowed)"]

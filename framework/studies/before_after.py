@@ -69,6 +69,9 @@ SETUP = {
     "options": Key("table", {}, doc="the controller's options (adaptive: link defaults to [robot.payload] link)"),
     "draws": Key("int", None, minimum=1, doc="how many of the draws this setup runs (the first ones; default all): "
                  "for a slow controller"),
+    "diverged_allowed": Key("float", 0.0, minimum=0.0, doc="the fraction of this setup's runs that may diverge or "
+                            "fail (counted in its diverged_fraction, their errors infinite) before the study exits 1 "
+                            "(0: none may); for a setup whose divergence is the finding"),
 }
 
 _SIMULATION = dict(tracking.SCHEMA["simulation"])
@@ -94,9 +97,6 @@ SCHEMA = {
         "first_seed": Key("int", 1000, minimum=0, doc="seeds first_seed, first_seed + 1, ..."),
         "chunks": Key("int", 2, minimum=1, doc="with --workers or --scheduler: the draws split into this many tasks "
                       "(each simulates its own trials)"),
-        "diverged_allowed": Key("float", 0.0, minimum=0.0, doc="the fraction of a setup's runs that may diverge or "
-                                "fail (each counted in diverged_fraction, its errors infinite) before the study "
-                                "exits 1; 0: any; for a setup whose divergence is the finding"),
     },
     "setups": Key("tables", doc="the identify-then-control (or adaptive, online) setups", item=SETUP),
     "feedbacks": Key("tables", None, item={"name": Key("str", doc="the feedback setup's name (summary.json's "
@@ -305,8 +305,8 @@ class BeforeAfterResult(StudyResult):
     ``max_orientation_error_rad``, ``rms_orientation_error_rad`` (each ``median``, ``p05``, ``p95`` over the
     draws), ``ratio_to_nominal`` (the nominal controller's peak position error over the setup's, per draw:
     ``median``, ``p05``), ``non_physical_fraction`` (of the draws' estimates), ``diverged_fraction`` (runs whose
-    loop diverged or failed: their errors are infinite; more than ``diverged_allowed``, of ``[draws]``, and the
-    study exits 1), ``draws``; and the setup's ``kind``, ``trials``, ``data``,
+    loop diverged or failed: their errors are infinite; more than the setup's ``diverged_allowed``, and the study
+    exits 1), ``diverged_allowed``, ``draws``; and the setup's ``kind``, ``trials``, ``data``,
     ``estimator``, ``controller``, ``control_rate_hz``. The references ``nominal`` and ``true`` (the built-in
     RAC on the nominal and true models; ``nominal · <controller>`` and ``true · <controller>`` for every other
     controller a setup uses, each setup's ratio taken to its controller's nominal run) are setups too. ``feedback`` says what the controllers saw; ``run_time_s`` the study's own time.
@@ -323,16 +323,16 @@ class BeforeAfterResult(StudyResult):
     loop: str
     setups: dict
     run_time_s: float
-    diverged_allowed: float = 0.0
     samples: dict = series()
 
     def runs_not_ok(self) -> list[str]:
-        """The setups with more runs diverged or failed than ``diverged_allowed`` (``[draws]``) lets pass."""
-        allowed = f" (more than the {self.diverged_allowed:g} allowed)" if self.diverged_allowed else ""
+        """The setups with more runs diverged or failed than their ``diverged_allowed`` lets pass."""
+        def allowed(v):
+            return f" (more than the {v['diverged_allowed']:g} allowed)" if v.get("diverged_allowed") else ""
         return [f"{'' if label is None else f'feedback {label!r} '}setup {name!r}: "
-                f"{round(v['diverged_fraction'] * v['draws'])} of {v['draws']} runs diverged or failed{allowed}"
+                f"{round(v['diverged_fraction'] * v['draws'])} of {v['draws']} runs diverged or failed{allowed(v)}"
                 for label, setups in feedback_setups(self.summary()).items() for name, v in setups.items()
-                if v["diverged_fraction"] > self.diverged_allowed]
+                if v["diverged_fraction"] > v.get("diverged_allowed", 0.0)]
 
 
 def _describe(config: dict, setup: dict | None, spec: dict) -> dict:
@@ -341,11 +341,12 @@ def _describe(config: dict, setup: dict | None, spec: dict) -> dict:
     common = {"controller": spec["type"],
               "control_rate_hz": control.control_rate(base_spec(config), spec["rate_hz"]) or None}
     if setup is None:
-        return {"kind": "reference", "trials": None, "data": None, "estimator": None, "model": spec["model"], **common}
+        return {"kind": "reference", "trials": None, "data": None, "estimator": None, "model": spec["model"],
+                "diverged_allowed": 0.0, **common}
     identified = setup["kind"] == "identified"
     return {"kind": setup["kind"], "trials": setup["trials"] if identified else None,
             "data": setup["data"] if identified else None, "estimator": setup["estimator"] if identified else None,
-            **common}
+            "diverged_allowed": setup["diverged_allowed"], **common}
 
 
 def _draws(config, loops, ids, seeds, stem) -> tuple[dict, dict]:
@@ -477,8 +478,7 @@ def run(config: dict, executor=None) -> BeforeAfterResult:
     samples = {label: {n: {m: [row[m] for row in r] for m in MEASURES} for n, r in rows[label].items()}
                for label, _ in views}
     common = dict(title=config["title"] or DESCRIPTION, draws=len(seeds), first_seed=seeds[0],
-                  loop=config["simulation"]["loop"], run_time_s=time.perf_counter() - start,
-                  diverged_allowed=config["draws"]["diverged_allowed"])
+                  loop=config["simulation"]["loop"], run_time_s=time.perf_counter() - start)
     if labels:
         return BeforeAfterResult(**common, feedback=parts, setups={}, samples=samples)
     part = parts[None]
