@@ -23,15 +23,17 @@ from conftest import ROOT, touching_border  # noqa: F401  (touching_border: for 
 from framework.cli import main
 
 
-# the paper's robot carrying its object, identifying link 6 (what the small identification configs share)
-PAPER_WITH_OBJECT = f"""[robot]
+# the paper's robot carrying its object (what the small control configs share)
+PAPER_CARRYING = f"""[robot]
 urdf = "{ROOT}/studies/robots/paper6dof.urdf"
 [robot.payload]
 link = "link6"
 mass = 105.0
 com = [0.72, 0.0, 0.0]
 inertia = [10.22, 13.22, 13.67]
-[identify]
+"""
+# and identifying link 6 (what the small identification configs share)
+PAPER_WITH_OBJECT = PAPER_CARRYING + """[identify]
 link = "link6"
 """
 

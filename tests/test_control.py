@@ -20,7 +20,7 @@ from framework.setups.control import physical_inertia
 from framework.urdf import Inertial, check_inertial, write_inertial
 
 from conftest import PAPER_URDF
-from helpers import edit, study_text
+from helpers import PAPER_CARRYING, edit, study_text
 
 START_DEG = [0, 75, -60, 60, 90, 90]  # studies/fig5.toml: sigma_min(J*) about 0.6 along the path
 PAPER_MC = dict(mass=103.4, com=[0.72, 0.0, 0.0], inertia=np.diag([11.02, 11.29, 14.31]))  # paper Table 3, MC
@@ -242,14 +242,7 @@ def test_torque_limits_clip_and_report(paper_loaded, start):
 
 def study_config(tmp_path, kind, identified: str, extra: str = "") -> str:
     text = f"""study = "{kind}"
-[robot]
-urdf = "{PAPER_URDF}"
-[robot.payload]
-link = "link6"
-mass = 105.0
-com = [0.72, 0.0, 0.0]
-inertia = [10.22, 13.22, 13.67]
-[identified]
+{PAPER_CARRYING}[identified]
 {identified}
 [initial]
 q_deg = {START_DEG}
