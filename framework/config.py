@@ -17,6 +17,7 @@ from __future__ import annotations
 import datetime
 import json
 import math
+import os
 import re
 import tomllib
 import dataclasses
@@ -363,3 +364,20 @@ def _frozen(value):
 def spec_dict(spec) -> dict:
     """A spec's fields as a plain dict, one level (its sub-specs stay specs)."""
     return {f.name: getattr(spec, f.name) for f in dataclasses.fields(spec) if f.name != "source"}
+
+
+RESULTS_FROM, RESULTS_TO = "FFSR_RESULTS_FROM", "FFSR_RESULTS_TO"  # set by ``ffsr all --results`` (runner.run_many)
+
+
+def in_results(path: Path) -> Path:
+    """``path``, or its place in the folder ``ffsr all --results`` writes: a file a config names inside the
+    project's ``results/`` (``$FFSR_RESULTS_FROM``) is read from that run's folder (``$FFSR_RESULTS_TO``) instead,
+    where the studies it needs wrote it in this run (not a stale copy of an earlier one)."""
+    source, target = os.environ.get(RESULTS_FROM), os.environ.get(RESULTS_TO)
+    if not source or not target:
+        return path
+    try:
+        inside = Path(path).resolve().relative_to(Path(source).resolve())
+    except ValueError:
+        return path
+    return Path(target).resolve() / inside

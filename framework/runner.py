@@ -28,12 +28,13 @@ import tempfile
 import time
 import traceback
 from concurrent.futures import ProcessPoolExecutor, as_completed
+from contextlib import contextmanager
 from importlib.metadata import PackageNotFoundError, version
 from multiprocessing import get_context
 from pathlib import Path
 
 from . import report
-from .config import dump_toml, check, read_toml
+from .config import RESULTS_FROM, RESULTS_TO, dump_toml, check, read_toml
 from .errors import ConfigError, FrameworkError, Terminated, terminate
 from .output import MARKER, Output
 from .process import configure as configure_process
@@ -574,6 +575,30 @@ def run_many(paths: list[Path], results: Path, workers: int) -> dict[str, dict]:
     so that the long studies start at once and the short ones fill the gaps; each study then runs its sweep's
     points itself.
     """
+    with _reading_results(results):
+        return _run_many(paths, results, workers)
+
+
+@contextmanager
+def _reading_results(results: Path):
+    """While studies run into ``results``: what a config names inside the project's ``results/`` is read from
+    ``results`` (:func:`framework.config.in_results`; the spawned workers inherit the environment)."""
+    if Path(results).resolve() == default_results_dir().resolve():
+        yield
+        return
+    saved = {k: os.environ.get(k) for k in (RESULTS_FROM, RESULTS_TO)}
+    os.environ[RESULTS_FROM], os.environ[RESULTS_TO] = str(default_results_dir()), str(results)
+    try:
+        yield
+    finally:
+        for k, v in saved.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+
+
+def _run_many(paths: list[Path], results: Path, workers: int) -> dict[str, dict]:
     needs = study_needs(paths)
     levels = study_levels(paths, needs)  # refuses cycles
     if workers <= 1 or len(paths) == 1:

@@ -188,3 +188,23 @@ def test_a_fit_degree_that_overfits_the_records_is_refused_before_running(tmp_pa
     with pytest.raises(Exception, match=r"degree-1000 fit of \d+ samples is ill-conditioned"):
         run_config(load_config(tmp_path / "t.toml"), tmp_path / "out", quiet=True, figures=False)
     assert not (tmp_path / "out").exists()
+
+
+def test_ffsr_all_into_another_folder_reads_what_its_needs_wrote_there(tmp_path):
+    """A study that reads results/table3/summary.json (its [identified] source) reads <folder>/table3/summary.json
+    while `ffsr all --results <folder>` runs (the studies it needs wrote that one in this run; the project's copy may
+    be stale), and the project's copy again after."""
+    from framework.runner import _reading_results, default_results_dir
+    project = default_results_dir() / "table3" / "summary.json"
+    summary = json.loads(project.read_text())
+    summary["methods"]["MC"]["estimate"]["mass"] = 77.0  # this run's estimate, unlike the project's
+    (tmp_path / "table3").mkdir()
+    (tmp_path / "table3" / "summary.json").write_text(json.dumps(summary))
+    spec = SimpleNamespace(source="../results/table3/summary.json", mass=None, com=None, inertia=None, method="MC")
+    studies = default_results_dir().parent / "studies"
+    before = control.identified_estimate(spec, "t.toml", studies, "link6")
+    with _reading_results(tmp_path):
+        during = control.identified_estimate(spec, "t.toml", studies, "link6")
+    after = control.identified_estimate(spec, "t.toml", studies, "link6")
+    assert during["mass"] == 77.0 and during["source"] == str(tmp_path / "table3" / "summary.json")
+    assert before["mass"] == after["mass"] != 77.0 and after["source"] == str(project.resolve())

@@ -31,6 +31,7 @@ from controllers.rac import ControlSettings, DampedLeastSquares
 from controllers.registry import build, checked_options, controller_class
 from controllers.task import Task, task_from_config
 
+from ..config import in_results
 from ..errors import ConfigError, ModelError
 from ..identification.physical import BODY_METRIC, nearest_physical
 from ..inertia import PHI_NAMES, BodyInertia, from_sharp, phi_of, sharp, theta_of, theta_of_phi
@@ -136,7 +137,7 @@ def identified_estimate(cfg, where: str, base: Path, link: str) -> dict:
     if cfg.source is None:
         raise ConfigError(f"{where} [identified]: a controller uses the identified model; give 'source' "
                           "(an identification summary.json) or the estimate (mass, com, inertia)")
-    path = (base / cfg.source).resolve()
+    path = in_results((base / cfg.source).resolve())
     label = f"{where} [identified] key 'source'"
     if not path.is_file():
         raise ConfigError(f"{label}: {path} not found; run the identification study first "

@@ -32,7 +32,7 @@ from controllers.closed_loop import runs as loop_runs
 from controllers.ekf import in_band
 
 from ..budget import check_memory
-from ..config import Key, check, read_toml
+from ..config import Key, check, in_results, read_toml
 from ..errors import ConfigError, FrameworkError
 from ..inertia import from_sharp, is_physical
 from ..progress import Progress, say
@@ -155,7 +155,7 @@ def _designed(name: str | None, where: str, base: Path) -> list[dict]:
     if name is None:
         raise ConfigError(f"{where} [identification] key 'designed': a setup uses trials = 'designed'; give the "
                           "excitation study's designed_trials.toml")
-    path = (base / name).resolve()
+    path = in_results((base / name).resolve())
     if not path.is_file():
         raise ConfigError(f"{where} [identification] key 'designed': {path} not found; run the excitation study "
                           "first (ffsr run studies/excitation.toml)")
