@@ -9,6 +9,7 @@ model).
 """
 
 import json
+import re
 from pathlib import Path
 
 import numpy as np
@@ -172,6 +173,82 @@ def test_noise_free_identification_in_every_mode(tmp_path, base):
     body = exp.regressors.robot.inertial("link3")
     nominal = lk.theta_of(body.mass, body.com, body.inertia)  # where the likelihood may start: not the truth
     assert (np.abs(nominal - truth) / scale).max() > 0.1
+    out = est.run_many(["MC", "EM"], [None], sigma)
+    for method in ("MC", "EM"):
+        for name, thetas in out[method].items():
+            assert (np.abs(thetas[0] - truth) / scale).max() < 1e-8, (base, method, name)
+
+
+ZOO_WHEELS = {"wheel_x": (1, 0, 0), "wheel_y": (0, 1, 0), "wheel_z": (0, 0, 1)}
+
+
+def _zoo_with_wheels(folder: Path):
+    """A robot of the zoo (4 joints, turned frames, skewed axes, full inertias) with three momentum wheels added
+    to its base (axisymmetric disks, 20 kg m^2 about their axis), its joint angle limits lifted (the test's trials
+    move from the zoo's start pose), and the object it grasps."""
+    from framework.zoo import specimen
+    zoo = specimen(4, joints=4, tree=False)
+    text = re.sub(r'type="revolute"', 'type="continuous"', zoo.urdf)
+    text = re.sub(r' lower="[^"]*" upper="[^"]*"', "", text)
+    wheels = ""
+    for name, axis in ZOO_WHEELS.items():
+        moments = [20.0 if a else 10.0 for a in axis]
+        wheels += (f'  <joint name="{name}" type="continuous"><parent link="base"/><child link="{name}_link"/>'
+                   f'<origin xyz="0.1 0.2 -0.1"/><axis xyz="{" ".join(map(str, axis))}"/>'
+                   f'<limit effort="1000" velocity="1000"/></joint>\n'
+                   f'  <link name="{name}_link"><inertial><mass value="20.0"/><inertia ixx="{moments[0]}" ixy="0" '
+                   f'ixz="0" iyy="{moments[1]}" iyz="0" izz="{moments[2]}"/></inertial></link>\n')
+    path = folder / "zoo_wheels.urdf"
+    path.write_text(text.replace("</robot>", wheels + "</robot>"))
+    return zoo, path
+
+
+@pytest.mark.parametrize("base", ["free_floating", "attitude_hold", "pose_hold"])
+def test_noise_free_identification_in_every_mode_on_a_zoo_robot(tmp_path, base):
+    """The same on a zoo robot with wheels added to its base: MC and EM, least squares and maximum likelihood,
+    the true body to 1e-8 of its scale in each mode."""
+    zoo, urdf = _zoo_with_wheels(tmp_path)
+    payload, (j1, j2, j3, j4) = zoo.payload, zoo.arm
+    q0 = [float(q) for q in np.degrees(zoo.q0)]
+    text = f"""study = "identification"
+{robot_toml(urdf, list(ZOO_WHEELS), 1000.0, 1000.0, 2000.0, 500.0)}[robot.payload]
+link = "{payload['link']}"
+mass = {float(payload['mass'])}
+com = {[float(c) for c in payload['com']]}
+inertia = {np.asarray(payload['inertia'])[np.triu_indices(3)].tolist()}
+[identify]
+link = "{payload['link']}"
+[trial_defaults]
+amplitude = 0.6
+duration = 2.0
+base = "{base}"
+q0_deg = {q0}
+[[trials]]
+name = "a"
+joints = ["{j1}", "{j3}"]
+[[trials]]
+name = "b"
+joints = ["{j2}", "{j4}"]
+[[trials]]
+name = "c"
+joints = ["{j1}", "{j2}", "{j4}"]
+[[trials]]
+name = "d"
+joints = ["{j3}", "{j4}"]
+q0_deg = {[q + 30.0 for q in q0]}
+[sensors]
+rate_hz = 200.0
+"""
+    path = tmp_path / f"{base}.toml"
+    path.write_text(text)
+    exp = ident.Experiment(ident.experiment_spec(load_config(path)))
+    est = es.Estimators(exp, list(range(len(exp.trials))), ["paper", "ml"], 16)
+    sigma = {"v_B": .01, "w_B": .01, "a_B": .01, "alpha_B": .01, "q": .01, "qd": .01, "qdd": .01, "F_B": 1.0,
+             "N_B": 1.0}
+    truth, scale = lk.theta_of_phi(exp.truth), lk.scales(lk.theta_of_phi(exp.truth))
+    body = exp.regressors.robot.inertial(payload["link"])
+    assert (np.abs(lk.theta_of(body.mass, body.com, body.inertia) - truth) / scale).max() > 0.1  # not the start
+    assert exp.plant.wheels and (base == "free_floating") == (np.ptp(exp.records[0][0].w_B) > 1e-6)
     out = est.run_many(["MC", "EM"], [None], sigma)
     for method in ("MC", "EM"):
         for name, thetas in out[method].items():
