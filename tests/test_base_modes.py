@@ -16,7 +16,7 @@ from helpers import edit, edits, study_text
 def reduced(tmp_path, modes='["free_floating", "pose_hold"]'):
     text = edits(study_text("base_modes"), ("displacement = [-2.0, 1.0, 0.0]\nduration = 4.0",
                                              "displacement = [-1.0, 0.5, 0.0]\nduration = 2.0"),
-                 ("t_end = 6.0", "t_end = 2.0"), ('loop = "compiled"', 'loop = "reference"'))
+                 ("t_end = 6.0", "t_end = 2.0"))
     text = edit(text, "\n[robot] ", f"\nmodes = {modes}\n\n[robot] ", count=1)
     path = tmp_path / "base_modes.toml"
     path.write_text(text)
