@@ -130,16 +130,21 @@ max_torque_Nm = [{moment}]
 """
 
 
+def payload_toml(payload: dict) -> str:
+    """A config's ``[robot.payload]`` (the body :meth:`Robot.with_payload` takes) and ``[identify]`` of its link."""
+    return f"""[robot.payload]
+link = "{payload['link']}"
+mass = {float(payload['mass'])}
+com = {[float(c) for c in payload['com']]}
+inertia = {np.asarray(payload['inertia'])[np.triu_indices(3)].tolist()}
+[identify]
+link = "{payload['link']}"
+"""
+
+
 def _config(tmp_path: Path, base: str, extra: str = "") -> dict:
     text = f"""study = "identification"
-{robot_toml(WHEELED, WHEELS, 1000.0, 1000.0, 500.0, 200.0)}[robot.payload]
-link = "link3"
-mass = {PAYLOAD['mass']}
-com = {PAYLOAD['com']}
-inertia = {PAYLOAD['inertia'][np.triu_indices(3)].tolist()}
-[identify]
-link = "link3"
-[trial_defaults]
+{robot_toml(WHEELED, WHEELS, 1000.0, 1000.0, 500.0, 200.0)}{payload_toml(PAYLOAD)}[trial_defaults]
 amplitude = 1.5
 duration = 1.5
 base = "{base}"
@@ -165,18 +170,26 @@ rate_hz = 200.0
 @pytest.mark.parametrize("base", ["free_floating", "attitude_hold", "pose_hold"])
 def test_noise_free_identification_in_every_mode(tmp_path, base):
     """MC and EM, the paper's least squares and the maximum likelihood: the true body to 1e-8 of its scale."""
-    exp = ident.Experiment(ident.experiment_spec(_config(tmp_path, base)))
+    _identifies_exactly(_config(tmp_path, base), base)
+
+
+def _identifies_exactly(config: dict, base: str):
+    """The config's trials identify the true body, noise-free, to 1e-8 of its scale: MC and EM, the paper's least
+    squares and the maximum likelihood (which does not start at the truth: the robot file's body is 0.1 of scale
+    away at least); the experiment."""
+    exp = ident.Experiment(ident.experiment_spec(config))
     est = es.Estimators(exp, list(range(len(exp.trials))), ["paper", "ml"], 16)
     sigma = {"v_B": .01, "w_B": .01, "a_B": .01, "alpha_B": .01, "q": .01, "qd": .01, "qdd": .01, "F_B": 1.0,
              "N_B": 1.0}  # the likelihood's weights; the records stay exact
     truth, scale = lk.theta_of_phi(exp.truth), lk.scales(lk.theta_of_phi(exp.truth))
-    body = exp.regressors.robot.inertial("link3")
+    body = exp.regressors.robot.inertial(exp.regressors.link)
     nominal = lk.theta_of(body.mass, body.com, body.inertia)  # where the likelihood may start: not the truth
     assert (np.abs(nominal - truth) / scale).max() > 0.1
     out = est.run_many(["MC", "EM"], [None], sigma)
     for method in ("MC", "EM"):
         for name, thetas in out[method].items():
             assert (np.abs(thetas[0] - truth) / scale).max() < 1e-8, (base, method, name)
+    return exp
 
 
 ZOO_WHEELS = {"wheel_x": (1, 0, 0), "wheel_y": (0, 1, 0), "wheel_z": (0, 0, 1)}
@@ -208,17 +221,10 @@ def test_noise_free_identification_in_every_mode_on_a_zoo_robot(tmp_path, base):
     """The same on a zoo robot with wheels added to its base: MC and EM, least squares and maximum likelihood,
     the true body to 1e-8 of its scale in each mode."""
     zoo, urdf = _zoo_with_wheels(tmp_path)
-    payload, (j1, j2, j3, j4) = zoo.payload, zoo.arm
+    j1, j2, j3, j4 = zoo.arm
     q0 = [float(q) for q in np.degrees(zoo.q0)]
     text = f"""study = "identification"
-{robot_toml(urdf, list(ZOO_WHEELS), 1000.0, 1000.0, 2000.0, 500.0)}[robot.payload]
-link = "{payload['link']}"
-mass = {float(payload['mass'])}
-com = {[float(c) for c in payload['com']]}
-inertia = {np.asarray(payload['inertia'])[np.triu_indices(3)].tolist()}
-[identify]
-link = "{payload['link']}"
-[trial_defaults]
+{robot_toml(urdf, list(ZOO_WHEELS), 1000.0, 1000.0, 2000.0, 500.0)}{payload_toml(zoo.payload)}[trial_defaults]
 amplitude = 0.6
 duration = 2.0
 base = "{base}"
@@ -241,18 +247,8 @@ rate_hz = 200.0
 """
     path = tmp_path / f"{base}.toml"
     path.write_text(text)
-    exp = ident.Experiment(ident.experiment_spec(load_config(path)))
-    est = es.Estimators(exp, list(range(len(exp.trials))), ["paper", "ml"], 16)
-    sigma = {"v_B": .01, "w_B": .01, "a_B": .01, "alpha_B": .01, "q": .01, "qd": .01, "qdd": .01, "F_B": 1.0,
-             "N_B": 1.0}
-    truth, scale = lk.theta_of_phi(exp.truth), lk.scales(lk.theta_of_phi(exp.truth))
-    body = exp.regressors.robot.inertial(payload["link"])
-    assert (np.abs(lk.theta_of(body.mass, body.com, body.inertia) - truth) / scale).max() > 0.1  # not the start
+    exp = _identifies_exactly(load_config(path), base)
     assert exp.plant.wheels and (base == "free_floating") == (np.ptp(exp.records[0][0].w_B) > 1e-6)
-    out = est.run_many(["MC", "EM"], [None], sigma)
-    for method in ("MC", "EM"):
-        for name, thetas in out[method].items():
-            assert (np.abs(thetas[0] - truth) / scale).max() < 1e-8, (base, method, name)
 
 
 def test_refusals_in_one_line(tmp_path):
