@@ -31,7 +31,7 @@ from ..inertia import PARAMETER_NAMES, PLANAR_NAMES, BodyInertia, combination, f
 from ..urdf import Inertial, check_inertial
 from .data import IdentificationData, check_link
 from .physical import nearest_physical
-from .regressors import PARAMETERS, Regressors
+from .regressors import PARAMETERS, Regressors, measurement_widths
 from .sensors import Sampler
 
 PLANAR_PARAMETERS = phi_names(PLANAR_NAMES)
@@ -218,7 +218,7 @@ def noise_perturbations(regressors: Regressors, data: IdentificationData, method
         return None
     rows = sampler.rows(data.records)
     A, _ = regressors.stack(rows, method)
-    widths = {name: (regressors.n if name in ("q", "qd", "qdd") else 3) for name in regressors.measurements}
+    widths = measurement_widths(regressors.n, regressors.external)
     rng = np.random.default_rng([seed, 20_21])
     return [regressors.stack(rows + sampler.noise(data.noise, widths, rng), method)[0] - A for _ in range(draws)]
 

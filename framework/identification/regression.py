@@ -48,7 +48,7 @@ import scipy.linalg
 from ..errors import IdentificationError
 from .data import IdentificationData, NoiseModel, check_link
 from .estimate import NOISE_DRAWS, Estimate, consistency_problems, solve
-from .regressors import MEASUREMENTS, PARAMETERS, Regressors
+from .regressors import MEASUREMENTS, PARAMETERS, Regressors, measurement_widths
 from .sensors import add_noise, fit_operator
 
 PARTS = ("all", "even", "odd")
@@ -134,8 +134,8 @@ def prepare(regressors: Regressors, data: IdentificationData, degree: int = 7, i
 def _variance(noise: NoiseModel, n: int, names=MEASUREMENTS) -> np.ndarray:
     """The noise variance of each measurement column (layout ``names``) of a robot with ``n`` joints; the
     thrusters' impulse (``P_B``, ``L_B``: the wrench's noise integrated, not white) is counted as exact."""
-    widths = {"q": n, "qd": n, "qdd": n}
-    return np.concatenate([np.full(widths.get(s, 3), noise.variance(s)) for s in names])
+    widths = measurement_widths(n, external=True)
+    return np.concatenate([np.full(widths[s], noise.variance(s)) for s in names])
 
 
 # --- stacking -----------------------------------------------------------------------------------

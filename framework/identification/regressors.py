@@ -47,6 +47,7 @@ from ..errors import IdentificationError
 from ..inertia import PHI_NAMES as PARAMETERS  # φ's coordinates: the regressors' columns, in this order
 from ..model import Robot, _structure_key
 from ..spatial import skew
+
 MEASUREMENTS = ("q", "qd", "qdd", "v_B", "w_B", "a_B", "alpha_B")  # layout of one sample, in this order
 # with thrusters, after those: the commanded wrench on the base and its impulse, base frame (3 each)
 EXTERNAL = ("F_B", "N_B", "P_B", "L_B")
@@ -55,6 +56,12 @@ EXTERNAL = ("F_B", "N_B", "P_B", "L_B")
 def measurement_names(external: bool = False) -> tuple[str, ...]:
     """The signals of one measurement row, in order: :data:`MEASUREMENTS`, then with thrusters :data:`EXTERNAL`."""
     return MEASUREMENTS + EXTERNAL if external else MEASUREMENTS
+
+
+def measurement_widths(n: int, external: bool = False) -> dict[str, int]:
+    """Each signal's columns in one measurement row of a robot with ``n`` joints, in the row's order: ``n`` for
+    the joint signals, 3 for every other."""
+    return {name: n if name in ("q", "qd", "qdd") else 3 for name in measurement_names(external)}
 
 
 
@@ -69,7 +76,7 @@ def hash_matrix(v):
 
 
 def measurement_size(n: int, external: bool = False) -> int:
-    return 3 * n + 12 + (12 if external else 0)
+    return sum(measurement_widths(n, external).values())
 
 
 def build_regressors(desc, unknown: int, external: bool = False) -> ca.Function:
