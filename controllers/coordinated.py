@@ -54,7 +54,7 @@ from framework.holds import wheel_axes
 from framework.model import Robot
 from framework.spatial import quat_to_matrix
 
-from .compiled_rac import _path_expressions, _rotation_vector, path_vector
+from .compiled_rac import PATH_SIZE, _path_expressions, _rotation_vector, path_vector
 from .loop import CompiledLaw
 from .paths import StraightLinePath
 from .rac import ControlSettings
@@ -181,7 +181,7 @@ def law_function(robot: Robot, jacobian: str) -> tuple[ca.Function, ca.Function]
     if key not in _CACHE:
         n, k = robot.n, len(robot.wheels)
         t, x, params = ca.SX.sym("t"), ca.SX.sym("x", robot.nx), ca.SX.sym("params", robot.params.size)
-        path, target, mode = ca.SX.sym("path", 20), ca.SX.sym("target", 12), ca.SX.sym("mode", 2)  # (the pose task)
+        path, target, mode = ca.SX.sym("path", PATH_SIZE), ca.SX.sym("target", 12), ca.SX.sym("mode", 2)
         Kp, Kd, Kp_b, Kd_b = (ca.SX.sym(name, 6, 6) for name in ("Kp", "Kd", "Kp_b", "Kd_b"))
         limits = ca.SX.sym("limits", n + 2 * k + 6)
         p, R, twist, J_h, drift, H, c, J, J_dot_qd = _terms(robot, x, params)
@@ -286,7 +286,7 @@ class CoordinatedControl:
         wrench = np.full(6, np.inf) if thrusters is None or thrusters.layout else \
             np.r_[thrusters.max_force, thrusters.max_torque]
         r0, R0 = self.target
-        return [self.model.params, path_vector(self.path)[:20], *(np.ravel(K, order="F") for K in (
+        return [self.model.params, path_vector(self.path), *(np.ravel(K, order="F") for K in (
             self.gains.Kp, self.gains.Kd, self.base_gains.Kp, self.base_gains.Kd)), np.r_[r0, np.ravel(R0, order="F")],
             np.array(SELECTORS[self.base]), np.r_[arm, act.max_torque, act.max_speed, wrench]]
 
