@@ -233,20 +233,18 @@ def _solver_options(robot: Robot, method: str, rtol, atol, max_step) -> dict:
     meaningless one)."""
     if method not in METHODS:
         raise _refuse(robot, f"method must be one of {', '.join(METHODS)}, got {method!r}")
-    for name, value, low in (("rtol", rtol, "positive"), ("atol", atol, "at least 0")):
-        number = isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, bool)
-        if name == "atol" and isinstance(value, np.ndarray) and value.shape == (robot.nx,):
-            if np.all(np.isfinite(value)) and np.all(value >= 0):
-                continue
-        elif number and math.isfinite(value) and (value > 0 if name == "rtol" else value >= 0):
-            continue
-        raise _refuse(robot, f"{name} must be a finite number {low}"
-                      + (f" (atol: or {robot.nx} of them, one per state entry)" if name == "atol" else "")
-                      + f", got {value!r}")
+    def number(v) -> bool:
+        return isinstance(v, (int, float, np.integer, np.floating)) and not isinstance(v, bool) and math.isfinite(v)
+
+    if not (number(rtol) and rtol > 0):
+        raise _refuse(robot, f"rtol must be a finite number positive, got {rtol!r}")
+    per_entry = isinstance(atol, np.ndarray) and atol.shape == (robot.nx,)
+    if not (bool(np.all(np.isfinite(atol)) and np.all(atol >= 0)) if per_entry else number(atol) and atol >= 0):
+        raise _refuse(robot, f"atol must be a finite number at least 0 (atol: or {robot.nx} of them, one per state "
+                      f"entry), got {atol!r}")
     if not (isinstance(max_step, (int, float, np.integer, np.floating)) and max_step > 0):
         raise _refuse(robot, f"max_step must be positive, got {max_step!r}")
-    return dict(method=method, rtol=float(rtol), atol=atol if isinstance(atol, np.ndarray) else float(atol),
-                max_step=max_step)
+    return dict(method=method, rtol=float(rtol), atol=atol if per_entry else float(atol), max_step=max_step)
 
 
 def _refuse(robot: Robot, message: str) -> SimulationInputError:
