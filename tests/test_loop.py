@@ -159,7 +159,7 @@ def test_the_pose_task_is_judged_on_its_position_by_default(tmp_path):
         config = tmp_path / "c.toml"
         config.write_text(text + ("" if rad is None else f"\n[task]\ndiverged_above_rad = {rad}\n"))
         s = setup(load_config(config))
-        watch = control.watch(s.spec, s)
+        watch = control.watch(s)
         assert watch.diverged_above_rad == rad
         nominal = next(c for c in s.choices if c.name == "nominal")
         run = simulate_closed_loop(s.plant, s.controller(nominal), s.x0, 6.0, 20.0, loop="compiled", watch=watch,
@@ -168,7 +168,7 @@ def test_the_pose_task_is_judged_on_its_position_by_default(tmp_path):
     hold = edits(text, ("displacement = [-2.0, 1.0, 0.0]", "displacement = [0.0, 0.0, 0.0]"))
     config.write_text(hold + '\n[task]\ndofs = "orientation"\n')
     s = setup(load_config(config))
-    assert control.watch(s.spec, s).diverged_above_rad == 1.0
+    assert control.watch(s).diverged_above_rad == 1.0
 
 
 def test_a_stiff_continuous_loop_ends_as_diverged_when_the_step_size_collapses(task):

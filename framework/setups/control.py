@@ -353,11 +353,11 @@ def control_rate(spec, own: float | None) -> float:
     return spec.control.rate_hz
 
 
-def watch(spec, s: Setup) -> Watch:
-    """When a run of the study has diverged: ``[task] diverged_above_m`` (default from the path) and
+def watch(s: Setup) -> Watch:
+    """When a run of the setup's study has diverged: ``[task] diverged_above_m`` (default from the path) and
     ``diverged_above_rad`` (default :data:`DIVERGED_ABOVE_RAD` for a task that leaves the position free, else
     unchecked), each checked where a run's task tracks it (:meth:`controllers.loop.Watch.bounds`)."""
-    meters, radians = spec.task.diverged_above_m, spec.task.diverged_above_rad
+    meters, radians = s.spec.task.diverged_above_m, s.spec.task.diverged_above_rad
     if meters is None:
         meters = max(DIVERGED_AT_LEAST_M, float(np.linalg.norm(s.path.displacement)))
     if radians is None and not set(s.task.rows) & {0, 1, 2}:
@@ -373,7 +373,7 @@ def run_controllers(s: Setup) -> dict[str, ClosedLoopRun]:
         rate = control_rate(s.spec, choice.rate_hz)
         runs[choice.name] = run = simulate_closed_loop(
             s.plant, s.controller(choice), s.x0, sim.t_end, rate or None, feedback=s.feedback, loop=sim.loop,
-            watch=watch(s.spec, s), method=sim.method, rtol=sim.rtol, atol=sim.atol, dt=sim.dt)
+            watch=watch(s), method=sim.method, rtol=sim.rtol, atol=sim.atol, dt=sim.dt)
         m = run.metrics
         sigma = f"; sigma_min {m['min_singular_value']:.3g}" if "min_singular_value" in m else ""
         say(f"  {choice.name:>12}: peak {m['max_position_error_m']:.3g} m, {m['max_orientation_error_rad']:.3g} rad"

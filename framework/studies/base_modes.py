@@ -199,7 +199,7 @@ def _run_mode(config: dict, s: control.Setup, mode: str, estimates: dict) -> tup
     limits = {"speed": s.plant.actuators.max_speed, "torque": s.plant.actuators.max_torque}
     link = config["robot"]["payload"]["link"]
     out, runs = {}, {}
-    watch = control.watch(s.spec, s)
+    watch = control.watch(s)
     for choice in [c for c in s.choices if c.name.startswith(f"{mode} ")]:
         model = choice.name[len(mode) + 1:]
         injected, projected = inject(s, estimates[model], link, config["identification"]["physical"]) \

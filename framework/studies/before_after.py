@@ -233,7 +233,7 @@ class Runner:
         sim = config["simulation"]
         self.solver = dict(method=sim["method"], rtol=sim["rtol"], atol=sim["atol"], dt=sim["dt"])
         self.choices = {c.name: c for c in s.choices}
-        self.watch = control.watch(s.spec, s)
+        self.watch = control.watch(s)
         self.references = [n for names in references(config).values() for n in names.values()]
 
     def measures(self, run) -> dict:
@@ -335,11 +335,12 @@ class BeforeAfterResult(StudyResult):
                 if v["diverged_fraction"] > v.get("diverged_allowed", 0.0)]
 
 
-def _describe(config: dict, setup: dict | None, spec: dict) -> dict:
+def _describe(study, setup: dict | None, spec: dict) -> dict:
     """What a setup (or a reference: ``setup`` None) is: its kind, trials, data and estimator, its controller and
-    its control rate (None: continuous); ``spec`` its controller (of :func:`_specs`)."""
+    its control rate (None: continuous); ``study`` the control spec of the runs (:func:`base_spec`), ``spec`` its
+    controller (of :func:`_specs`)."""
     common = {"controller": spec["type"],
-              "control_rate_hz": control.control_rate(base_spec(config), spec["rate_hz"]) or None}
+              "control_rate_hz": control.control_rate(study, spec["rate_hz"]) or None}
     if setup is None:
         return {"kind": "reference", "trials": None, "data": None, "estimator": None, "model": spec["model"],
                 "diverged_allowed": 0.0, **common}
@@ -426,8 +427,8 @@ def _feedback_summary(config: dict, cfg: dict, rows: dict, bad: dict, stem: str,
     reference_of = {n: names["nominal"] for names in refs.values() for n in names.values()}
     reference_of.update({x["name"]: refs[_control(cfg, x)]["nominal"] if x["kind"] == "identified" else "nominal"
                          for x in config["setups"]})
-    controllers = {spec["name"]: spec for spec in _specs(cfg)}
-    setups = {n: {**_describe(cfg, specs.get(n), controllers[n]), **_statistics(r, rows[reference_of[n]], bad[n])}
+    controllers, study = {spec["name"]: spec for spec in _specs(cfg)}, base_spec(cfg)
+    setups = {n: {**_describe(study, specs.get(n), controllers[n]), **_statistics(r, rows[reference_of[n]], bad[n])}
               for n, r in rows.items()}
     for n, v in setups.items():
         say(f"[{stem}]{'' if label is None else ' ' + label} {n:>24}: peak position error median "
