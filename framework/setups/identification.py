@@ -43,11 +43,11 @@ class Experiment:
         self._sensing(spec, where)
         self.trials = self._trials(spec, where) if trials is None else list(trials)
         self.names = [t.name for t in self.trials]
+        self._check_memory(spec, where)  # first: the limit check samples the motions at the record rate
         if getattr(getattr(spec, "limits", None), "check", None) != "ignore":
             self._check_limits(where)
         if self.planar:
             self._check_planar(spec.identify.link, where)
-        self._check_memory(spec, where)
         times = [record_times(t, self.sensors["rate_hz"]) for t in self.trials]  # the fits checked before simulating
         try:
             self._sampling(times)
