@@ -984,35 +984,53 @@ def fused_function(plant: Robot, law: CompiledLaw) -> ca.Function:
     return _FUSED[key]["loop_rhs"]
 
 
+class _LawAtSamples:
+    """The fused loop's law at the output samples: ``samples(t, X)`` its torques at all of them in one mapped call,
+    its check's verdict (``valid``) and its log (``log``: the diagnostics, the call's time shared by the samples)."""
+
+    CHUNK = 64
+    _columns: dict[int, tuple] = {}  # per law function (kept alive with it): its map over CHUNK points
+
+    def __init__(self, law: CompiledLaw, n: int):
+        self.law, self.n, self.valid, self.log = law, n, True, None
+        key = id(law.function)
+        if key not in self._columns:
+            self._columns[key] = (law.function, Columns(law.function, self.CHUNK, compile=False))
+        self.columns = self._columns[key][1]
+
+    def __call__(self, t, x):  # (simulate's torque callable: only samples() is called with a right-hand side)
+        return self.samples(np.array([t]), x[None, :])[0]
+
+    def samples(self, t: np.ndarray, X: np.ndarray) -> np.ndarray:
+        wall, cpu = time.perf_counter(), time.process_time()
+        outputs = self.columns(t[:, None], X, *[np.ravel(np.asarray(v, dtype=float)) for v in self.law.inputs])
+        ok, diagnostics = self.law.check(outputs, *[np.asarray(v, dtype=float)[None, :] for v in self.law.limits])
+        self.valid = bool(np.all(ok))
+        tau = outputs[0]
+        share = np.full(len(t), (time.perf_counter() - wall) / len(t))
+        self.log = StepLog(np.array(t, dtype=float), tau.reshape(-1, self.n), share,
+                           {k: np.asarray(v, dtype=float) for k, v in diagnostics.items()},
+                           np.full(len(t), (time.process_time() - cpu) / len(t)))
+        return tau
+
+
 def _fused(plant, controller, law: CompiledLaw, x0, t_end, watch, solver) -> ClosedLoopRun | None:
-    """The continuous run through the fused right-hand side, its law logged at the output samples; None where
-    the law's check fails at any of them (the controller's own call then decides the whole run)."""
+    """The continuous run through the fused right-hand side, its law logged at the output samples (all in one
+    mapped call); None where the law's check fails at any of them (the controller's own call then decides the
+    whole run)."""
     bound = {2 + i: np.asarray(v, dtype=float) for i, v in enumerate([plant.params, *law.inputs])}
     rhs = Evaluator(fused_function(plant, law), bound).call
-    laws = Laws([controller], [law], plant.n_inputs)
 
     def xdot(t, x):
         return rhs(t, x)[0]
 
-    log = _Log(plant.n_inputs)
-    valid = [True]
-
-    def torque(t, x):
-        wall, cpu = time.perf_counter(), time.process_time()
-        outputs = laws.columns(np.array([t]), x[None, :], *[v for v in laws.inputs])
-        ok, diagnostics = laws.check(outputs, *laws.limits)
-        valid[0] = valid[0] and bool(ok[0])
-        tau = outputs[0][0]
-        log.add(t, tau, {k: float(v[0]) for k, v in diagnostics.items()}, time.perf_counter() - wall,
-                time.process_time() - cpu)
-        return tau
-
+    at_samples = _LawAtSamples(law, plant.n_inputs)
     try:
-        traj = simulate(plant, x0, t_end, torque=torque, rhs=xdot, **solver)
+        traj = simulate(plant, x0, t_end, torque=at_samples, rhs=xdot, **solver)
     except SimulationError:  # undamped through a singularity, say: the controller's own call decides
         return None
-    if not valid[0]:
+    if not at_samples.valid:
         return None
-    steps = log.log()
+    steps = at_samples.log
     return _assemble(plant, controller, traj.t, traj.x, traj.tau, steps, steps.diagnostics, None, traj.solver,
                      _Run())

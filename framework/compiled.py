@@ -29,14 +29,11 @@ import casadi as ca
 import numpy as np
 
 from .errors import InputError
+from .memo import cache_dir
 
 # -O1: as fast as -O2 on this straight-line code (measured), and compiles in half the time
 CFLAGS = ["-O1", "-fPIC", "-shared", "-fno-math-errno"]
 _warned = False
-
-
-def cache_dir() -> Path:
-    return Path(os.environ.get("FFSR_CACHE", Path.home() / ".cache" / "ffsr"))
 
 
 def _compiler() -> str | None:

@@ -1,5 +1,6 @@
 """Shared fixtures: the paper's robot (bare and with its object) and a deliberately awkward second robot."""
 
+import os
 from pathlib import Path
 
 import numpy as np
@@ -12,6 +13,7 @@ from controllers.paths import StraightLinePath
 from framework.process import configure
 
 configure()  # what the command line does for itself and its workers: one BLAS thread, figures to files
+os.environ["FFSR_MEMO"] = "0"  # every test computes its results (the memo itself: tests/test_memo.py)
 
 ROOT = Path(__file__).resolve().parents[1]
 PAPER_URDF = ROOT / "studies" / "robots" / "paper6dof.urdf"

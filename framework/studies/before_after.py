@@ -21,6 +21,7 @@ per draw for all (the same estimates), the loops of each feedback side by side.
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import math
 import time
 from dataclasses import dataclass
@@ -35,6 +36,7 @@ from ..budget import check_memory
 from ..config import Key, check, in_results, read_toml
 from ..errors import ConfigError, FrameworkError
 from ..inertia import from_sharp, is_physical
+from ..memo import memo
 from ..progress import Progress, say
 from ..setups import control
 from . import estimators as estimators_study
@@ -113,30 +115,45 @@ class Identifications:
         cfg = config["identification"]
         base = identification_config(config, where)
         self.setups = [s for s in config["setups"] if s["kind"] == "identified"]
-        self.kinds = {}
+        self.where, self.kinds, self.specs = where, {}, {}
         for trials in dict.fromkeys(s["trials"] for s in self.setups):
             names = list(dict.fromkeys(s["estimator"] for s in self.setups if s["trials"] == trials))
             methods = list(dict.fromkeys(s["data"] for s in self.setups if s["trials"] == trials))
             sub = {**base, "identify": {**base["identify"], "methods": methods}}
             if trials == "designed":
                 sub["trials"] = base["_designed"]
-            exp = ident.Experiment(ident.experiment_spec(sub), label=f"{Path(where).stem} {trials} trials")
             nodes = cfg["nodes_designed" if trials == "designed" else "nodes"]
-            self.kinds[trials] = estimators_study.Estimators(exp, list(range(len(exp.trials))), names, nodes,
-                                                             base["estimators"]["instants"])
+            self.specs[trials] = (sub, names, methods, nodes, base["estimators"]["instants"])
         self.link = base["identify"]["link"]
+
+    def _estimators(self, trials: str) -> estimators_study.Estimators:
+        """The experiment (its trials simulated) and estimators of ``trials``, made when first needed."""
+        if trials not in self.kinds:
+            sub, names, _, nodes, instants = self.specs[trials]
+            exp = ident.Experiment(ident.experiment_spec(sub), label=f"{Path(self.where).stem} {trials} trials")
+            self.kinds[trials] = estimators_study.Estimators(exp, list(range(len(exp.trials))), names, nodes,
+                                                             instants)
+        return self.kinds[trials]
 
     def draws(self, seeds: list[int]) -> list[dict[str, np.ndarray]]:
         """θ of every identified setup for each noise draw of ``seeds``: the estimators study's batch (each
         draw's records made once for every method, the maximum likelihoods of the draws iterated together;
-        each estimate the one a draw alone gives)."""
+        each estimate the one a draw alone gives). A block of draws another study identified alike (the same
+        trials, sensors, estimators and seeds, by this code) is read from the memo (:mod:`framework.memo`)."""
         batches = {}
-        for trials, est in self.kinds.items():
-            methods = list(dict.fromkeys(s["data"] for s in self.setups if s["trials"] == trials))
-            batches[trials] = est.run_many(methods, seeds)
-            est.__dict__.pop("_memo", None)  # (the batch's memo of draws: not needed again)
+        for trials, (sub, names, methods, nodes, instants) in self.specs.items():
+            key = {"experiment": {k: v for k, v in sub.items() if k not in ("_source", "title", "study")},
+                   "robot_file": hashlib.sha256(Path(sub["robot"]["urdf"]).read_bytes()).hexdigest(),
+                   "estimators": names, "methods": methods, "nodes": nodes, "instants": instants, "seeds": seeds}
+            batches[trials] = memo("identifications", key, lambda: self._batch(trials, methods, seeds))
         return [{s["name"]: batches[s["trials"]][s["data"]][s["estimator"]][k] for s in self.setups}
                 for k in range(len(seeds))]
+
+    def _batch(self, trials: str, methods: list[str], seeds: list[int]) -> dict:
+        est = self._estimators(trials)
+        batch = est.run_many(methods, seeds)
+        est.__dict__.pop("_memo", None)  # (the batch's memo of draws: not needed again)
+        return batch
 
 
 def identification_config(config: dict, where: str) -> dict:
