@@ -35,6 +35,7 @@ of ``(t, x)``, ``continuous``, and may be evaluated at every solver step, as RAC
 
 from __future__ import annotations
 
+from functools import lru_cache
 from typing import NamedTuple
 
 import numpy as np
@@ -66,10 +67,16 @@ class Reference(NamedTuple):
 
 def position_rate(x: np.ndarray, n: int) -> np.ndarray:
     """``d/dt [r_B, quat_B, q]`` of a state: ``v_B``, ``1/2 (w_B, 0) (x) quat_B`` (Σ_I angular velocity), ``qd``."""
-    s = StateLayout(n).view(x)
-    v, w = s.quat_B[:3], s.quat_B[3]
-    quat_dot = np.concatenate([0.5 * (w * s.w_B + np.cross(s.w_B, v)), [-0.5 * (s.w_B @ v)]])
+    s = _layout(n).view(x)
+    (a, b, c), (v, w) = s.w_B, (s.quat_B[:3], s.quat_B[3])
+    cross = np.array([b * v[2] - c * v[1], c * v[0] - a * v[2], a * v[1] - b * v[0]])  # w_B x v
+    quat_dot = np.concatenate([0.5 * (w * s.w_B + cross), [-0.5 * (s.w_B @ v)]])
     return np.concatenate([s.v_B, quat_dot, s.qd])
+
+
+@lru_cache(maxsize=None)
+def _layout(n: int) -> StateLayout:
+    return StateLayout(n)
 
 
 class ComputedTorque:
@@ -153,8 +160,7 @@ class ComputedTorque:
             raise ControlError(f"computed torque reference at t = {t:.6g} s: {exc}") from None
         if self.null_motion.active(self.model):
             qd = qd + self.null_motion.rate(self.model, np.concatenate([pos, np.zeros(6), qd]), J)
-        p = self.model.view(np.concatenate([pos, np.zeros(self.model.layout.nv)]))
-        x_ref = self.model.zero_momentum_state(p.q, qd, r_B=p.r_B, quat_B=p.quat_B)
+        x_ref = self.model.with_zero_momentum(np.concatenate([pos, np.zeros(6), qd]))
         return x_ref, target, J, error, float(sigma_min), float(lam)
 
     def _ode(self, t: float, pos: np.ndarray) -> np.ndarray:

@@ -580,8 +580,14 @@ class Robot:
         x = self.state(q, qd, quat_B=quat_B, r_B=(0, 0, 0) if r_B is None else r_B)
         if r_B is None:
             x[R_B] -= self.system_com(x)
+        return self.with_zero_momentum(x)
+
+    def with_zero_momentum(self, x) -> np.ndarray:
+        """A copy of the state ``x`` whose base velocities make the total momentum zero (its pose, joint angles
+        and joint rates kept)."""
+        x = np.array(x, dtype=float)
         H_b, H_bm, _, _ = self.inertia_blocks(x)
-        x[self.layout.base_velocity] = -np.linalg.solve(H_b, H_bm @ np.asarray(qd, dtype=float))
+        x[self.layout.base_velocity] = -np.linalg.solve(H_b, H_bm @ x[self.layout.qd])
         return x
 
     # --- kinematics -------------------------------------------------------------------
