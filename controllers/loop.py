@@ -781,12 +781,12 @@ class _Sampled:
         consistency = self.estimation.nees(X_live)
         if consistency is not None:
             self.nees.append(consistency)
-        command = self.current.copy()
+        command, live = self.current.copy(), set(rows)
         for members, group in self.stepping:
-            mine = [r for r in members if r in rows]
+            mine = [(r, i) for i, r in enumerate(members) if r in live]
             if not mine:
                 continue
-            for r, a in zip(mine, group.step(t0, X_seen[members], [members.index(r) for r in mine])):
+            for (r, _), a in zip(mine, group.step(t0, X_seen[members], [i for _, i in mine])):
                 if isinstance(a, PartFailure):
                     self.end(r, "failed", str(a), t0)
                     continue

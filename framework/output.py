@@ -25,6 +25,9 @@ except ImportError:  # pragma: no cover - not POSIX: runs are not locked
 
 import matplotlib.pyplot as plt
 import numpy as np
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.colors import to_rgba
+from PIL import Image
 
 from .errors import ConfigError, FrameworkError
 
@@ -282,8 +285,7 @@ class Output:
         if not self.figures:
             plt.close(fig)
             return
-        box = tight_box(fig, dpi=PNG_DPI)  # one layout pass for both files (savefig's "tight" draws it twice each)
-        fig.savefig(self.path(f"{name}.png"), dpi=PNG_DPI, bbox_inches=box)
+        box = save_png(fig, self.path(f"{name}.png"))
         fig.savefig(self.path(f"{name}.pdf"), bbox_inches=box, metadata={"CreationDate": None})  # reproducible
         plt.close(fig)
 
@@ -303,21 +305,37 @@ class Output:
 PNG_DPI = 130
 
 
-def tight_box(fig, pad: float = 0.1, dpi: float | None = None):
-    """The figure's tight bounding box in inches, padded as ``savefig(bbox_inches="tight")`` pads it.
+def save_png(fig, path: Path, pad: float = 0.1):
+    """Write ``fig`` as a PNG at :data:`PNG_DPI` cropped to its tight box (padded as ``savefig(bbox_inches=
+    "tight")`` pads it) from one drawing of the figure, and return the box (inches) for the other formats.
 
-    A figure with a layout engine (``layout="constrained"``) is laid out first: savefig lays it out before
-    printing, and a box taken before that crops what the layout moved (fig4's colour bar and title). The layout
-    is then kept as it is (another pass moves it a little again). ``dpi``: the resolution the figure will be
-    printed at, at which the box is measured (hinted text is wider at some resolutions than scaling says: a
-    box measured at 100 dpi cut long 6 pt labels printed at 130 dpi)."""
-    if dpi is not None:
-        fig.set_dpi(dpi)
+    The figure is drawn once at the PNG's resolution (its layout engine, if any, runs there and is then kept as it
+    is: another pass would move it a little again), the box measured with the text extents of that drawing (hinted
+    text is wider at some resolutions than scaling says), and the rendered pixels cropped to it, the padding beyond
+    the canvas in the figure's face colour; ``savefig``'s tight box lays the figure out, measures it and draws it
+    again. Content beyond the canvas (an artist placed outside the figure) is saved by ``savefig`` instead, which
+    enlarges the canvas."""
+    fig.set_dpi(PNG_DPI)
+    canvas = FigureCanvasAgg(fig)
+    canvas.draw()
     if fig.get_layout_engine() is not None:
-        fig.draw_without_rendering()
         fig.set_layout_engine("none")
-    box = fig.get_tightbbox(fig.canvas.get_renderer())
-    return box.padded(pad)
+    tight = fig.get_tightbbox(canvas.get_renderer())
+    box = tight.padded(pad)
+    width, height = fig.get_size_inches()
+    if tight.x0 < 0 or tight.y0 < 0 or tight.x1 > width or tight.y1 > height:
+        fig.savefig(path, dpi=PNG_DPI, bbox_inches=box)
+        return box
+    pixels = np.asarray(canvas.buffer_rgba())
+    rows, cols = pixels.shape[:2]
+    left, top = int(round(box.x0 * PNG_DPI)), rows - int(round(box.y1 * PNG_DPI))
+    right, bottom = left + int(box.width * PNG_DPI), top + int(box.height * PNG_DPI)  # (savefig's canvas size)
+    out = np.empty((bottom - top, right - left, 4), dtype=np.uint8)
+    out[:] = np.round(np.asarray(to_rgba(fig.get_facecolor())) * 255).astype(np.uint8)
+    inside = pixels[max(top, 0):min(bottom, rows), max(left, 0):min(right, cols)]
+    out[max(-top, 0):max(-top, 0) + inside.shape[0], max(-left, 0):max(-left, 0) + inside.shape[1]] = inside
+    Image.fromarray(out).save(path, dpi=(PNG_DPI, PNG_DPI))
+    return box
 
 
 # --- the target folder ------------------------------------------------------------------
