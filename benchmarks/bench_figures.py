@@ -1,0 +1,80 @@
+"""Speed of writing a figure: a study's PNG and PDF, against savefig's own tight box.
+
+    python benchmarks/bench_figures.py [--repeat 7]
+
+A figure like the studies' (four panels of 600-sample lines on linear and log axes, titles, labels, a legend
+below) is written as PNG and PDF the way ``framework.output.Output.figure`` writes it (the PNG cropped from one
+drawing, :func:`framework.output.save_png`, whose box the PDF reuses) and, as the baseline in the same run, by
+``savefig(bbox_inches="tight")`` for each (a layout pass and a drawing each). Prints the median wall time of each,
+and the ratio.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from framework.output import PNG_DPI, save_png  # noqa: E402
+from framework.process import configure  # noqa: E402
+from timing import row, wall  # noqa: E402
+
+configure()
+import matplotlib.pyplot as plt  # noqa: E402
+
+
+def figure():
+    t = np.linspace(0.0, 6.0, 601)
+    fig, axes = plt.subplots(2, 2, figsize=(11, 6.5), sharex=True, layout="constrained")
+    for k, ax in enumerate(axes.flat):
+        for j in range(3):
+            y = np.sin((j + 1) * t + k) * np.exp(-0.3 * t) * 10.0 ** (-j)
+            ax.plot(t, np.abs(y) + 1e-6 if k >= 2 else y, label=f"e{j + 1} = component {j + 1}")
+        if k >= 2:
+            ax.set_yscale("log")
+        ax.set_title(f"panel {k + 1}: error components")
+        ax.set_ylabel("p - p_d [m]")
+        ax.grid(True, which="both", alpha=0.3)
+    for ax in axes[1]:
+        ax.set_xlabel("time [s]")
+    fig.suptitle("Hand error before (nominal) and after (identified) identification")
+    fig.legend(*axes[0, 0].get_legend_handles_labels(), loc="outside lower center", ncol=3)
+    return fig
+
+
+def ours(folder: Path) -> None:
+    fig = figure()
+    box = save_png(fig, folder / "ours.png")
+    fig.savefig(folder / "ours.pdf", bbox_inches=box, metadata={"CreationDate": None})
+    plt.close(fig)
+
+
+def baseline(folder: Path) -> None:
+    fig = figure()
+    fig.savefig(folder / "base.png", dpi=PNG_DPI, bbox_inches="tight")
+    fig.savefig(folder / "base.pdf", bbox_inches="tight", metadata={"CreationDate": None})
+    plt.close(fig)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--repeat", type=int, default=7)
+    args = parser.parse_args()
+    with tempfile.TemporaryDirectory() as tmp:
+        folder = Path(tmp)
+        print("A figure as PNG and PDF (median wall time over repeats):")
+        new = wall(lambda: ours(folder), args.repeat)
+        old = wall(lambda: baseline(folder), args.repeat)
+        row("framework.output (one drawing for the PNG)", new, "s")
+        row("baseline: savefig(bbox_inches='tight') each", old, "s")
+        print(f"  ratio baseline / ours: {old[0] / new[0]:.2f}")
+
+
+if __name__ == "__main__":
+    main()
