@@ -928,7 +928,7 @@ def _continuous(plant, controller, x0, t_end, compiled, watch, solver) -> Closed
         result = _fused(plant, controller, law, x0, t_end, watch, solver)
         if result is not None:
             return result
-    log = _Log(plant.n_inputs)
+    log, probe = _Log(plant.n_inputs), _Log(plant.n_inputs)
     budget = watch.max_evaluations_per_s * t_end + 1000
 
     def torque(t, x):
@@ -938,6 +938,12 @@ def _continuous(plant, controller, x0, t_end, compiled, watch, solver) -> Closed
         log.add(t, tau, diagnostics, wall, cpu)
         return tau
 
+    def at_samples(t, X):  # the commands at the output samples, with their diagnostics there (not the solver's)
+        for tk, xk in zip(t, X):
+            probe.add(tk, *call(controller, tk, xk, plant.n_inputs))
+        return np.array(probe.tau).reshape(-1, plant.n_inputs)
+
+    torque.samples = at_samples
     try:
         traj = simulate(plant, x0, t_end, torque=torque, **solver)
     except _Collapse:
@@ -950,10 +956,6 @@ def _continuous(plant, controller, x0, t_end, compiled, watch, solver) -> Closed
     except SimulationError as exc:
         run.status, run.message = "diverged", str(exc)
         return _stopped(plant, controller, x0, run, log)
-    probe = _Log(plant.n_inputs)
-    for t, x in zip(traj.t, traj.x):  # the diagnostics at the output samples: its value at that state
-        tau, diagnostics, wall, cpu = call(controller, t, x, plant.n_inputs)
-        probe.add(t, tau, diagnostics, wall, cpu)
     return _assemble(plant, controller, traj.t, traj.x, traj.tau, log.log(), probe.log().diagnostics, None,
                      traj.solver, run)
 

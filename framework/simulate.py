@@ -157,8 +157,9 @@ def simulate(robot: Robot, x0, t_end: float, torque=None, motion: Callable | Non
     dt, t_eval
         Output times: every ``dt`` s (and ``t_end``; ``dt <= t_end``), or ``t_eval`` (increasing, in [0, t_end]).
     rhs : callable ``(t, x) -> x_dot``, optional
-        A continuous closed loop as one function (e.g. compiled with the plant); ``torque`` only reports (a
-        callable offering ``samples(t, X) -> (len(t), n_inputs)`` gives the torques at every output time at once).
+        A continuous closed loop as one function (e.g. compiled with the plant); ``torque`` only reports.
+        A torque callable offering ``samples(t, X) -> (len(t), n_inputs)`` gives the torques at every output time
+        at once (a controller's log: its values there apart from the solver's calls).
     hold : {"attitude_hold", "pose_hold"}, optional
         With ``motion``: the base's actuators hold it while the arm follows the motion (:mod:`framework.holds`;
         the wheels' accelerations are solved, the motion's ignored); None: the base floats free.
@@ -343,13 +344,16 @@ def _run_prescribed(robot: Robot, motion, x0, t_end, t_eval, options, hold=None)
 def _run_torque(robot: Robot, torque, x0, t_end, t_eval, options, rhs=None):
     """Torque-driven motion (``rhs``: a continuous loop's own right-hand side, the torque then only reporting):
     states, torques and state rates."""
-    samples = getattr(torque, "samples", None) if rhs is not None else None
+    samples = getattr(torque, "samples", None)
     torque = _as_torque(robot, torque)
     forward = robot.evaluator("forward_dynamics")
     rhs = rhs or (lambda t, x: forward(x, torque(t, x)))
     t, x, nfev = _integrate(rhs, 0.0, t_end, x0, t_eval, options, robot.name)
-    if samples is not None:  # the torques at every output sample in one call
+    if callable(samples):  # the torques at every output sample in one call
         tau = np.asarray(samples(t, x), dtype=float)
+        if tau.shape != (len(t), robot.n_inputs):
+            raise _refuse(robot, f"the torque callable's samples() returned shape {tau.shape} for {len(t)} output "
+                                 f"times; it needs ({len(t)}, {robot.n_inputs})")
         return t, x, tau, robot.columns("forward_dynamics", 64)(x, tau)[0], nfev
     tau = [np.asarray(torque(tk, xk), dtype=float) for tk, xk in zip(t, x)]
     return t, x, tau, [forward(xk, uk) for xk, uk in zip(x, tau)], nfev

@@ -148,3 +148,23 @@ def test_trajectory_parts_read_the_states(paper_loaded):
     for name in ("r_B", "quat_B", "q", "v_B", "w_B", "qd"):
         assert np.array_equal(getattr(traj, name), parts[name])
     assert traj.q.shape == (3, 6) and traj.quat_B.shape == (3, 4)
+
+
+def test_a_torque_callables_samples_give_the_output_torques(paper_loaded):
+    """A torque callable's optional ``samples(t, X)`` (the loop's controllers use it) gives the torques simulate
+    reports at the output times (those of the callable itself here, so the same trajectory); a wrong shape is
+    refused in one line."""
+    r, x0 = paper_loaded, paper_loaded.rest_state()
+    pulse = fw.SinePulse(6, 1, 80.0, 1.0)
+
+    def torque(t, x):
+        return pulse(t)
+
+    plain = fw.simulate(r, x0, 1.0, torque=torque, dt=0.1)
+    torque.samples = lambda t, X: np.array([pulse(tk) for tk in t])
+    sampled = fw.simulate(r, x0, 1.0, torque=torque, dt=0.1)
+    assert np.array_equal(plain.tau, sampled.tau) and np.array_equal(plain.x, sampled.x)
+    assert np.array_equal(plain.xdot, sampled.xdot)  # the rates at the samples by the mapped forward dynamics
+    torque.samples = lambda t, X: np.zeros((len(t), 5))
+    with pytest.raises(SimulationInputError, match=r"samples\(\) returned shape \(11, 5\) for 11 output times"):
+        fw.simulate(r, x0, 1.0, torque=torque, dt=0.1)
