@@ -103,9 +103,10 @@ class Watch:
     """When a run has diverged: ``diverged_above_m`` the hand position error (m) and ``diverged_above_rad`` the
     hand orientation error angle (rad) beyond which it has lost its task (None: not checked), each checked only
     where the run's controller tracks it (its ``task``, :class:`controllers.task.Task`; a controller without one
-    tracks the pose), every ``every_s`` of simulated time; ``max_evaluations_per_s`` the integrator's
-    right-hand-side evaluations per simulated second beyond which its step size has collapsed (a stiff or
-    exploding loop)."""
+    tracks the pose), every ``every_s`` of simulated time (a sampled loop, which ends the run there) or at every
+    output sample (a continuous loop, judged after integrating: its samples kept); ``max_evaluations_per_s`` the
+    integrator's right-hand-side evaluations per simulated second beyond which its step size has collapsed (a stiff
+    or exploding loop)."""
 
     diverged_above_m: float | None = None
     diverged_above_rad: float | None = None
@@ -869,13 +870,31 @@ class _Sampled:
                                             f"(diverged above {radians:g} rad)", t)
 
 
-def _assemble(plant, controller, t, x, tau, steps, diagnostics, period, info, run: _Run) -> ClosedLoopRun:
-    """The one place a :class:`ClosedLoopRun` is made: the trajectory's rates, the tracking errors."""
+def _assemble(plant, controller, t, x, tau, steps, diagnostics, period, info, run: _Run,
+              watch: Watch | None = None) -> ClosedLoopRun:
+    """The one place a :class:`ClosedLoopRun` is made: the trajectory's rates, the tracking errors; a continuous
+    run (``watch`` given) judged by the watch's bounds at every output sample."""
     xdot = plant.columns("forward_dynamics", max(1, min(len(t), 1024)))(x, tau)[0]
     traj = Trajectory(plant, t, x, tau, xdot, info)
     error, angle = tracking_errors(plant, controller.path, t, x)
+    if watch is not None and run.status == "ok":
+        _judge(run, watch.bounds(controller), t, np.linalg.norm(error[:, :3], axis=1), angle)
     return ClosedLoopRun(controller, traj, error, np.linalg.norm(error[:, :3], axis=1), angle, steps, diagnostics,
                          period, run.status, run.message)
+
+
+def _judge(run: _Run, bounds: tuple, t: np.ndarray, distance: np.ndarray, angle: np.ndarray) -> None:
+    """A continuous run whose hand left its path beyond ``bounds`` (:meth:`Watch.bounds`) at an output sample ends
+    as diverged there (its samples kept to the end it was integrated to)."""
+    for values, bound, text in ((distance, bounds[0], "{:.3g} m from its path"),
+                                (angle, bounds[1], "turned {:.3g} rad from its path")):
+        beyond = np.flatnonzero(~(values <= bound)) if bound is not None else ()
+        if len(beyond):
+            k = int(beyond[0])
+            unit = "m" if values is distance else "rad"
+            run.status, run.ended = "diverged", float(t[k])
+            run.message = f"the hand is {text.format(values[k])} at t = {t[k]:.6g} s (diverged above {bound:g} {unit})"
+            return
 
 
 def tracking_errors(plant: Robot, path, t: np.ndarray, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -957,7 +976,7 @@ def _continuous(plant, controller, x0, t_end, compiled, watch, solver) -> Closed
         run.status, run.message = "diverged", str(exc)
         return _stopped(plant, controller, x0, run, log)
     return _assemble(plant, controller, traj.t, traj.x, traj.tau, log.log(), probe.log().diagnostics, None,
-                     traj.solver, run)
+                     traj.solver, run, watch)
 
 
 def _stopped(plant, controller, x0, run: _Run, log: _Log | None = None) -> ClosedLoopRun:
@@ -1035,4 +1054,4 @@ def _fused(plant, controller, law: CompiledLaw, x0, t_end, watch, solver) -> Clo
         return None
     steps = at_samples.log
     return _assemble(plant, controller, traj.t, traj.x, traj.tau, steps, steps.diagnostics, None, traj.solver,
-                     _Run())
+                     _Run(), watch)

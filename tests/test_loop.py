@@ -312,3 +312,20 @@ def test_the_controllers_study_writes_each_controllers_run_over_time(tmp_path):
                                "base_ry_rad", "base_rz_rad"] and f"tau{6}_Nm" in header, name
         assert rows[-1, 0] == pytest.approx(0.5) and np.all(np.isfinite(rows[:, :16])), name
         assert c["first_call_s"] >= 0 and c["status"] == "ok" and set(c["cpu_time_per_step_s"]) == {"median", "max"}
+
+
+def test_a_continuous_run_is_judged_by_the_watch_at_its_samples(task):
+    """Continuous control (no rate to stop at) with the nominal model: its hand leaves the path by 0.34 m; under a
+    5 cm watch the run ends as diverged at the first output sample beyond it, in both loops, its samples kept to
+    the end; under the default (unwatched) and a 1 m watch it is ok."""
+    plant, x0, path, nominal = task
+    rac = ResolvedAccelerationController(nominal, path, GAINS)
+    for loop in ("reference", "compiled"):
+        run = simulate_closed_loop(plant, rac, x0, 6.0, loop=loop, watch=Watch(0.05), dt=0.01)
+        assert run.status == "diverged" and run.t[-1] == 6.0, loop
+        m = re.search(r"the hand is ([0-9.]+) m from its path at t = ([0-9.]+) s \(diverged above 0.05 m\)", run.message)
+        assert m and float(m.group(1)) > 0.05, run.message
+        first = int(np.argmax(run.position_error > 0.05))
+        assert float(m.group(2)) == pytest.approx(run.t[first]) and run.position_error[first - 1] <= 0.05
+        assert simulate_closed_loop(plant, rac, x0, 6.0, loop=loop, watch=Watch(1.0), dt=0.01).ok
+    assert simulate_closed_loop(plant, rac, x0, 6.0, dt=0.01).ok
