@@ -218,11 +218,12 @@ SCHEMA = {
                                   "joint acceleration -w^2 (q - q_c) - 2 w q_dot"),
         "diverged_above_m": Key("float", None, unit="m", minimum=0.0,
                                 doc="a run whose hand is further than this from its path has diverged (its status; "
-                                    "the run stops there); default: the path's displacement length, at least "
-                                    f"{DIVERGED_AT_LEAST_M:g} m"),
+                                    "a sampled run stops there, a continuous one is judged at its output samples); "
+                                    f"default: the path's displacement length, at least {DIVERGED_AT_LEAST_M:g} m"),
         "diverged_above_rad": Key("float", None, unit="rad", minimum=0.0,
                                   doc="a run whose hand orientation error angle exceeds this has diverged (its "
-                                      "status; the run stops there); checked where the task tracks the orientation; "
+                                      "status; a sampled run stops there, a continuous one is judged at its output "
+                                      "samples); checked where the task tracks the orientation; "
                                       f"default: {DIVERGED_ABOVE_RAD:g} rad for the orientation task, unchecked for "
                                       "the pose (judged on its position: the paper's nominal-model run turns its hand "
                                       "1.7 rad within 0.34 m of its path)"),
