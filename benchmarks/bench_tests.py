@@ -57,7 +57,11 @@ def main() -> None:
                               capture_output=True, text=True)
         wall, after = time.perf_counter() - start, resource.getrusage(resource.RUSAGE_CHILDREN)
         cpu = after.ru_utime - before.ru_utime + after.ru_stime - before.ru_stime
-        print(done.stdout.strip().splitlines()[-1] if done.stdout.strip() else done.stderr[-2000:])
+        lines = done.stdout.strip().splitlines()
+        for line in lines:  # the short summary's failures and errors (-ra), so that a slow run's cause is seen
+            if line.startswith(("FAILED", "ERROR")):
+                print(line)
+        print(lines[-1] if lines else done.stderr[-2000:])
         print(f"test run: {wall:.1f} s wall, {cpu:.1f} s CPU (load average now {os.getloadavg()[0]:.2f})")
         records = [json.loads(line) for line in (Path(tmp) / "tests.jsonl").read_text().splitlines()]
     total = sum(r["cpu"] + r["children"] for r in records)

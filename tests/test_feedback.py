@@ -276,10 +276,11 @@ def test_a_bad_feedback_value_exits_2_in_one_line(tmp_path):
 
 
 def test_a_setup_drives_any_controller_against_its_own_references(tmp_path):
-    """A setup's estimate goes into the controller it names (here computed torque, on its first two draws only),
-    compared with the nominal and true models under that controller; the RAC setups keep the RAC references."""
+    """A setup's estimate goes into the controller it names (here computed torque at 100 Hz, as the study's own
+    computed-torque setups run, on its first two draws only), compared with the nominal and true models under that
+    controller; the RAC setups keep the RAC references."""
     block = ('[[setups]]\nname = "paper LS (MC) · computed_torque"\ntrials = "paper"\ndata = "MC"\n'
-             'estimator = "paper"\ncontroller = "computed_torque"\ndraws = 2\n')
+             'estimator = "paper"\ncontroller = "computed_torque"\nrate_hz = 100.0\ndraws = 2\n')
     before_after_config(tmp_path, 3, drop=("ML (MC)", "ML (EM)", "designed ML (EM)"))
     path = tmp_path / "before_after.toml"
     path.write_text(path.read_text().replace("[[setups]]", block + "\n[[setups]]", 1))
@@ -293,3 +294,6 @@ def test_a_setup_drives_any_controller_against_its_own_references(tmp_path):
     nominal = setups["nominal · computed_torque"]["max_position_error_m"]["median"]
     assert ct["ratio_to_nominal"]["median"] == pytest.approx(nominal / ct["max_position_error_m"]["median"], rel=1e-9)
     assert ct["max_position_error_m"]["median"] < 1e-3 * nominal  # exact data: its estimate is the truth
+    true = setups["true · computed_torque"]  # at 100 Hz the law's sampling error (7e-5 m) is the floor: the same run
+    assert true["model"] == "true" and ct["max_position_error_m"]["median"] == pytest.approx(
+        true["max_position_error_m"]["median"], rel=1e-6)
