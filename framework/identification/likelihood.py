@@ -880,22 +880,25 @@ def _physical_step(last: dict):
     return step
 
 
-def physical_maximum_likelihood(model: SignalModel, grids, data: IdentificationData, channels, start) -> Fit:
+def physical_maximum_likelihood(model: SignalModel, grids, data: IdentificationData, channels, start,
+                                max_iterations: int = 40) -> Fit:
     """Maximum likelihood over physically consistent bodies: each Gauss-Newton step is the nearest
     physical body, in the Fisher metric, to the unconstrained step (a constrained Gauss-Newton; at its
     fixed point the constrained optimality conditions of the likelihood hold). The estimate is always
     physical; ``fit.projection`` (the last step's) says which directions came from the prior (the previous
     iterate) rather than the data."""
-    return physical_maximum_likelihood_many(model, grids, [data], channels, [start])[0]
+    return physical_maximum_likelihood_many(model, grids, [data], channels, [start], max_iterations)[0]
 
 
-def physical_maximum_likelihood_many(model: SignalModel, grids, datasets, channels, starts) -> list[Fit]:
+def physical_maximum_likelihood_many(model: SignalModel, grids, datasets, channels, starts,
+                                     max_iterations: int = 40) -> list[Fit]:
     """:func:`physical_maximum_likelihood` on each of ``datasets`` from its start, side by side
     (:func:`maximum_likelihood_many`)."""
     lasts = [{} for _ in datasets]
     starts = [s if is_physical(s) else
               nearest_physical(s, np.diag(1 / scales(np.abs(s) + 1e-12) ** 2), space="theta").theta for s in starts]
-    fits = maximum_likelihood_many(model, grids, datasets, channels, starts, steps=[_physical_step(l) for l in lasts])
+    fits = maximum_likelihood_many(model, grids, datasets, channels, starts, max_iterations,
+                                   steps=[_physical_step(l) for l in lasts])
     for fit, last in zip(fits, lasts):
         fit.projection = last.get("fit")
     return fits
