@@ -231,20 +231,29 @@ def test_a_sweep_on_a_cluster_without_workers_fails_its_points_instead_of_waitin
 def test_ctrl_c_on_a_sweep_of_busy_workers_stops_them_at_once(tmp_path):
     """The workers' pool catches the SIGTERM that stops a task and runs its next queued call: a stopped sweep
     waited for every queued point (41 s for four workers). Now each worker ends after unwinding."""
+    import os
     import signal
     import subprocess
     import sys
+    import time
 
     (tmp_path / "s.toml").write_text(study_text("table3") + '\n[[sweep.axes]]\nkey = "sensors.seed"\n'
                                      'values = [1, 2, 3, 4, 5, 6]\n')
+    scratch = tmp_path / "tmp"
+    scratch.mkdir()
     proc = subprocess.Popen([sys.executable, "-m", "framework", "run", str(tmp_path / "s.toml"), "--out",
-                             str(tmp_path / "o"), "--workers", "2"], cwd=ROOT, stderr=subprocess.PIPE, text=True)
+                             str(tmp_path / "o"), "--workers", "2"], cwd=ROOT, stderr=subprocess.PIPE, text=True,
+                            env={**os.environ, "TMPDIR": str(scratch)})
     line = proc.stderr.readline()  # the sweep's first line: the workers are starting
     assert "sweep of 6 points" in line, line
-    __import__("time").sleep(6)  # the workers are running points
-    start = __import__("time").perf_counter()
+    deadline = time.time() + 120
+    while time.time() < deadline and len(list(scratch.glob("ffsr-sweep-*/ffsr-point-*"))) < 2:
+        time.sleep(0.2)  # until both workers run a point, four more queued (each point takes seconds)
+    time.sleep(0.5)  # well inside their points (a worker still starting one has no handler yet)
+    assert len(list(scratch.glob("ffsr-sweep-*/ffsr-point-*"))) == 2, "the points never started"
+    start = time.perf_counter()
     proc.send_signal(signal.SIGINT)
     err = proc.communicate(timeout=60)[1]
     assert proc.returncode == 130 and "interrupted" in err and "Traceback" not in err, err
-    assert __import__("time").perf_counter() - start < 6
+    assert time.perf_counter() - start < 6
     assert not (tmp_path / "o").exists() and not list(tmp_path.glob(".o*"))
