@@ -26,7 +26,7 @@ from framework.studies import load_config
 from framework.studies.tracking import setup
 
 from conftest import ROOT
-from helpers import edit, edits, study_text
+from helpers import edit, edits, ffsr_here, study_text
 
 START_DEG = [0, 75, -60, 60, 90, 90]
 GAINS = pole_placement(4.0, 1.0)
@@ -204,8 +204,7 @@ def test_own_sensor_and_estimator_from_a_config(tmp_path):
         shutil.copy(ROOT / "studies" / "examples" / name, tmp_path / name)
     text = (tmp_path / "my_feedback.toml").read_text().replace('urdf = "../robots/', f'urdf = "{ROOT}/studies/robots/')
     (tmp_path / "my_feedback.toml").write_text(text.replace("t_end = 6.0", "t_end = 2.0"))
-    done = subprocess.run([sys.executable, "-m", "framework", "run", str(tmp_path / "my_feedback.toml"), "--out",
-                           str(tmp_path / "out")], capture_output=True, text=True)
+    done = ffsr_here("run", str(tmp_path / "my_feedback.toml"), "--out", str(tmp_path / "out"))  # in this process
     assert done.returncode == 0, done.stderr
     summary = json.loads((tmp_path / "out" / "summary.json").read_text())
     true, nominal = summary["controllers"]["true"], summary["controllers"]["nominal"]
