@@ -26,8 +26,9 @@ def ffsr(*args, cwd=ROOT):
                           timeout=600)
 
 
-def test_list_shows_every_study():
-    result = ffsr("list")
+def test_list_shows_every_study(monkeypatch):
+    monkeypatch.chdir(ROOT)  # the default folder: ./studies
+    result = ffsr_here("list")
     assert result.returncode == 0
     names = [line.split()[0] for line in result.stdout.splitlines()]
     assert names == sorted(p.name for p in (ROOT / "studies").glob("*.toml"))
@@ -81,7 +82,7 @@ def test_malformed_robot_file_through_a_config(tmp_path):
     urdf.write_text("<robot name='b'><link name='base'>")
     path = tmp_path / "s.toml"
     path.write_text(edit(GOOD, f"{ROOT}/studies/robots/paper6dof.urdf", str(urdf)))
-    result = ffsr("run", str(path), "--out", str(tmp_path / "out"))
+    result = ffsr_here("run", str(path), "--out", str(tmp_path / "out"))
     assert result.returncode == 2 and "Traceback" not in result.stderr
     assert "broken.urdf: not well-formed XML" in result.stderr
 
