@@ -102,6 +102,13 @@ def ffsr_here(*args: str) -> subprocess.CompletedProcess:
     return subprocess.CompletedProcess(["ffsr", *args], code, out.getvalue(), err.getvalue())
 
 
+def interruptible() -> None:
+    """A subprocess's ``preexec_fn``: SIGINT at its default, as a terminal starts a program, also when the test
+    run itself was started with SIGINT ignored (a background job of a script, nohup): an ignored SIGINT is
+    inherited through exec, and Python then installs no KeyboardInterrupt handler (a Ctrl-C test would fail)."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def write_estimators(tmp_path, scale: float) -> None:
     """studies/estimators.toml into ``tmp_path`` with Table 3 noise times ``scale`` (0: exact records, raw samples):
     the identification a small before_after config reads."""

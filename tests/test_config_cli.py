@@ -8,7 +8,7 @@ import re
 import pytest
 
 from conftest import ROOT
-from helpers import ONE_TRIAL, edit, edits, ffsr_here, study_text
+from helpers import ONE_TRIAL, edit, edits, ffsr_here, interruptible, study_text
 from framework import runner
 from framework.config import Key, check
 from framework.errors import ConfigError
@@ -243,7 +243,7 @@ def test_ctrl_c_on_a_sweep_of_busy_workers_stops_them_at_once(tmp_path):
     scratch.mkdir()
     proc = subprocess.Popen([sys.executable, "-m", "framework", "run", str(tmp_path / "s.toml"), "--out",
                              str(tmp_path / "o"), "--workers", "2"], cwd=ROOT, stderr=subprocess.PIPE, text=True,
-                            env={**os.environ, "TMPDIR": str(scratch)})
+                            env={**os.environ, "TMPDIR": str(scratch)}, preexec_fn=interruptible)
     line = proc.stderr.readline()  # the sweep's first line: the workers are starting
     assert "sweep of 6 points" in line, line
     deadline = time.time() + 120

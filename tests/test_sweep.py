@@ -10,7 +10,7 @@ import time
 import pytest
 
 from conftest import ROOT
-from helpers import PAPER_WITH_OBJECT, edit, require
+from helpers import PAPER_WITH_OBJECT, edit, interruptible, require
 from test_cli import ffsr
 
 from framework.config import read_toml
@@ -188,7 +188,7 @@ def test_a_stopped_sweep_cleans_up_after_itself(small, tmp_path, how, code):
     scratch.mkdir()
     proc = subprocess.Popen([sys.executable, "-m", "framework", "run", str(small), "--out", str(out), "--workers",
                              "2"], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True,
-                            env={**os.environ, "TMPDIR": str(scratch)}, text=True)
+                            env={**os.environ, "TMPDIR": str(scratch)}, text=True, preexec_fn=interruptible)
     deadline = time.time() + 120
     while time.time() < deadline and len(list(scratch.glob("ffsr-sweep-*/ffsr-point-*"))) < 2:
         time.sleep(0.2)  # wait until both workers run a point (a worker still starting has no handler yet)
