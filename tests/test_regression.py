@@ -191,12 +191,17 @@ def test_less_biased_than_the_paper_procedure(exp250):
     trials = list(range(6))
     truth = physical_vector(exp250.truth)[[0, 1]]
     setup = rg.prepare(exp250.regressors, exp250.data, 7, 60)
+    draws = [(exp250.draw(seed), {}) for seed in range(30)]  # each draw's data and what both methods share of it
     for method in ("MC", "EM"):
         errors = {name: [] for name in ["paper", *ESTIMATORS]}
-        for seed in range(30):
+        for seed, (data, cache) in enumerate(draws):
             errors["paper"].append(physical_vector(exp250.estimate(trials, method, seed).phi)[[0, 1]])
-            for name, estimator in ESTIMATORS.items():
-                errors[name].append(physical_vector(estimator(setup, exp250.draw(seed), method).phi)[[0, 1]])
+            together = rg.estimate_all(setup, data, method, tuple(ESTIMATORS), cache)  # as the estimators study
+            if seed == 0:  # each as it would be alone
+                for name, estimator in ESTIMATORS.items():
+                    assert np.array_equal(together[name].phi, estimator(setup, data, method).phi), (method, name)
+            for name in ESTIMATORS:
+                errors[name].append(physical_vector(together[name].phi)[[0, 1]])
         bias = {name: 100 * (np.mean(v, axis=0) - truth) / truth for name, v in errors.items()}
         paper = np.abs(bias["paper"])
         assert np.all(paper > 15), (method, bias)  # the bias the estimators must remove is there
