@@ -316,8 +316,8 @@ def spec_class(schema: dict, name: str = "Spec", top: bool = True) -> type:
     """The frozen dataclass of a schema's table: one field per key (a sub-table: the dataclass of its schema; a
     list of tables: a tuple of its item's dataclass) and, at the top, ``source`` (the config file). Made from
     the schema itself, once per schema, so that a spec cannot drift from its config keys."""
-    key = (name, tuple(schema), top)
-    if key not in _SPEC_CLASSES:
+    cached = (name, tuple(schema), top)
+    if cached not in _SPEC_CLASSES:
         fields = []
         for key, value in schema.items():
             if isinstance(value, dict):
@@ -331,8 +331,8 @@ def spec_class(schema: dict, name: str = "Spec", top: bool = True) -> type:
             fields.append(("source", str, dataclasses.field(default="", repr=False)))
         made = dataclasses.make_dataclass(name, fields, frozen=True)
         made.__module__ = __name__
-        _SPEC_CLASSES[key] = made
-    return _SPEC_CLASSES[key]
+        _SPEC_CLASSES[cached] = made
+    return _SPEC_CLASSES[cached]
 
 
 def spec_of(schema: dict, table: dict, name: str = "Spec", top: bool = True):

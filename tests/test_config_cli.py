@@ -10,7 +10,7 @@ import pytest
 from conftest import ROOT
 from helpers import ONE_TRIAL, edit, edits, ffsr_here, interruptible, study_text
 from framework import runner
-from framework.config import Key, check
+from framework.config import Key, check, spec_class, spec_of
 from framework.errors import ConfigError
 from framework.progress import Progress
 from framework.studies import before_after, estimators, load_config
@@ -50,6 +50,15 @@ def test_an_integer_beyond_the_floats_is_refused_in_one_line(tmp_path):
     (tmp_path / "jd.toml").write_text(edit(study_text("joint_drive"), "t_end = 10.0", "t_end = 1" + "0" * 400))
     one_line(ffsr_here("run", str(tmp_path / "jd.toml"), "--out", str(tmp_path / "o")), "key 't_end'",
              "beyond the range")
+
+
+def test_a_schemas_spec_class_is_made_once():
+    """A study's spec class is made once per schema (making a dataclass costs about a millisecond, and a study run
+    parses hundreds of tables: a cache that never hit cost 0.5-1 s of CPU per run); two specs of one table are equal."""
+    schema = {"a": Key("float", 1.0), "sub": {"b": Key("int", 2)}}
+    assert spec_class(schema, "Once") is spec_class(schema, "Once")
+    assert spec_of(schema, {"a": 2.0, "sub": {"b": 3}}, "Once") == spec_of(schema, {"a": 2.0, "sub": {"b": 3}}, "Once")
+    assert spec_of(schema, {"a": 2.0, "sub": {"b": 3}}, "Once").sub.b == 3
 
 
 def test_a_toml_datetime_in_a_free_table_is_refused_on_load(tmp_path):
