@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import csv
 import io
+import math
 import stat
 from dataclasses import dataclass
 from pathlib import Path
@@ -130,12 +131,13 @@ def _rows(path, reader, width: int, names: list[str]) -> tuple[np.ndarray, np.nd
                 numbers = [float(c) for c in cells]
             except ValueError:
                 numbers = None
-            if numbers is None or any("_" in c or not c.isascii() for c in cells):
+            joined = "".join(cells)  # one check of the row's text: a cell has "_" or non-ASCII iff the row has
+            if numbers is None or "_" in joined or not joined.isascii():
                 k = next(k for k, c in enumerate(cells) if not _is_float(c))
                 _fail(path, row, names[k], f"not a number: {cells[k]!r}")
-            bad = [k for k, v in enumerate(numbers) if not np.isfinite(v)]
-            if bad:
-                _fail(path, row, names[bad[0]], f"not finite: {cells[bad[0]].strip()!r}")
+            if not all(map(math.isfinite, numbers)):
+                k = next(k for k, v in enumerate(numbers) if not math.isfinite(v))
+                _fail(path, row, names[k], f"not finite: {cells[k].strip()!r}")
             values.append(numbers)
             numbers_of_rows.append(row)
     except csv.Error as exc:  # a field over the csv module's limit, a stray quote
@@ -327,7 +329,8 @@ def log_text(record: Record, joint_names, signals=MEASUREMENTS, digits: int = 17
     if data.shape[1] != len(names):
         raise LogError(f"<record>: row 1, column 't': {data.shape[1]} values per row for {len(names)} columns "
                        f"(joints: {', '.join(joint_names)})")
-    lines = [",".join(names)] + [",".join(f"{v:.{digits}g}" for v in row) for row in data]
+    row = ",".join([f"%.{digits}g"] * len(names))  # printf's %g: the same text as format(v, ".{digits}g")
+    lines = [",".join(names)] + [row % tuple(values) for values in data.tolist()]
     return "\n".join(lines) + "\n"
 
 
