@@ -62,7 +62,7 @@ def test_physical_ml_is_physical_and_says_what_data_leave_open(small_experiment)
     """One trial (joint 1 about the straight arm's axis) determines five parameters: the physically
     consistent estimate is still a body, and its rank says the data do not determine it. (One draw, five
     Gauss-Newton steps: each step's projection with five undetermined directions is IPOPT's proximal sequence,
-    about 0.3 s a step, and this draw does not converge in the default 40: 31 s of CPU, every iterate physical
+    0.1-1.3 s a step, and this draw does not converge in the default 40: 31 s of CPU, every iterate physical
     by construction of the projection, which tests/test_physical.py checks on random rank-deficient problems.)"""
     exp = small_experiment
     est = es.Estimators(exp, [0], ["ml_physical"], 40)
