@@ -8,9 +8,9 @@ import re
 import pytest
 
 from conftest import ROOT
-from helpers import ONE_TRIAL, edit, edits, ffsr_here, study_text
+from helpers import ONE_TRIAL, edit, edits, ffsr_here, interruptible, study_text
 from framework import runner
-from framework.config import Key, check
+from framework.config import Key, check, spec_class, spec_of
 from framework.errors import ConfigError
 from framework.progress import Progress
 from framework.studies import before_after, estimators, load_config
@@ -50,6 +50,15 @@ def test_an_integer_beyond_the_floats_is_refused_in_one_line(tmp_path):
     (tmp_path / "jd.toml").write_text(edit(study_text("joint_drive"), "t_end = 10.0", "t_end = 1" + "0" * 400))
     one_line(ffsr_here("run", str(tmp_path / "jd.toml"), "--out", str(tmp_path / "o")), "key 't_end'",
              "beyond the range")
+
+
+def test_a_schemas_spec_class_is_made_once():
+    """A study's spec class is made once per schema (making a dataclass costs about a millisecond, and a study run
+    parses hundreds of tables: a cache that never hit cost 0.5-1 s of CPU per run); two specs of one table are equal."""
+    schema = {"a": Key("float", 1.0), "sub": {"b": Key("int", 2)}}
+    assert spec_class(schema, "Once") is spec_class(schema, "Once")
+    assert spec_of(schema, {"a": 2.0, "sub": {"b": 3}}, "Once") == spec_of(schema, {"a": 2.0, "sub": {"b": 3}}, "Once")
+    assert spec_of(schema, {"a": 2.0, "sub": {"b": 3}}, "Once").sub.b == 3
 
 
 def test_a_toml_datetime_in_a_free_table_is_refused_on_load(tmp_path):
@@ -231,20 +240,29 @@ def test_a_sweep_on_a_cluster_without_workers_fails_its_points_instead_of_waitin
 def test_ctrl_c_on_a_sweep_of_busy_workers_stops_them_at_once(tmp_path):
     """The workers' pool catches the SIGTERM that stops a task and runs its next queued call: a stopped sweep
     waited for every queued point (41 s for four workers). Now each worker ends after unwinding."""
+    import os
     import signal
     import subprocess
     import sys
+    import time
 
     (tmp_path / "s.toml").write_text(study_text("table3") + '\n[[sweep.axes]]\nkey = "sensors.seed"\n'
                                      'values = [1, 2, 3, 4, 5, 6]\n')
+    scratch = tmp_path / "tmp"
+    scratch.mkdir()
     proc = subprocess.Popen([sys.executable, "-m", "framework", "run", str(tmp_path / "s.toml"), "--out",
-                             str(tmp_path / "o"), "--workers", "2"], cwd=ROOT, stderr=subprocess.PIPE, text=True)
+                             str(tmp_path / "o"), "--workers", "2"], cwd=ROOT, stderr=subprocess.PIPE, text=True,
+                            env={**os.environ, "TMPDIR": str(scratch)}, preexec_fn=interruptible)
     line = proc.stderr.readline()  # the sweep's first line: the workers are starting
     assert "sweep of 6 points" in line, line
-    __import__("time").sleep(6)  # the workers are running points
-    start = __import__("time").perf_counter()
+    deadline = time.time() + 120
+    while time.time() < deadline and len(list(scratch.glob("ffsr-sweep-*/ffsr-point-*"))) < 2:
+        time.sleep(0.2)  # until both workers run a point, four more queued (each point takes seconds)
+    time.sleep(0.5)  # well inside their points (a worker still starting one has no handler yet)
+    assert len(list(scratch.glob("ffsr-sweep-*/ffsr-point-*"))) == 2, "the points never started"
+    start = time.perf_counter()
     proc.send_signal(signal.SIGINT)
     err = proc.communicate(timeout=60)[1]
     assert proc.returncode == 130 and "interrupted" in err and "Traceback" not in err, err
-    assert __import__("time").perf_counter() - start < 6
+    assert time.perf_counter() - start < 6
     assert not (tmp_path / "o").exists() and not list(tmp_path.glob(".o*"))
