@@ -16,6 +16,7 @@ the studies it needs are done, the longest remaining chain first.
 from __future__ import annotations
 
 import copy
+import gc
 import glob
 import json
 import os
@@ -468,10 +469,13 @@ def _dask(scheduler: str):
     try:
         return Client(scheduler, timeout="10s")
     except (OSError, TimeoutError) as exc:
-        raise ConfigError(f"cannot reach the Dask scheduler at {scheduler}: {exc}") from None
+        failure = f"cannot reach the Dask scheduler at {scheduler}: {exc}"
     except Exception as exc:  # something answered, but not a Dask scheduler (a web server, garbage)
-        raise ConfigError(f"the address {scheduler} did not answer as a Dask scheduler ({type(exc).__name__}: "
-                          f"{exc})") from None
+        failure = f"the address {scheduler} did not answer as a Dask scheduler ({type(exc).__name__}: {exc})"
+    # the half-made Client is closed now by its __del__, not whenever the garbage collector meets it: inside a later
+    # Dask start (a LocalCluster's) its close waited for that start's event loop, and the process hung
+    gc.collect()
+    raise ConfigError(failure)
 
 
 def _dask_completed(client, futures):
