@@ -855,19 +855,13 @@ class _Sampled:
         t = min((k + 1) * self.period, self.t_end)
         p, R, _ = self.plant.columns("hand_state", max(1, len(rows)))(self.X[rows])
         for i, r in enumerate(rows):
-            meters, radians = self.watch.bounds(self.controllers[r])
+            bounds = self.watch.bounds(self.controllers[r])
             target = self.controllers[r].path(t)
-            if meters is not None:
-                distance = float(np.linalg.norm(p[i] - target.p))
-                if not distance <= meters:
-                    self.end(r, "diverged", f"the hand is {distance:.3g} m from its path at t = {t:.6g} s "
-                                            f"(diverged above {meters:g} m)", t)
-                    continue
-            if radians is not None:
-                angle = float(Rotation.from_matrix(R[i] @ target.R.T).magnitude())
-                if not angle <= radians:
-                    self.end(r, "diverged", f"the hand is turned {angle:.3g} rad from its path at t = {t:.6g} s "
-                                            f"(diverged above {radians:g} rad)", t)
+            distance = [np.linalg.norm(p[i] - target.p)] if bounds[0] is not None else None
+            angle = [Rotation.from_matrix(R[i] @ target.R.T).magnitude()] if bounds[1] is not None else None
+            found = _beyond(bounds, [t], distance, angle)
+            if found is not None:
+                self.end(r, "diverged", found[1], t)
 
 
 def _assemble(plant, controller, t, x, tau, steps, diagnostics, period, info, run: _Run,
@@ -877,24 +871,26 @@ def _assemble(plant, controller, t, x, tau, steps, diagnostics, period, info, ru
     xdot = plant.columns("forward_dynamics", max(1, min(len(t), 1024)))(x, tau)[0]
     traj = Trajectory(plant, t, x, tau, xdot, info)
     error, angle = tracking_errors(plant, controller.path, t, x)
-    if watch is not None and run.status == "ok":
-        _judge(run, watch.bounds(controller), t, np.linalg.norm(error[:, :3], axis=1), angle)
+    found = _beyond(watch.bounds(controller), t, np.linalg.norm(error[:, :3], axis=1), angle) \
+        if watch is not None and run.status == "ok" else None
+    if found is not None:  # (its samples kept to the end it was integrated to)
+        run.status, run.ended, run.message = "diverged", *found
     return ClosedLoopRun(controller, traj, error, np.linalg.norm(error[:, :3], axis=1), angle, steps, diagnostics,
                          period, run.status, run.message)
 
 
-def _judge(run: _Run, bounds: tuple, t: np.ndarray, distance: np.ndarray, angle: np.ndarray) -> None:
-    """A continuous run whose hand left its path beyond ``bounds`` (:meth:`Watch.bounds`) at an output sample ends
-    as diverged there (its samples kept to the end it was integrated to)."""
-    for values, bound, text in ((distance, bounds[0], "{:.3g} m from its path"),
-                                (angle, bounds[1], "turned {:.3g} rad from its path")):
-        beyond = np.flatnonzero(~(values <= bound)) if bound is not None else ()
+def _beyond(bounds: tuple, t, distance, angle) -> tuple[float, str] | None:
+    """The first sample (times ``t``) at which the hand is further from its path than ``bounds``
+    (:meth:`Watch.bounds`; ``distance`` and ``angle`` per sample, each needed only where its bound is set; the
+    position judged first), as ``(time, message)``; None within them."""
+    for values, bound, text, unit in ((distance, bounds[0], "{:.3g} m from its path", "m"),
+                                      (angle, bounds[1], "turned {:.3g} rad from its path", "rad")):
+        beyond = np.flatnonzero(~(np.asarray(values) <= bound)) if bound is not None else ()
         if len(beyond):
             k = int(beyond[0])
-            unit = "m" if values is distance else "rad"
-            run.status, run.ended = "diverged", float(t[k])
-            run.message = f"the hand is {text.format(values[k])} at t = {t[k]:.6g} s (diverged above {bound:g} {unit})"
-            return
+            return float(t[k]), (f"the hand is {text.format(float(values[k]))} at t = {t[k]:.6g} s (diverged above "
+                                 f"{bound:g} {unit})")
+    return None
 
 
 def tracking_errors(plant: Robot, path, t: np.ndarray, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -354,7 +354,7 @@ def _run_torque(robot: Robot, torque, x0, t_end, t_eval, options, rhs=None):
         if tau.shape != (len(t), robot.n_inputs):
             raise _refuse(robot, f"the torque callable's samples() returned shape {tau.shape} for {len(t)} output "
                                  f"times; it needs ({len(t)}, {robot.n_inputs})")
-        return t, x, tau, robot.columns("forward_dynamics", 64)(x, tau)[0], nfev
+        return t, x, tau, robot.columns("forward_dynamics", max(1, min(len(t), 1024)))(x, tau)[0], nfev
     tau = [np.asarray(torque(tk, xk), dtype=float) for tk, xk in zip(t, x)]
     return t, x, tau, [forward(xk, uk) for xk, uk in zip(x, tau)], nfev
 

@@ -123,13 +123,17 @@ class Identifications:
             if trials == "designed":
                 sub["trials"] = base["_designed"]
             nodes = cfg["nodes_designed" if trials == "designed" else "nodes"]
-            self.specs[trials] = (sub, names, methods, nodes, base["estimators"]["instants"])
+            instants = base["estimators"]["instants"]
+            key = {"experiment": {k: v for k, v in sub.items() if k not in ("_source", "title", "study")},
+                   "robot_file": hashlib.sha256(Path(sub["robot"]["urdf"]).read_bytes()).hexdigest(),
+                   "estimators": names, "methods": methods, "nodes": nodes, "instants": instants}
+            self.specs[trials] = (sub, names, methods, nodes, instants, key)  # (key: the memo's, less the seeds)
         self.link = base["identify"]["link"]
 
     def _estimators(self, trials: str) -> estimators_study.Estimators:
         """The experiment (its trials simulated) and estimators of ``trials``, made when first needed."""
         if trials not in self.kinds:
-            sub, names, _, nodes, instants = self.specs[trials]
+            sub, names, _, nodes, instants, _ = self.specs[trials]
             exp = ident.Experiment(ident.experiment_spec(sub), label=f"{Path(self.where).stem} {trials} trials")
             self.kinds[trials] = estimators_study.Estimators(exp, list(range(len(exp.trials))), names, nodes,
                                                              instants)
@@ -141,11 +145,9 @@ class Identifications:
         each estimate the one a draw alone gives). A block of draws another study identified alike (the same
         trials, sensors, estimators and seeds, by this code) is read from the memo (:mod:`framework.memo`)."""
         batches = {}
-        for trials, (sub, names, methods, nodes, instants) in self.specs.items():
-            key = {"experiment": {k: v for k, v in sub.items() if k not in ("_source", "title", "study")},
-                   "robot_file": hashlib.sha256(Path(sub["robot"]["urdf"]).read_bytes()).hexdigest(),
-                   "estimators": names, "methods": methods, "nodes": nodes, "instants": instants, "seeds": seeds}
-            batches[trials] = memo("identifications", key, lambda: self._batch(trials, methods, seeds))
+        for trials, (_, _, methods, _, _, key) in self.specs.items():
+            batches[trials] = memo("identifications", {**key, "seeds": seeds},
+                                   lambda: self._batch(trials, methods, seeds))
         return [{s["name"]: batches[s["trials"]][s["data"]][s["estimator"]][k] for s in self.setups}
                 for k in range(len(seeds))]
 
