@@ -865,10 +865,11 @@ class _Sampled:
 
 
 def _assemble(plant, controller, t, x, tau, steps, diagnostics, period, info, run: _Run,
-              watch: Watch | None = None) -> ClosedLoopRun:
-    """The one place a :class:`ClosedLoopRun` is made: the trajectory's rates, the tracking errors; a continuous
-    run (``watch`` given) judged by the watch's bounds at every output sample."""
-    xdot = plant.columns("forward_dynamics", max(1, min(len(t), 1024)))(x, tau)[0]
+              watch: Watch | None = None, xdot: np.ndarray | None = None) -> ClosedLoopRun:
+    """The one place a :class:`ClosedLoopRun` is made: the trajectory's rates (``xdot``, if simulate gave them),
+    the tracking errors; a continuous run (``watch`` given) judged by the watch's bounds at every output sample."""
+    if xdot is None:
+        xdot = plant.columns("forward_dynamics", max(1, min(len(t), 1024)))(x, tau)[0]
     traj = Trajectory(plant, t, x, tau, xdot, info)
     error, angle = tracking_errors(plant, controller.path, t, x)
     found = _beyond(watch.bounds(controller), t, np.linalg.norm(error[:, :3], axis=1), angle) \
@@ -972,7 +973,7 @@ def _continuous(plant, controller, x0, t_end, compiled, watch, solver) -> Closed
         run.status, run.message = "diverged", str(exc)
         return _stopped(plant, controller, x0, run, log)
     return _assemble(plant, controller, traj.t, traj.x, traj.tau, log.log(), probe.log().diagnostics, None,
-                     traj.solver, run, watch)
+                     traj.solver, run, watch, traj.xdot)
 
 
 def _stopped(plant, controller, x0, run: _Run, log: _Log | None = None) -> ClosedLoopRun:
@@ -1050,4 +1051,4 @@ def _fused(plant, controller, law: CompiledLaw, x0, t_end, watch, solver) -> Clo
         return None
     steps = at_samples.log
     return _assemble(plant, controller, traj.t, traj.x, traj.tau, steps, steps.diagnostics, None, traj.solver,
-                     _Run(), watch)
+                     _Run(), watch, traj.xdot)
