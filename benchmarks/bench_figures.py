@@ -3,10 +3,12 @@
     python benchmarks/bench_figures.py [--repeat 7]
 
 A figure like the studies' (four panels of 600-sample lines on linear and log axes, titles, labels, a legend
-below) is written as PNG and PDF the way ``framework.output.Output.figure`` writes it (the PNG cropped from one
-drawing, :func:`framework.output.save_png`, whose box the PDF reuses) and, as the baseline in the same run, by
-``savefig(bbox_inches="tight")`` for each (a layout pass and a drawing each). Prints the median wall time of each,
-and the ratio.
+below) is written as PNG and PDF the way ``framework.output.Output.figure`` writes it (titles at the top of their
+axes, ``FIXED_TITLES``; the PNG cropped from one drawing, :func:`framework.output.save_png`, whose box the PDF
+reuses; log axes' labels as plain text) and, as baselines in the same run, with matplotlib placing the titles
+(as before stop 29) and by ``savefig(bbox_inches="tight")`` for each (a layout pass and a drawing each, with
+mathtext labels). Prints the median CPU time of each, and the ratios. (The same figure is drawn at every repeat,
+so mathtext's cache of parsed labels hides most of what plain labels save in a study, where labels vary.)
 """
 
 from __future__ import annotations
@@ -21,9 +23,9 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from framework.output import PNG_DPI, save_png  # noqa: E402
+from framework.output import FIXED_TITLES, PNG_DPI, save_png  # noqa: E402
 from framework.process import configure  # noqa: E402
-from timing import row, wall  # noqa: E402
+from timing import cpu, row  # noqa: E402
 
 configure()
 import matplotlib.pyplot as plt  # noqa: E402
@@ -48,8 +50,9 @@ def figure():
     return fig
 
 
-def ours(folder: Path) -> None:
-    fig = figure()
+def ours(folder: Path, titles: dict = FIXED_TITLES) -> None:
+    with plt.rc_context(titles):
+        fig = figure()
     box = save_png(fig, folder / "ours.png")
     fig.savefig(folder / "ours.pdf", bbox_inches=box, metadata={"CreationDate": None})
     plt.close(fig)
@@ -68,12 +71,14 @@ def main() -> None:
     args = parser.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         folder = Path(tmp)
-        print("A figure as PNG and PDF (median wall time over repeats):")
-        new = wall(lambda: ours(folder), args.repeat)
-        old = wall(lambda: baseline(folder), args.repeat)
-        row("framework.output (one drawing for the PNG)", new, "s")
+        print("A figure as PNG and PDF (median CPU time over repeats):")
+        new = cpu(lambda: ours(folder), args.repeat)
+        placed = cpu(lambda: ours(folder, {}), args.repeat)
+        old = cpu(lambda: baseline(folder), args.repeat)
+        row("ours: fixed titles, one drawing for the PNG", new, "s")
+        row("the same, matplotlib placing the titles", placed, "s")
         row("baseline: savefig(bbox_inches='tight') each", old, "s")
-        print(f"  ratio baseline / ours: {old[0] / new[0]:.2f}")
+        print(f"  ratios: placed titles / ours {placed[0] / new[0]:.2f}, baseline / ours {old[0] / new[0]:.2f}")
 
 
 if __name__ == "__main__":

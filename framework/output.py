@@ -27,6 +27,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.colors import to_rgba
+from matplotlib.ticker import LogFormatterSciNotation
 from PIL import Image
 
 from .errors import ConfigError, FrameworkError
@@ -277,15 +278,27 @@ class Output:
         """Save a matplotlib figure as ``name.png`` and ``name.pdf`` (close it unwritten if ``figures`` is off).
 
         ``fig`` may be the function (no arguments) that draws it, called only if figures are written: drawing
-        (its layout) is most of a report's time. A function that returns None draws no figure."""
-        if callable(fig):
-            fig = fig() if self.figures else None
+        (its layout) is most of a report's time. A function that returns None draws no figure. Its axes' titles
+        are then placed at the top of their axes (:data:`FIXED_TITLES`) unless the drawn figure shows what
+        matplotlib moves titles clear of (:func:`titles_need_placing`): then it is drawn again as matplotlib
+        places them."""
+        make = fig if callable(fig) else None
+        if make is not None:
+            if not self.figures:
+                return
+            with plt.rc_context(FIXED_TITLES):
+                fig = make()
             if fig is None:
                 return
         if not self.figures:
             plt.close(fig)
             return
-        box = save_png(fig, self.path(f"{name}.png"))
+        png = self.path(f"{name}.png")
+        box = save_png(fig, png)
+        if make is not None and titles_need_placing(fig):
+            plt.close(fig)
+            fig = make()
+            box = save_png(fig, png)
         fig.savefig(self.path(f"{name}.pdf"), bbox_inches=box, metadata={"CreationDate": None})  # reproducible
         plt.close(fig)
 
@@ -304,6 +317,51 @@ class Output:
 
 PNG_DPI = 130
 
+_SUPERSCRIPT = str.maketrans("0123456789-", "⁰¹²³⁴⁵⁶⁷⁸⁹⁻")
+
+
+class PlainLogFormatter(LogFormatterSciNotation):
+    """A log axis's tick labels as plain text with Unicode superscripts (``10⁻³``, ``2×10⁻³``) instead of
+    mathtext: the labels matplotlib would write, without its mathtext parser (a fifth of a study figure's time)."""
+
+    def __call__(self, x, pos=None):
+        label = super().__call__(x, pos)
+        if not (label.startswith("$\\mathdefault{") and label.endswith("}$")):
+            return label
+        body = re.sub(r"\^\{(-?\d+)\}", lambda m: m.group(1).translate(_SUPERSCRIPT),
+                      label[len("$\\mathdefault{"):-2].replace("\\times", "×"))
+        if any(c in body for c in "\\{}^$"):
+            return label  # a form this does not know: mathtext's own
+        return body.replace("-", "\N{MINUS SIGN}")
+
+
+# Titles at the top of their axes, not placed by measuring every tick label of the axes and its siblings at
+# every drawing (a fifth of a study figure's time): what that placing avoids, titles_need_placing finds.
+FIXED_TITLES = {"axes.titley": 1.0}
+
+
+def titles_need_placing(fig) -> bool:
+    """Whether a drawn figure has an axes whose title matplotlib's own placing could move: a titled axes with
+    tick labels or its x label at the top, or a visible y offset text (``1e-5``, ``+3.2``) beside its title."""
+    for ax in fig.axes:
+        if not any(ax.get_title(loc) for loc in ("left", "center", "right")):
+            continue
+        offset = ax.yaxis.get_offset_text()
+        top_labels = any(tick.label2.get_visible() and tick.label2.get_text() for tick in ax.xaxis.get_major_ticks())
+        if (offset.get_visible() and offset.get_text()) or top_labels or ax.xaxis.get_label_position() == "top":
+            return True
+    return False
+
+
+def plain_log_labels(fig) -> None:
+    """Make every log-axis formatter of ``fig`` that writes mathtext a :class:`PlainLogFormatter` (the same
+    object, its state kept: the subclass adds none)."""
+    for ax in fig.axes:
+        for axis in (ax.xaxis, ax.yaxis):
+            for formatter in (axis.get_major_formatter(), axis.get_minor_formatter()):
+                if type(formatter) is LogFormatterSciNotation:
+                    formatter.__class__ = PlainLogFormatter
+
 
 def save_png(fig, path: Path, pad: float = 0.1):
     """Write ``fig`` as a PNG at :data:`PNG_DPI` cropped to its tight box (padded as ``savefig(bbox_inches=
@@ -314,7 +372,8 @@ def save_png(fig, path: Path, pad: float = 0.1):
     text is wider at some resolutions than scaling says), and the rendered pixels cropped to it, the padding beyond
     the canvas in the figure's face colour; ``savefig``'s tight box lays the figure out, measures it and draws it
     again. Content beyond the canvas (an artist placed outside the figure) is saved by ``savefig`` instead, which
-    enlarges the canvas."""
+    enlarges the canvas. Log axes get plain labels (:func:`plain_log_labels`)."""
+    plain_log_labels(fig)
     fig.set_dpi(PNG_DPI)
     canvas = FigureCanvasAgg(fig)
     canvas.draw()

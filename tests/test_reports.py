@@ -191,3 +191,76 @@ def test_the_border_check_sees_a_figure_cut_by_its_canvas(tmp_path):
     with Output(tmp_path / "out") as out:
         out.figure(draw, "whole")
     assert touching_border(tmp_path / "out" / "whole.png") == []
+
+
+def test_log_axes_are_labelled_in_plain_text_as_mathtext_would_label_them():
+    """PlainLogFormatter writes the labels matplotlib's own writes (10⁻³ for $10^{-3}$, 2×10⁻³, a sign,
+    symlog's 0), with no mathtext left in a drawn log axis's tick labels."""
+    import matplotlib.pyplot as plt
+    from matplotlib.ticker import LogFormatterSciNotation
+
+    from framework.output import PlainLogFormatter, plain_log_labels
+
+    fig, ax = plt.subplots()
+    ax.semilogy([0, 1], [1e-7, 3e2])
+    ours = PlainLogFormatter(labelOnlyBase=False)
+    ours.set_axis(ax.yaxis)
+    theirs = LogFormatterSciNotation(labelOnlyBase=False)
+    theirs.set_axis(ax.yaxis)
+    expected = {1e-3: "10⁻³", 1.0: "10⁰", 100.0: "10²", 2e-3: "2×10⁻³", 5e4: "5×10⁴", 1e-12: "10⁻¹²",
+                -1e-3: "\N{MINUS SIGN}10⁻³", 0.0: "0"}
+    for x, label in expected.items():
+        assert ours(x) == label, (x, theirs(x))
+        assert theirs(x).startswith("$")  # (what it replaces)
+    plain_log_labels(fig)
+    fig.canvas.draw()
+    labels = [t.get_text() for t in ax.yaxis.get_ticklabels(which="both") if t.get_text()]
+    assert labels and not any("$" in s for s in labels) and "10⁻⁴" in labels
+    assert type(ax.yaxis.get_major_formatter()) is PlainLogFormatter
+    plt.close(fig)
+
+
+def test_fixed_titles_draw_the_pixels_placed_titles_do_and_an_offset_text_gets_matplotlibs_placing(tmp_path):
+    """Output.figure places titles at the top of their axes (no measuring of tick labels): the PNG is the one
+    matplotlib's placing draws, pixel for pixel; where a y offset text or top tick labels could push a title
+    up, the figure is drawn again with matplotlib's placing (and again equals it)."""
+    import matplotlib.pyplot as plt
+    from PIL import Image
+
+    import framework.output as output
+    from framework.output import Output
+
+    def draw(offset: bool, top: bool):
+        def make():
+            fig, axes = plt.subplots(1, 2, figsize=(7, 3), layout="constrained")
+            t = np.linspace(0, 6, 200)
+            axes[0].semilogy(t, np.exp(-t) + 1e-6)
+            axes[1].plot(t, 1e-7 * np.sin(t) if offset else np.sin(t))
+            if top:
+                axes[1].xaxis.tick_top()
+            for ax in axes:
+                ax.set_title("a title long enough to reach the corners of its panel")
+            return fig
+        return make
+
+    for case in ((False, False), (True, False), (False, True)):
+        with Output(tmp_path / f"fixed{case}") as out:
+            out.figure(draw(*case), "f")
+        saved = dict(output.FIXED_TITLES)
+        output.FIXED_TITLES.clear()  # matplotlib's own placing
+        try:
+            with Output(tmp_path / f"placed{case}") as out:
+                out.figure(draw(*case), "f")
+        finally:
+            output.FIXED_TITLES.update(saved)
+        fixed, placed = (np.asarray(Image.open(tmp_path / f"{k}{case}" / "f.png")) for k in ("fixed", "placed"))
+        assert fixed.shape == placed.shape and (fixed == placed).all(), case
+    fig = draw(True, False)()
+    fig.canvas.draw()
+    assert output.titles_need_placing(fig)
+    plt.close(fig)
+    with plt.rc_context(output.FIXED_TITLES):
+        fig = draw(False, False)()
+    fig.canvas.draw()
+    assert not output.titles_need_placing(fig)
+    plt.close(fig)
