@@ -49,7 +49,6 @@ from typing import NamedTuple
 
 import numpy as np
 from scipy.spatial.transform import Rotation
-from scipy.stats import chi2
 
 from framework.compiled import Columns
 from framework.config import Key
@@ -664,6 +663,8 @@ class Identified(NamedTuple):
 
 def in_band(nees: np.ndarray, dof: np.ndarray, band: float = BAND) -> np.ndarray:
     """Whether each NEES lies within the two-sided ``band`` of the chi-square distribution of its degrees of freedom."""
+    from scipy.stats import chi2  # (here: scipy.stats costs half a second of every process's start)
+
     low, high = chi2.ppf((1 - band) / 2, dof), chi2.ppf((1 + band) / 2, dof)
     return (nees >= low) & (nees <= high)
 
