@@ -4,7 +4,10 @@
 of ``key`` and of the code: every ``.py`` file of the ``framework`` package and the versions of Python, NumPy,
 SciPy and CasADi (any change of either computes afresh). The before/after studies identify the same noise
 draws from the same trials (``before_after``, ``before_after_noisy`` and ``before_after_realistic`` all start
-at seed 1000): the first to reach a block of draws identifies it, the others read it. A second process asking
+at seed 1000): the first to reach a block of draws identifies it, the others read it. Below them, every
+estimate of the estimators' batches is stored by its experiment's content and its seeds
+(:meth:`framework.studies.estimators.Estimators.run_many`): the estimators study's Monte Carlo and the
+before/after studies identify the paper's trials alike, and one computes what the other reads. A second process asking
 for a key being computed waits for it (one builder per key, as the compile cache's). An entry that cannot be
 read is computed again. ``FFSR_MEMO=0`` turns the memo off (every call computes).
 
@@ -49,14 +52,29 @@ def code_fingerprint() -> str:
     return digest.hexdigest()
 
 
+def _on() -> bool:
+    return os.environ.get("FFSR_MEMO", "1") != "0"
+
+
+def _path(kind: str, key) -> Path:
+    text = json.dumps([kind, key, code_fingerprint()], sort_keys=True, default=str)
+    return cache_dir() / "memo" / kind / f"{hashlib.sha256(text.encode()).hexdigest()[:32]}.pickle"
+
+
+def stored(kind: str, key):
+    """The value stored for ``kind`` and ``key`` by this code, or None (none, or the memo is off): for a caller
+    that computes what is missing of several keys in one batch, then stores each by :func:`memo`."""
+    value = _read(_path(kind, key)) if _on() else None
+    return None if value is None else value[0]
+
+
 def memo(kind: str, key, compute: Callable[[], T]) -> T:
     """``compute()``, or the value stored for ``kind`` and ``key`` (JSON-able: a dict, list, numbers and
     strings; other values by their ``str``) by this code; stored after computing."""
-    if os.environ.get("FFSR_MEMO", "1") == "0":
+    if not _on():
         return compute()
-    text = json.dumps([kind, key, code_fingerprint()], sort_keys=True, default=str)
-    folder = cache_dir() / "memo" / kind
-    path = folder / f"{hashlib.sha256(text.encode()).hexdigest()[:32]}.pickle"
+    path = _path(kind, key)
+    folder = path.parent
     value = _read(path)
     if value is not None:
         return value[0]

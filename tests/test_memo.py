@@ -87,3 +87,45 @@ def test_identifications_read_from_the_memo_are_those_computed(memo_on, tmp_path
     other = ba.Identifications(quieter, quieter["_source"]).draws(seeds)  # another noise: another key
     assert not np.array_equal(other[0]["paper LS (MC)"], stored[0]["paper LS (MC)"])
     assert len(list((memo_on / "identifications").glob("*.pickle"))) == 2
+
+
+def test_estimates_are_stored_by_the_experiments_content_and_read_by_another_study_in_any_batch(memo_on, tmp_path,
+                                                                                                  monkeypatch):
+    """Estimators.run_many stores each block of seeds per estimator under a hash of the experiment's content: a
+    second object (another study's: its own experiment of the same trials, a subset of the estimators, the seeds
+    in another order) reads them without computing, bit for bit; another batch of the block (a seed more) is
+    computed and gives the same bits for the seeds both hold (a draw's estimate does not depend on its batch);
+    another noise is another key; with the memo off, the same numbers."""
+    from pathlib import Path
+
+    from framework.studies import estimators as es
+    from framework.studies import identification as ident
+    from helpers import write_estimators
+
+    write_estimators(tmp_path, 1.0)
+    config = es.config_of(Path(tmp_path / "estimators.toml"), "test")
+
+    def estimators(names):
+        exp = ident.Experiment(ident.experiment_spec(config), label="test")
+        return es.Estimators(exp, list(range(len(exp.trials))), names, config["estimators"]["nodes"],
+                             config["estimators"]["instants"])
+
+    runs = []
+    real = es.Estimators._run_many
+    monkeypatch.setattr(es.Estimators, "_run_many", lambda self, methods, seeds, sigma=None:
+                        runs.append(list(seeds)) or real(self, methods, seeds, sigma))
+    first = estimators(["paper", "ml"]).run_many(["MC"], [1000, 1001])["MC"]
+    assert runs == [[1000, 1001]]
+    other = estimators(["ml"])
+    read = other.run_many(["MC"], [1001, 1000])["MC"]
+    assert runs == [[1000, 1001]] and np.array_equal(read["ml"], first["ml"][::-1])
+    wider = other.run_many(["MC"], [1000, 1001, 1002])["MC"]  # (the object's own memo holds 1000 and 1001)
+    assert runs[-1] == [1002]
+    wider = estimators(["ml"]).run_many(["MC"], [1000, 1001, 1002])["MC"]  # another batch of the block: computed
+    assert runs[-1] == [1000, 1001, 1002] and np.array_equal(wider["ml"][:2], first["ml"])
+    louder = {k: 2 * v for k, v in config["sensors"]["sigma"].items()}
+    estimators(["ml"]).run_many(["MC"], [1000, 1001], louder)
+    assert runs[-1] == [1000, 1001]
+    monkeypatch.setenv("FFSR_MEMO", "0")
+    fresh = estimators(["paper", "ml"]).run_many(["MC"], [1000, 1001])["MC"]
+    assert runs[-1] == [1000, 1001] and all(np.array_equal(fresh[n], first[n]) for n in ("paper", "ml"))

@@ -22,6 +22,8 @@ distance to the mass centre for a, the largest principal moment for I).
 
 from __future__ import annotations
 
+import hashlib
+import json
 import math
 from dataclasses import dataclass
 from pathlib import Path
@@ -35,6 +37,7 @@ from ..identification import likelihood as lk
 from ..identification import regression
 from ..identification.registry import labels
 from ..inertia import error_scales, is_physical
+from ..memo import memo, stored
 from ..progress import Progress, say
 from . import identification as ident
 from .result import StudyResult
@@ -111,6 +114,9 @@ def _without(data: dict, drop: dict) -> dict:
 
 REGRESSION = {"wls": regression.weighted_all_samples, "iv": regression.instrumental_variables,
               "tls": regression.total_least_squares}
+
+
+MEMO_BLOCK = 10  # the seeds 10 b .. 10 b + 9 asked together: one memo entry per estimator
 
 
 class Estimators:
@@ -210,14 +216,61 @@ class Estimators:
         main Monte Carlo's first draws) is not run again."""
         seeds = list(seeds)
         noise = tuple(sorted((sigma or self.exp.sensors["sigma"]).items()))
-        memo = self.__dict__.setdefault("_memo", {})
-        todo = [s for s in seeds if s is None or any((s, noise, m) not in memo for m in methods)]
+        known = self.__dict__.setdefault("_memo", {})
+        todo = [s for s in seeds if s is None or any((s, noise, m) not in known for m in methods)]
         if todo:
-            fresh = self._run_many(methods, todo, sigma)
+            fresh = self._stored_or_run(methods, todo, sigma, noise)
             for k, seed in enumerate(todo):
                 for m in methods:
-                    memo[(seed, noise, m)] = {n: v[k] for n, v in fresh[m].items()}
-        return {m: {n: np.array([memo[(s, noise, m)][n] for s in seeds]) for n in self.names} for m in methods}
+                    known[(seed, noise, m)] = {n: v[k] for n, v in fresh[m].items()}
+        return {m: {n: np.array([known[(s, noise, m)][n] for s in seeds]) for n in self.names} for m in methods}
+
+    def _stored_or_run(self, methods, seeds, sigma, noise) -> dict[str, dict[str, np.ndarray]]:
+        """:meth:`_run_many` of ``seeds``, through the disk memo (:mod:`framework.memo`): per block of seeds
+        (those of one :data:`MEMO_BLOCK`) and estimator, what any study stored for the same experiment
+        (:meth:`fingerprint`), methods and noise is read; the blocks missing an estimator are run in one batch
+        and stored. (A draw's estimates are the same bits whatever else its batch holds: tests/test_memo.py.)"""
+        if None in seeds:  # (the exact, noise-free data)
+            return self._run_many(methods, seeds, sigma)
+        blocks: dict[int, list] = {}
+        for s in sorted(set(seeds)):  # (a block's entry holds its seeds in order, whatever order they were asked in)
+            blocks.setdefault(s // MEMO_BLOCK, []).append(s)
+        base = {"experiment": self.fingerprint(), "methods": list(methods), "noise": [list(p) for p in noise]}
+        keys = {(b, n): {**base, "seeds": block, "estimator": n} for b, block in blocks.items() for n in self.names}
+        found = {bn: stored("estimates", key) for bn, key in keys.items()}
+        missing = [b for b in blocks if any(found[(b, n)] is None for n in self.names)]
+        if missing:
+            fresh = self._run_many(methods, [s for b in missing for s in blocks[b]], sigma)
+            start = 0
+            for b in missing:
+                rows = slice(start, start + len(blocks[b]))
+                start = rows.stop
+                for n in self.names:
+                    found[(b, n)] = memo("estimates", keys[(b, n)], lambda: {m: fresh[m][n][rows] for m in methods})
+        at = {s: (b, k) for b, block in blocks.items() for k, s in enumerate(block)}  # seed -> (block, row)
+        return {m: {n: np.array([found[at[s][0], n][m][at[s][1]] for s in seeds]) for n in self.names}
+                for m in methods}
+
+    def fingerprint(self) -> str:
+        """A hash of what this object's estimates of a noise draw depend on besides its seed and the code: the
+        trials' exact records and base modes, the noise model, the preprocessing, the unknown link, the
+        estimated parameters, the robot file's parameters of the known bodies, the estimators' settings (the
+        likelihood's nodes, the regressions' instants)."""
+        if "_fingerprint" not in self.__dict__:
+            exp, digest = self.exp, hashlib.sha256()
+            for k in self.trials:
+                record = exp.data.trials[k].record
+                digest.update(np.ascontiguousarray(record.t, dtype=float).tobytes())
+                for name in sorted(record.signals):
+                    digest.update(name.encode())
+                    digest.update(np.ascontiguousarray(record.signals[name], dtype=float).tobytes())
+            digest.update(np.ascontiguousarray(exp.regressors.robot.params, dtype=float).tobytes())
+            sensors = {k: v for k, v in exp.sensors.items() if k != "seed"}  # (the study's own draw's seed)
+            digest.update(json.dumps([[exp.trials[k].base for k in self.trials], sensors, exp.prep,
+                                      exp.regressors.link, list(exp.parameters), exp.rows, exp.rank_rtol,
+                                      self.nodes, self.instants], sort_keys=True, default=str).encode())
+            self._fingerprint = digest.hexdigest()
+        return self._fingerprint
 
     def _run_many(self, methods, seeds, sigma: dict | None = None) -> dict[str, dict[str, np.ndarray]]:
         exp = self.exp
