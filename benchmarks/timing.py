@@ -18,27 +18,25 @@ def per_call(f, calls=20000, repeat=7):
     return statistics.median(times), min(times), max(times)
 
 
-def wall(f, repeat=7):
-    """Median and (min, max) seconds of ``repeat`` calls (after one warm-up)."""
+def _timed(f, repeat, clock):
     f()
     times = []
     for _ in range(repeat):
-        t = time.perf_counter()
+        t = clock()
         f()
-        times.append(time.perf_counter() - t)
+        times.append(clock() - t)
     return statistics.median(times), min(times), max(times)
+
+
+def wall(f, repeat=7):
+    """Median and (min, max) seconds of ``repeat`` calls (after one warm-up)."""
+    return _timed(f, repeat, time.perf_counter)
 
 
 def cpu(f, repeat=7):
     """Median and (min, max) CPU seconds of the process over ``repeat`` calls (after one warm-up): what a
     shared machine's load does not inflate as it does wall time."""
-    f()
-    times = []
-    for _ in range(repeat):
-        t = time.process_time()
-        f()
-        times.append(time.process_time() - t)
-    return statistics.median(times), min(times), max(times)
+    return _timed(f, repeat, time.process_time)
 
 
 def row(label, stats, unit, scale=1.0):
