@@ -100,9 +100,14 @@ def gaussian(signals: dict[str, np.ndarray], sigma: dict[str, float], rng: np.ra
     order = [k for k in SIGNAL_ORDER if k in signals] + [k for k in signals if k not in SIGNAL_ORDER]
     out = {}
     for name in order:
-        values, s = signals[name], sigma.get(name, 0.0)
-        noisy = values + (s * rng.standard_normal(values.shape) if s > 0 else 0.0)  # rng.normal(0, s)'s numbers
-        out[name] = quantize(noisy, (quantum or {}).get(name, 0.0))
+        values, s, step = signals[name], sigma.get(name, 0.0), (quantum or {}).get(name, 0.0)
+        if s > 0:  # values + s z (rng.normal(0, s)'s numbers), in place in the fresh draw z
+            noisy = rng.standard_normal(values.shape)
+            noisy *= s
+            noisy += values
+        else:
+            noisy = values + 0.0
+        out[name] = quantize(noisy, step) if step > 0 else noisy
     return out
 
 

@@ -61,6 +61,9 @@ def test_draws_are_the_experiments_draws(exp250):
     # and the paper's least squares on those rows is what the experiment reports
     paper = least_squares(exp250.regressors, noisy, "MC", exp250.sampler.subset(trials))
     assert np.array_equal(paper.phi, exp250.estimate(trials, "MC", 11).phi)
+    # both methods from one sampling of the records (as the estimators study): the same estimates
+    both = exp250.least_squares_by_method(noisy, trials, ("MC", "EM"))
+    assert all(np.array_equal(both[m].phi, exp250.estimate(trials, m, 11).phi) for m in ("MC", "EM"))
 
 
 @pytest.mark.parametrize("method", ["MC", "EM"])
@@ -116,6 +119,7 @@ def test_noise_free_recovers_the_true_parameters(exp250, exact_setup, name, meth
     Table 3's sigma) gives the true ten parameters; measured error <= 6e-9 of each group's scale."""
     setup, data = exact_setup
     e = ESTIMATORS[name](setup, data, method)
+    assert np.array_equal(rg.estimate_phis(setup, data, method, [name])[name], e.phi)  # exact data: solve's phi
     assert e.rank == 10 and all(e.determined.values()) and not e.problems
     assert close(e.phi, exp250.truth, 1e-6)
     assert e.mass == pytest.approx(105.0, rel=1e-6)
@@ -160,6 +164,8 @@ def test_planar_subset_of_parameters_and_rows():
                 k = PARAMETERS.index(p)
                 assert abs(e.phi[k] - truth[k]) <= 1e-6 * max(abs(truth[k]), 0.2), (method, name, p)
             assert np.isnan(e.phi[[PARAMETERS.index(p) for p in PARAMETERS if p not in PLANAR_PARAMETERS]]).all()
+            phi = rg.estimate_phis(setup, data, method, [name], parameters=PLANAR_PARAMETERS, rows=PLANAR_ROWS)[name]
+            assert np.array_equal(phi, e.phi, equal_nan=True), (method, name)
 
 
 def test_an_overall_sigma_scale_changes_nothing(exp250):
@@ -196,12 +202,15 @@ def test_less_biased_than_the_paper_procedure(exp250):
         errors = {name: [] for name in ["paper", *ESTIMATORS]}
         for seed, (data, cache) in enumerate(draws):
             errors["paper"].append(physical_vector(exp250.estimate(trials, method, seed).phi)[[0, 1]])
-            together = rg.estimate_all(setup, data, method, tuple(ESTIMATORS), cache)  # as the estimators study
-            if seed == 0:  # each as it would be alone
+            together = rg.estimate_phis(setup, data, method, tuple(ESTIMATORS), cache)  # as the estimators study
+            if seed == 0:  # each as it would be alone, and as estimate_all reports it
+                reported = rg.estimate_all(setup, data, method)
                 for name, estimator in ESTIMATORS.items():
-                    assert np.array_equal(together[name].phi, estimator(setup, data, method).phi), (method, name)
+                    alone = estimator(setup, data, method).phi
+                    assert np.array_equal(together[name], alone) and np.array_equal(reported[name].phi, alone), \
+                        (method, name)
             for name in ESTIMATORS:
-                errors[name].append(physical_vector(together[name].phi)[[0, 1]])
+                errors[name].append(physical_vector(together[name])[[0, 1]])
         bias = {name: 100 * (np.mean(v, axis=0) - truth) / truth for name, v in errors.items()}
         paper = np.abs(bias["paper"])
         assert np.all(paper > 15), (method, bias)  # the bias the estimators must remove is there

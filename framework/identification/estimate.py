@@ -153,10 +153,7 @@ def solve(A: np.ndarray, y: np.ndarray, method: str, parameters=PARAMETERS, rows
     sample of six equations, to ``rows``). ``perturbations``: draws of the regressor's noise (each the
     change of ``A`` under a draw of the noise model, shape of ``A``); then the rank and the determined
     parameters are against that noise (module docstring), else against round-off only."""
-    if A.size == 0 or len(y) == 0:
-        raise IdentificationError(f"{method}: no samples to estimate from")
-    cols, A_all, y = _restricted(A, y, method, parameters, rows)
-    scaled = _ScaledSolution.of(A_all, y, method, rank_rtol)
+    cols, A_all, y, scaled = _solution(A, y, method, parameters, rows, rank_rtol)
     sol, s, Vt, scale, zero = scaled.solution, scaled.s, scaled.Vt, scaled.scale, scaled.zero
     null = Vt[~scaled.keep]  # rows: undetermined directions (scaled coordinates)
     ratios = threshold = None
@@ -185,6 +182,24 @@ def solve(A: np.ndarray, y: np.ndarray, method: str, parameters=PARAMETERS, rows
                         signal_to_noise=None if ratios is None else ratios.tolist(), noise_threshold=threshold)
     estimate.problems = consistency_problems(estimate)
     return estimate
+
+
+def solve_phi(A: np.ndarray, y: np.ndarray, method: str, parameters=PARAMETERS, rows=None,
+              rank_rtol: float = 1e-9) -> np.ndarray:
+    """The ``phi`` of :func:`solve` (without perturbations) alone, none of its report computed."""
+    cols, _, _, scaled = _solution(A, y, method, parameters, rows, rank_rtol)
+    phi = np.full(len(PARAMETERS), np.nan)
+    phi[cols] = scaled.solution
+    return phi
+
+
+def _solution(A, y, method, parameters, rows, rank_rtol):
+    """``(cols, A, y, scaled)``: the columns and rows of ``A`` and ``y`` that :func:`solve` solves and their
+    :class:`_ScaledSolution`."""
+    if A.size == 0 or len(y) == 0:
+        raise IdentificationError(f"{method}: no samples to estimate from")
+    cols, A_all, y = _restricted(A, y, method, parameters, rows)
+    return cols, A_all, y, _ScaledSolution.of(A_all, y, method, rank_rtol)
 
 
 def _against_noise(As: np.ndarray, E: list[np.ndarray]) -> tuple[np.ndarray, float, np.ndarray]:
@@ -292,9 +307,22 @@ def least_squares(regressors: Regressors, data: IdentificationData, method: str,
     over every trial and solved by :func:`solve`; ``against_noise``: its rank and determined parameters
     against the noise of ``data``'s noise model (:func:`noise_perturbations`), not round-off only."""
     check_link(regressors, data)
-    A, y = regressors.stack(sampler.rows(data.records), method)
     perturbations = noise_perturbations(regressors, data, method, sampler) if against_noise else None
-    return solve(A, y, method, parameters, rows, rank_rtol, perturbations)
+    return least_squares_by_method(regressors, data, [method], sampler, parameters, rows, rank_rtol,
+                                   perturbations)[method]
+
+
+def least_squares_by_method(regressors: Regressors, data: IdentificationData, methods, sampler: Sampler,
+                            parameters=PARAMETERS, rows=None, rank_rtol: float = 1e-9,
+                            perturbations=None) -> dict[str, Estimate]:
+    """``{method: Estimate}``: :func:`least_squares` of each of ``methods``, the records sampled once for all and
+    both methods' regressors from one call (``perturbations``: :func:`solve`'s, one method only)."""
+    check_link(regressors, data)
+    stacks = regressors.stacks(sampler.rows(data.records))
+    for method in methods:
+        if method not in stacks:
+            raise IdentificationError(f"unknown method {method!r} (MC or EM)")
+    return {m: solve(*stacks[m], m, parameters, rows, rank_rtol, perturbations) for m in methods}
 
 
 def against_noise(estimate: Estimate, A: np.ndarray, perturbations, rank_rtol: float = 1e-9) -> Estimate:

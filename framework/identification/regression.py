@@ -47,7 +47,7 @@ import scipy.linalg
 
 from ..errors import IdentificationError
 from .data import IdentificationData, NoiseModel, check_link
-from .estimate import NOISE_DRAWS, Estimate, consistency_problems, solve
+from .estimate import NOISE_DRAWS, Estimate, consistency_problems, solve, solve_phi
 from .regressors import MEASUREMENTS, PARAMETERS, Regressors, measurement_widths
 from .sensors import add_noise, fit_operator
 
@@ -62,12 +62,12 @@ _QR_BLOCK = 4096  # rows per block of the tall QR factorizations
 @dataclass
 class TrialPlan:
     """One trial's fit, made once: for each part (all, even, odd samples of the record), the
-    selected record indices, the factors ``W = basis @ coefficients`` of the fit-and-evaluate
+    selected record samples, the factors ``W = basis @ coefficients`` of the fit-and-evaluate
     operator and the fitted-value variance factor ``h_i = sum_j W[i, j]^2`` at each instant."""
 
     samples: int  # instants of the record it is made for
     t_eval: np.ndarray
-    select: dict[str, np.ndarray]
+    select: dict[str, slice]  # the part's record samples (a view of the record, not a copy)
     coefficients: dict[str, np.ndarray]  # (degree+1, N_part): record samples -> fitted values at the nodes
     basis: dict[str, np.ndarray]  # (N_eval, degree+1): fitted values at the nodes -> fitted curve at t_eval
     leverage: dict[str, np.ndarray]  # (N_eval,)
@@ -97,7 +97,7 @@ def _plan(t: np.ndarray, degree: int, t_eval: np.ndarray, parts) -> TrialPlan:
     nodes = np.sort(nodes)
     select, coef, basis, leverage = {}, {}, {}, {}
     for part in parts:
-        index = {"all": np.arange(len(t)), "even": np.arange(0, len(t), 2), "odd": np.arange(1, len(t), 2)}[part]
+        index = {"all": slice(None), "even": slice(0, None, 2), "odd": slice(1, None, 2)}[part]
         P = fit_operator(t[index], degree, nodes)
         B = fit_operator(nodes, degree, t_eval)
         select[part], coef[part], basis[part] = index, P, B
@@ -153,18 +153,34 @@ class _Stack:
 
 
 class _Draw:
-    """One dataset and method, and what the estimators share of it, each made once: the stacks of the
-    fitted parts (with the regressor's Jacobian) and the first weighted estimate (:func:`_first_estimate`).
-    Every estimator takes one (``shared``) so that :func:`estimate_all` computes them once for all."""
+    """One dataset and method, and what the estimators share of it, each made once: the fitted measurements of
+    each part, their stacks (with the regressor's Jacobian), the first weighted estimate (:func:`_first_estimate`)
+    and the whiteners of every fitted instant there. Every estimator takes one (``shared``) so that
+    :func:`estimate_all` computes them once for all."""
 
     def __init__(self, setup: Setup, data: IdentificationData, method: str, cache: dict | None = None):
         self.setup, self.data, self.method = setup, data, method
-        self._stacks, self._first = {}, {}
+        self._stacks, self._first, self._whiteners = {}, {}, {}
         self.cache = cache  # shared by the draws of both methods on the same data (see estimate_all)
+        self._own: dict = {}  # the same without a cache
+
+    def fitted(self, part: str) -> np.ndarray:
+        """The fitted measurements of ``part`` at the setup's instants, stacked over the trials (N, 3n+12); the
+        records' measurement rows are read once for every part."""
+        store = self._own if self.cache is None else self.cache
+        if ("meas", part) not in store:
+            _check_setup(self.setup, self.data, part)
+            if "records" not in store:
+                store["records"] = [rec.measurements() for rec in self.data.records]
+            meas = np.vstack([plan.fit(values, part) for plan, values in zip(self.setup.plans, store["records"])])
+            if not np.all(np.isfinite(meas)):
+                raise IdentificationError("measurements contain NaN or inf")
+            store[("meas", part)] = meas
+        return store[("meas", part)]
 
     def stack(self, part: str) -> _Stack:
         if part not in self._stacks:
-            self._stacks[part] = _stack(self.setup, self.data, part, self.method, self.cache)
+            self._stacks[part] = _stack(self.setup, self.data, part, self.method, self.fitted(part), self.cache)
         return self._stacks[part]
 
     def first(self, whiten, parameters, rows, rank_rtol) -> np.ndarray:
@@ -173,6 +189,17 @@ class _Draw:
             self._first[key] = _first_estimate(self.setup, self.stack("all"), self.method, whiten, parameters,
                                                rows, rank_rtol)
         return self._first[key]
+
+    def whiteners_at_first(self, whiten, parameters, rows, rank_rtol) -> np.ndarray:
+        """The whiteners (:func:`_whiteners`) of every fitted instant at the first estimate: where weighted
+        least squares and total least squares both reweight."""
+        key = (whiten, tuple(parameters), None if rows is None else tuple(rows), rank_rtol)
+        if key not in self._whiteners:
+            stack = self.stack("all")
+            first = self.first(whiten, parameters, rows, rank_rtol)
+            self._whiteners[key] = _whiteners(_residual_jacobians(self.setup, stack, first, self.method),
+                                              stack.variance, whiten, rows)
+        return self._whiteners[key]
 
 
 def _draw(shared, setup, data, method) -> _Draw:
@@ -183,10 +210,8 @@ def _draw(shared, setup, data, method) -> _Draw:
     return shared
 
 
-def _stack(setup: Setup, data: IdentificationData, part: str, method: str, cache: dict | None = None) -> _Stack:
-    """The stack of one part; with a ``cache`` (one per dataset) the fitted measurements are made once for both
-    methods, and so are the regressors with their Jacobians (one compiled call gives both methods'; the other
-    method's waits in the cache until its stack takes it)."""
+def _check_setup(setup: Setup, data: IdentificationData, part: str) -> None:
+    """Refuse data that ``setup`` was not prepared for (another body, trials or record times) or a part it lacks."""
     check_link(setup.regressors, data)
     if len(data.trials) != len(setup.plans):
         raise IdentificationError(f"{len(data.trials)} trials of data for a setup of {len(setup.plans)}")
@@ -194,15 +219,14 @@ def _stack(setup: Setup, data: IdentificationData, part: str, method: str, cache
         raise IdentificationError(f"the setup was prepared without the {part!r} fit (prepare(..., parts=...))")
     if any(len(rec.t) != plan.samples for plan, rec in zip(setup.plans, data.records)):
         raise IdentificationError("the data's records do not have the times the setup was prepared for")
-    if cache is not None and ("meas", part) in cache:
-        meas = cache[("meas", part)]
-    else:
-        meas = np.vstack([plan.fit(rec.measurements(), part) for plan, rec in zip(setup.plans, data.records)])
-        if not np.all(np.isfinite(meas)):
-            raise IdentificationError("measurements contain NaN or inf")
+
+
+def _stack(setup: Setup, data: IdentificationData, part: str, method: str, meas: np.ndarray,
+           cache: dict | None = None) -> _Stack:
+    """The stack of one part from its fitted measurements ``meas``; with a ``cache`` (one per dataset) the
+    regressors with their Jacobians are made once for both methods (one compiled call gives both methods'; the
+    other method's waits in the cache until its stack takes it)."""
     lev = np.concatenate([plan.leverage[part] for plan in setup.plans])
-    if cache is not None:
-        cache[("meas", part)] = meas
     jacobians = cache.pop(("jacobians", part, method), None) if cache is not None else None
     if jacobians is None:
         both = setup.regressors.regressor_jacobians_by_method(meas)
@@ -333,6 +357,36 @@ def _first_estimate(setup, stack, method, whiten, parameters, rows, rank_rtol) -
     return _quick_solve(_apply(W, stack.A), _apply(W, stack.y), parameters, rows, rank_rtol)
 
 
+@dataclass
+class _Solved:
+    """What an estimator found, before its report: the (weighted) system ``A phi = y`` whose identifiability is
+    reported, and the estimated columns' ``phi`` with their covariance (``cov``, None: no standard errors);
+    ``phi`` None: the estimate is that system's least-squares solution (:func:`~.estimate.solve`)."""
+
+    A: np.ndarray
+    y: np.ndarray
+    phi: np.ndarray | None = None
+    cov: np.ndarray | None = None
+
+
+def _reported(method, solved: _Solved, parameters, rows, rank_rtol) -> Estimate:
+    """The :class:`Estimate` of ``solved``: its system's :func:`solve`, or the estimator's own solution reported
+    with that system's identifiability (:func:`_report`)."""
+    if solved.phi is None:
+        return solve(solved.A, solved.y, method, parameters, rows, rank_rtol)
+    cols = [PARAMETERS.index(p) for p in parameters]
+    return _report(method, solved.A, solved.y, solved.phi, cols, parameters, rows, rank_rtol, solved.cov)
+
+
+def _phi(method, solved: _Solved, parameters, rows, rank_rtol) -> np.ndarray:
+    """The ``phi`` of :func:`_reported`'s estimate without the report."""
+    if solved.phi is None:
+        return solve_phi(solved.A, solved.y, method, parameters, rows, rank_rtol)
+    phi = np.full(len(PARAMETERS), np.nan)
+    phi[[PARAMETERS.index(p) for p in parameters]] = solved.phi
+    return phi
+
+
 def _report(method, A, y, phi_cols, cols, parameters, rows, rank_rtol, cov=None) -> Estimate:
     """An Estimate with the identifiability of the stacked (weighted) ``A`` (:func:`solve`) and the
     solution ``phi_cols`` of another estimator (its residual, standard errors and problems)."""
@@ -367,19 +421,26 @@ def weighted_all_samples(setup: Setup, data: IdentificationData, method: str, it
     but stays: see :func:`instrumental_variables` and :func:`total_least_squares`. ``shared``: a
     :class:`_Draw` of the same setup, data and method (:func:`estimate_all`).
     """
+    return _reported(method, _weighted(setup, data, method, iterations, whiten, parameters, rows, rank_rtol, shared),
+                     parameters, rows, rank_rtol)
+
+
+def _weighted(setup, data, method, iterations: int = 2, whiten: str = "block", parameters=PARAMETERS, rows=None,
+              rank_rtol: float = 1e-9, shared: _Draw | None = None) -> _Solved:
     draw = _draw(shared, setup, data, method)
     stack = draw.stack("all")
     if not data.noise.noisy or iterations < 1:
-        return solve(stack.A, stack.y, method, parameters, rows, rank_rtol)
-    phi = _quick_solve(stack.A, stack.y, parameters, rows, rank_rtol)
-    if iterations > 1:  # the first reweighted solve is the first estimate IV and TLS start from
-        phi = draw.first(whiten, parameters, rows, rank_rtol)
+        return _Solved(stack.A, stack.y)
+    # the first reweighted solve is the first estimate IV and TLS start from (reweighted there as TLS does)
+    phi = draw.first(whiten, parameters, rows, rank_rtol) if iterations > 1 else \
+        _quick_solve(stack.A, stack.y, parameters, rows, rank_rtol)
     for j in range(1 if iterations > 1 else 0, iterations):
-        W = _whiteners(_residual_jacobians(setup, stack, phi, method), stack.variance, whiten, rows)
+        W = draw.whiteners_at_first(whiten, parameters, rows, rank_rtol) if j == 1 else \
+            _whiteners(_residual_jacobians(setup, stack, phi, method), stack.variance, whiten, rows)
         A_w, y_w = _apply(W, stack.A), _apply(W, stack.y)
         if j < iterations - 1:
             phi = _quick_solve(A_w, y_w, parameters, rows, rank_rtol)
-    return solve(A_w, y_w, method, parameters, rows, rank_rtol)
+    return _Solved(A_w, y_w)
 
 
 # --- 2. instrumental variables from split-sample fits -------------------------------------------
@@ -402,6 +463,12 @@ def instrumental_variables(setup: Setup, data: IdentificationData, method: str, 
     system is solved in the subspace ``X`` determines. ``std_error``: the IV sandwich
     ``s^2 (Z^T X)^-1 Z^T Z (X^T Z)^-1``, rows taken as independent (optimistic).
     """
+    return _reported(method, _instrumented(setup, data, method, whiten, parameters, rows, rank_rtol, shared),
+                     parameters, rows, rank_rtol)
+
+
+def _instrumented(setup, data, method, whiten: str | None = "block", parameters=PARAMETERS, rows=None,
+                  rank_rtol: float = 1e-9, shared: _Draw | None = None) -> _Solved:
     cols = [PARAMETERS.index(p) for p in parameters]
     draw = _draw(shared, setup, data, method)
     even, odd = draw.stack("even"), draw.stack("odd")
@@ -417,8 +484,7 @@ def instrumental_variables(setup: Setup, data: IdentificationData, method: str, 
     Z_all = np.vstack([_apply(W_o, odd.A), _apply(W_e, even.A)])
     keep = _rows_mask(len(Y_all), rows)  # each half has six rows per instant: the pattern holds
     X, Y, Z = X_all[keep][:, cols], Y_all[keep], Z_all[keep][:, cols]
-    phi, cov = _iv_solution(X, Y, Z, cols, rank_rtol)
-    return _report(method, X_all, Y_all, phi, cols, parameters, rows, rank_rtol, cov)
+    return _Solved(X_all, Y_all, *_iv_solution(X, Y, Z, cols, rank_rtol))
 
 
 def _iv_solution(X, Y, Z, cols, rank_rtol):
@@ -459,16 +525,23 @@ def total_least_squares(setup: Setup, data: IdentificationData, method: str, ite
     :func:`instrumental_variables`). ``std_error``: the residual variance times the inverse of the
     noise-compensated moment ``M_pp - lam C_pp``, rows taken as independent (optimistic).
     """
+    return _reported(method, _total(setup, data, method, iterations, whiten, parameters, rows, rank_rtol, shared),
+                     parameters, rows, rank_rtol)
+
+
+def _total(setup, data, method, iterations: int = 1, whiten: str = "block", parameters=PARAMETERS, rows=None,
+           rank_rtol: float = 1e-9, shared: _Draw | None = None) -> _Solved:
     cols = [PARAMETERS.index(p) for p in parameters]
     draw = _draw(shared, setup, data, method)
     stack = draw.stack("all")
     if not data.noise.noisy:
-        return solve(stack.A, stack.y, method, parameters, rows, rank_rtol)
+        return _Solved(stack.A, stack.y)
     G = stack.G
     aug = np.hstack([stack.A, -stack.y[:, None]])  # (6N, 11)
     phi = np.nan_to_num(draw.first(whiten, parameters, rows, rank_rtol))
-    for _ in range(max(iterations, 1)):
-        aug_w, M, C = _moments(G, aug, np.sqrt(stack.variance), stack.variance, phi, whiten, rows)
+    for j in range(max(iterations, 1)):
+        W = draw.whiteners_at_first(whiten, parameters, rows, rank_rtol) if j == 0 else None
+        aug_w, M, C = _moments(G, aug, np.sqrt(stack.variance), stack.variance, phi, whiten, rows, W)
         A_w, y_w = aug_w[:, :10], -aug_w[:, 10]
         theta, lam, full = _tls_eigenvector(A_w, y_w, M, C, cols, rows, rank_rtol, method)
         phi = np.zeros(len(PARAMETERS))
@@ -479,16 +552,17 @@ def total_least_squares(setup: Setup, data: IdentificationData, method: str, ite
         residual = A_w[keep] @ phi - y_w[keep]
         s2 = float(residual @ residual) / max(int(keep.sum()) - len(cols), 1)
         cov = s2 * np.linalg.pinv((M - lam * C)[np.ix_(cols, cols)])
-    return _report(method, A_w, y_w, phi[cols], cols, parameters, rows, rank_rtol, cov)
+    return _Solved(A_w, y_w, phi[cols], cov)
 
 
-def _moments(G, aug, sqrt_var, variance, phi, whiten, rows):
+def _moments(G, aug, sqrt_var, variance, phi, whiten, rows, W=None):
     """At ``theta = [phi; 1]``: the whitened augmented rows ``W a`` and the moments
     ``M = sum (W a)_i^T (W a)_i`` and ``C = sum_i sum_c var_ic (W g)_ic^T (W g)_ic`` (``g_ic = d a_i / d
-    meas_c`` from the compiled regressor Jacobian ``G``, ``var_ic`` the fitted-measurement variance)."""
+    meas_c`` from the compiled regressor Jacobian ``G``, ``var_ic`` the fitted-measurement variance). ``W``:
+    the whiteners at ``theta`` when already made."""
     N = len(G)
-    theta = np.append(phi, 1.0)
-    W = _whiteners(_contract(theta, G), variance, whiten, rows)
+    if W is None:
+        W = _whiteners(_contract(np.append(phi, 1.0), G), variance, whiten, rows)
     aug_w = _apply(W, aug)
     M = aug_w.T @ aug_w
     C = np.zeros((11, 11))
@@ -520,15 +594,26 @@ def _tls_eigenvector(A_w, y_w, M, C, cols, rows, rank_rtol, method):
 
 
 ESTIMATORS = {"wls": weighted_all_samples, "iv": instrumental_variables, "tls": total_least_squares}
+_SOLVERS = {"wls": _weighted, "iv": _instrumented, "tls": _total}  # each estimator before its report
 
 
 def estimate_all(setup: Setup, data: IdentificationData, method: str, names=tuple(ESTIMATORS), cache: dict | None = None,
                  **options) -> dict:
     """``{name: Estimate}`` of the estimators ``names`` (keys of :data:`ESTIMATORS`) on one dataset, each as
     it would be alone; what they share (the fitted stacks, the regressor's Jacobian, the first weighted
-    estimate) is computed once. ``cache``: a dict kept by the caller for this dataset, to share the fitted
-    measurements and the regressors' Jacobians (both methods' from one compiled call) between the calls of both
-    methods.
+    estimate and its whiteners) is computed once. ``cache``: a dict kept by the caller for this dataset, to share
+    the fitted measurements and the regressors' Jacobians (both methods' from one compiled call) between the calls
+    of both methods.
     ``options`` (``parameters``, ``rows``, ``rank_rtol``) go to each."""
     draw = _Draw(setup, data, method, cache)
     return {name: ESTIMATORS[name](setup, data, method, shared=draw, **options) for name in names}
+
+
+def estimate_phis(setup: Setup, data: IdentificationData, method: str, names=tuple(ESTIMATORS),
+                  cache: dict | None = None, parameters=PARAMETERS, rows=None, rank_rtol: float = 1e-9) -> dict:
+    """``{name: phi}``: the ``phi`` of each :func:`estimate_all` estimate, the same numbers without the reports
+    (the identifiability of each estimator's weighted system: a Monte Carlo that reads the estimates alone)."""
+    draw = _Draw(setup, data, method, cache)
+    return {name: _phi(method, _SOLVERS[name](setup, data, method, parameters=parameters, rows=rows,
+                                              rank_rtol=rank_rtol, shared=draw), parameters, rows, rank_rtol)
+            for name in names}

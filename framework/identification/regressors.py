@@ -176,6 +176,18 @@ class Regressors:
     def stack(self, measurements, method: str) -> tuple[np.ndarray, np.ndarray]:
         """Stacked ``(A, y)`` of one method ("MC" or "EM") over measurement rows ``(N, 3n+12)`` (with thrusters
         ``3n+24``: :attr:`measurements`)."""
+        measurements = self._checked(measurements)
+        if method not in METHODS:
+            raise IdentificationError(f"unknown method {method!r} (MC or EM)")
+        return self.stacks(measurements)[method]
+
+    def stacks(self, measurements) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+        """``{method: (A, y)}`` of :meth:`stack`, both methods from one compiled call."""
+        out = self._columns("regressors")(self._checked(measurements))
+        return {m: (out[2 * k].reshape(-1, out[2 * k].shape[-1]), out[2 * k + 1].reshape(-1))
+                for k, m in enumerate(METHODS)}
+
+    def _checked(self, measurements) -> np.ndarray:
         measurements = np.atleast_2d(np.asarray(measurements, dtype=float))
         size = measurement_size(self.n, self.external)
         if measurements.shape[1] != size:
@@ -183,11 +195,7 @@ class Regressors:
                 f"measurements need {size} columns ({', '.join(self.measurements)}), got {measurements.shape[1]}")
         if not np.all(np.isfinite(measurements)):
             raise IdentificationError("measurements contain NaN or inf")
-        if method not in METHODS:
-            raise IdentificationError(f"unknown method {method!r} (MC or EM)")
-        offset = {"MC": 0, "EM": 2}[method]
-        A, y = self._columns("regressors")(measurements)[offset : offset + 2]
-        return A.reshape(-1, A.shape[-1]), y.reshape(-1)
+        return measurements
 
     def regressor_jacobians(self, measurements, method: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The outputs of :func:`build_regressor_jacobian` at every row of ``measurements`` (N, 3n+12), in one
@@ -221,9 +229,11 @@ class Regressors:
             if key not in _COLUMNS_CACHE:
                 f = build_regressors(desc, self.body, self.external) if name == "regressors" else \
                     _regressor_jacobians(desc, self.robot.hand, self.body, self.external)[0]
-                # the Jacobians C-ordered, (N, 66, k): the stacks' layout
-                _COLUMNS_CACHE[key] = Columns(f, 256, {1: self.robot.params}, "regressors",
-                                              c_order=name == "regressor_jacobians")
+                # the Jacobians C-ordered, (N, 66, k): the stacks' layout; 32 points a call, as their buffers
+                # (32 KB a point) stay in the core's cache (256: 8 MB, the map's call a third slower, measured)
+                jacobians = name == "regressor_jacobians"
+                _COLUMNS_CACHE[key] = Columns(f, 32 if jacobians else 256, {1: self.robot.params}, "regressors",
+                                              c_order=jacobians)
             calls[name] = _COLUMNS_CACHE[key]
         return calls[name]
 

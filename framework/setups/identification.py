@@ -18,6 +18,7 @@ from ..holds import check_mode
 from ..identification import (PARAMETERS, PLANAR_PARAMETERS, PLANAR_ROWS, Camera, IdentificationData, NoiseModel,
                               Regressors, Sampler, Sampling, Trial, TrialData, exact_record, fit_operator,
                               interior_samples, least_squares, phi_of, run_trial)
+from ..identification.estimate import least_squares_by_method
 from ..identification.logs import log_file_name
 from ..identification.regressors import measurement_size
 from ..identification.trials import limit_violation, record_times
@@ -254,6 +255,11 @@ class Experiment:
         """The paper's least squares on ``data``: a draw's subset of ``trials`` (indices)."""
         return least_squares(self.regressors, data, method, self.sampler.subset(trials), self.parameters, self.rows,
                              self.rank_rtol, against_noise=against_noise)
+
+    def least_squares_by_method(self, data: IdentificationData, trials: list[int], methods) -> dict:
+        """``{method: Estimate}``: :meth:`least_squares` of each of ``methods``, the records sampled once."""
+        return least_squares_by_method(self.regressors, data, methods, self.sampler.subset(trials), self.parameters,
+                                       self.rows, self.rank_rtol)
 
     @property
     def noisy(self) -> bool:

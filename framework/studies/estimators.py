@@ -224,10 +224,11 @@ class Estimators:
         datasets = [exp.draw(seed, sigma).subset(self.trials) for seed in seeds]
         projected = lk.project_datasets(self.model, self.grids, datasets) if self._likelihood else None
         regressions = self._regressions(methods, datasets)
+        least_squares = [exp.least_squares_by_method(d, self.trials, methods) for d in datasets]
         out, earlier = {}, None
         for method in methods:
             values: dict[str, list] = {n: [] for n in self.names}
-            papers = [lk.theta_of_phi(exp.least_squares(d, self.trials, method).phi) for d in datasets]
+            papers = [lk.theta_of_phi(e[method].phi) for e in least_squares]
             if "paper" in self.names:
                 values["paper"] = papers
             values.update(regressions[method])
@@ -250,18 +251,19 @@ class Estimators:
         return out
 
     def _regressions(self, methods, datasets) -> dict[str, dict[str, list]]:
-        """``{method: {estimator: [θ of each dataset]}}`` of the regression estimators, dataset by dataset: each
-        dataset's cache shares its fitted measurements and its regressors with their Jacobians (one compiled
-        call gives both methods') between the methods, and is dropped after them."""
+        """``{method: {estimator: [θ of each dataset]}}`` of the regression estimators, dataset by dataset (their
+        estimates alone, :func:`~framework.identification.regression.estimate_phis`): each dataset's cache shares
+        its fitted measurements and its regressors with their Jacobians (one compiled call gives both methods')
+        between the methods, and is dropped after them."""
         exp, names = self.exp, [n for n in REGRESSION if n in self.names]
         values = {m: {n: [] for n in names} for m in methods}
         for data in datasets if names else ():
             cache = {} if len(methods) > 1 else None
             for method in methods:
-                estimates = regression.estimate_all(self.setup, data, method, names, cache, parameters=exp.parameters,
-                                                    rows=exp.rows, rank_rtol=exp.rank_rtol)
-                for name, e in estimates.items():
-                    values[method][name].append(lk.theta_of_phi(e.phi))
+                phis = regression.estimate_phis(self.setup, data, method, names, cache, parameters=exp.parameters,
+                                                rows=exp.rows, rank_rtol=exp.rank_rtol)
+                for name, phi in phis.items():
+                    values[method][name].append(lk.theta_of_phi(phi))
         return values
 
     @property
