@@ -87,6 +87,13 @@ def test_the_default_files_are_the_configs_current_reading():
     assert read_toml(ROOT / "studies" / "table3.toml")["robot"]["payload"]["com"] == [TABLE.unknown[1], 0.0, 0.0]
 
 
+def _second_draw(first_shape, shape):
+    """The perturbation of ``y`` in normal_solve: the draws after those of ``A`` from the same seed."""
+    rng = np.random.default_rng(0)
+    rng.standard_normal(first_shape)
+    return rng.standard_normal(shape)
+
+
 def test_determined_parameters_and_the_papers_kind_of_solve():
     rng = np.random.default_rng(0)
     A = rng.normal(size=(30, 10))
@@ -98,6 +105,30 @@ def test_determined_parameters_and_the_papers_kind_of_solve():
     assert not rc.determined(A[None], 1e-9)[1][0, 9]
     assert not solve(A, A @ np.ones(10), "MC").determined["I33"]
     assert rc.normal_solve(np.eye(3)[:, [0, 0, 1]], np.ones(3)) is None  # an exactly singular pivot fails
+    # a stack solved at once: each the solve alone, singular, overflowing (inf - inf in the LU) and NaN ones
+    # among the regular
+    stack = rng.normal(size=(12, 30, 10))
+    stack[1, :, 9] = 0.0
+    stack[2] *= 1e160
+    stack[3, 4, 2] = np.nan
+    stack[5, :, 3] = np.inf
+    y = rng.normal(size=(12, 30))
+    for variant in rc.SOLVES:
+        alone = []
+        for a, b in zip(stack, y):
+            A, v = (a * (1 + rc.PERTURBATION * np.random.default_rng(0).standard_normal(a.shape)),
+                    b * (1 + rc.PERTURBATION * _second_draw(a.shape, b.shape))) if variant == "perturbed" else (a, b)
+            dtype = np.float32 if variant == "float32" else np.float64
+            A, v = A.astype(dtype), v.astype(dtype)
+            with np.errstate(all="ignore"):
+                try:
+                    phi = np.linalg.solve(A.T @ A, A.T @ v).astype(float)
+                except np.linalg.LinAlgError:
+                    phi = None
+            alone.append(phi if phi is not None and np.all(np.isfinite(phi)) else None)
+        together = rc.normal_solves(stack, y, variant)
+        assert [p is None for p in together] == [p is None for p in alone] and sum(p is None for p in alone) >= 4
+        assert all(p is None or np.array_equal(p, q) for p, q in zip(together, alone)), variant
     assert rc.printed_class(105.0 * (1 + 1e-4), 105.0) == "right"
     assert rc.printed_class(-2e4, 0.72) == "huge" and rc.printed_class(2.11, 13.67) == "other"
     classes = rc.paper_classes(REFERENCE, rc.truth_paper(TABLE))

@@ -44,6 +44,7 @@ the current reading, with an error budget per noise source.
 
 from __future__ import annotations
 
+import functools
 import itertools
 import math
 from dataclasses import asdict, dataclass
@@ -236,18 +237,34 @@ def normal_solve(A: np.ndarray, y: np.ndarray, variant: str = "float64") -> np.n
     in double or single precision, or in double with the regressor perturbed by a relative
     :data:`PERTURBATION` (seeded: the same for every reading); None when it fails (an exactly singular
     pivot or a non-finite result)."""
+    return normal_solves(A[None], y[None], variant)[0]
+
+
+def normal_solves(A: np.ndarray, y: np.ndarray, variant: str = "float64") -> list[np.ndarray | None]:
+    """:func:`normal_solve` of each of a stack of regressors ``A (B, rows, 10)`` and ``y (B, rows)``, in a few
+    batched calls: each the one :func:`normal_solve` gives it alone (the perturbation the same for each, the
+    normal matrices formed and factorised one by one as LAPACK does; an exactly singular pivot found first by
+    the same LU factorisation, ``slogdet``'s sign 0, so that the others are solved in one call)."""
     if variant == "perturbed":
         rng = np.random.default_rng(0)
-        A = A * (1 + PERTURBATION * rng.standard_normal(A.shape))
-        y = y * (1 + PERTURBATION * rng.standard_normal(y.shape))
+        A = A * (1 + PERTURBATION * rng.standard_normal(A.shape[1:]))
+        y = y * (1 + PERTURBATION * rng.standard_normal(y.shape[1:]))
     dtype = np.float32 if variant == "float32" else np.float64
     A, y = A.astype(dtype), y.astype(dtype)
+    phi = np.full((len(A), A.shape[2]), np.nan)
     with np.errstate(all="ignore"):
+        At = A.transpose(0, 2, 1)
+        M, r = At @ A, At @ y[:, :, None]
+        regular = np.linalg.slogdet(M)[0] != 0
         try:
-            phi = np.linalg.solve(A.T @ A, A.T @ y).astype(float)
-        except np.linalg.LinAlgError:
-            return None
-    return phi if np.all(np.isfinite(phi)) else None
+            phi[regular] = np.linalg.solve(M[regular], r[regular])[:, :, 0]
+        except np.linalg.LinAlgError:  # a pivot the arithmetic made invalid (inf - inf): each alone
+            for b in np.flatnonzero(regular):
+                try:
+                    phi[b] = np.linalg.solve(M[b], r[b, :, 0])
+                except np.linalg.LinAlgError:
+                    pass
+    return [p if np.all(np.isfinite(p)) else None for p in phi]
 
 
 def _prints_row1(phi: np.ndarray | None, truth: np.ndarray) -> bool:
@@ -269,6 +286,7 @@ def table2_checks(A_mc, y_mc, A_em, truth, classes, samples: int, rtol: float) -
     ranks_em = np.array([determined(A_em[:, : k * per], rtol)[0] for k in range(1, rows + 1)]).T
     blocks = [A_mc[:, t * per : (t + 1) * per] for t in SHORT]
     short = np.array([determined(np.concatenate(blocks[:k], axis=1), rtol)[0] for k in range(1, len(SHORT) + 1)]).T
+    solved = {v: _solve_rows(A_mc, y_mc, per, truth, classes, v) for v in SOLVES}
     out = []
     for b in range(B):
         det_rows = 0
@@ -277,7 +295,7 @@ def table2_checks(A_mc, y_mc, A_em, truth, classes, samples: int, rtol: float) -
             ours = [bool(steps[k][1][b, c]) for c in PRINTED_COLUMNS]
             det_rows += ours == [c == "right" for c in classes[k]]
             undetermined.append([p for p, o in zip(PRINTED, ours) if not o])
-        solves = {v: _solve_rows(A_mc[b], y_mc[b], per, truth, classes, v) for v in SOLVES}
+        solves = {v: solved[v][b] for v in SOLVES}
         best = max(SOLVES, key=lambda v: solves[v][0])
         ranks_mc = [int(steps[k][0][b]) for k in range(rows)]
         checks = {"table2_determined": det_rows / rows, "table2_solve": solves[best][0] / rows,
@@ -291,17 +309,21 @@ def table2_checks(A_mc, y_mc, A_em, truth, classes, samples: int, rtol: float) -
     return out
 
 
-def _solve_rows(A, y, per: int, truth, classes, variant: str) -> tuple[int, bool, list]:
-    """Rows of Table 2 whose emulated solve prints the paper's classes, whether row 1 prints "m = ∞, zeros",
-    and the classes printed."""
-    matched, printed, row1 = 0, [], False
-    for k in range(len(classes)):
-        phi = normal_solve(A[: (k + 1) * per], y[: (k + 1) * per], variant)
-        solved = ["failed"] * 5 if phi is None else [printed_class(phi[c], truth[c]) for c in PRINTED_COLUMNS]
-        matched += solved == classes[k]
-        row1 = row1 or (k == 0 and _prints_row1(phi, truth))
-        printed.append(solved)
-    return matched, row1, printed
+def _solve_rows(A, y, per: int, truth, classes, variant: str) -> list[tuple[int, bool, list]]:
+    """For each of a stack of regressors ``A (B, rows, 10)``: the rows of Table 2 whose emulated solve prints the
+    paper's classes, whether row 1 prints "m = ∞, zeros", and the classes printed."""
+    phis = [normal_solves(A[:, : (k + 1) * per], y[:, : (k + 1) * per], variant) for k in range(len(classes))]
+    out = []
+    for b in range(len(A)):
+        matched, printed, row1 = 0, [], False
+        for k in range(len(classes)):
+            phi = phis[k][b]
+            solved = ["failed"] * 5 if phi is None else [printed_class(phi[c], truth[c]) for c in PRINTED_COLUMNS]
+            matched += solved == classes[k]
+            row1 = row1 or (k == 0 and _prints_row1(phi, truth))
+            printed.append(solved)
+        out.append((matched, row1, printed))
+    return out
 
 
 def three_axes(reading: Reading, table: LinkTable, joints: int = 5) -> tuple[float, bool]:
@@ -354,14 +376,21 @@ def screen(model: ReadingModel, table: LinkTable, readings: list[Reading], trial
     return out
 
 
+def _close(a, b) -> bool:
+    """``np.allclose(a, b)`` of two vectors of the same length (its tolerances, its infinities and NaN), without
+    NumPy's overhead on a 3-vector."""
+    return all(x == y or (math.isfinite(y) and abs(x - y) <= 1e-8 + 1e-5 * abs(y))
+               for x, y in zip(np.asarray(a, dtype=float).tolist(), np.asarray(b, dtype=float).tolist(), strict=True))
+
+
 def convention(reading: Reading, table: LinkTable) -> float:
     """Fraction of the frame convention's three statements the reading keeps: the unknown body's frame is
     the convention's; its a(1) lies along that frame's first axis; every link's a_i lies along its own
     frame's first axis (zeros in a_i(2), a_i(3))."""
     first_u = reading.frame(table.joints)[:, 0]
     _, com, _ = _unknown(reading, table)
-    links = all(np.allclose(reading.along(j), reading.frame(j)[:, 0]) for j in range(1, table.joints + 1))
-    return (float(reading.u_frame == "paper") + float(np.allclose(com / np.linalg.norm(com), first_u)) +
+    links = all(_close(reading.along(j), reading.frame(j)[:, 0]) for j in range(1, table.joints + 1))
+    return (float(reading.u_frame == "paper") + float(_close(com / np.linalg.norm(com), first_u)) +
             float(links)) / 3
 
 
@@ -462,34 +491,53 @@ class Sampled:
 
     def __init__(self, model: ReadingModel, table: LinkTable, reading: Reading, setting: Setting, rate_hz: float,
                  samples: int):
-        n = table.joints
-        self.model, self.n, self.reading = model, n, reading
-        self.g, self.p = geometry(reading, table), parameters(reading, table)
-        t = np.arange(int(math.floor(setting.duration * rate_hz + 1e-9)) + 1) / rate_hz
-        W = fit_operator(t, setting.degree, interior_samples(0.0, setting.duration, samples))
-        self.L = np.linalg.cholesky(W @ W.T)  # a fitted sample's noise: L z sigma, z standard normal
-        fitted = []
-        for j in range(n):
-            J = joint_rows(n, TrialSpec(j, tuple([0.0] * n), setting.amplitude, setting.duration), t)
-            fitted.append(W @ np.hstack([J, model.signals(J, self.g, self.p)]))
-        self.fitted = np.array(fitted)  # (trials, samples, columns)
-        self.T = paper_frame_map(reading)
-        self.setting = setting
+        self.model, self.n, self.reading, self.setting = model, table.joints, reading, setting
+        self.g, self.p, self.L, self.fitted, self.T = _noise_free(model, table, reading, setting.amplitude,
+                                                                  setting.duration, setting.degree, rate_hz, samples)
 
     def estimates(self, sigma: dict, draws: int, first_seed: int) -> dict:
         """φ (paper frame) per method and draw, ``(draws, 10)``, by least squares on the 30 fitted samples."""
         trials, samples, cols = self.fitted.shape
         sig = np.array([_column_sigmas(self.n, sigma, self.setting.noise, j) for j in range(trials)])
-        rows = np.empty((draws, trials, samples, cols))
-        for d in range(draws):
-            z = np.random.default_rng([first_seed + d]).standard_normal((trials, samples, cols))
-            rows[d] = self.fitted + (self.L @ z) * sig[:, None, :]
+        rows = self.fitted + (self.L @ standard_normals(first_seed, draws, self.fitted.shape)) * sig[:, None, :]
         reg = self.model.regressors(rows.reshape(-1, cols), self.g, self.p)
         out = {}
         for method, (A, y) in reg.items():
             A = A.reshape(draws, -1, 10) @ self.T
             out[method] = least_squares(A, y.reshape(draws, -1))
         return out
+
+
+@functools.lru_cache(maxsize=32)
+def _noise_free(model: ReadingModel, table: LinkTable, reading: Reading, amplitude: float, duration: float,
+                degree: int, rate_hz: float, samples: int) -> tuple:
+    """What :class:`Sampled` holds: the geometry and parameters, the fitted-sample noise factor ``L``, the
+    noise-free fitted samples ``(trials, samples, columns)`` and the paper-frame map; the same for either noise
+    scope of a setting, made once (read only)."""
+    n = table.joints
+    g, p = geometry(reading, table), parameters(reading, table)
+    t = np.arange(int(math.floor(duration * rate_hz + 1e-9)) + 1) / rate_hz
+    W = fit_operator(t, degree, interior_samples(0.0, duration, samples))
+    L = np.linalg.cholesky(W @ W.T)  # a fitted sample's noise: L z sigma, z standard normal
+    fitted = []
+    for j in range(n):
+        J = joint_rows(n, TrialSpec(j, tuple([0.0] * n), amplitude, duration), t)
+        fitted.append(W @ np.hstack([J, model.signals(J, g, p)]))
+    out = g, p, L, np.array(fitted), paper_frame_map(reading)
+    for a in out:
+        a.flags.writeable = False
+    return out
+
+
+@functools.lru_cache(maxsize=4)
+def standard_normals(first_seed: int, draws: int, shape: tuple) -> np.ndarray:
+    """Draw ``d``'s standard normals of ``shape`` from ``np.random.default_rng([first_seed + d])``, stacked
+    ``(draws, *shape)``: the same for every reading and setting, drawn once (read only)."""
+    z = np.empty((draws, *shape))
+    for d in range(draws):
+        z[d] = np.random.default_rng([first_seed + d]).standard_normal(shape)
+    z.flags.writeable = False
+    return z
 
 
 def least_squares(A: np.ndarray, y: np.ndarray) -> np.ndarray:
