@@ -24,14 +24,15 @@ __all__ = ["LOOPS", "STEP_FAILURES", "ClosedLoopRun", "StepLog", "Watch", "loop_
 
 def runs(plant: Robot, controllers: list, x0, t_end: float, control_rate_hz: float | None = None,
          feedback: Feedback | None = None, loop: str = "reference", draws: list | None = None,
-         watch: Watch = Watch(), **solver) -> list[ClosedLoopRun]:
+         watch: Watch = Watch(), consistency: list | None = None, **solver) -> list[ClosedLoopRun]:
     """The runs of ``controllers`` on ``plant`` from ``x0`` side by side (:func:`controllers.loop.simulate_runs`),
-    with the integrator and laws of ``loop`` (:data:`LOOPS`)."""
+    with the integrator and laws of ``loop`` (:data:`LOOPS`); ``consistency``: the runs whose state estimator's
+    consistency is measured (default all)."""
     if loop not in LOOPS:
         raise ControlError(f"loop must be one of {', '.join(LOOPS)}, got {loop!r}")
     integrator, compiled = LOOPS[loop]
     return simulate_runs(plant, controllers, x0, t_end, control_rate_hz or None, feedback, draws,
-                         integrator=integrator, compiled=compiled, watch=watch, **solver)
+                         integrator=integrator, compiled=compiled, watch=watch, consistency=consistency, **solver)
 
 
 def simulate_closed_loop(plant: Robot, controller, x0, t_end: float, control_rate_hz: float | None = None,

@@ -624,16 +624,18 @@ class Filter:
 
     # --- what it tells ---
 
-    def nees(self, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """The NEES of the state part of each run's estimate against the true states ``X`` (k, nx), and its degrees
-        of freedom (k,): over the state's error coordinates but the directions the conservation laws fix (the
-        estimate and the truth both satisfy them), and those the covariance has not yet opened (a start known
-        exactly)."""
-        err, group = self.err, self.group
-        e = err.difference(X, self.belief.x)
-        P = self.belief.P[:, :err.d, :err.d]
+    def nees(self, X: np.ndarray, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The NEES of the state part of the estimates of runs ``rows`` against their true states ``X[rows]`` (``X``
+        (k, nx)), and its degrees of freedom (len(rows),): over the state's error coordinates but the directions the
+        conservation laws fix (the estimate and the truth both satisfy them), and those the covariance has not yet
+        opened (a start known exactly). Only the groups of ``rows`` are decomposed."""
+        err = self.err
+        used, group = np.unique(self.group[rows], return_inverse=True)  # the groups asked, and each row's among them
+        e = err.difference(X[rows], self.belief.x[rows])
+        P = self.belief.P[used, :err.d, :err.d]
         if self.momentum and self.constraint is not None:  # each group's basis, at its estimate
-            N = np.linalg.qr(np.nan_to_num(self.constraint).transpose(0, 2, 1), mode="complete")[0][:, :, CONSERVED:]
+            N = np.linalg.qr(np.nan_to_num(self.constraint[used]).transpose(0, 2, 1), mode="complete")[0][:, :,
+                                                                                                          CONSERVED:]
             e = np.einsum("kji,kj->ki", N[group], e)
             P = N.transpose(0, 2, 1) @ P @ N
         scale = np.sqrt(np.maximum(np.einsum("kii->ki", P), 1e-300))
@@ -644,7 +646,7 @@ class Filter:
         inverse = np.where(keep, 1.0 / np.where(keep, values, 1.0), 0.0)
         coordinates = np.einsum("kji,kj->ki", vectors[group], en)
         nees = np.sum(coordinates**2 * inverse[group], axis=1)
-        return np.where(self.lost, np.nan, nees), keep.sum(axis=1)[group]
+        return np.where(self.lost[rows], np.nan, nees), keep.sum(axis=1)[group]
 
 
 class Identified(NamedTuple):
@@ -728,10 +730,11 @@ class ExtendedKalman:
         out = np.where(self.plain.lost[:, None], np.nan, self.plain.belief.x)
         return out[0] if self.single else out
 
-    def nees(self, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Per run: the NEES of its state estimate against the true state (:meth:`Filter.nees`) and its degrees of
-        freedom."""
-        return self.plain.nees(np.atleast_2d(X))
+    def nees(self, X: np.ndarray, rows=None) -> tuple[np.ndarray, np.ndarray]:
+        """For the runs ``rows`` (default all): the NEES of each one's state estimate against its true state
+        (:meth:`Filter.nees`) and its degrees of freedom."""
+        X = np.atleast_2d(X)
+        return self.plain.nees(X, np.arange(len(X)) if rows is None else np.asarray(rows, dtype=int))
 
     def identified(self) -> list:
         """Per run: None, or for a run that identifies a body an :class:`Identified`: the body's ten parameters

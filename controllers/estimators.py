@@ -59,8 +59,9 @@ class StateEstimator(Protocol):
        is constructed as ``Class(models, options)`` with the list of the runs' models, and ``reset`` and
        ``update`` take the K runs' arrays: ``x0`` (K, nx), measurements (K, width), ``tau`` (K, n), returning
        (K, nx) (the built-ins do).
-    5. ``nees(x) -> (values, dof)`` (optional, a diagnostic): the normalised estimation error squared of the
-       estimate against the true state ``x`` and its degrees of freedom (per run when stacked); the loop records it
+    5. ``nees(x, rows) -> (values, dof)`` (optional, a diagnostic): the normalised estimation error squared of the
+       estimate against the true state ``x`` and its degrees of freedom, for the runs ``rows`` (indices into the
+       stacked runs, whose consistency the loop measures; ``[0]`` for an instance of one run); the loop records it
        per step (``ClosedLoopRun.estimator``). The estimate never depends on it.
     6. ``identified() -> list`` (optional): per run None or an estimate of the body its controller identifies
        (``theta``, ``covariance``, ``ratio``, ``in_force``, ``momentum``: :class:`controllers.ekf.Identified`), which

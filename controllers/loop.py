@@ -566,15 +566,15 @@ class Estimation:
             if taken is not None and callable(told):  # what the controller took, its estimator's model takes too
                 self._guard(t, lambda: told(k if self.stacked else 0, np.asarray(taken, dtype=float)))
 
-    def nees(self, X: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
-        """Per run the NEES of the estimate against the true states ``X`` and its degrees of freedom, from an
-        estimator's optional ``nees(X)`` (a diagnostic: the estimators never see the truth otherwise); None if it has
-        none."""
-        if not callable(getattr(self.each[0], "nees", None)):
+    def nees(self, X: np.ndarray, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+        """For the runs ``rows`` the NEES of the estimate against their true states ``X[rows]`` and its degrees of
+        freedom, from an estimator's optional ``nees(X, rows)`` (a diagnostic: the estimators never see the truth
+        otherwise); None if it has none or ``rows`` is empty."""
+        if not len(rows) or not callable(getattr(self.each[0], "nees", None)):
             return None
         if self.stacked:
-            return self.each[0].nees(X)
-        pairs = [e.nees(X[k][None, :]) for k, e in enumerate(self.each)]
+            return self.each[0].nees(X, rows)
+        pairs = [self.each[k].nees(X[k][None, :], np.zeros(1, dtype=int)) for k in rows]
         return np.array([p[0][0] for p in pairs]), np.array([p[1][0] for p in pairs])
 
 
@@ -662,13 +662,16 @@ class _Run:
 
 def simulate_runs(plant: Robot, controllers: list, x0, t_end: float, rate_hz: float | None = None,
                   feedback: Feedback | None = None, draws: list | None = None, *, integrator: str = "scipy",
-                  compiled: bool = False, watch: Watch = Watch(), **solver) -> list[ClosedLoopRun]:
+                  compiled: bool = False, watch: Watch = Watch(), consistency: list | None = None,
+                  **solver) -> list[ClosedLoopRun]:
     """Closed-loop runs of ``controllers`` on the plant from ``x0``, side by side (module docstring).
 
     ``rate_hz``: the control rate (None or 0: continuous, one run at a time); ``feedback``: what the
     controllers see (default ideal), run ``k`` with the noise of ``draws[k]``; ``integrator``: ``"scipy"``
     or ``"rk4"`` (a control rate only); ``compiled``: call compiled laws where controllers offer them;
-    ``watch``: when a run has diverged; ``solver``: keywords of :func:`framework.simulate` (``method``,
+    ``watch``: when a run has diverged; ``consistency``: per run, whether its state estimator's consistency is
+    measured (its NEES per step, where the estimator offers one: ``ClosedLoopRun.estimator``; default every run's);
+    ``solver``: keywords of :func:`framework.simulate` (``method``,
     ``rtol``, ``atol``, ``dt``: the output interval; none: the control instants).
     """
     feedback = feedback or Feedback()
@@ -683,11 +686,13 @@ def simulate_runs(plant: Robot, controllers: list, x0, t_end: float, rate_hz: fl
             raise ControlError("feedback through sensors or with a delay needs a control rate ([control] rate_hz)")
         return [_continuous(plant, c, x0, t_end, compiled, watch, solver) for c in controllers]
     return _sampled(plant, controllers, x0, t_end, 1.0 / rate_hz, feedback, draws, integrator, compiled, watch,
-                    solver)
+                    solver, consistency)
 
 
-def _sampled(plant, controllers, x0, t_end, period, feedback, draws, integrator, compiled, watch, solver):
-    loop = _Sampled(plant, controllers, x0, t_end, period, feedback, draws, integrator, compiled, watch, solver)
+def _sampled(plant, controllers, x0, t_end, period, feedback, draws, integrator, compiled, watch, solver,
+             consistency=None):
+    loop = _Sampled(plant, controllers, x0, t_end, period, feedback, draws, integrator, compiled, watch, solver,
+                    consistency)
     for k in range(loop.steps + 1):
         if not loop.alive():
             break
@@ -701,7 +706,8 @@ class _Sampled:
     """The state of K runs stepping side by side at one control rate: the parts, the held and pending
     commands, the output samples so far (``out``: ``(t, X, U)``), each run's bookkeeping."""
 
-    def __init__(self, plant, controllers, x0, t_end, period, feedback, draws, integrator, compiled, watch, solver):
+    def __init__(self, plant, controllers, x0, t_end, period, feedback, draws, integrator, compiled, watch, solver,
+                 consistency=None):
         K, n = len(controllers), plant.n_inputs
         self.plant, self.controllers, self.x0, self.t_end, self.period = plant, controllers, x0, t_end, period
         self.feedback, self.watch, self.K = feedback, watch, K
@@ -723,7 +729,9 @@ class _Sampled:
         self.commanded = self.current  # what the controllers commanded (the plant gets it with the actuators' noise)
         self.actuators = None if not feedback.torque_sigma else feedback.torque_sigma * np.stack(
             [feedback.actuator_rng(d).standard_normal((self.steps + 1, n)) for d in draws], axis=1)
-        self.nees: list = []
+        self.nees: list = []  # per step, the NEES of the runs measured (self.measured) and its degrees of freedom
+        self.measured = np.flatnonzero(np.ones(K, bool) if consistency is None else np.asarray(consistency, bool))
+        self.place = {int(k): i for i, k in enumerate(self.measured)}
         self.out, self.j, self.nfev, self.eps = [], 0, 0, 1e-12 * period
         self.check_every = max(1, int(round(watch.every_s / period)))
         try:
@@ -779,7 +787,7 @@ class _Sampled:
                 self.end(int(r), "failed", f"state estimator {self.estimation.name} at t = {t0:.6g} s returned a "
                                            "non-finite state", t0)
         rows = self.alive()
-        consistency = self.estimation.nees(X_live)
+        consistency = self.estimation.nees(X_live, self.measured)
         if consistency is not None:
             self.nees.append(consistency)
         command, live = self.current.copy(), set(rows)
@@ -840,9 +848,10 @@ class _Sampled:
         info = dict(method=self.seam.name, nfev=self.nfev, control_period=self.period)
         out = _assemble(self.plant, self.controllers[k], t, x, tau, steps, _at_samples(steps, t, self.period),
                         self.period, info, run)
-        if self.nees:
-            out.estimator = {"nees": np.array([v[k] for v, _ in self.nees]),
-                             "nees_dof": np.array([dof[k] for _, dof in self.nees])}
+        if self.nees and k in self.place:
+            i = self.place[k]
+            out.estimator = {"nees": np.array([v[i] for v, _ in self.nees]),
+                             "nees_dof": np.array([dof[i] for _, dof in self.nees])}
         return out
 
     def watch_errors(self, k: int) -> None:

@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
+import itertools
 import math
 import time
 from dataclasses import dataclass
@@ -50,6 +51,7 @@ PARALLEL = True  # run(config, executor): chunks of draws on the runner's execut
 DESCRIPTION = "hand error before and after identification over many noise draws (identify, inject, control)"
 
 BATCH = 10  # draws identified together (the designed trials' records: about 14 MB a draw)
+SIDE_BY_SIDE = 50  # draws whose runs step side by side in the loop (the per-step costs shared; more cost memory)
 MEASURES = ("max_position_error_m", "rms_position_error_m", "max_orientation_error_rad", "rms_orientation_error_rad")
 
 SETUP = {
@@ -254,6 +256,7 @@ class Runner:
         self.choices = {c.name: c for c in s.choices}
         self.watch = control.watch(s)
         self.references = [n for names in references(config).values() for n in names.values()]
+        self.true = {names["true"] for names in references(config).values()}
 
     def measures(self, run) -> dict:
         """A run's error measures; a run that did not end ok (diverged, failed) has infinite errors. With a state
@@ -278,21 +281,28 @@ class Runner:
 
 
 
-    def injected(self, name: str, model):
-        """Setup ``name``'s controller on ``model`` (its estimate injected), and its control rate; the runs of one
-        setup share what their state estimator computes independently of the data (``estimation_group``)."""
+    def injected(self, name: str, model, block: int = 0):
+        """Setup ``name``'s controller on ``model`` (its estimate injected), and its control rate (:meth:`tag`)."""
         choice = self.choices[name]
-        controller = self.s.controller(choice, model)
-        controller.estimation_group = name
-        return controller, control.control_rate(self.s.spec, choice.rate_hz)
+        return self.tag(self.s.controller(choice, model), name, block), control.control_rate(self.s.spec,
+                                                                                           choice.rate_hz)
 
-    def many(self, jobs: list[tuple[object, int]], rate: float) -> list[dict]:
-        """The measures of the runs ``(controller, draw)`` at control ``rate``, side by side (the loop engine)."""
+    @staticmethod
+    def tag(controller, name: str, block: int):
+        """``controller`` of setup ``name`` in block ``block`` of draws: the runs of one model (the references',
+        or one estimate's) in one block share what their state estimator may share (``estimation_group``: the ekf's
+        covariance, computed at the block's first run's estimate)."""
+        controller.estimation_group = (name, block)
+        return controller
+
+    def many(self, jobs: list[tuple[object, int]], rate: float, consistency: list[bool] | None = None) -> list[dict]:
+        """The measures of the runs ``(controller, draw)`` at control ``rate``, side by side (the loop engine);
+        ``consistency``: the runs whose state estimator's consistency is measured (default all)."""
         if not jobs:
             return []
         sim = self.config["simulation"]
         done = loop_runs(self.s.plant, [c for c, _ in jobs], self.s.x0, sim["t_end"], rate or None, self.s.feedback,
-                         sim["loop"], [d for _, d in jobs], self.watch, **self.solver)
+                         sim["loop"], [d for _, d in jobs], self.watch, consistency, **self.solver)
         return [self.measures(r) for r in done]
 
 
@@ -371,7 +381,9 @@ def _describe(study, setup: dict | None, spec: dict) -> dict:
 
 def _draws(config, loops, ids, seeds, stem) -> tuple[dict, dict]:
     """Per feedback setup (``loops``: its name, :class:`~framework.setups.control.Setup` and :class:`Runner`),
-    every setup's error measures per draw it runs, and its non-physical count; each draw identified once for all."""
+    every setup's error measures per draw it runs, and its non-physical count; each draw identified once for all
+    (in blocks of :data:`BATCH` draws), then every run of the draws at one control rate side by side (the runs of
+    one model in a block of draws sharing what their state estimator may share: :meth:`Runner.tag`)."""
     first = config["draws"]["first_seed"]
     learners = [x["name"] for x in config["setups"] if x["kind"] in ("adaptive", "online")]
     limit = {x["name"]: x["draws"] or math.inf for x in config["setups"]}
@@ -380,31 +392,36 @@ def _draws(config, loops, ids, seeds, stem) -> tuple[dict, dict]:
     bad = {label: {n: 0 for n in rows[label]} for label in rows}
     once = {label: {n: runner.named(n, seeds[0]) for n in (*runner.references, *learners)} if s.feedback.ideal else {}
             for label, s, runner in loops}  # with ideal feedback the references and learners do not depend on the draw
-    progress = Progress(len(seeds), f"[{stem}] identify, inject, control")
+    progress = Progress(len(seeds) * (1 + len(loops)), f"[{stem}] identify, inject, control")
+    thetas = []
     for start in range(0, len(seeds), BATCH):
         block = seeds[start : start + BATCH]
-        thetas = ids.draws(block) if ids else [{} for _ in block]
-        for label, s, runner in loops:
-            jobs = {}  # per control rate, the runs of the block (setup, controller, draw), stepped side by side
-            for seed, estimates in zip(block, thetas):
-                for n in (*runner.references, *learners):
-                    if once[label]:
-                        rows[label][n].append(once[label][n])
-                    elif seed - first < limit.get(n, math.inf):
-                        choice = runner.choices[n]
-                        jobs.setdefault(control.control_rate(s.spec, choice.rate_hz), []).append(
-                            (n, s.controller(choice), seed))
-                for name, theta in estimates.items():
-                    if seed - first >= limit[name]:
-                        continue
-                    model, non_physical = inject(s, theta, ids.link, config["identification"]["physical"])
-                    bad[label][name] += non_physical
-                    controller, rate = runner.injected(name, model)
-                    jobs.setdefault(rate, []).append((name, controller, seed))
-            for rate, runs in jobs.items():
-                for (name, _, _), row in zip(runs, runner.many([(c, d) for _, c, d in runs], rate), strict=True):
-                    rows[label][name].append(row)
+        thetas += ids.draws(block) if ids else [{} for _ in block]
         progress.step(len(block))
+    for (label, s, runner), start in itertools.product(loops, range(0, len(seeds), SIDE_BY_SIDE)):
+        jobs = {}  # per control rate, the runs (setup, controller, draw), stepped side by side
+        part = slice(start, start + SIDE_BY_SIDE)
+        for seed, estimates in zip(seeds[part], thetas[part]):
+            block = (seed - first) // BATCH
+            for n in (*runner.references, *learners):
+                if once[label]:
+                    rows[label][n].append(once[label][n])
+                elif seed - first < limit.get(n, math.inf):
+                    choice = runner.choices[n]
+                    jobs.setdefault(control.control_rate(s.spec, choice.rate_hz), []).append(
+                        (n, runner.tag(s.controller(choice), n, block), seed))
+            for name, theta in estimates.items():
+                if seed - first >= limit[name]:
+                    continue
+                model, non_physical = inject(s, theta, ids.link, config["identification"]["physical"])
+                bad[label][name] += non_physical
+                controller, rate = runner.injected(name, model, block)
+                jobs.setdefault(rate, []).append((name, controller, seed))
+        for rate, runs in jobs.items():  # (the true model's filter's consistency is the one the summary reports)
+            done = runner.many([(c, d) for _, c, d in runs], rate, [n in runner.true for n, _, _ in runs])
+            for (name, _, _), row in zip(runs, done, strict=True):
+                rows[label][name].append(row)
+        progress.step(len(seeds[part]))
     return rows, bad
 
 
