@@ -211,7 +211,7 @@ class Instant:
     """One control instant of a filter's history: its posterior, the command held up to it (``tau``), and what
     took the posterior before it to this one: the transition ``Phi`` and ``transfer``, the product of this
     instant's updates' ``I - K H`` (so that an error at an earlier instant reaches this one through
-    ``transfer Phi``)."""
+    ``transfer Phi``; None: the identity, or not kept by a filter that fuses no late readings)."""
 
     post: Belief
     tau: np.ndarray
@@ -314,7 +314,7 @@ class Filter:
             prior = self.belief
         else:
             prior, Phi = self.predict(self.belief, tau)
-        self.transfer = np.broadcast_to(np.eye(self.d), (self.g, self.d, self.d))
+        self.transfer = None  # (the identity)
         self.belief = self.correct(prior, now, tau)
         self.history.append(Instant(self.belief, tau, Phi, self.transfer))
         self.history = self.history[-self.depth:]
@@ -333,9 +333,10 @@ class Filter:
         Poulsen 1998): their innovation and gain at that instant's posterior, carried here by ``M``, the product of
         the instants since of ``transfer Phi`` (the cross-covariance of now's error with then's is ``M P_then``):
         for a linear system the estimate and covariance are those of fusing them then and filtering since."""
-        M = np.broadcast_to(np.eye(self.d), (self.g, self.d, self.d))
+        M = None  # (the identity)
         for entry in self.history[len(self.history) - steps:]:
-            M = entry.transfer @ entry.Phi @ M
+            step = entry.Phi if entry.transfer is None else entry.transfer @ entry.Phi
+            M = step if M is None else step @ M
         y, H, R = self.stacked(then.post, m, then.tau)
         P_then = then.post.P
         PHt = M @ P_then @ H.transpose(0, 2, 1)
@@ -447,8 +448,8 @@ class Filter:
         I_KH = np.eye(self.d) - K @ H
         out.P = I_KH @ P @ I_KH.transpose(0, 2, 1) + K @ R @ K.transpose(0, 2, 1)
         self.last_gain = K
-        if transfer:
-            self.transfer = I_KH @ self.transfer
+        if transfer and self.depth > 1:  # (kept for the late readings only)
+            self.transfer = I_KH if self.transfer is None else I_KH @ self.transfer
         nis = np.einsum("ki,kij,kj->k", y, S_inv[self.group], y)
         return out, (nis, y.shape[1])
 
@@ -487,7 +488,9 @@ class Filter:
             H = H[:, :6]
             y = np.where(trusted[:, None], self.c0 - c, 0.0)[:, :6] + np.einsum("kij,kj->ki", H, self.delta(belief, prior))
             belief, _ = self.gain(prior, y, H[self.rep], R, transfer=False)
-        self.transfer = (np.eye(self.d) - self.last_gain @ H[self.rep]) @ self.transfer
+        if self.depth > 1:
+            I_KH = np.eye(self.d) - self.last_gain @ H[self.rep]
+            self.transfer = I_KH if self.transfer is None else I_KH @ self.transfer
         return belief
 
     def delta(self, new: Belief, old: Belief) -> np.ndarray:

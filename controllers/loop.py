@@ -734,6 +734,7 @@ class _Sampled:
         self.place = {int(k): i for i, k in enumerate(self.measured)}
         self.out, self.j, self.nfev, self.eps = [], 0, 0, 1e-12 * period
         self.check_every = max(1, int(round(watch.every_s / period)))
+        self.bounds = [watch.bounds(c) for c in controllers]
         try:
             self.estimation.reset(0.0, self.X)
         except PartFailure as exc:
@@ -838,9 +839,8 @@ class _Sampled:
     def result(self, k: int) -> ClosedLoopRun:
         """The :class:`ClosedLoopRun` of run ``k``: its samples up to its end (its start if it never started)."""
         run = self.runs[k]
-        t = np.array([sample[0] for sample in self.out])
-        x = np.array([sample[1][k] for sample in self.out]).reshape(len(t), -1)
-        tau = np.array([sample[2][k] for sample in self.out]).reshape(len(t), -1)
+        t, X, U = self.samples
+        x, tau = X[:, k], U[:, k]
         keep = (t <= run.ended + 1e-12) & np.isfinite(x).all(axis=1)
         t, x, tau = (t[keep], x[keep], tau[keep]) if keep.any() else \
             (np.zeros(1), self.x0[None, :], np.zeros((1, self.plant.n_inputs)))
@@ -854,6 +854,14 @@ class _Sampled:
                              "nees_dof": np.array([dof[i] for _, dof in self.nees])}
         return out
 
+    @cached_property
+    def samples(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The output samples so far as arrays: times (N,), states (N, K, nx), held commands (N, K, n)."""
+        n = self.plant.n_inputs
+        return (np.array([sample[0] for sample in self.out]),
+                np.array([sample[1] for sample in self.out]).reshape(len(self.out), self.K, -1),
+                np.array([sample[2] for sample in self.out]).reshape(len(self.out), self.K, n))
+
     def watch_errors(self, k: int) -> None:
         """Every ``watch.every_s``: end the runs whose hand is further from its path than the watch's bounds of
         what their tasks track (:meth:`Watch.bounds`)."""
@@ -863,9 +871,17 @@ class _Sampled:
             return
         t = min((k + 1) * self.period, self.t_end)
         p, R, _ = self.plant.columns("hand_state", max(1, len(rows)))(self.X[rows])
+        targets = {}  # (the runs' paths are mostly one: each asked once)
+        for r in rows:
+            path = self.controllers[r].path
+            if id(path) not in targets:
+                targets[id(path)] = path(t)
+        near = np.linalg.norm(p - np.array([targets[id(self.controllers[r].path)].p for r in rows]), axis=1)
         for i, r in enumerate(rows):
-            bounds = self.watch.bounds(self.controllers[r])
-            target = self.controllers[r].path(t)
+            bounds = self.bounds[r]
+            if bounds[1] is None and (bounds[0] is None or near[i] <= bounds[0]):
+                continue  # (within its bound: the rest judges the runs beyond it, or whose orientation is bounded)
+            target = targets[id(self.controllers[r].path)]
             distance = [np.linalg.norm(p[i] - target.p)] if bounds[0] is not None else None
             angle = [Rotation.from_matrix(R[i] @ target.R.T).magnitude()] if bounds[1] is not None else None
             found = _beyond(bounds, [t], distance, angle)
