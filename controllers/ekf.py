@@ -415,7 +415,9 @@ class Filter:
         zero the model's conservation laws are not imposed and its accelerations are as uncertain. The true model's
         filter stays the plain EKF."""
         per_run = np.minimum(np.nan_to_num(nis / dof, nan=1.0), 1e12)
-        per_group = np.bincount(self.group, per_run, self.g) / np.bincount(self.group, None, self.g)
+        going = (~self.lost).astype(float)  # (a run lost or ended casts no doubt on the runs it shared with)
+        count = np.bincount(self.group, going, self.g)
+        per_group = np.where(count > 0, np.bincount(self.group, per_run * going, self.g) / np.maximum(count, 1), 1.0)
         weight = 1.0 / MEMORY
         self.ratio = (1 - weight) * self.ratio + weight * per_group
         self.doubt = np.clip(self.ratio - TRUSTED, 0.0, DOUBT) if self.allowance > 0 else np.zeros(self.g)
@@ -620,6 +622,16 @@ class Filter:
             for name in ("x", "b", "xi"):
                 getattr(belief, name)[bad] = getattr(self.start, name)[bad]
             belief.P[broken] = self.finite_P[broken]  # the group's last finite covariance, its runs going on
+        self.representatives()
+
+    def end(self, rows) -> None:
+        """Runs ``rows`` ended (the loop no longer uses them): lost, so that the runs sharing their covariance go on
+        without them (:meth:`representatives`, :meth:`track`)."""
+        self.lost[rows] = True
+        self.representatives()
+
+    def representatives(self) -> None:
+        """Each group's first run still going as its representative (a group with none keeps its last)."""
         for j in range(self.g):
             going = np.flatnonzero((self.group == j) & ~self.lost)
             if len(going):
@@ -758,6 +770,13 @@ class ExtendedKalman:
                 if not f.lost[i]:
                     out[k] = Identified(theta[i], cov[i], float(ratio[i]), float(in_force[k]), float(size[i]))
         return out
+
+    def ended(self, k: int) -> None:
+        """Run ``k`` ended: its filters no longer stand for the runs sharing their covariance (:meth:`Filter.end`)."""
+        self.plain.end([k])
+        for rows, f in zip(self.rows, self.learners):
+            if k in rows:
+                f.end([rows.index(k)])
 
     def adopted(self, k: int, theta: np.ndarray) -> None:
         """Run ``k``'s controller took ``theta`` for its identified body: its plain filter's model takes it too (the

@@ -67,6 +67,9 @@ class StateEstimator(Protocol):
        (``theta``, ``covariance``, ``ratio``, ``in_force``, ``momentum``: :class:`controllers.ekf.Identified`), which
        the loop hands to the controller's ``adopt`` (rule 11 of the controller contract); ``adopted(k, theta)``
        (optional) is then told what run ``k``'s controller took.
+    7. ``ended(k)`` (optional, stacked): run ``k`` ended (diverged or failed) and the loop no longer uses its
+       estimate; what the estimator shares between runs (the ``ekf``'s covariance of a group) must no longer depend
+       on it. Called at the next control instant, before ``update``.
     """
 
     def reset(self, t0: float, x0: np.ndarray) -> None:

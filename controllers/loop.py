@@ -554,6 +554,13 @@ class Estimation:
             return getattr(self.each[0], method)()
         return [getattr(e, method)() for e in self.each]
 
+    def ended(self, runs: list[int]) -> None:
+        """Tell a stacked estimator that runs ``runs`` ended (its optional ``ended(k)``, rule 7 of the StateEstimator
+        contract: what they shared with the runs going on no longer stands for them)."""
+        told = getattr(self.each[0], "ended", None) if self.stacked else None
+        for k in runs if callable(told) else ():
+            self._guard(math.nan, lambda: told(k))
+
     def inform(self, t: float, controllers: list, rows: list[int]) -> None:
         """Pass each run's identified body (an estimator's optional ``identified()``: per run None or an estimate with
         ``theta``, ``covariance`` and ``consistent``) to its controller's ``adopt(t, estimate)`` (rule 11 of the
@@ -729,6 +736,7 @@ class _Sampled:
         self.commanded = self.current  # what the controllers commanded (the plant gets it with the actuators' noise)
         self.actuators = None if not feedback.torque_sigma else feedback.torque_sigma * np.stack(
             [feedback.actuator_rng(d).standard_normal((self.steps + 1, n)) for d in draws], axis=1)
+        self.ended: list[int] = []  # the runs ended since the state estimator was last told
         self.nees: list = []  # per step, the NEES of the runs measured (self.measured) and its degrees of freedom
         self.measured = np.flatnonzero(np.ones(K, bool) if consistency is None else np.asarray(consistency, bool))
         self.place = {int(k): i for i, k in enumerate(self.measured)}
@@ -752,6 +760,7 @@ class _Sampled:
         if self.runs[k].status == "ok":
             self.runs[k].status, self.runs[k].message, self.runs[k].ended = status, message, t
             self._alive = [r for r in self._alive if r != k]
+            self.ended.append(k)  # (the state estimator is told at the next instant)
 
     def end_non_finite(self, X: np.ndarray, t: float) -> None:
         """End the runs whose row of ``X`` is not finite."""
@@ -778,6 +787,8 @@ class _Sampled:
             X_live, Xdot_live = self.X.copy(), Xdot.copy()
             X_live[dead], Xdot_live[dead] = self.x0, 0.0
         try:
+            self.estimation.ended(self.ended)
+            self.ended = []
             X_seen = self.estimation.update(t0, self.sensing.measure(t0, X_live, Xdot_live, rows), self.commanded)
             self.estimation.inform(t0, self.controllers, rows)
         except PartFailure as exc:

@@ -138,3 +138,33 @@ def test_a_run_whose_estimate_goes_non_finite_ends_alone(paper_loaded, task):
         ExtendedKalman.update = original
     assert [r.status for r in done] == ["ok", "failed", "ok"]
     assert "non-finite state" in done[1].message
+
+
+def test_the_runs_sharing_a_covariance_go_on_without_a_run_that_ended(paper_loaded, task):
+    """Three runs of one model share one covariance, computed at the first's estimate; the first ends at 0.3 s (its
+    estimate poisoned): the other two end ok, and as they do when it goes on (it no longer stands for them: the loop
+    tells the filter, rule 7 of the StateEstimator contract)."""
+    x0, path = task
+    fb = suite("spacecraft", estimator="ekf", torque_sigma=1.0, ekf={"substeps": 1})
+    original = ExtendedKalman.update
+
+    def poisoned(self, t, m, tau):
+        out = original(self, t, m, tau)
+        if t > 0.3:
+            out[0] = np.nan
+        return out
+
+    def three():
+        return runs(paper_loaded, [rac(paper_loaded, path) for _ in range(3)], x0, 2.0, 100.0, fb, "compiled",
+                    [0, 1, 2], dt=0.01)
+
+    going = three()
+    ExtendedKalman.update = poisoned
+    try:
+        done = three()
+    finally:
+        ExtendedKalman.update = original
+    assert [r.status for r in done] == ["failed", "ok", "ok"]
+    for k in (1, 2):
+        peak, alone = done[k].position_error.max(), going[k].position_error.max()
+        assert abs(peak - alone) < 0.01 * alone  # 3e-5 and 8e-4 measured; still led by the ended run: 100 times
