@@ -110,7 +110,7 @@ def body_jacobian(model: Robot, body: int) -> ca.Function:
         xdot, c = forward(x, tau, params), _conserved(model, x, params)
         jac = ca.Function("ekf_body", [x, tau, P, theta], [ca.densify(ca.jacobian(xdot, theta)),
                                                            ca.densify(ca.jacobian(c, theta))])
-        _BODIES[key] = compile_function(jac, f"ekf-body{body}")
+        _BODIES[key] = compile_function(jac, f"ekf-body{body}", flags=["-O0"])  # (cold: 8 s of gcc at -O1)
     return _BODIES[key]
 
 
