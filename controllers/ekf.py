@@ -473,8 +473,7 @@ class Filter:
             D[:, base] = solve(C[:, :, base_x], np.where(trusted[:, None], self.c0 - c,
                                                          0.0)[:, :, None])[:, :, 0]
             belief = self.shifted(belief, D)
-        rep = self.rep
-        self.constraint = C[rep] @ self.err.embedding(belief.x[rep])  # (for nees: each group's, at its estimate)
+        self.constraint = (C[self.rep], belief.x[self.rep])  # (for nees: each group's, at its estimate)
         return belief
 
     def identify(self, belief: Belief, trusted: np.ndarray) -> Belief:
@@ -649,8 +648,9 @@ class Filter:
         e = err.difference(X[rows], self.belief.x[rows])
         P = self.belief.P[used, :err.d, :err.d]
         if self.momentum and self.constraint is not None:  # each group's basis, at its estimate
-            N = np.linalg.qr(np.nan_to_num(self.constraint[used]).transpose(0, 2, 1), mode="complete")[0][:, :,
-                                                                                                          CONSERVED:]
+            C, x = self.constraint
+            constraint = C[used] @ self.err.embedding(x[used])
+            N = np.linalg.qr(np.nan_to_num(constraint).transpose(0, 2, 1), mode="complete")[0][:, :, CONSERVED:]
             e = np.einsum("kji,kj->ki", N[group], e)
             P = N.transpose(0, 2, 1) @ P @ N
         scale = np.sqrt(np.maximum(np.einsum("kii->ki", P), 1e-300))

@@ -743,6 +743,7 @@ class _Sampled:
         self.out, self.j, self.nfev, self.eps = [], 0, 0, 1e-12 * period
         self.check_every = max(1, int(round(watch.every_s / period)))
         self.bounds = [watch.bounds(c) for c in controllers]
+        self.targets: dict = {}  # per path (kept with it): its targets at the output samples
         try:
             self.estimation.reset(0.0, self.X)
         except PartFailure as exc:
@@ -857,8 +858,12 @@ class _Sampled:
             (np.zeros(1), self.x0[None, :], np.zeros((1, self.plant.n_inputs)))
         steps = self.logs[k].log()
         info = dict(method=self.seam.name, nfev=self.nfev, control_period=self.period)
+        path = self.controllers[k].path
+        whole = len(t) == len(self.samples[0])  # (the runs that went to the end share their path's targets)
+        if whole and id(path) not in self.targets:
+            self.targets[id(path)] = (path, path_targets(path, t))
         out = _assemble(self.plant, self.controllers[k], t, x, tau, steps, _at_samples(steps, t, self.period),
-                        self.period, info, run)
+                        self.period, info, run, targets=self.targets[id(path)][1] if whole else None)
         if self.nees and k in self.place:
             i = self.place[k]
             out.estimator = {"nees": np.array([v[i] for v, _ in self.nees]),
@@ -901,13 +906,14 @@ class _Sampled:
 
 
 def _assemble(plant, controller, t, x, tau, steps, diagnostics, period, info, run: _Run,
-              watch: Watch | None = None, xdot: np.ndarray | None = None) -> ClosedLoopRun:
+              watch: Watch | None = None, xdot: np.ndarray | None = None, targets=None) -> ClosedLoopRun:
     """The one place a :class:`ClosedLoopRun` is made: the trajectory's rates (``xdot``, if simulate gave them),
-    the tracking errors; a continuous run (``watch`` given) judged by the watch's bounds at every output sample."""
+    the tracking errors (against ``targets``, the path's at ``t``, if known); a continuous run (``watch`` given)
+    judged by the watch's bounds at every output sample."""
     if xdot is None:
         xdot = plant.columns("forward_dynamics", max(1, min(len(t), 1024)))(x, tau)[0]
     traj = Trajectory(plant, t, x, tau, xdot, info)
-    error, angle = tracking_errors(plant, controller.path, t, x)
+    error, angle = tracking_errors(plant, controller.path, t, x, targets)
     found = _beyond(watch.bounds(controller), t, np.linalg.norm(error[:, :3], axis=1), angle) \
         if watch is not None and run.status == "ok" else None
     if found is not None:  # (its samples kept to the end it was integrated to)
@@ -930,15 +936,20 @@ def _beyond(bounds: tuple, t, distance, angle) -> tuple[float, str] | None:
     return None
 
 
-def tracking_errors(plant: Robot, path, t: np.ndarray, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """``e1..e6`` (N, 6) and the orientation error angle (N,) of the hand against ``path`` at times ``t``:
-    ``e1..e3 = p - p_d`` and ``e4..e6 = φ``, the rotation vector of ``R R_d^T`` (Σ_I); the angle is ``|φ|``."""
-    p, R, _ = plant.columns("hand_state", max(1, min(len(t), 1024)))(x)
+def path_targets(path, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The desired hand positions (N, 3) and rotations (N, 3, 3) of ``path`` at times ``t``."""
     if callable(getattr(path, "samples", None)):  # a path that gives every sample at once
-        p_d, R_d = path.samples(t)
-    else:
-        targets = [path(tk) for tk in t]
-        p_d, R_d = np.array([g.p for g in targets]), np.array([g.R for g in targets])
+        return path.samples(t)
+    targets = [path(tk) for tk in t]
+    return np.array([g.p for g in targets]), np.array([g.R for g in targets])
+
+
+def tracking_errors(plant: Robot, path, t: np.ndarray, x: np.ndarray, targets=None) -> tuple[np.ndarray, np.ndarray]:
+    """``e1..e6`` (N, 6) and the orientation error angle (N,) of the hand against ``path`` at times ``t``:
+    ``e1..e3 = p - p_d`` and ``e4..e6 = φ``, the rotation vector of ``R R_d^T`` (Σ_I); the angle is ``|φ|``.
+    ``targets``: :func:`path_targets` of ``path`` at ``t`` if known."""
+    p, R, _ = plant.columns("hand_state", max(1, min(len(t), 1024)))(x)
+    p_d, R_d = path_targets(path, t) if targets is None else targets
     errors, angle = np.full((len(t), 6), np.inf), np.full(len(t), np.inf)
     finite = np.isfinite(R).all(axis=(1, 2)) & np.isfinite(p).all(axis=1)  # a huge state's hand may overflow
     R_error = Rotation.from_matrix(R[finite] @ R_d[finite].transpose(0, 2, 1)) if finite.any() else None
