@@ -210,7 +210,7 @@ class Instant:
     """One control instant of a filter's history: its posterior, the command held up to it (``tau``), and what
     took the posterior before it to this one: the transition ``Phi`` and ``transfer``, the product of this
     instant's updates' ``I - K H`` (so that an error at an earlier instant reaches this one through
-    ``transfer Phi``)."""
+    ``transfer Phi``; None: the identity, or not kept by a filter that fuses no late readings)."""
 
     post: Belief
     tau: np.ndarray
@@ -313,7 +313,7 @@ class Filter:
             prior = self.belief
         else:
             prior, Phi = self.predict(self.belief, tau)
-        self.transfer = np.broadcast_to(np.eye(self.d), (self.g, self.d, self.d))
+        self.transfer = None  # (the identity)
         self.belief = self.correct(prior, now, tau)
         self.history.append(Instant(self.belief, tau, Phi, self.transfer))
         self.history = self.history[-self.depth:]
@@ -332,9 +332,10 @@ class Filter:
         Poulsen 1998): their innovation and gain at that instant's posterior, carried here by ``M``, the product of
         the instants since of ``transfer Phi`` (the cross-covariance of now's error with then's is ``M P_then``):
         for a linear system the estimate and covariance are those of fusing them then and filtering since."""
-        M = np.broadcast_to(np.eye(self.d), (self.g, self.d, self.d))
+        M = None  # (the identity)
         for entry in self.history[len(self.history) - steps:]:
-            M = entry.transfer @ entry.Phi @ M
+            step = entry.Phi if entry.transfer is None else entry.transfer @ entry.Phi
+            M = step if M is None else step @ M
         y, H, R = self.stacked(then.post, m, then.tau)
         P_then = then.post.P
         PHt = M @ P_then @ H.transpose(0, 2, 1)
@@ -413,7 +414,9 @@ class Filter:
         zero the model's conservation laws are not imposed and its accelerations are as uncertain. The true model's
         filter stays the plain EKF."""
         per_run = np.minimum(np.nan_to_num(nis / dof, nan=1.0), 1e12)
-        per_group = np.bincount(self.group, per_run, self.g) / np.bincount(self.group, None, self.g)
+        going = (~self.lost).astype(float)  # (a run lost or ended casts no doubt on the runs it shared with)
+        count = np.bincount(self.group, going, self.g)
+        per_group = np.where(count > 0, np.bincount(self.group, per_run * going, self.g) / np.maximum(count, 1), 1.0)
         weight = 1.0 / MEMORY
         self.ratio = (1 - weight) * self.ratio + weight * per_group
         self.doubt = np.clip(self.ratio - TRUSTED, 0.0, DOUBT) if self.allowance > 0 else np.zeros(self.g)
@@ -446,8 +449,8 @@ class Filter:
         I_KH = np.eye(self.d) - K @ H
         out.P = I_KH @ P @ I_KH.transpose(0, 2, 1) + K @ R @ K.transpose(0, 2, 1)
         self.last_gain = K
-        if transfer:
-            self.transfer = I_KH @ self.transfer
+        if transfer and self.depth > 1:  # (kept for the late readings only)
+            self.transfer = I_KH if self.transfer is None else I_KH @ self.transfer
         nis = np.einsum("ki,kij,kj->k", y, S_inv[self.group], y)
         return out, (nis, y.shape[1])
 
@@ -469,8 +472,7 @@ class Filter:
             D[:, base] = solve(C[:, :, base_x], np.where(trusted[:, None], self.c0 - c,
                                                          0.0)[:, :, None])[:, :, 0]
             belief = self.shifted(belief, D)
-        rep = self.rep
-        self.constraint = C[rep] @ self.err.embedding(belief.x[rep])  # (for nees: each group's, at its estimate)
+        self.constraint = (C[self.rep], belief.x[self.rep])  # (for nees: each group's, at its estimate)
         return belief
 
     def identify(self, belief: Belief, trusted: np.ndarray) -> Belief:
@@ -486,7 +488,9 @@ class Filter:
             H = H[:, :6]
             y = np.where(trusted[:, None], self.c0 - c, 0.0)[:, :6] + np.einsum("kij,kj->ki", H, self.delta(belief, prior))
             belief, _ = self.gain(prior, y, H[self.rep], R, transfer=False)
-        self.transfer = (np.eye(self.d) - self.last_gain @ H[self.rep]) @ self.transfer
+        if self.depth > 1:
+            I_KH = np.eye(self.d) - self.last_gain @ H[self.rep]
+            self.transfer = I_KH if self.transfer is None else I_KH @ self.transfer
         return belief
 
     def delta(self, new: Belief, old: Belief) -> np.ndarray:
@@ -616,6 +620,16 @@ class Filter:
             for name in ("x", "b", "xi"):
                 getattr(belief, name)[bad] = getattr(self.start, name)[bad]
             belief.P[broken] = self.finite_P[broken]  # the group's last finite covariance, its runs going on
+        self.representatives()
+
+    def end(self, rows) -> None:
+        """Runs ``rows`` ended (the loop no longer uses them): lost, so that the runs sharing their covariance go on
+        without them (:meth:`representatives`, :meth:`track`)."""
+        self.lost[rows] = True
+        self.representatives()
+
+    def representatives(self) -> None:
+        """Each group's first run still going as its representative (a group with none keeps its last)."""
         for j in range(self.g):
             going = np.flatnonzero((self.group == j) & ~self.lost)
             if len(going):
@@ -623,16 +637,19 @@ class Filter:
 
     # --- what it tells ---
 
-    def nees(self, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """The NEES of the state part of each run's estimate against the true states ``X`` (k, nx), and its degrees
-        of freedom (k,): over the state's error coordinates but the directions the conservation laws fix (the
-        estimate and the truth both satisfy them), and those the covariance has not yet opened (a start known
-        exactly)."""
-        err, group = self.err, self.group
-        e = err.difference(X, self.belief.x)
-        P = self.belief.P[:, :err.d, :err.d]
+    def nees(self, X: np.ndarray, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The NEES of the state part of the estimates of runs ``rows`` against their true states ``X[rows]`` (``X``
+        (k, nx)), and its degrees of freedom (len(rows),): over the state's error coordinates but the directions the
+        conservation laws fix (the estimate and the truth both satisfy them), and those the covariance has not yet
+        opened (a start known exactly). Only the groups of ``rows`` are decomposed."""
+        err = self.err
+        used, group = np.unique(self.group[rows], return_inverse=True)  # the groups asked, and each row's among them
+        e = err.difference(X[rows], self.belief.x[rows])
+        P = self.belief.P[used, :err.d, :err.d]
         if self.momentum and self.constraint is not None:  # each group's basis, at its estimate
-            N = np.linalg.qr(np.nan_to_num(self.constraint).transpose(0, 2, 1), mode="complete")[0][:, :, CONSERVED:]
+            C, x = self.constraint
+            constraint = C[used] @ self.err.embedding(x[used])
+            N = np.linalg.qr(np.nan_to_num(constraint).transpose(0, 2, 1), mode="complete")[0][:, :, CONSERVED:]
             e = np.einsum("kji,kj->ki", N[group], e)
             P = N.transpose(0, 2, 1) @ P @ N
         scale = np.sqrt(np.maximum(np.einsum("kii->ki", P), 1e-300))
@@ -643,7 +660,7 @@ class Filter:
         inverse = np.where(keep, 1.0 / np.where(keep, values, 1.0), 0.0)
         coordinates = np.einsum("kji,kj->ki", vectors[group], en)
         nees = np.sum(coordinates**2 * inverse[group], axis=1)
-        return np.where(self.lost, np.nan, nees), keep.sum(axis=1)[group]
+        return np.where(self.lost[rows], np.nan, nees), keep.sum(axis=1)[group]
 
 
 class Identified(NamedTuple):
@@ -729,10 +746,11 @@ class ExtendedKalman:
         out = np.where(self.plain.lost[:, None], np.nan, self.plain.belief.x)
         return out[0] if self.single else out
 
-    def nees(self, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Per run: the NEES of its state estimate against the true state (:meth:`Filter.nees`) and its degrees of
-        freedom."""
-        return self.plain.nees(np.atleast_2d(X))
+    def nees(self, X: np.ndarray, rows=None) -> tuple[np.ndarray, np.ndarray]:
+        """For the runs ``rows`` (default all): the NEES of each one's state estimate against its true state
+        (:meth:`Filter.nees`) and its degrees of freedom."""
+        X = np.atleast_2d(X)
+        return self.plain.nees(X, np.arange(len(X)) if rows is None else np.asarray(rows, dtype=int))
 
     def identified(self) -> list:
         """Per run: None, or for a run that identifies a body an :class:`Identified`: the body's ten parameters
@@ -753,6 +771,13 @@ class ExtendedKalman:
                 if not f.lost[i]:
                     out[k] = Identified(theta[i], cov[i], float(ratio[i]), float(in_force[k]), float(size[i]))
         return out
+
+    def ended(self, k: int) -> None:
+        """Run ``k`` ended: its filters no longer stand for the runs sharing their covariance (:meth:`Filter.end`)."""
+        self.plain.end([k])
+        for rows, f in zip(self.rows, self.learners):
+            if k in rows:
+                f.end([rows.index(k)])
 
     def adopted(self, k: int, theta: np.ndarray) -> None:
         """Run ``k``'s controller took ``theta`` for its identified body: its plain filter's model takes it too (the

@@ -554,6 +554,13 @@ class Estimation:
             return getattr(self.each[0], method)()
         return [getattr(e, method)() for e in self.each]
 
+    def ended(self, runs: list[int]) -> None:
+        """Tell a stacked estimator that runs ``runs`` ended (its optional ``ended(k)``, rule 7 of the StateEstimator
+        contract: what they shared with the runs going on no longer stands for them)."""
+        told = getattr(self.each[0], "ended", None) if self.stacked else None
+        for k in runs if callable(told) else ():
+            self._guard(math.nan, lambda: told(k))
+
     def inform(self, t: float, controllers: list, rows: list[int]) -> None:
         """Pass each run's identified body (an estimator's optional ``identified()``: per run None or an estimate with
         ``theta``, ``covariance`` and ``consistent``) to its controller's ``adopt(t, estimate)`` (rule 11 of the
@@ -566,15 +573,15 @@ class Estimation:
             if taken is not None and callable(told):  # what the controller took, its estimator's model takes too
                 self._guard(t, lambda: told(k if self.stacked else 0, np.asarray(taken, dtype=float)))
 
-    def nees(self, X: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
-        """Per run the NEES of the estimate against the true states ``X`` and its degrees of freedom, from an
-        estimator's optional ``nees(X)`` (a diagnostic: the estimators never see the truth otherwise); None if it has
-        none."""
-        if not callable(getattr(self.each[0], "nees", None)):
+    def nees(self, X: np.ndarray, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+        """For the runs ``rows`` the NEES of the estimate against their true states ``X[rows]`` and its degrees of
+        freedom, from an estimator's optional ``nees(X, rows)`` (a diagnostic: the estimators never see the truth
+        otherwise); None if it has none or ``rows`` is empty."""
+        if not len(rows) or not callable(getattr(self.each[0], "nees", None)):
             return None
         if self.stacked:
-            return self.each[0].nees(X)
-        pairs = [e.nees(X[k][None, :]) for k, e in enumerate(self.each)]
+            return self.each[0].nees(X, rows)
+        pairs = [self.each[k].nees(X[k][None, :], np.zeros(1, dtype=int)) for k in rows]
         return np.array([p[0][0] for p in pairs]), np.array([p[1][0] for p in pairs])
 
 
@@ -662,13 +669,16 @@ class _Run:
 
 def simulate_runs(plant: Robot, controllers: list, x0, t_end: float, rate_hz: float | None = None,
                   feedback: Feedback | None = None, draws: list | None = None, *, integrator: str = "scipy",
-                  compiled: bool = False, watch: Watch = Watch(), **solver) -> list[ClosedLoopRun]:
+                  compiled: bool = False, watch: Watch = Watch(), consistency: list | None = None,
+                  **solver) -> list[ClosedLoopRun]:
     """Closed-loop runs of ``controllers`` on the plant from ``x0``, side by side (module docstring).
 
     ``rate_hz``: the control rate (None or 0: continuous, one run at a time); ``feedback``: what the
     controllers see (default ideal), run ``k`` with the noise of ``draws[k]``; ``integrator``: ``"scipy"``
     or ``"rk4"`` (a control rate only); ``compiled``: call compiled laws where controllers offer them;
-    ``watch``: when a run has diverged; ``solver``: keywords of :func:`framework.simulate` (``method``,
+    ``watch``: when a run has diverged; ``consistency``: per run, whether its state estimator's consistency is
+    measured (its NEES per step, where the estimator offers one: ``ClosedLoopRun.estimator``; default every run's);
+    ``solver``: keywords of :func:`framework.simulate` (``method``,
     ``rtol``, ``atol``, ``dt``: the output interval; none: the control instants).
     """
     feedback = feedback or Feedback()
@@ -683,11 +693,13 @@ def simulate_runs(plant: Robot, controllers: list, x0, t_end: float, rate_hz: fl
             raise ControlError("feedback through sensors or with a delay needs a control rate ([control] rate_hz)")
         return [_continuous(plant, c, x0, t_end, compiled, watch, solver) for c in controllers]
     return _sampled(plant, controllers, x0, t_end, 1.0 / rate_hz, feedback, draws, integrator, compiled, watch,
-                    solver)
+                    solver, consistency)
 
 
-def _sampled(plant, controllers, x0, t_end, period, feedback, draws, integrator, compiled, watch, solver):
-    loop = _Sampled(plant, controllers, x0, t_end, period, feedback, draws, integrator, compiled, watch, solver)
+def _sampled(plant, controllers, x0, t_end, period, feedback, draws, integrator, compiled, watch, solver,
+             consistency=None):
+    loop = _Sampled(plant, controllers, x0, t_end, period, feedback, draws, integrator, compiled, watch, solver,
+                    consistency)
     for k in range(loop.steps + 1):
         if not loop.alive():
             break
@@ -701,7 +713,8 @@ class _Sampled:
     """The state of K runs stepping side by side at one control rate: the parts, the held and pending
     commands, the output samples so far (``out``: ``(t, X, U)``), each run's bookkeeping."""
 
-    def __init__(self, plant, controllers, x0, t_end, period, feedback, draws, integrator, compiled, watch, solver):
+    def __init__(self, plant, controllers, x0, t_end, period, feedback, draws, integrator, compiled, watch, solver,
+                 consistency=None):
         K, n = len(controllers), plant.n_inputs
         self.plant, self.controllers, self.x0, self.t_end, self.period = plant, controllers, x0, t_end, period
         self.feedback, self.watch, self.K = feedback, watch, K
@@ -723,9 +736,14 @@ class _Sampled:
         self.commanded = self.current  # what the controllers commanded (the plant gets it with the actuators' noise)
         self.actuators = None if not feedback.torque_sigma else feedback.torque_sigma * np.stack(
             [feedback.actuator_rng(d).standard_normal((self.steps + 1, n)) for d in draws], axis=1)
-        self.nees: list = []
+        self.ended: list[int] = []  # the runs ended since the state estimator was last told
+        self.nees: list = []  # per step, the NEES of the runs measured (self.measured) and its degrees of freedom
+        self.measured = np.flatnonzero(np.ones(K, bool) if consistency is None else np.asarray(consistency, bool))
+        self.place = {int(k): i for i, k in enumerate(self.measured)}
         self.out, self.j, self.nfev, self.eps = [], 0, 0, 1e-12 * period
         self.check_every = max(1, int(round(watch.every_s / period)))
+        self.bounds = [watch.bounds(c) for c in controllers]
+        self.targets: dict = {}  # per path (kept with it): its targets at the output samples
         try:
             self.estimation.reset(0.0, self.X)
         except PartFailure as exc:
@@ -743,6 +761,7 @@ class _Sampled:
         if self.runs[k].status == "ok":
             self.runs[k].status, self.runs[k].message, self.runs[k].ended = status, message, t
             self._alive = [r for r in self._alive if r != k]
+            self.ended.append(k)  # (the state estimator is told at the next instant)
 
     def end_non_finite(self, X: np.ndarray, t: float) -> None:
         """End the runs whose row of ``X`` is not finite."""
@@ -769,6 +788,8 @@ class _Sampled:
             X_live, Xdot_live = self.X.copy(), Xdot.copy()
             X_live[dead], Xdot_live[dead] = self.x0, 0.0
         try:
+            self.estimation.ended(self.ended)
+            self.ended = []
             X_seen = self.estimation.update(t0, self.sensing.measure(t0, X_live, Xdot_live, rows), self.commanded)
             self.estimation.inform(t0, self.controllers, rows)
         except PartFailure as exc:
@@ -779,7 +800,7 @@ class _Sampled:
                 self.end(int(r), "failed", f"state estimator {self.estimation.name} at t = {t0:.6g} s returned a "
                                            "non-finite state", t0)
         rows = self.alive()
-        consistency = self.estimation.nees(X_live)
+        consistency = self.estimation.nees(X_live, self.measured)
         if consistency is not None:
             self.nees.append(consistency)
         command, live = self.current.copy(), set(rows)
@@ -830,20 +851,32 @@ class _Sampled:
     def result(self, k: int) -> ClosedLoopRun:
         """The :class:`ClosedLoopRun` of run ``k``: its samples up to its end (its start if it never started)."""
         run = self.runs[k]
-        t = np.array([sample[0] for sample in self.out])
-        x = np.array([sample[1][k] for sample in self.out]).reshape(len(t), -1)
-        tau = np.array([sample[2][k] for sample in self.out]).reshape(len(t), -1)
+        t, X, U = self.samples
+        x, tau = X[:, k], U[:, k]
         keep = (t <= run.ended + 1e-12) & np.isfinite(x).all(axis=1)
         t, x, tau = (t[keep], x[keep], tau[keep]) if keep.any() else \
             (np.zeros(1), self.x0[None, :], np.zeros((1, self.plant.n_inputs)))
         steps = self.logs[k].log()
         info = dict(method=self.seam.name, nfev=self.nfev, control_period=self.period)
+        path = self.controllers[k].path
+        whole = len(t) == len(self.samples[0])  # (the runs that went to the end share their path's targets)
+        if whole and id(path) not in self.targets:
+            self.targets[id(path)] = (path, path_targets(path, t))
         out = _assemble(self.plant, self.controllers[k], t, x, tau, steps, _at_samples(steps, t, self.period),
-                        self.period, info, run)
-        if self.nees:
-            out.estimator = {"nees": np.array([v[k] for v, _ in self.nees]),
-                             "nees_dof": np.array([dof[k] for _, dof in self.nees])}
+                        self.period, info, run, targets=self.targets[id(path)][1] if whole else None)
+        if self.nees and k in self.place:
+            i = self.place[k]
+            out.estimator = {"nees": np.array([v[i] for v, _ in self.nees]),
+                             "nees_dof": np.array([dof[i] for _, dof in self.nees])}
         return out
+
+    @cached_property
+    def samples(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The output samples so far as arrays: times (N,), states (N, K, nx), held commands (N, K, n)."""
+        n = self.plant.n_inputs
+        return (np.array([sample[0] for sample in self.out]),
+                np.array([sample[1] for sample in self.out]).reshape(len(self.out), self.K, -1),
+                np.array([sample[2] for sample in self.out]).reshape(len(self.out), self.K, n))
 
     def watch_errors(self, k: int) -> None:
         """Every ``watch.every_s``: end the runs whose hand is further from its path than the watch's bounds of
@@ -854,9 +887,17 @@ class _Sampled:
             return
         t = min((k + 1) * self.period, self.t_end)
         p, R, _ = self.plant.columns("hand_state", max(1, len(rows)))(self.X[rows])
+        targets = {}  # (the runs' paths are mostly one: each asked once)
+        for r in rows:
+            path = self.controllers[r].path
+            if id(path) not in targets:
+                targets[id(path)] = path(t)
+        near = np.linalg.norm(p - np.array([targets[id(self.controllers[r].path)].p for r in rows]), axis=1)
         for i, r in enumerate(rows):
-            bounds = self.watch.bounds(self.controllers[r])
-            target = self.controllers[r].path(t)
+            bounds = self.bounds[r]
+            if bounds[1] is None and (bounds[0] is None or near[i] <= bounds[0]):
+                continue  # (within its bound: the rest judges the runs beyond it, or whose orientation is bounded)
+            target = targets[id(self.controllers[r].path)]
             distance = [np.linalg.norm(p[i] - target.p)] if bounds[0] is not None else None
             angle = [Rotation.from_matrix(R[i] @ target.R.T).magnitude()] if bounds[1] is not None else None
             found = _beyond(bounds, [t], distance, angle)
@@ -865,13 +906,14 @@ class _Sampled:
 
 
 def _assemble(plant, controller, t, x, tau, steps, diagnostics, period, info, run: _Run,
-              watch: Watch | None = None, xdot: np.ndarray | None = None) -> ClosedLoopRun:
+              watch: Watch | None = None, xdot: np.ndarray | None = None, targets=None) -> ClosedLoopRun:
     """The one place a :class:`ClosedLoopRun` is made: the trajectory's rates (``xdot``, if simulate gave them),
-    the tracking errors; a continuous run (``watch`` given) judged by the watch's bounds at every output sample."""
+    the tracking errors (against ``targets``, the path's at ``t``, if known); a continuous run (``watch`` given)
+    judged by the watch's bounds at every output sample."""
     if xdot is None:
         xdot = plant.columns("forward_dynamics", max(1, min(len(t), 1024)))(x, tau)[0]
     traj = Trajectory(plant, t, x, tau, xdot, info)
-    error, angle = tracking_errors(plant, controller.path, t, x)
+    error, angle = tracking_errors(plant, controller.path, t, x, targets)
     found = _beyond(watch.bounds(controller), t, np.linalg.norm(error[:, :3], axis=1), angle) \
         if watch is not None and run.status == "ok" else None
     if found is not None:  # (its samples kept to the end it was integrated to)
@@ -894,15 +936,20 @@ def _beyond(bounds: tuple, t, distance, angle) -> tuple[float, str] | None:
     return None
 
 
-def tracking_errors(plant: Robot, path, t: np.ndarray, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """``e1..e6`` (N, 6) and the orientation error angle (N,) of the hand against ``path`` at times ``t``:
-    ``e1..e3 = p - p_d`` and ``e4..e6 = φ``, the rotation vector of ``R R_d^T`` (Σ_I); the angle is ``|φ|``."""
-    p, R, _ = plant.columns("hand_state", max(1, min(len(t), 1024)))(x)
+def path_targets(path, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The desired hand positions (N, 3) and rotations (N, 3, 3) of ``path`` at times ``t``."""
     if callable(getattr(path, "samples", None)):  # a path that gives every sample at once
-        p_d, R_d = path.samples(t)
-    else:
-        targets = [path(tk) for tk in t]
-        p_d, R_d = np.array([g.p for g in targets]), np.array([g.R for g in targets])
+        return path.samples(t)
+    targets = [path(tk) for tk in t]
+    return np.array([g.p for g in targets]), np.array([g.R for g in targets])
+
+
+def tracking_errors(plant: Robot, path, t: np.ndarray, x: np.ndarray, targets=None) -> tuple[np.ndarray, np.ndarray]:
+    """``e1..e6`` (N, 6) and the orientation error angle (N,) of the hand against ``path`` at times ``t``:
+    ``e1..e3 = p - p_d`` and ``e4..e6 = φ``, the rotation vector of ``R R_d^T`` (Σ_I); the angle is ``|φ|``.
+    ``targets``: :func:`path_targets` of ``path`` at ``t`` if known."""
+    p, R, _ = plant.columns("hand_state", max(1, min(len(t), 1024)))(x)
+    p_d, R_d = path_targets(path, t) if targets is None else targets
     errors, angle = np.full((len(t), 6), np.inf), np.full(len(t), np.inf)
     finite = np.isfinite(R).all(axis=(1, 2)) & np.isfinite(p).all(axis=1)  # a huge state's hand may overflow
     R_error = Rotation.from_matrix(R[finite] @ R_d[finite].transpose(0, 2, 1)) if finite.any() else None
