@@ -9,7 +9,10 @@ of overhead. Where no compiler works, the same functions run in CasADi's
 virtual machine (slower, same results) and a warning says so once.
 
 Environment: ``FFSR_CACHE`` (cache folder, default ``~/.cache/ffsr``),
-``FFSR_JIT=0`` (never compile), ``CC`` (compiler, default ``cc``).
+``FFSR_JIT=0`` (never compile), ``FFSR_OPT=0`` (compile at -O0 what would be
+compiled at -O1: the same results, compiled 2-4x faster, run 2-3x slower; the
+test suite's setting, whose calls are too few to pay for -O1), ``CC``
+(compiler, default ``cc``).
 """
 
 from __future__ import annotations
@@ -132,6 +135,8 @@ def compile_library(functions: list[ca.Function], label: str, flags=None, revers
 
 
 def _build_library(functions: list[ca.Function], label: str, cc: str, reverse: bool = False, flags=None) -> Path:
+    if flags is None and os.environ.get("FFSR_OPT") == "0":
+        flags = ["-O0"]  # the same bits as -O1 (tests/test_compiled.py)
     cflags = CFLAGS if flags is None else [*flags, *CFLAGS[1:]]
     first = functions[0]
     with tempfile.TemporaryDirectory() as tmp:

@@ -14,6 +14,9 @@ from framework.process import configure
 
 configure()  # what the command line does for itself and its workers: one BLAS thread, figures to files
 os.environ["FFSR_MEMO"] = "0"  # every test computes its results (the memo itself: tests/test_memo.py)
+# every function at -O0 (the same bits as -O1: tests/test_compiled.py): the suite's calls are too few to pay for
+# -O1's compile (a clean clone's run compiled about 37 s of CPU less, and ran about 11 s longer, measured)
+os.environ["FFSR_OPT"] = "0"
 
 ROOT = Path(__file__).resolve().parents[1]
 PAPER_URDF = ROOT / "studies" / "robots" / "paper6dof.urdf"

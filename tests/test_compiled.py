@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from framework import compiled
-from framework.compiled import Columns, compile_library
+from framework.compiled import Columns, Evaluator, compile_function, compile_library
 
 
 def _function():
@@ -41,8 +41,10 @@ def test_columns_match_the_function_point_by_point(c_order):
 
 def test_a_library_holds_every_function_it_is_given(tmp_path, monkeypatch):
     """compile_library: one library file for a function and its map, each callable by name; flags go into the
-    cache key (another file at -O0), the values are the same."""
+    cache key (another file at -O0), the values are the same; FFSR_OPT=0 (the test suite's) builds the default
+    flags' functions at -O0 (no third file)."""
     monkeypatch.setenv("FFSR_CACHE", str(tmp_path))
+    monkeypatch.delenv("FFSR_OPT", raising=False)  # the default, -O1
     if compiled._compiler() is None:
         pytest.skip("no C compiler")
     f = _function()
@@ -55,3 +57,35 @@ def test_a_library_holds_every_function_it_is_given(tmp_path, monkeypatch):
     for a, b in zip(fast[0](X, p), slow[0](X, p)):
         assert np.array_equal(np.array(a), np.array(b))
     assert np.array_equal(np.array(fast[1](X[:, 0], p)[1]), np.array(f(X[:, 0], p)[1]))
+    monkeypatch.setenv("FFSR_OPT", "0")
+    compile_library([mapped, f], "test_compiled")
+    assert len(list(tmp_path.glob("test_compiled-map4_probe-*.so"))) == 2
+
+
+def _every_operation():
+    """A function with every operation the project's compiled code calls (sin and cos of one argument, which gcc
+    turns into sincos at -O1; sqrt, atan2, fmin, fmax, exp, a branch-free if_else, divisions and squares)."""
+    x, y = ca.SX.sym("x", 4), ca.SX.sym("y", 4)
+    r = ca.sqrt(ca.sumsqr(x) + y[0] ** 2)
+    a = ca.atan2(x[1], x[0]) + ca.sin(y) * ca.cos(y) / (1 + r)
+    b = ca.fmin(ca.fmax(x * y, -0.5), 0.5) + ca.if_else(x > y, ca.exp(-y * y), x / (2 + y * y))
+    return ca.Function("every_operation", [x, y], [a, b, ca.cos(a) @ ca.sin(b).T])
+
+
+@pytest.mark.parametrize("name", ["forward_dynamics", "control_terms", "every_operation"])
+def test_o0_and_o1_give_the_same_bits(paper, name):
+    """-O0 (FFSR_OPT=0: the test suite's builds) and -O1 (the default) agree bit for bit on random inputs: on the
+    paper robot's dynamics and control terms (its largest function) and on every operation the compiled code
+    uses. No reassociation without fast-math, no FMA contraction at the default x86-64 target, the same libm."""
+    if compiled._compiler() is None:
+        pytest.skip("no C compiler")
+    f = _every_operation() if name == "every_operation" else paper._functions.symbolic[name]
+    bound = {} if name == "every_operation" else {f.n_in() - 1: paper.params}
+    label = "test_compiled" if name == "every_operation" else "robot"  # (the suite's own -O0 build of the robot's)
+    slow, fast = (Evaluator(compile_function(f, label, flags=[o]), bound) for o in ("-O0", "-O1"))
+    rng = np.random.default_rng(3)
+    for _ in range(50):
+        args = [rng.normal(size=f.nnz_in(i)) for i in range(f.n_in() - len(bound))]
+        a, b = slow(*args), fast(*args)
+        assert all(np.array_equal(u, v) for u, v in zip(a if isinstance(a, tuple) else [a],
+                                                        b if isinstance(b, tuple) else [b], strict=True))
