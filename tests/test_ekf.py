@@ -168,3 +168,20 @@ def test_the_runs_sharing_a_covariance_go_on_without_a_run_that_ended(paper_load
     for k in (1, 2):
         peak, alone = done[k].position_error.max(), going[k].position_error.max()
         assert abs(peak - alone) < 0.01 * alone  # 3e-5 and 8e-4 measured; still led by the ended run: 100 times
+
+
+
+def test_the_nees_of_the_runs_asked_is_the_nees_measured_for_all(paper, paper_loaded, task):
+    """``consistency`` picks the runs whose NEES the loop records (the study: the true model's): theirs is the NEES the
+    loop records when it measures every run, the others record none."""
+    x0, path = task
+    fb = suite("spacecraft", estimator="ekf", torque_sigma=1.0, ekf={"substeps": 1})
+    controllers = lambda: [rac(m, path) for m in (paper_loaded, paper, paper_loaded)]  # noqa: E731
+    every = runs(paper_loaded, controllers(), x0, 0.5, 100.0, fb, "compiled", [0, 1, 2], dt=0.01)
+    asked = runs(paper_loaded, controllers(), x0, 0.5, 100.0, fb, "compiled", [0, 1, 2], dt=0.01,
+                 consistency=[False, True, True])
+    assert asked[0].estimator == {} and all(len(r.estimator["nees"]) == 50 for r in every)
+    for k in (1, 2):
+        assert np.array_equal(asked[k].estimator["nees"], every[k].estimator["nees"], equal_nan=True)
+        assert np.array_equal(asked[k].estimator["nees_dof"], every[k].estimator["nees_dof"])
+        assert np.isfinite(asked[k].estimator["nees"][1:]).all()

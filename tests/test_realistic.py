@@ -2,16 +2,18 @@
 feedback setup, one identification for all, and zero noise collapsing every distribution to the ideal loop's
 numbers at the same control rate (Fig. 5's task)."""
 
+import numpy as np
 import pytest
 
 from controllers.closed_loop import simulate_closed_loop
 from controllers.rac import ResolvedAccelerationController
 from framework.report.paper.before_after import section
 from framework.runner import run_config
-from framework.studies import load_config
+from framework.setups import control
+from framework.studies import before_after, load_config
 from framework.studies.tracking import setup
 
-from helpers import edits, study_text, write_estimators
+from helpers import ROOT, edits, study_text, write_estimators
 
 DESIGNED = '[[setups]]\nname = "designed ML (EM)"\ntrials = "designed"\ndata = "EM"\nestimator = "ml"\n'
 ONLINE = ('[[setups]]               # identified online by the loop\'s state estimator (the ekf\'s augmented state; '
@@ -79,3 +81,53 @@ def test_diverged_allowed_lets_a_setups_runaway_fraction_pass_and_no_more():
     assert result(0.1).runs_not_ok() == [] and result(0.1).summary()["setups"]["paper LS (MC)"]["diverged_fraction"] == 0.1
     assert result(0.05).runs_not_ok() == ["setup 'paper LS (MC)': 2 of 20 runs diverged or failed (more than the "
                                           "0.05 allowed)"]
+
+
+# paper LS (MC)'s estimate of draw 1002 (mass, mass centre, inertia about it; not physical: the study projects it)
+PAPER_LS_1002 = [110.81873713350079, 0.569119019345051, 0.14833578051932855, -0.029559492025869216, 10.81272753187728,
+                 3.7401194211524658, 3.3385024560493193, 36.701948980579054, -4.550842214641312, 10.763718771344745]
+
+
+@pytest.mark.parametrize("model_sigma, ok", [(10.0, False), (1.0, True)])
+def test_the_flight_suites_filter_gives_a_poor_model_way_without_running_away(model_sigma, ok):
+    """The study's paper LS run of draw 1002 under the flight suite and the EKF: with model_sigma 10 (the study's until
+    the loop ran away on 2 of 20 draws) a doubted model gives way to white accelerations of up to 100 m/s^2, the base
+    velocity is left to the 5 Hz navigation, the RAC commands 1e4 N m and the loop diverges; with 1 (the study's now)
+    it tracks."""
+    config = load_config(ROOT / "studies" / "before_after_realistic.toml")
+    label, cfg = before_after.feedback_views(config)[0]
+    assert label == "spacecraft_ekf" and cfg["feedback"]["ekf"]["model_sigma"] == 1.0
+    cfg["feedback"]["ekf"]["model_sigma"] = model_sigma
+    s = control.setup(before_after.base_spec(cfg))
+    runner = before_after.Runner(cfg, s)
+    model, projected = before_after.inject(s, np.array(PAPER_LS_1002), "link6", "project")
+    controller, rate = runner.injected("paper LS (MC)", model)
+    row = runner.many([(controller, 1002)], rate)[0]
+    assert projected and row["diverged"] == (0.0 if ok else 1.0)
+    if ok:
+        assert row["max_position_error_m"] < 0.05  # 0.0091 measured (the study's median over 20 draws 0.025)
+
+
+def test_the_draws_side_by_side_give_each_block_of_draws_its_own_numbers(tmp_path, monkeypatch):
+    """The runs of every draw step side by side (SIDE_BY_SIDE draws at a time, whole blocks), the runs of one model
+    sharing their EKF covariance within a block of BATCH draws: three draws in blocks of two give the same measures, bit
+    for bit, stepped a block at a time or all together (the estimates given, a poor one's varied per draw)."""
+    config = realistic_config(tmp_path, 3, 1.0)
+    config["simulation"]["t_end"] = 1.0
+    label, cfg = before_after.feedback_views(config)[0]  # the flight suite and the EKF
+    s = control.setup(before_after.base_spec(cfg))
+    loops = [(label, s, before_after.Runner(cfg, s))]
+
+    class Given:
+        link = "link6"
+
+        def draws(self, seeds):
+            return [{"paper LS (MC)": np.array(PAPER_LS_1002) * (1 + 0.01 * (seed - 1000))} for seed in seeds]
+
+    monkeypatch.setattr(before_after, "BATCH", 2)
+    rows = {}
+    for side in (2, 4):
+        monkeypatch.setattr(before_after, "SIDE_BY_SIDE", side)
+        rows[side] = before_after._draws(config, loops, Given(), [1000, 1001, 1002], "test")
+    assert rows[2] == rows[4]
+    assert len(rows[2][0][label]["nominal"]) == 3 and rows[2][0][label]["nominal"] != rows[2][0][label]["true"]

@@ -51,7 +51,8 @@ PARALLEL = True  # run(config, executor): chunks of draws on the runner's execut
 DESCRIPTION = "hand error before and after identification over many noise draws (identify, inject, control)"
 
 BATCH = 10  # draws identified together (the designed trials' records: about 14 MB a draw)
-SIDE_BY_SIDE = 50  # draws whose runs step side by side in the loop (the per-step costs shared; more cost memory)
+SIDE_BY_SIDE = 5 * BATCH  # draws whose runs step side by side (the per-step costs shared; more cost memory): whole
+# blocks of BATCH, within which the runs of one model share their EKF covariance (Runner.tag)
 MEASURES = ("max_position_error_m", "rms_position_error_m", "max_orientation_error_rad", "rms_orientation_error_rad")
 
 SETUP = {
@@ -99,8 +100,8 @@ SCHEMA = {
     "draws": {
         "count": Key("int", 100, minimum=1, doc="noise draws (identification and feedback) per setup"),
         "first_seed": Key("int", 1000, minimum=0, doc="seeds first_seed, first_seed + 1, ..."),
-        "chunks": Key("int", 2, minimum=1, doc="with --workers or --scheduler: the draws split into this many tasks "
-                      "(each simulates its own trials)"),
+        "chunks": Key("int", 2, minimum=1, doc="with --workers or --scheduler: the draws split into at most this many "
+                      "tasks of whole blocks of 10 draws (each simulates its own trials)"),
     },
     "setups": Key("tables", doc="the identify-then-control (or adaptive, online) setups", item=SETUP),
     "feedbacks": Key("tables", None, item={"name": Key("str", doc="the feedback setup's name (summary.json's "
@@ -525,7 +526,9 @@ def run(config: dict, executor=None) -> BeforeAfterResult:
 
 
 def _chunks(seeds: list[int], cfg: dict) -> list[list[int]]:
-    size = max(1, -(-len(seeds) // max(1, cfg["chunks"])))
+    """At most ``chunks`` tasks of whole blocks of :data:`BATCH` draws (a block's runs of one model share their EKF
+    covariance: the numbers do not depend on the tasks)."""
+    size = BATCH * max(1, -(-len(seeds) // (max(1, cfg["chunks"]) * BATCH)))
     return [seeds[k : k + size] for k in range(0, len(seeds), size)]
 
 
