@@ -554,12 +554,12 @@ class Estimation:
             return getattr(self.each[0], method)()
         return [getattr(e, method)() for e in self.each]
 
-    def ended(self, runs: list[int]) -> None:
-        """Tell a stacked estimator that runs ``runs`` ended (its optional ``ended(k)``, rule 7 of the StateEstimator
-        contract: what they shared with the runs going on no longer stands for them)."""
+    def ended(self, t: float, runs: list[int]) -> None:
+        """Tell a stacked estimator at ``t`` that runs ``runs`` ended (its optional ``ended(k)``, rule 7 of the
+        StateEstimator contract: what they shared with the runs going on no longer stands for them)."""
         told = getattr(self.each[0], "ended", None) if self.stacked else None
         for k in runs if callable(told) else ():
-            self._guard(math.nan, lambda: told(k))
+            self._guard(t, lambda: told(k))
 
     def inform(self, t: float, controllers: list, rows: list[int]) -> None:
         """Pass each run's identified body (an estimator's optional ``identified()``: per run None or an estimate with
@@ -788,7 +788,7 @@ class _Sampled:
             X_live, Xdot_live = self.X.copy(), Xdot.copy()
             X_live[dead], Xdot_live[dead] = self.x0, 0.0
         try:
-            self.estimation.ended(self.ended)
+            self.estimation.ended(t0, self.ended)
             self.ended = []
             X_seen = self.estimation.update(t0, self.sensing.measure(t0, X_live, Xdot_live, rows), self.commanded)
             self.estimation.inform(t0, self.controllers, rows)
