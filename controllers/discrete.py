@@ -110,7 +110,7 @@ def body_jacobian(model: Robot, body: int) -> ca.Function:
         xdot, c = forward(x, tau, params), _conserved(model, x, params)
         jac = ca.Function("ekf_body", [x, tau, P, theta], [ca.densify(ca.jacobian(xdot, theta)),
                                                            ca.densify(ca.jacobian(c, theta))])
-        _BODIES[key] = compile_function(jac, f"ekf-body{body}", flags=["-O0"])  # (cold: 8 s of gcc at -O1)
+        _BODIES[key] = compile_function(jac, f"ekf-body{body}", flags=["-O0"])  # (gcc: 1.4 s of CPU, at -O1 5.8)
     return _BODIES[key]
 
 
