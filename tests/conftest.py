@@ -31,11 +31,13 @@ def touching_border(png, margin: int = 2, tolerance: int = 24) -> list[str]:
     pixel's colour (every figure is saved with its tight box plus padding, so its corners are background);
     a pixel differs when a channel is more than ``tolerance`` of 255 away (anti-aliasing of a faint grid
     line at the padding's edge stays below it)."""
-    pixels = np.asarray(Image.open(png).convert("RGB"), dtype=int)
-    background = pixels[0, 0]
-    ink = np.abs(pixels - background).max(axis=2) > tolerance
-    sides = {"top": ink[:margin], "bottom": ink[-margin:], "left": ink[:, :margin], "right": ink[:, -margin:]}
-    return [side for side, strip in sides.items() if strip.any()]
+    image = Image.open(png)
+    width, height = image.size
+    boxes = {"top": (0, 0, width, margin), "bottom": (0, max(height - margin, 0), width, height),
+             "left": (0, 0, margin, height), "right": (max(width - margin, 0), 0, width, height)}
+    strips = {side: np.asarray(image.crop(box).convert("RGB"), dtype=int) for side, box in boxes.items()}
+    background = strips["top"][0, 0]  # (only the strips are read: the whole image took a third of a second)
+    return [side for side, strip in strips.items() if (np.abs(strip - background).max(axis=2) > tolerance).any()]
 
 
 @pytest.fixture(autouse=True)

@@ -16,8 +16,7 @@ from framework.identification.sensors import TABLE3_NOISE
 from framework.runner import run_config
 from framework.studies import load_config
 
-from conftest import ROOT
-from helpers import edit, edits, study_text, write_estimators
+from helpers import edit, edits, ffsr_here, study_text, write_estimators
 
 START_DEG = [0, 75, -60, 60, 90, 90]
 PAPER_MC = dict(mass=103.4, com=[0.72, 0.0, 0.0], inertia=np.diag([11.02, 11.29, 14.31]))
@@ -262,14 +261,12 @@ def test_each_draw_is_reproducible_from_its_seed(tmp_path):
 
 
 def test_a_bad_feedback_value_exits_2_in_one_line(tmp_path):
-    import subprocess
-    import sys
-
+    """Through the command line's main in this process (ffsr_here; the real program's refusal of a config is
+    test_robustness's test_out_below_a_file_is_refused)."""
     path = tmp_path / "bad.toml"
     path.write_text(edit(study_text("fig5"), "[initial]", '[feedback]\nsuite = "inertial"\nestimator = "kalman"\n'
                          "rate_hz = 100.0\ndelay_s = -1.0\n\n[initial]"))
-    result = subprocess.run([sys.executable, "-m", "framework", "run", str(path), "--out", str(tmp_path / "out")],
-                            capture_output=True, text=True, cwd=ROOT, env={"PYTHONPATH": str(ROOT), "PATH": ""})
+    result = ffsr_here("run", str(path), "--out", str(tmp_path / "out"))
     assert result.returncode == 2 and "Traceback" not in result.stderr
     lines = [line for line in result.stderr.splitlines() if "delay_s" in line]
     assert len(lines) == 1 and str(path) in lines[0]
