@@ -1,6 +1,7 @@
 """Shared fixtures: the paper's robot (bare and with its object) and a deliberately awkward second robot."""
 
 import os
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -8,9 +9,14 @@ import pytest
 from PIL import Image  # matplotlib's own dependency
 from scipy.spatial.transform import Rotation
 
-import framework as fw
-from controllers.paths import StraightLinePath
-from framework.process import configure
+# the project's modules compiled to bytecode once, by the first test process, for every later one (the command
+# lines and workers the tests start) to read: under PYTHONDONTWRITEBYTECODE (set where this was measured) each
+# process compiled all of them again, 0.3 s of CPU each (importing framework.cli 1.8 -> 1.5 s)
+sys.dont_write_bytecode = False
+
+import framework as fw  # noqa: E402
+from controllers.paths import StraightLinePath  # noqa: E402
+from framework.process import configure  # noqa: E402
 
 configure()  # what the command line does for itself and its workers: one BLAS thread, figures to files
 os.environ["FFSR_MEMO"] = "0"  # every test computes its results (the memo itself: tests/test_memo.py)
