@@ -10,12 +10,17 @@ $(BIN)/python:
 	$(PYTHON) -c 'import sys; assert sys.version_info >= (3, 11), "Python 3.11+ is needed, found " + sys.version'
 	$(PYTHON) -m venv $(VENV)
 
+# the project's modules compiled to bytecode once here: under PYTHONDONTWRITEBYTECODE every process a run
+# starts (ffsr all's studies, their workers) would compile them again (0.3 s of CPU each); Python reads these
+# while they are current and compiles in memory the modules edited since
 $(VENV)/.installed: pyproject.toml | $(BIN)/python
 	$(BIN)/python -m pip install --quiet --disable-pip-version-check -e .
+	$(BIN)/python -m compileall -q framework controllers
 	touch $@
 
 $(VENV)/.installed-test: pyproject.toml | $(BIN)/python
 	$(BIN)/python -m pip install --quiet --disable-pip-version-check -e '.[test,docs]'
+	$(BIN)/python -m compileall -q framework controllers
 	touch $@ $(VENV)/.installed
 
 reproduce: $(VENV)/.installed

@@ -22,6 +22,7 @@ import json
 import os
 import platform
 import re
+import resource
 import shutil
 import signal
 import subprocess
@@ -134,10 +135,19 @@ def provenance() -> dict:
     return {"versions": versions, "git_revision": revision, "git_dirty": dirty}
 
 
-def _summary(stem: str, kind: str, title: str, body: dict, config: dict, start: float) -> dict:
-    """A run's ``summary.json``: the study's ``body`` between what every run records."""
+def cpu_seconds() -> float:
+    """The CPU time (user and system) of this process and of the processes it started and has waited for (its
+    workers once stopped, the C compiler's runs): a study's CPU time is its difference over the run."""
+    return sum(r.ru_utime + r.ru_stime for r in (resource.getrusage(resource.RUSAGE_SELF),
+                                                  resource.getrusage(resource.RUSAGE_CHILDREN)))
+
+
+def _summary(stem: str, kind: str, title: str, body: dict, config: dict, start: tuple[float, float]) -> dict:
+    """A run's ``summary.json``: the study's ``body`` between what every run records (``start``: the wall clock
+    and :func:`cpu_seconds` at its start)."""
     return portable({"study": stem, "kind": kind, "title": title, **body, "config": config,
-                     "provenance": provenance(), "run_time_s": time.perf_counter() - start})
+                     "provenance": provenance(), "run_time_s": time.perf_counter() - start[0],
+                     "cpu_time_s": cpu_seconds() - start[1]})
 
 
 SAVED = "# ffsr: the config of this result"  # the first line of a result's config.toml
@@ -223,7 +233,7 @@ def run_config(config: dict, out_dir: str | Path, quiet: bool = False, config_te
     if config["study"] not in report.WRITERS:  # (a registry test keeps them complete: this is a last guard)
         raise ConfigError(f"{source} key 'study': study kind {config['study']!r} has no report writer")
     costs.check(config)  # the time budget, before anything runs
-    start = time.perf_counter()
+    start = time.perf_counter(), cpu_seconds()
     with quieted(quiet), prefixed(name):
         say(f"[{name}] {config['study']}: {config['title'] or module.DESCRIPTION}")
         with Output(out_dir, figures) as out:
@@ -237,7 +247,7 @@ def run_config(config: dict, out_dir: str | Path, quiet: bool = False, config_te
             summary = _summary(name, config["study"], config["title"], body, ran, start)
             out.json(summary)
             out.text(config_text, "config.toml")
-        say(f"[{name}] wrote {out_dir} in {summary['run_time_s']:.1f} s")
+        say(f"[{name}] wrote {out_dir} in {summary['run_time_s']:.1f} s ({summary['cpu_time_s']:.1f} s of CPU)")
     if not_ok:
         raise RunsNotOk(f"{source}: {len(not_ok)} run(s) did not end ok (results written to {out_dir}, marked): "
                         + "; ".join(not_ok[:3]), summary)
@@ -289,7 +299,7 @@ def _run_sweep(path: Path, data: dict, out_dir: Path, workers: int, scheduler: s
                figures: bool = True) -> dict:
     """Check every point of the sweep config ``data``, run them all, write the points and their table."""
     raw = copy.deepcopy(data)  # what the config says, before the sweep is taken out
-    start = time.perf_counter()
+    start = time.perf_counter(), cpu_seconds()
     name = study_name(path, data)
     sweep = check(data.pop("sweep"), SWEEP_SCHEMA, f"{path} [sweep]", path.parent)
     base = {**check(copy.deepcopy(data), schema_of(path, data), str(path), path.parent), "_source": str(path)}
@@ -314,7 +324,7 @@ def _run_sweep(path: Path, data: dict, out_dir: Path, workers: int, scheduler: s
         summary = _summary(name, data["study"], data.get("title", ""), body, raw, start)
         out.json(summary)
         out.text(text, "config.toml")
-        say(f"[{name}] wrote {out_dir} in {summary['run_time_s']:.1f} s")
+        say(f"[{name}] wrote {out_dir} in {summary['run_time_s']:.1f} s ({summary['cpu_time_s']:.1f} s of CPU)")
     if body["failed_points"]:
         bad = [p for p in body["points"] if not p["ok"]]
         lines = "; ".join(f"point {p['index']} ({point_label(p['values'])}): {p['error']}" for p in bad[:3])
@@ -643,7 +653,7 @@ def _run_many(paths: list[Path], results: Path, workers: int) -> dict[str, dict]
 
 def paper(studies: Path, results: Path, workers: int, everything: bool = False) -> Path:
     """Run the paper's studies (or every study) and write ``results/README.md``."""
-    start = time.perf_counter()
+    start, cpu = time.perf_counter(), cpu_seconds()
     prov = {**provenance(), "command": f"ffsr {'all' if everything else 'paper'}"}  # before the studies write
     if everything:
         paths = sorted(studies.glob("*.toml"))
@@ -662,7 +672,8 @@ def paper(studies: Path, results: Path, workers: int, everything: bool = False) 
             summaries[path.stem] = json.loads(earlier.read_text())
     reference = read_toml(studies / "reference" / "paper.toml")
     written = write_report(results, summaries, elapsed, failed, reference, prov)
-    say(f"ffsr {'all' if everything else 'paper'}: {len(outcome)} studies run in {elapsed:.1f} s; report: {written}")
+    say(f"ffsr {'all' if everything else 'paper'}: {len(outcome)} studies run in {elapsed:.1f} s "
+        f"({cpu_seconds() - cpu:.0f} s of CPU); report: {written}")
     if failed:
         raise FrameworkError("studies failed: " + "; ".join(f"{s}: {e}" for s, e in failed.items()))
     return written

@@ -165,6 +165,6 @@ def test_a_saved_config_runs_from_its_result_folder(tmp_path):
     runner.run_study(saved, again, quiet=True, figures=False)
     first, second = (json.loads((d / "summary.json").read_text()) for d in (out, again))
     for summary in (first, second):
-        del summary["provenance"], summary["run_time_s"], summary["config"]["name"]
+        del summary["provenance"], summary["run_time_s"], summary["cpu_time_s"], summary["config"]["name"]
     assert first == second and first["study"] == "table2"
     assert runner.default_out(saved, "table2") == out  # without --out it writes that result again
