@@ -217,8 +217,9 @@ def model_functions(model: Robot, h: float, substeps: int, redundancy: str | Non
     J = ca.jacobian(r, x)
     inputs = [x, target, scale, params]
     residual = ca.Function("nmpc_residual", inputs, [r])
-    # -O0 for these and the dynamics' Jacobian above (about 5 000, 130 and 12 000 calls in ffsr all): 3 s and 3.9 s
-    # less of compiling, 0.02 s and about 1 s more of running (controllers study); the same bits (tests/test_compiled.py)
+    # -O0 for these and the dynamics' Jacobian above (about 5 000, 130 and 12 000 calls in ffsr all): 3 s and
+    # 3.9 s less of compiling, 0.02 s and about 1 s more of running (the controllers study); the same bits
+    # (tests/test_compiled.py)
     residual_gn = compile_function(ca.Function("nmpc_residual_gn", inputs,
                                                [r, ca.densify(2 * J.T @ J), ca.densify(2 * J.T @ r)]), "nmpc",
                                    flags=["-O0"])
