@@ -28,6 +28,7 @@ import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.colors import to_rgba
 from matplotlib.ticker import LogFormatterSciNotation
+from matplotlib.transforms import Bbox
 from PIL import Image
 
 from .errors import ConfigError, FrameworkError
@@ -368,33 +369,50 @@ def save_png(fig, path: Path, pad: float = 0.1):
     "tight")`` pads it) from one drawing of the figure, and return the box (inches) for the other formats.
 
     The figure is drawn once at the PNG's resolution (its layout engine, if any, runs there and is then kept as it
-    is: another pass would move it a little again), the box measured with the text extents of that drawing (hinted
-    text is wider at some resolutions than scaling says), and the rendered pixels cropped to it, the padding beyond
-    the canvas in the figure's face colour; ``savefig``'s tight box lays the figure out, measures it and draws it
-    again. Content beyond the canvas (an artist placed outside the figure) is saved by ``savefig`` instead, which
-    enlarges the canvas. Log axes get plain labels (:func:`plain_log_labels`)."""
+    is: another pass would move it a little again), the box is that of its ink, the rendered pixels not in the
+    figure's face colour (where they reach the canvas's edge: the artists' extents in that drawing, as savefig
+    measures them), and the pixels are cropped to it, the padding beyond the canvas in the face colour;
+    ``savefig``'s tight box lays the figure out, measures it and draws it again. Content beyond the canvas (an
+    artist placed outside the figure) is saved by ``savefig`` instead, which enlarges the canvas. Log axes get
+    plain labels (:func:`plain_log_labels`)."""
     plain_log_labels(fig)
     fig.set_dpi(PNG_DPI)
     canvas = FigureCanvasAgg(fig)
     canvas.draw()
-    if fig.get_layout_engine() is not None:
-        fig.set_layout_engine("none")
-    tight = fig.get_tightbbox(canvas.get_renderer())
+    if fig.get_layout_engine() is not None:  # none at all, not "none"'s placeholder: with one, savefig draws the
+        with plt.rc_context({"figure.autolayout": False, "figure.constrained_layout.use": False}):
+            fig.set_layout_engine(None)  # figure once more, unrendered, before the PDF (a third of its time)
+    pixels = np.asarray(canvas.buffer_rgba())
+    rows, cols = pixels.shape[:2]
+    face = np.round(np.asarray(to_rgba(fig.get_facecolor())) * 255).astype(np.uint8)
+    tight = _ink_box(pixels, face)
+    if tight is None:  # ink at the canvas's edge: what is drawn may go beyond it, measured by the artists' extents
+        tight = fig.get_tightbbox(canvas.get_renderer())
     box = tight.padded(pad)
     width, height = fig.get_size_inches()
     if tight.x0 < 0 or tight.y0 < 0 or tight.x1 > width or tight.y1 > height:
         fig.savefig(path, dpi=PNG_DPI, bbox_inches=box)
         return box
-    pixels = np.asarray(canvas.buffer_rgba())
-    rows, cols = pixels.shape[:2]
     left, top = int(round(box.x0 * PNG_DPI)), rows - int(round(box.y1 * PNG_DPI))
     right, bottom = left + int(box.width * PNG_DPI), top + int(box.height * PNG_DPI)  # (savefig's canvas size)
     out = np.empty((bottom - top, right - left, 4), dtype=np.uint8)
-    out[:] = np.round(np.asarray(to_rgba(fig.get_facecolor())) * 255).astype(np.uint8)
+    out[:] = face
     inside = pixels[max(top, 0):min(bottom, rows), max(left, 0):min(right, cols)]
     out[max(-top, 0):max(-top, 0) + inside.shape[0], max(-left, 0):max(-left, 0) + inside.shape[1]] = inside
     Image.fromarray(out).save(path, dpi=(PNG_DPI, PNG_DPI))
     return box
+
+
+def _ink_box(pixels: np.ndarray, face: np.ndarray):
+    """The box (inches, at :data:`PNG_DPI`) of the rendered pixels that are not the figure's face colour, or None
+    where they reach the canvas's edge (or there are none)."""
+    ink = pixels.view(np.uint32)[..., 0] != face.view(np.uint32)[0]
+    ys, xs = np.flatnonzero(ink.any(axis=1)), np.flatnonzero(ink.any(axis=0))
+    rows, cols = ink.shape
+    if not len(ys) or ys[0] == 0 or xs[0] == 0 or ys[-1] == rows - 1 or xs[-1] == cols - 1:
+        return None
+    return Bbox.from_extents(xs[0] / PNG_DPI, (rows - 1 - ys[-1]) / PNG_DPI, (xs[-1] + 1) / PNG_DPI,
+                             (rows - ys[0]) / PNG_DPI)
 
 
 # --- the target folder ------------------------------------------------------------------
