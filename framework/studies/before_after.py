@@ -122,6 +122,10 @@ class Identifications:
         for trials in dict.fromkeys(s["trials"] for s in self.setups):
             names = list(dict.fromkeys(s["estimator"] for s in self.setups if s["trials"] == trials))
             methods = list(dict.fromkeys(s["data"] for s in self.setups if s["trials"] == trials))
+            if trials == "designed":  # every data kind, as the excitation study identifies them (a draw's EM
+                # likelihood started from its MC one): its identifications of the same draws are read from the
+                # memo, not run again
+                methods = list(dict.fromkeys([*base["identify"]["methods"], *methods]))
             sub = {**base, "identify": {**base["identify"], "methods": methods}}
             if trials == "designed":
                 sub["trials"] = base["_designed"]

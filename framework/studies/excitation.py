@@ -21,13 +21,14 @@ The config is an identification config whose ``[[trials]]`` are the reference
 
 from __future__ import annotations
 
+import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from ..budget import check_memory
-from ..config import Key, dump_toml
+from ..config import Key, check, dump_toml
 from ..errors import ConfigError
 from ..identification import excitation as ex
 from ..identification import likelihood as lk
@@ -169,7 +170,7 @@ def _design(config: dict, ref, reference, prior, limits, stem: str):
     if design.status not in ("Solve_Succeeded", "Solved_To_Acceptable_Level", "Maximum_Iterations_Exceeded"):
         raise ConfigError(f"{where} [design]: IPOPT failed ({design.status}); try another seed or fewer harmonics")
     say(f"[{stem}] design: {design.status} after {design.iterations} iterations; peaks {design.peaks}")
-    designed = ident.Experiment(ident.experiment_spec(config), trials=design.trials, label=stem)
+    designed = designed_experiment(config, design.trials, stem)
     kept = _limits_kept(designed, limits)
     if not all(kept.values()):
         over = ", ".join(k for k, v in kept.items() if not v)
@@ -298,6 +299,16 @@ def _limits_kept(exp, limits: ex.Limits, slack: float = 1e-3) -> dict[str, bool]
 def _torque_peaks(exp) -> list[float]:
     """Largest |torque| per joint over the trials (what the motion asks of the actuators)."""
     return np.max([np.abs(traj.tau).max(axis=0) for traj, _ in exp.records], axis=0).tolist()
+
+
+def designed_experiment(config: dict, trials, stem: str) -> ident.Experiment:
+    """The experiment of the designed ``trials`` as a config that reads ``designed_trials.toml`` has them (``q0``
+    through its degrees): so their records are the same bits as a before/after study's, which then reads this
+    study's identifications of them from the memo (:meth:`~framework.studies.estimators.Estimators.fingerprint`)."""
+    where = config["_source"]
+    data = tomllib.loads(_trials_toml(trials))
+    read = check({"trials": data["trials"]}, {"trials": ident.SCHEMA["trials"]}, where, Path(where).parent)
+    return ident.Experiment(ident.experiment_spec({**config, "trials": read["trials"]}), label=stem)
 
 
 def _trials_toml(trials) -> str:
