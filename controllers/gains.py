@@ -8,11 +8,12 @@ twist error. Each of the six error coordinates is then a double integrator
 
     A = [[0, I], [0, 0]],  B = [[0], [I]],  u = -K [e; e_dot],  K = [Kp, Kd].
 
-Gains come from python-control: pole placement (Ackermann's formula per axis,
-which allows the repeated poles of critical damping), LQR on the 12-state
-system, or given matrices. :meth:`Gains.error_dynamics` gives the closed loop
-as a :class:`control.StateSpace`, also for an inexact model whose loop gain
-``M`` (hand acceleration per unit of reference) is not the identity.
+Gains come from pole placement (Ackermann's formula per axis, which allows the
+repeated poles of critical damping: in closed form, the bits of python-control's
+``acker``), python-control's LQR on the 12-state system, or given matrices.
+:meth:`Gains.error_dynamics` gives the closed loop as a :class:`control.StateSpace`,
+also for an inexact model whose loop gain ``M`` (hand acceleration per unit of
+reference) is not the identity; :meth:`Gains.poles` its poles.
 """
 
 from __future__ import annotations
@@ -83,7 +84,9 @@ class Gains:
 
     def poles(self, M=None) -> np.ndarray:
         """Poles of :meth:`error_dynamics`, slowest (largest real part) first."""
-        p = np.asarray(_control().poles(self.error_dynamics(M)))
+        A, B = error_plant()
+        M = np.eye(AXES) if M is None else np.asarray(M, dtype=float)
+        p = np.linalg.eigvals(A - B @ M @ self.K).astype(complex)  # (what python-control's poles() computes)
         return p[np.lexsort((p.imag, -p.real))]
 
 
@@ -93,8 +96,10 @@ def pole_placement(bandwidth: float, damping: float) -> Gains:
         raise ValueError(f"bandwidth and damping must be positive, got {bandwidth}, {damping}")
     root = np.sqrt(complex(damping**2 - 1))
     poles = bandwidth * np.array([-damping + root, -damping - root])
-    A, B = error_plant(1)
-    k = np.atleast_2d(_control().acker(A, B, poles)).ravel()  # Ackermann: repeated poles (damping 1) allowed
+    # Ackermann's formula (repeated poles, damping 1, allowed) on one axis's double integrator, where it is the
+    # desired characteristic polynomial's coefficients: python-control's acker gives these bits (a test), without
+    # its import (and SciPy's signal), a second of every process that designs gains
+    k = np.real(np.poly(poles))[[2, 1]]
     return Gains(k[0] * np.eye(AXES), k[1] * np.eye(AXES), f"poles: bandwidth {bandwidth:g} rad/s, damping {damping:g}")
 
 

@@ -19,7 +19,7 @@ from framework.studies import load_config
 from framework.setups.control import physical_inertia
 from framework.urdf import Inertial, check_inertial, write_inertial
 
-from conftest import PAPER_URDF
+from conftest import PAPER_URDF, ROOT
 from helpers import PAPER_CARRYING, edit, study_text
 
 START_DEG = [0, 75, -60, 60, 90, 90]  # studies/fig5.toml: sigma_min(J*) about 0.6 along the path
@@ -131,6 +131,31 @@ def test_pole_placement_gives_the_second_order_gains(bandwidth, damping):
     assert np.allclose(g.Kp, bandwidth**2 * np.eye(6)) and np.allclose(g.Kd, 2 * damping * bandwidth * np.eye(6))
     expected = np.roots([1, 2 * damping * bandwidth, bandwidth**2])
     assert np.allclose(np.sort_complex(np.unique(np.round(g.poles(), 6))), np.sort_complex(np.round(expected, 6)))
+
+
+@pytest.mark.parametrize("bandwidth, damping", [(4.0, 1.0), (3.0, 0.5), (2.0, 2.0), (7.3, 0.707), (0.1, 1.0)])
+def test_pole_placement_is_python_controls_ackermann_to_the_bit_without_importing_it(bandwidth, damping):
+    """The closed form gives acker's gains and poles() python-control's poles, bit for bit (what every study's
+    numbers rest on); designing them in a fresh process does not import python-control (a second of CPU)."""
+    import subprocess
+    import sys
+
+    import control
+
+    from controllers.gains import error_plant
+
+    g = pole_placement(bandwidth, damping)
+    root = np.sqrt(complex(damping**2 - 1))
+    A, B = error_plant(1)
+    k = np.atleast_2d(control.acker(A, B, bandwidth * np.array([-damping + root, -damping - root]))).ravel()
+    assert np.array_equal(g.Kp, k[0] * np.eye(6)) and np.array_equal(g.Kd, k[1] * np.eye(6))
+    M = np.eye(6) + 0.1 * np.arange(36.0).reshape(6, 6) / 36.0  # (an inexact model's loop gain)
+    for m in (None, M):
+        p = np.asarray(control.poles(g.error_dynamics(m)))
+        assert np.array_equal(g.poles(m), p[np.lexsort((p.imag, -p.real))])
+    code = ("import sys; from controllers.gains import pole_placement; pole_placement(4.0, 1.0).poles(); "
+            "assert 'control' not in sys.modules and 'scipy.signal' not in sys.modules")
+    subprocess.run([sys.executable, "-c", code], check=True, cwd=ROOT)
 
 
 def test_lqr_and_given_matrices_are_stable_and_unstable_gains_are_refused():
