@@ -4,7 +4,7 @@ Twenty seeded robots, 3 to 9 joints, five of them trees (a second arm on the bas
 skewed axes, turned frames, full inertias and payloads of up to 30 % of the arm. Each is written as URDF and
 read back, and checked: the core against Pinocchio; noise-free MC and EM identification from Pinocchio's
 records; every built-in controller with the true model; adaptive RAC from the nominal model; NMPC against RAC
-at 20 Hz (robots of up to 7 joints).
+at 20 Hz (six robots of 3 to 7 joints: :data:`NMPC_ZOO`).
 
 The zoo's models run in CasADi's virtual machine (``FFSR_JIT=0`` while this module runs): their functions are
 evaluated a few thousand times here, which costs less than compiling them (a cold cache would compile about
@@ -53,6 +53,9 @@ GAINS = pole_placement(4.0, 1.0)
 WINDOW = 1.0  # s of each path the loops run: its acceleration phase (the peak acceleration is at T/4, 0.75-1 s)
 SHORT = 0.6  # s: computed torque (its reference integrated, and differenced for a redundant task), NMPC, the rest
 TIGHT = dict(rtol=1e-7, atol=1e-9, dt=0.01)
+# NMPC's robots (it costs 0.5-1.7 s of CPU a robot here): one of each joint count, trees and chains, redundant
+# position tasks (4 to 7 joints) and a 7-joint pose task (controllers/nmpc.py's docstring: the redundant arm's self-motion)
+NMPC_ZOO = ["zoo1-3", "zoo4-4t", "zoo9-5", "zoo12-6t", "zoo15-7t", "zoo16-7"]
 EXACT = 1e-6  # m or rad: an exact law at these tolerances (measured 1e-11 to 2e-8; a nominal model errs by mm)
 
 
@@ -85,13 +88,19 @@ class Case:
 
 @pytest.fixture(scope="module", params=ZOO, ids=IDS)
 def case(request, tmp_path_factory):
-    return Case(tmp_path_factory.mktemp("zoo"), *request.param)
+    made = Case(tmp_path_factory.mktemp("zoo"), *request.param)
+    made.id = IDS[ZOO.index(request.param)]
+    return made
 
 
 def test_the_zoo_spans_what_it_claims():
-    """Over the twenty: every joint count of 3 to 9, trees, light and heavy bases, pose and position tasks."""
+    """Over the twenty: every joint count of 3 to 9, trees, light and heavy bases, pose and position tasks; NMPC's
+    robots every joint count of 3 to 7, trees and chains."""
     counts = {n for _, n, _ in ZOO}
     assert counts == set(range(3, 10)) and sum(t for _, _, t in ZOO) >= 5 and len(ZOO) >= 20
+    nmpc = [zoo.specimen(*ZOO[IDS.index(name)]) for name in NMPC_ZOO]
+    assert {s.joints for s in nmpc} == set(range(3, 8)) and {s.tree for s in nmpc} == {True, False}
+    assert {s.task for s in nmpc if s.joints == 7} == {"pose", "position"}
 
 
 def test_the_file_is_awkward_in_every_way_it_should_be(case):
@@ -249,9 +258,10 @@ def test_adaptive_from_the_nominal_model_tracks_to_a_millimetre(case):
 
 def test_nmpc_with_the_true_model_is_within_twice_rac(case):
     """At 20 Hz, the same (true) model, over the first 0.6 s (12 steps; the full paths: benchmarks/bench_zoo.py):
-    the peak task error at most twice RAC's, every step converged, none sent by the fallback."""
-    if case.plant.n > 7:
-        pytest.skip("NMPC's target is for up to 7 joints")
+    the peak task error at most twice RAC's, every step converged, none sent by the fallback. On :data:`NMPC_ZOO`
+    (every robot of up to 7 joints, NMPC's target: bench_zoo.py)."""
+    if case.id not in NMPC_ZOO:
+        pytest.skip("NMPC on the robots of NMPC_ZOO")
     nmpc = NonlinearMPC(case.plant, case.path, task=case.task, fallback="rac", gains=GAINS)
     nmpc = _run(case, nmpc, rate=20.0, window=SHORT)
     rac = _run(case, ResolvedAccelerationController(case.plant, case.path, GAINS, task=case.task), rate=20.0,
