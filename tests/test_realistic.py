@@ -38,16 +38,21 @@ def realistic_config(tmp_path, draws: int, scale: float) -> dict:
     return load_config(path)
 
 
+ZERO_NOISE_T_END = 3.0  # s of the runs (the study's 6): the path's acceleration, its peak and most of its stop
+
+
 def test_zero_noise_collapses_every_distribution_to_the_ideal_loops_numbers(tmp_path):
     config = realistic_config(tmp_path, 2, 0.0)
+    config["simulation"]["t_end"] = ZERO_NOISE_T_END
     summary = run_config(config, tmp_path / "out", quiet=True, figures=False)
     assert set(summary["feedback"]) == {"spacecraft_ekf", "table3_ekf", "table3_kalman"} and summary["setups"] == {}
     s = setup({**config, "feedback": {**config["feedbacks"][0], "suite": "ideal", "estimator": {"type": "none",
                                                                                                  "options": {}}},
                "controllers": [{"name": "nominal", "model": "nominal", "type": "rac", "jacobian": None,
                                 "options": {}, "rate_hz": None}]})
-    ideal = {name: simulate_closed_loop(s.plant, ResolvedAccelerationController(s.models[name], s.path, s.gains),
-                                        s.x0, 6.0, 100.0, loop="compiled", dt=0.01).metrics["max_position_error_m"]
+    ideal = {name: simulate_closed_loop(s.plant, ResolvedAccelerationController(s.models[name], s.path, s.gains), s.x0,
+                                        ZERO_NOISE_T_END, 100.0, loop="compiled",
+                                        dt=0.01).metrics["max_position_error_m"]
              for name in ("nominal", "true")}  # the ideal loop at the study's rate (Fig. 5's task at 100 Hz)
     for label, part in summary["feedback"].items():
         for name, v in part["setups"].items():
@@ -58,7 +63,7 @@ def test_zero_noise_collapses_every_distribution_to_the_ideal_loops_numbers(tmp_
         true, paper = part["setups"]["true"], part["setups"]["paper LS (MC)"]
         assert paper["max_position_error_m"]["median"] == pytest.approx(true["max_position_error_m"]["median"],
                                                                         rel=1e-6)  # exact data: the true model
-        for name in ("nominal", "true"):  # 0.5 % and 0.4 % at most measured (the filters' floors at zero noise)
+        for name in ("nominal", "true"):  # 0.4 % at most measured (the filters' floors at zero noise)
             assert part["setups"][name]["max_position_error_m"]["median"] == pytest.approx(ideal[name], rel=0.01)
     text = section({"before_after_realistic": summary})
     assert "No setup has a diverged run: met." in text

@@ -54,7 +54,7 @@ WINDOW = 1.0  # s of each path the loops run: its acceleration phase (the peak a
 SHORT = 0.6  # s: computed torque (its reference integrated, and differenced for a redundant task), NMPC, the rest
 TIGHT = dict(rtol=1e-7, atol=1e-9, dt=0.01)
 # NMPC's robots (it costs 0.5-1.7 s of CPU a robot here): one of each joint count, trees and chains, redundant
-# position tasks (4 to 7 joints) and a 7-joint pose task (controllers/nmpc.py's docstring: the redundant arm's self-motion)
+# position tasks (4 to 7 joints) and a 7-joint pose task (controllers/nmpc.py's docstring: the arm's self-motion)
 NMPC_ZOO = ["zoo1-3", "zoo4-4t", "zoo9-5", "zoo12-6t", "zoo15-7t", "zoo16-7"]
 EXACT = 1e-6  # m or rad: an exact law at these tolerances (measured 1e-11 to 2e-8; a nominal model errs by mm)
 
