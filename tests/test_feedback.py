@@ -23,6 +23,8 @@ PAPER_MC = dict(mass=103.4, com=[0.72, 0.0, 0.0], inertia=np.diag([11.02, 11.29,
 SOLVER = dict(rtol=1e-10, atol=1e-12, dt=0.01)
 GAINS = pole_placement(4.0, 1.0)
 CAMERA = dict(rate_hz=100.0, marker_sigma=0.0, baseline=0.3, encoder_step=0.0)
+T_END = 3.0  # s of a run or a study's runs (the studies' 6) where no longer is needed: the path's acceleration, its
+#              peak error and most of its stop (the path is 4 s long)
 
 
 @pytest.fixture(scope="module")
@@ -36,6 +38,13 @@ def task(paper, paper_loaded):
 
 def rac(model, path, **kw):
     return ResolvedAccelerationController(model, path, GAINS, **kw)
+
+
+@pytest.fixture(scope="module")
+def ideal_run(task):
+    """The true model's compiled loop at 100 Hz over 6 s, noise-free (the estimators' tests read its states)."""
+    plant, x0, path, models = task
+    return simulate_closed_loop(plant, rac(plant, path), x0, 6.0, 100.0, loop="compiled", **SOLVER)
 
 
 @pytest.mark.parametrize("model", ["nominal", "paper"])
@@ -55,22 +64,22 @@ def test_compiled_continuous_loop_is_the_reference_loop(task, model):
 def test_compiled_sampled_loop_is_the_reference_loop(task, delay):
     plant, x0, path, models = task
     fb = feedback_suite(delay_s=delay)
-    ref = simulate_closed_loop(plant, rac(models["nominal"], path), x0, 6.0, 100.0, feedback=fb, **SOLVER)
-    fast = simulate_closed_loop(plant, rac(models["nominal"], path), x0, 6.0, 100.0, feedback=fb, loop="compiled",
+    ref = simulate_closed_loop(plant, rac(models["nominal"], path), x0, T_END, 100.0, feedback=fb, **SOLVER)
+    fast = simulate_closed_loop(plant, rac(models["nominal"], path), x0, T_END, 100.0, feedback=fb, loop="compiled",
                                 **SOLVER)
     assert np.abs(fast.trajectory.x - ref.trajectory.x).max() < 1e-9 * np.abs(ref.trajectory.x).max()
     assert np.abs(fast.error - ref.error).max() < 1e-9
-    assert np.array_equal(fast.steps.t, ref.steps.t) and len(fast.steps.t) == 600
+    assert np.array_equal(fast.steps.t, ref.steps.t) and len(fast.steps.t) == round(100 * T_END)
 
 
 def test_a_delay_holds_the_last_command_until_the_new_one_arrives(task):
     plant, x0, path, models = task
-    runs = {d: simulate_closed_loop(plant, rac(models["paper"], path), x0, 6.0, 100.0, feedback=feedback_suite(delay_s=d),
-                                    loop="compiled", **SOLVER) for d in (0.0, 0.01)}
+    runs = {d: simulate_closed_loop(plant, rac(models["paper"], path), x0, T_END, 100.0,
+                                    feedback=feedback_suite(delay_s=d), loop="compiled", **SOLVER) for d in (0.0, 0.01)}
     # the torque applied over a period is the command of that instant, or with a delay of one period the one before
-    now, late = runs[0.0], runs[0.01]
-    assert np.array_equal(now.trajectory.tau[:600], now.steps.tau)
-    assert np.array_equal(late.trajectory.tau[1:600], late.steps.tau[:599]) and np.all(late.trajectory.tau[0] == 0)
+    now, late, steps = runs[0.0], runs[0.01], round(100 * T_END)
+    assert len(now.steps.tau) == steps and np.array_equal(now.trajectory.tau[:steps], now.steps.tau)
+    assert np.array_equal(late.trajectory.tau[1:steps], late.steps.tau[:-1]) and np.all(late.trajectory.tau[0] == 0)
     assert runs[0.01].metrics["max_position_error_m"] > runs[0.0].metrics["max_position_error_m"]
 
 
@@ -86,10 +95,9 @@ def test_the_compiled_loop_falls_back_where_damping_engages(task):
 
 @pytest.mark.parametrize("suite, estimator", [("inertial", "none"), ("inertial", "kalman"), ("camera", "none"),
                                               ("camera", "kalman")])
-def test_an_estimator_on_noise_free_data_returns_the_state(task, suite, estimator):
+def test_an_estimator_on_noise_free_data_returns_the_state(task, ideal_run, suite, estimator):
     plant, x0, path, models = task
-    run = simulate_closed_loop(plant, rac(plant, path), x0, 6.0, 100.0, loop="compiled", **SOLVER)
-    X, U = run.trajectory.x, run.trajectory.tau
+    X, U = ideal_run.trajectory.x, ideal_run.trajectory.tau
     forward = plant.evaluator("forward_dynamics")
     fb = feedback_suite(suite, camera=CAMERA, estimator=estimator)
     sensing, estimation = Sensing(plant, fb, [0], 0.01), Estimation(fb, [plant], 0.01, variances(plant, fb))
@@ -108,17 +116,16 @@ def test_an_estimator_on_noise_free_data_returns_the_state(task, suite, estimato
         assert gap[:, pose].max() < 1e-9 and gap[:, rates].max() < 0.05 * np.abs(X[:, rates]).max()
 
 
-def test_feedback_noise_is_reproducible_from_its_seed_and_draw(task):
+def test_feedback_noise_is_reproducible_from_its_seed_and_draw(task, ideal_run):
     plant, x0, path, models = task
     fb = feedback_suite("inertial", {k: 0.01 * v for k, v in TABLE3_NOISE.items()}, estimator="kalman", seed=3)
 
     def peak(draw):
-        return simulate_closed_loop(plant, rac(plant, path), x0, 6.0, 100.0, feedback=fb, loop="compiled", draw=draw,
+        return simulate_closed_loop(plant, rac(plant, path), x0, T_END, 100.0, feedback=fb, loop="compiled", draw=draw,
                                     **SOLVER).metrics["max_position_error_m"]
 
     assert peak(5) == peak(5) != peak(6)
-    assert peak(5) > 3 * simulate_closed_loop(plant, rac(plant, path), x0, 6.0, 100.0, loop="compiled",
-                                               **SOLVER).metrics["max_position_error_m"]
+    assert peak(5) > 3 * ideal_run.metrics["max_position_error_m"]  # noise-free, over 6 s: at least its peak to T_END
 
 
 def test_the_kalman_filter_reduces_the_noise_it_sees(task):
@@ -132,7 +139,7 @@ def test_the_kalman_filter_reduces_the_noise_it_sees(task):
     assert errors["kalman"] < 0.5 * errors["none"]  # the raw rates' noise goes through Kd into the torque
 
 
-def fig5_config(tmp_path, name: str, extra: str = "", t_end: float = 6.0) -> dict:
+def fig5_config(tmp_path, name: str, extra: str = "", t_end: float = T_END) -> dict:
     """studies/fig5.toml with the paper's own estimate as the identified model (no other study's results
     needed), ``t_end`` s long, and ``extra`` appended."""
     text = edits(study_text("fig5"),
@@ -197,12 +204,13 @@ SETUP_BLOCKS = {
 
 
 def before_after_config(tmp_path, draws: int, feedback: str = "", sigma_scale: float = 0.0,
-                        drop=("ML (EM)", "designed ML (EM)")) -> dict:
+                        drop=("ML (EM)", "designed ML (EM)"), t_end: float = T_END) -> dict:
     """A small before_after config: the paper's trials with Table 3 noise times ``sigma_scale`` (none: raw exact
-    samples), the RAC setups of studies/before_after.toml but those in ``drop``; ``feedback``: a [feedback] section."""
+    samples), the RAC setups of studies/before_after.toml but those in ``drop``; ``feedback``: a [feedback] section;
+    the runs ``t_end`` s long (the study's 6)."""
     write_estimators(tmp_path, sigma_scale)
     text = edits(study_text("before_after"), ("count = 100", f"count = {draws}"),
-                 ('designed = "../results/excitation/designed_trials.toml"', ""))
+                 ('designed = "../results/excitation/designed_trials.toml"', ""), ("t_end = 6.0", f"t_end = {t_end}"))
     for name in drop:
         text = edit(text, SETUP_BLOCKS[name], "")
     start, end = text.index("[[setups]]               # the paper's estimate and the ML (EM) one injected"), \
