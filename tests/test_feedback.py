@@ -87,9 +87,10 @@ def test_the_compiled_loop_falls_back_where_damping_engages(task):
     plant, x0, path, models = task
     far = StraightLinePath(path.p0, path.R0, np.array([-2.0, 1.0, 0.0]) * 3.0, np.zeros(3), 4.0)  # beyond reach
     inverse = DampedLeastSquares(0.1, 0.05)
-    ref = simulate_closed_loop(plant, rac(plant, far, inverse=inverse), x0, 3.0, **SOLVER)
-    fast = simulate_closed_loop(plant, rac(plant, far, inverse=inverse), x0, 3.0, loop="compiled", **SOLVER)
-    assert ref.metrics["damped_fraction"] > 0
+    # 2.6 s: the damping engages from 2.4 s on (6 % of the run; 19 % by 3 s, where each loop cost twice as much)
+    ref = simulate_closed_loop(plant, rac(plant, far, inverse=inverse), x0, 2.6, **SOLVER)
+    fast = simulate_closed_loop(plant, rac(plant, far, inverse=inverse), x0, 2.6, loop="compiled", **SOLVER)
+    assert ref.metrics["damped_fraction"] > 0.03
     assert np.array_equal(fast.trajectory.x, ref.trajectory.x)
 
 

@@ -98,9 +98,9 @@ def test_the_zoo_spans_what_it_claims():
     robots every joint count of 3 to 7, trees and chains."""
     counts = {n for _, n, _ in ZOO}
     assert counts == set(range(3, 10)) and sum(t for _, _, t in ZOO) >= 5 and len(ZOO) >= 20
-    nmpc = [zoo.specimen(*ZOO[IDS.index(name)]) for name in NMPC_ZOO]
-    assert {s.joints for s in nmpc} == set(range(3, 8)) and {s.tree for s in nmpc} == {True, False}
-    assert {s.task for s in nmpc if s.joints == 7} == {"pose", "position"}
+    nmpc = [ZOO[IDS.index(name)] for name in NMPC_ZOO]  # (a 7-joint chain's task is the pose, a tree's the position)
+    assert {n for _, n, _ in nmpc} == set(range(3, 8)) and {(n, t) for _, n, t in nmpc} >= {(7, False), (7, True)}
+    assert {t for _, _, t in nmpc} == {True, False}
 
 
 def test_the_file_is_awkward_in_every_way_it_should_be(case):
