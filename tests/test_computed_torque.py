@@ -33,12 +33,13 @@ def computed_torque(model, path, settings=SETTINGS, **options):
 
 @pytest.fixture(scope="module")
 def runs(paper, paper_loaded, start):
-    """Closed-loop runs on the plant with the object: computed torque with the true and the nominal model, RAC."""
+    """Closed-loop runs on the plant with the object: computed torque with the true and the nominal model, RAC;
+    over 5 s (Fig. 5's 6): the 4 s path and 1 s of holding its end."""
     x0, path = start
-    out = {name: simulate_closed_loop(paper_loaded, computed_torque(model, path), x0, 6.0, **TIGHT)
+    out = {name: simulate_closed_loop(paper_loaded, computed_torque(model, path), x0, 5.0, **TIGHT)
            for name, model in (("true", paper_loaded), ("nominal", paper))}
     out["rac"] = simulate_closed_loop(paper_loaded, ResolvedAccelerationController(paper_loaded, path, SETTINGS.gains),
-                                      x0, 6.0, **TIGHT)
+                                      x0, 5.0, **TIGHT)
     return out
 
 
@@ -62,7 +63,7 @@ def test_the_true_reference_is_the_joint_motion_that_tracks_the_path(runs, paper
     controller = computed_torque(paper_loaded, path)
     controller.reset(0.0, x0)
     rac = runs["rac"].trajectory
-    for k in (100, 250, 400, 600):
+    for k in (100, 250, 400, 500):
         ref = controller.reference(rac.t[k])
         assert np.allclose(ref.x[7:13], rac.q[k], atol=1e-9)  # 1e-12 measured
         assert np.allclose(ref.x[:7], rac.x[k, :7], atol=1e-9)  # the model's base pose along the reference
@@ -85,7 +86,7 @@ def test_the_reference_is_the_controllers_own_model(paper, paper_loaded, start):
 def test_a_wrong_model_shows_as_a_wrong_reference(runs):
     run = runs["nominal"]
     m = run.metrics
-    assert m["max_position_error_m"] > 0.3  # 0.88 m measured; RAC's nominal peak is 0.65 m
+    assert m["max_position_error_m"] > 0.3  # 0.8 m measured (0.84 by 6 s); RAC's nominal peak is 0.65 m
     assert m["final_position_error_m"] > 0.3  # no hand feedback: the error stays
     assert run.diagnostics["reference_error"].max() < 1e-8  # the model believes its reference is on the path
     assert runs["rac"].metrics["final_position_error_m"] < 1e-6
