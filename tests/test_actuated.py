@@ -5,7 +5,8 @@ Independent checks: Pinocchio's free-flyer dynamics with the wheels as joints an
 external force on the root joint; conservation of momentum and the impulse balance along simulations; noise-free
 identification, which must return the true body; the coordinated law with the base free against the
 resolved-acceleration controller of the paper's robot with the wheels fused into its base (another law, another
-model).
+model). The module's robots (its own) run in CasADi's virtual machine (test_dynamics_oracle.interpreted): cold,
+that halves its CPU time (compiling them cost more than all their calls).
 """
 
 import json
@@ -25,7 +26,7 @@ from framework.studies import estimators as es
 from framework.studies import identification as ident
 from framework.studies import load_config
 from helpers import edit, edits
-from test_dynamics_oracle import Oracle, pin
+from test_dynamics_oracle import Oracle, interpreted, pin  # noqa: F401 (interpreted: its robots are its own)
 
 WHEELED = ROOT / "tests" / "data" / "wheeled.urdf"
 PAPER_WHEELS = ROOT / "studies" / "robots" / "paper6dof_wheels.urdf"

@@ -18,6 +18,18 @@ import framework as fw
 pin = require("pinocchio", "the independent dynamics oracle: pip install pin")
 
 
+@pytest.fixture(scope="module", autouse=True)
+def interpreted():
+    """The module's functions in CasADi's virtual machine (``FFSR_JIT=0``), for a module whose robots are its own
+    (not the session's, which would keep the interpreted functions for the modules after it) and whose functions
+    are called too few times to pay for compiling them cold (the compiled code is the same expressions: the
+    paper's robots' elsewhere). Imported by the modules that use it (tests/test_zoo.py, test_actuated.py,
+    test_generalized.py)."""
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setenv("FFSR_JIT", "0")
+        yield
+
+
 class Oracle:
     """A Pinocchio model of the same URDF and conversions of our state to its (q, v)."""
 

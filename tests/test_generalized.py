@@ -6,6 +6,19 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 import framework as fw
+from conftest import OBJECT, PAPER_URDF, SKEWED_URDF
+from test_dynamics_oracle import interpreted  # noqa: F401 (the module's own robots in CasADi's virtual machine)
+
+
+@pytest.fixture(scope="module")
+def paper_loaded():
+    """The module's own paper robot with its object (the session's would keep the interpreted functions)."""
+    return fw.load_robot(PAPER_URDF).with_payload(**OBJECT)
+
+
+@pytest.fixture(scope="module")
+def skewed():
+    return fw.load_robot(SKEWED_URDF)
 
 
 def zero_momentum_start(robot, seed):

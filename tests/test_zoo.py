@@ -25,7 +25,7 @@ from scipy.spatial.transform import Rotation
 from conftest import ROOT, random_state
 from helpers import require
 from independent import PinocchioLogs
-from test_dynamics_oracle import Oracle, rel
+from test_dynamics_oracle import Oracle, interpreted, rel  # noqa: F401 (interpreted: the module docstring)
 
 from controllers.adaptive import AdaptiveRAC
 from controllers.closed_loop import simulate_closed_loop
@@ -57,14 +57,6 @@ TIGHT = dict(rtol=1e-7, atol=1e-9, dt=0.01)
 # position tasks (4 to 7 joints) and a 7-joint pose task (controllers/nmpc.py's docstring: the arm's self-motion)
 NMPC_ZOO = ["zoo1-3", "zoo4-4t", "zoo9-5", "zoo12-6t", "zoo15-7t", "zoo16-7"]
 EXACT = 1e-6  # m or rad: an exact law at these tolerances (measured 1e-11 to 2e-8; a nominal model errs by mm)
-
-
-@pytest.fixture(scope="module", autouse=True)
-def interpreted():
-    """The zoo's functions in CasADi's virtual machine (module docstring)."""
-    with pytest.MonkeyPatch.context() as mp:
-        mp.setenv("FFSR_JIT", "0")
-        yield
 
 
 class Case:
