@@ -45,15 +45,16 @@ def test_the_learner_is_less_biased_than_gated_least_squares_and_says_how_far_to
     learners = [Listener(paper, path, GAINS, "link6") for _ in range(2)]
     least = [AdaptiveRAC(paper, path, GAINS, "link6", max_relative_std=math.inf, update_rate_hz=1e-9)
              for _ in range(2)]  # its least squares on the loop's states, never injected
-    done = runs(paper_loaded, learners + least, x0, 6.0, 100.0, suite("spacecraft", **FEEDBACK), "compiled",
-                [0, 1, 0, 1], dt=0.01)
+    done = runs(paper_loaded, learners + least, x0, 4.0, 100.0, suite("spacecraft", **FEEDBACK), "compiled",
+                [0, 1, 0, 1], dt=0.01)  # over the 4 s path (6 s: the same margins, 1.9 times the CPU)
     assert all(r.ok for r in done)
     for learner, ls in zip(learners, least):
         mass = learner.offered.theta[0]
         ls_mass = theta_of_phi(ls.estimator.solve().phi)[0]
-        assert abs(mass - OBJECT["mass"]) < 0.6 * OBJECT["mass"]  # 49-68 kg measured (105 kg): biased, not wild
-        assert abs(ls_mass - OBJECT["mass"]) > 10 * OBJECT["mass"]  # -8e3 to -6e4 kg: the regressor's noise
-        assert learner.offered.ratio > TRUSTED  # 2.3-5 measured: its model does not yet explain the readings
+        assert abs(mass - OBJECT["mass"]) < 0.6 * OBJECT["mass"]  # 56 and 74 kg measured (105 kg): biased, not wild
+        assert abs(ls_mass - OBJECT["mass"]) > 10 * OBJECT["mass"]  # 2.6e3 and 1.1e4 kg: the regressor's noise
+        assert learner.offered.ratio > TRUSTED  # 6.1 and 1.6 measured (1.5 and 5.4 by 6 s): its model does not yet
+        #                                         explain the readings
 
 
 def test_an_injected_model_the_readings_contradict_goes(paper, task):
