@@ -199,7 +199,7 @@ def model_functions(model: Robot, h: float, substeps: int, redundancy: str | Non
     xdot = fd(x, tau, params)
     fj = compile_function(ca.Function("nmpc_dynamics_jacobian", [x, tau, params],
                                       [xdot, ca.densify(ca.jacobian(xdot, x)), ca.densify(ca.jacobian(xdot, tau))]),
-                          "nmpc", flags=["-O0"])
+                          "nmpc")  # (-O1: the EKF's hot Jacobian too, controllers.discrete: one library)
     step = ca.Function("nmpc_step", [x, tau, params], [rk4(lambda a, b: fd(a, b, params), x, tau, h, substeps)])
     xm, taum, pm = ca.MX.sym("x", model.nx), ca.MX.sym("tau", model.n), ca.MX.sym("params", fd.size1_in(2))
     step_jac = ca.Function("nmpc_step_jacobian", [xm, taum, pm],
@@ -217,9 +217,8 @@ def model_functions(model: Robot, h: float, substeps: int, redundancy: str | Non
     J = ca.jacobian(r, x)
     inputs = [x, target, scale, params]
     residual = ca.Function("nmpc_residual", inputs, [r])
-    # -O0 for these and the dynamics' Jacobian above (about 5 000, 130 and 12 000 calls in ffsr all): 3 s and
-    # 3.9 s less of compiling, 0.02 s and about 1 s more of running (the controllers study); the same bits
-    # (tests/test_compiled.py)
+    # -O0 for these two (about 5 000 and 130 calls in ffsr all): 3 s less of compiling, 0.02 s more of running,
+    # bit-identical results (measured); the dynamics' Jacobian (12 000 calls) stays at -O1
     residual_gn = compile_function(ca.Function("nmpc_residual_gn", inputs,
                                                [r, ca.densify(2 * J.T @ J), ca.densify(2 * J.T @ r)]), "nmpc",
                                    flags=["-O0"])
