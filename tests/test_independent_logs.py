@@ -101,12 +101,16 @@ def test_a_few_noisy_pinocchio_draws_stay_near_the_bound_with_joint_noise(tmp_pa
     assert np.all(bound.std >= known.std * (1 - 1e-9))  # estimating the joint motion never adds information
     errors, inside = [], []
     for seed in range(20):
-        paths = []
-        for k, rec in enumerate(pinocchio_records):
-            noisy = add_noise(rec, SIGMA, np.random.default_rng([seed, k]))
-            paths.append(write_log(tmp_path / f"d{seed}_{k}.csv", noisy, skewed.joint_names))
-        data = IdentificationData.from_records("a4_link", [read_log(p, skewed.joint_names).record for p in paths],
-                                               SIGMA)
+        noisy = [add_noise(rec, SIGMA, np.random.default_rng([seed, k])) for k, rec in enumerate(pinocchio_records)]
+        if seed == 0:  # the first draw through the CSV files: they read back as the same floats (17 digits), so
+            # the other draws are fitted from the records themselves (the round trip cost a third of the test)
+            paths = [write_log(tmp_path / f"d{seed}_{k}.csv", rec, skewed.joint_names) for k, rec in enumerate(noisy)]
+            read = [read_log(p, skewed.joint_names).record for p in paths]
+            for rec, back in zip(noisy, read):
+                assert np.array_equal(back.t, rec.t) and set(back.signals) >= set(SIGMA)
+                assert all(np.array_equal(back.signals[s], rec.signals[s]) for s in SIGMA)
+            noisy = read
+        data = IdentificationData.from_records("a4_link", noisy, SIGMA)
         fit = nu.maximum_likelihood(model, nu.trials_of(data, skewed.n, channels, nu.JOINT_CHANNELS, 24), data,
                                     channels, nu.JOINT_CHANNELS, TRUTH)
         assert fit.status == "converged"

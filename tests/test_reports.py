@@ -246,13 +246,9 @@ def test_fixed_titles_draw_the_pixels_placed_titles_do_and_an_offset_text_gets_m
     for case in ((False, False), (True, False), (False, True)):
         with Output(tmp_path / f"fixed{case}") as out:
             out.figure(draw(*case), "f")
-        saved = dict(output.FIXED_TITLES)
-        output.FIXED_TITLES.clear()  # matplotlib's own placing
-        try:
-            with Output(tmp_path / f"placed{case}") as out:
-                out.figure(draw(*case), "f")
-        finally:
-            output.FIXED_TITLES.update(saved)
+        (tmp_path / f"placed{case}").mkdir()  # matplotlib's own placing, drawn as Output draws a PNG (no PDF)
+        output.save_png(draw(*case)(), tmp_path / f"placed{case}" / "f.png")
+        plt.close("all")
         fixed, placed = (np.asarray(Image.open(tmp_path / f"{k}{case}" / "f.png")) for k in ("fixed", "placed"))
         assert fixed.shape == placed.shape and (fixed == placed).all(), case
     fig = draw(True, False)()

@@ -94,7 +94,8 @@ def test_same_table_with_one_or_two_workers_and_on_dask(small, tmp_path):
 def test_a_failing_point_is_reported_and_the_others_complete(small, tmp_path):
     text = edit(SMALL, 'key = "sensors.seed"\nvalues = [1, 2]', 'key = "identify.link"\nvalues = ["link6", "base"]')
     path = tmp_path / "fails.toml"
-    text = edit(text, "[sweep]\n", "[sweep]\npoint_figures = true\n")  # the points' figures too
+    # the points' figures too; the sweep's figure of one metric (a panel per metric: six cost a second of drawing)
+    text = edit(text, "[sweep]\n", '[sweep]\npoint_figures = true\nmetrics = ["m: RMS error % (3 draws) / MC"]\n')
     path.write_text(edit(text, "values = [0.1, 1.0]", "values = [1.0]"))  # two points: one fails
     with pytest.raises(SweepFailure, match=r"1 of 2 sweep points failed .*identify\.link = base.*the base is known"):
         run_study(path, tmp_path / "out", quiet=True, workers=1)  # a point's failure comes back as from a pool's worker
@@ -102,7 +103,8 @@ def test_a_failing_point_is_reported_and_the_others_complete(small, tmp_path):
     assert [p["ok"] for p in summary["points"]] == [True, False]
     assert "the base is known" in summary["points"][1]["error"]
     table = (tmp_path / "out" / "sweep.md").read_text()
-    assert table.count("FAILED") == 1
+    assert table.count("FAILED") == 1 and "m: RMS error % (3 draws) / MC" in table and "/ EM" not in table
+    assert (tmp_path / "out" / "sweep.png").exists() and (tmp_path / "out" / "sweep.pdf").exists()
     assert (tmp_path / "out" / "points" / "001" / "summary.json").exists()
     pngs, pdfs = (sorted(p.stem for p in (tmp_path / "out" / "points" / "001").glob(f"*.{e}")) for e in ("png", "pdf"))
     assert pngs and pngs == pdfs
@@ -149,7 +151,7 @@ def test_interrupted_run_leaves_previous_results_intact(small, tmp_path):
     while time.time() < deadline and not partial:  # wait until it is writing its temporary folder
         time.sleep(0.2)
         partial = list(out.parent.glob(".small.*.partial"))
-    time.sleep(1.0)
+    time.sleep(0.3)  # (into its point: its 400 draws take seconds)
     os.killpg(proc.pid, signal.SIGKILL)
     proc.wait()
     assert partial, "the run never started writing"
