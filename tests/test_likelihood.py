@@ -162,9 +162,9 @@ def test_design_keeps_the_limits_and_gains_information(model):
 
 def test_design_keeps_a_torque_limit(model, paper_loaded):
     """The torques the designed motion needs (simulated on the true robot, at 1 kHz) stay within a limit
-    set below what the design without one needs. (25 iterations: the limited design's peak is then within 0.5 %
-    of the limit, the constraint active, as at 40, at 60 % of the CPU.)"""
-    kwargs = dict(trials=1, duration=3.0, harmonics=3, rate_hz=200.0, max_iter=25)
+    set below what the design without one needs. (30 iterations: the limit pushed 5 % out on either side is
+    caught, as at 40; at 25 the upper side was not, at 60 % of 40's CPU.)"""
+    kwargs = dict(trials=1, duration=3.0, harmonics=3, rate_hz=200.0, max_iter=30)
     free = design(model, THETA, TABLE3_NOISE, lk.DATA["EM"], **kwargs)
     peak = np.abs(run_trial(paper_loaded, free.trials[0], 1000.0).tau).max()
     limit = 0.6 * peak
