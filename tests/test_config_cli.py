@@ -8,7 +8,7 @@ import re
 import pytest
 
 from conftest import ROOT
-from helpers import ONE_TRIAL, edit, edits, ffsr_here, interruptible, study_text
+from helpers import ONE_TRIAL, edit, edits, ffsr_here, study_text
 from framework import runner
 from framework.config import Key, check, spec_class, spec_of
 from framework.errors import ConfigError
@@ -237,32 +237,5 @@ def test_a_sweep_on_a_cluster_without_workers_fails_its_points_instead_of_waitin
     assert (tmp_path / "o" / "summary.json").exists()  # written, the failures marked
 
 
-def test_ctrl_c_on_a_sweep_of_busy_workers_stops_them_at_once(tmp_path):
-    """The workers' pool catches the SIGTERM that stops a task and runs its next queued call: a stopped sweep
-    waited for every queued point (41 s for four workers). Now each worker ends after unwinding."""
-    import os
-    import signal
-    import subprocess
-    import sys
-    import time
-
-    (tmp_path / "s.toml").write_text(study_text("table3") + '\n[[sweep.axes]]\nkey = "sensors.seed"\n'
-                                     'values = [1, 2, 3, 4, 5, 6]\n')
-    scratch = tmp_path / "tmp"
-    scratch.mkdir()
-    proc = subprocess.Popen([sys.executable, "-m", "framework", "run", str(tmp_path / "s.toml"), "--out",
-                             str(tmp_path / "o"), "--workers", "2"], cwd=ROOT, stderr=subprocess.PIPE, text=True,
-                            env={**os.environ, "TMPDIR": str(scratch)}, preexec_fn=interruptible)
-    line = proc.stderr.readline()  # the sweep's first line: the workers are starting
-    assert "sweep of 6 points" in line, line
-    deadline = time.time() + 120
-    while time.time() < deadline and len(list(scratch.glob("ffsr-sweep-*/ffsr-point-*"))) < 2:
-        time.sleep(0.2)  # until both workers run a point, four more queued (each point takes seconds)
-    time.sleep(0.5)  # well inside their points (a worker still starting one has no handler yet)
-    assert len(list(scratch.glob("ffsr-sweep-*/ffsr-point-*"))) == 2, "the points never started"
-    start = time.perf_counter()
-    proc.send_signal(signal.SIGINT)
-    err = proc.communicate(timeout=60)[1]
-    assert proc.returncode == 130 and "interrupted" in err and "Traceback" not in err, err
-    assert time.perf_counter() - start < 6
-    assert not (tmp_path / "o").exists() and not list(tmp_path.glob(".o*"))
+# a Ctrl-C (or SIGTERM) on a sweep of busy workers with points queued stops them at once, with its line and exit
+# code: tests/test_sweep.py::test_a_stopped_sweep_cleans_up_after_itself

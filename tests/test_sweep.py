@@ -151,7 +151,7 @@ def test_interrupted_run_leaves_previous_results_intact(small, tmp_path):
     while time.time() < deadline and not partial:  # wait until it is writing its temporary folder
         time.sleep(0.2)
         partial = list(out.parent.glob(".small.*.partial"))
-    time.sleep(0.3)  # (into its point: its 400 draws take seconds)
+    time.sleep(0.3)  # (into its point: its 400 draws take a second)
     os.killpg(proc.pid, signal.SIGKILL)
     proc.wait()
     assert partial, "the run never started writing"
@@ -181,10 +181,11 @@ def test_a_result_set_aside_by_a_killed_swap_is_restored(tmp_path):
 
 @pytest.mark.parametrize("how, code", [("SIGTERM", 143), ("SIGINT", 130)])
 def test_a_stopped_sweep_cleans_up_after_itself(small, tmp_path, how, code):
-    """SIGTERM (to the program) or Ctrl-C (SIGINT to its process group) mid-sweep on two workers: the
-    workers stop, no temporary folder is left (neither beside the target nor in the system's temporary
-    folder), the exit code says why, and no worker prints a stray traceback."""
-    small.write_text(edit(small.read_text(), "draws = 3", "draws = 400"))
+    """SIGTERM (to the program) or Ctrl-C (SIGINT to its process group) mid-sweep on two workers, two more
+    points queued: the workers stop at once (a stop that awaited the points took 41 s for four workers), no
+    temporary folder is left (neither beside the target nor in the system's temporary folder), the exit code
+    and its line say why, and no worker prints a stray traceback."""
+    small.write_text(edit(small.read_text(), "draws = 3", "draws = 4000"))  # 8 s a point: stopped, not awaited
     out, scratch = tmp_path / "results" / "small", tmp_path / "tmp"
     out.parent.mkdir()
     scratch.mkdir()
@@ -195,12 +196,15 @@ def test_a_stopped_sweep_cleans_up_after_itself(small, tmp_path, how, code):
     while time.time() < deadline and len(list(scratch.glob("ffsr-sweep-*/ffsr-point-*"))) < 2:
         time.sleep(0.2)  # wait until both workers run a point (a worker still starting has no handler yet)
     assert len(list(scratch.glob("ffsr-sweep-*/ffsr-point-*"))) == 2, "the points never started"
+    start = time.perf_counter()
     if how == "SIGTERM":
         proc.send_signal(signal.SIGTERM)
     else:
         os.killpg(proc.pid, signal.SIGINT)
     _, err = proc.communicate(timeout=60)
     assert proc.returncode == code, err
+    assert time.perf_counter() - start < 6
+    assert ("interrupted" if how == "SIGINT" else "terminated") in err.strip().splitlines()[-1], err
     assert not list(out.parent.iterdir()) and not list(scratch.iterdir())
     assert "Traceback" not in err and "Exception ignored" not in err, err
 
