@@ -23,6 +23,7 @@ SMALL = f"""study = "identification"
 title = "a small noise sweep"
 
 [sweep]
+metrics = ["m: RMS error % (3 draws) / MC", "m: RMS error % (3 draws) / EM"]  # the table's and the figure's
 [[sweep.axes]]
 key = "sensors.noise_scale"
 values = [0.1, 1.0]
@@ -69,6 +70,10 @@ def test_same_table_with_one_or_two_workers_and_on_dask(small, tmp_path):
     assert not list((tmp_path / "two").rglob("*.png")) and (tmp_path / "two" / "sweep.md").exists()
     assert len(one["points"]) == 4 and all(p["ok"] for p in one["points"])
     assert [p["values"] for p in one["points"]] == [p["values"] for p in two["points"]]
+    # the table and figure show the two metrics asked for (one panel: six panels cost a second of drawing); the
+    # summary keeps all twelve of every point, the same on two workers
+    assert len(one["points"][0]["metrics"]) == 12 and [p["metrics"] for p in one["points"]] == [
+        p["metrics"] for p in two["points"]]
     # the noise level matters and the seed too: the points are really different runs
     metrics = [p["metrics"]["m: RMS error % (3 draws) / MC"] for p in one["points"]]
     assert metrics[0] < metrics[2]
@@ -87,15 +92,15 @@ def test_same_table_with_one_or_two_workers_and_on_dask(small, tmp_path):
     # two workers above finish out of order; here what matters is that the points run on Dask
     distributed = require("dask.distributed", "sweeps on a Dask cluster")
     with distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=True, dashboard_address=None) as cluster:
-        run_study(small, tmp_path / "dask", quiet=True, scheduler=cluster.scheduler_address, figures=False)
+        dask = run_study(small, tmp_path / "dask", quiet=True, scheduler=cluster.scheduler_address, figures=False)
     assert (tmp_path / "dask" / "sweep.csv").read_text() == table
+    assert [p["metrics"] for p in dask["points"]] == [p["metrics"] for p in one["points"]]
 
 
 def test_a_failing_point_is_reported_and_the_others_complete(small, tmp_path):
     text = edit(SMALL, 'key = "sensors.seed"\nvalues = [1, 2]', 'key = "identify.link"\nvalues = ["link6", "base"]')
     path = tmp_path / "fails.toml"
-    # the points' figures too; the sweep's figure of one metric (a panel per metric: six cost a second of drawing)
-    text = edit(text, "[sweep]\n", '[sweep]\npoint_figures = true\nmetrics = ["m: RMS error % (3 draws) / MC"]\n')
+    text = edit(text, "[sweep]\n", "[sweep]\npoint_figures = true\n")  # the points' figures too
     path.write_text(edit(text, "values = [0.1, 1.0]", "values = [1.0]"))  # two points: one fails
     with pytest.raises(SweepFailure, match=r"1 of 2 sweep points failed .*identify\.link = base.*the base is known"):
         run_study(path, tmp_path / "out", quiet=True, workers=1)  # a point's failure comes back as from a pool's worker
@@ -103,7 +108,7 @@ def test_a_failing_point_is_reported_and_the_others_complete(small, tmp_path):
     assert [p["ok"] for p in summary["points"]] == [True, False]
     assert "the base is known" in summary["points"][1]["error"]
     table = (tmp_path / "out" / "sweep.md").read_text()
-    assert table.count("FAILED") == 1 and "m: RMS error % (3 draws) / MC" in table and "/ EM" not in table
+    assert table.count("FAILED") == 1 and "m: RMS error % (3 draws) / EM" in table and "a1: " not in table
     assert (tmp_path / "out" / "sweep.png").exists() and (tmp_path / "out" / "sweep.pdf").exists()
     assert (tmp_path / "out" / "points" / "001" / "summary.json").exists()
     pngs, pdfs = (sorted(p.stem for p in (tmp_path / "out" / "points" / "001").glob(f"*.{e}")) for e in ("png", "pdf"))
