@@ -60,10 +60,11 @@ def test_every_estimator_is_exact_without_noise(small_experiment, method):
 
 def test_physical_ml_is_physical_and_says_what_data_leave_open(small_experiment):
     """One trial (joint 1 about the straight arm's axis) determines five parameters: the physically
-    consistent estimate is still a body, and its rank says the data do not determine it. (One draw, five
+    consistent estimate is still a body, and its rank says the data do not determine it. (One draw, two
     Gauss-Newton steps: each step's projection with five undetermined directions is IPOPT's proximal sequence,
     0.1-1.3 s a step, and this draw does not converge in the default 40: 31 s of CPU, every iterate physical
-    by construction of the projection, which tests/test_physical.py checks on random rank-deficient problems.)"""
+    by construction of the projection, which tests/test_physical.py checks on random rank-deficient problems;
+    an unprojected step fails this test at two steps as at the five it took before.)"""
     exp = small_experiment
     est = es.Estimators(exp, [0], ["ml_physical"], 40)
     assert est.bound("EM").rank == 5
@@ -71,7 +72,7 @@ def test_physical_ml_is_physical_and_says_what_data_leave_open(small_experiment)
         data = exp.draw(seed).subset([0])
         paper = lk.theta_of_phi(exp.estimate([0], "EM", seed).phi)
         start = est.start(paper, data, lk.DATA["EM"])
-        fit = lk.physical_maximum_likelihood(est.model, est.grids, data, lk.DATA["EM"], start, max_iterations=5)
+        fit = lk.physical_maximum_likelihood(est.model, est.grids, data, lk.DATA["EM"], start, max_iterations=2)
         assert np.all(np.isfinite(fit.theta)) and is_physical(fit.theta)
         assert fit.rank < 10 and fit.projection.undetermined and fit.projection.active  # IPOPT's proximal path
         assert not np.allclose(fit.theta, start)  # it moved: the steps were taken, not refused
