@@ -23,6 +23,7 @@ SMALL = f"""study = "identification"
 title = "a small noise sweep"
 
 [sweep]
+metrics = ["m: RMS error % (3 draws) / MC", "m: RMS error % (3 draws) / EM"]  # the table's and the figure's
 [[sweep.axes]]
 key = "sensors.noise_scale"
 values = [0.1, 1.0]
@@ -69,6 +70,10 @@ def test_same_table_with_one_or_two_workers_and_on_dask(small, tmp_path):
     assert not list((tmp_path / "two").rglob("*.png")) and (tmp_path / "two" / "sweep.md").exists()
     assert len(one["points"]) == 4 and all(p["ok"] for p in one["points"])
     assert [p["values"] for p in one["points"]] == [p["values"] for p in two["points"]]
+    # the table and figure show the two metrics asked for (one panel: six panels cost a second of drawing); the
+    # summary keeps all twelve of every point, the same on two workers
+    assert len(one["points"][0]["metrics"]) == 12 and [p["metrics"] for p in one["points"]] == [
+        p["metrics"] for p in two["points"]]
     # the noise level matters and the seed too: the points are really different runs
     metrics = [p["metrics"]["m: RMS error % (3 draws) / MC"] for p in one["points"]]
     assert metrics[0] < metrics[2]
@@ -87,8 +92,9 @@ def test_same_table_with_one_or_two_workers_and_on_dask(small, tmp_path):
     # two workers above finish out of order; here what matters is that the points run on Dask
     distributed = require("dask.distributed", "sweeps on a Dask cluster")
     with distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=True, dashboard_address=None) as cluster:
-        run_study(small, tmp_path / "dask", quiet=True, scheduler=cluster.scheduler_address, figures=False)
+        dask = run_study(small, tmp_path / "dask", quiet=True, scheduler=cluster.scheduler_address, figures=False)
     assert (tmp_path / "dask" / "sweep.csv").read_text() == table
+    assert [p["metrics"] for p in dask["points"]] == [p["metrics"] for p in one["points"]]
 
 
 def test_a_failing_point_is_reported_and_the_others_complete(small, tmp_path):
@@ -102,7 +108,8 @@ def test_a_failing_point_is_reported_and_the_others_complete(small, tmp_path):
     assert [p["ok"] for p in summary["points"]] == [True, False]
     assert "the base is known" in summary["points"][1]["error"]
     table = (tmp_path / "out" / "sweep.md").read_text()
-    assert table.count("FAILED") == 1
+    assert table.count("FAILED") == 1 and "m: RMS error % (3 draws) / EM" in table and "a1: " not in table
+    assert (tmp_path / "out" / "sweep.png").exists() and (tmp_path / "out" / "sweep.pdf").exists()
     assert (tmp_path / "out" / "points" / "001" / "summary.json").exists()
     pngs, pdfs = (sorted(p.stem for p in (tmp_path / "out" / "points" / "001").glob(f"*.{e}")) for e in ("png", "pdf"))
     assert pngs and pngs == pdfs
@@ -149,7 +156,7 @@ def test_interrupted_run_leaves_previous_results_intact(small, tmp_path):
     while time.time() < deadline and not partial:  # wait until it is writing its temporary folder
         time.sleep(0.2)
         partial = list(out.parent.glob(".small.*.partial"))
-    time.sleep(1.0)
+    time.sleep(0.3)  # (into its point: its 400 draws take a second)
     os.killpg(proc.pid, signal.SIGKILL)
     proc.wait()
     assert partial, "the run never started writing"
@@ -179,10 +186,11 @@ def test_a_result_set_aside_by_a_killed_swap_is_restored(tmp_path):
 
 @pytest.mark.parametrize("how, code", [("SIGTERM", 143), ("SIGINT", 130)])
 def test_a_stopped_sweep_cleans_up_after_itself(small, tmp_path, how, code):
-    """SIGTERM (to the program) or Ctrl-C (SIGINT to its process group) mid-sweep on two workers: the
-    workers stop, no temporary folder is left (neither beside the target nor in the system's temporary
-    folder), the exit code says why, and no worker prints a stray traceback."""
-    small.write_text(edit(small.read_text(), "draws = 3", "draws = 400"))
+    """SIGTERM (to the program) or Ctrl-C (SIGINT to its process group) mid-sweep on two workers, two more
+    points queued: the workers stop at once (a stop that awaited the points took 41 s for four workers), no
+    temporary folder is left (neither beside the target nor in the system's temporary folder), the exit code
+    and its line say why, and no worker prints a stray traceback."""
+    small.write_text(edit(small.read_text(), "draws = 3", "draws = 4000"))  # 8 s a point: stopped, not awaited
     out, scratch = tmp_path / "results" / "small", tmp_path / "tmp"
     out.parent.mkdir()
     scratch.mkdir()
@@ -193,12 +201,15 @@ def test_a_stopped_sweep_cleans_up_after_itself(small, tmp_path, how, code):
     while time.time() < deadline and len(list(scratch.glob("ffsr-sweep-*/ffsr-point-*"))) < 2:
         time.sleep(0.2)  # wait until both workers run a point (a worker still starting has no handler yet)
     assert len(list(scratch.glob("ffsr-sweep-*/ffsr-point-*"))) == 2, "the points never started"
+    start = time.perf_counter()
     if how == "SIGTERM":
         proc.send_signal(signal.SIGTERM)
     else:
         os.killpg(proc.pid, signal.SIGINT)
     _, err = proc.communicate(timeout=60)
     assert proc.returncode == code, err
+    assert time.perf_counter() - start < 6
+    assert ("interrupted" if how == "SIGINT" else "terminated") in err.strip().splitlines()[-1], err
     assert not list(out.parent.iterdir()) and not list(scratch.iterdir())
     assert "Traceback" not in err and "Exception ignored" not in err, err
 
