@@ -61,8 +61,8 @@
   </joint>
   <link name="link6">
     <!-- identified inertial of the whole body (link 'link6' and the links fixed to it) by maximum likelihood from the EM data of the designed trials, seed 1 -->
-    <inertial><origin xyz="0.7195095947236744 -0.0001607427595876142 0.00022331409437717037" rpy="0 0 0"/><mass value="105.0567203620963"/>
-      <inertia ixx="9.693128426621177" ixy="0.2200562261913022" ixz="0.16608909551651985" iyy="12.962256004001727" iyz="0.05571543783588584" izz="13.708299142341993"/></inertial>
+    <inertial><origin xyz="0.7195095947236774 -0.0001607427595958127 0.0002233140943890117" rpy="0 0 0"/><mass value="105.05672036209623"/>
+      <inertia ixx="9.693128426621028" ixy="0.220056226191141" ixz="0.16608909551714854" iyy="12.962256004004876" iyz="0.05571543783735974" izz="13.708299142342494"/></inertial>
   </link>
   <joint name="hand_joint" type="fixed">
     <parent link="link6"/><child link="hand"/>

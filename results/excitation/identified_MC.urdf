@@ -61,8 +61,8 @@
   </joint>
   <link name="link6">
     <!-- identified inertial of the whole body (link 'link6' and the links fixed to it) by maximum likelihood from the MC data of the designed trials, seed 1 -->
-    <inertial><origin xyz="0.7205781165730818 0.000480928376771429 -0.0013122820454820835" rpy="0 0 0"/><mass value="104.92396710796706"/>
-      <inertia ixx="9.893258904598472" ixy="-0.2886422405077263" ixz="-0.7048960518503316" iyy="12.7339801924379" iyz="0.2654243428966613" izz="13.974315955899804"/></inertial>
+    <inertial><origin xyz="0.7205781165730865 0.0004809283767626018 -0.0013122820454761397" rpy="0 0 0"/><mass value="104.92396710796692"/>
+      <inertia ixx="9.893258904596832" ixy="-0.28864224050912074" ixz="-0.7048960518498498" iyy="12.733980192442864" iyz="0.26542434289896577" izz="13.97431595590085"/></inertial>
   </link>
   <joint name="hand_joint" type="fixed">
     <parent link="link6"/><child link="hand"/>
