@@ -6,7 +6,8 @@
     python benchmarks/bench_studies.py --profile 0      # the run times only
 
 First the run times: ``ffsr all`` into a temporary results folder (its wall and CPU time, and each study's
-``run_time_s`` from its summary; studies run side by side, so they add up to more than the wall time).
+``run_time_s`` and ``cpu_time_s`` from its summary; studies run side by side, so they add up to more than the wall
+time).
 Then each of the two slowest studies is run again alone, in this process (warm: once plain, then under
 cProfile; what it needs read from the project's results/), and its time
 split by phase: the cumulative time of the functions that make each phase (simulation, design,
@@ -109,11 +110,12 @@ def run_all(results: Path, cache: str | None, workers: int) -> tuple[float, floa
     return wall, after.ru_utime - before.ru_utime + after.ru_stime - before.ru_stime
 
 
-def run_times(results: Path) -> dict[str, float]:
+def run_times(results: Path) -> dict[str, tuple[float, float]]:
+    """Per study, its run time and CPU time (wall and CPU seconds; CPU NaN in a summary older than ``cpu_time_s``)."""
     out = {}
     for path in sorted(results.glob("*/summary.json")):
         summary = json.loads(path.read_text())
-        out[path.parent.name] = float(summary["run_time_s"])
+        out[path.parent.name] = float(summary["run_time_s"]), float(summary.get("cpu_time_s", float("nan")))
     return out
 
 
@@ -172,11 +174,12 @@ def main() -> None:
         times = run_times(results)
         if wall is not None:
             print(f"ffsr all: {wall:.1f} s wall, {cpu:.1f} s CPU (load average now {os.getloadavg()[0]:.2f})")
-        print(f"{'study':<22} {'kind':<16} {'run time [s]':>12}")
-        for stem, seconds in sorted(times.items(), key=lambda kv: -kv[1]):
-            print(f"{stem:<22} {kind_of(stem):<16} {seconds:12.1f}")
-        print(f"{'sum of the studies':<39} {sum(times.values()):12.1f}")
-        for stem in sorted(times, key=lambda s: -times[s])[: args.profile]:
+        print(f"{'study':<22} {'kind':<16} {'run time [s]':>12} {'CPU [s]':>9}")
+        for stem, (seconds, cpu_s) in sorted(times.items(), key=lambda kv: -kv[1][0]):
+            print(f"{stem:<22} {kind_of(stem):<16} {seconds:12.1f} {cpu_s:9.1f}")
+        print(f"{'sum of the studies':<39} {sum(w for w, _ in times.values()):12.1f} "
+              f"{sum(c for _, c in times.values()):9.1f}")
+        for stem in sorted(times, key=lambda s: -times[s][0])[: args.profile]:
             kind = kind_of(stem)
             plain, stats = profile(stem)
             total, split = phases(stats, kind)
