@@ -164,7 +164,8 @@ def test_a_saved_config_runs_from_its_result_folder(tmp_path):
     again = tmp_path / "again"
     runner.run_study(saved, again, quiet=True, figures=False)
     first, second = (json.loads((d / "summary.json").read_text()) for d in (out, again))
-    for summary in (first, second):
+    for summary in (first, second):  # (a run's CPU time: its process's and its children's, at most every core's)
+        assert 0 < summary["cpu_time_s"] <= (os.cpu_count() or 1) * summary["run_time_s"] + 0.5, summary
         del summary["provenance"], summary["run_time_s"], summary["cpu_time_s"], summary["config"]["name"]
     assert first == second and first["study"] == "table2"
     assert runner.default_out(saved, "table2") == out  # without --out it writes that result again
