@@ -245,13 +245,13 @@ class Identification:
             if set(REGRESSION) & set(self.names) else None
         self.nodes, self.max_iterations = cfg["nodes"], cfg["max_iterations"]
         self.joint_channels = tuple(c for c in nu.JOINT_CHANNELS if all(c in log.measured for log in self.logs))
-        self.model = nu.JointSignalModel(self.robot, ident["link"]) if {"ml", "ml_physical"} & set(self.names) \
-            else None
-        for log in self.logs if self.model is not None else ():
+        likelihood = bool({"ml", "ml_physical"} & set(self.names))
+        for log in self.logs if likelihood else ():  # (refused before the likelihood's model is built)
             if len(log.record.t) < 2 * self.nodes:
                 raise ConfigError(f"{log.path}: {len(log.record.t)} samples are too few for the likelihood's "
                                   f"{self.nodes} nodes per trial ({where} [estimators] key 'nodes': it needs at least "
                                   "twice as many samples as nodes); lower nodes or give a longer log")
+        self.model = nu.JointSignalModel(self.robot, ident["link"]) if likelihood else None
 
     def regression(self, method: str) -> dict:
         """The least-squares estimators' θ, standard errors (θ coordinates) and identifiability (against the
