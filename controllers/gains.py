@@ -78,15 +78,18 @@ class Gains:
         acceleration produced per unit of reference acceleration; the identity
         (default) for a controller whose model is exact.
         """
+        _, B = error_plant()
+        return _control().ss(self.closed_loop(M), B, np.hstack([np.eye(AXES), np.zeros((AXES, AXES))]), 0)
+
+    def closed_loop(self, M=None) -> np.ndarray:
+        """The state matrix ``A - B M K`` of :meth:`error_dynamics` (``M``: its loop gain, default the identity)."""
         A, B = error_plant()
         M = np.eye(AXES) if M is None else np.asarray(M, dtype=float)
-        return _control().ss(A - B @ M @ self.K, B, np.hstack([np.eye(AXES), np.zeros((AXES, AXES))]), 0)
+        return A - B @ M @ self.K
 
     def poles(self, M=None) -> np.ndarray:
         """Poles of :meth:`error_dynamics`, slowest (largest real part) first."""
-        A, B = error_plant()
-        M = np.eye(AXES) if M is None else np.asarray(M, dtype=float)
-        p = np.linalg.eigvals(A - B @ M @ self.K).astype(complex)  # (what python-control's poles() computes)
+        p = np.linalg.eigvals(self.closed_loop(M)).astype(complex)  # (what python-control's poles() computes)
         return p[np.lexsort((p.imag, -p.real))]
 
 

@@ -34,7 +34,7 @@ from controllers.closed_loop import runs as loop_runs
 from controllers.ekf import in_band
 
 from ..budget import check_memory
-from ..config import Key, check, in_results, read_toml
+from ..config import Key, in_results, read_toml
 from ..errors import ConfigError, FrameworkError
 from ..inertia import from_sharp, is_physical
 from ..memo import memo
@@ -122,14 +122,13 @@ class Identifications:
         for trials in dict.fromkeys(s["trials"] for s in self.setups):
             names = list(dict.fromkeys(s["estimator"] for s in self.setups if s["trials"] == trials))
             methods = list(dict.fromkeys(s["data"] for s in self.setups if s["trials"] == trials))
-            if trials == "designed":  # every data kind, as the excitation study identifies them (a draw's EM
-                # likelihood started from its MC one): its identifications of the same draws are read from the
-                # memo, not run again
+            designed = trials == "designed"
+            if designed:  # every data kind, as the excitation study identifies them (a draw's EM likelihood
+                # started from its MC one): its identifications of the same draws are read from the memo, not run
                 methods = list(dict.fromkeys([*base["identify"]["methods"], *methods]))
-            sub = {**base, "identify": {**base["identify"], "methods": methods}}
-            if trials == "designed":
-                sub["trials"] = base["_designed"]
-            nodes = cfg["nodes_designed" if trials == "designed" else "nodes"]
+            sub = {**base, "identify": {**base["identify"], "methods": methods},
+                   "trials": base["_designed"] if designed else base["trials"]}
+            nodes = cfg["nodes_designed" if designed else "nodes"]
             instants = base["estimators"]["instants"]
             key = {"experiment": {k: v for k, v in sub.items() if k not in ("_source", "title", "study")},
                    "robot_file": hashlib.sha256(Path(sub["robot"]["urdf"]).read_bytes()).hexdigest(),
@@ -185,8 +184,7 @@ def _designed(name: str | None, where: str, base: Path) -> list[dict]:
     if not path.is_file():
         raise ConfigError(f"{where} [identification] key 'designed': {path} not found; run the excitation study "
                           "first (ffsr run studies/excitation.toml)")
-    data = read_toml(path)
-    return check({"trials": data.get("trials")}, {"trials": ident.SCHEMA["trials"]}, str(path), path.parent)["trials"]
+    return ident.checked_trials(read_toml(path), str(path), path.parent)
 
 
 def inject(s: control.Setup, theta: np.ndarray, link: str, how: str) -> tuple[object, bool]:

@@ -28,7 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from ..budget import check_memory
-from ..config import Key, check, dump_toml
+from ..config import Key, dump_toml
 from ..errors import ConfigError
 from ..identification import excitation as ex
 from ..identification import likelihood as lk
@@ -306,9 +306,8 @@ def designed_experiment(config: dict, trials, stem: str) -> ident.Experiment:
     through its degrees): so their records are the same bits as a before/after study's, which then reads this
     study's identifications of them from the memo (:meth:`~framework.studies.estimators.Estimators.fingerprint`)."""
     where = config["_source"]
-    data = tomllib.loads(_trials_toml(trials))
-    read = check({"trials": data["trials"]}, {"trials": ident.SCHEMA["trials"]}, where, Path(where).parent)
-    return ident.Experiment(ident.experiment_spec({**config, "trials": read["trials"]}), label=stem)
+    read = ident.checked_trials(tomllib.loads(_trials_toml(trials)), where, Path(where).parent)
+    return ident.Experiment(ident.experiment_spec({**config, "trials": read}), label=stem)
 
 
 def _trials_toml(trials) -> str:

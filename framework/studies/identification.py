@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..config import Key, read_toml
+from ..config import Key, check, read_toml
 from ..errors import ConfigError
 from ..holds import MODES
 from ..identification import PARAMETERS, add_noise, fit_operator, interior_samples
@@ -127,6 +127,12 @@ SCHEMA = {
         "atol": Key("float", 1e-13, doc="solver absolute tolerance", minimum=0.0),
     },
 }
+
+
+def checked_trials(data: dict, where: str, base: Path) -> list[dict]:
+    """The ``[[trials]]`` of a TOML table (e.g. the excitation study's ``designed_trials.toml``), checked as an
+    identification config's trials (``where``: what to name in a refusal; ``base``: its folder)."""
+    return check({"trials": data.get("trials")}, {"trials": SCHEMA["trials"]}, where, base)["trials"]
 
 
 def experiment_spec(config: dict):
