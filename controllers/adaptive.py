@@ -43,10 +43,8 @@ from framework.config import Key
 from framework.errors import ConfigError, IdentificationError, ModelError
 from framework.identification.likelihood import scales
 from framework.identification.physical import nearest_physical
-from framework.identification.regressors import Regressors
-from framework.layout import StateLayout
+from framework.identification.regressors import Regressors, mc_measurement
 from framework.inertia import PARAMETER_NAMES, BodyInertia, is_physical, theta_of_phi
-from framework.sensing import quat_matrix, rotate
 from framework.model import Robot
 from framework.urdf import Inertial, check_inertial
 
@@ -56,18 +54,6 @@ from .rac import JACOBIANS, ControlSettings, DampedLeastSquares, ResolvedAcceler
 from .task import Task
 
 PARAMETERS = 10
-
-
-def mc_measurement(x, n: int) -> np.ndarray:
-    """The MC measurement (layout of :data:`framework.identification.regressors.MEASUREMENTS`) of a state, or one
-    row per state of ``x`` (K, nx): ``q``, ``q_dot``, and ``v_B``, ``w_B`` turned from Σ_I into the base frame;
-    the accelerations, which the MC equations do not use, are zero."""
-    x = np.asarray(x, dtype=float)
-    X = StateLayout(n).view(np.atleast_2d(x))
-    to_base = quat_matrix(X.quat_B).transpose(0, 2, 1)  # quat_B: base frame -> Σ_I
-    zeros = np.zeros((len(X.q), n))
-    out = np.hstack([X.q, X.qd, zeros, rotate(to_base, X.v_B), rotate(to_base, X.w_B), np.zeros((len(X.q), 6))])
-    return out if x.ndim == 2 else out[0]
 
 
 class Solution(NamedTuple):

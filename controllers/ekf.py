@@ -27,13 +27,12 @@ EKF of spacecraft attitude). Its parts:
   (:meth:`Filter.track`), the filter allows a model error (white accelerations of every coordinate, base
   included), stops imposing the model's conservation laws and trusts its predicted accelerations less: a wrong
   model gives way to the readings, and the true model's filter stays the plain EKF;
-* **identification** (the runs whose controller names a link, ``identifies``): besides the run's filter, a
-  learning filter with the link's ten standard inertial parameters ``xi = (m, m c, I_O)`` in its state (constant,
-  the prior centred on the model's own body, ``prior_sigma``): the dynamics depend on them, and the momentum,
-  linear in them given the state, is their pseudo-measurement (the MC equations, their state errors the errors in
-  variables). :meth:`ExtendedKalman.identified` offers its estimate to the controller, which decides; the run's
-  own filter takes what the controller adopts (:meth:`ExtendedKalman.adopted`), so the learning filter's state
-  estimate never reaches the loop.
+* **identification** (the runs whose controller names a link, ``identifies``): the link's parameters fitted to
+  the momentum the run's state estimates show (:class:`controllers.momentum_fit.MomentumFit`, every
+  :data:`FIT_EVERY` s: the base's linear velocity a nuisance, the estimates' stated errors of the other velocities
+  the errors in the variables). :meth:`ExtendedKalman.identified` offers its estimate to the controller, which
+  decides; the run's filter takes what the controller adopts (:meth:`ExtendedKalman.adopted`). Such a run has its
+  own covariance (its model may change).
 
 Stacked: one instance for the runs side by side, every model call one mapped call, the covariance algebra
 batched NumPy, and runs of one model and controller share one covariance (``share_covariance``).
@@ -52,19 +51,15 @@ from scipy.spatial.transform import Rotation
 
 from framework.compiled import Columns
 from framework.config import Key
-from framework.dynamics import PARAMS_PER_BODY
 from framework.sensing import quat_matrix, rotate, turn
 
-from .discrete import (SUBSTEPS, body_jacobian, conservation_function, dynamics_jacobian, forward_function, pi_of_theta,
-                       plant_step_function, theta_of_pi)
+from .momentum_fit import MomentumFit
+from .discrete import SUBSTEPS, conservation_function, dynamics_jacobian, forward_function, plant_step_function
 
 SIGNALS = ("x", "q", "qd", "qdd", "r_B", "xy", "quat_B", "yaw", "v_B", "w_B", "a_B", "alpha_B")
 BIASED = ("v_B", "w_B", "a_B", "alpha_B")  # the signals a bias state can join
-PRIOR_SIGMA = (100.0,) + (100.0,) * 3 + (100.0,) * 6  # xi = (m, m c, I_O#): kg, kg m, kg m^2
 CONSERVED = 9  # the conserved quantities: linear and angular momentum (6), the system mass centre (3)
 ITERATIONS = 1  # of the base's move onto the conservation laws: after one the violation is below 1e-14 of them
-ITERATED = 2  # Gauss-Newton iterations of the identified body's momentum pseudo-measurement
-MOMENTUM_SIGMA = 1.0  # N s, N m s: the identified body's momentum pseudo-measurement (soft: it is learning)
 FLOOR = 1e-18  # the smallest measurement variance (an exact signal: 1e-9 of its unit, round-off beside the sensors')
 # The linearisation's allowance, process noise per step in every state coordinate: 1e-9 (m, rad, m/s, rad/s) and
 # INFLATION of the coordinate's own standard deviation. The truth's error leaves the linear model at second order;
@@ -76,6 +71,7 @@ FLOOR = 1e-18  # the smallest measurement variance (an exact signal: 1e-9 of its
 LINEARISATION, INFLATION = 1e-9, 0.003
 BAND = 0.95  # the two-sided chi-square band of the NEES
 MEMORY, TRUSTED = 10, 1.5  # the model's doubt: the innovations' memory (instants) and the largest ratio trusted
+FIT_EVERY = 0.2  # s: how often the identified body's momentum fit is computed again
 DOUBT = 100.0  # the largest doubt: its model error's variance, in model_sigma^2
 
 OPTIONS = {
@@ -97,11 +93,6 @@ OPTIONS = {
                        "innovations say the model does not explain them: white accelerations (m/s^2, rad/s^2) of every "
                        "coordinate, base included, times the square root of the excess (0: never; the true model's "
                        "filter is the plain EKF)"),
-    "prior_sigma": Key("floats", list(PRIOR_SIGMA), length=10, minimum=0.0, doc="identifying a link: the prior's "
-                       "standard deviations of its standard inertial parameters (mass, kg; first moment m c, kg m; "
-                       "inertia about the link's origin, 6 entries, kg m^2)"),
-    "momentum_sigma": Key("float", MOMENTUM_SIGMA, minimum=0.0, doc="identifying a link: the momentum "
-                          "pseudo-measurement's standard deviation (N s, N m s)"),
 }
 
 
@@ -193,16 +184,15 @@ class ErrorState:
 
 @dataclass
 class Belief:
-    """A filter's estimate of its runs at one instant: states ``x`` (k, nx), biases ``b`` (k, nb), parameters
-    ``xi`` (k, 10 or 0) and the error covariance ``P`` (k, d, d)."""
+    """A filter's estimate of its runs at one instant: states ``x`` (k, nx), biases ``b`` (k, nb) and the error
+    covariance ``P`` (k, d, d)."""
 
     x: np.ndarray
     b: np.ndarray
-    xi: np.ndarray
     P: np.ndarray
 
     def copy(self) -> "Belief":
-        return Belief(self.x.copy(), self.b.copy(), self.xi.copy(), self.P.copy())
+        return Belief(self.x.copy(), self.b.copy(), self.P.copy())
 
 
 @dataclass
@@ -219,7 +209,7 @@ class Instant:
 
 
 class Filter:
-    """The EKF of runs of one kind: plain, or identifying body ``body`` (its ``xi`` in the state).
+    """The EKF of runs of one kind.
 
     ``groups`` (k,) says which runs share one covariance (0 .. g-1): the covariance algebra (the transition, the
     gains) is done once per group, at its first run's estimate (:attr:`rep`), and every run's own estimate is
@@ -227,9 +217,9 @@ class Filter:
     sensors differ in their gains only through their states (as the kinematic filter's runs, which share theirs);
     each run in its own group is the EKF of each run."""
 
-    def __init__(self, models: list, options: dict, body: int | None, groups: np.ndarray | None = None):
+    def __init__(self, models: list, options: dict, groups: np.ndarray | None = None):
         model = models[0]
-        self.models, self.k, self.body = models, len(models), body
+        self.models, self.k = models, len(models)
         self.group = np.arange(self.k) if groups is None else np.asarray(groups)
         self.g = int(self.group.max()) + 1
         self.rep = np.array([int(np.flatnonzero(self.group == j)[0]) for j in range(self.g)])
@@ -247,41 +237,17 @@ class Filter:
         self.acceleration_sigma = float(options.get("acceleration_sigma", 0.0))
         self.every = int(options.get("jacobian_every", 1))
         self.allowance = float(options.get("model_sigma", 1.0))
-        self.momentum_sigma = float(options.get("momentum_sigma", MOMENTUM_SIGMA))
         biased = {s: tuple(map(float, b)) for s, b in options.get("biases", {}).items()
                   if s in BIASED and s in variances and (b[0] > 0 or b[1] > 0)}
         self.bias = {s: np.arange(err.d + 3 * i, err.d + 3 * i + 3) for i, s in enumerate(biased)}
         self.bias_prior, self.nb = biased, 3 * len(biased)
-        self.ixi = np.arange(err.d + self.nb, err.d + self.nb + PARAMS_PER_BODY) if body is not None else np.arange(0)
-        self.d = err.d + self.nb + len(self.ixi)
-        self.prior_sigma = np.asarray(options.get("prior_sigma", PRIOR_SIGMA), dtype=float)
+        self.d = err.d + self.nb
         self.params = np.array([m.params for m in models])
         k, g = self.k, self.g
         self.step = Columns(plant_step_function(model, int(options.get("substeps", SUBSTEPS))), k, compile=False)
         self.forward = Columns(forward_function(model), k, compile=False)
         self.conserved = Columns(conservation_function(model), k, compile=False)
         self.jacobian = Columns(dynamics_jacobian(model), g, compile=False)
-        self.body_jacobian = Columns(body_jacobian(model, body), g, compile=False) if body is not None else None
-        self.slots = slice(PARAMS_PER_BODY * body, PARAMS_PER_BODY * (body + 1)) if body is not None else None
-
-    # --- the identified body's parameters ---
-
-    def theta(self, xi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """θ (rows, 10) of ``xi`` and ``dθ / dxi`` (rows, 10, 10) (the last asked kept: asked many times a step)."""
-        key = xi.tobytes()
-        if getattr(self, "_theta_key", None) != key:
-            if not hasattr(self, "_theta_map") or self._theta_map[0] != len(xi):
-                self._theta_map = (len(xi), Columns(theta_of_pi(), max(1, len(xi)), label="ekf-theta", c_order=True))
-            theta, dtheta = self._theta_map[1](xi)
-            self._theta_key, self._theta_value = key, (theta, dtheta)
-        return self._theta_value
-
-    def params_of(self, belief: Belief, rows=slice(None)) -> np.ndarray:
-        if self.body is None:
-            return self.params[rows]
-        P = self.params[rows].copy()
-        P[:, self.slots] = self.theta(belief.xi[rows])[0]
-        return P
 
     # --- the start, the steps ---
 
@@ -289,14 +255,10 @@ class Filter:
         P = np.zeros((self.g, self.d, self.d))
         for s, idx in self.bias.items():
             P[:, idx, idx] = self.bias_prior[s][0] ** 2
-        xi = np.zeros((self.k, 0))
-        if self.body is not None:
-            xi = np.array([pi_of_theta(m.params[self.slots]) for m in self.models])
-            P[:, self.ixi, self.ixi] = self.prior_sigma**2
-        self.belief = Belief(np.array(X0, dtype=float), np.zeros((self.k, self.nb)), xi, P)
+        self.belief = Belief(np.array(X0, dtype=float), np.zeros((self.k, self.nb)), P)
         self.start, self.lost = self.belief.copy(), np.zeros(self.k, dtype=bool)
         self.finite_P = P.copy()
-        self.c0 = self.conserved(self.belief.x, self.params_of(self.belief))[0]
+        self.c0 = self.conserved(self.belief.x, self.params)[0]
         self.history: list[Instant] = []
         self.depth = max(self.lags.values(), default=0) + 1
         self.steps, self.J = 0, None
@@ -356,8 +318,6 @@ class Filter:
         Ah, Bh = err.transition(self.J, self.B, belief.x[rep], h)
         A = np.zeros((g, d, d))
         A[:, :err.d, :err.d] = Ah
-        if self.body is not None:  # the state's dependence on the parameters over the step
-            A[:, :err.d, self.ixi] = self.dfdxi * h
         Phi = np.eye(d) + A + 0.5 * A @ A
         G = np.zeros((g, d, Bh.shape[2]))
         G[:, :err.d] = Bh + 0.5 * Ah @ Bh
@@ -376,24 +336,18 @@ class Filter:
             Q[:, idx, idx] += self.bias_prior[s][1] ** 2 * h
         diag = np.einsum("kii->ki", belief.P[:, :err.d, :err.d])
         Q[:, range(err.d), range(err.d)] += LINEARISATION**2 + INFLATION**2 * diag
-        x = self.step(belief.x, tau, np.array([h]), self.params_of(belief))[0]
+        x = self.step(belief.x, tau, np.array([h]), self.params)[0]
         P = Phi @ belief.P @ Phi.transpose(0, 2, 1) + Q
-        return Belief(x, belief.b.copy(), belief.xi.copy(), P), Phi
+        return Belief(x, belief.b.copy(), P), Phi
 
     def jacobians(self, belief: Belief, tau: np.ndarray) -> None:
-        """The forward dynamics' Jacobians at each group's estimate (and in the identified body's ``xi``)."""
+        """The forward dynamics' Jacobians at each group's estimate."""
         rep = self.rep
-        params = self.params_of(belief, rep)
-        _, self.J, self.B = self.jacobian(belief.x[rep], tau[rep], params)
-        if self.body is not None:
-            theta, dtheta = self.theta(belief.xi[rep])
-            dfdtheta, _ = self.body_jacobian(belief.x[rep], tau[rep], params, theta)
-            self.dfdxi = self.err.rates(dfdtheta @ dtheta)
+        _, self.J, self.B = self.jacobian(belief.x[rep], tau[rep], self.params[rep])
 
     def shifted(self, belief: Belief, D: np.ndarray) -> Belief:
         """``belief`` with its estimates moved by error coordinates ``D`` (k, d) (its covariances as they are)."""
-        return Belief(self.err.retract(belief.x, D[:, :self.err.d]), belief.b + D[:, self.err.d:self.err.d + self.nb],
-                      belief.xi + D[:, self.ixi], belief.P)
+        return Belief(self.err.retract(belief.x, D[:, :self.err.d]), belief.b + D[:, self.err.d:], belief.P)
 
     # --- the corrections ---
 
@@ -437,8 +391,7 @@ class Filter:
             at += size
         return y, H, R
 
-    def gain(self, belief: Belief, y: np.ndarray, H: np.ndarray, R: np.ndarray, transfer: bool = True
-             ) -> tuple[Belief, tuple]:
+    def gain(self, belief: Belief, y: np.ndarray, H: np.ndarray, R: np.ndarray) -> tuple[Belief, tuple]:
         """The Kalman update with innovations ``y`` (k, m) and each group's ``H`` (g, m, d), ``R`` (g, m, m) (Joseph
         form); and the runs' normalised innovations squared with their degrees of freedom."""
         P = belief.P
@@ -448,8 +401,7 @@ class Filter:
         out = self.shifted(belief, np.einsum("kij,kj->ki", K[self.group], y))
         I_KH = np.eye(self.d) - K @ H
         out.P = I_KH @ P @ I_KH.transpose(0, 2, 1) + K @ R @ K.transpose(0, 2, 1)
-        self.last_gain = K
-        if transfer and self.depth > 1:  # (kept for the late readings only)
+        if self.depth > 1:  # (kept for the late readings only)
             self.transfer = I_KH if self.transfer is None else I_KH @ self.transfer
         nis = np.einsum("ki,kij,kj->k", y, S_inv[self.group], y)
         return out, (nis, y.shape[1])
@@ -458,67 +410,18 @@ class Filter:
         """The model's momentum and mass centre at their start values. Its dynamics and the process noise (torques,
         :meth:`predict`) conserve both, so the covariance has no spread along them; what the updates leave is the
         estimate's second-order violation, removed by moving the base (its position for the mass centre, its
-        velocities for the momentum: the constraint solved for them). With an identified body the momentum also
-        depends on ``xi``: then first a perfect pseudo-measurement of the momentum (the MC equations), in the
-        directions where the covariance has spread (:func:`conditioned`). Runs whose model is in doubt
-        (``trusted`` False) keep their estimate."""
-        if self.body is not None:  # the constraint soft: moving the base onto it would hide the parameters' error
-            return self.identify(belief, trusted)
+        velocities for the momentum: the constraint solved for them). Runs whose model is in doubt (``trusted``
+        False) keep their estimate."""
         base, base_x = np.r_[self.err.r, self.err.v, self.err.w], np.r_[self.err.x_of["r"], self.err.x_of["v"],
                                                                         self.err.x_of["w"]]
         for _ in range(ITERATIONS):  # the angular momentum is bilinear in the base position and velocities
-            c, C = self.conserved(belief.x, self.params_of(belief))
+            c, C = self.conserved(belief.x, self.params)
             D = np.zeros((self.k, self.d))
             D[:, base] = solve(C[:, :, base_x], np.where(trusted[:, None], self.c0 - c,
                                                          0.0)[:, :, None])[:, :, 0]
             belief = self.shifted(belief, D)
         self.constraint = (C[self.rep], belief.x[self.rep])  # (for nees: each group's, at its estimate)
         return belief
-
-    def identify(self, belief: Belief, trusted: np.ndarray) -> Belief:
-        """The momentum of the model with the identified body conserved (the MC equations: linear in ``xi``, the
-        body's standard parameters, given the state), a pseudo-measurement of ``momentum_sigma`` (soft: the model
-        is being learnt), iterated :data:`ITERATED` times (Gauss-Newton from the prior: bilinear in the state and
-        ``xi``). The start is at rest, so the momentum's start value is zero whatever ``xi``. (The mass centre's
-        conservation is left out here: it needs the base position to 1e-4 m, and the relative navigation's 1 cm
-        biased the mass by tens of kilograms, measured.)"""
-        prior, R = belief, np.broadcast_to(np.diag(np.full(6, self.momentum_sigma**2)), (self.g, 6, 6))
-        for _ in range(ITERATED):
-            c, H = self.constraint_rows(belief)
-            H = H[:, :6]
-            y = np.where(trusted[:, None], self.c0 - c, 0.0)[:, :6] + np.einsum("kij,kj->ki", H, self.delta(belief, prior))
-            belief, _ = self.gain(prior, y, H[self.rep], R, transfer=False)
-        if self.depth > 1:
-            I_KH = np.eye(self.d) - self.last_gain @ H[self.rep]
-            self.transfer = I_KH if self.transfer is None else I_KH @ self.transfer
-        return belief
-
-    def delta(self, new: Belief, old: Belief) -> np.ndarray:
-        """The error coordinates (k, d) that take ``old``'s estimates to ``new``'s."""
-        D = np.zeros((self.k, self.d))
-        D[:, :self.err.d] = self.err.difference(new.x, old.x)
-        D[:, self.err.d:self.err.d + self.nb] = new.b - old.b
-        D[:, self.ixi] = new.xi - old.xi
-        return D
-
-    def constraint_rows(self, belief: Belief) -> tuple[np.ndarray, np.ndarray]:
-        """The conserved quantities of the runs' estimates (k, 9) and their Jacobians in the error coordinates
-        (k, 9, d); the state part kept for :meth:`nees`."""
-        params = self.params_of(belief)
-        c, C = self.conserved(belief.x, params)
-        H = np.zeros((self.k, CONSERVED, self.d))
-        H[:, :, :self.err.d] = C @ self.err.embedding(belief.x)
-        if self.body is not None:
-            theta, dtheta = self.theta(belief.xi)
-            _, dcdtheta = self.body_jacobian_all(belief.x, params, theta)
-            H[:, :, self.ixi] = dcdtheta @ dtheta
-        return c, H
-
-    def body_jacobian_all(self, x: np.ndarray, params: np.ndarray, theta: np.ndarray):
-        """:func:`controllers.discrete.body_jacobian` at every run (the conserved quantities need no torque)."""
-        if not hasattr(self, "_body_all"):
-            self._body_all = Columns(body_jacobian(self.models[0], self.body), self.k, compile=False)
-        return self._body_all(x, np.zeros((self.k, self.err.n)), params, theta)
 
     def reading(self, belief: Belief, s: str, z: np.ndarray, tau) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Signal ``s``'s innovations (k, m), and at each group's estimate its Jacobian ``H`` (g, m, d) and noise
@@ -552,8 +455,6 @@ class Filter:
         else:  # qdd
             y = z - self.model_rates(belief, tau)[:, err.x_of["qd"]]
             H[:, :, :err.d] = self.rates(belief)[:, err.qd]
-            if self.body is not None:
-                H[:, :, self.ixi] = self.dfdxi[:, err.qd]
         if s in ("qdd", "a_B", "alpha_B"):
             # the acceleration read is under the torque applied, the commanded one with the actuators' noise; and the
             # model's accelerations are as doubtful as the model
@@ -573,7 +474,7 @@ class Filter:
     def model_rates(self, belief: Belief, tau: np.ndarray) -> np.ndarray:
         """The model's state rates (k, nx) at the estimates under ``tau``."""
         if "model" not in self.cache:
-            self.cache["model"] = self.forward(belief.x, tau, self.params_of(belief))[0]
+            self.cache["model"] = self.forward(belief.x, tau, self.params)[0]
         return self.cache["model"]
 
     def to_base(self, belief: Belief) -> np.ndarray:
@@ -594,8 +495,6 @@ class Filter:
         else:
             u = self.model_rates(belief, tau)[:, err.x_of[part]]
             H[:, :, :err.d] = Rt[rep] @ self.rates(belief)[:, getattr(err, part)]
-            if self.body is not None:
-                H[:, :, self.ixi] = Rt[rep] @ self.dfdxi[:, getattr(err, part)]
         H[:, :, err.theta] += Rt[rep] @ skew(u[rep])  # R = exp(dtheta) R_hat: d(R^T u)/d dtheta = R_hat^T [u x]
         predicted = rotate(Rt, u)
         if s in self.bias:
@@ -609,7 +508,7 @@ class Filter:
         estimates are NaN to the loop, which ends them. Such a group takes its last finite covariance back and its
         first run still going as its representative: the runs sharing it go on."""
         b = self.belief
-        bad = ~(np.isfinite(b.x).all(axis=1) & np.isfinite(b.xi).all(axis=1) & np.isfinite(b.b).all(axis=1))
+        bad = ~(np.isfinite(b.x).all(axis=1) & np.isfinite(b.b).all(axis=1))
         bad |= (~np.isfinite(b.P).all(axis=(1, 2)))[self.group] & np.isin(np.arange(self.k), self.rep)
         self.lost |= bad
         if not (bad.any() or not np.isfinite(b.P).all()):
@@ -617,7 +516,7 @@ class Filter:
             return
         broken = ~np.isfinite(b.P).all(axis=(1, 2))
         for belief in [b] + [entry.post for entry in self.history]:
-            for name in ("x", "b", "xi"):
+            for name in ("x", "b"):
                 getattr(belief, name)[bad] = getattr(self.start, name)[bad]
             belief.P[broken] = self.finite_P[broken]  # the group's last finite covariance, its runs going on
         self.representatives()
@@ -665,17 +564,15 @@ class Filter:
 
 class Identified(NamedTuple):
     """An estimator's estimate of an identified body: ``theta`` (10,) (mass, mass centre, inertia about it, in the
-    body's frame), ``covariance`` (10, 10), and ``ratio``: the readings' normalised innovations squared per degree of
-    freedom, averaged over the last instants (1 when the model with this estimate explains them: a consistency
-    test), ``in_force`` the same of the run's own filter, on the model its controller holds, and ``momentum``: the
-    size (N s, N m s) of the momentum the estimate gives the run's own filter's state (zero: it keeps the momentum
-    the readings show)."""
+    body's frame), ``covariance`` (10, 10), ``ratio``: how far the estimate and the errors the estimator states
+    explain its data (1 when they do: the momentum fit's cost per degree of freedom), and ``in_force``: the run's own
+    filter's readings' normalised innovations squared per degree of freedom, averaged over the last instants, on the
+    model its controller holds (1 when that model explains them)."""
 
     theta: np.ndarray
     covariance: np.ndarray
     ratio: float
     in_force: float = 1.0
-    momentum: float = 0.0
 
 
 def in_band(nees: np.ndarray, dof: np.ndarray, band: float = BAND) -> np.ndarray:
@@ -688,10 +585,10 @@ def in_band(nees: np.ndarray, dof: np.ndarray, band: float = BAND) -> np.ndarray
 
 class ExtendedKalman:
     """``ekf`` (module docstring): one stacked instance for the runs side by side. Every run's state estimate is a
-    plain :class:`Filter`'s on its controller's model; a run that identifies a body (``identify``) has besides a
-    learning :class:`Filter` with the body's parameters in its state, whose estimate the controller is offered
-    (:meth:`identified`) and whose state estimate it never sees: an estimate that goes wrong cannot take the loop
-    with it. What the controller adopts the plain filter's model takes too (:meth:`adopted`).
+    :class:`Filter`'s on its controller's model; a run that identifies a body (``identify``) has besides the body's
+    momentum fit over its state estimates (:class:`controllers.momentum_fit.MomentumFit`), whose estimate the
+    controller is offered (:meth:`identified`): an estimate never reaches the loop but through the controller. What
+    the controller adopts the filter's model takes too (:meth:`adopted`).
 
     Options (:data:`OPTIONS`; the loop adds ``period_s``, the sensors' ``variances``, ``biases`` and
     ``latencies``, ``torque_variance`` (the actuators' noise), and per run ``identify`` (the link its controller
@@ -706,21 +603,21 @@ class ExtendedKalman:
         identify = options.get("identify") or [None] * len(models)
         share = options.get("groups") if options.get("share_covariance", True) else None
         keys = list(share) if share is not None else list(range(len(models)))
+        keys = [(None, k) if identify[k] is not None else key for k, key in enumerate(keys)]  # a model that may change
         labels: dict = {}
         groups = np.array([labels.setdefault(keys[k], len(labels)) for k in range(len(models))])
-        self.plain = Filter(models, options, None, groups)
-        kinds: dict = {}
+        self.plain = Filter(models, options, groups)
+        kinds: dict = {}  # the runs identifying one body of one model share one (stacked) fit
         for k, (model, link) in enumerate(zip(models, identify)):
             if link is None:
                 continue
             if model.description.frames[link].xyz.any() or not np.allclose(model.description.frames[link].R, np.eye(3)):
                 raise ValueError(f"ekf: link {link!r} is fixed to its body away from the body's frame; identify the "
                                  "body's own link")
-            kinds.setdefault(model.description.body_index(link), []).append(k)
+            kinds.setdefault((model.description.body_index(link), model.params.tobytes()), []).append(k)
         self.rows = list(kinds.values())
-        # (the learners share nothing: their estimates part from the first instants, and a shared gain at one's
-        # estimate made others diverge, measured)
-        self.learners = [Filter([models[k] for k in rows], options, body) for body, rows in kinds.items()]
+        self.learners = [MomentumFit(models[rows[0]], identify[rows[0]], len(rows)) for rows in self.rows]
+        self.fit_every = max(1, round(FIT_EVERY / float(options["period_s"])))  # control steps
         self.K, self.nx = len(models), models[0].nx
 
     def reset(self, t0: float, x0: np.ndarray) -> None:
@@ -728,21 +625,32 @@ class ExtendedKalman:
         self.single = np.ndim(x0) == 1
         X0 = np.broadcast_to(X0, (self.K, self.nx))
         self.plain.reset(X0)
-        for rows, f in zip(self.rows, self.learners):
-            f.reset(X0[rows])
-        self.started = False
+        for f in self.learners:
+            f.reset()
+        self.started, self.steps = False, 0
 
     def update(self, t: float, measurements: dict, tau: np.ndarray) -> np.ndarray:
         tau = np.broadcast_to(np.atleast_2d(np.asarray(tau, dtype=float)), (self.K, np.shape(tau)[-1]))
         m = {s: np.atleast_2d(np.asarray(v, dtype=float)) for s, v in measurements.items()}
-        for f, rows in [(self.plain, slice(None))] + list(zip(self.learners, self.rows)):
-            with np.errstate(all="ignore"):  # a run gone non-finite is set aside (its row NaN from now on)
-                try:
-                    f.update({s: v[rows] for s, v in m.items()}, tau[rows], not self.started)
-                except ValueError:  # a quaternion gone non-finite in one run's rotations
-                    f.belief.x[~np.isfinite(f.belief.x).all(axis=1)] = np.nan
-            f.set_aside()
+        f = self.plain
+        with np.errstate(all="ignore"):  # a run gone non-finite is set aside (its row NaN from now on)
+            try:
+                f.update(m, tau, not self.started)
+            except ValueError:  # a quaternion gone non-finite in one run's rotations
+                f.belief.x[~np.isfinite(f.belief.x).all(axis=1)] = np.nan
+        f.set_aside()
         self.started = True
+        self.steps += 1
+        err = f.err
+        P = f.belief.P[f.group]  # the estimates' variances of w_B (its mean over the axes: any frame) and qd
+        spread = np.maximum(np.concatenate([np.repeat(np.einsum("kii->ki", P[:, err.w][:, :, err.w]).mean(
+            axis=1, keepdims=True), 3, axis=1), np.einsum("kii->ki", P[:, err.qd][:, :, err.qd])], axis=1), FLOOR)
+        for rows, fit in zip(self.rows, self.learners):
+            X = f.belief.x[rows]
+            ok = np.isfinite(X).all(axis=1) & np.isfinite(spread[rows]).all(axis=1)
+            fit.add(np.where(ok[:, None], X, f.start.x[rows]), np.where(ok[:, None], spread[rows], np.inf))
+            if self.steps % self.fit_every == 0:
+                fit.fit()
         out = np.where(self.plain.lost[:, None], np.nan, self.plain.belief.x)
         return out[0] if self.single else out
 
@@ -753,36 +661,28 @@ class ExtendedKalman:
         return self.plain.nees(X, np.arange(len(X)) if rows is None else np.asarray(rows, dtype=int))
 
     def identified(self) -> list:
-        """Per run: None, or for a run that identifies a body an :class:`Identified`: the body's ten parameters
-        (mass, mass centre, inertia about it) now, their covariance (through the Jacobian of ``xi -> theta``), and
-        the innovations' ratio of its learning filter (:meth:`Filter.track`)."""
+        """Per run: None, or for a run that identifies a body an :class:`Identified`: its momentum fit's estimate of
+        the body's ten parameters (mass, mass centre, inertia about it), their covariance and the fit's ratio, and
+        the run's own filter's innovations' ratio (:meth:`Filter.track`)."""
         out = [None] * self.K
-        for rows, f in zip(self.rows, self.learners):
-            theta, dtheta = f.theta(f.belief.xi)
-            Pxi = f.belief.P[:, f.ixi][:, :, f.ixi][f.group]
-            cov = dtheta @ Pxi @ dtheta.transpose(0, 2, 1)
-            ratio = np.where(f.lost, np.inf, f.ratio[f.group])
-            in_force = self.plain.ratio[self.plain.group]
-            params = self.plain.params[rows].copy()
-            params[:, f.slots] = theta
-            h = f.conserved(self.plain.belief.x[rows], params)[0][:, :6]
-            size = np.linalg.norm(self.plain.c0[rows, :6] - h, axis=1)
+        for rows, fit in zip(self.rows, self.learners):
+            theta, in_force = fit.theta, self.plain.ratio[self.plain.group]
             for i, k in enumerate(rows):
-                if not f.lost[i]:
-                    out[k] = Identified(theta[i], cov[i], float(ratio[i]), float(in_force[k]), float(size[i]))
+                if not self.plain.lost[k]:
+                    out[k] = Identified(theta[i], fit.covariance[i], float(fit.ratio[i]), float(in_force[k]))
         return out
 
     def ended(self, k: int) -> None:
-        """Run ``k`` ended: its filters no longer stand for the runs sharing their covariance (:meth:`Filter.end`)."""
+        """Run ``k`` ended: its filter no longer stands for the runs sharing its covariance (:meth:`Filter.end`)."""
         self.plain.end([k])
-        for rows, f in zip(self.rows, self.learners):
-            if k in rows:
-                f.end([rows.index(k)])
 
     def adopted(self, k: int, theta: np.ndarray) -> None:
         """Run ``k``'s controller took ``theta`` for its identified body: its plain filter's model takes it too (the
-        conservation laws' start values with it)."""
-        for rows, f in zip(self.rows, self.learners):
+        conservation laws' start values with it, its estimate moved onto them; the run has its own covariance and
+        doubt, see ``__init__``)."""
+        for rows, fit in zip(self.rows, self.learners):
             if k in rows:
-                self.plain.params[k, f.slots] = theta
+                self.plain.params[k, fit.slots] = theta
                 self.plain.c0[k] = self.plain.conserved(self.plain.start.x, self.plain.params)[0][k]
+                if self.plain.momentum:  # its estimate onto the new model's conservation laws at once
+                    self.plain.belief = self.plain.conserve(self.plain.belief, np.arange(self.K) == k)

@@ -2,30 +2,30 @@
 
 The errors-in-variables problem of the adaptive RAC (:mod:`controllers.adaptive`: least squares on the MC
 equations of noisy loop states is biased, and its standard errors do not see the bias) is the state
-estimator's to solve: this controller names the link it learns (``identifies``), the loop's estimator carries that
-link's parameters in its state (the ``ekf``'s augmented state, :mod:`controllers.ekf`: the dynamics and the
-conservation laws of the model with the parameters, the states' errors the errors in the variables), and each
-step the loop hands the controller the estimator's estimate (``adopt``). The controller injects it into its
-RAC's model only when it passes a consistency test:
+estimator's to solve: this controller names the link it learns (``identifies``), the loop's estimator fits that
+link's parameters to the momentum its state estimates show (the ``ekf``'s momentum fit,
+:mod:`controllers.momentum_fit`: the base's linear velocity a nuisance, the other velocities' stated errors the
+errors in the variables), and each step the loop hands the controller the estimator's estimate (``adopt``). The
+controller injects it into its RAC's model only when it passes these tests:
 
-* the model in force does not explain the readings and the estimator's model with the estimate does (their
-  normalised innovations squared per degree of freedom, averaged over the last instants, above and at most
-  ``max_innovation_ratio``: :meth:`controllers.ekf.Filter.track`),
-* the momentum it gives the run's own state estimate is at most ``max_momentum`` (the conserved zero: an estimate
-  its learning filter's state has absorbed does not pass),
+* the model in force does not explain the readings: the run's own filter's normalised innovations squared per
+  degree of freedom, averaged over the last instants, above ``max_innovation_ratio``
+  (:meth:`controllers.ekf.Filter.track`);
 * the mass is at least the link's own (a grasped object adds mass), and the estimate's mass and mass centre are
-  determined: their standard deviations, from the estimator's covariance, at most ``max_relative_std`` of their
-  scale (the mass; the link's own mass centre distance, at least 0.1 m),
-* it has settled: the estimate offered :data:`SETTLE_S` before agrees with it to the same fraction,
+  determined: their standard deviations at most ``max_relative_std`` of their scale (the mass; the link's own
+  mass centre distance, at least 0.1 m). The standard deviations are the estimator's, times the square root of
+  its ``ratio`` where that exceeds 1 (the fit's cost per degree of freedom: residuals larger than the states'
+  stated errors explain widen the estimate's spread as much);
+* it has settled: the estimate offered :data:`SETTLE_S` before agrees with it to the same fraction;
 * it is a physical body the model accepts, and it is due (at most every ``1 / update_rate_hz``).
 
 A model injected that the run's own filter finds does not explain the readings for :data:`REVERT_S` is dropped
 for good: the prior model comes back. So no estimate stays in the loop that its readings contradict.
 
-The inertia goes in with the mass and mass centre whatever its spread (weakly observed: the estimator's prior
-where the data say little), made physical where its estimate is not (:func:`physical_inertia`, counted). With an
-estimator that identifies nothing (the kinematic filters) it is the adaptive RAC, its own least squares gated by
-their standard errors.
+The inertia goes in with the mass and mass centre whatever its spread (weakly observed: where the data say little,
+the fit's estimate stays near where it started), made physical where its estimate is not (:func:`physical_inertia`,
+counted). With an estimator that identifies nothing (the kinematic filters) it is the adaptive RAC, its own least
+squares gated by their standard errors.
 """
 
 from __future__ import annotations
@@ -42,7 +42,8 @@ from .ekf import TRUSTED
 from .loop import STEP_FAILURES, PartFailure
 
 SETTLE_S = 0.5  # an estimate is injected only if the one offered this long before agrees with it
-REVERT_S = 0.1  # an injected model the readings doubt this long goes, for good (the prior model back)
+REVERT_S = 0.5  # an injected model the readings doubt this long goes, for good (the prior model back) ...
+GRACE_S = 0.3  # ... counted from this long after it went in (the filter's state moving onto it, its doubt's memory)
 
 def physical_inertia(theta: np.ndarray) -> BodyInertia:
     """The body of ``theta`` with its inertia made physical where it is not: its second moments about the mass centre
@@ -64,22 +65,18 @@ class OnlineRAC(AdaptiveRAC):
                "max_innovation_ratio": Key("float", TRUSTED, minimum=1.0, doc="no update while the estimator's readings' "
                                            "normalised innovations squared, per degree of freedom and averaged over "
                                            "its last instants, exceed this (1: the model explains them)"),
-               "max_momentum": Key("float", 1.0, minimum=0.0, doc="no update while the estimate leaves more than "
-                                   "this (N s, N m s) of momentum in the run's own state estimate"),
                "max_relative_std": Key("float", 0.1, minimum=0.0, doc="no update while the mass's or the mass "
                                        "centre's standard deviation exceeds this fraction of its scale (the "
                                        "estimator's covariance; without an identifying estimator, the adaptive "
                                        "RAC's gate on every parameter's standard error)")}
 
     max_innovation_ratio = TRUSTED
-    max_momentum = 1.0  # N s, N m s: what the estimate may leave of the momentum of the run's own state estimate
 
     @classmethod
     def from_config(cls, model, path, options: dict, settings):
         """As the adaptive RAC's, with ``max_innovation_ratio``."""
         out = super().from_config(model, path, options, settings)
         out.max_innovation_ratio = float(options["max_innovation_ratio"])
-        out.max_momentum = float(options["max_momentum"])
         return out
 
     def reset(self, t0: float, x0) -> None:
@@ -90,7 +87,7 @@ class OnlineRAC(AdaptiveRAC):
         prior = self.prior.inertial(self.link)
         self.prior_mass = float(prior.mass)  # a grasped object adds mass: an estimate below the link's is refused
         self.prior_size = max(float(np.linalg.norm(prior.com)), 0.1)
-        self.injected = False  # at this step
+        self.injected, self.injected_at = False, -np.inf  # at this step; when the model in force went in
 
     @property
     def identifies(self) -> str:
@@ -106,18 +103,17 @@ class OnlineRAC(AdaptiveRAC):
         theta, covariance = np.asarray(estimate.theta, dtype=float), np.asarray(estimate.covariance, dtype=float)
         self.history = [(t, theta)] + [(s, v) for s, v in self.history if s > t - SETTLE_S - 1e-9]
         if self.updates and not self.reverted:  # the model injected must explain the readings, or it goes
-            self.doubted = self.doubted if estimate.in_force > self.max_innovation_ratio else None
-            self.doubted = t if self.doubted is None and estimate.in_force > self.max_innovation_ratio else self.doubted
+            doubted = estimate.in_force > self.before and t >= self.injected_at + GRACE_S - 1e-9
+            self.doubted = (self.doubted if self.doubted is not None else t) if doubted else None
             if self.doubted is not None and t - self.doubted >= REVERT_S - 1e-9:
                 self.rac.model, self.body, self.reverted = self.prior, BodyInertia.of(self.prior.inertial(self.link)), True
                 self.injected = True
                 return self.body.to_theta()
             return None
-        if self.reverted or not (estimate.in_force > self.max_innovation_ratio >= estimate.ratio and
-                                 t >= self.next_update - 1e-9 and np.all(np.isfinite(theta)) and
-                                 theta[0] >= self.prior_mass and estimate.momentum <= self.max_momentum):
+        if self.reverted or not (t >= self.next_update - 1e-9 and np.all(np.isfinite(theta)) and
+                                 theta[0] >= self.prior_mass):
             return None
-        spread = np.sqrt(np.maximum(np.diag(covariance), 0.0))
+        spread = np.sqrt(np.maximum(np.diag(covariance), 0.0) * max(float(estimate.ratio), 1.0))
         size = self.prior_size  # the mass centre's scale
         close = lambda a, b: (abs(a[0] - b[0]) <= self.max_relative_std * theta[0] and  # noqa: E731
                               np.abs(a[1:4] - b[1:4]).max() <= self.max_relative_std * size)
@@ -131,7 +127,8 @@ class OnlineRAC(AdaptiveRAC):
         except ModelError:
             return None
         self.rac.model, self.projections = model, self.projections + int(not is_physical(theta))
-        self.body, self.updates, self.injected = body, self.updates + 1, True
+        self.body, self.updates, self.injected, self.injected_at = body, self.updates + 1, True, t
+        self.before = max(float(estimate.in_force), self.max_innovation_ratio)  # the doubt the new model must not pass
         self.next_update = t + self.update_period
         return body.to_theta()
 

@@ -47,7 +47,7 @@ class Controller(Protocol):
     10. ``loop_gain(plant, x) -> M`` (optional): the hand acceleration per unit of reference acceleration of
         the loop linearised at rest at ``x``, from which a study reports the linearised poles (the RACs).
     11. ``identifies`` (optional attribute): the link whose inertial parameters it learns; the loop asks its
-        state estimator to estimate them too (an estimator that can: the ``ekf``'s augmented state) and then calls
+        state estimator to estimate them too (an estimator that can: the ``ekf``'s momentum fit) and then calls
         ``adopt(t, estimate)`` at every control instant, before the step, with the estimator's estimate
         (``theta``: mass, mass centre and inertia about it; ``covariance``; ``ratio``, its consistency; ``in_force``,
         that of the model the controller holds); the controller decides what to do with it (the ``online`` RAC's

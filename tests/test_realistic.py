@@ -16,10 +16,10 @@ from framework.studies.tracking import setup
 from helpers import ROOT, edits, study_text, write_estimators
 
 DESIGNED = '[[setups]]\nname = "designed ML (EM)"\ntrials = "designed"\ndata = "EM"\nestimator = "ml"\n'
-ONLINE = ('[[setups]]               # identified online by the loop\'s state estimator (the ekf\'s augmented state; '
+ONLINE = ('[[setups]]               # identified online by the loop\'s state estimator (the ekf\'s momentum fit; '
           'with the\nname = "online"          # kinematic filter, the adaptive RAC\'s own least squares), no trials\n'
-          'kind = "online"\nrate_hz = 100.0\ndraws = 5                # its learning filter costs 1-2 s of CPU a run: '
-          'the first 5 draws\n')
+          'kind = "online"\nrate_hz = 100.0\n'
+          'draws = 5                # its own covariance and its fit cost 1.3 s of CPU a run: the first 5 draws\n')
 ML = ('[[setups]]               # maximum likelihood with the accelerometers (EM data)\nname = "ML (EM)"\n'
       'trials = "paper"\ndata = "EM"\nestimator = "ml"\n')
 

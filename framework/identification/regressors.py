@@ -44,8 +44,10 @@ import numpy as np
 from .. import dynamics as dyn
 from ..compiled import Columns, Evaluator
 from ..errors import IdentificationError
+from ..layout import StateLayout
 from ..inertia import PHI_NAMES as PARAMETERS  # φ's coordinates: the regressors' columns, in this order
 from ..model import Robot, _structure_key
+from ..sensing import quat_matrix, rotate
 from ..spatial import skew
 
 MEASUREMENTS = ("q", "qd", "qdd", "v_B", "w_B", "a_B", "alpha_B")  # layout of one sample, in this order
@@ -302,3 +304,15 @@ def _regressor_jacobians(desc, hand: str, unknown: int,
     if key not in _JACOBIANS_CACHE:
         _JACOBIANS_CACHE[key] = build_regressor_jacobians(desc, unknown, external)
     return _JACOBIANS_CACHE[key]
+
+
+def mc_measurement(x, n: int) -> np.ndarray:
+    """The MC measurement (layout of :data:`framework.identification.regressors.MEASUREMENTS`) of a state, or one
+    row per state of ``x`` (K, nx): ``q``, ``q_dot``, and ``v_B``, ``w_B`` turned from Σ_I into the base frame;
+    the accelerations, which the MC equations do not use, are zero."""
+    x = np.asarray(x, dtype=float)
+    X = StateLayout(n).view(np.atleast_2d(x))
+    to_base = quat_matrix(X.quat_B).transpose(0, 2, 1)  # quat_B: base frame -> Σ_I
+    zeros = np.zeros((len(X.q), n))
+    out = np.hstack([X.q, X.qd, zeros, rotate(to_base, X.v_B), rotate(to_base, X.w_B), np.zeros((len(X.q), 6))])
+    return out if x.ndim == 2 else out[0]

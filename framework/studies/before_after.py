@@ -12,7 +12,7 @@ neighbour, or replaced by the nominal model, as ``[identification] physical`` sa
 closed loop with the feedback noise of ``[feedback] seed`` and ``d``, and its peak and RMS hand errors. With ideal
 feedback the references and the adaptive setup do not depend on the draw and run once. A setup of kind ``online``
 identifies online through the loop's state estimator (:class:`controllers.online.OnlineRAC`: with the ``ekf``, its
-augmented state; with another estimator, the adaptive RAC's own least squares).
+momentum fit; with another estimator, the adaptive RAC's own least squares).
 
 With ``[[feedbacks]]`` (each a named ``[feedback]`` table) every setup runs under each of them: one identification
 per draw for all (the same estimates), the loops of each feedback side by side.
@@ -60,7 +60,7 @@ SETUP = {
     "kind": Key("str", "identified", choices=("identified", "adaptive", "online"),
                 doc="identified: identify from trials, then control; adaptive: identified online in the loop from its "
                     "states (the adaptive RAC's least squares); online: identified online by the loop's state "
-                    "estimator (the online RAC: the ekf's augmented state)"),
+                    "estimator (the online RAC: the ekf's momentum fit)"),
     "trials": Key("str", "paper", choices=("paper", "designed"),
                   doc="the identification config's trials, or those of [identification] designed"),
     "data": Key("str", "MC", choices=("MC", "EM"), doc="MC (base velocities) or EM (with the accelerometers)"),

@@ -144,7 +144,11 @@ def _realistic_verdicts(s: dict) -> list[str]:
         if online_v is not None:
             m = _median(online_v)
             out.append(f"{online}'s median peak error is {m:.2g} m (target at most {TARGETS['online_m'] * 1e3:g} mm: "
-                       f"{met(m <= TARGETS['online_m'])}); nominal's is {_median(setups['nominal']):.2g} m.")
+                       f"{met(m <= TARGETS['online_m'])}); nominal's is {_median(setups['nominal']):.2g} m. Its median "
+                       f"RMS error is {_median(online_v, 'rms_position_error_m'):.2g} m against nominal's "
+                       f"{_median(setups['nominal'], 'rms_position_error_m'):.2g} m: what it learns during the run. "
+                       "How early the task's readings can determine the payload at all: "
+                       "benchmarks/online_information.py (the Cramér-Rao bound against time).")
     t3, kalman = fb.get("table3_ekf"), fb.get("table3_kalman")
     if t3 is not None:
         setups = t3["setups"]

@@ -1,0 +1,151 @@
+"""A body's inertial parameters from the momentum a run's state estimates show, the base's linear velocity unknown.
+
+The MC equations (:mod:`framework.identification.regressors`: six per instant, linear in the unknown body's
+``phi = (1/m, c, I#)``) need the base's linear velocity. A flight suite measures none: a state estimator infers it
+from its own model's momentum (a wrong model, a wrong velocity) or from integrated accelerometers (their bias).
+The joint angles and rates and the base's attitude and angular velocity it estimates well. So here the base's
+linear velocity at each instant is a nuisance, and the errors of the other velocities are errors in the
+variables:
+
+* The momentum is linear in the velocities ``u = (v_B, w_B, qd)`` (base frame): the equations' residual at instant
+  ``k`` is ``r_k = N_k(phi) u_k``, ``N_k`` (6 x (6 + n)) affine in ``phi`` (from the regressors at unit velocities).
+* The estimates of ``w_B`` and ``qd`` carry errors of the variances the state estimator states (its covariance),
+  so ``r_k`` carries ``S_k = N_m S_u N_m^T`` (``N_m``: the columns of the measured velocities).
+* ``v_B`` is the generalized least-squares solution in ``S_k``'s metric, and the cost is the rest,
+  ``sum_k r_k^T S_k^-1 r_k``: the errors-in-variables likelihood (to first order in the errors), which weighs an
+  instant by how much its equations say, unlike plain least squares on noisy states (biased: tests/test_adaptive.py).
+
+Minimised by Levenberg-Marquardt from the last estimate (:meth:`MomentumFit.fit`) over every instant so far. Its
+covariance is the inverse of the whitened Jacobian's normal matrix, through ``phi -> theta``; ``ratio`` is the
+cost per degree of freedom (three an instant less the ten parameters): about 1 when the estimate and the stated
+errors explain the momentum, a consistency test. ``benchmarks/online_information.py`` prints how much the readings
+of a task can tell, against time.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from framework.dynamics import PARAMS_PER_BODY
+from framework.identification.regressors import Regressors, mc_measurement
+from framework.inertia import BodyInertia, phi_of_theta, theta_of_phi
+
+ITERATIONS = 4  # Levenberg-Marquardt steps per fit (from the last estimate: it moves little between fits)
+PARAMETERS = 10
+OUTLIER = 25.0  # an instant whose cost is this many times the median is left out of a descent (chi-square of 3
+#                 degrees of freedom: its median 2.37, 59 has a probability of 4e-12)
+FLOOR = 1e-12  # the residual covariance's floor, relative to its trace (an instant at rest says nothing)
+
+
+class MomentumFit:
+    """The fit of one body's parameters for runs side by side (the module docstring). ``model``: the runs' model (its
+    other bodies known; the body's own parameters the prior), ``link`` the body's link, ``runs`` how many."""
+
+    def __init__(self, model, link: str, runs: int):
+        self.regressors = Regressors(model, link)
+        if self.regressors.external:
+            raise ValueError("momentum fit: a base with thrusters does not conserve its momentum")
+        self.n, self.k = model.n, runs
+        self.prior = BodyInertia.of(model.inertial(link)).to_theta()
+        body = self.regressors.body
+        self.slots = slice(PARAMS_PER_BODY * body, PARAMS_PER_BODY * (body + 1))  # the body's in the model's params
+        n = self.n  # the velocity columns of a measurement row, v_B first (the nuisance), then w_B, then qd
+        self.columns = np.r_[np.arange(3 * n, 3 * n + 6), np.arange(n, 2 * n)]
+        self.reset()
+
+    def reset(self) -> None:
+        self.N, self.u, self.S = [], [], []  # per instant: (k, 6, 6+n, 11), (k, 3+n), (k, 3+n)
+        self.phi = np.tile(phi_of_theta(self.prior), (self.k, 1))
+        self.covariance = np.full((self.k, PARAMETERS, PARAMETERS), np.inf)
+        self.ratio = np.full(self.k, np.inf)
+
+    def add(self, X: np.ndarray, variances: np.ndarray) -> None:
+        """The runs' state estimates ``X`` (k, nx) at one instant and the variances (k, 3 + n) of their ``w_B`` and
+        ``qd``: the momentum's matrix ``N_k`` as a function of ``phi`` (the regressors at each unit velocity)."""
+        rows = mc_measurement(X, self.n)
+        u = rows[:, self.columns]
+        units = np.repeat(rows[None], len(self.columns), axis=0)
+        units[:, :, self.columns] = 0.0
+        for i, c in enumerate(self.columns):
+            units[i, :, c] = 1.0
+        A, y = self.regressors.stack(units.reshape(-1, rows.shape[1]), "MC")
+        A, y = A.reshape(len(self.columns), self.k, 6, PARAMETERS), y.reshape(len(self.columns), self.k, 6)
+        self.N.append(np.concatenate([A, -y[..., None]], axis=3).transpose(1, 2, 0, 3))  # (k, 6, 6+n, 11)
+        self.u.append(u[:, 3:])
+        self.S.append(np.asarray(variances, dtype=float))
+
+    def _residuals(self, phi: np.ndarray, N, u, S, keep=None) -> tuple[np.ndarray, np.ndarray]:
+        """At ``phi`` (k, 10): the whitened residuals (k, K, 6) of every instant, ``v_B`` at its best, and their
+        Jacobian (k, K, 6, 10) (Kaufman's: at the instants' ``v_B`` and weights as they are); zero at the instants
+        not kept (``keep`` (k, K))."""
+        k = len(phi)
+        Nphi = (N.reshape(k, -1, PARAMETERS + 1) @ np.concatenate([phi, np.ones((k, 1))], axis=1)[:, :, None]
+                ).reshape(N.shape[:4])  # (k, K, 6, 6+n)
+        Nv, Nm = Nphi[..., :3], Nphi[..., 3:]
+        r = np.einsum("kaim,kam->kai", Nm, u)
+        C = (Nm * S[:, :, None, :]) @ Nm.transpose(0, 1, 3, 2)
+        C += (FLOOR * np.trace(C, axis1=2, axis2=3) + 1e-300)[..., None, None] * np.eye(6)
+        W = np.linalg.inv(np.linalg.cholesky(C))  # whitening: W C W^T = I
+        Wv, Wr = W @ Nv, W @ r[..., None]
+        Gi = np.linalg.inv(Wv.transpose(0, 1, 3, 2) @ Wv)  # (k, K, 3, 3)
+        coefficients = Gi @ (Wv.transpose(0, 1, 3, 2) @ Wr)  # minus the base velocity at its best
+        residual = (Wr - Wv @ coefficients)[..., 0]
+        velocities = np.concatenate([-coefficients[..., 0], u], axis=2)  # (k, K, 6+n)
+        WJ = W @ (velocities[:, :, None, None, :] @ N[..., :PARAMETERS])[:, :, :, 0]  # (k, K, 6, 10)
+        J = WJ - Wv @ (Gi @ (Wv.transpose(0, 1, 3, 2) @ WJ))
+        if keep is not None:
+            residual, J = residual * keep[..., None], J * keep[..., None, None]
+        return residual, J
+
+    def fit(self) -> None:
+        """The estimate over every instant so far: Levenberg-Marquardt (:data:`ITERATIONS` steps) from the last
+        estimate and from the prior, the better kept (a fit that wandered into a wrong minimum early is left)."""
+        K = len(self.N)
+        if 3 * K <= PARAMETERS:
+            return
+        N, u, S = np.stack(self.N, axis=1), np.stack(self.u, axis=1), np.stack(self.S, axis=1)
+        (phi, cost, J, kept), (phi_p, cost_p, J_p, kept_p) = (
+            self._descend(start, N, u, S) for start in (self.phi, np.tile(phi_of_theta(self.prior), (self.k, 1))))
+        prior = cost_p / np.maximum(kept_p, 1) < cost / np.maximum(kept, 1)
+        phi, cost = np.where(prior[:, None], phi_p, phi), np.where(prior, cost_p, cost)
+        kept = np.where(prior, kept_p, kept)
+        J = np.where(prior[:, None, None], J_p, J).reshape(self.k, -1, PARAMETERS)
+        scale = np.maximum(np.linalg.norm(J, axis=1), 1e-300)
+        Js = J / scale[:, None, :]
+        with np.errstate(all="ignore"):
+            inv = np.linalg.pinv(Js.transpose(0, 2, 1) @ Js, hermitian=True) / scale[:, :, None] / scale[:, None, :]
+        T = np.broadcast_to(np.eye(PARAMETERS), (self.k, PARAMETERS, PARAMETERS)).copy()
+        T[:, 0, 0] = -1.0 / phi[:, 0] ** 2  # d theta / d phi: m = 1 / phi_0
+        self.phi, self.ratio = phi, cost / np.maximum(3 * kept - PARAMETERS, 1)
+        self.covariance = T @ inv @ T.transpose(0, 2, 1)
+
+    def _descend(self, phi: np.ndarray, N, u, S):
+        """Levenberg-Marquardt from ``phi`` (k, 10), its steps kept to positive masses, over the instants that are
+        not outliers at the start (their cost at most :data:`OUTLIER` times the median: a state estimate that jumped
+        as a late reading was fused). The estimate, its cost, the residuals' Jacobian there, the instants kept."""
+        r, _ = self._residuals(phi, N, u, S)
+        per_instant = np.sum(r**2, axis=2)
+        keep = per_instant <= OUTLIER * np.median(per_instant, axis=1, keepdims=True)
+        r, J = self._residuals(phi, N, u, S, keep)
+        r, J = r.reshape(self.k, -1), J.reshape(self.k, -1, PARAMETERS)
+        cost, mu = np.sum(r**2, axis=1), np.full(self.k, 1e-3)
+        for _ in range(ITERATIONS):
+            scale = np.maximum(np.linalg.norm(J, axis=1), 1e-300)
+            Js = J / scale[:, None, :]
+            g = np.einsum("kri,kr->ki", Js, r)
+            H = Js.transpose(0, 2, 1) @ Js + mu[:, None, None] * np.eye(PARAMETERS)
+            trial = phi - np.linalg.solve(H, g[..., None])[..., 0] / scale
+            r_t, J_t = self._residuals(trial, N, u, S, keep)
+            r_t, J_t = r_t.reshape(self.k, -1), J_t.reshape(self.k, -1, PARAMETERS)
+            cost_t = np.sum(r_t**2, axis=1)
+            better = np.isfinite(cost_t) & (cost_t < cost) & (trial[:, 0] > 0)
+            phi = np.where(better[:, None], trial, phi)
+            r, J = np.where(better[:, None], r_t, r), np.where(better[:, None, None], J_t, J)
+            cost = np.where(better, cost_t, cost)
+            mu = np.where(better, mu / 10, mu * 10)
+        return phi, cost, J, keep.sum(axis=1)
+
+    @property
+    def theta(self) -> np.ndarray:
+        """The runs' estimates (k, 10): mass, mass centre, inertia about it."""
+        return np.array([theta_of_phi(p) for p in self.phi])
