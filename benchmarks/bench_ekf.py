@@ -5,7 +5,7 @@
 A block of runs stepping side by side as before_after_realistic's (``--runs``: 10 draws of the true and nominal
 models and four identified-like ones, the Fig. 5 task at 100 Hz for 6 s, 1 N m of actuator noise), under: the
 ideal feedback (the loop's own cost: the floor), Table 3 noise with the kinematic Kalman filter (today's),
-Table 3 noise with the EKF, the spacecraft suite with the EKF, and the online RAC's learning filter (its
+Table 3 noise with the EKF, the spacecraft suite with the EKF, and the online RAC with its momentum fit (its
 estimator rows only). Prints the median CPU seconds per run and microseconds per run and control step, and each
 estimator's cost above the floor measured in the same run.
 """
@@ -60,7 +60,7 @@ def main() -> None:
                                                  torque_sigma=1.0), False),
              ("Table 3, ekf", suite("inertial", dict(TABLE3_NOISE), estimator="ekf", torque_sigma=1.0, ekf=EKF), False),
              ("spacecraft, ekf", suite("spacecraft", estimator="ekf", torque_sigma=1.0, ekf=EKF), False),
-             ("spacecraft, ekf, online RAC (learning filter)", suite("spacecraft", estimator="ekf", torque_sigma=1.0,
+             ("spacecraft, ekf, online RAC (momentum fit)", suite("spacecraft", estimator="ekf", torque_sigma=1.0,
                                                                      ekf=EKF), True)]
     print(f"CPU per run (median of {args.repeat}), blocks of side-by-side runs, {STEPS} steps each")
     floor = None

@@ -30,7 +30,9 @@ from framework.dynamics import PARAMS_PER_BODY
 from framework.identification.regressors import Regressors, mc_measurement
 from framework.inertia import BodyInertia, phi_of_theta, theta_of_phi
 
-ITERATIONS = 4  # Levenberg-Marquardt steps per fit (from the last estimate: it moves little between fits)
+ITERATIONS = 8  # Levenberg-Marquardt steps per fit from the last estimate at most (it moves little between fits) ...
+CONVERGED = 1e-9  # ... until no step lowers the cost by more than this fraction
+FROM_PRIOR = 3  # and from the prior, every fit (a fit that wandered into a wrong minimum early is left)
 PARAMETERS = 10
 OUTLIER = 25.0  # an instant whose cost is this many times the median is left out of a descent (chi-square of 3
 #                 degrees of freedom: its median 2.37, 59 has a probability of 4e-12)
@@ -98,14 +100,14 @@ class MomentumFit:
         return residual, J
 
     def fit(self) -> None:
-        """The estimate over every instant so far: Levenberg-Marquardt (:data:`ITERATIONS` steps) from the last
-        estimate and from the prior, the better kept (a fit that wandered into a wrong minimum early is left)."""
+        """The estimate over every instant so far: Levenberg-Marquardt from the last estimate (until converged, at
+        most :data:`ITERATIONS` steps) and from the prior (:data:`FROM_PRIOR` steps), the better kept."""
         K = len(self.N)
         if 3 * K <= PARAMETERS:
             return
         N, u, S = np.stack(self.N, axis=1), np.stack(self.u, axis=1), np.stack(self.S, axis=1)
-        (phi, cost, J, kept), (phi_p, cost_p, J_p, kept_p) = (
-            self._descend(start, N, u, S) for start in (self.phi, np.tile(phi_of_theta(self.prior), (self.k, 1))))
+        phi, cost, J, kept = self._descend(self.phi, N, u, S, ITERATIONS)
+        phi_p, cost_p, J_p, kept_p = self._descend(np.tile(phi_of_theta(self.prior), (self.k, 1)), N, u, S, FROM_PRIOR)
         prior = cost_p / np.maximum(kept_p, 1) < cost / np.maximum(kept, 1)
         phi, cost = np.where(prior[:, None], phi_p, phi), np.where(prior, cost_p, cost)
         kept = np.where(prior, kept_p, kept)
@@ -119,17 +121,17 @@ class MomentumFit:
         self.phi, self.ratio = phi, cost / np.maximum(3 * kept - PARAMETERS, 1)
         self.covariance = T @ inv @ T.transpose(0, 2, 1)
 
-    def _descend(self, phi: np.ndarray, N, u, S):
-        """Levenberg-Marquardt from ``phi`` (k, 10), its steps kept to positive masses, over the instants that are
+    def _descend(self, phi: np.ndarray, N, u, S, iterations: int):
+        """Levenberg-Marquardt from ``phi`` (k, 10) (at most ``iterations`` steps, fewer once every run's steps no
+        longer lower its cost by :data:`CONVERGED`), its steps kept to positive masses, over the instants that are
         not outliers at the start (their cost at most :data:`OUTLIER` times the median: a state estimate that jumped
         as a late reading was fused). The estimate, its cost, the residuals' Jacobian there, the instants kept."""
-        r, _ = self._residuals(phi, N, u, S)
+        r, J = self._residuals(phi, N, u, S)
         per_instant = np.sum(r**2, axis=2)
         keep = per_instant <= OUTLIER * np.median(per_instant, axis=1, keepdims=True)
-        r, J = self._residuals(phi, N, u, S, keep)
-        r, J = r.reshape(self.k, -1), J.reshape(self.k, -1, PARAMETERS)
+        r, J = (r * keep[..., None]).reshape(self.k, -1), (J * keep[..., None, None]).reshape(self.k, -1, PARAMETERS)
         cost, mu = np.sum(r**2, axis=1), np.full(self.k, 1e-3)
-        for _ in range(ITERATIONS):
+        for _ in range(iterations):
             scale = np.maximum(np.linalg.norm(J, axis=1), 1e-300)
             Js = J / scale[:, None, :]
             g = np.einsum("kri,kr->ki", Js, r)
@@ -139,10 +141,13 @@ class MomentumFit:
             r_t, J_t = r_t.reshape(self.k, -1), J_t.reshape(self.k, -1, PARAMETERS)
             cost_t = np.sum(r_t**2, axis=1)
             better = np.isfinite(cost_t) & (cost_t < cost) & (trial[:, 0] > 0)
+            converged = better & (cost - cost_t <= CONVERGED * cost)
             phi = np.where(better[:, None], trial, phi)
             r, J = np.where(better[:, None], r_t, r), np.where(better[:, None, None], J_t, J)
             cost = np.where(better, cost_t, cost)
             mu = np.where(better, mu / 10, mu * 10)
+            if np.all(converged | (~better & (mu >= 1e3))):  # every run converged or without a descent step
+                break
         return phi, cost, J, keep.sum(axis=1)
 
     @property
