@@ -32,10 +32,12 @@ from framework.inertia import BodyInertia, phi_of_theta, theta_of_phi
 
 ITERATIONS = 8  # Levenberg-Marquardt steps per fit from the last estimate at most (it moves little between fits) ...
 CONVERGED = 1e-9  # ... until no step lowers the cost by more than this fraction
-FROM_PRIOR = 3  # and from the prior, every fit (a fit that wandered into a wrong minimum early is left)
+FROM_PRIOR = 3  # and from the prior, every PRIOR_EVERY fits (a fit that wandered into a wrong minimum is left)
+PRIOR_EVERY = 3
 PARAMETERS = 10
 OUTLIER = 25.0  # an instant whose cost is this many times the median is left out of a descent (chi-square of 3
 #                 degrees of freedom: its median 2.37, 59 has a probability of 4e-12)
+SINGULAR = 1e-14  # the normal matrix's smallest eigenvalue over its largest (columns scaled) below which it is singular
 FLOOR = 1e-12  # the residual covariance's floor, relative to its trace (an instant at rest says nothing)
 
 
@@ -60,6 +62,7 @@ class MomentumFit:
         self.phi = np.tile(phi_of_theta(self.prior), (self.k, 1))
         self.covariance = np.full((self.k, PARAMETERS, PARAMETERS), np.inf)
         self.ratio = np.full(self.k, np.inf)
+        self.fits = 0
 
     def add(self, X: np.ndarray, variances: np.ndarray) -> None:
         """The runs' state estimates ``X`` (k, nx) at one instant and the variances (k, 3 + n) of their ``w_B`` and
@@ -101,25 +104,31 @@ class MomentumFit:
 
     def fit(self) -> None:
         """The estimate over every instant so far: Levenberg-Marquardt from the last estimate (until converged, at
-        most :data:`ITERATIONS` steps) and from the prior (:data:`FROM_PRIOR` steps), the better kept."""
+        most :data:`ITERATIONS` steps) and every :data:`PRIOR_EVERY` fits from the prior (:data:`FROM_PRIOR` steps),
+        the better kept."""
         K = len(self.N)
         if 3 * K <= PARAMETERS:
             return
         N, u, S = np.stack(self.N, axis=1), np.stack(self.u, axis=1), np.stack(self.S, axis=1)
         phi, cost, J, kept = self._descend(self.phi, N, u, S, ITERATIONS)
-        phi_p, cost_p, J_p, kept_p = self._descend(np.tile(phi_of_theta(self.prior), (self.k, 1)), N, u, S, FROM_PRIOR)
-        prior = cost_p / np.maximum(kept_p, 1) < cost / np.maximum(kept, 1)
-        phi, cost = np.where(prior[:, None], phi_p, phi), np.where(prior, cost_p, cost)
-        kept = np.where(prior, kept_p, kept)
-        J = np.where(prior[:, None, None], J_p, J).reshape(self.k, -1, PARAMETERS)
+        if self.fits % PRIOR_EVERY == 0:
+            phi_p, cost_p, J_p, kept_p = self._descend(np.tile(phi_of_theta(self.prior), (self.k, 1)), N, u, S,
+                                                       FROM_PRIOR)
+            prior = cost_p / np.maximum(kept_p, 1) < cost / np.maximum(kept, 1)
+            phi, cost = np.where(prior[:, None], phi_p, phi), np.where(prior, cost_p, cost)
+            kept, J = np.where(prior, kept_p, kept), np.where(prior[:, None, None], J_p, J)
+        self.fits += 1
         scale = np.maximum(np.linalg.norm(J, axis=1), 1e-300)
         Js = J / scale[:, None, :]
-        with np.errstate(all="ignore"):
-            inv = np.linalg.pinv(Js.transpose(0, 2, 1) @ Js, hermitian=True) / scale[:, :, None] / scale[:, None, :]
+        H = Js.transpose(0, 2, 1) @ Js
+        values = np.linalg.eigvalsh(H)
+        seen = values[:, 0] > SINGULAR * values[:, -1]  # a direction the data do not see: an infinite spread
+        inv = np.linalg.inv(H[seen]) / scale[seen][:, :, None] / scale[seen][:, None, :]
         T = np.broadcast_to(np.eye(PARAMETERS), (self.k, PARAMETERS, PARAMETERS)).copy()
         T[:, 0, 0] = -1.0 / phi[:, 0] ** 2  # d theta / d phi: m = 1 / phi_0
         self.phi, self.ratio = phi, cost / np.maximum(3 * kept - PARAMETERS, 1)
-        self.covariance = T @ inv @ T.transpose(0, 2, 1)
+        self.covariance = np.full((self.k, PARAMETERS, PARAMETERS), np.inf)
+        self.covariance[seen] = T[seen] @ inv @ T[seen].transpose(0, 2, 1)
 
     def _descend(self, phi: np.ndarray, N, u, S, iterations: int):
         """Levenberg-Marquardt from ``phi`` (k, 10) (at most ``iterations`` steps, fewer once every run's steps no

@@ -83,3 +83,11 @@ def test_instants_whose_states_jumped_are_left_out(paper, paper_loaded):
     fit = fitted(paper, "link6", jumped, variances)
     assert abs(fit.theta[0][0] - clean.theta[0][0]) < 1e-4 * OBJECT["mass"]
     assert fit.ratio[0] < 2 * max(clean.ratio[0], 1e-6) + 1e-6  # the jumps are not in its cost
+
+
+def test_a_robot_at_rest_determines_nothing(paper, paper_loaded):
+    """No motion, no momentum: every spread infinite (not the zero a pseudo-inverse would give), the prior kept."""
+    x0 = paper_loaded.rest_state(np.radians([0, 75, -60, 60, 90, 90]))
+    fit = fitted(paper, "link6", np.repeat(x0[None, :], 100, axis=0), np.full((100, 3 + paper.n), 1e-8))
+    assert np.all(np.isinf(np.diag(fit.covariance[0])))
+    assert np.allclose(fit.theta[0], BodyInertia.of(paper.inertial("link6")).to_theta())
