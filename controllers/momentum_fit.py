@@ -31,7 +31,7 @@ from framework.identification.regressors import Regressors, mc_measurement
 from framework.inertia import BodyInertia, phi_of_theta, theta_of_phi
 
 ITERATIONS = 8  # Levenberg-Marquardt steps per fit from the last estimate at most (it moves little between fits) ...
-CONVERGED = 1e-9  # ... until no step lowers the cost by more than this fraction
+CONVERGED = 1e-6  # ... until no step lowers the cost by more than this fraction
 FROM_PRIOR = 3  # and from the prior, every PRIOR_EVERY fits (a fit that wandered into a wrong minimum is left)
 PRIOR_EVERY = 3
 PARAMETERS = 10
@@ -150,12 +150,12 @@ class MomentumFit:
             r_t, J_t = r_t.reshape(self.k, -1), J_t.reshape(self.k, -1, PARAMETERS)
             cost_t = np.sum(r_t**2, axis=1)
             better = np.isfinite(cost_t) & (cost_t < cost) & (trial[:, 0] > 0)
-            converged = better & (cost - cost_t <= CONVERGED * cost)
+            converged = np.abs(cost - cost_t) <= CONVERGED * cost  # (a step that changes nothing, taken or not)
             phi = np.where(better[:, None], trial, phi)
             r, J = np.where(better[:, None], r_t, r), np.where(better[:, None, None], J_t, J)
             cost = np.where(better, cost_t, cost)
             mu = np.where(better, mu / 10, mu * 10)
-            if np.all(converged | (~better & (mu >= 1e3))):  # every run converged or without a descent step
+            if np.all(converged | (~better & (mu >= 1e3))):  # every run converged, or without a descent step
                 break
         return phi, cost, J, keep.sum(axis=1)
 
