@@ -42,7 +42,8 @@ def rates(plant) -> tuple[slice, slice]:
 
 
 @pytest.mark.parametrize("seed,joints,tree", [(3, 4, False), (5, 5, True)])
-def test_exact_states_give_the_body_exactly_on_generated_robots(seed, joints, tree):
+def test_exact_states_give_the_body_exactly_on_generated_robots(seed, joints, tree, monkeypatch):
+    monkeypatch.setenv("FFSR_JIT", "0")  # its robots are its own: CasADi's interpreter (tests/test_dynamics_oracle.py)
     zoo = specimen(seed, joints, tree)
     robot, plant = zoo.robot(), zoo.plant()
     link = zoo.payload["link"]

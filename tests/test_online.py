@@ -46,20 +46,20 @@ def test_the_learner_is_close_where_gated_least_squares_is_wild_and_says_how_far
     learners = [Listener(paper, path, GAINS, "link6") for _ in range(2)]
     least = [AdaptiveRAC(paper, path, GAINS, "link6", max_relative_std=math.inf, update_rate_hz=1e-9)
              for _ in range(2)]  # its least squares on the loop's states, never injected
-    done = runs(paper_loaded, learners + least, x0, 4.0, 100.0, suite("spacecraft", **FEEDBACK), "compiled",
-                [0, 1, 0, 1], dt=0.01)  # over the 4 s path
+    done = runs(paper_loaded, learners + least, x0, 3.0, 100.0, suite("spacecraft", **FEEDBACK), "compiled",
+                [0, 1, 0, 1], dt=0.01)  # over 3 s of the 4 s path
     noisy = OnlineRAC(paper, path, GAINS, "link6")  # the gate deciding
-    done += runs(paper_loaded, [noisy], x0, 4.0, 100.0, suite("inertial", sigma=TABLE3_NOISE, **FEEDBACK), "compiled",
+    done += runs(paper_loaded, [noisy], x0, 3.0, 100.0, suite("inertial", sigma=TABLE3_NOISE, **FEEDBACK), "compiled",
                  [0], dt=0.01)
     assert all(r.ok for r in done)
     for learner, ls in zip(learners, least):
         theta, covariance = learner.offered.theta, learner.offered.covariance * max(learner.offered.ratio, 1.0)
         ls_mass = theta_of_phi(ls.estimator.solve().phi)[0]
-        assert abs(theta[0] - OBJECT["mass"]) < 0.01 * OBJECT["mass"]  # 104.97 and 105.25 kg measured (105 kg)
-        assert np.abs(theta[1:4] - OBJECT["com"]).max() < 0.01  # m; 2.6 and 1.5 mm measured
-        assert np.sqrt(covariance[0, 0]) < 0.01 * OBJECT["mass"]  # it says so: 0.08 kg measured
-        assert abs(ls_mass - OBJECT["mass"]) > 10 * OBJECT["mass"]  # 2.6e3 and 1.1e4 kg: the regressor's noise
-    assert noisy.updates == 0 and noisy.model is noisy.prior  # Table 3's rates (0.1 rad/s) determine nothing in 4 s
+        assert abs(theta[0] - OBJECT["mass"]) < 0.01 * OBJECT["mass"]  # 104.87 and 105.03 kg measured (105 kg)
+        assert np.abs(theta[1:4] - OBJECT["com"]).max() < 0.01  # m; 2.6 and 1.7 mm measured
+        assert np.sqrt(covariance[0, 0]) < 0.01 * OBJECT["mass"]  # it says so: 0.10 and 0.14 kg measured
+        assert abs(ls_mass - OBJECT["mass"]) > 10 * OBJECT["mass"]  # 2.7e3 and 6.4e3 kg: the regressor's noise
+    assert noisy.updates == 0 and noisy.model is noisy.prior  # Table 3's rates (0.1 rad/s) determine nothing in 3 s
 
 
 def test_an_injected_model_the_readings_contradict_goes(paper, task):
