@@ -8,9 +8,6 @@ link's parameters to the momentum its state estimates show (the ``ekf``'s moment
 errors in the variables), and each step the loop hands the controller the estimator's estimate (``adopt``). The
 controller injects it into its RAC's model only when it passes these tests:
 
-* the model in force does not explain the readings: the run's own filter's normalised innovations squared per
-  degree of freedom, averaged over the last instants, above ``max_innovation_ratio``
-  (:meth:`controllers.ekf.Filter.track`);
 * the mass is at least the link's own (a grasped object adds mass), and the estimate's mass and mass centre are
   determined: their standard deviations at most ``max_relative_std`` of their scale (the mass; the link's own
   mass centre distance, at least 0.1 m). The standard deviations are the estimator's, times the square root of
@@ -19,8 +16,12 @@ controller injects it into its RAC's model only when it passes these tests:
 * it has settled: the estimate offered :data:`SETTLE_S` before agrees with it to the same fraction;
 * it is a physical body the model accepts, and it is due (at most every ``1 / update_rate_hz``).
 
-A model injected that the run's own filter finds does not explain the readings for :data:`REVERT_S` is dropped
-for good: the prior model comes back. So no estimate stays in the loop that its readings contradict.
+A model injected that the run's own filter then doubts more than the model it replaced (its normalised innovations
+squared per degree of freedom, averaged over the last instants, :meth:`controllers.ekf.Filter.track`, above both
+those at the injection and ``max_innovation_ratio``) for :data:`REVERT_S`, counted from :data:`GRACE_S` after the
+injection, is dropped for good: the prior model comes back. So no estimate stays in the loop that its readings
+contradict. (Whether the model in force explains the readings is no test for an injection: a wrong model's filter
+in doubt explains them at a ratio of 1.5-3, as a right one's does.)
 
 The inertia goes in with the mass and mass centre whatever its spread (weakly observed: where the data say little,
 the fit's estimate stays near where it started), made physical where its estimate is not (:func:`physical_inertia`,
@@ -62,9 +63,10 @@ class OnlineRAC(AdaptiveRAC):
     docstring): ``identifies`` the link, ``adopt(t, estimate)`` the estimator's estimate."""
 
     OPTIONS = {**AdaptiveRAC.OPTIONS,
-               "max_innovation_ratio": Key("float", TRUSTED, minimum=1.0, doc="no update while the estimator's readings' "
-                                           "normalised innovations squared, per degree of freedom and averaged over "
-                                           "its last instants, exceed this (1: the model explains them)"),
+               "max_innovation_ratio": Key("float", TRUSTED, minimum=1.0, doc="an injected model goes once the run's "
+                                           "own filter's normalised innovations squared, per degree of freedom and "
+                                           "averaged over its last instants, exceed this and those of the model it "
+                                           "replaced, for REVERT_S (1: the model explains the readings)"),
                "max_relative_std": Key("float", 0.1, minimum=0.0, doc="no update while the mass's or the mass "
                                        "centre's standard deviation exceeds this fraction of its scale (the "
                                        "estimator's covariance; without an identifying estimator, the adaptive "

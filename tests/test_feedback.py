@@ -242,12 +242,16 @@ def test_zero_noise_collapses_the_distribution_to_the_fig5_numbers(tmp_path, tas
         assert setups[name]["max_position_error_m"]["median"] < 1e-7, name
     assert setups["paper LS (MC)"]["ratio_to_nominal"]["median"] > 1e6
     assert setups["adaptive"]["max_position_error_m"]["median"] < 1e-3
+    assert setups["adaptive"]["learned_fraction"] == 1 and setups["adaptive"]["learned_at_s"]["median"] < 0.5, \
+        setups["adaptive"]["learned_at_s"]  # exact states: it learns at once
+    assert "learned_fraction" not in setups["paper LS (MC)"] and "learned_fraction" not in setups["nominal"]
     files = {p.name for p in (tmp_path / "out").iterdir()}
     assert {"before_after.png", "before_after.pdf", "before_after.csv", "before_after.md"} <= files
     text = report_section({"before_after": summary, "fig5": fig5_summary})
     assert "The medians order as nominal > the paper's least squares." in text
     assert "Fig. 5's draw is outside that range" in text  # the paper's estimate's error against exact data's 0
     assert "not below the paper's least squares" in text  # adaptive at 100 Hz is not below an exact model
+    assert "its model first changed in 2 of its 2 draws" in text
 
 
 def test_each_draw_is_reproducible_from_its_seed(tmp_path):

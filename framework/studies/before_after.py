@@ -264,19 +264,23 @@ class Runner:
     def measures(self, run) -> dict:
         """A run's error measures; a run that did not end ok (diverged, failed) has infinite errors. With a state
         estimator that measures its consistency, its steps whose NEES lies in the 95 % chi-square band
-        (``nees_in_band``) of its steps with a NEES (``nees_steps``)."""
-        nees = {}
+        (``nees_in_band``) of its steps with a NEES (``nees_steps``). With a controller that learns its model
+        (its ``updated`` diagnostic), when its model first changed (``learned_at_s``; infinite if never)."""
+        extra = {}
         if run.estimator:
             v, dof = run.estimator["nees"], run.estimator["nees_dof"]
             counted = np.isfinite(v) & (dof > 0)
-            nees = {"nees_in_band": float(np.sum(in_band(v[counted], dof[counted]))),
+            extra = {"nees_in_band": float(np.sum(in_band(v[counted], dof[counted]))),
                     "nees_steps": float(np.sum(counted))}
+        if "updated" in run.diagnostics:
+            changed = np.flatnonzero(np.asarray(run.diagnostics["updated"]) > 0)
+            extra["learned_at_s"] = float(run.t[changed[0]]) if len(changed) else math.inf
         if not run.ok:
-            return {**{k: math.inf for k in MEASURES}, "diverged": 1.0, **nees}
+            return {**{k: math.inf for k in MEASURES}, "diverged": 1.0, **extra}
         p, o = run.position_error, run.orientation_error  # as ClosedLoopRun.metrics, without its bookkeeping
         return {"max_position_error_m": float(p.max()), "rms_position_error_m": float(np.sqrt(np.mean(p**2))),
                 "max_orientation_error_rad": float(o.max()), "rms_orientation_error_rad": float(np.sqrt(np.mean(o**2))),
-                "diverged": 0.0, **nees}
+                "diverged": 0.0, **extra}
 
     def named(self, name: str, draw: int) -> dict:
         choice = self.choices[name]
@@ -328,6 +332,9 @@ def _statistics(rows: list[dict], nominal: list[dict], non_physical: int) -> dic
     out["non_physical_fraction"] = non_physical / len(rows)
     out["diverged_fraction"] = float(np.mean([r["diverged"] for r in rows]))
     out["draws"] = len(rows)
+    if all("learned_at_s" in r for r in rows):  # a setup that learns its model in the loop
+        at = np.array([r["learned_at_s"] for r in rows])
+        out["learned_fraction"], out["learned_at_s"] = float(np.mean(np.isfinite(at))), _percentiles(at)
     return out
 
 
@@ -339,7 +346,9 @@ class BeforeAfterResult(StudyResult):
     ``median``, ``p05``), ``non_physical_fraction`` (of the draws' estimates), ``diverged_fraction`` (runs whose
     loop diverged or failed: their errors are infinite; more than the setup's ``diverged_allowed``, and the study
     exits 1), ``diverged_allowed``, ``draws``; and the setup's ``kind``, ``trials``, ``data``,
-    ``estimator``, ``controller``, ``control_rate_hz``. The references ``nominal`` and ``true`` (the built-in
+    ``estimator``, ``controller``, ``control_rate_hz``; a setup that learns its model in the loop (``adaptive``,
+    ``online``) also ``learned_fraction`` (of the draws whose model changed) and ``learned_at_s`` (when it first
+    changed: ``median``, ``p05``, ``p95``, infinite for a draw where it never did). The references ``nominal`` and ``true`` (the built-in
     RAC on the nominal and true models; ``nominal · <controller>`` and ``true · <controller>`` for every other
     controller a setup uses, each setup's ratio taken to its controller's nominal run) are setups too. ``feedback`` says what the controllers saw; ``run_time_s`` the study's own time.
 

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 from .common import md_table
 
 STUDIES = ("before_after", "before_after_noisy")
@@ -62,6 +64,18 @@ def _ordering(s: dict) -> str:
     return text
 
 
+def _learned(v: dict) -> str:
+    """When a learning setup's model first changed, over its draws (``learned_fraction``, ``learned_at_s``)."""
+    if "learned_fraction" not in v:
+        return ""
+    count = round(v["learned_fraction"] * v["draws"])
+    if count == 0:
+        return f"; its model never changed in its {v['draws']} draws"
+    at = v["learned_at_s"]["median"]
+    return (f"; its model first changed in {count} of its {v['draws']} draws"
+            + (f", at a median {at:.2g} s" if math.isfinite(at) else ""))
+
+
 def _adaptive(s: dict) -> str:
     setups = s["setups"]
     parts = []
@@ -79,7 +93,7 @@ def _adaptive(s: dict) -> str:
             if others:
                 best = min(o["max_position_error_m"]["median"] for o in others)
                 text += f", {'below' if p['median'] < best else 'not below'} {label} on the paper's trials ({best:.2g} m)"
-        parts.append(text + ".")
+        parts.append(text + _learned(v) + ".")
     return " ".join(parts)
 
 
@@ -144,8 +158,9 @@ def _realistic_verdicts(s: dict) -> list[str]:
         if online_v is not None:
             m = _median(online_v)
             out.append(f"{online}'s median peak error is {m:.2g} m (target at most {TARGETS['online_m'] * 1e3:g} mm: "
-                       f"{met(m <= TARGETS['online_m'])}); nominal's is {_median(setups['nominal']):.2g} m. Its median "
-                       f"RMS error is {_median(online_v, 'rms_position_error_m'):.2g} m against nominal's "
+                       f"{met(m <= TARGETS['online_m'])}); nominal's is {_median(setups['nominal']):.2g} m"
+                       f"{_learned(online_v)}. Its median RMS error is {_median(online_v, 'rms_position_error_m'):.2g} m "
+                       "against nominal's "
                        f"{_median(setups['nominal'], 'rms_position_error_m'):.2g} m: what it learns during the run. "
                        "How early the task's readings can determine the payload at all: "
                        "benchmarks/online_information.py (the Cramér-Rao bound against time).")
@@ -165,7 +180,8 @@ def _realistic_verdicts(s: dict) -> list[str]:
         paper, paper_v = _find(setups, kind="identified", trials="paper", estimator="paper")
         if online_v is not None and paper_v is not None:
             out.append(f"{online}'s median peak error {_median(online_v):.2g} m against {paper}'s "
-                       f"{_median(paper_v):.2g} m (target at or below: {met(_median(online_v) <= _median(paper_v))}).")
+                       f"{_median(paper_v):.2g} m (target at or below: {met(_median(online_v) <= _median(paper_v))})"
+                       f"{_learned(online_v)}.")
     diverged = [f"{label} {name} ({100 * v['diverged_fraction']:.0f} %)" for label, part in fb.items()
                 for name, v in part["setups"].items() if v["diverged_fraction"] > 0]
     out.append("No setup has a diverged run: " + ("met." if not diverged else f"not met ({', '.join(diverged)})."))
