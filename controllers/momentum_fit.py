@@ -15,11 +15,14 @@ variables:
   ``sum_k r_k^T S_k^-1 r_k``: the errors-in-variables likelihood (to first order in the errors), which weighs an
   instant by how much its equations say, unlike plain least squares on noisy states (biased: tests/test_adaptive.py).
 
-Minimised by Levenberg-Marquardt from the last estimate (:meth:`MomentumFit.fit`) over every instant so far. Its
-covariance is the inverse of the whitened Jacobian's normal matrix, through ``phi -> theta``; ``ratio`` is the
-cost per degree of freedom (three an instant less the ten parameters): about 1 when the estimate and the stated
-errors explain the momentum, a consistency test. ``benchmarks/online_information.py`` prints how much the readings
-of a task can tell, against time.
+Minimised by Levenberg-Marquardt over every instant so far (:meth:`MomentumFit.fit`), from the last estimate and,
+every :data:`PRIOR_EVERY` fits, from the prior (a fit that wandered into a wrong minimum early is left); an instant
+whose cost is an outlier (a state estimate that jumped as a late reading was fused) is left out of a descent. Its
+covariance is the inverse of the whitened Jacobian's normal matrix, through ``phi -> theta``, infinite where that
+matrix is singular (a direction the data do not see); ``ratio`` is the cost per degree of freedom (three an
+instant less the ten parameters): about 1 when the estimate and the stated errors explain the momentum, a
+consistency test. ``benchmarks/online_information.py`` prints how much the readings of a task can tell, against
+time.
 """
 
 from __future__ import annotations
