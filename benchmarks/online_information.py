@@ -38,11 +38,11 @@ sys.path.insert(0, str(ROOT))
 
 from controllers.closed_loop import runs as loop_runs  # noqa: E402
 from controllers.loop import noise_model  # noqa: E402
-from framework.identification.regressors import Regressors  # noqa: E402
+from framework.identification.regressors import Regressors, mc_measurement  # noqa: E402
 from framework.inertia import BodyInertia, phi_of_theta, theta_of_phi  # noqa: E402
 from framework.layout import StateLayout  # noqa: E402
 from framework.runner import load_config  # noqa: E402
-from framework.sensing import quat_matrix, rotate  # noqa: E402
+from framework.sensing import quat_matrix  # noqa: E402
 from framework.setups import control  # noqa: E402
 from framework.studies import before_after  # noqa: E402
 
@@ -50,20 +50,11 @@ TIMES = (0.1, 0.2, 0.3, 0.5, 1.0, 2.0, 3.0, 6.0)
 STEP = 1e-6  # the central differences' step in the rates (rad/s): the equations are polynomial in them
 
 
-def measurements(plant, x: np.ndarray) -> np.ndarray:
-    """The MC measurement rows of states ``x``: the joint angles and rates, the base velocities in its frame."""
-    n = plant.n
-    v = StateLayout(n).view(x)
-    to_base = quat_matrix(v.quat_B).transpose(0, 2, 1)
-    zeros = np.zeros((len(x), 3))
-    return np.hstack([v.q, v.qd, np.zeros((len(x), n)), rotate(to_base, v.v_B), rotate(to_base, v.w_B), zeros, zeros])
-
-
 def information(plant, reg: Regressors, x: np.ndarray, phi: np.ndarray, noise: dict, h: float, K: int) -> np.ndarray:
     """The Fisher information (10 x 10) about ``phi`` of the readings at the first ``K`` instants of the states ``x``,
     every nuisance (the base's linear velocity at each instant, the accelerometer's bias) eliminated."""
     n, variances, x = reg.n, noise["variances"], x[:K]
-    rows = measurements(plant, x)
+    rows = mc_measurement(x, n)
     to_inertial = quat_matrix(StateLayout(n).view(x).quat_B)  # base frame -> Σ_I
 
     def residual(z):
@@ -77,8 +68,9 @@ def information(plant, reg: Regressors, x: np.ndarray, phi: np.ndarray, noise: d
         z[:, 3 * n + j] += 1.0
         J_v[:, :, j] = residual(z)[1] - r0
     J_v = J_v @ to_inertial.transpose(0, 2, 1)  # in the velocity in Σ_I
-    sigma = {"qd": np.sqrt(np.max(variances["qd"])), "w_B": np.sqrt(np.max(variances["w_B"]))}
-    noisy = [(n + i, sigma["qd"]) for i in range(n)] + [(3 * n + 3 + j, sigma["w_B"]) for j in range(3)]
+    axes = lambda signal, m: np.broadcast_to(np.asarray(variances[signal], dtype=float), (m,))  # noqa: E731
+    noisy = list(zip(range(n, 2 * n), np.sqrt(axes("qd", n)))) + list(zip(range(3 * n + 3, 3 * n + 6),
+                                                                           np.sqrt(axes("w_B", 3))))
     J_z = np.empty((K, 6, len(noisy)))
     for c, (col, s) in enumerate(noisy):
         up, down = rows.copy(), rows.copy()
@@ -94,23 +86,22 @@ def information(plant, reg: Regressors, x: np.ndarray, phi: np.ndarray, noise: d
         J = np.zeros((6, size))
         J[:, :10], J[:, v(k)] = J_phi[k], J_v[k]
         F += J.T @ W[k] @ J
-    if "a_B" in variances:  # v_k+1 - v_k = h R_k (a_k - b)
-        weight = 1.0 / (h**2 * np.max(variances["a_B"]))
+    if "a_B" in variances:  # v_k+1 - v_k = h R_k (a_k - b), the reading's noise per base-frame axis
         for k in range(K - 1):
             J = np.zeros((3, size))
             J[:, v(k + 1)], J[:, v(k)], J[:, bias] = np.eye(3), -np.eye(3), h * to_inertial[k]
-            F += weight * J.T @ J
+            F += J.T @ (to_inertial[k] / axes("a_B", 3) @ to_inertial[k].T / h**2) @ J
     b0 = noise["biases"].get("a_B", (0.0, 0.0))[0]
     if b0 > 0:
         F[bias, bias] += np.eye(3) / b0**2
     if "v_B" in variances:
         for k in range(K):
-            F[v(k), v(k)] += to_inertial[k] @ to_inertial[k].T / np.max(variances["v_B"])
+            F[v(k), v(k)] += to_inertial[k] / axes("v_B", 3) @ to_inertial[k].T
     if "r_B" in variances:  # r_k - r_0 = h (v_0 + ... + v_k-1)
         for k in range(1, K):
             J = np.zeros((3, size))
             J[:, 10:10 + 3 * k] = h * np.tile(np.eye(3), k)
-            F += J.T @ J / np.max(variances["r_B"])
+            F += J.T @ (J / axes("r_B", 3)[:, None])
     known = list(range(10, 13)) + (list(range(size - 3, size)) if b0 == 0 else [])  # at rest at the start; no bias
     nuisance = np.setdiff1d(np.arange(10, size), known)
     F_pn = F[:10][:, nuisance]

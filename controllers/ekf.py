@@ -51,10 +51,11 @@ from scipy.spatial.transform import Rotation
 
 from framework.compiled import Columns
 from framework.config import Key
+from framework.errors import ControlError
 from framework.sensing import quat_matrix, rotate, turn
 
-from .momentum_fit import MomentumFit
 from .discrete import SUBSTEPS, conservation_function, dynamics_jacobian, forward_function, plant_step_function
+from .momentum_fit import MomentumFit
 
 SIGNALS = ("x", "q", "qd", "qdd", "r_B", "xy", "quat_B", "yaw", "v_B", "w_B", "a_B", "alpha_B")
 BIASED = ("v_B", "w_B", "a_B", "alpha_B")  # the signals a bias state can join
@@ -133,7 +134,7 @@ class ErrorState:
         self.r, self.theta = np.arange(0, 3), np.arange(3, 6)
         self.q, self.v = np.arange(6, 6 + n), np.arange(6 + n, 9 + n)
         self.w, self.qd = np.arange(9 + n, 12 + n), np.arange(12 + n, 12 + 2 * n)
-        self.plain = np.r_[self.r, self.q, self.v, self.w, self.qd]  # the error coordinates that are differences
+        self.filter = np.r_[self.r, self.q, self.v, self.w, self.qd]  # the error coordinates that are differences
         places = lambda part: np.arange(layout.nx)[part]  # noqa: E731
         self.x_of = {"r": places(layout.r_B), "q": places(layout.q), "v": places(layout.v_B), "w": places(layout.w_B),
                      "qd": places(layout.qd)}
@@ -142,14 +143,14 @@ class ErrorState:
     def retract(self, X: np.ndarray, D: np.ndarray) -> np.ndarray:
         """``x (+) delta`` of rows."""
         out = X.copy()
-        out[:, self.plain_x] += D[:, self.plain]
+        out[:, self.plain_x] += D[:, self.filter]
         out[:, self.att] = turn(D[:, self.theta], X[:, self.att])
         return out
 
     def difference(self, X: np.ndarray, Xhat: np.ndarray) -> np.ndarray:
         """``x (-) x_hat`` of rows: the error coordinates that take ``x_hat`` to ``x``."""
         D = np.empty((len(X), self.d))
-        D[:, self.plain] = X[:, self.plain_x] - Xhat[:, self.plain_x]
+        D[:, self.filter] = X[:, self.plain_x] - Xhat[:, self.plain_x]
         D[:, self.theta] = (Rotation.from_quat(X[:, self.att]) * Rotation.from_quat(Xhat[:, self.att]).inv()).as_rotvec()
         return D
 
@@ -157,7 +158,7 @@ class ErrorState:
         """``E = dx / d delta`` at ``x_hat`` (k, nx, d): the identity but for the quaternion, ``dq / dtheta =
         (1/2) [[w I - [v x]]; [-v^T]]`` (the left product with ``(dtheta / 2, 0)``)."""
         E = np.zeros((len(X), self.layout.nx, self.d))
-        E[:, self.plain_x, self.plain] = 1.0
+        E[:, self.plain_x, self.filter] = 1.0
         quat = X[:, self.att] / np.linalg.norm(X[:, self.att], axis=1)[:, None]
         v, w = quat[:, :3], quat[:, 3]
         vector, scalar = np.arange(self.layout.nx)[self.att][:3], np.arange(self.layout.nx)[self.att][3]
@@ -169,7 +170,7 @@ class ErrorState:
         """The error coordinates' part of rows of state-rate derivatives ``F`` (k, nx, m): the plain rows (the
         attitude's rate is not a plain derivative: :meth:`transition` writes it)."""
         out = np.zeros((len(F), self.d, F.shape[2]))
-        out[:, self.plain] = F[:, self.plain_x]
+        out[:, self.filter] = F[:, self.plain_x]
         return out
 
     def transition(self, J: np.ndarray, B: np.ndarray, X: np.ndarray, h: float) -> tuple[np.ndarray, np.ndarray]:
@@ -209,7 +210,7 @@ class Instant:
 
 
 class Filter:
-    """The EKF of runs of one kind.
+    """The EKF of runs side by side (each on its own model's parameters).
 
     ``groups`` (k,) says which runs share one covariance (0 .. g-1): the covariance algebra (the transition, the
     gains) is done once per group, at its first run's estimate (:attr:`rep`), and every run's own estimate is
@@ -356,6 +357,7 @@ class Filter:
         if any(s in self.variances for s in m):
             belief, self.nis = self.gain(belief, *self.stacked(belief, m, tau))
             self.track(*self.nis)
+        self.read = belief  # (the estimate before the conservation laws move it: what the readings say)
         if self.momentum and self.steps > 0:
             belief = self.conserve(belief, self.doubt[self.group] == 0)
         return belief
@@ -606,17 +608,17 @@ class ExtendedKalman:
         keys = [(None, k) if identify[k] is not None else key for k, key in enumerate(keys)]  # a model that may change
         labels: dict = {}
         groups = np.array([labels.setdefault(keys[k], len(labels)) for k in range(len(models))])
-        self.plain = Filter(models, options, groups)
+        self.filter = Filter(models, options, groups)
         kinds: dict = {}  # the runs identifying one body of one model share one (stacked) fit
         for k, (model, link) in enumerate(zip(models, identify)):
             if link is None:
                 continue
             if model.description.frames[link].xyz.any() or not np.allclose(model.description.frames[link].R, np.eye(3)):
-                raise ValueError(f"ekf: link {link!r} is fixed to its body away from the body's frame; identify the "
-                                 "body's own link")
+                raise ControlError(f"ekf: link {link!r} is fixed to its body away from the body's frame; identify the "
+                                   "body's own link")
             kinds.setdefault((model.description.body_index(link), model.params.tobytes()), []).append(k)
         self.rows = list(kinds.values())
-        self.learners = [MomentumFit(models[rows[0]], identify[rows[0]], len(rows)) for rows in self.rows]
+        self.fits = [MomentumFit(models[rows[0]], identify[rows[0]], len(rows)) for rows in self.rows]
         self.fit_every = max(1, round(FIT_EVERY / float(options["period_s"])))  # control steps
         self.K, self.nx = len(models), models[0].nx
 
@@ -624,15 +626,19 @@ class ExtendedKalman:
         X0 = np.atleast_2d(np.asarray(x0, dtype=float))
         self.single = np.ndim(x0) == 1
         X0 = np.broadcast_to(X0, (self.K, self.nx))
-        self.plain.reset(X0)
-        for f in self.learners:
+        self.filter.reset(X0)
+        for rows, f in zip(self.rows, self.fits):
+            moving = np.abs(self.filter.c0[rows, :6]).max(initial=0.0)
+            if moving > 1e-9 * max(1.0, float(np.abs(X0[rows]).max())):  # the fit's MC equations: zero momentum
+                raise ControlError(f"ekf: identifying a link needs a start at rest (zero momentum); the start's is "
+                                   f"{moving:.3g} N s or N m s")
             f.reset()
         self.started, self.steps = False, 0
 
     def update(self, t: float, measurements: dict, tau: np.ndarray) -> np.ndarray:
         tau = np.broadcast_to(np.atleast_2d(np.asarray(tau, dtype=float)), (self.K, np.shape(tau)[-1]))
         m = {s: np.atleast_2d(np.asarray(v, dtype=float)) for s, v in measurements.items()}
-        f = self.plain
+        f = self.filter
         with np.errstate(all="ignore"):  # a run gone non-finite is set aside (its row NaN from now on)
             try:
                 f.update(m, tau, not self.started)
@@ -645,44 +651,44 @@ class ExtendedKalman:
         P = f.belief.P[f.group]  # the estimates' variances of w_B (its mean over the axes: any frame) and qd
         spread = np.maximum(np.concatenate([np.repeat(np.einsum("kii->ki", P[:, err.w][:, :, err.w]).mean(
             axis=1, keepdims=True), 3, axis=1), np.einsum("kii->ki", P[:, err.qd][:, :, err.qd])], axis=1), FLOOR)
-        for rows, fit in zip(self.rows, self.learners):
-            X = f.belief.x[rows]
-            ok = np.isfinite(X).all(axis=1) & np.isfinite(spread[rows]).all(axis=1)
-            fit.add(np.where(ok[:, None], X, f.start.x[rows]), np.where(ok[:, None], spread[rows], np.inf))
+        for rows, fit in zip(self.rows, self.fits):  # the estimates the readings gave, before the model's laws
+            X = f.read.x[rows]
+            ok = np.isfinite(X).all(axis=1) & np.isfinite(spread[rows]).all(axis=1) & ~f.lost[rows]
+            fit.add(np.where(ok[:, None], X, f.start.x[rows]), spread[rows], ok)
             if self.steps % self.fit_every == 0:
                 fit.fit()
-        out = np.where(self.plain.lost[:, None], np.nan, self.plain.belief.x)
+        out = np.where(self.filter.lost[:, None], np.nan, self.filter.belief.x)
         return out[0] if self.single else out
 
     def nees(self, X: np.ndarray, rows=None) -> tuple[np.ndarray, np.ndarray]:
         """For the runs ``rows`` (default all): the NEES of each one's state estimate against its true state
         (:meth:`Filter.nees`) and its degrees of freedom."""
         X = np.atleast_2d(X)
-        return self.plain.nees(X, np.arange(len(X)) if rows is None else np.asarray(rows, dtype=int))
+        return self.filter.nees(X, np.arange(len(X)) if rows is None else np.asarray(rows, dtype=int))
 
     def identified(self) -> list:
         """Per run: None, or for a run that identifies a body an :class:`Identified`: its momentum fit's estimate of
         the body's ten parameters (mass, mass centre, inertia about it), their covariance and the fit's ratio, and
         the run's own filter's innovations' ratio (:meth:`Filter.track`)."""
         out = [None] * self.K
-        for rows, fit in zip(self.rows, self.learners):
-            theta, in_force = fit.theta, self.plain.ratio[self.plain.group]
+        for rows, fit in zip(self.rows, self.fits):
+            theta, in_force = fit.theta, self.filter.ratio[self.filter.group]
             for i, k in enumerate(rows):
-                if not self.plain.lost[k]:
+                if not self.filter.lost[k]:
                     out[k] = Identified(theta[i], fit.covariance[i], float(fit.ratio[i]), float(in_force[k]))
         return out
 
     def ended(self, k: int) -> None:
         """Run ``k`` ended: its filter no longer stands for the runs sharing its covariance (:meth:`Filter.end`)."""
-        self.plain.end([k])
+        self.filter.end([k])
 
     def adopted(self, k: int, theta: np.ndarray) -> None:
-        """Run ``k``'s controller took ``theta`` for its identified body: its plain filter's model takes it too (the
-        conservation laws' start values with it, its estimate moved onto them; the run has its own covariance and
-        doubt, see ``__init__``)."""
-        for rows, fit in zip(self.rows, self.learners):
+        """Run ``k``'s controller took ``theta`` for its identified body: its filter's model takes it too (the
+        conservation laws' start values with it, its estimate moved onto them at once, whatever its doubt: that is
+        the old model's; the run has its own covariance and doubt, see ``__init__``)."""
+        for rows, fit in zip(self.rows, self.fits):
             if k in rows:
-                self.plain.params[k, fit.slots] = theta
-                self.plain.c0[k] = self.plain.conserved(self.plain.start.x, self.plain.params)[0][k]
-                if self.plain.momentum:  # its estimate onto the new model's conservation laws at once
-                    self.plain.belief = self.plain.conserve(self.plain.belief, np.arange(self.K) == k)
+                self.filter.params[k, fit.slots] = theta
+                self.filter.c0[k] = self.filter.conserved(self.filter.start.x, self.filter.params)[0][k]
+                if self.filter.momentum:  # its estimate onto the new model's conservation laws at once
+                    self.filter.belief = self.filter.conserve(self.filter.belief, np.arange(self.K) == k)

@@ -563,8 +563,8 @@ class Estimation:
 
     def inform(self, t: float, controllers: list, rows: list[int]) -> None:
         """Pass each run's identified body (an estimator's optional ``identified()``: per run None or an estimate with
-        ``theta``, ``covariance`` and ``consistent``) to its controller's ``adopt(t, estimate)`` (rule 11 of the
-        controller contract: the controller decides)."""
+        ``theta``, ``covariance``, ``ratio`` and ``in_force``) to its controller's ``adopt(t, estimate)`` (rule 11 of
+        the controller contract: the controller decides)."""
         found = self._guard(t, lambda: self._each("identified"))
         for k in rows if found else ():
             adopt = getattr(controllers[k], "adopt", None)

@@ -15,14 +15,22 @@ variables:
   ``sum_k r_k^T S_k^-1 r_k``: the errors-in-variables likelihood (to first order in the errors), which weighs an
   instant by how much its equations say, unlike plain least squares on noisy states (biased: tests/test_adaptive.py).
 
-Minimised by Levenberg-Marquardt over every instant so far (:meth:`MomentumFit.fit`), from the last estimate and,
+Minimised by Levenberg-Marquardt over every instant so far (:meth:`MomentumFit.fit`), each step with the weights
+``S_k^-1`` held where it starts (iteratively reweighted least squares), from the last estimate and,
 every :data:`PRIOR_EVERY` fits, from the prior (a fit that wandered into a wrong minimum early is left); an instant
 whose cost is an outlier (a state estimate that jumped as a late reading was fused) is left out of a descent. Its
-covariance is the inverse of the whitened Jacobian's normal matrix, through ``phi -> theta``, infinite where that
-matrix is singular (a direction the data do not see); ``ratio`` is the cost per degree of freedom (three an
+covariance is the inverse of the whitened Jacobian's normal matrix, through ``phi -> theta``, infinite for a
+parameter along a direction the data do not see (:func:`covariance`); ``ratio`` is the cost per degree of freedom (three an
 instant less the ten parameters): about 1 when the estimate and the stated errors explain the momentum, a
 consistency test. ``benchmarks/online_information.py`` prints how much the readings of a task can tell, against
 time.
+
+Holding the weights makes the fit stop where the reweighted problem is solved, not at the cost's own minimum: on
+2 s of the Fig. 5 motion (rates to 2e-4 rad/s) 121 kg, where the cost's minimum is 107 kg (105 true); by the
+time the data determine the body (3 s in the loop) they agree to 0.3 %. The cost's full gradient (the weights
+moving with ``phi``) leads into a degenerate valley instead: small masses, where the momentum's sensitivity to
+the rates' errors grows as fast as its residual (0.45 kg in the loop; bounded at the link's own mass, the fit
+sits on the bound on that 2 s window). Measured and left.
 """
 
 from __future__ import annotations
@@ -30,6 +38,7 @@ from __future__ import annotations
 import numpy as np
 
 from framework.dynamics import PARAMS_PER_BODY
+from framework.errors import ControlError
 from framework.identification.regressors import Regressors, mc_measurement
 from framework.inertia import BodyInertia, phi_of_theta, theta_of_phi
 
@@ -39,9 +48,24 @@ FROM_PRIOR = 3  # and from the prior, every PRIOR_EVERY fits (a fit that wandere
 PRIOR_EVERY = 3
 PARAMETERS = 10
 OUTLIER = 25.0  # an instant whose cost is this many times the median is left out of a descent (chi-square of 3
-#                 degrees of freedom: its median 2.37, 59 has a probability of 4e-12)
+#                 degrees of freedom: its median 2.37, 59 has a probability of 1e-12)
 SINGULAR = 1e-14  # the normal matrix's smallest eigenvalue over its largest (columns scaled) below which it is singular
 FLOOR = 1e-12  # the residual covariance's floor, relative to its trace (an instant at rest says nothing)
+
+
+def covariance(J: np.ndarray) -> np.ndarray:
+    """The parameters' covariance (k, 10, 10) of whitened Jacobians ``J`` (k, R, 10): the inverse of the normal
+    matrix on the directions the data see, and an infinite variance (its row and column) for every parameter with
+    a part along a direction they do not (an eigenvalue below :data:`SINGULAR` of the largest, columns scaled)."""
+    scale = np.maximum(np.linalg.norm(J, axis=1), 1e-300)
+    Js = J / scale[:, None, :]
+    values, vectors = np.linalg.eigh(Js.transpose(0, 2, 1) @ Js)
+    seen = values > SINGULAR * values[:, -1:]
+    inverse = np.where(seen, 1.0 / np.where(seen, values, 1.0), 0.0)
+    out = (vectors * inverse[:, None, :]) @ vectors.transpose(0, 2, 1) / scale[:, :, None] / scale[:, None, :]
+    blind = np.einsum("kij,kj->ki", vectors**2, (~seen).astype(float)) > 1e-12  # a part along an unseen direction
+    out[blind[:, :, None] | blind[:, None, :]] = np.inf
+    return out
 
 
 class MomentumFit:
@@ -51,25 +75,30 @@ class MomentumFit:
     def __init__(self, model, link: str, runs: int):
         self.regressors = Regressors(model, link)
         if self.regressors.external:
-            raise ValueError("momentum fit: a base with thrusters does not conserve its momentum")
+            raise ControlError("momentum fit: a base with thrusters does not conserve its momentum; identify its "
+                               "payload from trials (the before/after studies' identified setups)")
         self.n, self.k = model.n, runs
         self.prior = BodyInertia.of(model.inertial(link)).to_theta()
         body = self.regressors.body
         self.slots = slice(PARAMS_PER_BODY * body, PARAMS_PER_BODY * (body + 1))  # the body's in the model's params
         n = self.n  # the velocity columns of a measurement row, v_B first (the nuisance), then w_B, then qd
         self.columns = np.r_[np.arange(3 * n, 3 * n + 6), np.arange(n, 2 * n)]
+        self.rest = model.rest_state()
         self.reset()
 
     def reset(self) -> None:
-        self.N, self.u, self.S = [], [], []  # per instant: (k, 6, 6+n, 11), (k, 3+n), (k, 3+n)
+        self.N, self.u, self.S, self.valid = [], [], [], []  # per instant: (k, 6, 6+n, 11), (k, 3+n) twice, (k,)
         self.phi = np.tile(phi_of_theta(self.prior), (self.k, 1))
         self.covariance = np.full((self.k, PARAMETERS, PARAMETERS), np.inf)
         self.ratio = np.full(self.k, np.inf)
         self.fits = 0
 
-    def add(self, X: np.ndarray, variances: np.ndarray) -> None:
+    def add(self, X: np.ndarray, variances: np.ndarray, valid=None) -> None:
         """The runs' state estimates ``X`` (k, nx) at one instant and the variances (k, 3 + n) of their ``w_B`` and
-        ``qd``: the momentum's matrix ``N_k`` as a function of ``phi`` (the regressors at each unit velocity)."""
+        ``qd``: the momentum's matrix ``N_k`` as a function of ``phi`` (the regressors at each unit velocity).
+        ``valid`` (k,): the runs whose estimate counts (default all; the others' rows are left out of every fit)."""
+        valid = np.ones(self.k, dtype=bool) if valid is None else np.asarray(valid, dtype=bool)
+        X = np.where(valid[:, None], X, self.rest)  # (a run not counted: any finite state, left out of the fit)
         rows = mc_measurement(X, self.n)
         u = rows[:, self.columns]
         units = np.repeat(rows[None], len(self.columns), axis=0)
@@ -80,12 +109,13 @@ class MomentumFit:
         A, y = A.reshape(len(self.columns), self.k, 6, PARAMETERS), y.reshape(len(self.columns), self.k, 6)
         self.N.append(np.concatenate([A, -y[..., None]], axis=3).transpose(1, 2, 0, 3))  # (k, 6, 6+n, 11)
         self.u.append(u[:, 3:])
-        self.S.append(np.asarray(variances, dtype=float))
+        self.S.append(np.where(valid[:, None], np.asarray(variances, dtype=float), 1.0))
+        self.valid.append(valid)
 
-    def _residuals(self, phi: np.ndarray, N, u, S, keep=None) -> tuple[np.ndarray, np.ndarray]:
-        """At ``phi`` (k, 10): the whitened residuals (k, K, 6) of every instant, ``v_B`` at its best, and their
-        Jacobian (k, K, 6, 10) (Kaufman's: at the instants' ``v_B`` and weights as they are); zero at the instants
-        not kept (``keep`` (k, K))."""
+    def _residuals(self, phi: np.ndarray, N, u, S, keep: np.ndarray):
+        """At ``phi`` (k, 10), over the instants ``keep`` (k, K): the whitened residuals (k, K*6), ``v_B`` at its
+        best at each instant, and their Jacobian (k, K*6, 10) (Kaufman's: at the instants' ``v_B`` and weights as
+        they are)."""
         k = len(phi)
         Nphi = (N.reshape(k, -1, PARAMETERS + 1) @ np.concatenate([phi, np.ones((k, 1))], axis=1)[:, :, None]
                 ).reshape(N.shape[:4])  # (k, K, 6, 6+n)
@@ -97,60 +127,55 @@ class MomentumFit:
         Wv, Wr = W @ Nv, W @ r[..., None]
         Gi = np.linalg.inv(Wv.transpose(0, 1, 3, 2) @ Wv)  # (k, K, 3, 3)
         coefficients = Gi @ (Wv.transpose(0, 1, 3, 2) @ Wr)  # minus the base velocity at its best
-        residual = (Wr - Wv @ coefficients)[..., 0]
+        residual = (Wr - Wv @ coefficients)[..., 0] * keep[..., None]
         velocities = np.concatenate([-coefficients[..., 0], u], axis=2)  # (k, K, 6+n)
         WJ = W @ (velocities[:, :, None, None, :] @ N[..., :PARAMETERS])[:, :, :, 0]  # (k, K, 6, 10)
-        J = WJ - Wv @ (Gi @ (Wv.transpose(0, 1, 3, 2) @ WJ))
-        if keep is not None:
-            residual, J = residual * keep[..., None], J * keep[..., None, None]
-        return residual, J
+        J = (WJ - Wv @ (Gi @ (Wv.transpose(0, 1, 3, 2) @ WJ))) * keep[..., None, None]
+        return residual.reshape(k, -1), J.reshape(k, -1, PARAMETERS)
 
     def fit(self) -> None:
         """The estimate over every instant so far: Levenberg-Marquardt from the last estimate (until converged, at
         most :data:`ITERATIONS` steps) and every :data:`PRIOR_EVERY` fits from the prior (:data:`FROM_PRIOR` steps),
-        the better kept."""
+        the one with the lower cost per instant kept (the two descents may leave out different outliers)."""
         K = len(self.N)
         if 3 * K <= PARAMETERS:
             return
         N, u, S = np.stack(self.N, axis=1), np.stack(self.u, axis=1), np.stack(self.S, axis=1)
-        phi, cost, J, kept = self._descend(self.phi, N, u, S, ITERATIONS)
-        if self.fits % PRIOR_EVERY == 0:
+        valid = np.stack(self.valid, axis=1)
+        phi, cost, J, kept = self._descend(self.phi, N, u, S, valid, ITERATIONS)
+        if self.fits % PRIOR_EVERY == 0 and self.fits > 0:  # (the first fit starts from the prior anyway)
             phi_p, cost_p, J_p, kept_p = self._descend(np.tile(phi_of_theta(self.prior), (self.k, 1)), N, u, S,
-                                                       FROM_PRIOR)
+                                                       valid, FROM_PRIOR)
             prior = cost_p / np.maximum(kept_p, 1) < cost / np.maximum(kept, 1)
             phi, cost = np.where(prior[:, None], phi_p, phi), np.where(prior, cost_p, cost)
             kept, J = np.where(prior, kept_p, kept), np.where(prior[:, None, None], J_p, J)
         self.fits += 1
-        scale = np.maximum(np.linalg.norm(J, axis=1), 1e-300)
-        Js = J / scale[:, None, :]
-        H = Js.transpose(0, 2, 1) @ Js
-        values = np.linalg.eigvalsh(H)
-        seen = values[:, 0] > SINGULAR * values[:, -1]  # a direction the data do not see: an infinite spread
-        inv = np.linalg.inv(H[seen]) / scale[seen][:, :, None] / scale[seen][:, None, :]
+        self.phi, self.ratio = phi, cost / np.maximum(3 * kept - PARAMETERS, 1)
         T = np.broadcast_to(np.eye(PARAMETERS), (self.k, PARAMETERS, PARAMETERS)).copy()
         T[:, 0, 0] = -1.0 / phi[:, 0] ** 2  # d theta / d phi: m = 1 / phi_0
-        self.phi, self.ratio = phi, cost / np.maximum(3 * kept - PARAMETERS, 1)
-        self.covariance = np.full((self.k, PARAMETERS, PARAMETERS), np.inf)
-        self.covariance[seen] = T[seen] @ inv @ T[seen].transpose(0, 2, 1)
+        d = np.einsum("kii->ki", T)  # (diagonal: an infinite variance stays infinite)
+        self.covariance = covariance(J) * d[:, :, None] * d[:, None, :]
 
-    def _descend(self, phi: np.ndarray, N, u, S, iterations: int):
+    def _descend(self, phi: np.ndarray, N, u, S, valid: np.ndarray, iterations: int):
         """Levenberg-Marquardt from ``phi`` (k, 10) (at most ``iterations`` steps, fewer once every run's steps no
-        longer lower its cost by :data:`CONVERGED`), its steps kept to positive masses, over the instants that are
-        not outliers at the start (their cost at most :data:`OUTLIER` times the median: a state estimate that jumped
-        as a late reading was fused). The estimate, its cost, the residuals' Jacobian there, the instants kept."""
-        r, J = self._residuals(phi, N, u, S)
-        per_instant = np.sum(r**2, axis=2)
-        keep = per_instant <= OUTLIER * np.median(per_instant, axis=1, keepdims=True)
-        r, J = (r * keep[..., None]).reshape(self.k, -1), (J * keep[..., None, None]).reshape(self.k, -1, PARAMETERS)
+        longer change its cost by :data:`CONVERGED` of it), its steps kept to positive masses, each step with the
+        weights held where it starts (iteratively reweighted: the module docstring says why), over the valid
+        instants that are not outliers at the start (their cost at most :data:`OUTLIER` times the median: a state
+        estimate that jumped as a late reading was fused). The estimate, its cost, the residuals' Jacobian there,
+        the number of instants kept."""
+        r, _ = self._residuals(phi, N, u, S, valid)
+        per_instant = np.sum(r.reshape(self.k, -1, 6) ** 2, axis=2)
+        median = np.array([np.median(c[v]) if v.any() else 0.0 for c, v in zip(per_instant, valid)])
+        keep = valid & (per_instant <= OUTLIER * median[:, None])
+        r, J = self._residuals(phi, N, u, S, keep)
         cost, mu = np.sum(r**2, axis=1), np.full(self.k, 1e-3)
         for _ in range(iterations):
             scale = np.maximum(np.linalg.norm(J, axis=1), 1e-300)
             Js = J / scale[:, None, :]
-            g = np.einsum("kri,kr->ki", Js, r)
             H = Js.transpose(0, 2, 1) @ Js + mu[:, None, None] * np.eye(PARAMETERS)
+            g = np.einsum("kri,kr->ki", Js, r)
             trial = phi - np.linalg.solve(H, g[..., None])[..., 0] / scale
             r_t, J_t = self._residuals(trial, N, u, S, keep)
-            r_t, J_t = r_t.reshape(self.k, -1), J_t.reshape(self.k, -1, PARAMETERS)
             cost_t = np.sum(r_t**2, axis=1)
             better = np.isfinite(cost_t) & (cost_t < cost) & (trial[:, 0] > 0)
             converged = np.abs(cost - cost_t) <= CONVERGED * cost  # (a step that changes nothing, taken or not)

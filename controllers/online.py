@@ -14,7 +14,9 @@ controller injects it into its RAC's model only when it passes these tests:
   its ``ratio`` where that exceeds 1 (the fit's cost per degree of freedom: residuals larger than the states'
   stated errors explain widen the estimate's spread as much);
 * it has settled: the estimate offered :data:`SETTLE_S` before agrees with it to the same fraction;
-* it is a physical body the model accepts, and it is due (at most every ``1 / update_rate_hz``).
+* it is a physical body the model accepts.
+
+It is injected once: the fit goes on (the estimator's), but the model in force stays, unless it goes for good.
 
 A model injected that the run's own filter then doubts more than the model it replaced (its normalised innovations
 squared per degree of freedom, averaged over the last instants, :meth:`controllers.ekf.Filter.track`, above both
@@ -90,6 +92,7 @@ class OnlineRAC(AdaptiveRAC):
         self.prior_mass = float(prior.mass)  # a grasped object adds mass: an estimate below the link's is refused
         self.prior_size = max(float(np.linalg.norm(prior.com)), 0.1)
         self.injected, self.injected_at = False, -np.inf  # at this step; when the model in force went in
+        self.before = self.max_innovation_ratio  # the doubt the model in force must not pass (set at the injection)
 
     @property
     def identifies(self) -> str:
@@ -99,7 +102,7 @@ class OnlineRAC(AdaptiveRAC):
     def adopt(self, t: float, estimate):
         """The estimator's estimate of the link's body (``estimate.theta``: mass, mass centre, inertia about it in
         the link's frame; ``covariance``; ``ratio``, the consistency of the readings with it; ``in_force``, with the
-        model held): injected if it passes the module docstring's test and is due, the prior model back if the one
+        model held): injected if it passes the module docstring's tests, the prior model back if the one
         injected does not explain the readings. Returns the parameters the model now holds if they changed."""
         self.fed = True
         theta, covariance = np.asarray(estimate.theta, dtype=float), np.asarray(estimate.covariance, dtype=float)
@@ -112,8 +115,7 @@ class OnlineRAC(AdaptiveRAC):
                 self.injected = True
                 return self.body.to_theta()
             return None
-        if self.reverted or not (t >= self.next_update - 1e-9 and np.all(np.isfinite(theta)) and
-                                 theta[0] >= self.prior_mass):
+        if self.reverted or not (np.all(np.isfinite(theta)) and theta[0] >= self.prior_mass):
             return None
         spread = np.sqrt(np.maximum(np.diag(covariance), 0.0) * max(float(estimate.ratio), 1.0))
         size = self.prior_size  # the mass centre's scale
@@ -131,7 +133,6 @@ class OnlineRAC(AdaptiveRAC):
         self.rac.model, self.projections = model, self.projections + int(not is_physical(theta))
         self.body, self.updates, self.injected, self.injected_at = body, self.updates + 1, True, t
         self.before = max(float(estimate.in_force), self.max_innovation_ratio)  # the doubt the new model must not pass
-        self.next_update = t + self.update_period
         return body.to_theta()
 
     @classmethod

@@ -75,7 +75,7 @@ def test_it_recovers_the_true_state_from_noise_free_readings(paper_loaded, task)
         gaps.append(np.abs(err.difference(X[k:k + 1], seen))[0])
     gaps = np.array(gaps)
     assert gaps.max() < 2e-5  # 5e-6 measured (m, rad, m/s, rad/s); the model alone drifts by 1e-3 (below)
-    f = estimation.each[0].plain
+    f = estimation.each[0].filter
     c = f.conserved(f.belief.x, f.params)[0]
     assert np.abs(c - f.c0).max() < 1e-9  # the conservation laws of the model hold for the estimate
 

@@ -74,6 +74,37 @@ def test_stated_errors_give_a_consistent_fit(paper, paper_loaded):
     assert spread[0] < 0.05 * OBJECT["mass"]  # determined: the motion says much
 
 
+def test_fits_side_by_side_are_fits_alone(paper, paper_loaded):
+    """Two runs' noisy states fitted in one stacked fit give each run's own fit; a run whose estimate does not count
+    at some instants (``valid``) is fitted without them, and the run beside it is not touched."""
+    X = motion(paper_loaded, paper_loaded.rest_state(np.radians([0, 75, -60, 60, 90, 90])), 1)[:201]
+    w, qd = rates(paper_loaded)
+    sigma, rng = 2e-4, np.random.default_rng(3)
+    draws = []
+    for _ in range(2):
+        noisy = X.copy()
+        noisy[1:, w] += sigma * rng.standard_normal((len(X) - 1, 3))
+        noisy[1:, qd] += sigma * rng.standard_normal((len(X) - 1, paper.n))
+        draws.append(noisy)
+    variances = np.full((len(X), 3 + paper.n), sigma**2)
+    variances[0] = 1e-18
+    alone = [fitted(paper, "link6", d, variances) for d in draws]
+    both = MomentumFit(paper, "link6", 2)
+    lost = np.zeros(len(X), dtype=bool)
+    lost[150:160] = True  # the second run's estimate lost for ten instants: NaN, infinite variances
+    for k in range(len(X)):
+        states, spread = np.stack([draws[0][k], draws[1][k]]), np.stack([variances[k]] * 2)
+        if lost[k]:
+            states[1], spread[1] = np.nan, np.inf
+        both.add(np.nan_to_num(states), spread, np.array([True, not lost[k]]))
+        if (k + 1) % 20 == 0:
+            both.fit()
+    both.fit()
+    assert np.allclose(both.theta[0], alone[0].theta[0], rtol=1e-6, atol=1e-9)
+    assert np.all(np.isfinite(both.theta[1])) and np.all(np.isfinite(np.diag(both.covariance[1])))
+    assert np.abs(both.theta[1] - alone[1].theta[0]).max() < 0.05 * np.abs(alone[1].theta[0]).max()
+
+
 def test_instants_whose_states_jumped_are_left_out(paper, paper_loaded):
     X = motion(paper_loaded, paper_loaded.rest_state(np.radians([0, 75, -60, 60, 90, 90])), 1)
     w, qd = rates(paper_loaded)

@@ -32,6 +32,14 @@ def task(paper_loaded):
     return x0, StraightLinePath(p0, R0, np.array([-2.0, 1.0, 0.0]), np.zeros(3), 4.0)
 
 
+class Recorder(OnlineRAC):
+    """The online RAC that keeps what it is offered and decides as the online RAC does."""
+
+    def adopt(self, t, estimate):
+        self.offered = estimate
+        return super().adopt(t, estimate)
+
+
 class Listener(OnlineRAC):
     """The online RAC that keeps what it is offered and adopts nothing (its model stays nominal)."""
 
@@ -48,7 +56,7 @@ def test_the_learner_is_close_where_gated_least_squares_is_wild_and_says_how_far
              for _ in range(2)]  # its least squares on the loop's states, never injected
     done = runs(paper_loaded, learners + least, x0, 3.0, 100.0, suite("spacecraft", **FEEDBACK), "compiled",
                 [0, 1, 0, 1], dt=0.01)  # over 3 s of the 4 s path
-    noisy = OnlineRAC(paper, path, GAINS, "link6")  # the gate deciding
+    noisy = Recorder(paper, path, GAINS, "link6")  # the gate deciding
     done += runs(paper_loaded, [noisy], x0, 3.0, 100.0, suite("inertial", sigma=TABLE3_NOISE, **FEEDBACK), "compiled",
                  [0], dt=0.01)
     assert all(r.ok for r in done)
@@ -60,6 +68,9 @@ def test_the_learner_is_close_where_gated_least_squares_is_wild_and_says_how_far
         assert np.sqrt(covariance[0, 0]) < 0.01 * OBJECT["mass"]  # it says so: 0.10 and 0.14 kg measured
         assert abs(ls_mass - OBJECT["mass"]) > 10 * OBJECT["mass"]  # 2.7e3 and 6.4e3 kg: the regressor's noise
     assert noisy.updates == 0 and noisy.model is noisy.prior  # Table 3's rates (0.1 rad/s) determine nothing in 3 s
+    offered = noisy.offered
+    spread = np.sqrt(np.diag(offered.covariance)[1:4] * max(offered.ratio, 1.0))
+    assert spread.max() > noisy.max_relative_std * np.linalg.norm(paper.inertial("link6").com), spread  # it says so
 
 
 def test_an_injected_model_the_readings_contradict_goes(paper, task):

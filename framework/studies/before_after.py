@@ -272,9 +272,9 @@ class Runner:
             counted = np.isfinite(v) & (dof > 0)
             extra = {"nees_in_band": float(np.sum(in_band(v[counted], dof[counted]))),
                     "nees_steps": float(np.sum(counted))}
-        if "updated" in run.diagnostics:
-            changed = np.flatnonzero(np.asarray(run.diagnostics["updated"]) > 0)
-            extra["learned_at_s"] = float(run.t[changed[0]]) if len(changed) else math.inf
+        if "updated" in run.steps.diagnostics:  # (the controller's log: every step, whatever the output samples)
+            changed = np.flatnonzero(np.asarray(run.steps.diagnostics["updated"]) > 0)
+            extra["learned_at_s"] = float(run.steps.t[changed[0]]) if len(changed) else math.inf
         if not run.ok:
             return {**{k: math.inf for k in MEASURES}, "diverged": 1.0, **extra}
         p, o = run.position_error, run.orientation_error  # as ClosedLoopRun.metrics, without its bookkeeping
