@@ -73,10 +73,10 @@ class MomentumFit:
     other bodies known; the body's own parameters the prior), ``link`` the body's link, ``runs`` how many."""
 
     def __init__(self, model, link: str, runs: int):
-        self.regressors = Regressors(model, link)
-        if self.regressors.external:
+        if model.thrusters is not None:
             raise ControlError("momentum fit: a base with thrusters does not conserve its momentum; identify its "
                                "payload from trials (the before/after studies' identified setups)")
+        self.regressors = Regressors(model, link)
         self.n, self.k = model.n, runs
         self.prior = BodyInertia.of(model.inertial(link)).to_theta()
         body = self.regressors.body

@@ -123,3 +123,11 @@ def test_a_robot_at_rest_determines_nothing(paper, paper_loaded):
     fit = fitted(paper, "link6", np.repeat(x0[None, :], 100, axis=0), np.full((100, 3 + paper.n), 1e-8))
     assert np.all(np.isinf(np.diag(fit.covariance[0])))
     assert np.allclose(fit.theta[0], BodyInertia.of(paper.inertial("link6")).to_theta())
+
+
+def test_a_base_with_thrusters_is_refused_in_one_line():
+    from framework.errors import ControlError
+    from test_actuated import wheeled
+
+    with pytest.raises(ControlError, match="thrusters does not conserve its momentum"):
+        MomentumFit(wheeled(thrusters=True), "link3", 1)
