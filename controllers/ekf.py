@@ -647,18 +647,22 @@ class ExtendedKalman:
         f.set_aside()
         self.started = True
         self.steps += 1
-        err = f.err
-        P = f.belief.P[f.group]  # the estimates' variances of w_B (its mean over the axes: any frame) and qd
-        spread = np.maximum(np.concatenate([np.repeat(np.einsum("kii->ki", P[:, err.w][:, :, err.w]).mean(
-            axis=1, keepdims=True), 3, axis=1), np.einsum("kii->ki", P[:, err.qd][:, :, err.qd])], axis=1), FLOOR)
         for rows, fit in zip(self.rows, self.fits):  # the estimates the readings gave, before the model's laws
-            X = f.read.x[rows]
-            ok = np.isfinite(X).all(axis=1) & np.isfinite(spread[rows]).all(axis=1) & ~f.lost[rows]
-            fit.add(np.where(ok[:, None], X, f.start.x[rows]), spread[rows], ok)
+            X, spread = f.read.x[rows], self.spread(rows)
+            ok = np.isfinite(X).all(axis=1) & np.isfinite(spread).all(axis=1) & ~f.lost[rows]
+            fit.add(np.where(ok[:, None], X, f.start.x[rows]), spread, ok)
             if self.steps % self.fit_every == 0:
                 fit.fit()
         out = np.where(self.filter.lost[:, None], np.nan, self.filter.belief.x)
         return out[0] if self.single else out
+
+    def spread(self, rows: list[int]) -> np.ndarray:
+        """The variances (len(rows), 3 + n) of the runs' estimates of ``w_B`` (their mean over the axes: any frame)
+        and of ``qd``, from their groups' covariances (at least :data:`FLOOR`)."""
+        f = self.filter
+        diag = np.einsum("kii->ki", f.belief.P[f.group[rows]])
+        w = np.repeat(diag[:, f.err.w].mean(axis=1, keepdims=True), 3, axis=1)
+        return np.maximum(np.concatenate([w, diag[:, f.err.qd]], axis=1), FLOOR)
 
     def nees(self, X: np.ndarray, rows=None) -> tuple[np.ndarray, np.ndarray]:
         """For the runs ``rows`` (default all): the NEES of each one's state estimate against its true state

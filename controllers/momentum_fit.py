@@ -151,9 +151,8 @@ class MomentumFit:
             kept, J = np.where(prior, kept_p, kept), np.where(prior[:, None, None], J_p, J)
         self.fits += 1
         self.phi, self.ratio = phi, cost / np.maximum(3 * kept - PARAMETERS, 1)
-        T = np.broadcast_to(np.eye(PARAMETERS), (self.k, PARAMETERS, PARAMETERS)).copy()
-        T[:, 0, 0] = -1.0 / phi[:, 0] ** 2  # d theta / d phi: m = 1 / phi_0
-        d = np.einsum("kii->ki", T)  # (diagonal: an infinite variance stays infinite)
+        d = np.ones((self.k, PARAMETERS))  # d theta / d phi, diagonal: m = 1 / phi_0, the rest the same
+        d[:, 0] = -1.0 / phi[:, 0] ** 2  # (elementwise: an infinite variance stays infinite)
         self.covariance = covariance(J) * d[:, :, None] * d[:, None, :]
 
     def _descend(self, phi: np.ndarray, N, u, S, valid: np.ndarray, iterations: int):
@@ -163,11 +162,12 @@ class MomentumFit:
         instants that are not outliers at the start (their cost at most :data:`OUTLIER` times the median: a state
         estimate that jumped as a late reading was fused). The estimate, its cost, the residuals' Jacobian there,
         the number of instants kept."""
-        r, _ = self._residuals(phi, N, u, S, valid)
+        r, J = self._residuals(phi, N, u, S, valid)
         per_instant = np.sum(r.reshape(self.k, -1, 6) ** 2, axis=2)
         median = np.array([np.median(c[v]) if v.any() else 0.0 for c, v in zip(per_instant, valid)])
         keep = valid & (per_instant <= OUTLIER * median[:, None])
-        r, J = self._residuals(phi, N, u, S, keep)
+        rows = np.repeat(keep, 6, axis=1)  # (the instants' six equations each)
+        r, J = r * rows, J * rows[:, :, None]
         cost, mu = np.sum(r**2, axis=1), np.full(self.k, 1e-3)
         for _ in range(iterations):
             scale = np.maximum(np.linalg.norm(J, axis=1), 1e-300)

@@ -271,7 +271,7 @@ class Runner:
             v, dof = run.estimator["nees"], run.estimator["nees_dof"]
             counted = np.isfinite(v) & (dof > 0)
             extra = {"nees_in_band": float(np.sum(in_band(v[counted], dof[counted]))),
-                    "nees_steps": float(np.sum(counted))}
+                     "nees_steps": float(np.sum(counted))}
         if "updated" in run.steps.diagnostics:  # (the controller's log: every step, whatever the output samples)
             changed = np.flatnonzero(np.asarray(run.steps.diagnostics["updated"]) > 0)
             extra["learned_at_s"] = float(run.steps.t[changed[0]]) if len(changed) else math.inf
