@@ -38,7 +38,8 @@ sys.path.insert(0, str(ROOT))
 
 from controllers.closed_loop import runs as loop_runs  # noqa: E402
 from controllers.loop import noise_model  # noqa: E402
-from framework.identification.regressors import Regressors, mc_measurement  # noqa: E402
+from controllers.momentum_fit import MomentumFit  # noqa: E402
+from framework.identification.regressors import mc_measurement  # noqa: E402
 from framework.inertia import BodyInertia, phi_of_theta, theta_of_phi  # noqa: E402
 from framework.layout import StateLayout  # noqa: E402
 from framework.runner import load_config  # noqa: E402
@@ -47,36 +48,24 @@ from framework.setups import control  # noqa: E402
 from framework.studies import before_after  # noqa: E402
 
 TIMES = (0.1, 0.2, 0.3, 0.5, 1.0, 2.0, 3.0, 6.0)
-STEP = 1e-6  # the central differences' step in the rates (rad/s): the equations are polynomial in them
 
 
-def information(plant, reg: Regressors, x: np.ndarray, phi: np.ndarray, noise: dict, h: float, K: int) -> np.ndarray:
+def information(plant, link: str, x: np.ndarray, phi: np.ndarray, noise: dict, h: float, K: int) -> np.ndarray:
     """The Fisher information (10 x 10) about ``phi`` of the readings at the first ``K`` instants of the states ``x``,
-    every nuisance (the base's linear velocity at each instant, the accelerometer's bias) eliminated."""
-    n, variances, x = reg.n, noise["variances"], x[:K]
-    rows = mc_measurement(x, n)
-    to_inertial = quat_matrix(StateLayout(n).view(x).quat_B)  # base frame -> Σ_I
-
-    def residual(z):
-        A, y = reg.stack(z, "MC")
-        return A.reshape(K, 6, 10), A.reshape(K, 6, 10) @ phi - y.reshape(K, 6)
-
-    J_phi, r0 = residual(rows)
-    J_v = np.empty((K, 6, 3))
-    for j in range(3):  # the equations are affine in the base velocity (base frame)
-        z = rows.copy()
-        z[:, 3 * n + j] += 1.0
-        J_v[:, :, j] = residual(z)[1] - r0
-    J_v = J_v @ to_inertial.transpose(0, 2, 1)  # in the velocity in Σ_I
+    every nuisance (the base's linear velocity at each instant, the accelerometer's bias) eliminated. The momentum
+    equations are :class:`controllers.momentum_fit.MomentumFit`'s, linear in the velocities: their Jacobians in
+    ``phi``, the base velocity and the measured rates are exact."""
+    n, variances, x = plant.n, noise["variances"], x[:K]
+    fit = MomentumFit(plant, link, K)  # (the instants as its runs: one evaluation)
     axes = lambda signal, m: np.broadcast_to(np.asarray(variances[signal], dtype=float), (m,))  # noqa: E731
-    noisy = list(zip(range(n, 2 * n), np.sqrt(axes("qd", n)))) + list(zip(range(3 * n + 3, 3 * n + 6),
-                                                                           np.sqrt(axes("w_B", 3))))
-    J_z = np.empty((K, 6, len(noisy)))
-    for c, (col, s) in enumerate(noisy):
-        up, down = rows.copy(), rows.copy()
-        up[:, col] += STEP
-        down[:, col] -= STEP
-        J_z[:, :, c] = (residual(up)[1] - residual(down)[1]) / (2 * STEP) * s
+    fit.add(x, np.broadcast_to(np.r_[axes("w_B", 3), axes("qd", n)], (K, 3 + n)))
+    N = fit.N[0]  # (K, 6, 6 + n, 11): the residual r = N(phi) (v_B, w_B, qd) in the base frame
+    velocities = mc_measurement(x, n)[:, fit.columns]
+    to_inertial = quat_matrix(StateLayout(n).view(x).quat_B)  # base frame -> Σ_I
+    N_phi = N @ np.r_[phi, 1.0]  # (K, 6, 6 + n)
+    J_phi = np.einsum("kc,kicj->kij", velocities, N[..., :10])
+    J_v = N_phi[..., :3] @ to_inertial.transpose(0, 2, 1)  # in the velocity in Σ_I
+    J_z = N_phi[..., 3:] * np.sqrt(fit.S[0])[:, None, :]  # the rates' errors
     W = np.linalg.pinv(J_z @ J_z.transpose(0, 2, 1), hermitian=True)  # the equations' errors, whitened
     size = 10 + 3 * K + 3  # phi, the velocities, the accelerometer's bias
     F = np.zeros((size, size))
@@ -144,7 +133,6 @@ def main(argv=None) -> None:
         truth = BodyInertia.of(s.plant.inertial(link)).to_theta()
         phi = phi_of_theta(truth)
         G = theta_jacobian(phi)
-        reg = Regressors(s.plant, link)
         passed = run.t[np.argmax(run.position_error > args.bound)] if run.position_error.max() > args.bound else None
         read = ", ".join(f"{k} +-{np.sqrt(np.max(noise['variances'][k])):.2g}" for k in ("qd", "w_B", "a_B", "v_B", "r_B")
                          if k in noise["variances"])
@@ -154,7 +142,7 @@ def main(argv=None) -> None:
         print("|---|---|---|---|")
         for t in TIMES:
             k = int(np.sum(run.t <= t + 1e-9))
-            F = information(s.plant, reg, run.trajectory.x, phi, noise, float(run.t[1] - run.t[0]), k)
+            F = information(s.plant, link, run.trajectory.x, phi, noise, float(run.t[1] - run.t[0]), k)
             sd = np.sqrt(np.maximum(np.diag(G @ inverse(F) @ G.T), 0.0))
             print(f"| {t:g} | {run.position_error[:k].max():.3g} | {sd[0]:.3g} | {sd[1:4].max():.3g} |")
 
