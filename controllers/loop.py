@@ -12,7 +12,10 @@ output times inside it from its dense output: the reference) or ``"rk4"`` (the p
 :data:`SUBSTEPS` per interval between events, every run in one mapped call).
 
 Without a control rate (continuous), a controller that is a pure function of the state
-(``continuous = True``) is evaluated at every right-hand-side call of SciPy's integrator, one run at a time.
+(``continuous = True``) is evaluated at every right-hand-side call of SciPy's integrator, one run at a time;
+with ``compiled``, the runs whose controllers offer the same compiled law are integrated side by side, as one
+system whose right-hand side is the law fused with the plant, mapped over the runs
+(:func:`framework.simulate.integrate_side_by_side`: every run within the tolerances asked for).
 
 **Controllers side by side.** Controllers that offer the same compiled law (``compiled_law()``, a
 :class:`CompiledLaw`) are called in one mapped call for every run; where a law's check says it does not stand
@@ -46,7 +49,7 @@ from framework.compiled import Columns, CompiledFunctions, Evaluator
 from framework.errors import ControlError, FrameworkError, SimulationError
 from framework.model import Robot
 from framework.sensing import is_stacked, schedule
-from framework.simulate import Trajectory, integrate_held, output_times, simulate
+from framework.simulate import Trajectory, integrate_held, integrate_side_by_side, output_times, simulate
 
 from .discrete import SUBSTEPS, plant_step_function
 from .feedback import Feedback
@@ -691,7 +694,7 @@ def simulate_runs(plant: Robot, controllers: list, x0, t_end: float, rate_hz: fl
     if not rate_hz:
         if not feedback.ideal:
             raise ControlError("feedback through sensors or with a delay needs a control rate ([control] rate_hz)")
-        return [_continuous(plant, c, x0, t_end, compiled, watch, solver) for c in controllers]
+        return _continuous_runs(plant, controllers, x0, t_end, compiled, watch, solver)
     return _sampled(plant, controllers, x0, t_end, 1.0 / rate_hz, feedback, draws, integrator, compiled, watch,
                     solver, consistency)
 
@@ -988,7 +991,7 @@ def _continuous(plant, controller, x0, t_end, compiled, watch, solver) -> Closed
         return _stopped(plant, controller, x0, run)
     law = offers(controller, "law") if compiled else None
     if law is not None and law.symbolic is not None:
-        result = _fused(plant, controller, law, x0, t_end, watch, solver)
+        result = _fused([controller], [law], plant, x0, t_end, watch, solver)[0]
         if result is not None:
             return result
     log, probe = _Log(plant.n_inputs), _Log(plant.n_inputs)
@@ -1021,6 +1024,34 @@ def _continuous(plant, controller, x0, t_end, compiled, watch, solver) -> Closed
         return _stopped(plant, controller, x0, run, log)
     return _assemble(plant, controller, traj.t, traj.x, traj.tau, log.log(), probe.log().diagnostics, None,
                      traj.solver, run, watch, traj.xdot)
+
+
+SIDE_BY_SIDE_FROM = 8  # continuous runs of one law integrated side by side from this many (at 2-4 the tighter
+#                        tolerances cost about what the shared steps save: 44 and 31 ms a Fig. 5 run, 34 alone)
+
+
+def _continuous_runs(plant, controllers, x0, t_end, compiled, watch, solver) -> list[ClosedLoopRun]:
+    """The continuous runs: those whose controllers offer the same compiled law side by side (:func:`_fused`),
+    every other one, and every one the side-by-side runs do not stand for, by :func:`_continuous`."""
+    runs: list[ClosedLoopRun | None] = [None] * len(controllers)
+    laws: dict[int, list[tuple[int, CompiledLaw]]] = {}
+    for k, controller in enumerate(controllers if compiled and len(controllers) > 1 else ()):
+        law = offers(controller, "law") if offers(controller, "continuous") else None
+        if law is not None and law.symbolic is not None:
+            try:
+                reset(controller, 0.0, x0)
+            except PartFailure:  # (its own run says so)
+                continue
+            laws.setdefault(id(law.symbolic), []).append((k, law))
+    tried = set()  # the runs whose fused loop was tried: their own call is what is left
+    for members in laws.values():
+        if len(members) >= SIDE_BY_SIDE_FROM:
+            for (k, _), run in zip(members, _fused([controllers[k] for k, _ in members], [law for _, law in members],
+                                                   plant, x0, t_end, watch, solver)):
+                runs[k] = run
+                tried.add(k)
+    return [run or _continuous(plant, c, x0, t_end, compiled and k not in tried, watch, solver)
+            for k, (run, c) in enumerate(zip(runs, controllers))]
 
 
 def _stopped(plant, controller, x0, run: _Run, log: _Log | None = None) -> ClosedLoopRun:
@@ -1079,23 +1110,44 @@ class _LawAtSamples:
         return tau
 
 
-def _fused(plant, controller, law: CompiledLaw, x0, t_end, watch, solver) -> ClosedLoopRun | None:
-    """The continuous run through the fused right-hand side, its law logged at the output samples (all in one
-    mapped call); None where the law's check fails at any of them (the controller's own call then decides the
-    whole run)."""
-    bound = {2 + i: np.asarray(v, dtype=float) for i, v in enumerate([plant.params, *law.inputs])}
-    rhs = Evaluator(fused_function(plant, law), bound).call
-
-    def xdot(t, x):
-        return rhs(t, x)[0]
-
-    at_samples = _LawAtSamples(law, plant.n_inputs)
+def _fused(controllers: list, laws: list[CompiledLaw], plant, x0, t_end, watch, solver) -> list[ClosedLoopRun | None]:
+    """Continuous runs through the fused right-hand side (:func:`fused_function`, the laws' common function), side
+    by side (:func:`~framework.simulate.integrate_side_by_side`; one run: :func:`~framework.simulate.simulate`),
+    each law logged at the output samples (all in one mapped call); None for a run whose law's check fails at any
+    of them, and for a run whose integration fails (undamped through a singularity, say; where runs side by side
+    fail, each half is run on its own, down to the run alone): the controller's own call then decides the whole
+    run."""
+    fused, at_samples = fused_function(plant, laws[0]), [_LawAtSamples(law, plant.n_inputs) for law in laws]
     try:
-        traj = simulate(plant, x0, t_end, torque=at_samples, rhs=xdot, **solver)
-    except SimulationError:  # undamped through a singularity, say: the controller's own call decides
-        return None
-    if not at_samples.valid:
-        return None
-    steps = at_samples.log
-    return _assemble(plant, controller, traj.t, traj.x, traj.tau, steps, steps.diagnostics, None, traj.solver,
-                     _Run(), watch, traj.xdot)
+        if len(laws) == 1:
+            bound = {2 + i: np.asarray(v, dtype=float) for i, v in enumerate([plant.params, *laws[0].inputs])}
+            one = Evaluator(fused, bound).call
+            traj = simulate(plant, x0, t_end, torque=at_samples[0], rhs=lambda t, x: one(t, x)[0], **solver)
+            t, xs, taus, info = traj.t, [traj.x], [traj.tau], traj.solver
+        else:
+            t, xs, info = integrate_side_by_side(plant, np.tile(x0, (len(laws), 1)), t_end,
+                                                 _side_by_side(fused, plant, laws), **solver)
+            taus = [law_at.samples(t, x) for law_at, x in zip(at_samples, xs)]
+    except SimulationError:  # one run's step size collapsed, say: each half on its own, down to the one alone
+        if len(laws) == 1:
+            return [None]
+        h = len(laws) // 2
+        return [*_fused(controllers[:h], laws[:h], plant, x0, t_end, watch, solver),
+                *_fused(controllers[h:], laws[h:], plant, x0, t_end, watch, solver)]
+    return [_assemble(plant, controller, t, x, tau, law_at.log, law_at.log.diagnostics, None, info, _Run(), watch)
+            if law_at.valid else None for controller, law_at, x, tau in zip(controllers, at_samples, xs, taus)]
+
+
+def _side_by_side(fused: ca.Function, plant, laws: list[CompiledLaw]) -> Callable:
+    """``rhs(t, X) -> X_dot`` of the runs under ``laws`` (one each) stacked: ``fused`` mapped over them."""
+    K = len(laws)
+    columns = Columns(fused, K, shared={2: plant.params}, compile=False)
+    inputs = [np.array([np.ravel(np.asarray(law.inputs[i], dtype=float)) for law in laws])
+              for i in range(len(laws[0].inputs))]
+    T = np.empty((K, 1))
+
+    def rhs(t, X):
+        T[:] = t
+        return columns(T, X.reshape(K, plant.nx), *inputs)[0].ravel()
+
+    return rhs

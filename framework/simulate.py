@@ -194,6 +194,34 @@ def simulate(robot: Robot, x0, t_end: float, torque=None, motion: Callable | Non
     return Trajectory(robot, t, x, np.array(tau), np.array(xdot), info)
 
 
+def integrate_side_by_side(robot: Robot, x0s, t_end: float, rhs: Callable, *, method: str = "DOP853",
+                           rtol: float = 1e-9, atol: float = 1e-12, max_step: float = np.inf, dt: float | None = 0.01,
+                           t_eval=None) -> tuple[np.ndarray, np.ndarray, dict]:
+    """``K`` torque-driven runs of the robot integrated as one system: ``rhs(t, X) -> X_dot``, ``X`` the ``K``
+    states one after another (``K nx`` values), from the rows of ``x0s`` (K, nx). Returns the output times
+    (:func:`simulate`'s ``dt``, ``t_eval``), the states there (K, N, nx) and the solver's information as
+    :attr:`Trajectory.solver` gives it (the tolerances asked for; ``runs``: ``K``).
+
+    One solver steps every run: one call of ``rhs`` serves all ``K`` (e.g. a compiled map), where ``K`` solvers
+    would pay the solver's own overhead ``K`` times. Its error norm is the root mean square over the ``K nx``
+    entries, which is at least ``1/sqrt(K)`` of any one run's own; the tolerances are therefore divided by
+    ``sqrt(K)``, so that every run's error norm stays within the ``rtol`` and ``atol`` asked for (an 8th-order
+    method takes ``K^(1/16)`` times the steps for it). Raises :class:`SimulationError` as :func:`simulate` does,
+    for the whole system (which run failed is the caller's to find, e.g. by running it alone)."""
+    X0 = np.array([_initial_state(robot, x) for x in np.atleast_2d(np.asarray(x0s, dtype=float))])
+    t_end = _positive(t_end, "t_end", robot)
+    K = len(X0)
+    t_eval = _output_grid(robot, t_end, dt, t_eval, runs=K)
+    options = _solver_options(robot, method, rtol, atol, max_step)
+    shrink = math.sqrt(K)
+    options["rtol"] /= shrink
+    options["atol"] = np.tile(options["atol"], K) / shrink if isinstance(options["atol"], np.ndarray) \
+        else options["atol"] / shrink
+    t, x, nfev = _integrate(rhs, 0.0, t_end, X0.ravel(), t_eval, options, robot.name)
+    info = dict(method=method, rtol=rtol, atol=atol, nfev=nfev, control_period=None, runs=K)
+    return t, x.reshape(len(t), K, robot.nx).transpose(1, 0, 2), info
+
+
 def integrate_held(robot: Robot, x, tau, t0: float, t1: float, times=(), *, method: str = "DOP853",
                    rtol: float = 1e-9, atol: float = 1e-12, max_step: float = np.inf,
                    max_evaluations: int | None = None) -> tuple[np.ndarray, np.ndarray, int]:
@@ -278,8 +306,9 @@ def _positive(value, name: str, robot: Robot) -> float:
     return float(value)
 
 
-def _output_grid(robot: Robot, t_end: float, dt, t_eval) -> np.ndarray | None:
-    """The output times (None: the solver's own steps), checked against ``t_end`` and the memory budget."""
+def _output_grid(robot: Robot, t_end: float, dt, t_eval, runs: int = 1) -> np.ndarray | None:
+    """The output times (None: the solver's own steps), checked against ``t_end`` and the memory budget (for
+    ``runs`` runs' samples)."""
     if t_eval is not None:
         t_eval = np.asarray(t_eval, dtype=float)
         if t_eval.ndim != 1 or t_eval.size == 0 or not np.all(np.isfinite(t_eval)):
@@ -295,7 +324,7 @@ def _output_grid(robot: Robot, t_end: float, dt, t_eval) -> np.ndarray | None:
         samples = math.floor(t_end / dt + 1e-9) + 2
     else:
         return None
-    per_sample = _sample_bytes(robot)
+    per_sample = runs * _sample_bytes(robot)
     check_memory(samples * per_sample, f"{samples:.3g} output samples of {per_sample} bytes (state, its rate and "
                  "the torque, with the solver's copy)", f"simulate ({robot.name})")
     if t_eval is None and dt is not None:

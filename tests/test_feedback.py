@@ -6,7 +6,8 @@ import pytest
 
 from controllers.closed_loop import simulate_closed_loop
 from controllers.feedback import suite as feedback_suite
-from controllers.loop import Estimation, Sensing, variances
+from controllers import loop
+from controllers.loop import Estimation, Sensing, simulate_runs, variances
 from controllers.gains import pole_placement
 from controllers.paths import StraightLinePath
 from controllers.rac import DampedLeastSquares, ResolvedAccelerationController
@@ -92,6 +93,44 @@ def test_the_compiled_loop_falls_back_where_damping_engages(task):
     fast = simulate_closed_loop(plant, rac(plant, far, inverse=inverse), x0, 2.6, loop="compiled", **SOLVER)
     assert ref.metrics["damped_fraction"] > 0.03
     assert np.array_equal(fast.trajectory.x, ref.trajectory.x)
+
+
+def test_continuous_runs_side_by_side_are_each_their_run_alone_and_the_damped_one_falls_back(task):
+    plant, x0, path, models = task
+    estimates = [paper_estimate(models["nominal"], 96.0 + 2.0 * k) for k in range(8)]
+    damped = DampedLeastSquares(0.7, 0.05)  # above sigma_min (0.66 at the start): its Python law damps, the fused cannot
+    controllers = lambda: [rac(m, path) for m in estimates] + [rac(plant, path, inverse=damped)]
+    together = simulate_runs(plant, controllers(), x0, 2.0, compiled=True, **SOLVER)
+    alone = [simulate_runs(plant, [c], x0, 2.0, compiled=True, **SOLVER)[0] for c in controllers()]
+    assert [r.trajectory.solver.get("runs") for r in together] == [9] * 8 + [None]  # the damped one: its own call
+    assert together[-1].metrics["damped_fraction"] > 0.3
+    assert np.array_equal(together[-1].trajectory.x, alone[-1].trajectory.x)
+    for a, b in zip(together[:-1], alone[:-1]):
+        assert np.abs(a.trajectory.x - b.trajectory.x).max() < 1e-8 * np.abs(b.trajectory.x).max()
+        assert np.abs(a.error - b.error).max() < 1e-9 and np.allclose(a.sigma_min, b.sigma_min, rtol=1e-8)
+    # and they are the runs of their own models, not of each other's (the estimates' peaks differ by far more)
+    peaks = [r.metrics["max_position_error_m"] for r in together[:-1]]
+    assert min(np.diff(sorted(peaks))) > 1e3 * max(abs(a.metrics["max_position_error_m"] - b.metrics[
+        "max_position_error_m"]) for a, b in zip(together[:-1], alone[:-1]))
+
+
+def test_runs_side_by_side_whose_integration_fails_are_split_until_the_failing_one_is_alone(task, monkeypatch):
+    plant, x0, path, models = task
+    far = StraightLinePath(path.p0, path.R0, np.array([-6.0, 3.0, 0.0]), np.zeros(3), 1.0)  # beyond reach in 1 s:
+    # the undamped fused law's step size collapses at the singularity, so the runs beside it fail too
+    monkeypatch.setattr(loop, "SIDE_BY_SIDE_FROM", 2)
+    controllers = lambda: [rac(models["paper"], path), rac(models["nominal"], path),
+                           rac(plant, far, inverse=DampedLeastSquares(0.1, 0.05))]
+    together = simulate_runs(plant, controllers(), x0, 1.0, compiled=True, **SOLVER)
+    alone = [simulate_runs(plant, [c], x0, 1.0, compiled=True, **SOLVER)[0] for c in controllers()]
+    assert together[-1].metrics["damped_fraction"] > 0.03  # its own (Python) call, as alone
+    for a, b in zip(together, alone):  # the others' fused runs alone: the same bits
+        assert a.trajectory.solver == b.trajectory.solver and np.array_equal(a.trajectory.x, b.trajectory.x)
+
+
+def paper_estimate(nominal, mass: float):
+    """The paper's Table 3 estimate with another mass."""
+    return nominal.with_payload("link6", **{**PAPER_MC, "mass": mass})
 
 
 @pytest.mark.parametrize("suite, estimator", [("inertial", "none"), ("inertial", "kalman"), ("camera", "none"),
