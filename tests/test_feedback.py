@@ -301,7 +301,7 @@ def test_each_draw_is_reproducible_from_its_seed(tmp_path):
 
     first = before_after.run(two)
     assert set(first.setups["paper LS (MC)"]) >= {"max_position_error_m", "ratio_to_nominal", "non_physical_fraction"}
-    assert set(first.setups["paper LS (MC)"]["max_position_error_m"]) == {"median", "p05", "p95"}
+    assert set(first.setups["paper LS (MC)"]["max_position_error_m"]) == {"median", "p05", "p95", "median_ci95"}
     assert set(first.setups["paper LS (MC)"]["ratio_to_nominal"]) == {"median", "p05"}
     second = before_after.run({**two, "draws": {**two["draws"], "first_seed": two["draws"]["first_seed"] + 1,
                                                "count": 1}})

@@ -57,7 +57,7 @@ def test_zero_noise_collapses_every_distribution_to_the_ideal_loops_numbers(tmp_
     for label, part in summary["feedback"].items():
         for name, v in part["setups"].items():
             p = v["max_position_error_m"]
-            assert set(p) == {"median", "p05", "p95"} and set(v["ratio_to_nominal"]) == {"median", "p05"}
+            assert set(p) == {"median", "p05", "p95", "median_ci95"} and set(v["ratio_to_nominal"]) == {"median", "p05"}
             assert p["p05"] == pytest.approx(p["p95"], rel=1e-9), (label, name)  # every draw the same
             assert v["diverged_fraction"] == 0 and "kind" in v, (label, name)
         true, paper = part["setups"]["true"], part["setups"]["paper LS (MC)"]
@@ -136,3 +136,37 @@ def test_the_draws_side_by_side_give_each_block_of_draws_its_own_numbers(tmp_pat
         rows[side] = before_after._draws(config, loops, Given(), [1000, 1001, 1002], "test")
     assert rows[2] == rows[4]
     assert len(rows[2][0][label]["nominal"]) == 3 and rows[2][0][label]["nominal"] != rows[2][0][label]["true"]
+
+
+def test_the_medians_interval_is_the_sign_tests_and_covers_the_median_as_stated():
+    from scipy.stats import binom
+    for n in (6, 20, 37, 100):  # k: the largest with P(B(n, 1/2) <= k - 1) <= 2.5 %
+        k = max(k for k in range(1, n) if binom.cdf(k - 1, n, 0.5) <= 0.025)
+        assert before_after.median_interval(np.arange(1.0, n + 1)) == [k, n + 1 - k], n
+    assert before_after.median_interval([3.0, 1.0, 2.0, 5.0, 4.0]) == [-np.inf, np.inf]  # 5 draws bound nothing
+    rng = np.random.default_rng(0)  # coverage over repeated draws of 20 from a skewed distribution: 95.9 % exactly
+    covered = [lo <= np.log(2.0) <= hi for lo, hi in
+               (before_after.median_interval(rng.exponential(size=20)) for _ in range(4000))]
+    assert 0.948 < np.mean(covered) < 0.970
+
+
+def test_setups_separate_where_their_medians_intervals_are_disjoint_though_their_spreads_overlap():
+    def setup_(kind, median, low, high, p05, p95):
+        return {"kind": kind, "diverged_fraction": 0.0, "ratio_to_nominal": {"median": 1.41 / median},
+                "max_position_error_m": {"median": median, "median_ci95": [low, high], "p05": p05, "p95": p95}}
+
+    setups = {"nominal": setup_("reference", 1.41, 1.35, 1.45, 1.28, 1.52),
+              "true": setup_("reference", 0.0053, 0.0045, 0.0060, 0.0027, 0.0084),
+              "ML (EM)": setup_("identified", 0.0115, 0.0090, 0.0140, 0.0062, 0.0245),
+              "designed ML (EM)": setup_("identified", 0.0055, 0.0046, 0.0065, 0.0033, 0.0084)}
+    summary = {"feedback": {"table3_ekf": {"setups": setups, "nees_in_band_fraction": 0.93}}}
+    text = " ".join(section_verdicts(summary))
+    assert "beyond the draws' sampling error (their 95 % confidence intervals disjoint): met;" in text
+    assert "spreads overlap for ML (EM) and designed ML (EM)." in text
+    setups["designed ML (EM)"]["max_position_error_m"]["median_ci95"] = [0.0046, 0.0095]
+    assert "not met (ML (EM) and designed ML (EM) overlap)" in " ".join(section_verdicts(summary))
+
+
+def section_verdicts(summary: dict) -> list[str]:
+    from framework.report.paper.before_after import _realistic_verdicts
+    return _realistic_verdicts(summary)

@@ -17,20 +17,22 @@ def _parts(r: BeforeAfterResult) -> list[tuple[str | None, dict, dict]]:
 
 
 def table(r: BeforeAfterResult) -> Table:
-    """One row per setup (and feedback setup): peak position and orientation errors (median, 5th, 95th percentile),
+    """One row per setup (and feedback setup): peak position and orientation errors (median, 5th, 95th percentile;
+    the peak position error's median with its 95 % confidence interval),
     the ratio to the nominal controller's peak position error (median, 5th percentile), the fraction of non-physical
     estimates and of diverged runs."""
     parts = _parts(r)
     multi = parts[0][0] is not None
     out = Table((["feedback"] if multi else []) + [
-        "setup", "kind", "trials", "data", "estimator", "draws", "peak position error, median [m]", "p05 [m]",
-        "p95 [m]", "peak orientation error, median [rad]", "p05 [rad]", "p95 [rad]", "ratio to nominal, median",
+        "setup", "kind", "trials", "data", "estimator", "draws", "peak position error, median [m]",
+        "its 95 % interval, low [m]", "high [m]", "p05 [m]", "p95 [m]", "peak orientation error, median [rad]", "p05 [rad]", "p95 [rad]", "ratio to nominal, median",
         "ratio to nominal, p05", "non-physical estimates", "diverged runs"], title=r.title)
     for label, setups, _ in parts:
         for name, v in setups.items():
             p, o, ratio = v["max_position_error_m"], v["max_orientation_error_rad"], v["ratio_to_nominal"]
             out.add(*([label] if multi else []), name, v["kind"], v["trials"] or "", v["data"] or "",
-                    v["estimator"] or "", v["draws"], p["median"], p["p05"], p["p95"], o["median"], o["p05"], o["p95"],
+                    v["estimator"] or "", v["draws"], p["median"], *p["median_ci95"], p["p05"], p["p95"], o["median"],
+                    o["p05"], o["p95"],
                     ratio["median"], ratio["p05"], f"{100 * v['non_physical_fraction']:.0f} %",
                     f"{100 * v['diverged_fraction']:.0f} %")
     return out

@@ -325,8 +325,22 @@ def _percentiles(values) -> dict:
     return {"median": _percentile(v, 50), "p05": _percentile(v, 5), "p95": _percentile(v, 95)}
 
 
+def median_interval(values, level: float = 0.95) -> list[float]:
+    """The distribution-free ``level`` confidence interval of the median of ``values``: the order statistics
+    ``x_(k)`` and ``x_(n+1-k)``, ``k`` the largest with ``P(B(n, 1/2) < k) <= (1 - level) / 2`` (the sign test's
+    interval: it holds whatever the distribution); ``[-inf, inf]`` where ``n`` is too small for any (fewer than 6
+    at 95 %). Where two setups' intervals are disjoint, their medians differ beyond the draws' sampling error."""
+    v = np.sort(np.asarray(values, dtype=float))
+    n, tail, k = len(v), 0.0, 0
+    while k < n and tail + math.comb(n, k) / 2.0**n <= (1.0 - level) / 2.0:
+        tail += math.comb(n, k) / 2.0**n
+        k += 1
+    return [float(v[k - 1]), float(v[n - k])] if k >= 1 else [-math.inf, math.inf]
+
+
 def _statistics(rows: list[dict], nominal: list[dict], non_physical: int) -> dict:
     out = {m: _percentiles([r[m] for r in rows]) for m in MEASURES}
+    out["max_position_error_m"]["median_ci95"] = median_interval([r["max_position_error_m"] for r in rows])
     ratio = [n["max_position_error_m"] / max(r["max_position_error_m"], 1e-300) for r, n in zip(rows, nominal)]
     out["ratio_to_nominal"] = {k: v for k, v in _percentiles(ratio).items() if k in ("median", "p05")}
     out["non_physical_fraction"] = non_physical / len(rows)

@@ -14,11 +14,17 @@ def _table(s: dict) -> str:
     rows = []
     for name, v in s["setups"].items():
         p, o, ratio = v["max_position_error_m"], v["max_orientation_error_rad"], v["ratio_to_nominal"]
-        rows.append([name, p["median"], p["p05"], p["p95"], o["median"], o["p95"], ratio["median"], ratio["p05"],
-                     f"{100 * v['non_physical_fraction']:.0f} %", f"{100 * v['diverged_fraction']:.0f} %"])
-    return md_table(["setup", "peak position error, median [m]", "p05 [m]", "p95 [m]",
+        rows.append([name, p["median"], _interval(p), p["p05"], p["p95"], o["median"], o["p95"], ratio["median"],
+                     ratio["p05"], f"{100 * v['non_physical_fraction']:.0f} %", f"{100 * v['diverged_fraction']:.0f} %"])
+    return md_table(["setup", "peak position error, median [m]", "its 95 % interval [m]", "p05 [m]", "p95 [m]",
                      "peak orientation error, median [rad]", "p95 [rad]", "ratio to nominal, median",
                      "ratio to nominal, p05", "non-physical estimates", "diverged runs"], rows)
+
+
+def _interval(p: dict) -> str:
+    """The median's 95 % confidence interval (``median_ci95``), as text: too few draws for one are "-"."""
+    low, high = p.get("median_ci95", (-math.inf, math.inf))
+    return f"{low:.3g}-{high:.3g}" if math.isfinite(low) and math.isfinite(high) else "-"
 
 
 def _one_draw(s: dict, fig5: dict | None) -> str:
@@ -124,13 +130,14 @@ def _find(setups: dict, **match) -> tuple[str, dict] | tuple[None, None]:
     return None, None
 
 
-def _separate(setups: dict, names: list[str]) -> list[str]:
-    """The pairs of ``names`` whose 5th-95th percentile intervals of the peak error overlap (none: they separate)."""
+def _overlapping(setups: dict, names: list[str], interval) -> list[str]:
+    """The pairs of ``names`` whose intervals of the peak error (``interval(max_position_error_m) -> (low, high)``)
+    overlap (none: they separate)."""
     pairs = []
     for i, a in enumerate(names):
         for b in names[i + 1:]:
-            pa, pb = setups[a]["max_position_error_m"], setups[b]["max_position_error_m"]
-            if not (pa["p95"] < pb["p05"] or pb["p95"] < pa["p05"]):
+            (la, ha), (lb, hb) = (interval(setups[x]["max_position_error_m"]) for x in (a, b))
+            if not (ha < lb or hb < la):
                 pairs.append(f"{a} and {b}")
     return pairs
 
@@ -173,9 +180,13 @@ def _realistic_verdicts(s: dict) -> list[str]:
         out.append(f"Table 3 noise and EKF: the true model is {r:.3g} times better than nominal (median ratio; target "
                    f"at least {TARGETS['true_over_nominal']:g}{before}: {met(r >= TARGETS['true_over_nominal'])}).")
         named = ["nominal"] + [n for n, v in setups.items() if v["kind"] == "identified"]
-        overlap = _separate(setups, named)
-        out.append("The identified models' 5th-95th percentile intervals separate from nominal's and from each other"
-                   + (": met." if not overlap else f": not met ({'; '.join(overlap)} overlap)."))
+        medians = _overlapping(setups, named, lambda p: p.get("median_ci95", (-math.inf, math.inf)))
+        spreads = _overlapping(setups, named, lambda p: (p["p05"], p["p95"]))
+        out.append("The identified models' median peak errors separate from nominal's and from each other beyond the "
+                   "draws' sampling error (their 95 % confidence intervals disjoint)"
+                   + (": met" if not medians else f": not met ({'; '.join(medians)} overlap)")
+                   + "; their draws' 5th-95th percentile spreads " + ("separate too." if not spreads else
+                                                                        f"overlap for {'; '.join(spreads)}."))
         online, online_v = _find(setups, kind="online")
         paper, paper_v = _find(setups, kind="identified", trials="paper", estimator="paper")
         if online_v is not None and paper_v is not None:
