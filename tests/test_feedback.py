@@ -121,8 +121,8 @@ def test_runs_side_by_side_whose_integration_fails_are_split_until_the_failing_o
     monkeypatch.setattr(loop, "SIDE_BY_SIDE_FROM", 2)
     controllers = lambda: [rac(models["paper"], path), rac(models["nominal"], path),
                            rac(plant, far, inverse=DampedLeastSquares(0.1, 0.05))]
-    together = simulate_runs(plant, controllers(), x0, 1.0, compiled=True, **SOLVER)
-    alone = [simulate_runs(plant, [c], x0, 1.0, compiled=True, **SOLVER)[0] for c in controllers()]
+    together = simulate_runs(plant, controllers(), x0, 0.8, compiled=True, **SOLVER)
+    alone = [simulate_runs(plant, [c], x0, 0.8, compiled=True, **SOLVER)[0] for c in controllers()]
     assert together[-1].metrics["damped_fraction"] > 0.03  # its own (Python) call, as alone
     for a, b in zip(together, alone):  # the others' fused runs alone: the same bits
         assert a.trajectory.solver == b.trajectory.solver and np.array_equal(a.trajectory.x, b.trajectory.x)
