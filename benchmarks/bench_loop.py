@@ -6,7 +6,8 @@ Prints the median (and spread) of: one right-hand-side call of the reference loo
 compiled terms, then the plant's forward dynamics) and of the compiled loop (the law and the plant fused into
 one CasADi function, controllers.loop.fused_function); the wall time of the Fig. 5 run (nominal model, continuous
 control, 6 s) with each; and the floor measured in the same run: the run's right-hand-side count times the
-cost of the compiled terms it needs (control_terms and forward_dynamics, one call each). Then the sampled
+cost of the compiled terms it needs (control_terms and forward_dynamics, one call each), and the compiled loop's
+run per run of 40 integrated side by side (one solver for all). Then the sampled
 loop at 100 Hz, ideal and with Table 3 sensor noise through the Kalman filter, one run alone and per run of
 40 stepping side by side (the loop engine, controllers/loop.py).
 """
@@ -60,6 +61,9 @@ def main() -> None:
         row(f"Fig. 5 run (6 s, continuous), {loop} loop", stats, "ms", 1e3)
         print(f"  {'   its floor: ' + str(nfev) + ' RHS x the compiled terms':<52} "
               f"{nfev * terms_cost[0] * 1e-3:10.3f} ms")
+    stats = wall(lambda: runs(s.plant, [s.controller(spec) for _ in range(40)], s.x0, 6.0, None, None, "compiled",
+                              None, **SOLVER), repeat=max(3, args.repeat // 2))
+    row("  the compiled loop, per run of 40 side by side", tuple(v / 40 for v in stats), "ms", 1e3)
     for name, fb in (("ideal", suite()), ("Table 3 noise, Kalman", suite("inertial", dict(TABLE3_NOISE),
                                                                          estimator="kalman"))):
         stats = wall(lambda: simulate_closed_loop(s.plant, s.controller(spec), s.x0, 6.0, 100.0, feedback=fb,
