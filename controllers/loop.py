@@ -679,8 +679,8 @@ def simulate_runs(plant: Robot, controllers: list, x0, t_end: float, rate_hz: fl
     ``rate_hz``: the control rate (None or 0: continuous, one run at a time, or with ``compiled`` those of one
     compiled law side by side); ``feedback``: what the controllers see (default ideal), run ``k`` with the noise of
     ``draws[k]``; ``integrator``: ``"scipy"`` or ``"rk4"`` (a control rate only); ``compiled``: call compiled laws
-    where controllers offer them; ``watch``: when a run has diverged; ``consistency``: per run, whether its state estimator's consistency is
-    measured (its NEES per step, where the estimator offers one: ``ClosedLoopRun.estimator``; default every run's);
+    where controllers offer them; ``watch``: when a run has diverged; ``consistency``: per run, whether its state
+    estimator's consistency is measured (its NEES per step, where the estimator offers one: ``ClosedLoopRun.estimator``; default every run's);
     ``solver``: keywords of :func:`framework.simulate` (``method``,
     ``rtol``, ``atol``, ``dt``: the output interval; none: the control instants).
     """

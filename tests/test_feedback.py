@@ -98,7 +98,8 @@ def test_the_compiled_loop_falls_back_where_damping_engages(task):
 def test_continuous_runs_side_by_side_are_each_their_run_alone_and_the_damped_one_falls_back(task):
     plant, x0, path, models = task
     estimates = [paper_estimate(models["nominal"], 96.0 + 2.0 * k) for k in range(8)]
-    damped = DampedLeastSquares(0.7, 0.05)  # above sigma_min (0.66 at the start): its Python law damps, the fused cannot
+    damped = DampedLeastSquares(0.7, 0.05)  # above sigma_min (0.66 at the start): its Python law damps; the fused
+    # law cannot
     controllers = lambda: [rac(m, path) for m in estimates] + [rac(plant, path, inverse=damped)]
     together = simulate_runs(plant, controllers(), x0, 2.0, compiled=True, **SOLVER)
     alone = [simulate_runs(plant, [c], x0, 2.0, compiled=True, **SOLVER)[0] for c in controllers()]

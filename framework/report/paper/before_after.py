@@ -15,7 +15,8 @@ def _table(s: dict) -> str:
     for name, v in s["setups"].items():
         p, o, ratio = v["max_position_error_m"], v["max_orientation_error_rad"], v["ratio_to_nominal"]
         rows.append([name, p["median"], _interval(p), p["p05"], p["p95"], o["median"], o["p95"], ratio["median"],
-                     ratio["p05"], f"{100 * v['non_physical_fraction']:.0f} %", f"{100 * v['diverged_fraction']:.0f} %"])
+                     ratio["p05"], f"{100 * v['non_physical_fraction']:.0f} %",
+                     f"{100 * v['diverged_fraction']:.0f} %"])
     return md_table(["setup", "peak position error, median [m]", "its 95 % interval [m]", "p05 [m]", "p95 [m]",
                      "peak orientation error, median [rad]", "p95 [rad]", "ratio to nominal, median",
                      "ratio to nominal, p05", "non-physical estimates", "diverged runs"], rows)
