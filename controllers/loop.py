@@ -680,8 +680,8 @@ def simulate_runs(plant: Robot, controllers: list, x0, t_end: float, rate_hz: fl
     compiled law side by side); ``feedback``: what the controllers see (default ideal), run ``k`` with the noise of
     ``draws[k]``; ``integrator``: ``"scipy"`` or ``"rk4"`` (a control rate only); ``compiled``: call compiled laws
     where controllers offer them; ``watch``: when a run has diverged; ``consistency``: per run, whether its state
-    estimator's consistency is measured (its NEES per step, where the estimator offers one: ``ClosedLoopRun.estimator``; default every run's);
-    ``solver``: keywords of :func:`framework.simulate` (``method``,
+    estimator's consistency is measured (its NEES per step, where the estimator offers one:
+    ``ClosedLoopRun.estimator``; default every run's); ``solver``: keywords of :func:`framework.simulate` (``method``,
     ``rtol``, ``atol``, ``dt``: the output interval; none: the control instants).
     """
     feedback = feedback or Feedback()
