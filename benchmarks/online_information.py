@@ -59,7 +59,7 @@ def information(plant, link: str, x: np.ndarray, phi: np.ndarray, noise: dict, h
     fit = MomentumFit(plant, link, K)  # (the instants as its runs: one evaluation)
     axes = lambda signal, m: np.broadcast_to(np.asarray(variances[signal], dtype=float), (m,))  # noqa: E731
     fit.add(x, np.broadcast_to(np.r_[axes("w_B", 3), axes("qd", n)], (K, 3 + n)))
-    N = fit.N[0]  # (K, 6, 6 + n, 11): the residual r = N(phi) (v_B, w_B, qd) in the base frame
+    N = fit.N.array[:, 0]  # (K, 6, 6 + n, 11): the residual r = N(phi) (v_B, w_B, qd) in the base frame
     velocities = mc_measurement(x, n)[:, fit.columns]
     to_inertial = quat_matrix(StateLayout(n).view(x).quat_B)  # base frame -> Σ_I
     N_phi = N @ np.r_[phi, 1.0]  # (K, 6, 6 + n)

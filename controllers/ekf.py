@@ -510,13 +510,14 @@ class Filter:
         estimates are NaN to the loop, which ends them. Such a group takes its last finite covariance back and its
         first run still going as its representative: the runs sharing it go on."""
         b = self.belief
+        broken = ~np.isfinite(b.P).all(axis=(1, 2))
         bad = ~(np.isfinite(b.x).all(axis=1) & np.isfinite(b.b).all(axis=1))
-        bad |= (~np.isfinite(b.P).all(axis=(1, 2)))[self.group] & np.isin(np.arange(self.k), self.rep)
+        if broken.any():
+            bad |= broken[self.group] & np.isin(np.arange(self.k), self.rep)
         self.lost |= bad
-        if not (bad.any() or not np.isfinite(b.P).all()):
+        if not (bad.any() or broken.any()):
             self.finite_P = b.P.copy()
             return
-        broken = ~np.isfinite(b.P).all(axis=(1, 2))
         for belief in [b] + [entry.post for entry in self.history]:
             for name in ("x", "b"):
                 getattr(belief, name)[bad] = getattr(self.start, name)[bad]

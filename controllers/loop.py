@@ -30,6 +30,7 @@ ended keeps its samples up to its end; the others go on unaffected.
 
 from __future__ import annotations
 
+import itertools
 import math
 import time
 from collections import deque
@@ -269,7 +270,7 @@ class _Log:
         self.cpu.append(cpu)
 
     def log(self) -> StepLog:
-        keys = list(dict.fromkeys(k for d in self.diagnostics for k in d))
+        keys = dict.fromkeys(itertools.chain.from_iterable(self.diagnostics))
         diagnostics = {k: np.array([d.get(k, np.nan) for d in self.diagnostics], dtype=float) for k in keys}
         return StepLog(np.array(self.t), np.array(self.tau).reshape(-1, self.n), np.array(self.wall), diagnostics,
                        np.array(self.cpu))
@@ -393,6 +394,7 @@ class Laws:
         outputs = self.columns(np.array([t]), X[rows], *[v[rows] for v in self.inputs])
         valid, diagnostics = self.check(outputs, *[v[rows] for v in self.limits])
         wall, cpu = (time.perf_counter() - wall) / len(rows), (time.process_time() - cpu) / len(rows)
+        columns = {name: np.asarray(v, dtype=float).tolist() for name, v in diagnostics.items()}  # (floats, at once)
         out = []
         for i, k in enumerate(rows):
             if not valid[i]:
@@ -401,7 +403,7 @@ class Laws:
                 except PartFailure as exc:
                     out.append(exc)
                 continue
-            out.append((outputs[0][i], {name: float(v[i]) for name, v in diagnostics.items()}, wall, cpu))
+            out.append((outputs[0][i], {name: v[i] for name, v in columns.items()}, wall, cpu))
         return out
 
 

@@ -53,6 +53,27 @@ SINGULAR = 1e-14  # the normal matrix's smallest eigenvalue over its largest (co
 FLOOR = 1e-12  # the residual covariance's floor, relative to its trace (an instant at rest says nothing)
 
 
+class Instants:
+    """Rows of K runs, one instant at a time: ``array`` (k, instants, ...) of those so far (its capacity doubling as
+    it grows, so that a fit does not copy every past instant again)."""
+
+    def __init__(self):
+        self.data, self.count = None, 0
+
+    def append(self, rows: np.ndarray) -> None:
+        if self.data is None or self.count == self.data.shape[1]:
+            grown = np.empty((rows.shape[0], max(16, 2 * self.count)) + rows.shape[1:], rows.dtype)
+            if self.data is not None:
+                grown[:, : self.count] = self.data[:, : self.count]
+            self.data = grown
+        self.data[:, self.count] = rows
+        self.count += 1
+
+    @property
+    def array(self) -> np.ndarray:
+        return self.data[:, : self.count]
+
+
 def covariance(J: np.ndarray) -> np.ndarray:
     """The parameters' covariance (k, 10, 10) of whitened Jacobians ``J`` (k, R, 10): the inverse of the normal
     matrix on the directions the data see, and an infinite variance (its row and column) for every parameter with
@@ -87,7 +108,8 @@ class MomentumFit:
         self.reset()
 
     def reset(self) -> None:
-        self.N, self.u, self.S, self.valid = [], [], [], []  # per instant: (k, 6, 6+n, 11), (k, 3+n) twice, (k,)
+        self.N = Instants()  # (k, K, 6, 6+n, 11) for K instants
+        self.u, self.S, self.valid = [], [], []  # per instant: (k, 3+n) twice, (k,)
         self.phi = np.tile(phi_of_theta(self.prior), (self.k, 1))
         self.covariance = np.full((self.k, PARAMETERS, PARAMETERS), np.inf)
         self.ratio = np.full(self.k, np.inf)
@@ -137,10 +159,10 @@ class MomentumFit:
         """The estimate over every instant so far: Levenberg-Marquardt from the last estimate (until converged, at
         most :data:`ITERATIONS` steps) and every :data:`PRIOR_EVERY` fits from the prior (:data:`FROM_PRIOR` steps),
         the one with the lower cost per instant kept (the two descents may leave out different outliers)."""
-        K = len(self.N)
+        K = self.N.count
         if 3 * K <= PARAMETERS:
             return
-        N, u, S = np.stack(self.N, axis=1), np.stack(self.u, axis=1), np.stack(self.S, axis=1)
+        N, u, S = self.N.array, np.stack(self.u, axis=1), np.stack(self.S, axis=1)
         valid = np.stack(self.valid, axis=1)
         phi, cost, J, kept = self._descend(self.phi, N, u, S, valid, ITERATIONS)
         if self.fits % PRIOR_EVERY == 0 and self.fits > 0:  # (the first fit starts from the prior anyway)
