@@ -48,6 +48,7 @@ from typing import NamedTuple
 
 import numpy as np
 from scipy.spatial.transform import Rotation
+from scipy.special import gammaincinv
 
 from framework.compiled import Columns
 from framework.config import Key
@@ -580,10 +581,9 @@ class Identified(NamedTuple):
 
 def in_band(nees: np.ndarray, dof: np.ndarray, band: float = BAND) -> np.ndarray:
     """Whether each NEES lies within the two-sided ``band`` of the chi-square distribution of its degrees of freedom."""
-    from scipy.stats import chi2  # (here: scipy.stats costs half a second of every process's start)
-
-    low, high = chi2.ppf((1 - band) / 2, dof), chi2.ppf((1 + band) / 2, dof)
-    return (nees >= low) & (nees <= high)
+    dof = np.asarray(dof)
+    low, high = (np.where(dof > 0, 2 * gammaincinv(dof / 2, p), np.nan) for p in ((1 - band) / 2, (1 + band) / 2))
+    return (nees >= low) & (nees <= high)  # (scipy.stats' chi2.ppf, the same numbers: its import costs a second)
 
 
 class ExtendedKalman:

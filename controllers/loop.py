@@ -270,8 +270,13 @@ class _Log:
         self.cpu.append(cpu)
 
     def log(self) -> StepLog:
-        keys = dict.fromkeys(itertools.chain.from_iterable(self.diagnostics))
-        diagnostics = {k: np.array([d.get(k, np.nan) for d in self.diagnostics], dtype=float) for k in keys}
+        first = list(self.diagnostics[0]) if self.diagnostics else []
+        if first and all(list(d) == first for d in self.diagnostics):  # (the usual log: every step the same names)
+            table = np.array([list(d.values()) for d in self.diagnostics], dtype=float).T
+            diagnostics = {k: np.array(column) for k, column in zip(first, table)}
+        else:
+            keys = dict.fromkeys(itertools.chain.from_iterable(self.diagnostics))
+            diagnostics = {k: np.array([d.get(k, np.nan) for d in self.diagnostics], dtype=float) for k in keys}
         return StepLog(np.array(self.t), np.array(self.tau).reshape(-1, self.n), np.array(self.wall), diagnostics,
                        np.array(self.cpu))
 
