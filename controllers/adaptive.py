@@ -304,6 +304,7 @@ class AdaptiveRAC:
         self.rac.model = self.prior
         self.estimator.reset()
         self.body = BodyInertia.of(self.prior.inertial(self.link))
+        self._payload = (None, {})  # (the body whose parameters by name it holds: payload())
         self.next_update = float(t0)
         self.updates = self.projections = 0
         if x0 is not None:
@@ -311,6 +312,13 @@ class AdaptiveRAC:
             self.regressors.stack(mc_measurement(np.asarray(x0, dtype=float)[None, :], self.prior.n), "MC")
             self.prior.control_terms(x0)  # the Python law's (near singularities)
             self.rac.compiled_law()  # the compiled law's library
+
+    def payload(self) -> dict:
+        """The current model's payload parameters by name (:data:`PARAMETER_NAMES`; a step's diagnostics), made once
+        per body."""
+        if self._payload[0] is not self.body:
+            self._payload = (self.body, dict(zip(PARAMETER_NAMES, self.body.to_theta().tolist())))
+        return self._payload[1]
 
     def determined(self, solution: Solution) -> bool:
         """Whether the data determine all ten parameters: full rank, condition and standard errors within bounds."""
@@ -369,7 +377,7 @@ def learn(controllers: list, t: float, X: np.ndarray) -> list[dict]:
                 projected, updated = c.update(solution), True
                 c.next_update = t + c.update_period
             out[k] = {"rank": float(solution.rank), "condition": solution.condition, "updated": float(updated),
-                      "physical_projection": float(projected), **dict(zip(PARAMETER_NAMES, c.body.to_theta().tolist()))}
+                      "physical_projection": float(projected), **c.payload()}
     return out
 
 

@@ -140,6 +140,8 @@ class ErrorState:
         self.x_of = {"r": places(layout.r_B), "q": places(layout.q), "v": places(layout.v_B), "w": places(layout.w_B),
                      "qd": places(layout.qd)}
         self.plain_x = np.r_[self.x_of["r"], self.x_of["q"], places(layout.velocity)]  # ... and their places in x
+        self.base = np.r_[self.r, self.v, self.w]  # the base's position and velocities (what the conservation moves)
+        self.base_x = np.r_[self.x_of["r"], self.x_of["v"], self.x_of["w"]]  # ... and their places in x
 
     def retract(self, X: np.ndarray, D: np.ndarray) -> np.ndarray:
         """``x (+) delta`` of rows."""
@@ -415,8 +417,7 @@ class Filter:
         estimate's second-order violation, removed by moving the base (its position for the mass centre, its
         velocities for the momentum: the constraint solved for them). Runs whose model is in doubt (``trusted``
         False) keep their estimate."""
-        base, base_x = np.r_[self.err.r, self.err.v, self.err.w], np.r_[self.err.x_of["r"], self.err.x_of["v"],
-                                                                        self.err.x_of["w"]]
+        base, base_x = self.err.base, self.err.base_x
         for _ in range(ITERATIONS):  # the angular momentum is bilinear in the base position and velocities
             c, C = self.conserved(belief.x, self.params)
             D = np.zeros((self.k, self.d))

@@ -38,7 +38,7 @@ import numpy as np
 
 from framework.config import Key
 from framework.errors import ModelError
-from framework.inertia import PARAMETER_NAMES, BodyInertia, is_physical
+from framework.inertia import BodyInertia, is_physical
 
 from .adaptive import AdaptiveGroup, AdaptiveRAC, learn
 from .ekf import TRUSTED
@@ -156,6 +156,6 @@ class OnlineGroup(AdaptiveGroup):
         for k in rows:
             c = self.controllers[k]
             if k not in learned:
-                learned[k] = {"updated": float(c.injected), **dict(zip(PARAMETER_NAMES, c.body.to_theta().tolist()))}
+                learned[k] = {"updated": float(c.injected), **c.payload()}
                 c.injected = False
         return self.commands(t, X, rows, [learned[k] for k in rows])
