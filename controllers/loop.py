@@ -917,9 +917,7 @@ def _assemble(plant, controller, t, x, tau, steps, diagnostics, period, info, ru
     """The one place a :class:`ClosedLoopRun` is made: the trajectory's rates (``xdot``, if simulate gave them),
     the tracking errors (against ``targets``, the path's at ``t``, if known); a continuous run (``watch`` given)
     judged by the watch's bounds at every output sample."""
-    if xdot is None:
-        xdot = plant.columns("forward_dynamics", max(1, min(len(t), 1024)))(x, tau)[0]
-    traj = Trajectory(plant, t, x, tau, xdot, info)
+    traj = Trajectory(plant, t, x, tau, xdot, info) if xdot is not None else _Rated(plant, t, x, tau, None, info)
     error, angle = tracking_errors(plant, controller.path, t, x, targets)
     found = _beyond(watch.bounds(controller), t, np.linalg.norm(error[:, :3], axis=1), angle) \
         if watch is not None and run.status == "ok" else None
@@ -927,6 +925,21 @@ def _assemble(plant, controller, t, x, tau, steps, diagnostics, period, info, ru
         run.status, run.ended, run.message = "diverged", *found
     return ClosedLoopRun(controller, traj, error, np.linalg.norm(error[:, :3], axis=1), angle, steps, diagnostics,
                          period, run.status, run.message)
+
+
+class _Rated(Trajectory):
+    """A sampled loop's :class:`~framework.simulate.Trajectory`, its rates ``xdot`` (the plant's forward dynamics at
+    its samples) computed when first read (a study of the errors alone never reads them)."""
+
+    @property
+    def xdot(self) -> np.ndarray:
+        if self._xdot is None:
+            self._xdot = self.robot.columns("forward_dynamics", max(1, min(len(self.t), 1024)))(self.x, self.tau)[0]
+        return self._xdot
+
+    @xdot.setter
+    def xdot(self, value) -> None:
+        self._xdot = value
 
 
 def _beyond(bounds: tuple, t, distance, angle) -> tuple[float, str] | None:
