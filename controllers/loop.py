@@ -30,7 +30,6 @@ ended keeps its samples up to its end; the others go on unaffected.
 
 from __future__ import annotations
 
-import itertools
 import math
 import time
 from collections import deque
@@ -270,13 +269,8 @@ class _Log:
         self.cpu.append(cpu)
 
     def log(self) -> StepLog:
-        first = list(self.diagnostics[0]) if self.diagnostics else []
-        if first and all(list(d) == first for d in self.diagnostics):  # (the usual log: every step the same names)
-            table = np.array([list(d.values()) for d in self.diagnostics], dtype=float).T
-            diagnostics = {k: np.array(column) for k, column in zip(first, table)}
-        else:
-            keys = dict.fromkeys(itertools.chain.from_iterable(self.diagnostics))
-            diagnostics = {k: np.array([d.get(k, np.nan) for d in self.diagnostics], dtype=float) for k in keys}
+        keys = list(dict.fromkeys(k for d in self.diagnostics for k in d))
+        diagnostics = {k: np.array([d.get(k, np.nan) for d in self.diagnostics], dtype=float) for k in keys}
         return StepLog(np.array(self.t), np.array(self.tau).reshape(-1, self.n), np.array(self.wall), diagnostics,
                        np.array(self.cpu))
 
@@ -914,9 +908,9 @@ class _Sampled:
 
 def _assemble(plant, controller, t, x, tau, steps, diagnostics, period, info, run: _Run,
               watch: Watch | None = None, xdot: np.ndarray | None = None, targets=None) -> ClosedLoopRun:
-    """The one place a :class:`ClosedLoopRun` is made: the trajectory's rates (``xdot``, if simulate gave them),
-    the tracking errors (against ``targets``, the path's at ``t``, if known); a continuous run (``watch`` given)
-    judged by the watch's bounds at every output sample."""
+    """The one place a :class:`ClosedLoopRun` is made: the trajectory's rates (``xdot``, if simulate gave them; else
+    computed when first read, :class:`_Rated`), the tracking errors (against ``targets``, the path's at ``t``, if
+    known); a continuous run (``watch`` given) judged by the watch's bounds at every output sample."""
     traj = Trajectory(plant, t, x, tau, xdot, info) if xdot is not None else _Rated(plant, t, x, tau, None, info)
     error, angle = tracking_errors(plant, controller.path, t, x, targets)
     found = _beyond(watch.bounds(controller), t, np.linalg.norm(error[:, :3], axis=1), angle) \
