@@ -48,6 +48,7 @@ from typing import NamedTuple
 
 import numpy as np
 from scipy.spatial.transform import Rotation
+from scipy.special import gammaincinv
 
 from framework.compiled import Columns
 from framework.config import Key
@@ -139,6 +140,8 @@ class ErrorState:
         self.x_of = {"r": places(layout.r_B), "q": places(layout.q), "v": places(layout.v_B), "w": places(layout.w_B),
                      "qd": places(layout.qd)}
         self.plain_x = np.r_[self.x_of["r"], self.x_of["q"], places(layout.velocity)]  # ... and their places in x
+        self.base = np.r_[self.r, self.v, self.w]  # the base's position and velocities (what the conservation moves)
+        self.base_x = np.r_[self.x_of["r"], self.x_of["v"], self.x_of["w"]]  # ... and their places in x
 
     def retract(self, X: np.ndarray, D: np.ndarray) -> np.ndarray:
         """``x (+) delta`` of rows."""
@@ -414,8 +417,7 @@ class Filter:
         estimate's second-order violation, removed by moving the base (its position for the mass centre, its
         velocities for the momentum: the constraint solved for them). Runs whose model is in doubt (``trusted``
         False) keep their estimate."""
-        base, base_x = np.r_[self.err.r, self.err.v, self.err.w], np.r_[self.err.x_of["r"], self.err.x_of["v"],
-                                                                        self.err.x_of["w"]]
+        base, base_x = self.err.base, self.err.base_x
         for _ in range(ITERATIONS):  # the angular momentum is bilinear in the base position and velocities
             c, C = self.conserved(belief.x, self.params)
             D = np.zeros((self.k, self.d))
@@ -510,13 +512,14 @@ class Filter:
         estimates are NaN to the loop, which ends them. Such a group takes its last finite covariance back and its
         first run still going as its representative: the runs sharing it go on."""
         b = self.belief
+        broken = ~np.isfinite(b.P).all(axis=(1, 2))
         bad = ~(np.isfinite(b.x).all(axis=1) & np.isfinite(b.b).all(axis=1))
-        bad |= (~np.isfinite(b.P).all(axis=(1, 2)))[self.group] & np.isin(np.arange(self.k), self.rep)
+        if broken.any():
+            bad |= broken[self.group] & np.isin(np.arange(self.k), self.rep)
         self.lost |= bad
-        if not (bad.any() or not np.isfinite(b.P).all()):
+        if not (bad.any() or broken.any()):
             self.finite_P = b.P.copy()
             return
-        broken = ~np.isfinite(b.P).all(axis=(1, 2))
         for belief in [b] + [entry.post for entry in self.history]:
             for name in ("x", "b"):
                 getattr(belief, name)[bad] = getattr(self.start, name)[bad]
@@ -579,10 +582,9 @@ class Identified(NamedTuple):
 
 def in_band(nees: np.ndarray, dof: np.ndarray, band: float = BAND) -> np.ndarray:
     """Whether each NEES lies within the two-sided ``band`` of the chi-square distribution of its degrees of freedom."""
-    from scipy.stats import chi2  # (here: scipy.stats costs half a second of every process's start)
-
-    low, high = chi2.ppf((1 - band) / 2, dof), chi2.ppf((1 + band) / 2, dof)
-    return (nees >= low) & (nees <= high)
+    dof = np.asarray(dof)
+    low, high = (np.where(dof > 0, 2 * gammaincinv(dof / 2, p), np.nan) for p in ((1 - band) / 2, (1 + band) / 2))
+    return (nees >= low) & (nees <= high)  # (scipy.stats' chi2.ppf, the same numbers: its import costs a second)
 
 
 class ExtendedKalman:
