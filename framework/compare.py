@@ -104,5 +104,5 @@ def _plot(columns, keys, out) -> None:
         ax.legend(fontsize=7)
     for ax in list(axes.flat)[len(panels):]:
         ax.axis("off")
-    fig.tight_layout()
+    fig.set_layout_engine("tight")
     out.figure(fig, "compare")

@@ -69,7 +69,7 @@ def figure(r: BeforeAfterResult):
             row[0].set_title(f"{label}: {fb['suite']} suite, {fb['estimator']} estimator", fontsize=10, loc="left")
     feedback = "" if parts[0][0] is not None else f"; feedback {r.feedback['suite']} ({r.feedback['estimator']})"
     fig.suptitle(f"{r.title}\n{r.draws} draws; whiskers 5th-95th percentile{feedback}", fontsize=10)
-    fig.tight_layout()
+    fig.set_layout_engine("tight")
     return fig
 
 

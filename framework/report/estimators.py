@@ -44,7 +44,7 @@ def efficiency_figure(results: dict, percent: dict, labels: dict):
         ax.set(ylabel="RMS error [% of scale]", title=f"{m} data: estimators against the bound")
         ax.grid(True, which="major", alpha=0.3)
         ax.legend(fontsize=7)
-    fig.tight_layout()
+    fig.set_layout_engine("tight")
     return fig
 
 
@@ -65,7 +65,7 @@ def levels_figure(levels: dict, labels: dict, methods: list[str]):
             ax.grid(True, which="both", alpha=0.3)
     handles, names = axes[0][0].get_legend_handles_labels()
     fig.legend(handles, names, loc="lower center", ncol=3, fontsize=8, frameon=False)
-    fig.tight_layout(rect=(0, 0.08, 1, 1))
+    fig.set_layout_engine("tight", rect=(0, 0.08, 1, 1))
     return fig
 
 

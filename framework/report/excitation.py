@@ -53,7 +53,7 @@ def design_figure(r: ExcitationResult):
     axes[0][0].set_ylabel("joint angles [rad]")
     axes[1][0].set_ylabel("joint rates [rad/s]")
     axes[0][-1].legend(r.joint_names, fontsize=7, loc="upper right")
-    fig.tight_layout()
+    fig.set_layout_engine("tight")
     return fig
 
 
@@ -80,7 +80,7 @@ def bound_figure(r: ExcitationResult):
     bx.set(xlabel="motion time [s]", ylabel="worst parameter's bound [%]", title="Bound against motion time")
     bx.grid(True, which="both", alpha=0.3)
     bx.legend(fontsize=7)
-    fig.tight_layout()
+    fig.set_layout_engine("tight")
     return fig
 
 

@@ -109,7 +109,7 @@ def rank_figure(r: IdentificationResult):
         ax.set(ylabel="singular values / largest", title=f"{seq['name']}: spectrum and rank (top) after each trial",
                ylim=(1e-18, 30))
         ax.legend(fontsize=8, loc="lower left")
-    fig.tight_layout()
+    fig.set_layout_engine("tight")
     return fig
 
 
@@ -188,7 +188,7 @@ def fit_figure(example: dict):
             ax.plot(example["sample_times"], panel["samples"], "o", color="C3", label="samples used")
         ax.set(xlabel="time [s]", ylabel=panel["label"], title=f"trial {example['trial']!r}")
         ax.legend(fontsize=8)
-    fig.tight_layout()
+    fig.set_layout_engine("tight")
     return fig
 
 

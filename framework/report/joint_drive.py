@@ -35,7 +35,7 @@ def figure(r: JointDriveResult):
     ax.set(xlabel="time [s]", title=f"conservation (rtol {r.rtol:g})")
     ax.legend(fontsize=8)
     fig.suptitle(r.title)
-    fig.tight_layout()
+    fig.set_layout_engine("tight")
     return fig
 
 

@@ -74,7 +74,7 @@ def mc_vs_em_figure(r: ReconstructionResult):
                    title=f"{label}: joint noise on {scope} joint(s)")
             ax.grid(True, which="both", alpha=0.3)
             ax.legend(fontsize=6, ncol=2)
-    fig.tight_layout()
+    fig.set_layout_engine("tight")
     return fig
 
 

@@ -112,5 +112,5 @@ def _plot(sweep, rows, metric_names, out, title):
     for ax in list(axes.flat)[len(panels):]:
         ax.axis("off")
     fig.suptitle(f"{title}: sweep over {axis['label'] or axis['key']}")
-    fig.tight_layout()
+    fig.set_layout_engine("tight")
     out.figure(fig, "sweep")
