@@ -317,6 +317,9 @@ class Output:
 
 
 PNG_DPI = 130
+# zlib's level for the PNGs: 3 takes 60-65 % of the default's (6) time, for files 4 % larger than 6's (written as RGB
+# where opaque, they are 6 % smaller than the RGBA at 6 written before)
+PNG_COMPRESS_LEVEL = 3
 
 _SUPERSCRIPT = str.maketrans("0123456789-", "⁰¹²³⁴⁵⁶⁷⁸⁹⁻")
 
@@ -374,7 +377,8 @@ def save_png(fig, path: Path, pad: float = 0.1):
     measures them), and the pixels are cropped to it, the padding beyond the canvas in the face colour;
     ``savefig``'s tight box lays the figure out, measures it and draws it again. Content beyond the canvas (an
     artist placed outside the figure) is saved by ``savefig`` instead, which enlarges the canvas. Log axes get
-    plain labels (:func:`plain_log_labels`)."""
+    plain labels (:func:`plain_log_labels`). The PNG is RGB where every pixel is opaque (else RGBA), compressed at
+    zlib's level :data:`PNG_COMPRESS_LEVEL`."""
     plain_log_labels(fig)
     fig.set_dpi(PNG_DPI)
     canvas = FigureCanvasAgg(fig)
@@ -391,15 +395,16 @@ def save_png(fig, path: Path, pad: float = 0.1):
     box = tight.padded(pad)
     width, height = fig.get_size_inches()
     if tight.x0 < 0 or tight.y0 < 0 or tight.x1 > width or tight.y1 > height:
-        fig.savefig(path, dpi=PNG_DPI, bbox_inches=box)
+        fig.savefig(path, dpi=PNG_DPI, bbox_inches=box, pil_kwargs={"compress_level": PNG_COMPRESS_LEVEL})
         return box
     left, top = int(round(box.x0 * PNG_DPI)), rows - int(round(box.y1 * PNG_DPI))
     right, bottom = left + int(box.width * PNG_DPI), top + int(box.height * PNG_DPI)  # (savefig's canvas size)
-    out = np.empty((bottom - top, right - left, 4), dtype=np.uint8)
-    out[:] = face
-    inside = pixels[max(top, 0):min(bottom, rows), max(left, 0):min(right, cols)]
+    channels = 3 if face[3] == 255 and pixels[..., 3].min() == 255 else 4  # opaque: RGB, the same pixels
+    out = np.empty((bottom - top, right - left, channels), dtype=np.uint8)
+    out[:] = face[:channels]
+    inside = pixels[max(top, 0):min(bottom, rows), max(left, 0):min(right, cols), :channels]
     out[max(-top, 0):max(-top, 0) + inside.shape[0], max(-left, 0):max(-left, 0) + inside.shape[1]] = inside
-    Image.fromarray(out).save(path, dpi=(PNG_DPI, PNG_DPI))
+    Image.fromarray(out).save(path, dpi=(PNG_DPI, PNG_DPI), compress_level=PNG_COMPRESS_LEVEL)
     return box
 
 
