@@ -7,8 +7,11 @@ below) is written as PNG and PDF the way ``framework.output.Output.figure`` writ
 axes, ``FIXED_TITLES``; the PNG cropped from one drawing, :func:`framework.output.save_png`, whose box the PDF
 reuses; log axes' labels as plain text) and, as baselines in the same run, with matplotlib placing the titles
 (as before stop 29) and by ``savefig(bbox_inches="tight")`` for each (a layout pass and a drawing each, with
-mathtext labels). Prints the median CPU time of each, and the ratios. (The same figure is drawn at every repeat,
-so mathtext's cache of parsed labels hides most of what plain labels save in a study, where labels vary.)
+mathtext labels). A figure laid out by the tight layout (as half the studies' are) is written with the layout as
+its engine, run once by the PNG's drawing (``fig.set_layout_engine("tight")``, as the reports do), and, as the
+baseline, with ``fig.tight_layout()`` before it (a measuring of its own, at the figure's dpi, of mathtext labels).
+Prints the median CPU time of each, and the ratios. (The same figure is drawn at every repeat, so mathtext's cache
+of parsed labels hides most of what plain labels save in a study, where labels vary.)
 """
 
 from __future__ import annotations
@@ -31,9 +34,10 @@ configure()
 import matplotlib.pyplot as plt  # noqa: E402
 
 
-def figure():
+def figure(tight: str | None = None):
+    """The figure, laid out by the constrained layout, or by the tight layout: ``"engine"`` or ``"call"``."""
     t = np.linspace(0.0, 6.0, 601)
-    fig, axes = plt.subplots(2, 2, figsize=(11, 6.5), sharex=True, layout="constrained")
+    fig, axes = plt.subplots(2, 2, figsize=(11, 6.5), sharex=True, layout=None if tight else "constrained")
     for k, ax in enumerate(axes.flat):
         for j in range(3):
             y = np.sin((j + 1) * t + k) * np.exp(-0.3 * t) * 10.0 ** (-j)
@@ -46,13 +50,18 @@ def figure():
     for ax in axes[1]:
         ax.set_xlabel("time [s]")
     fig.suptitle("Hand error before (nominal) and after (identified) identification")
-    fig.legend(*axes[0, 0].get_legend_handles_labels(), loc="outside lower center", ncol=3)
+    if tight is None:
+        fig.legend(*axes[0, 0].get_legend_handles_labels(), loc="outside lower center", ncol=3)
+    elif tight == "engine":
+        fig.set_layout_engine("tight")
+    else:
+        fig.tight_layout()
     return fig
 
 
-def ours(folder: Path, titles: dict = FIXED_TITLES) -> None:
+def ours(folder: Path, titles: dict = FIXED_TITLES, layout: str | None = None) -> None:
     with plt.rc_context(titles):
-        fig = figure()
+        fig = figure(layout)
     box = save_png(fig, folder / "ours.png")
     fig.savefig(folder / "ours.pdf", bbox_inches=box, metadata={"CreationDate": None})
     plt.close(fig)
@@ -75,10 +84,15 @@ def main() -> None:
         new = cpu(lambda: ours(folder), args.repeat)
         placed = cpu(lambda: ours(folder, {}), args.repeat)
         old = cpu(lambda: baseline(folder), args.repeat)
+        engine = cpu(lambda: ours(folder, layout="engine"), args.repeat)
+        called = cpu(lambda: ours(folder, layout="call"), args.repeat)
         row("ours: fixed titles, one drawing for the PNG", new, "s")
         row("the same, matplotlib placing the titles", placed, "s")
         row("baseline: savefig(bbox_inches='tight') each", old, "s")
-        print(f"  ratios: placed titles / ours {placed[0] / new[0]:.2f}, baseline / ours {old[0] / new[0]:.2f}")
+        row("tight layout as the engine of the PNG's drawing", engine, "s")
+        row("tight layout by fig.tight_layout() before it", called, "s")
+        print(f"  ratios: placed titles / ours {placed[0] / new[0]:.2f}, baseline / ours {old[0] / new[0]:.2f}, "
+              f"tight_layout() / engine {called[0] / engine[0]:.2f}")
 
 
 if __name__ == "__main__":
