@@ -1137,19 +1137,20 @@ def _fused(controllers: list, laws: list[CompiledLaw], plant, x0, t_end, watch, 
             bound = {2 + i: np.asarray(v, dtype=float) for i, v in enumerate([plant.params, *laws[0].inputs])}
             one = Evaluator(fused, bound).call
             traj = simulate(plant, x0, t_end, torque=at_samples[0], rhs=lambda t, x: one(t, x)[0], **solver)
-            t, xs, taus, info = traj.t, [traj.x], [traj.tau], traj.solver
+            t, xs, taus, rates, info = traj.t, [traj.x], [traj.tau], [traj.xdot], traj.solver
         else:
             t, xs, info = integrate_side_by_side(plant, np.tile(x0, (len(laws), 1)), t_end,
                                                  _side_by_side(fused, plant, laws), **solver)
-            taus = [law_at.samples(t, x) for law_at, x in zip(at_samples, xs)]
+            taus, rates = [law_at.samples(t, x) for law_at, x in zip(at_samples, xs)], [None] * len(laws)
     except SimulationError:  # one run's step size collapsed, say: each half on its own, down to the one alone
         if len(laws) == 1:
             return [None]
         h = len(laws) // 2
         return [*_fused(controllers[:h], laws[:h], plant, x0, t_end, watch, solver),
                 *_fused(controllers[h:], laws[h:], plant, x0, t_end, watch, solver)]
-    return [_assemble(plant, controller, t, x, tau, law_at.log, law_at.log.diagnostics, None, info, _Run(), watch)
-            if law_at.valid else None for controller, law_at, x, tau in zip(controllers, at_samples, xs, taus)]
+    return [_assemble(plant, controller, t, x, tau, law_at.log, law_at.log.diagnostics, None, info, _Run(), watch,
+                      xdot) if law_at.valid else None
+            for controller, law_at, x, tau, xdot in zip(controllers, at_samples, xs, taus, rates)]
 
 
 def _side_by_side(fused: ca.Function, plant, laws: list[CompiledLaw]) -> Callable:
