@@ -31,6 +31,7 @@ from controllers.adaptive import AdaptiveRAC
 from controllers.closed_loop import simulate_closed_loop
 from controllers.computed_torque import ComputedTorque
 from controllers.gains import pole_placement
+from controllers.loop import simulate_runs
 from controllers.nmpc import NonlinearMPC
 from controllers.rac import ResolvedAccelerationController
 from controllers.reactionless import ReactionlessRAC
@@ -225,6 +226,24 @@ def test_rac_and_computed_torque_with_the_true_model_are_exact(case):
     assert moved > 0.005  # the hand moves: an error would show
     assert case.task_error(rac) < EXACT, case.task_error(rac)
     assert case.task_error(computed) < EXACT, case.task_error(computed)
+
+
+def test_continuous_compiled_runs_side_by_side_are_their_runs_alone_on_a_redundant_tree(tmp_path):
+    """Eight models of a skewed 8-joint tree's payload (its pose task: the compiled law's), integrated side by side:
+    each within the tolerance of its run alone, and not another model's run."""
+    case = Case(tmp_path, 18, 8, True)
+    link, payload = case.specimen.payload["link"], {k: v for k, v in case.specimen.payload.items() if k != "link"}
+    models = [case.robot.with_payload(link, **{**payload, "mass": payload["mass"] * (0.9 + 0.025 * k)})
+              for k in range(8)]
+    controllers = lambda: [ResolvedAccelerationController(m, case.path, GAINS, task=case.task) for m in models]
+    together = simulate_runs(case.plant, controllers(), case.x0, 0.5, compiled=True, **TIGHT)
+    alone = [simulate_runs(case.plant, [c], case.x0, 0.5, compiled=True, **TIGHT)[0] for c in controllers()]
+    assert [r.trajectory.solver.get("runs") for r in together] == [8] * 8
+    gaps = [np.abs(a.trajectory.x - b.trajectory.x).max() / np.abs(b.trajectory.x).max()
+            for a, b in zip(together, alone)]
+    assert max(gaps) < 1e-7, gaps  # the tolerance asked for (rtol 1e-7)
+    peaks = sorted(r.metrics["max_position_error_m"] for r in together)
+    assert min(np.diff(peaks)) > 1e-6  # each model's own run: their peaks differ by far more than the gaps
 
 
 def test_the_redundancy_choices_keep_the_task_exact(case):
