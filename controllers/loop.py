@@ -49,7 +49,8 @@ from framework.compiled import Columns, CompiledFunctions, Evaluator
 from framework.errors import ControlError, FrameworkError, SimulationError
 from framework.model import Robot
 from framework.sensing import is_stacked, schedule
-from framework.simulate import Trajectory, integrate_held, integrate_side_by_side, output_times, simulate
+from framework.simulate import (Trajectory, integrate_held, integrate_side_by_side, output_times, simulate,
+                                state_rates)
 
 from .discrete import SUBSTEPS, plant_step_function
 from .feedback import Feedback
@@ -931,7 +932,7 @@ class _Rated(Trajectory):
     @property
     def xdot(self) -> np.ndarray:
         if self._xdot is None:
-            self._xdot = self.robot.columns("forward_dynamics", max(1, min(len(self.t), 1024)))(self.x, self.tau)[0]
+            self._xdot = state_rates(self.robot, self.x, self.tau)
         return self._xdot
 
     @xdot.setter

@@ -194,6 +194,12 @@ def simulate(robot: Robot, x0, t_end: float, torque=None, motion: Callable | Non
     return Trajectory(robot, t, x, np.array(tau), np.array(xdot), info)
 
 
+def state_rates(robot: Robot, x: np.ndarray, tau: np.ndarray) -> np.ndarray:
+    """The state rates (N, nx) of the robot at the states ``x`` (N, nx) under the inputs ``tau`` (N, n_inputs): its
+    forward dynamics at every sample, in one mapped call (up to 1024 samples a chunk)."""
+    return robot.columns("forward_dynamics", max(1, min(len(x), 1024)))(x, tau)[0]
+
+
 def integrate_side_by_side(robot: Robot, x0s, t_end: float, rhs: Callable, *, method: str = "DOP853",
                            rtol: float = 1e-9, atol: float = 1e-12, max_step: float = np.inf, dt: float | None = 0.01,
                            t_eval=None) -> tuple[np.ndarray, np.ndarray, dict]:
@@ -383,7 +389,7 @@ def _run_torque(robot: Robot, torque, x0, t_end, t_eval, options, rhs=None):
         if tau.shape != (len(t), robot.n_inputs):
             raise _refuse(robot, f"the torque callable's samples() returned shape {tau.shape} for {len(t)} output "
                                  f"times; it needs ({len(t)}, {robot.n_inputs})")
-        return t, x, tau, robot.columns("forward_dynamics", max(1, min(len(t), 1024)))(x, tau)[0], nfev
+        return t, x, tau, state_rates(robot, x, tau), nfev
     tau = [np.asarray(torque(tk, xk), dtype=float) for tk, xk in zip(t, x)]
     return t, x, tau, [forward(xk, uk) for xk, uk in zip(x, tau)], nfev
 
