@@ -25,8 +25,9 @@ def table(r: BeforeAfterResult) -> Table:
     multi = parts[0][0] is not None
     out = Table((["feedback"] if multi else []) + [
         "setup", "kind", "trials", "data", "estimator", "draws", "peak position error, median [m]",
-        "its 95 % interval, low [m]", "high [m]", "p05 [m]", "p95 [m]", "peak orientation error, median [rad]", "p05 [rad]", "p95 [rad]", "ratio to nominal, median",
-        "ratio to nominal, p05", "non-physical estimates", "diverged runs"], title=r.title)
+        "its 95 % interval, low [m]", "high [m]", "p05 [m]", "p95 [m]", "peak orientation error, median [rad]",
+        "p05 [rad]", "p95 [rad]", "ratio to nominal, median", "ratio to nominal, p05", "non-physical estimates",
+        "diverged runs"], title=r.title)
     for label, setups, _ in parts:
         for name, v in setups.items():
             p, o, ratio = v["max_position_error_m"], v["max_orientation_error_rad"], v["ratio_to_nominal"]

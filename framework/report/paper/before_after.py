@@ -22,9 +22,15 @@ def _table(s: dict) -> str:
                      "ratio to nominal, p05", "non-physical estimates", "diverged runs"], rows)
 
 
-def _interval(p: dict) -> str:
-    """The median's 95 % confidence interval (``median_ci95``), as text: too few draws for one are "-"."""
+def _median_bounds(p: dict) -> tuple[float, float]:
+    """The median's 95 % confidence interval (``median_ci95``; a summary written without one: unbounded)."""
     low, high = p.get("median_ci95", (-math.inf, math.inf))
+    return low, high
+
+
+def _interval(p: dict) -> str:
+    """The median's 95 % confidence interval as text: too few draws for one are "-"."""
+    low, high = _median_bounds(p)
     return f"{low:.3g}-{high:.3g}" if math.isfinite(low) and math.isfinite(high) else "-"
 
 
@@ -181,7 +187,7 @@ def _realistic_verdicts(s: dict) -> list[str]:
         out.append(f"Table 3 noise and EKF: the true model is {r:.3g} times better than nominal (median ratio; target "
                    f"at least {TARGETS['true_over_nominal']:g}{before}: {met(r >= TARGETS['true_over_nominal'])}).")
         named = ["nominal"] + [n for n, v in setups.items() if v["kind"] == "identified"]
-        medians = _overlapping(setups, named, lambda p: p.get("median_ci95", (-math.inf, math.inf)))
+        medians = _overlapping(setups, named, _median_bounds)
         spreads = _overlapping(setups, named, lambda p: (p["p05"], p["p95"]))
         out.append("The identified models' median peak errors separate from nominal's and from each other beyond the "
                    "draws' sampling error (their 95 % confidence intervals disjoint)"
